@@ -1,0 +1,138 @@
+"""SE(3) conventions and helpers.
+
+Conventions (see ``data/README.md``):
+
+* ``T_a_b`` is a 4x4 homogeneous matrix that maps points expressed in frame ``b``
+  into frame ``a``: ``p_a = T_a_b @ p_b``.  Chains read right to left:
+  ``T_world_lidar = T_world_base @ T_base_lidar``.
+* Poses are float64.  World coordinates are UTM metres (northing ~6.5e6), where
+  float32 would lose centimetres; code that needs float32 (ray casting, rerun)
+  subtracts a documented local origin first.
+* Rotations between two poses are interpolated by spherical linear interpolation
+  (SLERP) and translations linearly: the decoupled SE(3) interpolation every
+  lidar driver and motion-compensation pipeline uses at 100 Hz pose rates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+__all__ = [
+    "make_T",
+    "invert",
+    "transform_points",
+    "is_rotation",
+    "rpy_to_matrix",
+    "PoseStream",
+]
+
+
+def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """Build homogeneous transforms from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    R = np.eye(3) if R is None else np.asarray(R, dtype=np.float64)
+    t = np.zeros(3) if t is None else np.asarray(t, dtype=np.float64)
+    batch = np.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    T = np.zeros(batch + (4, 4))
+    T[..., :3, :3] = R
+    T[..., :3, 3] = t
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid transforms ``(..., 4, 4)`` (uses R^T, no general inverse)."""
+    T = np.asarray(T, dtype=np.float64)
+    R_inv = np.swapaxes(T[..., :3, :3], -1, -2)
+    t_inv = -np.einsum("...ij,...j->...i", R_inv, T[..., :3, 3])
+    return make_T(R_inv, t_inv)
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply ``T`` (4x4, or one 4x4 per point ``(N, 4, 4)``) to points ``(N, 3)``.
+
+    The result is float64 when ``T`` is float64, so UTM coordinates keep their precision.
+    """
+    T = np.asarray(T)
+    points = np.asarray(points)
+    if T.ndim == 2:
+        return points @ T[:3, :3].T + T[:3, 3]
+    return np.einsum("nij,nj->ni", T[:, :3, :3], points) + T[:, :3, 3]
+
+
+def is_rotation(R: np.ndarray, tol: float = 1e-6) -> bool:
+    """True when ``R`` is a proper rotation (orthonormal, det +1) within ``tol``."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return False
+    return bool(np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1.0) < tol)
+
+
+def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation from roll (x), pitch (y), yaw (z) in radians, applied as R = Rz @ Ry @ Rx."""
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+
+
+@dataclass(frozen=True)
+class PoseStream:
+    """A time-stamped sequence of poses ``T_world_base`` with SE(3) interpolation.
+
+    ``times`` are seconds (float64, strictly increasing); ``T_world_base`` is ``(N, 4, 4)``
+    float64.  Query times outside ``[times[0], times[-1]]`` are never extrapolated:
+    :meth:`at` raises, :meth:`covers` tells which queries are inside.
+    """
+
+    times: np.ndarray
+    T_world_base: np.ndarray
+
+    def __post_init__(self) -> None:
+        times = np.asarray(self.times, dtype=np.float64)
+        T = np.asarray(self.T_world_base, dtype=np.float64)
+        if times.ndim != 1 or len(times) < 2:
+            raise ValueError(f"PoseStream needs at least two poses, got times of shape {times.shape}")
+        if T.shape != (len(times), 4, 4):
+            raise ValueError(f"PoseStream: T_world_base has shape {T.shape}, expected ({len(times)}, 4, 4)")
+        if not np.all(np.diff(times) > 0):
+            raise ValueError("PoseStream: times must be strictly increasing")
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "T_world_base", T)
+        object.__setattr__(self, "_slerp", Slerp(times, Rotation.from_matrix(T[:, :3, :3])))
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    @property
+    def start(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.times[-1])
+
+    def covers(self, t: np.ndarray) -> np.ndarray:
+        """Boolean mask of the query times that lie inside the stream."""
+        t = np.asarray(t, dtype=np.float64)
+        return (t >= self.times[0]) & (t <= self.times[-1])
+
+    def at(self, t: float | np.ndarray) -> np.ndarray:
+        """Interpolated ``T_world_base`` at time(s) ``t``: ``(4, 4)`` for a scalar, else ``(N, 4, 4)``."""
+        t_arr = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        if not np.all(self.covers(t_arr)):
+            bad = t_arr[~self.covers(t_arr)]
+            raise ValueError(
+                f"PoseStream.at: {len(bad)} query time(s) outside the pose stream "
+                f"[{self.start:.6f}, {self.end:.6f}] s (first: {bad[0]:.6f}); poses are not extrapolated"
+            )
+        idx = np.clip(np.searchsorted(self.times, t_arr, side="right") - 1, 0, len(self.times) - 2)
+        t0, t1 = self.times[idx], self.times[idx + 1]
+        w = ((t_arr - t0) / (t1 - t0))[:, None]
+        p = (1.0 - w) * self.T_world_base[idx, :3, 3] + w * self.T_world_base[idx + 1, :3, 3]
+        R = self._slerp(t_arr).as_matrix()
+        out = make_T(R, p)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def relative(self, t_from: np.ndarray, t_to: float) -> np.ndarray:
+        """``T_base(t_to)_base(t_from)``: moves points measured at ``t_from`` into the base frame at ``t_to``."""
+        return invert(self.at(t_to))[None] @ self.at(np.atleast_1d(t_from))

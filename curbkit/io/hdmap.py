@@ -1,0 +1,103 @@
+"""HD-map curbs as GeoJSON, the way a map supplier delivers them.
+
+A ``FeatureCollection`` of ``LineString`` features with z, in UTM (the collection carries
+a named CRS, ``urn:ogc:def:crs:EPSG::326<zone>``, as GeoJSON files in projected
+coordinates from map suppliers do; RFC 7946 readers that assume WGS84 must reproject).
+Each feature's ``properties`` hold at least ``id`` (unique string) and ``type`` ("curb");
+the built-in drive adds ``kind`` (roadside / island), ``height_m``, ``lowered`` and
+``closed``.  Coordinates are the curbstone's road-side top edge, metres, float64.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["HDMapError", "CurbLine", "write_curbs_geojson", "read_curbs_geojson", "utm_epsg"]
+
+
+class HDMapError(ValueError):
+    pass
+
+
+def utm_epsg(zone: int, north: bool = True) -> int:
+    return (32600 if north else 32700) + int(zone)
+
+
+@dataclass(frozen=True)
+class CurbLine:
+    """One ground-truth curb polyline in UTM (float64)."""
+
+    id: str
+    points_utm: np.ndarray  # (N, 3) float64
+    properties: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points_utm, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+            raise HDMapError(f"curb {self.id!r}: expected (N>=2, 3) points, got shape {pts.shape}")
+        object.__setattr__(self, "points_utm", pts)
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(np.diff(self.points_utm[:, :2], axis=0), axis=1).sum())
+
+
+def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> None:
+    features = []
+    for c in curbs:
+        props = {"id": c.id, "type": "curb", **c.properties}
+        coords = [[round(float(x), 4), round(float(y), 4), round(float(z), 4)] for x, y, z in c.points_utm]
+        features.append({"type": "Feature", "properties": props,
+                         "geometry": {"type": "LineString", "coordinates": coords}})
+    doc = {"type": "FeatureCollection", "name": "curbs",
+           "crs": {"type": "name", "properties": {"name": f"urn:ogc:def:crs:EPSG::{epsg}"}},
+           "features": features}
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+
+
+def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
+    """Curbs and the EPSG code of their CRS (None when the file names none)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise HDMapError(f"{path}: HD-map file not found") from None
+    except json.JSONDecodeError as e:
+        raise HDMapError(f"{path}: not valid JSON: {e}") from None
+    if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
+        raise HDMapError(f"{path}: field 'type': expected 'FeatureCollection', got {doc.get('type') if isinstance(doc, dict) else doc!r}")
+    epsg = None
+    crs = doc.get("crs", {}).get("properties", {}).get("name", "")
+    if crs:
+        try:
+            epsg = int(str(crs).rsplit(":", 1)[-1])
+        except ValueError:
+            raise HDMapError(f"{path}: field 'crs.properties.name': expected an EPSG urn, got {crs!r}") from None
+    curbs = []
+    for i, f in enumerate(doc.get("features", [])):
+        geom = (f or {}).get("geometry") or {}
+        props = dict((f or {}).get("properties") or {})
+        if geom.get("type") != "LineString":
+            raise HDMapError(f"{path}: features[{i}].geometry.type: expected 'LineString', got {geom.get('type')!r}")
+        coords = np.asarray(geom.get("coordinates", []), dtype=np.float64)
+        if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 2:
+            raise HDMapError(f"{path}: features[{i}].geometry.coordinates: expected >= 2 positions [x, y, z], "
+                             f"got shape {coords.shape}")
+        if coords.shape[1] == 2:
+            coords = np.column_stack([coords, np.zeros(len(coords))])
+        cid = str(props.pop("id", f"curb_{i:04d}"))
+        props.pop("type", None)
+        curbs.append(CurbLine(cid, coords, props))
+    ids = [c.id for c in curbs]
+    if len(set(ids)) != len(ids):
+        raise HDMapError(f"{path}: properties.id: expected unique ids, found duplicates")
+    return curbs, epsg

@@ -1,0 +1,438 @@
+"""The sensor rig: sensors, their extrinsics ``T_base_sensor`` and intrinsics, and its YAML file.
+
+The calibration file has one entry per sensor under ``sensors:``.  Cameras follow Kalibr's
+camchain style (``camera_model: pinhole``, ``distortion_model: equidistant`` = Kannala-Brandt,
+``intrinsics: [fu, fv, cu, cv]``, ``distortion_coeffs: [k1, k2, k3, k4]``,
+``resolution: [w, h]``), with the extrinsic given as ``T_base_sensor`` (maps points in
+the sensor frame to the base frame) instead of Kalibr's ``T_cam_imu``.  Lidars carry their
+beam model.  Loading is strict: an unknown key (a typo), a missing key, a wrong shape or a
+matrix that is not a rigid transform raises :class:`CalibrationError` naming the file, the
+sensor and the field.  See ``data/README.md`` for the full schema.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+from .camera import KannalaBrandt
+from .geometry import is_rotation, make_T, rpy_to_matrix
+
+__all__ = [
+    "CalibrationError",
+    "BeamModel",
+    "CameraSensor",
+    "LidarSensor",
+    "GnssSensor",
+    "Vehicle",
+    "Rig",
+    "VLP32C_VERTICAL_ANGLES_DEG",
+    "default_rig",
+    "perturb_extrinsics",
+]
+
+
+class CalibrationError(ValueError):
+    """A rig file that cannot be used; the message names file, sensor and field."""
+
+
+# Velodyne VLP-32C laser elevation angles (degrees, from the sensor manual), non-uniform and
+# densest around the horizon.
+VLP32C_VERTICAL_ANGLES_DEG: tuple[float, ...] = (
+    -25.0, -15.639, -11.31, -8.843, -7.254, -6.148, -5.333, -4.667, -4.0, -3.667, -3.333,
+    -3.0, -2.667, -2.333, -2.0, -1.667, -1.333, -1.0, -0.667, -0.333, 0.0, 0.333, 0.667,
+    1.0, 1.333, 1.667, 2.333, 3.333, 4.667, 7.0, 10.333, 15.0,
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BeamModel:
+    """A spinning lidar: one column of lasers fired ``columns`` times per revolution."""
+
+    name: str
+    vertical_angles_deg: tuple[float, ...]
+    columns: int = 1024
+    rate_hz: float = 10.0
+    min_range: float = 1.0
+    max_range: float = 100.0
+    range_noise_std: float = 0.03
+    dropout_prob: float = 0.02
+
+    @property
+    def channels(self) -> int:
+        return len(self.vertical_angles_deg)
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class CameraSensor:
+    name: str
+    topic: str
+    T_base_sensor: np.ndarray
+    model: KannalaBrandt
+    rate_hz: float = 1.0
+
+
+@dataclass(frozen=True)
+class LidarSensor:
+    name: str
+    topic: str
+    T_base_sensor: np.ndarray
+    beam: BeamModel
+
+
+@dataclass(frozen=True)
+class GnssSensor:
+    """The GNSS/INS.  Its odometry topic reports ``T_world_base`` (the INS is configured to
+    output the base frame); ``T_base_sensor`` is where the antenna sits, for reference."""
+
+    name: str
+    topic: str
+    T_base_sensor: np.ndarray
+    rate_hz: float = 100.0
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """The vehicle body as a box in the base frame (rear-axle centre, x forward)."""
+
+    length: float = 12.0
+    width: float = 2.55
+    height: float = 3.2
+    rear_overhang: float = 3.3  # rear end of the body behind the rear axle
+
+    @property
+    def box_min(self) -> np.ndarray:
+        return np.array([-self.rear_overhang, -self.width / 2, 0.3])
+
+    @property
+    def box_max(self) -> np.ndarray:
+        return np.array([self.length - self.rear_overhang, self.width / 2, self.height])
+
+
+@dataclass(frozen=True)
+class Rig:
+    cameras: dict[str, CameraSensor]
+    lidars: dict[str, LidarSensor]
+    gnss: GnssSensor
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    base_frame: str = "base_link"
+
+    def sensor(self, name: str) -> CameraSensor | LidarSensor | GnssSensor:
+        for group in (self.cameras, self.lidars, {self.gnss.name: self.gnss}):
+            if name in group:
+                return group[name]
+        raise KeyError(f"rig has no sensor {name!r}; sensors: {sorted(self.sensor_names)}")
+
+    @property
+    def sensor_names(self) -> list[str]:
+        return [*self.cameras, *self.lidars, self.gnss.name]
+
+    # ----------------------------------------------------------------- YAML
+    def to_dict(self) -> dict[str, Any]:
+        sensors: dict[str, Any] = {}
+        for cam in self.cameras.values():
+            m = cam.model
+            sensors[cam.name] = {
+                "type": "camera",
+                "rostopic": cam.topic,
+                "camera_model": "pinhole",
+                "distortion_model": "equidistant",
+                "intrinsics": [m.fu, m.fv, m.cu, m.cv],
+                "distortion_coeffs": list(m.k),
+                "resolution": [m.width, m.height],
+                "fov_deg": m.fov_deg,
+                "rate_hz": cam.rate_hz,
+                "T_base_sensor": _T_to_list(cam.T_base_sensor),
+            }
+        for lid in self.lidars.values():
+            b = lid.beam
+            sensors[lid.name] = {
+                "type": "lidar",
+                "rostopic": lid.topic,
+                "T_base_sensor": _T_to_list(lid.T_base_sensor),
+                "beam_model": {
+                    "name": b.name,
+                    "vertical_angles_deg": list(b.vertical_angles_deg),
+                    "columns": b.columns,
+                    "rate_hz": b.rate_hz,
+                    "min_range": b.min_range,
+                    "max_range": b.max_range,
+                    "range_noise_std": b.range_noise_std,
+                    "dropout_prob": b.dropout_prob,
+                },
+            }
+        g = self.gnss
+        sensors[g.name] = {
+            "type": "gnss",
+            "rostopic": g.topic,
+            "rate_hz": g.rate_hz,
+            "T_base_sensor": _T_to_list(g.T_base_sensor),
+        }
+        v = self.vehicle
+        return {
+            "base_frame": self.base_frame,
+            "vehicle": {"length": v.length, "width": v.width, "height": v.height, "rear_overhang": v.rear_overhang},
+            "sensors": sensors,
+        }
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        text = "# curbkit rig calibration (see data/README.md). T_base_sensor maps sensor-frame points to the base frame.\n"
+        text += yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Rig":
+        path = Path(path)
+        if not path.is_file():
+            raise CalibrationError(f"{path}: rig file not found")
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise CalibrationError(f"{path}: not valid YAML: {e}") from None
+        return cls.from_dict(data, source=str(path))
+
+    @classmethod
+    def from_dict(cls, data: Any, source: str = "<rig>") -> "Rig":
+        p = _Parser(source)
+        top = p.mapping(data, "", "the rig file")
+        p.keys(top, "", required={"sensors"}, optional={"base_frame", "vehicle"})
+        vehicle = Vehicle()
+        if "vehicle" in top:
+            vd = p.mapping(top["vehicle"], "", "vehicle")
+            p.keys(vd, "", required=set(), optional={"length", "width", "height", "rear_overhang"}, where="vehicle")
+            vehicle = Vehicle(**{k: p.positive(vd[k], "", f"vehicle.{k}") for k in vd})
+        sensors = p.mapping(top["sensors"], "", "sensors")
+        cameras: dict[str, CameraSensor] = {}
+        lidars: dict[str, LidarSensor] = {}
+        gnss: list[GnssSensor] = []
+        for name, sd in sensors.items():
+            sd = p.mapping(sd, name, "sensor entry")
+            kind = sd.get("type")
+            if kind == "camera":
+                cameras[name] = p.camera(name, sd)
+            elif kind == "lidar":
+                lidars[name] = p.lidar(name, sd)
+            elif kind == "gnss":
+                gnss.append(p.gnss(name, sd))
+            else:
+                raise CalibrationError(
+                    f"{source}: sensor '{name}': field 'type': expected one of camera, lidar, gnss, got {kind!r}"
+                )
+        if len(gnss) != 1:
+            raise CalibrationError(f"{source}: expected exactly one sensor of type gnss, found {len(gnss)}")
+        if not cameras or not lidars:
+            raise CalibrationError(f"{source}: a rig needs at least one camera and one lidar")
+        return cls(cameras=cameras, lidars=lidars, gnss=gnss[0], vehicle=vehicle,
+                   base_frame=str(top.get("base_frame", "base_link")))
+
+
+def _T_to_list(T: np.ndarray) -> list[list[float]]:
+    return [[round(float(x), 12) for x in row] for row in np.asarray(T)]
+
+
+_CAMERA_KEYS = {"type", "rostopic", "camera_model", "distortion_model", "intrinsics", "distortion_coeffs",
+                "resolution", "T_base_sensor"}
+_CAMERA_OPTIONAL = {"fov_deg", "rate_hz"}
+_LIDAR_KEYS = {"type", "rostopic", "T_base_sensor", "beam_model"}
+_BEAM_KEYS = {"vertical_angles_deg", "columns", "rate_hz", "min_range", "max_range"}
+_BEAM_OPTIONAL = {"name", "range_noise_std", "dropout_prob"}
+_GNSS_KEYS = {"type", "rostopic", "T_base_sensor"}
+_GNSS_OPTIONAL = {"rate_hz"}
+
+
+class _Parser:
+    """Strict field-by-field validation that names file, sensor and field in every error."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, sensor: str, fld: str, expected: str, got: Any) -> None:
+        who = f"sensor '{sensor}': " if sensor else ""
+        raise CalibrationError(f"{self.source}: {who}field '{fld}': expected {expected}, got {got!r}")
+
+    def mapping(self, value: Any, sensor: str, fld: str) -> dict:
+        if not isinstance(value, dict):
+            self.fail(sensor, fld, "a mapping", value)
+        return value
+
+    def keys(self, d: dict, sensor: str, required: set, optional: set, where: str = "") -> None:
+        prefix = f"{where}." if where else ""
+        known = required | optional
+        for k in d:
+            if k not in known:
+                close = difflib.get_close_matches(str(k), sorted(known), n=1)
+                hint = f" (did you mean '{prefix}{close[0]}'?)" if close else ""
+                who = f"sensor '{sensor}': " if sensor else ""
+                raise CalibrationError(f"{self.source}: {who}unknown field '{prefix}{k}'{hint}")
+        for k in sorted(required - set(d)):
+            who = f"sensor '{sensor}': " if sensor else ""
+            raise CalibrationError(f"{self.source}: {who}missing field '{prefix}{k}'")
+
+    def floats(self, value: Any, sensor: str, fld: str, n: int | None = None) -> tuple[float, ...]:
+        try:
+            arr = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            self.fail(sensor, fld, f"a list of {n or 'some'} numbers", value)
+        if arr.ndim != 1 or (n is not None and len(arr) != n) or not np.all(np.isfinite(arr)):
+            self.fail(sensor, fld, f"a list of {n or 'some'} finite numbers", value)
+        return tuple(float(x) for x in arr)
+
+    def positive(self, value: Any, sensor: str, fld: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
+            self.fail(sensor, fld, "a positive number", value)
+        return float(value)
+
+    def unit(self, value: Any, sensor: str, fld: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+            self.fail(sensor, fld, "a number in [0, 1]", value)
+        return float(value)
+
+    def string(self, value: Any, sensor: str, fld: str) -> str:
+        if not isinstance(value, str) or not value:
+            self.fail(sensor, fld, "a non-empty string", value)
+        return value
+
+    def transform(self, value: Any, sensor: str, fld: str = "T_base_sensor") -> np.ndarray:
+        try:
+            T = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            self.fail(sensor, fld, "a 4x4 matrix (list of 4 rows of 4 numbers)", value)
+        if T.shape != (4, 4):
+            self.fail(sensor, fld, "a 4x4 matrix (list of 4 rows of 4 numbers)", f"shape {T.shape}")
+        if not np.all(np.isfinite(T)):
+            self.fail(sensor, fld, "finite numbers", "non-finite entries")
+        if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+            self.fail(sensor, fld, "last row [0, 0, 0, 1]", T[3].tolist())
+        if not is_rotation(T[:3, :3], tol=1e-6):
+            det = float(np.linalg.det(T[:3, :3]))
+            err = float(np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max())
+            self.fail(sensor, fld, "a rotation in the upper-left 3x3 (orthonormal, det +1)",
+                      f"det={det:.6f}, max|R^T R - I|={err:.2e}")
+        return T
+
+    def camera(self, name: str, d: dict) -> CameraSensor:
+        self.keys(d, name, _CAMERA_KEYS, _CAMERA_OPTIONAL)
+        if d["camera_model"] != "pinhole":
+            self.fail(name, "camera_model", "'pinhole' (Kalibr's name for the projection of equidistant fisheyes)",
+                      d["camera_model"])
+        if d["distortion_model"] != "equidistant":
+            self.fail(name, "distortion_model", "'equidistant' (Kannala-Brandt)", d["distortion_model"])
+        intr = self.floats(d["intrinsics"], name, "intrinsics", 4)
+        dist = self.floats(d["distortion_coeffs"], name, "distortion_coeffs", 4)
+        res = d["resolution"]
+        if not (isinstance(res, list) and len(res) == 2 and all(isinstance(x, int) and x > 0 for x in res)):
+            self.fail(name, "resolution", "[width, height] as two positive integers", res)
+        fov = self.positive(d.get("fov_deg", 190.0), name, "fov_deg")
+        try:
+            model = KannalaBrandt.from_kalibr(intr, dist, res, fov_deg=fov)
+        except ValueError as e:
+            raise CalibrationError(f"{self.source}: sensor '{name}': intrinsics/distortion_coeffs: {e}") from None
+        return CameraSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
+                            T_base_sensor=self.transform(d["T_base_sensor"], name), model=model,
+                            rate_hz=self.positive(d.get("rate_hz", 1.0), name, "rate_hz"))
+
+    def lidar(self, name: str, d: dict) -> LidarSensor:
+        self.keys(d, name, _LIDAR_KEYS, set())
+        b = self.mapping(d["beam_model"], name, "beam_model")
+        self.keys(b, name, _BEAM_KEYS, _BEAM_OPTIONAL, where="beam_model")
+        angles = self.floats(b["vertical_angles_deg"], name, "beam_model.vertical_angles_deg")
+        if not 1 <= len(angles) <= 256 or any(abs(a) >= 90 for a in angles):
+            self.fail(name, "beam_model.vertical_angles_deg", "1 to 256 angles within (-90, 90) degrees", angles)
+        cols = b["columns"]
+        if isinstance(cols, bool) or not isinstance(cols, int) or cols < 8:
+            self.fail(name, "beam_model.columns", "an integer >= 8", cols)
+        beam = BeamModel(
+            name=str(b.get("name", "lidar")),
+            vertical_angles_deg=angles,
+            columns=cols,
+            rate_hz=self.positive(b["rate_hz"], name, "beam_model.rate_hz"),
+            min_range=self.positive(b["min_range"], name, "beam_model.min_range"),
+            max_range=self.positive(b["max_range"], name, "beam_model.max_range"),
+            range_noise_std=float(b.get("range_noise_std", 0.0)),
+            dropout_prob=self.unit(b.get("dropout_prob", 0.0), name, "beam_model.dropout_prob"),
+        )
+        if beam.max_range <= beam.min_range:
+            self.fail(name, "beam_model.max_range", f"more than min_range={beam.min_range}", beam.max_range)
+        return LidarSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
+                           T_base_sensor=self.transform(d["T_base_sensor"], name), beam=beam)
+
+    def gnss(self, name: str, d: dict) -> GnssSensor:
+        self.keys(d, name, _GNSS_KEYS, _GNSS_OPTIONAL)
+        return GnssSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
+                          T_base_sensor=self.transform(d["T_base_sensor"], name),
+                          rate_hz=self.positive(d.get("rate_hz", 100.0), name, "rate_hz"))
+
+
+# --------------------------------------------------------------------------- default rig
+
+# OpenCV camera axes (x right, y down, z forward) expressed in the base frame for a camera
+# looking straight ahead: z_cam = x_base, x_cam = -y_base, y_cam = -z_base.
+_R_BASE_CAM_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def camera_extrinsic(position, yaw_deg: float, pitch_down_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """``T_base_cam`` of a camera at ``position`` turned by yaw (left positive) and pitched down."""
+    R = rpy_to_matrix(0.0, np.radians(pitch_down_deg), np.radians(yaw_deg)) @ _R_BASE_CAM_FORWARD
+    R = R @ rpy_to_matrix(0.0, 0.0, np.radians(roll_deg))  # roll about the optical axis
+    return make_T(R, position)
+
+
+def lidar_extrinsic(position, roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
+    return make_T(rpy_to_matrix(*np.radians([roll_deg, pitch_deg, yaw_deg])), position)
+
+
+def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 1.0) -> Rig:
+    """A 12 m bus with two front-corner lidars (VLP-32C, tilted outward) and two front fisheyes.
+
+    The rear axle (base origin, on the ground) is 3.3 m ahead of the rear end, so the front
+    face is at x = 8.7 m.  Lidars sit on brackets at the front corners, x = 8.8 m,
+    y = +-1.35 m, 2.6 m high, just outside the body, rolled 20 degrees outward so their scan
+    dips towards the curb beside the bus.  The fisheyes (190 degrees, 1024x640) sit on the
+    front face at 2.3 m and look 40 degrees outward and 25 degrees down.
+    """
+    fisheye = dict(intrinsics=(310.0, 310.0, 511.5, 319.5), distortion_coeffs=(0.05, -0.01, 0.002, -0.0005),
+                   resolution=(1024, 640), fov_deg=190.0)
+    cams = {}
+    for name, side in (("camera_fl", 1.0), ("camera_fr", -1.0)):
+        cams[name] = CameraSensor(
+            name=name, topic=f"/{name}/image/compressed",
+            T_base_sensor=camera_extrinsic((8.72, side * 1.1, 2.3), yaw_deg=side * 40.0, pitch_down_deg=25.0),
+            model=KannalaBrandt.from_kalibr(**fisheye), rate_hz=camera_rate_hz)
+    beam = BeamModel(name="VLP-32C", vertical_angles_deg=VLP32C_VERTICAL_ANGLES_DEG, columns=lidar_columns)
+    lidars = {}
+    for name, side in (("lidar_fl", 1.0), ("lidar_fr", -1.0)):
+        lidars[name] = LidarSensor(
+            name=name, topic=f"/{name}/points",
+            T_base_sensor=lidar_extrinsic((8.8, side * 1.35, 2.6), roll_deg=-side * 20.0, pitch_deg=5.0,
+                                          yaw_deg=side * 45.0),
+            beam=beam)
+    gnss = GnssSensor(name="gnss", topic="/gnss/odometry", T_base_sensor=make_T(t=(4.0, 0.0, 3.25)))
+    return Rig(cameras=cams, lidars=lidars, gnss=gnss)
+
+
+def perturb_extrinsics(rig: Rig, rot_std_deg: float, trans_std_m: float, rng: np.random.Generator) -> Rig:
+    """A copy of ``rig`` whose camera and lidar extrinsics carry random errors.
+
+    The simulator renders with the perturbed ("true") rig and writes the nominal one to
+    disk, which is what a miscalibration looks like to the pipeline.
+    """
+    def jitter(T: np.ndarray) -> np.ndarray:
+        dR = Rotation.from_rotvec(np.radians(rot_std_deg) * rng.standard_normal(3)).as_matrix()
+        return make_T(dR @ T[:3, :3], T[:3, 3] + trans_std_m * rng.standard_normal(3))
+
+    cams = {k: replace(c, T_base_sensor=jitter(c.T_base_sensor)) for k, c in rig.cameras.items()}
+    lids = {k: replace(s, T_base_sensor=jitter(s.T_base_sensor)) for k, s in rig.lidars.items()}
+    return replace(rig, cameras=cams, lidars=lids)

@@ -1,0 +1,215 @@
+"""The generation stage: a built-in drive on disk, in the format real recordings come in.
+
+``generate_drive(cfg, out_dir)`` writes::
+
+    out_dir/
+      drive.yaml            manifest: resolved config, UTM zone and local origin, counts (written last)
+      rig.yaml              the NOMINAL calibration (what a user would have)
+      hdmap_curbs.geojson   ground-truth curbs, UTM, LineString with z, 0.5 m sampling
+      bag/                  ROS 2 bag (MCAP): PointCloud2 per lidar, CompressedImage per camera,
+                            nav_msgs/Odometry (GNSS/INS, UTM), /tf_static
+      labels/<camera>/<stamp_ns>.png   ground-truth label images, named by the image's header stamp
+      ground_truth/trajectory.npz      true T_utm_base at 100 Hz (times in s since t0, float64)
+
+The directory is built under ``<out_dir>.partial`` and renamed when complete, so an
+interrupted run leaves no half drive behind; re-running with the same config skips.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+import shutil
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+from pyproj import Transformer
+from scipy.spatial.transform import Rotation
+from tqdm.auto import tqdm
+
+from ..config import DriveConfig, to_dict
+from ..geometry import make_T
+from ..io.bag import BagWriter, compressed_image_msg, odometry_msg, pointcloud2_msg, tf_static_msg
+from ..io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
+from ..rig import default_rig, perturb_extrinsics
+from .sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
+from .world import World, build_world
+
+__all__ = ["generate_drive", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
+
+log = logging.getLogger(__name__)
+
+DRIVE_FORMAT_VERSION = 1
+T0_NS = 1_780_000_000 * 10**9  # 2026-05-28T20:26:40Z: sensor time of t = 0 in every built-in drive
+IMAGE_LATENCY_S = 0.03  # camera driver latency between exposure and bag log time
+
+
+def utm_origin(cfg: DriveConfig) -> np.ndarray:
+    """UTM (E, N, 0) of the route start, rounded to the metre: the local frame's origin."""
+    tr = Transformer.from_crs("EPSG:4326", f"EPSG:{utm_epsg(cfg.utm_zone)}", always_xy=True)
+    e, n = tr.transform(cfg.origin_lat_lon[1], cfg.origin_lat_lon[0])
+    return np.array([round(e), round(n), 0.0])
+
+
+def _stamp(t: float) -> int:
+    return T0_NS + int(round(t * 1e9))
+
+
+def _twist(T: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame linear and angular velocity by finite differences."""
+    v_w = np.gradient(T[:, :3, 3], times, axis=0)
+    v_b = np.einsum("nji,nj->ni", T[:, :3, :3], v_w)
+    dR = np.einsum("nji,njk->nik", T[:-1, :3, :3], T[1:, :3, :3])
+    w = Rotation.from_matrix(dR).as_rotvec() / np.diff(times)[:, None]
+    return v_b, np.vstack([w, w[-1:]])
+
+
+def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
+    out = Path(out_dir)
+    manifest_path = out / "drive.yaml"
+    if out.exists():
+        if manifest_path.exists() and not overwrite:
+            manifest = yaml.safe_load(manifest_path.read_text())
+            if manifest.get("config") == to_dict(cfg) and manifest.get("format_version") == DRIVE_FORMAT_VERSION:
+                log.info("drive %s already generated with this config; skipping", out)
+                return out
+            raise FileExistsError(f"{out}: a drive generated with a different config is there; "
+                                  "pass overwrite=True (--overwrite) to replace it")
+        if not overwrite and any(out.iterdir()):
+            raise FileExistsError(f"{out}: exists and is not a complete drive; pass overwrite=True to replace it")
+    work = out.with_name(out.name + ".partial")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    t_wall = time.time()
+
+    seeds = np.random.SeedSequence(cfg.seed).spawn(5)
+    rng_world, rng_err, rng_gnss, rng_lidar, rng_cam = (np.random.default_rng(s) for s in seeds)
+    world = build_world(cfg.route, rng_world)
+    nominal = default_rig(cfg.sensors.lidar_columns, cfg.sensors.camera_rate_hz)
+    true_rig = perturb_extrinsics(nominal, cfg.errors.extrinsic_rot_deg, cfg.errors.extrinsic_trans_m, rng_err)
+    truth = make_trajectory(world, cfg.sensors, rate_hz=nominal.gnss.rate_hz)
+    T_gnss_local = gnss_measurements(truth, cfg.errors, rng_gnss)
+
+    origin = utm_origin(cfg)
+    T_utm_local = make_T(t=origin)
+    epsg = utm_epsg(cfg.utm_zone)
+
+    nominal.save(work / "rig.yaml")
+    curbs = [CurbLine(c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered,
+                                                  "closed": c.closed}) for c in world.curbs]
+    write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, epsg)
+    (work / "ground_truth").mkdir()
+    np.savez_compressed(work / "ground_truth" / "trajectory.npz", times=truth.times,
+                        T_utm_base=T_utm_local @ truth.T_world_base, t0_ns=T0_NS)
+
+    counts = _write_bag(cfg, world, truth, T_gnss_local, T_utm_local, nominal, true_rig, work,
+                        rng_lidar, rng_cam, progress)
+
+    manifest = {
+        "format_version": DRIVE_FORMAT_VERSION,
+        "generator": "curbkit built-in drive",
+        "preset": cfg.preset,
+        "seed": cfg.seed,
+        "utm_zone": cfg.utm_zone,
+        "epsg": epsg,
+        "local_origin_utm": origin.tolist(),
+        "t0_ns": T0_NS,
+        "duration_s": round(float(truth.end), 3),
+        "route_length_m": round(float(world.plan.drive_end - world.plan.drive_start), 1),
+        "intersections": len(world.plan.intersections),
+        "islands": sum(c.kind == "island" for c in world.curbs),
+        "curb_segments": len(world.curbs),
+        "parked_cars": world.parked_cars,
+        "mesh_triangles": int(len(world.faces)),
+        "messages": counts,
+        "true_extrinsics": {name: np.round(s.T_base_sensor, 9).tolist()
+                            for name, s in {**true_rig.cameras, **true_rig.lidars}.items()},
+        "generation_seconds": round(time.time() - t_wall, 1),
+        "config": to_dict(cfg),
+    }
+    (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
+    if out.exists():
+        shutil.rmtree(out)
+    work.rename(out)
+    log.info("wrote drive %s in %.1f s", out, time.time() - t_wall)
+    return out
+
+
+def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local, nominal, true_rig, work: Path,
+               rng_lidar, rng_cam, progress: bool) -> dict[str, int]:
+    scene = make_scene(world)
+    lidars = {n: LidarSimulator(scene, world.face_class, l, true_rig.vehicle) for n, l in true_rig.lidars.items()}
+    cams = {n: FisheyeRenderer(scene, world, c, true_rig.vehicle, cfg.render) for n, c in true_rig.cameras.items()}
+    for n in cams:
+        (work / "labels" / n).mkdir(parents=True)
+
+    # events in log-time order: (log_time, priority, kind, payload)
+    events: list[tuple[float, int, str, object]] = []
+    end = truth.end
+    for i, t in enumerate(truth.times):
+        events.append((t, 0, "pose", i))
+    for k, (name, lid) in enumerate(nominal.lidars.items()):
+        period = lid.beam.period
+        phase = 0.5 * period * k  # the lidars are phase-locked half a turn apart
+        t = phase
+        while t + period <= end:
+            events.append((t + period, 1, name, t))
+            t += period
+    rate = nominal.cameras[next(iter(nominal.cameras))].rate_hz
+    t = 0.5 / rate
+    while t + IMAGE_LATENCY_S < end - 0.2:
+        events.append((t + IMAGE_LATENCY_S, 2, "cameras", t))
+        t += 1.0 / rate
+    heapq.heapify(events)
+
+    T_utm_gnss = T_utm_local @ T_gnss_local
+    v_b, w_b = _twist(truth.T_world_base, truth.times)
+    g = cfg.errors
+    cov = np.diag([g.gnss_pos_std_m**2, g.gnss_pos_std_m**2, (1.5 * g.gnss_pos_std_m) ** 2,
+                   np.radians(0.5 * g.gnss_rot_std_deg) ** 2, np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
+                   np.radians(g.gnss_rot_std_deg) ** 2])
+    counts = {"poses": 0, **{n: 0 for n in lidars}, **{n: 0 for n in cams}}
+    log_exposure = 0.0
+    gnss = nominal.gnss
+    bar = tqdm(total=round(end, 1), unit="s", desc=f"drive {cfg.preset} seed {cfg.seed}", disable=not progress,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]")
+    shown = 0.0
+    with BagWriter(work / "bag", compression="zstd") as bag:
+        bag.write("/tf_static", T0_NS, tf_static_msg(
+            [(nominal.base_frame, name, s.T_base_sensor) for name, s in
+             {**nominal.cameras, **nominal.lidars, gnss.name: gnss}.items()], stamp_ns=T0_NS))
+        while events:
+            t_log, _, kind, payload = heapq.heappop(events)
+            if kind == "pose":
+                i = payload
+                bag.write(gnss.topic, _stamp(t_log), odometry_msg(
+                    _stamp(truth.times[i]), "utm", nominal.base_frame, T_utm_gnss[i],
+                    twist_linear=v_b[i], twist_angular=w_b[i], pose_cov=cov))
+                counts["poses"] += 1
+            elif kind == "cameras":
+                t_cap = payload
+                log_exposure = 0.8 * log_exposure + 0.08 * rng_cam.standard_normal()
+                stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
+                T_wb = truth.at(t_cap)
+                for name, r in cams.items():
+                    rgb, labels = r.render(T_wb, rng_cam, exposure=float(np.exp(log_exposure)) * 1.05)
+                    bag.write(nominal.cameras[name].topic, _stamp(t_log),
+                              compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality))
+                    cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels,
+                                [cv2.IMWRITE_PNG_COMPRESSION, 3])
+                    counts[name] += 1
+            else:
+                t_start = payload
+                fields = lidars[kind].sweep(truth, t_start, rng_lidar)
+                bag.write(nominal.lidars[kind].topic, _stamp(t_log), pointcloud2_msg(_stamp(t_start), kind, fields))
+                counts[kind] += 1
+            if t_log - shown >= 0.5:
+                bar.update(round(t_log - shown, 1))
+                shown = round(t_log, 1)
+    bar.update(max(0.0, round(end - shown, 1)))
+    bar.close()
+    return counts

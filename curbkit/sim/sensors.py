@@ -1,0 +1,327 @@
+"""Simulated sensors over a :class:`~curbkit.sim.world.World`: motion, GNSS/INS, lidars, fisheyes.
+
+All poses here are *true* poses in the local frame ``L`` (UTM minus the drive's origin,
+float64).  The ray caster is open3d's ``RaycastingScene`` (Embree) in float32, which is
+why the local frame exists: float32 UTM northings would be off by decimetres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
+
+from ..classes import CLASS_ID
+from ..config import ErrorConfig, RenderConfig, SensorConfig
+from ..geometry import PoseStream, make_T
+from ..rig import CameraSensor, LidarSensor, Vehicle
+from .world import World
+
+__all__ = ["make_scene", "make_trajectory", "gnss_measurements", "LidarSimulator", "FisheyeRenderer"]
+
+SKY = CLASS_ID["sky"]
+EGO = CLASS_ID["ego_vehicle"]
+UNLABELED = CLASS_ID["unlabeled"]
+
+
+def make_scene(world: World) -> o3d.t.geometry.RaycastingScene:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(world.vertices.astype(np.float32)),
+                        o3d.core.Tensor(world.faces.astype(np.uint32)))
+    return scene
+
+
+def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray):
+    rays = np.empty((len(dirs), 6), np.float32)
+    rays[:, :3] = origins
+    rays[:, 3:] = dirs
+    out = scene.cast_rays(o3d.core.Tensor(rays))
+    return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
+
+
+def ray_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Entry distance of rays into an axis-aligned box (inf where they miss or start inside)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dirs
+        t0 = (lo - origins) * inv
+        t1 = (hi - origins) * inv
+    tmin = np.nanmax(np.minimum(t0, t1), axis=1)
+    tmax = np.nanmin(np.maximum(t0, t1), axis=1)
+    hit = (tmax >= tmin) & (tmin > 0)
+    return np.where(hit, tmin, np.inf)
+
+
+# ----------------------------------------------------------------------------- motion
+def make_trajectory(world: World, cfg: SensorConfig, rate_hz: float = 100.0) -> PoseStream:
+    """The bus's true motion: the rightmost lane of the route, a curvature-limited speed
+    profile, pitch and roll from the terrain and a little body roll in curves."""
+    plan = world.plan
+    m = (plan.s >= plan.drive_start) & (plan.s <= plan.drive_end)
+    path = plan.offset_line(plan.ego_offset)[m]
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    q = np.arange(0.0, s[-1], 0.1)
+    xy = np.column_stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])])
+    d = np.gradient(xy, 0.1, axis=0)
+    yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    kappa = np.gradient(yaw, 0.1)
+    kappa = np.convolve(kappa, np.ones(21) / 21, mode="same")
+    v = np.minimum(cfg.speed_mps, np.sqrt(cfg.lateral_accel_mps2 / np.maximum(np.abs(kappa), 1e-6)))
+    for i in range(1, len(v)):  # acceleration limit
+        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * 0.8 * 0.1))
+    for i in range(len(v) - 2, -1, -1):  # braking limit
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * 1.2 * 0.1))
+    t_of_s = np.concatenate([[0.0], np.cumsum(0.1 / (0.5 * (v[1:] + v[:-1])))])
+    times = np.arange(0.0, t_of_s[-1], 1.0 / rate_hz)
+    sq = np.interp(times, t_of_s, q)
+    p = np.column_stack([np.interp(sq, q, xy[:, 0]), np.interp(sq, q, xy[:, 1])])
+    yaw_t = np.interp(sq, q, yaw)
+    vel = np.interp(sq, q, v)
+    kap = np.interp(sq, q, kappa)
+    grad = world.terrain.gradient(p)
+    fwd = np.stack([np.cos(yaw_t), np.sin(yaw_t)], 1)
+    left = np.stack([-np.sin(yaw_t), np.cos(yaw_t)], 1)
+    pitch = -np.arctan((grad * fwd).sum(1))
+    roll = np.arctan((grad * left).sum(1)) + np.radians(0.4) * vel**2 * kap
+    R = Rotation.from_euler("ZYX", np.stack([yaw_t, pitch, roll], 1)).as_matrix()
+    z = world.terrain.height(p)
+    return PoseStream(times, make_T(R, np.column_stack([p, z])))
+
+
+def gnss_measurements(truth: PoseStream, cfg: ErrorConfig, rng: np.random.Generator) -> np.ndarray:
+    """RTK-like GNSS/INS poses: the truth plus first-order Gauss-Markov errors (correlated in time)."""
+    n = len(truth)
+    dt = float(np.median(np.diff(truth.times)))
+    a = np.exp(-dt / cfg.gnss_corr_time_s)
+    sig = np.array([cfg.gnss_pos_std_m, cfg.gnss_pos_std_m, 1.5 * cfg.gnss_pos_std_m])
+    rsig = np.radians(cfg.gnss_rot_std_deg) * np.array([0.5, 0.5, 1.0])
+    w = rng.standard_normal((n, 6)) * np.sqrt(1 - a * a)
+    e = np.zeros((n, 6))
+    e[0] = rng.standard_normal(6)
+    for i in range(1, n):
+        e[i] = a * e[i - 1] + w[i]
+    T = truth.T_world_base.copy()
+    T[:, :3, 3] += e[:, :3] * sig
+    T[:, :3, :3] = T[:, :3, :3] @ Rotation.from_rotvec(e[:, 3:] * rsig).as_matrix()
+    return T
+
+
+# ----------------------------------------------------------------------------- lidar
+@dataclass
+class LidarSimulator:
+    """A spinning lidar: each column fires at its own time from the pose the bus has then."""
+
+    scene: o3d.t.geometry.RaycastingScene
+    face_class: np.ndarray
+    lidar: LidarSensor  # with the TRUE extrinsic
+    vehicle: Vehicle
+
+    def __post_init__(self) -> None:
+        b = self.lidar.beam
+        az = 2 * np.pi * np.arange(b.columns) / b.columns
+        el = np.radians(np.asarray(b.vertical_angles_deg))
+        ce = np.cos(el)
+        self.dirs = np.stack(np.broadcast_arrays(ce[None] * np.cos(az)[:, None], ce[None] * np.sin(az)[:, None],
+                                                 np.sin(el)[None]), -1)  # (C, ch, 3) lidar frame
+        T = self.lidar.T_base_sensor
+        d_base = self.dirs.reshape(-1, 3) @ T[:3, :3].T
+        o_base = np.broadcast_to(T[:3, 3], d_base.shape)
+        self.self_hit = np.isfinite(ray_box(o_base, d_base, self.vehicle.box_min, self.vehicle.box_max))
+        self.reflectivity = np.full(256, 0.25, dtype=np.float32)
+        for name, r in (("lane_marking", 0.8), ("crosswalk", 0.8), ("road", 0.12), ("curb", 0.3),
+                        ("sidewalk", 0.35), ("vegetation", 0.45), ("terrain", 0.4), ("traffic_sign", 0.95),
+                        ("car", 0.5), ("building", 0.3)):
+            self.reflectivity[CLASS_ID[name]] = r
+
+    def sweep(self, truth: PoseStream, t_start: float, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """One revolution starting at ``t_start``; points in the lidar frame at their firing time."""
+        b = self.lidar.beam
+        C, ch = b.columns, b.channels
+        t_col = t_start + b.period * np.arange(C) / C
+        T_wl = truth.at(t_col) @ self.lidar.T_base_sensor  # (C, 4, 4)
+        dirs_w = np.einsum("cij,ckj->cki", T_wl[:, :3, :3], self.dirs).reshape(-1, 3)
+        origins = np.repeat(T_wl[:, :3, 3], ch, axis=0)
+        t_hit, prim, normal = cast(self.scene, origins, dirs_w)
+        r = t_hit.astype(np.float64) + b.range_noise_std * rng.standard_normal(t_hit.shape)
+        cos_inc = np.abs((normal * dirs_w).sum(1))
+        keep = np.isfinite(t_hit) & ~self.self_hit & (r >= b.min_range) & (r <= b.max_range)
+        keep &= rng.random(len(r)) >= b.dropout_prob
+        keep &= ~((cos_inc < 0.08) & (rng.random(len(r)) < 0.6))  # grazing returns are often lost
+        idx = np.flatnonzero(keep)
+        label = self.face_class[prim[idx]]
+        refl = self.reflectivity[label]
+        intensity = 255.0 * refl * (0.3 + 0.7 * cos_inc[idx]) * np.clip(20.0 / np.maximum(r[idx], 1.0), 0.3, 1.0)
+        intensity *= np.exp(0.1 * rng.standard_normal(len(idx)))
+        xyz = self.dirs.reshape(-1, 3)[idx] * r[idx, None]
+        return {
+            "x": xyz[:, 0].astype(np.float32),
+            "y": xyz[:, 1].astype(np.float32),
+            "z": xyz[:, 2].astype(np.float32),
+            "intensity": np.clip(intensity, 0, 255).astype(np.float32),
+            "t": np.round((t_col[idx // ch] - t_start) * 1e9).astype(np.uint32),
+            "ring": (idx % ch).astype(np.uint16),
+            "label": label.astype(np.uint8),
+        }
+
+
+# ----------------------------------------------------------------------------- camera
+def _hash(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
+    """Deterministic lattice noise in [0, 1) from integer coordinates."""
+    h = (ix.astype(np.int64) * 73856093) ^ (iy.astype(np.int64) * 19349663) ^ (iz.astype(np.int64) * 83492791)
+    h = h.astype(np.uint64)
+    h ^= h >> np.uint64(13)
+    h *= np.uint64(0x5BD1E995)
+    h ^= h >> np.uint64(15)
+    return (h & np.uint64(0xFFFFFF)).astype(np.float32) / np.float32(2**24)
+
+
+def _grain(p: np.ndarray, scale: float) -> np.ndarray:
+    q = np.floor(p / scale)
+    return _hash(q[:, 0], q[:, 1], q[:, 2])
+
+
+def _smooth_noise(p: np.ndarray, scale: float) -> np.ndarray:
+    q = p / scale
+    i = np.floor(q)
+    f = q - i
+    f = f * f * (3 - 2 * f)
+    out = np.zeros(len(p), np.float32)
+    for dx in (0, 1):
+        for dy in (0, 1):
+            for dz in (0, 1):
+                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
+                out += (w * _hash(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz)).astype(np.float32)
+    return out
+
+
+def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Per-pixel multiplicative texture (N, 3) by class, anchored to world positions so it
+    moves with the scene, not with the image."""
+    tex = np.ones((len(cls), 3), np.float32)
+
+    def sel(name):
+        return np.flatnonzero(cls == CLASS_ID[name])
+
+    k = sel("road")
+    if len(k):
+        tex[k] *= (0.8 + 0.3 * _grain(p[k], 0.03) + 0.35 * (_smooth_noise(p[k], 2.0) - 0.5))[:, None]
+    for name in ("lane_marking", "crosswalk"):
+        k = sel(name)
+        if len(k):
+            tex[k] *= (0.75 + 0.3 * _smooth_noise(p[k], 0.4) + 0.1 * _grain(p[k], 0.02))[:, None]
+    k = sel("curb")
+    if len(k):
+        speck = _grain(p[k], 0.012)
+        along = (p[k, 0] + p[k, 1]) % 1.0 < 0.03  # stone joints
+        tex[k] *= (0.8 + 0.35 * speck - 0.35 * along)[:, None]
+    k = sel("sidewalk")
+    if len(k):
+        q = p[k, :2] / 0.35
+        joint = (np.abs(q - np.round(q)) < 0.05).any(1)
+        tile = _hash(np.floor(q[:, 0]), np.floor(q[:, 1]), np.zeros(len(k)))
+        tex[k] *= (0.85 + 0.2 * tile + 0.1 * _grain(p[k], 0.02) - 0.3 * joint)[:, None]
+    k = sel("traffic_island")
+    if len(k):
+        q = p[k, :2] / 0.15
+        tex[k] *= (0.6 + 0.6 * _hash(np.floor(q[:, 0]), np.floor(q[:, 1]), np.ones(len(k))))[:, None]
+    k = sel("terrain")
+    if len(k):
+        s = _smooth_noise(p[k], 0.6) - 0.5
+        tex[k] *= (0.8 + 0.4 * _grain(p[k], 0.05))[:, None] * (1 + np.outer(s, [0.6, 0.3, -0.2]))
+    k = sel("vegetation")
+    if len(k):
+        tex[k] *= (0.45 + 1.0 * _grain(p[k], 0.12))[:, None]
+    k = sel("building")
+    if len(k):
+        u = p[k, 0] * -n[k, 1] + p[k, 1] * n[k, 0]
+        win = ((u / 2.8) % 1 > 0.3) & ((u / 2.8) % 1 < 0.75) & ((p[k, 2] / 3.0) % 1 > 0.35) & ((p[k, 2] / 3.0) % 1 < 0.8)
+        win &= np.abs(n[k, 2]) < 0.5
+        tex[k] *= (0.9 + 0.2 * _grain(p[k], 0.05))[:, None]
+        tex[k[win]] = np.array([0.35, 0.4, 0.5], np.float32) / 0.6
+    k = np.flatnonzero(np.isin(cls, [CLASS_ID["pole"], CLASS_ID["fence"], CLASS_ID["car"], CLASS_ID["traffic_sign"]]))
+    if len(k):
+        tex[k] *= (0.9 + 0.2 * _grain(p[k], 0.05))[:, None]
+    return tex
+
+
+def _sky(dirs_w: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    el = np.clip(dirs_w[:, 2], 0.0, 1.0)[:, None]
+    horizon = np.array([0.78, 0.82, 0.88], np.float32)
+    zenith = np.array([0.30, 0.50, 0.85], np.float32)
+    c = horizon + (zenith - horizon) * np.sqrt(el)
+    glow = np.clip(dirs_w @ sun.astype(np.float32), 0, 1)[:, None] ** 32
+    return c + np.float32(0.6) * glow
+
+
+@dataclass
+class FisheyeRenderer:
+    """Renders a fisheye camera by casting one ray per pixel: an RGB image and its labels."""
+
+    scene: o3d.t.geometry.RaycastingScene
+    world: World
+    camera: CameraSensor  # with the TRUE extrinsic
+    vehicle: Vehicle
+    cfg: RenderConfig
+
+    def __post_init__(self) -> None:
+        rays, valid = self.camera.model.pixel_rays()
+        self.valid = valid
+        self.idx = np.flatnonzero(valid.ravel())
+        self.rays_cam = rays.reshape(-1, 3)[self.idx].astype(np.float32)
+        theta = np.arccos(np.clip(self.rays_cam[:, 2], -1, 1))
+        self.vignette = (1.0 - 0.3 * (theta / self.camera.model.theta_max) ** 3).astype(np.float32)[:, None]
+        T = self.camera.T_base_sensor
+        d_base = self.rays_cam @ T[:3, :3].T
+        self.t_ego = ray_box(np.broadcast_to(T[:3, 3], d_base.shape), d_base, self.vehicle.box_min,
+                             self.vehicle.box_max)
+
+    def render(self, T_world_base: np.ndarray, rng: np.random.Generator, exposure: float = 1.0):
+        """RGB (H, W, 3) uint8 and labels (H, W) uint8 for the bus at ``T_world_base`` (local frame)."""
+        cam = self.camera.model
+        T_wc = (T_world_base @ self.camera.T_base_sensor).astype(np.float32)
+        dirs = self.rays_cam @ T_wc[:3, :3].T
+        origin = np.broadcast_to(T_wc[:3, 3], dirs.shape)
+        t_hit, prim, normal = cast(self.scene, origin, dirs)
+        hit = np.isfinite(t_hit)
+        ego = self.t_ego < np.where(hit, t_hit, np.inf)
+        hit &= ~ego
+        cls = np.full(len(dirs), SKY, np.uint8)
+        cls[hit] = self.world.face_class[prim[hit]]
+        cls[ego] = EGO
+
+        color = np.empty((len(dirs), 3), np.float32)
+        sky = np.flatnonzero(cls == SKY)
+        color[sky] = _sky(dirs[sky], self.world.sun_dir)
+        h = np.flatnonzero(hit)
+        if len(h):
+            p = origin[h] + dirs[h] * t_hit[h, None]
+            n = normal[h]
+            n *= -np.sign((n * dirs[h]).sum(1, keepdims=True) + np.float32(1e-12))  # face the camera
+            albedo = self.world.face_albedo[prim[h]] * _texture(cls[h], p, n)
+            sun = self.world.sun_dir.astype(np.float32)
+            lambert = np.clip(n @ sun, 0, 1)
+            if self.cfg.shadows:
+                lit_idx = np.flatnonzero(lambert > 0)
+                t_sh, _, _ = cast(self.scene, p[lit_idx] + 0.02 * n[lit_idx], np.broadcast_to(sun, (len(lit_idx), 3)))
+                lambert[lit_idx[np.isfinite(t_sh)]] = 0.0
+            shade = (0.35 + 0.15 * np.clip(n[:, 2], 0, 1) + 0.9 * lambert)[:, None]
+            fog = np.exp(-t_hit[h] / np.float32(350.0))[:, None]
+            color[h] = (albedo * shade) * fog + _HAZE * (1 - fog)
+        e = np.flatnonzero(ego)
+        if len(e):
+            color[e] = np.array([0.55, 0.07, 0.05], np.float32) * (0.7 + 0.3 * np.clip(-self.rays_cam[e, 1], 0, 1))[:, None]
+        color *= self.vignette * np.float32(exposure)
+        code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
+        color = _GAMMA_LUT[code]
+        color += np.float32(self.cfg.noise_std) * rng.standard_normal(color.shape, dtype=np.float32) * (0.5 + color / 255.0)
+        rgb = np.zeros((cam.height * cam.width, 3), np.uint8)
+        rgb[self.idx] = np.clip(color, 0, 255).astype(np.uint8)
+        labels = np.full(cam.height * cam.width, UNLABELED, np.uint8)
+        labels[self.idx] = cls
+        return rgb.reshape(cam.height, cam.width, 3), labels.reshape(cam.height, cam.width)
+
+
+_HAZE = np.array([0.70, 0.74, 0.80], np.float32)
+_GAMMA_LUT = (np.linspace(0, 1, 4096) ** (1 / 2.2) * 255.0).astype(np.float32)
