@@ -174,9 +174,12 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
     order = sorted(range(len(straights)), key=lambda i: -(straights[i][1] - straights[i][0]))
     chosen = sorted(order[: cfg.n_intersections])
     intersections, islands, crosswalks, parking = [], [], [], []
+    ends_straight = pieces[-2][1] == 0.0
     for i, (s0, s1, nl, park) in enumerate(straights):
         m = (s_arr >= s0) & (s_arr < s1)
         lanes[m] = nl
+        # parking (and lanes) run on into the lead-in and, after a final straight, the lead-out
+        m_park = (s_arr >= (0.0 if i == 0 else s0)) & (s_arr < (np.inf if ends_straight and i == len(straights) - 1 else s1))
         if i in chosen:
             sx = s0 + 0.62 * (s1 - s0)
             half_side = lw  # side streets: one lane each way
@@ -196,7 +199,7 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
                     island += _bump(s_arr, a, b, 1.0 + 0.4 * rng.random(), 6.0)
         if park:
             # no parking near intersections and islands
-            keep = m.copy()
+            keep = m_park.copy()
             for ix in intersections:
                 keep &= np.abs(s_arr - ix["s"]) > 20.0
             if keep.any():
@@ -204,10 +207,11 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
                     park_r[keep] = 2.3
                 if park & 2 or park == 3:
                     park_l[keep] = 2.3
-                idx = np.flatnonzero(keep)
-                for side, flag in ((-1, park & 1), (1, park & 2 or park == 3)):
-                    if flag:
-                        parking.append((float(s_arr[idx[0]]) + 10.0, float(s_arr[idx[-1]]) - 10.0, side))
+                for run in _runs(keep):
+                    a, b = float(s_arr[run[0]]) + 8.0, float(s_arr[run[-1]]) - 8.0
+                    for side, flag in ((-1, park & 1), (1, park & 2 or park == 3)):
+                        if flag and b - a > 6.0:
+                            parking.append((a, b, side))
     plan = RoutePlan(
         xy=xy, s=s_arr, heading=heading, curvature=kappa,
         lanes=_smooth(lanes, 20.0), park_left=_smooth(park_l, 8.0), park_right=_smooth(park_r, 8.0),
@@ -508,7 +512,8 @@ def _resample(points: np.ndarray, step: float = 0.5) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(seg)])
     if s[-1] < step:
         return points[[0, -1]]
-    q = np.linspace(0.0, s[-1], int(round(s[-1] / step)) + 1)
+    q = np.arange(0.0, s[-1], step)  # every `step` metres along the line, plus its end point
+    q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-6 else q
     return np.column_stack([np.interp(q, s, points[:, k]) for k in range(3)])
 
 

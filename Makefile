@@ -1,0 +1,45 @@
+# curbkit: `make run` runs the main job on the built-in drive, `make test` runs the tests.
+# Both bootstrap .venv from environment.txt and install the system library open3d needs.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+PRESET ?= default
+SEED   ?= 0
+SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+.PHONY: run test bootstrap system-deps benchmarks notebooks clean
+
+run: $(STAMP)
+	$(BIN)/python -m curbkit run --preset $(PRESET) --seed $(SEED)
+
+test: $(STAMP)
+	CURBKIT_PRESET=ci $(BIN)/python -m pytest tests --nbmake notebooks
+
+bootstrap: $(STAMP)
+
+# open3d's wheel links against libusb-1.0 (and libgomp), which slim images lack.
+system-deps:
+	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0' || ! ldconfig -p | grep -q 'libgomp.so.1'; then \
+		echo "installing libusb-1.0-0 and libgomp1 for open3d"; \
+		$(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq --no-install-recommends libusb-1.0-0 libgomp1; \
+	fi
+
+$(STAMP): environment.txt pyproject.toml | system-deps
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is needed)"; exit 1; }
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -r environment.txt
+	$(BIN)/python -m pip install -q --no-deps -e .
+	$(BIN)/python -c "import open3d, rerun, torch, cv2; print('environment ok: open3d', open3d.__version__, 'rerun', rerun.__version__, 'torch', torch.__version__)"
+	touch $(STAMP)
+
+benchmarks: $(STAMP)
+	$(BIN)/python benchmarks/bench_camera.py
+	$(BIN)/python benchmarks/bench_generate.py
+
+notebooks: $(STAMP)
+	$(BIN)/jupyter lab notebooks
+
+clean:
+	rm -rf outputs .pytest_cache

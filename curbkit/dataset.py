@@ -1,0 +1,295 @@
+"""Open a drive (bag + rig + HD map) and iterate its time-ordered frames.
+
+The same reader serves the built-in drive and real recordings::
+
+    drive = Drive.open("data/drives/ci-seed0")                 # a generated drive directory
+    drive = Drive(bag="run.mcap", rig="rig.yaml", hdmap="curbs.geojson")  # a real recording
+    for frame in drive.frames():
+        frame.images["camera_fl"].image        # (H, W, 3) uint8 RGB
+        frame.sweeps["lidar_fl"].points        # (N, 3) float32, lidar frame, each point at its own time
+        frame.sweeps["lidar_fl"].times         # (N,) float64 seconds since drive.t0_ns
+        drive.poses.at(frame.stamp)            # T_utm_base (4, 4) float64
+
+Times in this API are float64 seconds since ``drive.t0_ns`` (the first pose's stamp, or
+the built-in drive's documented t0), which keeps sub-microsecond resolution.  A frame is
+one camera trigger: the images of all cameras whose stamps agree within ``group_tol_s``,
+and for each lidar the sweep whose time span contains the trigger (else the nearest one).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+import yaml
+
+from .geometry import PoseStream
+from .io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
+from .io.hdmap import CurbLine, read_curbs_geojson
+from .rig import Rig
+
+__all__ = ["DriveError", "LidarSweep", "CameraImage", "Frame", "Drive"]
+
+IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
+              "geometry_msgs/msg/PoseWithCovarianceStamped")
+
+
+class DriveError(RuntimeError):
+    """A drive that cannot be read as asked; the message names the file, topic or field."""
+
+
+@dataclass(frozen=True)
+class LidarSweep:
+    sensor: str
+    stamp: float  # header stamp (sweep start), s since t0
+    points: np.ndarray  # (N, 3) float32 in the lidar frame, each at its own firing time
+    times: np.ndarray  # (N,) float64 per-point time, s since t0
+    intensity: np.ndarray | None = None
+    ring: np.ndarray | None = None
+    label: np.ndarray | None = None  # ground-truth class per point (built-in drive only)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True)
+class CameraImage:
+    sensor: str
+    stamp: float  # header stamp, s since t0
+    stamp_ns: int
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    labels: np.ndarray | None = None  # (H, W) uint8 ground-truth classes, when the drive has them
+
+
+@dataclass(frozen=True)
+class Frame:
+    index: int
+    stamp: float  # camera trigger time (mean of the image stamps), s since t0
+    images: dict[str, CameraImage]
+    sweeps: dict[str, LidarSweep] = field(default_factory=dict)
+
+
+def _point_times(fields: dict[str, np.ndarray], stamp_ns: int, t0_ns: int, topic: str) -> np.ndarray:
+    base = (stamp_ns - t0_ns) * 1e-9
+    if "t" in fields:  # Ouster-style uint32 nanoseconds since the sweep stamp
+        return base + fields["t"].astype(np.float64) * 1e-9
+    if "time" in fields:  # Velodyne-style float seconds relative to the sweep stamp
+        return base + fields["time"].astype(np.float64)
+    if "timestamp" in fields:  # absolute float64 seconds
+        return fields["timestamp"].astype(np.float64) - t0_ns * 1e-9
+    raise DriveError(f"topic {topic}: PointCloud2 has no per-point time field "
+                     f"(expected one of 't' [ns offset], 'time' [s offset], 'timestamp' [s]); fields: {sorted(fields)}")
+
+
+class Drive:
+    """A recording: its rig, GNSS/INS poses, HD-map curbs (optional) and sensor messages."""
+
+    def __init__(self, bag: str | Path, rig: str | Path | Rig, hdmap: str | Path | None = None,
+                 labels_dir: str | Path | None = None, t0_ns: int | None = None,
+                 local_origin_utm: np.ndarray | None = None, manifest: dict | None = None):
+        self.bag_path = Path(bag)
+        self.rig = rig if isinstance(rig, Rig) else Rig.load(rig)
+        self.labels_dir = Path(labels_dir) if labels_dir else None
+        self.manifest = manifest or {}
+        self.curbs: list[CurbLine] = []
+        self.epsg: int | None = self.manifest.get("epsg")
+        if hdmap is not None:
+            self.curbs, epsg = read_curbs_geojson(hdmap)
+            self.epsg = epsg or self.epsg
+        try:
+            self._reader = BagReader(self.bag_path)
+        except BagError as e:
+            raise DriveError(str(e)) from None
+        expected = {c.topic: IMAGE_TYPES for c in self.rig.cameras.values()}
+        expected.update({l.topic: CLOUD_TYPE for l in self.rig.lidars.values()})
+        expected[self.rig.gnss.topic] = POSE_TYPES
+        try:
+            self._reader.require(expected)
+        except BagError as e:
+            raise DriveError(f"{e} (topics come from the rig's 'rostopic' fields)") from None
+        self._topic_sensor = {s.topic: name for name, s in {**self.rig.cameras, **self.rig.lidars}.items()}
+        self.poses, self.t0_ns = self._load_poses(t0_ns)
+        self.local_origin_utm = (np.asarray(local_origin_utm, dtype=np.float64) if local_origin_utm is not None
+                                 else np.round(self.poses.T_world_base[0, :3, 3], -2) * [1, 1, 0])
+
+    @classmethod
+    def open(cls, path: str | Path) -> "Drive":
+        """Open a drive directory in the built-in layout (see ``data/README.md``)."""
+        path = Path(path)
+        manifest_path = path / "drive.yaml"
+        if not manifest_path.is_file():
+            partial = path.with_name(path.name + ".partial")
+            hint = f" ({partial} exists: generation was interrupted; re-run it)" if partial.exists() else ""
+            raise DriveError(f"{path}: not a drive directory: {manifest_path.name} is missing{hint}")
+        manifest = yaml.safe_load(manifest_path.read_text())
+        for key in ("t0_ns", "local_origin_utm"):
+            if key not in manifest:
+                raise DriveError(f"{manifest_path}: missing field '{key}'")
+        return cls(bag=path / "bag", rig=path / "rig.yaml", hdmap=path / "hdmap_curbs.geojson",
+                   labels_dir=path / "labels", t0_ns=int(manifest["t0_ns"]),
+                   local_origin_utm=manifest["local_origin_utm"], manifest=manifest)
+
+    # ------------------------------------------------------------------ poses
+    def _load_poses(self, t0_ns: int | None) -> tuple[PoseStream, int]:
+        topic = self.rig.gnss.topic
+        stamps, Ts = [], []
+        for _, _, msg in self._reader.messages([topic]):
+            child = getattr(msg, "child_frame_id", None)
+            if child is not None and child not in ("", self.rig.base_frame):
+                raise DriveError(f"{self.bag_path}: topic {topic}: child_frame_id is {child!r}, expected the rig's "
+                                 f"base frame {self.rig.base_frame!r}")
+            stamp, T = pose_from_odometry(msg)
+            stamps.append(stamp)
+            Ts.append(T)
+        if len(stamps) < 2:
+            raise DriveError(f"{self.bag_path}: topic {topic}: needs at least 2 poses, found {len(stamps)}")
+        stamps = np.asarray(stamps, dtype=np.int64)
+        order = np.argsort(stamps, kind="stable")
+        stamps, Ts = stamps[order], np.asarray(Ts)[order]
+        keep = np.concatenate([[True], np.diff(stamps) > 0])
+        t0 = int(stamps[0]) if t0_ns is None else int(t0_ns)
+        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep]), t0
+
+    def time(self, stamp_ns: int) -> float:
+        return (int(stamp_ns) - self.t0_ns) * 1e-9
+
+    # ------------------------------------------------------------------ messages
+    def _sweep(self, topic: str, msg) -> LidarSweep:
+        name = self._topic_sensor[topic]
+        try:
+            f = pointcloud2_arrays(msg)
+        except ValueError as e:
+            raise DriveError(f"{self.bag_path}: topic {topic}: {e}") from None
+        missing = [k for k in ("x", "y", "z") if k not in f]
+        if missing:
+            raise DriveError(f"{self.bag_path}: topic {topic}: PointCloud2 lacks field(s) {missing}")
+        stamp_ns = header_stamp_ns(msg)
+        pts = np.column_stack([f["x"], f["y"], f["z"]]).astype(np.float32)
+        ok = np.isfinite(pts).all(1)
+        sel = (lambda a: a[ok]) if not ok.all() else (lambda a: a)
+        times = _point_times(f, stamp_ns, self.t0_ns, topic)
+        return LidarSweep(name, self.time(stamp_ns), sel(pts), sel(times),
+                          intensity=sel(f["intensity"]) if "intensity" in f else None,
+                          ring=sel(f["ring"]) if "ring" in f else None,
+                          label=sel(f["label"]) if "label" in f else None)
+
+    def _image(self, topic: str, msg, with_labels: bool) -> CameraImage:
+        name = self._topic_sensor[topic]
+        try:
+            img = image_from_msg(msg)
+        except ValueError as e:
+            raise DriveError(f"{self.bag_path}: topic {topic}: {e}") from None
+        model = self.rig.cameras[name].model
+        if img.shape[:2] != (model.height, model.width):
+            raise DriveError(f"{self.bag_path}: topic {topic}: image is {img.shape[1]}x{img.shape[0]} but the rig's "
+                             f"camera '{name}' field 'resolution' says {model.width}x{model.height}")
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        stamp_ns = header_stamp_ns(msg)
+        labels = None
+        if with_labels and self.labels_dir is not None:
+            p = self.labels_dir / name / f"{stamp_ns}.png"
+            if p.is_file():
+                labels = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+                if labels is None or labels.shape != img.shape[:2]:
+                    raise DriveError(f"{p}: label image unreadable or of shape "
+                                     f"{None if labels is None else labels.shape}, expected {img.shape[:2]}")
+        return CameraImage(name, self.time(stamp_ns), stamp_ns, img, labels)
+
+    def sweeps(self, sensor: str | None = None) -> Iterator[LidarSweep]:
+        topics = [l.topic for n, l in self.rig.lidars.items() if sensor in (None, n)]
+        if not topics:
+            raise DriveError(f"rig has no lidar {sensor!r}; lidars: {sorted(self.rig.lidars)}")
+        for topic, _, msg in self._reader.messages(topics):
+            yield self._sweep(topic, msg)
+
+    def images(self, camera: str | None = None, with_labels: bool = True) -> Iterator[CameraImage]:
+        topics = [c.topic for n, c in self.rig.cameras.items() if camera in (None, n)]
+        if not topics:
+            raise DriveError(f"rig has no camera {camera!r}; cameras: {sorted(self.rig.cameras)}")
+        for topic, _, msg in self._reader.messages(topics):
+            yield self._image(topic, msg, with_labels)
+
+    def count(self, sensor: str) -> int:
+        return self._reader.count(self.rig.sensor(sensor).topic)
+
+    def __len__(self) -> int:
+        """Number of camera frames (triggers of the first camera)."""
+        return self.count(next(iter(self.rig.cameras)))
+
+    def frames(self, start: int = 0, stop: int | None = None, step: int = 1, with_labels: bool = True,
+               group_tol_s: float = 0.02) -> Iterator[Frame]:
+        """Time-ordered frames ``start:stop:step`` in one pass over the bag."""
+        cams, lids = self.rig.cameras, self.rig.lidars
+        topics = [c.topic for c in cams.values()] + [l.topic for l in lids.values()]
+        recent: dict[str, deque[LidarSweep]] = {n: deque(maxlen=4) for n in lids}
+        pending: list[dict[str, CameraImage]] = []
+        index = 0
+        ended_sweeps = False
+
+        def ready(group: dict[str, CameraImage]) -> bool:
+            if len(group) < len(cams):
+                return False
+            t = min(im.stamp for im in group.values())
+            return ended_sweeps or all(recent[n] and recent[n][-1].stamp > t for n in lids)
+
+        def emit(group: dict[str, CameraImage]) -> Frame:
+            t = float(np.mean([im.stamp for im in group.values()]))
+            sweeps = {}
+            for n, sw in recent.items():
+                if not sw:
+                    continue
+                period = lids[n].beam.period
+                inside = [s for s in sw if s.stamp <= t < s.stamp + period]
+                sweeps[n] = inside[-1] if inside else min(sw, key=lambda s: abs(s.stamp + period / 2 - t))
+            return Frame(index, t, group, sweeps)
+
+        def want(i: int) -> bool:
+            return i >= start and (stop is None or i < stop) and (i - start) % step == 0
+
+        messages = self._reader.messages(topics)
+        while True:
+            msg_item = next(messages, None)
+            if msg_item is None:
+                ended_sweeps = True
+            else:
+                topic, _, msg = msg_item
+                name = self._topic_sensor[topic]
+                if name in lids:
+                    recent[name].append(self._sweep(topic, msg))
+                else:
+                    stamp = self.time(header_stamp_ns(msg))
+                    group = next((g for g in pending if abs(next(iter(g.values())).stamp - stamp) < group_tol_s
+                                  and name not in g), None)
+                    if group is None:
+                        group = {}
+                        pending.append(group)
+                    # decode only the frames asked for (index = order of groups)
+                    if want(index + pending.index(group)):
+                        group[name] = self._image(topic, msg, with_labels)
+                    else:
+                        group[name] = CameraImage(name, stamp, header_stamp_ns(msg), np.empty((0, 0, 3), np.uint8))
+            while pending and (ready(pending[0]) or (ended_sweeps and pending)):
+                group = pending.pop(0)
+                if want(index):
+                    yield emit(group)
+                index += 1
+                if stop is not None and index >= stop:
+                    return
+            if ended_sweeps:
+                return
+
+    def close(self) -> None:
+        self._reader.close()
+
+    def __enter__(self) -> "Drive":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

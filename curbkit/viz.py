@@ -1,0 +1,172 @@
+"""rerun logging: one ``log_<thing>(rec, ...)`` per thing, on an explicit ``RecordingStream``.
+
+Entity paths follow the transform tree (after rerun's nuScenes example) and live here as
+constants.  3D content is logged in the drive's *local* frame (UTM minus
+``drive.local_origin_utm``, which is logged as a text document at ``world/origin``),
+because rerun stores positions as float32 and UTM northings would lose decimetres.
+rerun has no fisheye camera model (rerun issue 2315), so fisheye images are 2D entities and
+lidar points projected by curbkit are overlaid as ``Points2D`` in pixels.
+Nothing here spawns a viewer: recordings are written to ``.rrd`` files.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from tqdm.auto import tqdm
+
+from .classes import CLASSES
+from .dataset import CameraImage, Drive, LidarSweep
+from .io.hdmap import CurbLine
+from .rig import Rig
+
+__all__ = [
+    "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
+    "sensor_path", "image_path", "log_origin", "log_points_world",
+    "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
+    "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
+]
+
+WORLD = "world"
+EGO = "world/ego"
+HDMAP_CURBS = "world/hdmap/curbs"
+TRAJECTORY = "world/trajectory"
+ORIGIN_DOC = "world/origin"
+CANDIDATES = "world/curbs/candidates"
+CLUSTERS = "world/curbs/clusters"
+FILTERED = "world/curbs/filtered"
+AXIS = "world/curbs/axis"
+
+
+def sensor_path(name: str) -> str:
+    return f"{EGO}/{name}"
+
+
+def image_path(camera: str) -> str:
+    """Root of a camera's 2D entities: ``.../image/rgb``, ``.../image/labels``, ``.../image/lidar``."""
+    return f"{EGO}/{camera}/image"
+
+
+@contextmanager
+def recording(path: str | Path, application_id: str = "curbkit",
+              blueprint: rrb.Blueprint | None = None) -> Iterator[rr.RecordingStream]:
+    """A recording streamed to ``path`` (written atomically: to ``path.partial``, renamed on success)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    rec = rr.RecordingStream(application_id)
+    rec.save(tmp, default_blueprint=blueprint)
+    try:
+        yield rec
+        rec.flush()
+    finally:
+        rec.disconnect()
+    tmp.replace(path)
+
+
+def default_blueprint(cameras: list[str]) -> rrb.Blueprint:
+    views = [rrb.Spatial2DView(name=c, origin=image_path(c)) for c in cameras]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="world", origin=WORLD),
+            rrb.Vertical(*views),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def log_annotation_context(rec: rr.RecordingStream) -> None:
+    """The 24 semantic classes, for SegmentationImages and class_ids of points (static, at the root)."""
+    rec.log("/", rr.AnnotationContext([(c.id, c.name, c.color) for c in CLASSES]), static=True)
+
+
+def log_rig(rec: rr.RecordingStream, rig: Rig) -> None:
+    """Static sensor extrinsics under ``world/ego`` and the vehicle body as a box."""
+    rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    for name, s in {**rig.cameras, **rig.lidars}.items():
+        T = s.T_base_sensor
+        rec.log(sensor_path(name), rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+    v = rig.vehicle
+    center = (v.box_min + v.box_max) / 2
+    rec.log(f"{EGO}/body", rr.Boxes3D(centers=[center], half_sizes=[(v.box_max - v.box_min) / 2],
+                                      colors=[(200, 30, 30)]), static=True)
+
+
+def log_origin(rec: rr.RecordingStream, origin_utm: np.ndarray, epsg: int | None) -> None:
+    rec.log(ORIGIN_DOC, rr.TextDocument(
+        f"3D positions are UTM minus the local origin E={origin_utm[0]:.3f} N={origin_utm[1]:.3f} "
+        f"(EPSG:{epsg})"), static=True)
+
+
+def log_pose(rec: rr.RecordingStream, T_utm_base: np.ndarray, origin_utm: np.ndarray) -> None:
+    rec.log(EGO, rr.Transform3D(translation=T_utm_base[:3, 3] - origin_utm, mat3x3=T_utm_base[:3, :3]))
+
+
+def log_trajectory(rec: rr.RecordingStream, T_utm_base: np.ndarray, origin_utm: np.ndarray) -> None:
+    rec.log(TRAJECTORY, rr.LineStrips3D([T_utm_base[:, :3, 3] - origin_utm], colors=[(0, 200, 255)], radii=0.05),
+            static=True)
+
+
+def log_sweep(rec: rr.RecordingStream, sweep: LidarSweep) -> None:
+    """Raw points in the lidar frame (as recorded, with motion distortion), coloured by class
+    when the drive carries ground-truth labels, else by intensity."""
+    path = f"{sensor_path(sweep.sensor)}/points"
+    if sweep.label is not None:
+        rec.log(path, rr.Points3D(sweep.points, class_ids=sweep.label, radii=0.03))
+    else:
+        i = np.zeros(len(sweep)) if sweep.intensity is None else np.clip(sweep.intensity / 100.0, 0, 1)
+        colors = (np.stack([i, i, i], 1) * 255).astype(np.uint8)
+        rec.log(path, rr.Points3D(sweep.points, colors=colors, radii=0.03))
+
+
+def log_camera_image(rec: rr.RecordingStream, image: CameraImage, jpeg_quality: int = 85) -> None:
+    root = image_path(image.sensor)
+    rec.log(f"{root}/rgb", rr.Image(image.image).compress(jpeg_quality=jpeg_quality))
+    if image.labels is not None:
+        rec.log(f"{root}/labels", rr.SegmentationImage(image.labels, opacity=0.4))
+
+
+def log_hdmap_curbs(rec: rr.RecordingStream, curbs: list[CurbLine], origin_utm: np.ndarray) -> None:
+    strips = [c.points_utm - origin_utm for c in curbs]
+    colors = [(250, 200, 0) if c.properties.get("lowered") else (0, 220, 60) for c in curbs]
+    rec.log(HDMAP_CURBS, rr.LineStrips3D(strips, colors=colors, radii=0.04, labels=[c.id for c in curbs],
+                                         show_labels=False), static=True)
+
+
+def log_points_world(rec: rr.RecordingStream, path: str, points_utm: np.ndarray, origin_utm: np.ndarray,
+                     **kwargs) -> None:
+    rec.log(path, rr.Points3D(np.asarray(points_utm, dtype=np.float64) - origin_utm, **kwargs))
+
+
+def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,
+                          progress: bool = True) -> Path:
+    """The drive as a recording: rig, trajectory, HD map, and per frame the pose, both
+    sweeps and all camera images with their labels."""
+    origin = drive.local_origin_utm
+    cams = list(drive.rig.cameras)
+    n = len(drive) if max_frames is None else min(max_frames, len(drive))
+    t0 = drive.t0_ns * 1e-9
+    with recording(path, "curbkit", default_blueprint(cams)) as rec:
+        log_annotation_context(rec)
+        log_rig(rec, drive.rig)
+        log_origin(rec, origin, drive.epsg)
+        log_trajectory(rec, drive.poses.T_world_base, origin)
+        if drive.curbs:
+            log_hdmap_curbs(rec, drive.curbs, origin)
+        for frame in tqdm(drive.frames(stop=n), total=n, desc="rerun", disable=not progress):
+            rec.set_time("frame", sequence=frame.index)
+            rec.set_time("sensor_time", timestamp=t0 + frame.stamp)
+            if drive.poses.covers(frame.stamp):
+                log_pose(rec, drive.poses.at(frame.stamp), origin)
+            for sweep in frame.sweeps.values():
+                log_sweep(rec, sweep)
+            for image in frame.images.values():
+                log_camera_image(rec, image)
+    return Path(path)
+

@@ -1,0 +1,51 @@
+"""Shared fixtures.  The ci drive is generated once per test session into the repository's
+``data/drives/ci-seed0`` (the same place notebook 00 uses, so CI generates it once)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("CURBKIT_PRESET", "ci")
+REPO = Path(__file__).resolve().parents[1]
+
+# A drive small enough to generate twice in a test (no intersection, few sensor rays).
+TINY = {
+    "route": {"length_m": 30.0, "n_intersections": 0, "straight_length_m": [30.0, 30.0], "lead_in_m": 15.0,
+              "parking_fraction": 1.0},
+    "sensors": {"lidar_columns": 128, "camera_rate_hz": 1.0, "speed_mps": 10.0},
+    "render": {"shadows": False},
+}
+
+
+@pytest.fixture(scope="session")
+def ci_drive_dir() -> Path:
+    from curbkit.cli import default_drive_dir
+    from curbkit.config import load_drive_config
+    from curbkit.sim.drive import generate_drive
+
+    cfg = load_drive_config("ci")
+    return generate_drive(cfg, REPO / default_drive_dir(cfg.preset, cfg.seed), progress=False)
+
+
+@pytest.fixture(scope="session")
+def ci_drive(ci_drive_dir):
+    from curbkit.dataset import Drive
+
+    with Drive.open(ci_drive_dir) as d:
+        yield d
+
+
+@pytest.fixture(scope="session")
+def tiny_overrides() -> dict:
+    return TINY
+
+
+@pytest.fixture(scope="session")
+def tiny_drive_dir(tmp_path_factory) -> Path:
+    from curbkit.config import load_drive_config
+    from curbkit.sim.drive import generate_drive
+
+    return generate_drive(load_drive_config("ci", TINY), tmp_path_factory.mktemp("tiny") / "drive", progress=False)
