@@ -11,14 +11,9 @@ import logging
 import sys
 from pathlib import Path
 
-__all__ = ["main", "default_drive_dir"]
+from .paths import drive_dir, outputs_dir
 
-DATA_DIR = Path("data/drives")
-OUTPUT_DIR = Path("outputs")
-
-
-def default_drive_dir(preset: str, seed: int) -> Path:
-    return DATA_DIR / f"{preset}-seed{seed}"
+__all__ = ["main"]
 
 
 def _config(args):
@@ -31,7 +26,7 @@ def cmd_generate(args) -> int:
     from .sim.drive import generate_drive
 
     cfg = _config(args)
-    out = Path(args.out) if args.out else default_drive_dir(cfg.preset, cfg.seed)
+    out = Path(args.out) if args.out else drive_dir(cfg.preset, cfg.seed)
     generate_drive(cfg, out, overwrite=args.overwrite, progress=not args.no_progress)
     print(out)
     return 0
@@ -59,7 +54,7 @@ def cmd_visualize(args) -> int:
     from .viz import write_drive_recording
 
     with Drive.open(args.drive) as d:
-        out = Path(args.out) if args.out else OUTPUT_DIR / f"{Path(args.drive).name}.rrd"
+        out = Path(args.out) if args.out else outputs_dir() / f"{Path(args.drive).name}.rrd"
         write_drive_recording(d, out, max_frames=args.max_frames, progress=not args.no_progress)
     print(out)
     return 0
@@ -72,15 +67,15 @@ def cmd_run(args) -> int:
     from .viz import write_drive_recording
 
     cfg = _config(args)
-    drive_dir = default_drive_dir(cfg.preset, cfg.seed)
-    out_dir = Path(args.out) if args.out else OUTPUT_DIR / drive_dir.name
+    drive_path = drive_dir(cfg.preset, cfg.seed)
+    out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    logging.info("stage 1/2: drive -> %s", drive_dir)
-    generate_drive(cfg, drive_dir, progress=progress)
+    logging.info("stage 1/2: drive -> %s", drive_path)
+    generate_drive(cfg, drive_path, progress=progress)
     rrd = out_dir / "drive.rrd"
     logging.info("stage 2/2: recording -> %s", rrd)
-    with Drive.open(drive_dir) as d:
+    with Drive.open(drive_path) as d:
         write_drive_recording(d, rrd, progress=progress)
     print(rrd)
     return 0
@@ -99,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     g = sub.add_parser("generate", help="generate a built-in drive")
     drive_config(g)
-    g.add_argument("--out", default=None, help=f"output directory (default {DATA_DIR}/<preset>-seed<seed>)")
+    g.add_argument("--out", default=None, help="output directory (default data/drives/<preset>-seed<seed>)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing drive")
     g.set_defaults(func=cmd_generate)
 
@@ -116,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="the main job on the built-in drive")
     drive_config(r)
-    r.add_argument("--out", default=None, help=f"output directory (default {OUTPUT_DIR}/<preset>-seed<seed>)")
+    r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
     r.set_defaults(func=cmd_run)
     return p
 

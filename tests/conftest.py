@@ -22,12 +22,12 @@ TINY = {
 
 @pytest.fixture(scope="session")
 def ci_drive_dir() -> Path:
-    from curbkit.cli import default_drive_dir
     from curbkit.config import load_drive_config
+    from curbkit.paths import drive_dir
     from curbkit.sim.drive import generate_drive
 
     cfg = load_drive_config("ci")
-    return generate_drive(cfg, REPO / default_drive_dir(cfg.preset, cfg.seed), progress=False)
+    return generate_drive(cfg, drive_dir(cfg.preset, cfg.seed), progress=False)
 
 
 @pytest.fixture(scope="session")

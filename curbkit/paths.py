@@ -1,0 +1,37 @@
+"""Where drives and outputs live: ``<project>/data/drives`` and ``<project>/outputs``.
+
+The project root is found by walking up from the working directory to the folder that
+holds curbkit's ``pyproject.toml`` (so notebooks, which run in ``notebooks/``, and the CLI
+agree); ``CURBKIT_HOME`` overrides it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["project_root", "drives_dir", "outputs_dir", "drive_dir"]
+
+
+def project_root() -> Path:
+    if os.environ.get("CURBKIT_HOME"):
+        return Path(os.environ["CURBKIT_HOME"]).resolve()
+    here = Path.cwd().resolve()
+    for d in (here, *here.parents):
+        p = d / "pyproject.toml"
+        if p.is_file() and 'name = "curbkit"' in p.read_text():
+            return d
+    return here
+
+
+def drives_dir() -> Path:
+    return project_root() / "data" / "drives"
+
+
+def outputs_dir() -> Path:
+    return project_root() / "outputs"
+
+
+def drive_dir(preset: str, seed: int) -> Path:
+    """The built-in drive of a preset and seed: ``data/drives/<preset>-seed<seed>``."""
+    return drives_dir() / f"{preset}-seed{seed}"
