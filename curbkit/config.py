@@ -57,7 +57,7 @@ class RouteConfig:
 @dataclass(frozen=True)
 class SensorConfig:
     lidar_columns: int = 1024  # firings per revolution (0.35 degrees; a VLP-32C can do 0.2 at 10 Hz)
-    camera_rate_hz: float = 1.0
+    camera_rate_hz: float = 2.0
     speed_mps: float = 8.3  # cruise speed (30 km/h)
     lateral_accel_mps2: float = 1.5  # slows the bus down in curves
 
@@ -99,7 +99,7 @@ def _ci() -> DriveConfig:
         route=RouteConfig(length_m=115.0, n_intersections=1, straight_length_m=(50.0, 60.0),
                           curve_radius_m=(25.0, 35.0), multilane_fraction=0.0, parking_fraction=1.0,
                           driveway_spacing_m=30.0, side_street_length_m=35.0, lead_in_m=20.0),
-        sensors=SensorConfig(camera_rate_hz=2.0, speed_mps=10.0, lateral_accel_mps2=2.0),
+        sensors=SensorConfig(speed_mps=10.0, lateral_accel_mps2=2.0),
     )
 
 

@@ -79,7 +79,7 @@ class CameraSensor:
     topic: str
     T_base_sensor: np.ndarray
     model: KannalaBrandt
-    rate_hz: float = 1.0
+    rate_hz: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -342,7 +342,7 @@ class _Parser:
             raise CalibrationError(f"{self.source}: sensor '{name}': intrinsics/distortion_coeffs: {e}") from None
         return CameraSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
                             T_base_sensor=self.transform(d["T_base_sensor"], name), model=model,
-                            rate_hz=self.positive(d.get("rate_hz", 1.0), name, "rate_hz"))
+                            rate_hz=self.positive(d.get("rate_hz", 2.0), name, "rate_hz"))
 
     def lidar(self, name: str, d: dict) -> LidarSensor:
         self.keys(d, name, _LIDAR_KEYS, set())
@@ -394,7 +394,7 @@ def lidar_extrinsic(position, roll_deg: float, pitch_deg: float, yaw_deg: float)
     return make_T(rpy_to_matrix(*np.radians([roll_deg, pitch_deg, yaw_deg])), position)
 
 
-def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 1.0) -> Rig:
+def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
     """A 12 m bus with two front-corner lidars (VLP-32C, tilted outward) and two front fisheyes.
 
     The rear axle (base origin, on the ground) is 3.3 m ahead of the rear end, so the front

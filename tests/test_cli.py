@@ -1,0 +1,50 @@
+"""Every CLI verb, through ``curbkit.cli.main`` and once through ``python -m curbkit``."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from curbkit.cli import main
+
+
+def _rrd_verify(path: Path) -> None:
+    rerun = Path(sys.executable).with_name("rerun")
+    exe = str(rerun) if rerun.exists() else shutil.which("rerun")
+    out = subprocess.run([exe, "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+
+
+def test_generate_info_visualize(tmp_path, tiny_overrides, capsys):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(yaml.safe_dump(tiny_overrides))
+    out = tmp_path / "drive"
+    assert main(["generate", "--preset", "ci", "--config", str(cfg), "--out", str(out), "--no-progress"]) == 0
+    assert (out / "drive.yaml").is_file() and (out / "bag" / "metadata.yaml").is_file()
+    assert main(["info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "lidar_fl" in text and "camera_fr" in text and "hd map" in text
+    rrd = tmp_path / "drive.rrd"
+    assert main(["visualize", str(out), "--out", str(rrd), "--max-frames", "2", "--no-progress"]) == 0
+    _rrd_verify(rrd)
+
+
+def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("route: {lenght_m: 3}\n")
+    assert main(["generate", "--preset", "ci", "--config", str(bad), "--out", str(tmp_path / "x")]) == 2
+    assert "did you mean 'length_m'" in capsys.readouterr().err
+    assert main(["info", str(tmp_path)]) == 2
+    assert "drive.yaml is missing" in capsys.readouterr().err
+
+
+def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
+    assert main(["run", "--preset", "ci", "--out", str(tmp_path), "--no-progress"]) == 0
+    _rrd_verify(tmp_path / "drive.rrd")
+
+
+def test_module_entry_point():
+    out = subprocess.run([sys.executable, "-m", "curbkit", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "generate" in out.stdout and "run" in out.stdout
