@@ -1,7 +1,8 @@
 """``python -m curbkit <verb>``: the command-line front end.
 
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
-(a drive as a rerun recording), ``run`` (the main job on the built-in drive).
+(a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``run`` (the main
+job on the built-in drive).
 """
 
 from __future__ import annotations
@@ -60,24 +61,67 @@ def cmd_visualize(args) -> int:
     return 0
 
 
+def _association_config(args):
+    from .config import AssociationConfig, ConfigError, apply_overrides
+
+    overrides = {}
+    if getattr(args, "association_config", None):
+        import yaml
+
+        try:
+            overrides = yaml.safe_load(Path(args.association_config).read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ConfigError(f"{args.association_config}: cannot read association config: {e}") from None
+    if getattr(args, "semantics", None):
+        overrides["semantics"] = args.semantics
+    if getattr(args, "radius_px", None) is not None:
+        overrides["radius_px"] = args.radius_px
+    return apply_overrides(AssociationConfig(), overrides)
+
+
+def cmd_associate(args) -> int:
+    from . import viz
+    from .candidates import run_associate
+    from .dataset import Drive
+
+    cfg = _association_config(args)
+    with Drive.open(args.drive) as d:
+        out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
+        if args.rrd:
+            with viz.recording(args.rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
+                path = run_associate(cfg, d, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+        else:
+            path = run_associate(cfg, d, out, progress=not args.no_progress, overwrite=args.overwrite)
+    print(path)
+    return 0
+
+
 def cmd_run(args) -> int:
-    """The main job.  Stages so far: generate the built-in drive, write its recording."""
+    """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM."""
+    from . import viz
+    from .candidates import run_associate
     from .dataset import Drive
     from .sim.drive import generate_drive
-    from .viz import write_drive_recording
 
     cfg = _config(args)
     drive_path = drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    logging.info("stage 1/2: drive -> %s", drive_path)
+    logging.info("stage 1/3: drive -> %s", drive_path)
     generate_drive(cfg, drive_path, progress=progress)
-    rrd = out_dir / "drive.rrd"
-    logging.info("stage 2/2: recording -> %s", rrd)
     with Drive.open(drive_path) as d:
-        write_drive_recording(d, rrd, progress=progress)
-    print(rrd)
+        rrd = out_dir / "drive.rrd"
+        logging.info("stage 2/3: recording of the drive -> %s", rrd)
+        if not rrd.exists():
+            viz.write_drive_recording(d, rrd, progress=progress)
+        acfg = _association_config(args)
+        assoc_dir = out_dir / f"associate-{acfg.semantics}"
+        logging.info("stage 3/3: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
+        assoc_rrd = out_dir / f"associate-{acfg.semantics}.rrd"
+        with viz.recording(assoc_rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
+            path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress)
+    print(path)
     return 0
 
 
@@ -109,8 +153,23 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--no-progress", action="store_true")
     v.set_defaults(func=cmd_visualize)
 
+    def association_options(sp):
+        sp.add_argument("--semantics", default=None, help="oracle | degraded")
+        sp.add_argument("--radius-px", type=float, default=None, help="association radius (default 3 px)")
+        sp.add_argument("--association-config", default=None, help="YAML overrides of AssociationConfig")
+
+    a = sub.add_parser("associate", help="curb candidates: lidar points on curb pixels, in UTM")
+    a.add_argument("drive")
+    association_options(a)
+    a.add_argument("--out", default=None, help="output directory (default outputs/<drive>/associate-<semantics>)")
+    a.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    a.add_argument("--overwrite", action="store_true")
+    a.add_argument("--no-progress", action="store_true")
+    a.set_defaults(func=cmd_associate)
+
     r = sub.add_parser("run", help="the main job on the built-in drive")
     drive_config(r)
+    association_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
     r.set_defaults(func=cmd_run)
     return p
@@ -122,10 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError
     from .dataset import DriveError
     from .io.bag import BagError
+    from .candidates import CandidatesError
     from .rig import CalibrationError
 
     try:
         return args.func(args)
-    except (ConfigError, DriveError, BagError, CalibrationError, FileExistsError) as e:
+    except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, FileExistsError) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

@@ -22,6 +22,7 @@ __all__ = [
     "ErrorConfig",
     "RenderConfig",
     "DriveConfig",
+    "AssociationConfig",
     "PRESETS",
     "load_drive_config",
     "to_dict",
@@ -91,6 +92,28 @@ class DriveConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     utm_zone: int = 33  # 33N, near Södertälje
     origin_lat_lon: tuple[float, float] = (59.1955, 17.6253)  # where the route starts
+
+
+@dataclass(frozen=True)
+class AssociationConfig:
+    """Projection and semantic association (issue 3).  Defaults measured on the ci drive
+    (notebook 02): 3 px is the paper's radius; beyond ~12 m a 3 px band on a fisheye covers
+    decimetres of road at grazing angles, so farther points are left to later frames; the
+    sweeps of one camera period around each trigger (each sweep serves its two nearest
+    frames, motion-corrected to each) fill in what a single sweep's rings miss."""
+
+    semantics: str = "oracle"  # oracle | degraded (| model, once the segmenter lands)
+    radius_px: float = 3.0
+    max_range_m: float = 12.0  # from the camera; 0 disables the limit
+    sweep_window_s: float = -1.0  # sweeps whose mid-time is within this of the trigger; < 0: one camera period
+    zbuffer: bool = True
+    zbuffer_window_px: int = 2
+    zbuffer_margin_m: float = 0.3
+    zbuffer_rel: float = 0.05
+    degraded_k_px: int = 2  # semantics 'degraded': curb boundary shift (px, > 0 dilates)
+    degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
+    seed: int = 0
+    chunk_frames: int = 20  # frames per resumable part
 
 
 def _ci() -> DriveConfig:

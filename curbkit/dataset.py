@@ -18,7 +18,7 @@ and for each lidar the sweep whose time span contains the trigger (else the near
 
 from __future__ import annotations
 
-from collections import deque
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -33,6 +33,8 @@ from .io.hdmap import CurbLine, read_curbs_geojson
 from .rig import Rig
 
 __all__ = ["DriveError", "LidarSweep", "CameraImage", "Frame", "Drive"]
+
+log = logging.getLogger(__name__)
 
 IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
@@ -50,6 +52,7 @@ class LidarSweep:
     stamp: float  # header stamp (sweep start), s since t0
     points: np.ndarray  # (N, 3) float32 in the lidar frame, each at its own firing time
     times: np.ndarray  # (N,) float64 per-point time, s since t0
+    stamp_ns: int = 0  # header stamp, integer nanoseconds
     intensity: np.ndarray | None = None
     ring: np.ndarray | None = None
     label: np.ndarray | None = None  # ground-truth class per point (built-in drive only)
@@ -72,11 +75,16 @@ class Frame:
     index: int
     stamp: float  # camera trigger time (mean of the image stamps), s since t0
     images: dict[str, CameraImage]
-    sweeps: dict[str, LidarSweep] = field(default_factory=dict)
+    sweeps: dict[str, LidarSweep] = field(default_factory=dict)  # per lidar, the sweep covering the trigger
+    window: tuple[LidarSweep, ...] = ()  # every sweep whose mid-time lies in [stamp - w, stamp + w), when asked for
+
+    def sweeps_in_window(self) -> list[LidarSweep]:
+        """The window's sweeps when the frame has one, else the covering sweeps."""
+        return list(self.window) if self.window else list(self.sweeps.values())
 
 
 def _point_times(fields: dict[str, np.ndarray], stamp_ns: int, t0_ns: int, topic: str) -> np.ndarray:
-    base = (stamp_ns - t0_ns) * 1e-9
+    base = (stamp_ns - t0_ns) / 1e9
     if "t" in fields:  # Ouster-style uint32 nanoseconds since the sweep stamp
         return base + fields["t"].astype(np.float64) * 1e-9
     if "time" in fields:  # Velodyne-style float seconds relative to the sweep stamp
@@ -157,7 +165,7 @@ class Drive:
         return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep]), t0
 
     def time(self, stamp_ns: int) -> float:
-        return (int(stamp_ns) - self.t0_ns) * 1e-9
+        return (int(stamp_ns) - self.t0_ns) / 1e9
 
     # ------------------------------------------------------------------ messages
     def _sweep(self, topic: str, msg) -> LidarSweep:
@@ -174,7 +182,7 @@ class Drive:
         ok = np.isfinite(pts).all(1)
         sel = (lambda a: a[ok]) if not ok.all() else (lambda a: a)
         times = _point_times(f, stamp_ns, self.t0_ns, topic)
-        return LidarSweep(name, self.time(stamp_ns), sel(pts), sel(times),
+        return LidarSweep(name, self.time(stamp_ns), sel(pts), sel(times), stamp_ns=stamp_ns,
                           intensity=sel(f["intensity"]) if "intensity" in f else None,
                           ring=sel(f["ring"]) if "ring" in f else None,
                           label=sel(f["label"]) if "label" in f else None)
@@ -224,65 +232,98 @@ class Drive:
         return self.count(next(iter(self.rig.cameras)))
 
     def frames(self, start: int = 0, stop: int | None = None, step: int = 1, with_labels: bool = True,
-               group_tol_s: float = 0.02) -> Iterator[Frame]:
-        """Time-ordered frames ``start:stop:step`` in one pass over the bag."""
+               group_tol_s: float = 0.02, sweep_window_s: float = 0.0) -> Iterator[Frame]:
+        """Time-ordered frames ``start:stop:step`` in one pass over the bag.
+
+        A frame closes when every camera has delivered its image or a later trigger has begun
+        (a dropped image gives a frame without that camera, with a warning), and once every
+        lidar has a sweep starting after the frame's window.  With ``sweep_window_s > 0`` each
+        frame also carries (``Frame.window``) every sweep whose mid-time lies in
+        ``[stamp - w, stamp + w)``, decided in integer nanoseconds; ``w`` = half the camera
+        period uses every sweep exactly once, for the frame nearest in time.
+        """
+        if step < 1 or start < 0:
+            raise ValueError(f"frames: need start >= 0 and step >= 1, got start={start}, step={step}")
         cams, lids = self.rig.cameras, self.rig.lidars
         topics = [c.topic for c in cams.values()] + [l.topic for l in lids.values()]
-        recent: dict[str, deque[LidarSweep]] = {n: deque(maxlen=4) for n in lids}
+        w_ns = int(round(sweep_window_s * 1e9))
+        period_ns = {n: int(round(l.beam.period * 1e9)) for n, l in lids.items()}
+        tol_ns = int(round(group_tol_s * 1e9))
+        recent: dict[str, list[LidarSweep]] = {n: [] for n in lids}
         pending: list[dict[str, CameraImage]] = []
         index = 0
-        ended_sweeps = False
+        ended = False
 
-        def ready(group: dict[str, CameraImage]) -> bool:
-            if len(group) < len(cams):
-                return False
-            t = min(im.stamp for im in group.values())
-            return ended_sweeps or all(recent[n] and recent[n][-1].stamp > t for n in lids)
+        def stamp_ns(group: dict[str, CameraImage]) -> int:
+            return sum(im.stamp_ns for im in group.values()) // len(group)  # integer mean: float64 loses 256 ns here
+
+        def ready(k: int) -> bool:
+            group = pending[k]
+            if ended:
+                return True
+            if len(group) < len(cams) and k == len(pending) - 1:
+                return False  # its other images may still come
+            t_end = max(im.stamp_ns for im in group.values()) + w_ns
+            return all(recent[n] and recent[n][-1].stamp_ns > t_end for n in lids)
 
         def emit(group: dict[str, CameraImage]) -> Frame:
-            t = float(np.mean([im.stamp for im in group.values()]))
+            t_ns = stamp_ns(group)
+            if len(group) < len(cams):
+                log.warning("frame %d at %.3f s has no image from %s", index, self.time(t_ns),
+                            sorted(set(cams) - set(group)))
             sweeps = {}
             for n, sw in recent.items():
-                if not sw:
-                    continue
-                period = lids[n].beam.period
-                inside = [s for s in sw if s.stamp <= t < s.stamp + period]
-                sweeps[n] = inside[-1] if inside else min(sw, key=lambda s: abs(s.stamp + period / 2 - t))
-            return Frame(index, t, group, sweeps)
+                inside = [s for s in sw if s.stamp_ns <= t_ns < s.stamp_ns + period_ns[n]]
+                if inside:
+                    sweeps[n] = inside[-1]
+                elif sw:
+                    sweeps[n] = min(sw, key=lambda s: abs(s.stamp_ns + period_ns[n] // 2 - t_ns))
+                    log.warning("frame %d: no %s sweep spans the trigger; using the nearest (%.3f s away)", index, n,
+                                abs(sweeps[n].stamp + period_ns[n] * 5e-10 - self.time(t_ns)))
+            window: tuple[LidarSweep, ...] = ()
+            if w_ns > 0:
+                window = tuple(s for n, sw in recent.items() for s in sw
+                               if t_ns - w_ns <= s.stamp_ns + period_ns[n] // 2 < t_ns + w_ns)
+            return Frame(index, self.time(t_ns), group, sweeps, window)
 
         def want(i: int) -> bool:
             return i >= start and (stop is None or i < stop) and (i - start) % step == 0
 
         messages = self._reader.messages(topics)
         while True:
-            msg_item = next(messages, None)
-            if msg_item is None:
-                ended_sweeps = True
+            item = next(messages, None)
+            if item is None:
+                ended = True
             else:
-                topic, _, msg = msg_item
+                topic, _, msg = item
                 name = self._topic_sensor[topic]
                 if name in lids:
                     recent[name].append(self._sweep(topic, msg))
                 else:
-                    stamp = self.time(header_stamp_ns(msg))
-                    group = next((g for g in pending if abs(next(iter(g.values())).stamp - stamp) < group_tol_s
-                                  and name not in g), None)
+                    ns = header_stamp_ns(msg)
+                    group = next((g for g in pending if abs(stamp_ns(g) - ns) < tol_ns and name not in g), None)
                     if group is None:
                         group = {}
                         pending.append(group)
-                    # decode only the frames asked for (index = order of groups)
-                    if want(index + pending.index(group)):
+                    if want(index + pending.index(group)):  # decode only the frames asked for
                         group[name] = self._image(topic, msg, with_labels)
                     else:
-                        group[name] = CameraImage(name, stamp, header_stamp_ns(msg), np.empty((0, 0, 3), np.uint8))
-            while pending and (ready(pending[0]) or (ended_sweeps and pending)):
+                        group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
+            while pending and ready(0):
                 group = pending.pop(0)
                 if want(index):
                     yield emit(group)
                 index += 1
                 if stop is not None and index >= stop:
                     return
-            if ended_sweeps:
+            # keep the sweeps that a pending or future frame can still use
+            horizon = (min(min(im.stamp_ns for im in g.values()) for g in pending) if pending else
+                       max((s.stamp_ns for sw in recent.values() for s in sw[-1:]), default=0))
+            for n, sw in recent.items():
+                cut = horizon - w_ns - 2 * period_ns[n]
+                while len(sw) > 1 and sw[0].stamp_ns + period_ns[n] < cut:
+                    sw.pop(0)
+            if ended:
                 return
 
     def close(self) -> None:

@@ -401,7 +401,7 @@ def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
     face is at x = 8.7 m.  Lidars sit on brackets at the front corners, x = 8.8 m,
     y = +-1.35 m, 2.6 m high, just outside the body, rolled 20 degrees outward so their scan
     dips towards the curb beside the bus.  The fisheyes (190 degrees, 1024x640) sit on the
-    front face at 2.3 m and look 40 degrees outward and 25 degrees down.
+    front face (6 cm ahead of it) at 2.3 m and look 40 degrees outward and 25 degrees down.
     """
     fisheye = dict(intrinsics=(310.0, 310.0, 511.5, 319.5), distortion_coeffs=(0.05, -0.01, 0.002, -0.0005),
                    resolution=(1024, 640), fov_deg=190.0)
@@ -409,7 +409,7 @@ def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
     for name, side in (("camera_fl", 1.0), ("camera_fr", -1.0)):
         cams[name] = CameraSensor(
             name=name, topic=f"/{name}/image/compressed",
-            T_base_sensor=camera_extrinsic((8.72, side * 1.1, 2.3), yaw_deg=side * 40.0, pitch_down_deg=25.0),
+            T_base_sensor=camera_extrinsic((8.76, side * 1.1, 2.3), yaw_deg=side * 40.0, pitch_down_deg=25.0),
             model=KannalaBrandt.from_kalibr(**fisheye), rate_hz=camera_rate_hz)
     beam = BeamModel(name="VLP-32C", vertical_angles_deg=VLP32C_VERTICAL_ANGLES_DEG, columns=lidar_columns)
     lidars = {}

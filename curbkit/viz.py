@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+import matplotlib
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
@@ -27,7 +28,8 @@ from .rig import Rig
 
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
-    "sensor_path", "image_path", "log_origin", "log_points_world",
+    "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
+    "log_accumulated_candidates",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
     "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
 ]
@@ -142,6 +144,42 @@ def log_hdmap_curbs(rec: rr.RecordingStream, curbs: list[CurbLine], origin_utm: 
 def log_points_world(rec: rr.RecordingStream, path: str, points_utm: np.ndarray, origin_utm: np.ndarray,
                      **kwargs) -> None:
     rec.log(path, rr.Points3D(np.asarray(points_utm, dtype=np.float64) - origin_utm, **kwargs))
+
+
+def depth_colors(rng: np.ndarray, near: float = 2.0, far: float = 40.0) -> np.ndarray:
+    """RGB uint8 per range, turbo colour map (near red, far blue)."""
+    t = np.clip((np.log(np.maximum(rng, near)) - np.log(near)) / (np.log(far) - np.log(near)), 0, 1)
+    return (matplotlib.colormaps["turbo_r"](t)[:, :3] * 255).astype(np.uint8)
+
+
+def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result, semantics: dict,
+                    candidates_utm: np.ndarray) -> None:
+    """One frame of the association stage: per camera the image, its semantics, every
+    projected lidar point coloured by range and the candidates; the candidates in 3D in the
+    base frame (under ``world/ego``) and in the world."""
+    from .associate import project
+
+    rec.set_time("frame", sequence=frame.index)
+    rec.set_time("sensor_time", timestamp=drive.t0_ns * 1e-9 + frame.stamp)
+    log_pose(rec, drive.poses.at(frame.stamp), drive.local_origin_utm)
+    for ci, (name, cam) in enumerate(drive.rig.cameras.items()):
+        if name not in frame.images:
+            continue
+        root = image_path(name)
+        rec.log(f"{root}/rgb", rr.Image(frame.images[name].image).compress(jpeg_quality=85))
+        rec.log(f"{root}/semantics", rr.SegmentationImage(semantics[name], opacity=0.35))
+        uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
+        rec.log(f"{root}/lidar", rr.Points2D(uv[ok], colors=depth_colors(rng[ok]), radii=1.0))
+        mine = result.camera == ci
+        rec.log(f"{root}/candidates", rr.Points2D(result.uv[mine], colors=[(0, 90, 255)], radii=2.5))
+    rec.log(f"{EGO}/candidates", rr.Points3D(cloud.points[result.index], colors=[(0, 90, 255)], radii=0.05))
+    log_points_world(rec, CANDIDATES, candidates_utm, drive.local_origin_utm, colors=[(0, 90, 255)], radii=0.05)
+
+
+def log_accumulated_candidates(rec: rr.RecordingStream, candidates) -> None:
+    origin = np.asarray(candidates.meta["local_origin_utm"])
+    rec.log(f"{CANDIDATES}_accumulated", rr.Points3D(candidates.points_utm - origin, colors=[(0, 90, 255)],
+                                                      radii=0.04), static=True)
 
 
 def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,

@@ -42,7 +42,7 @@ __all__ = ["generate_drive", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
 
 log = logging.getLogger(__name__)
 
-DRIVE_FORMAT_VERSION = 1
+DRIVE_FORMAT_VERSION = 2  # bump when the generator's output changes for the same config
 T0_NS = 1_780_000_000 * 10**9  # 2026-05-28T20:26:40Z: sensor time of t = 0 in every built-in drive
 IMAGE_LATENCY_S = 0.03  # camera driver latency between exposure and bag log time
 
@@ -73,11 +73,15 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     if out.exists():
         if manifest_path.exists() and not overwrite:
             manifest = yaml.safe_load(manifest_path.read_text())
-            if manifest.get("config") == to_dict(cfg) and manifest.get("format_version") == DRIVE_FORMAT_VERSION:
+            if manifest.get("config") != to_dict(cfg):
+                raise FileExistsError(f"{out}: a drive generated with a different config is there; "
+                                      "pass overwrite=True (--overwrite) to replace it")
+            if manifest.get("format_version") == DRIVE_FORMAT_VERSION:
                 log.info("drive %s already generated with this config; skipping", out)
                 return out
-            raise FileExistsError(f"{out}: a drive generated with a different config is there; "
-                                  "pass overwrite=True (--overwrite) to replace it")
+            log.warning("drive %s was made by generator version %s; regenerating with version %s", out,
+                        manifest.get("format_version"), DRIVE_FORMAT_VERSION)
+            overwrite = True
         if not overwrite and any(out.iterdir()):
             raise FileExistsError(f"{out}: exists and is not a complete drive; pass overwrite=True to replace it")
     work = out.with_name(out.name + ".partial")

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
+from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from ..classes import CLASS_ID
@@ -42,15 +43,15 @@ def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.nd
 
 
 def ray_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Entry distance of rays into an axis-aligned box (inf where they miss or start inside)."""
+    """Entry distance of rays into an axis-aligned box (inf where they miss, 0 when they start inside)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = 1.0 / dirs
         t0 = (lo - origins) * inv
         t1 = (hi - origins) * inv
     tmin = np.nanmax(np.minimum(t0, t1), axis=1)
     tmax = np.nanmin(np.maximum(t0, t1), axis=1)
-    hit = (tmax >= tmin) & (tmin > 0)
-    return np.where(hit, tmin, np.inf)
+    hit = (tmax >= tmin) & (tmax > 0)
+    return np.where(hit, np.maximum(tmin, 0.0), np.inf)  # a ray starting inside hits at 0
 
 
 # ----------------------------------------------------------------------------- motion
@@ -64,7 +65,9 @@ def make_trajectory(world: World, cfg: SensorConfig, rate_hz: float = 100.0) -> 
     s = np.concatenate([[0.0], np.cumsum(seg)])
     q = np.arange(0.0, s[-1], 0.1)
     xy = np.column_stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])])
-    d = np.gradient(xy, 0.1, axis=0)
+    # a smooth path (cubic fits over 5 m): headings and yaw rates without the polyline's kinks
+    xy = savgol_filter(xy, 51, 3, axis=0, mode="interp")
+    d = savgol_filter(xy, 51, 3, deriv=1, delta=0.1, axis=0, mode="interp")
     yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     kappa = np.gradient(yaw, 0.1)
     kappa = np.convolve(kappa, np.ones(21) / 21, mode="same")

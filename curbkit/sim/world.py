@@ -431,9 +431,13 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
     inner = road_filled.buffer(CURB_WIDTH, quad_segs=8)
     walk_outer = road_filled.buffer(CURB_WIDTH + sidewalk_w, quad_segs=8)
     mesh.add(_drape(triangulate(walk_outer.difference(inner)), z_sidewalk), CLASS_ID["sidewalk"], [0.58, 0.55, 0.50])
-    for isl, seg in zip(islands, [c for c in curbs if c.kind == "island"]):
+    island_curbs = [c for c in curbs if c.kind == "island"]
+    for isl in islands:  # drape each island's top at the height of its own curb ring
+        inside = [c for c in island_curbs if isl.buffer(0.5).contains(shapely.Point(c.points[0, :2]))]
+        if not inside:
+            continue
         top = isl.buffer(-CURB_WIDTH)
-        h_top = seg.height
+        h_top = inside[0].height
         mesh.add(_drape(triangulate(top), lambda xy, h=h_top: terrain.height(xy) + h),
                  CLASS_ID["traffic_island"], [0.52, 0.47, 0.42])
     area = road_filled.buffer(150.0, quad_segs=4)

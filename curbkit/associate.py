@@ -1,0 +1,234 @@
+"""Semantic association of lidar points with fisheye curb pixels (paper section III-B.2).
+
+Pure functions over numpy arrays, one per step:
+
+1. :func:`motion_correct` - each point, with its own time, into the base frame at the camera
+   time: ``p_B(t_cam) = T_world_base(t_cam)^-1 T_world_base(t_pt) T_base_lidar p_L``.
+2. :func:`project` - into a fisheye camera with :class:`~curbkit.camera.KannalaBrandt`.
+3. :func:`visible` - a z-buffer over small pixel neighbourhoods: a point behind a nearer
+   projected point (a parked car, seen by the lidar from metres away) cannot take the pixel's class.
+4. :func:`curb_distance` - pixel distance of each projection to the nearest curb pixel, from
+   ``cv2.distanceTransform`` of the curb mask; points within ``radius_px`` are curb candidates.
+
+:func:`associate_frame` chains them for one frame (both lidars, every camera).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import KannalaBrandt
+from .classes import CLASS_ID, CURB
+from .geometry import PoseStream, invert
+
+EGO_VEHICLE = CLASS_ID["ego_vehicle"]
+UNLABELED = CLASS_ID["unlabeled"]
+
+__all__ = [
+    "FusedCloud",
+    "FrameAssociation",
+    "motion_correct",
+    "fuse",
+    "project",
+    "visible",
+    "curb_distance_map",
+    "curb_distance",
+    "associate_frame",
+]
+
+
+@dataclass(frozen=True)
+class FusedCloud:
+    """The points of several sweeps in the base frame at one reference time."""
+
+    points: np.ndarray  # (N, 3) float64, base frame at t_ref
+    times: np.ndarray  # (N,) float64 per-point time (s since t0)
+    lidar: np.ndarray  # (N,) uint8 index into the lidar names
+    label: np.ndarray | None  # (N,) uint8 ground-truth class (built-in drive) or None
+    t_ref: float
+    dropped_time: int  # points whose time lies outside the pose stream
+    dropped_nonfinite: int  # NaN / inf coordinates or times
+
+
+@dataclass(frozen=True)
+class FrameAssociation:
+    """Curb candidates of one frame, indices into its :class:`FusedCloud`."""
+
+    cloud: FusedCloud
+    index: np.ndarray  # (M,) int64 candidate points
+    camera: np.ndarray  # (M,) uint8 camera index giving the smallest pixel distance
+    pixel_dist: np.ndarray  # (M,) float32
+    uv: np.ndarray  # (M, 2) float32 pixel in that camera
+    range_m: np.ndarray  # (M,) float32 distance from that camera
+    stats: dict  # counts per step
+
+
+def motion_correct(points: np.ndarray, times: np.ndarray, T_base_lidar: np.ndarray, poses: PoseStream,
+                   t_ref: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Points of one sweep (sensor frame, each at its own time) into the base frame at ``t_ref``.
+
+    Returns ``(points_base (K, 3) float64, kept (N,) bool, dropped_time, dropped_nonfinite)``;
+    points whose time is outside the pose stream are dropped and counted, never extrapolated.
+    The pose is interpolated once per distinct firing time (a column of the sweep), not per point.
+    """
+    points = np.asarray(points)
+    times = np.asarray(times, dtype=np.float64)
+    finite = np.isfinite(points).all(axis=1) & np.isfinite(times)
+    in_time = finite & poses.covers(times)
+    kept = in_time
+    dropped_nonfinite = int((~finite).sum())
+    dropped_time = int((finite & ~in_time).sum())
+    if not poses.covers(t_ref):
+        raise ValueError(f"reference time {t_ref:.6f} s lies outside the pose stream [{poses.start:.3f}, {poses.end:.3f}]")
+    t = times[kept]
+    if len(t) == 0:
+        return np.zeros((0, 3)), kept, dropped_time, dropped_nonfinite
+    if np.all(t[1:] >= t[:-1]):  # sweeps come in firing order: runs of equal times, no sort needed
+        starts = np.flatnonzero(np.concatenate([[True], t[1:] != t[:-1]]))
+        unique = t[starts]
+        inverse = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(t))))
+    else:
+        unique, inverse = np.unique(t, return_inverse=True)
+    T = invert(poses.at(t_ref))[None] @ poses.at(unique) @ T_base_lidar  # (U, 4, 4): base(t_ref) <- lidar(t)
+    p = points[kept].astype(np.float64)
+    out = np.einsum("nij,nj->ni", T[inverse, :3, :3], p)
+    out += T[inverse, :3, 3]
+    return out, kept, dropped_time, dropped_nonfinite
+
+
+def fuse(sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[str], poses: PoseStream,
+         t_ref: float) -> FusedCloud:
+    """Motion-correct and concatenate sweeps (``LidarSweep``) into one cloud at ``t_ref``."""
+    pts, times, lid, labels = [], [], [], []
+    d_time = d_nonfinite = 0
+    have_labels = all(s.label is not None for s in sweeps)
+    for s in sweeps:
+        p, kept, dt, dn = motion_correct(s.points, s.times, T_base_lidar[s.sensor], poses, t_ref)
+        pts.append(p)
+        times.append(s.times[kept])
+        lid.append(np.full(len(p), lidar_names.index(s.sensor), np.uint8))
+        if have_labels:
+            labels.append(s.label[kept])
+        d_time += dt
+        d_nonfinite += dn
+    if not sweeps:
+        return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
+    return FusedCloud(np.concatenate(pts), np.concatenate(times), np.concatenate(lid),
+                      np.concatenate(labels) if have_labels else None, t_ref, d_time, d_nonfinite)
+
+
+def project(points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrandt
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Base-frame points into a camera: ``(uv (N, 2), range (N,), valid (N,))``.
+
+    ``valid`` is False outside the field of view, behind the lens beyond it, and outside the image.
+    """
+    R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
+    p_cam = (points_base - t) @ R  # R^T (p - t) for every row
+    uv, valid = model.project(p_cam)
+    rng = np.sqrt(np.einsum("ni,ni->n", p_cam, p_cam))
+    return uv, rng, valid
+
+
+def _pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    iu = np.clip(np.rint(uv[:, 0]), 0, shape[1] - 1).astype(np.intp)
+    iv = np.clip(np.rint(uv[:, 1]), 0, shape[0] - 1).astype(np.intp)
+    return iu, iv
+
+
+def visible(uv: np.ndarray, rng: np.ndarray, valid: np.ndarray, shape: tuple[int, int], window_px: int = 2,
+            margin_m: float = 0.3, rel: float = 0.05) -> np.ndarray:
+    """Depth test against the projected cloud itself.
+
+    The nearest range per pixel (a z-buffer) is spread over a ``(2 w + 1)^2`` neighbourhood
+    with a morphological minimum (``cv2.erode``); a point is visible when its range is at
+    most that minimum plus ``margin_m + rel * minimum``.  The neighbourhood matters because
+    the lidar samples an occluder sparsely: the points of a parked car do not cover every
+    pixel that the car covers in the image.
+    """
+    out = np.zeros(len(uv), bool)
+    idx = np.flatnonzero(valid)
+    if len(idx) == 0:
+        return out
+    iu, iv = _pixels(uv[idx], shape)
+    zbuf = np.full(shape, np.inf, np.float32)
+    np.minimum.at(zbuf, (iv, iu), rng[idx].astype(np.float32))
+    if window_px > 0:
+        zbuf = cv2.erode(zbuf, np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8))
+    zmin = zbuf[iv, iu].astype(np.float64)
+    out[idx] = rng[idx] <= zmin * (1.0 + rel) + margin_m
+    return out
+
+
+def _sees_world(uv: np.ndarray, ok: np.ndarray, semantic: np.ndarray) -> np.ndarray:
+    """False for points landing on the camera's own vehicle body or outside the image circle:
+    the camera cannot see them, whatever lies there for the lidar (which sits elsewhere)."""
+    out = ok.copy()
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        iu, iv = _pixels(uv[idx], semantic.shape)
+        cls = semantic[iv, iu]
+        out[idx] = (cls != EGO_VEHICLE) & (cls != UNLABELED)
+    return out
+
+
+def curb_distance_map(semantic: np.ndarray, curb_class: int = CURB) -> np.ndarray:
+    """Per-pixel Euclidean distance (float32, px) to the nearest curb pixel; inf without curb pixels."""
+    curb = semantic == curb_class
+    if not curb.any():
+        return np.full(semantic.shape, np.inf, np.float32)
+    return cv2.distanceTransform((~curb).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.ndarray:
+    """Pixel distance to the nearest curb pixel for each projection (inf where not ``ok``)."""
+    out = np.full(len(uv), np.inf, np.float32)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        iu, iv = _pixels(uv[idx], dist_map.shape)
+        out[idx] = dist_map[iv, iu]
+    return out
+
+
+def associate_frame(cloud: FusedCloud, cameras: dict, semantics: dict[str, np.ndarray], radius_px: float = 3.0,
+                    zbuffer: bool = True, window_px: int = 2, margin_m: float = 0.3, rel: float = 0.05,
+                    max_range_m: float | None = None) -> FrameAssociation:
+    """Curb candidates of one frame: points within ``radius_px`` of a curb pixel in any camera.
+
+    ``cameras``: name -> ``CameraSensor`` (extrinsic and model); ``semantics``: name -> class
+    image ``(H, W)`` for the cameras of this frame.  A point seen as a candidate by two
+    cameras is kept once, with the camera that puts it closest to a curb pixel.
+    """
+    names = list(cameras)
+    best = np.full(len(cloud.points), np.inf, np.float32)
+    best_cam = np.zeros(len(cloud.points), np.uint8)
+    best_uv = np.zeros((len(cloud.points), 2), np.float32)
+    best_rng = np.zeros(len(cloud.points), np.float32)
+    stats = {"points": int(len(cloud.points)), "dropped_time": cloud.dropped_time,
+             "dropped_nonfinite": cloud.dropped_nonfinite}
+    for ci, name in enumerate(names):
+        if name not in semantics:
+            continue
+        cam = cameras[name]
+        uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
+        if max_range_m is not None:
+            ok &= rng <= max_range_m
+        ok &= _sees_world(uv, ok, semantics[name])
+        stats[f"{name}/in_view"] = int(ok.sum())
+        if zbuffer:
+            vis = visible(uv, rng, ok, (cam.model.height, cam.model.width), window_px, margin_m, rel)
+            stats[f"{name}/occluded"] = int((ok & ~vis).sum())
+            ok = vis
+        d = curb_distance(uv, ok, curb_distance_map(semantics[name]))
+        better = d < best
+        best[better] = d[better]
+        best_cam[better] = ci
+        best_uv[better] = uv[better]
+        best_rng[better] = rng[better]
+        stats[f"{name}/candidates"] = int((d <= radius_px).sum())
+    index = np.flatnonzero(best <= radius_px)
+    stats["candidates"] = int(len(index))
+    return FrameAssociation(cloud, index, best_cam[index], best[index], best_uv[index], best_rng[index], stats)

@@ -1,0 +1,252 @@
+"""The association stage and its artifact: curb candidates in UTM with their provenance.
+
+``run_associate(cfg, drive, out_dir)`` runs :func:`curbkit.associate.associate_frame` on every
+frame of a drive and writes ``out_dir/candidates.npz`` (format below) and
+``out_dir/association.yaml`` (resolved config, drive, per-step counts).  Work is written in
+parts of ``cfg.chunk_frames`` frames under ``out_dir/parts/``; an interrupted run resumes at
+the first missing part, and a finished one is skipped unless ``overwrite``.
+
+``candidates.npz`` (numpy ``savez``, one row per candidate point):
+
+================  ===========  ===============================================================
+``points_utm``    (N, 3) f8    position in UTM (E, N, up), metres, float64
+``points_base``   (N, 3) f4    position in the base frame at the frame's camera time
+``frame``         (N,) i4      frame index (camera trigger)
+``stamp``         (N,) f8      camera time of that frame, s since ``t0_ns``
+``point_time``    (N,) f8      the lidar point's own firing time, s since ``t0_ns``
+``camera``        (N,) u1      index into ``meta.cameras``: the camera that saw it closest to a curb pixel
+``lidar``         (N,) u1      index into ``meta.lidars``
+``pixel_dist``    (N,) f4      distance to the nearest curb pixel in that camera (px)
+``uv``            (N, 2) f4    its pixel in that camera
+``range_m``       (N,) f4      its distance from that camera (m)
+``label``         (N,) u1      the lidar point's ground-truth class (built-in drives), 255 unknown
+``frames_*``      (F,) ...     per frame: ``index``, ``stamp``, ``points``, ``in_view``, ``occluded``,
+                               ``candidates``, ``dropped_time``, ``dropped_nonfinite``
+``meta``          str          JSON: format_version, cameras, lidars, epsg, local_origin_utm, t0_ns,
+                               drive, config
+================  ===========  ===============================================================
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm.auto import tqdm
+
+from .associate import associate_frame, fuse
+from .config import AssociationConfig, to_dict
+from .dataset import Drive
+from .geometry import transform_points
+from .semantics import make_semantics
+
+__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "FORMAT_VERSION"]
+
+log = logging.getLogger(__name__)
+FORMAT_VERSION = 1
+POINT_FIELDS = {"points_utm": (np.float64, (3,)), "points_base": (np.float32, (3,)), "frame": (np.int32, ()),
+                "stamp": (np.float64, ()), "point_time": (np.float64, ()), "camera": (np.uint8, ()),
+                "lidar": (np.uint8, ()), "pixel_dist": (np.float32, ()), "uv": (np.float32, (2,)),
+                "range_m": (np.float32, ()), "label": (np.uint8, ())}
+FRAME_FIELDS = ("index", "stamp", "points", "in_view", "occluded", "candidates", "dropped_time", "dropped_nonfinite")
+
+
+class CandidatesError(ValueError):
+    pass
+
+
+@dataclass
+class Candidates:
+    """Curb candidates of a drive (see the module docstring for the fields)."""
+
+    points: dict[str, np.ndarray]
+    frames: dict[str, np.ndarray]
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.points["points_utm"])
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        if name in POINT_FIELDS:
+            return self.points[name]
+        raise AttributeError(name)
+
+    def select(self, mask: np.ndarray) -> "Candidates":
+        return Candidates({k: v[mask] for k, v in self.points.items()}, self.frames, self.meta)
+
+    @classmethod
+    def concatenate(cls, parts: list["Candidates"], meta: dict) -> "Candidates":
+        pts = {k: np.concatenate([p.points[k] for p in parts]) if parts else np.zeros((0, *s), d)
+               for k, (d, s) in POINT_FIELDS.items()}
+        frames = {k: np.concatenate([p.frames[k] for p in parts]) if parts else np.zeros(0) for k in FRAME_FIELDS}
+        return cls(pts, frames, meta)
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".partial.npz")
+        arrays = {**self.points, **{f"frames_{k}": v for k, v in self.frames.items()}}
+        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **arrays)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Candidates":
+        path = Path(path)
+        if not path.is_file():
+            raise CandidatesError(f"{path}: candidates file not found (run `python -m curbkit associate`)")
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in [*POINT_FIELDS, *(f"frames_{f}" for f in FRAME_FIELDS), "meta"] if k not in z.files]
+            if missing:
+                raise CandidatesError(f"{path}: missing field(s) {missing}")
+            pts = {}
+            for k, (dtype, shape) in POINT_FIELDS.items():
+                a = z[k]
+                if a.dtype != dtype or a.shape[1:] != shape:
+                    raise CandidatesError(f"{path}: field '{k}': expected {np.dtype(dtype)} of shape (N, {shape}), "
+                                          f"got {a.dtype} {a.shape}")
+                pts[k] = a
+            n = {len(a) for a in pts.values()}
+            if len(n) != 1:
+                raise CandidatesError(f"{path}: point fields have different lengths {sorted(n)}")
+            frames = {f: z[f"frames_{f}"] for f in FRAME_FIELDS}
+            meta = json.loads(str(z["meta"]))
+        return cls(pts, frames, meta)
+
+
+def semantics_for(cfg: AssociationConfig):
+    if cfg.semantics == "degraded":
+        return make_semantics("degraded", k_px=cfg.degraded_k_px, fp_blobs=cfg.degraded_fp_blobs, seed=cfg.seed)
+    return make_semantics(cfg.semantics)
+
+
+def _config_hash(cfg: AssociationConfig, drive: Drive) -> str:
+    key = json.dumps({"config": to_dict(cfg), "drive": str(drive.bag_path.resolve()),
+                      "drive_config": drive.manifest.get("config")}, sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec=None, progress: bool = True,
+                  overwrite: bool = False, max_frames: int | None = None) -> Path:
+    """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``."""
+    out = Path(out_dir)
+    result = out / "candidates.npz"
+    summary = out / "association.yaml"
+    key = _config_hash(cfg, drive) + (f"-first{max_frames}" if max_frames else "")
+    if result.exists() and summary.exists() and not overwrite:
+        if yaml.safe_load(summary.read_text()).get("key") == key:
+            log.info("candidates %s already computed with this config; skipping", result)
+            return result
+    parts_dir = out / "parts"
+    if overwrite and parts_dir.exists():
+        shutil.rmtree(parts_dir)
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    semantics = semantics_for(cfg)
+    rate = next(iter(drive.rig.cameras.values())).rate_hz
+    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / rate
+    n_frames = len(drive) if max_frames is None else min(max_frames, len(drive))
+    chunk = max(1, cfg.chunk_frames)
+    cams, lids = list(drive.rig.cameras), list(drive.rig.lidars)
+    meta = {"format_version": FORMAT_VERSION, "cameras": cams, "lidars": lids, "epsg": drive.epsg,
+            "local_origin_utm": [float(x) for x in drive.local_origin_utm], "t0_ns": drive.t0_ns,
+            "drive": str(drive.bag_path.parent), "config": to_dict(cfg), "sweep_window_s": window}
+
+    def part_path(k: int) -> Path:
+        return parts_dir / f"part_{k:05d}.npz"
+
+    def part_done(k: int) -> bool:
+        p = part_path(k)
+        if not p.exists():
+            return False
+        try:
+            return Candidates.load(p).meta.get("key") == key
+        except (CandidatesError, ValueError, OSError):
+            return False
+
+    n_chunks = (n_frames + chunk - 1) // chunk
+    todo = [k for k in range(n_chunks) if not part_done(k)]
+    todo_set = set(todo)
+    T_base_lidar = {n: l.T_base_sensor for n, l in drive.rig.lidars.items()}
+    if todo:
+        first = todo[0] * chunk
+        bar = tqdm(total=n_frames, initial=first, desc=f"associate ({cfg.semantics})", unit="frame",
+                   disable=not progress)
+        buf: list[Candidates] = []
+        for frame in drive.frames(start=first, stop=n_frames, with_labels=cfg.semantics != "model",
+                                  sweep_window_s=window):
+            k = frame.index // chunk
+            if k not in todo_set:
+                pass  # this part is on disk already
+            elif not drive.poses.covers(frame.stamp):
+                log.warning("frame %d at %.3f s lies outside the pose stream; skipped", frame.index, frame.stamp)
+            else:
+                buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec))
+            bar.update(1)
+            last_of_chunk = frame.index == min((k + 1) * chunk, n_frames) - 1
+            if last_of_chunk:
+                if k in todo_set:
+                    Candidates.concatenate(buf, {**meta, "key": key}).save(part_path(k))
+                buf = []
+        bar.close()
+    parts = [Candidates.load(part_path(k)) for k in range(n_chunks) if part_path(k).exists()]
+    cands = Candidates.concatenate(parts, meta)
+    cands.save(result)
+    if rec is not None:
+        from .viz import log_accumulated_candidates
+
+        log_accumulated_candidates(rec, cands)
+    fr = cands.frames
+    stats = {"key": key, "frames": int(len(fr["index"])), "candidates": int(len(cands)),
+             "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
+             "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
+             "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
+             "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()), "config": to_dict(cfg),
+             "drive": str(drive.bag_path.parent)}
+    tmp = summary.with_suffix(".yaml.partial")
+    tmp.write_text(yaml.safe_dump(stats, sort_keys=False))
+    os.replace(tmp, summary)
+    shutil.rmtree(parts_dir, ignore_errors=True)
+    return result
+
+
+def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, rec) -> Candidates:
+    cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
+    sem = {name: semantics(im) for name, im in frame.images.items()}
+    res = associate_frame(cloud, drive.rig.cameras, sem, radius_px=cfg.radius_px, zbuffer=cfg.zbuffer,
+                          window_px=cfg.zbuffer_window_px, margin_m=cfg.zbuffer_margin_m, rel=cfg.zbuffer_rel,
+                          max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None)
+    i = res.index
+    T_utm_base = drive.poses.at(frame.stamp)
+    n = len(i)
+    pts = {
+        "points_utm": transform_points(T_utm_base, cloud.points[i]),
+        "points_base": cloud.points[i].astype(np.float32),
+        "frame": np.full(n, frame.index, np.int32),
+        "stamp": np.full(n, frame.stamp),
+        "point_time": cloud.times[i],
+        "camera": res.camera,
+        "lidar": cloud.lidar[i],
+        "pixel_dist": res.pixel_dist,
+        "uv": res.uv,
+        "range_m": res.range_m,
+        "label": cloud.label[i] if cloud.label is not None else np.full(n, 255, np.uint8),
+    }
+    s = res.stats
+    names = list(drive.rig.cameras)
+    frames = {"index": np.array([frame.index], np.int32), "stamp": np.array([frame.stamp]),
+              "points": np.array([s["points"]], np.int64),
+              "in_view": np.array([sum(s.get(f"{c}/in_view", 0) for c in names)], np.int64),
+              "occluded": np.array([sum(s.get(f"{c}/occluded", 0) for c in names)], np.int64),
+              "candidates": np.array([n], np.int64),
+              "dropped_time": np.array([s["dropped_time"]], np.int64),
+              "dropped_nonfinite": np.array([s["dropped_nonfinite"]], np.int64)}
+    if rec is not None:
+        from .viz import log_association
+
+        log_association(rec, frame, drive, cloud, res, sem, pts["points_utm"])
+    return Candidates(pts, frames)

@@ -1,0 +1,110 @@
+"""Distances between detected points and HD-map curb polylines.
+
+Exact point-to-polyline distances: a KD-tree over the polylines densified to ``step``
+metres proposes the nearest segments, and the distance to those segments is computed
+exactly (the proposal is exact when the true nearest point lies within ``step`` of a
+sample, which holds for any ``step`` smaller than the segment length; 0.25 m here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .io.hdmap import CurbLine
+
+__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered"]
+
+
+@dataclass
+class CurbIndex:
+    """Nearest-curb queries against a set of polylines (UTM, float64)."""
+
+    curbs: list[CurbLine]
+    step: float = 0.25
+
+    def __post_init__(self) -> None:
+        a = np.concatenate([c.points_utm[:-1] for c in self.curbs])
+        b = np.concatenate([c.points_utm[1:] for c in self.curbs])
+        self._a, self._ab = a, b - a
+        self._seg_curb = np.concatenate([np.full(len(c.points_utm) - 1, i) for i, c in enumerate(self.curbs)])
+        lengths = np.linalg.norm(self._ab, axis=1)
+        reps = np.maximum(1, np.ceil(lengths / self.step).astype(int))
+        seg = np.repeat(np.arange(len(a)), reps)
+        frac = (np.arange(len(seg)) - np.repeat(np.cumsum(reps) - reps, reps)) / np.repeat(reps, reps)
+        self._sample_seg = seg
+        self._tree = cKDTree(a[seg] + frac[:, None] * self._ab[seg])
+        self._origin = a.mean(0)
+
+    def query(self, points: np.ndarray, k: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (m) from each point to the nearest curb and that curb's index."""
+        points = np.asarray(points, dtype=np.float64)
+        if len(points) == 0:
+            return np.zeros(0), np.zeros(0, int)
+        k = min(k, len(self._sample_seg))
+        _, nn = self._tree.query(points, k=k)
+        nn = nn.reshape(len(points), -1)
+        seg = self._sample_seg[nn]  # (N, k) candidate segments
+        a, ab = self._a[seg], self._ab[seg]
+        ap = points[:, None, :] - a
+        t = np.clip(np.einsum("nki,nki->nk", ap, ab) / np.maximum(np.einsum("nki,nki->nk", ab, ab), 1e-12), 0, 1)
+        d = np.linalg.norm(ap - t[..., None] * ab, axis=2)
+        j = np.argmin(d, axis=1)
+        rows = np.arange(len(points))
+        return d[rows, j], self._seg_curb[seg[rows, j]]
+
+
+def fraction_within(distances: np.ndarray, tol: float) -> float:
+    return float(np.mean(distances <= tol)) if len(distances) else float("nan")
+
+
+def curb_samples(curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
+    """The curb polylines' vertices (0.5 m apart in the HD map) and the length each stands for."""
+    pts, w = [], []
+    for c in curbs:
+        p = c.points_utm
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        pts.append(p[:-1])
+        w.append(seg)
+    return np.concatenate(pts), np.concatenate(w)
+
+
+def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 20.0, tol_px: int = 2,
+                         step: int = 1) -> np.ndarray:
+    """Which curb samples a camera sees: within ``max_route_dist_m`` of the trajectory, and at
+    some frame projected into a camera image onto (within ``tol_px`` of) a ground-truth curb
+    pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
+    import cv2
+
+    from .associate import project
+    from .classes import CURB
+    from .geometry import invert, transform_points
+
+    traj = drive.poses.T_world_base[:, :3, 3]
+    near = cKDTree(traj[:, :2]).query(samples[:, :2])[0] <= max_route_dist_m
+    seen = np.zeros(len(samples), bool)
+    kernel = np.ones((2 * tol_px + 1, 2 * tol_px + 1), np.uint8)
+    for frame in drive.frames(step=step):
+        p_base = transform_points(invert(drive.poses.at(frame.stamp)), samples)
+        for name, im in frame.images.items():
+            if im.labels is None:
+                raise ValueError(f"camera {name}: visibility needs ground-truth label images")
+            cam = drive.rig.cameras[name]
+            uv, _, ok = project(p_base, cam.T_base_sensor, cam.model)
+            idx = np.flatnonzero(ok & ~seen)
+            if len(idx) == 0:
+                continue
+            curb = cv2.dilate((im.labels == CURB).astype(np.uint8), kernel)
+            iu = np.clip(np.rint(uv[idx, 0]), 0, cam.model.width - 1).astype(int)
+            iv = np.clip(np.rint(uv[idx, 1]), 0, cam.model.height - 1).astype(int)
+            seen[idx[curb[iv, iu] > 0]] = True
+    return near & seen
+
+
+def covered(samples: np.ndarray, points: np.ndarray, tol: float = 0.3) -> np.ndarray:
+    """Samples with a point within ``tol``."""
+    if len(points) == 0:
+        return np.zeros(len(samples), bool)
+    return cKDTree(points).query(samples, distance_upper_bound=tol)[0] <= tol

@@ -1,0 +1,80 @@
+"""Semantic sources: a per-pixel class image for each camera image, behind one interface.
+
+* ``oracle`` - the drive's ground-truth label images.
+* ``degraded`` - the oracle's curb mask made worse in a controlled way: its boundary moved
+  by ``k_px`` (dilated for k > 0, eroded for k < 0) and random false-positive curb blobs
+  added, deterministic per seed and image stamp.
+* ``model`` - the trained segmenter (issue 4) plugs in here through the same ``__call__``.
+
+``make_semantics(name, **params)`` picks one by name (the config's ``semantics`` string).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .classes import CURB, CLASS_ID
+from .dataset import CameraImage
+
+__all__ = ["SemanticSource", "Oracle", "DegradedOracle", "SEMANTIC_SOURCES", "make_semantics"]
+
+
+class SemanticSource:
+    """Callable: ``source(image: CameraImage) -> (H, W) uint8`` class ids."""
+
+    name = "base"
+
+    def __call__(self, image: CameraImage) -> np.ndarray:  # pragma: no cover - interface
+        raise TypeError(f"{type(self).__name__} does not implement __call__")
+
+
+@dataclass(frozen=True)
+class Oracle(SemanticSource):
+    name = "oracle"
+
+    def __call__(self, image: CameraImage) -> np.ndarray:
+        if image.labels is None:
+            raise ValueError(f"semantics 'oracle': camera {image.sensor} image at {image.stamp:.3f} s has no label "
+                             "image (only built-in drives carry them; use semantics 'model' on real data)")
+        return image.labels
+
+
+@dataclass(frozen=True)
+class DegradedOracle(SemanticSource):
+    k_px: int = 2  # boundary shift: > 0 dilates the curb mask, < 0 erodes it
+    fp_blobs: float = 2.0  # mean number of false-positive curb blobs per image (Poisson)
+    blob_radius_px: tuple[int, int] = (4, 12)
+    seed: int = 0
+    name = "degraded"
+
+    def __call__(self, image: CameraImage) -> np.ndarray:
+        labels = Oracle()(image).copy()
+        curb = (labels == CURB).astype(np.uint8)
+        if self.k_px:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(self.k_px) + 1,) * 2)
+            curb = cv2.dilate(curb, kernel) if self.k_px > 0 else cv2.erode(curb, kernel)
+        rng = np.random.default_rng([self.seed, image.stamp_ns % (2**63)])
+        inside = labels != CLASS_ID["unlabeled"]
+        ys, xs = np.nonzero(inside)
+        for _ in range(rng.poisson(self.fp_blobs)):
+            if len(xs) == 0:
+                break
+            i = rng.integers(len(xs))
+            r = int(rng.integers(self.blob_radius_px[0], self.blob_radius_px[1] + 1))
+            cv2.circle(curb, (int(xs[i]), int(ys[i])), r, 1, thickness=-1)
+        was_curb = labels == CURB
+        labels[was_curb & (curb == 0)] = CLASS_ID["road"]  # eroded curb pixels become road
+        labels[(curb == 1) & inside] = CURB
+        return labels
+
+
+SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle}
+
+
+def make_semantics(name: str, **params) -> SemanticSource:
+    if name not in SEMANTIC_SOURCES:
+        raise ValueError(f"unknown semantics {name!r}; choose one of {sorted(SEMANTIC_SOURCES)}")
+    return SEMANTIC_SOURCES[name](**params)
