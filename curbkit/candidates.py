@@ -132,8 +132,11 @@ def _config_hash(cfg: AssociationConfig, drive: Drive) -> str:
 
 
 def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec=None, progress: bool = True,
-                  overwrite: bool = False, max_frames: int | None = None) -> Path:
-    """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``."""
+                  overwrite: bool = False, max_frames: int | None = None, semantics=None) -> Path:
+    """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``.
+
+    ``semantics`` overrides the source named by ``cfg.semantics`` (any callable
+    ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter)."""
     out = Path(out_dir)
     result = out / "candidates.npz"
     summary = out / "association.yaml"
@@ -146,7 +149,7 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     if overwrite and parts_dir.exists():
         shutil.rmtree(parts_dir)
     parts_dir.mkdir(parents=True, exist_ok=True)
-    semantics = semantics_for(cfg)
+    semantics = semantics if semantics is not None else semantics_for(cfg)
     rate = next(iter(drive.rig.cameras.values())).rate_hz
     window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / rate
     n_frames = len(drive) if max_frames is None else min(max_frames, len(drive))

@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from .io.hdmap import CurbLine
 
-__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered"]
+__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality"]
 
 
 @dataclass
@@ -108,3 +108,19 @@ def covered(samples: np.ndarray, points: np.ndarray, tol: float = 0.3) -> np.nda
     if len(points) == 0:
         return np.zeros(len(samples), bool)
     return cKDTree(points).query(samples, distance_upper_bound=tol)[0] <= tol
+
+
+def candidate_quality(points_utm: np.ndarray, curbs: list[CurbLine], visible: np.ndarray | None = None,
+                      tol: float = 0.3) -> dict:
+    """Precision-like and coverage-like figures of curb candidates against the HD map.
+
+    ``within``: fraction of the points within ``tol`` of a ground-truth curb.  ``coverage``:
+    fraction of the curb length (of the samples marked ``visible``, all when None) that has a
+    point within ``tol``."""
+    d, _ = CurbIndex(curbs).query(points_utm)
+    samples, length = curb_samples(curbs)
+    vis = np.ones(len(samples), bool) if visible is None else visible
+    cov = covered(samples[vis], points_utm, tol)
+    return {"points": int(len(points_utm)), "within": fraction_within(d, tol),
+            "coverage": float((length[vis] * cov).sum() / max(length[vis].sum(), 1e-9)),
+            "visible_length_m": float(length[vis].sum()), "median_dist_m": float(np.median(d)) if len(d) else np.nan}

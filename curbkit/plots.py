@@ -9,7 +9,7 @@ from .classes import CLASSES, palette
 from .dataset import Drive, Frame
 from .geometry import transform_points
 
-__all__ = ["plot_route", "plot_frame", "plot_sweeps_bev"]
+__all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table"]
 
 
 def plot_route(drive: Drive, ax=None, title: str | None = None):
@@ -81,3 +81,66 @@ def plot_sweeps_bev(frame: Frame, drive: Drive, extent: float = 30.0, ax=None):
     ax.set_ylabel("y left (m)")
     ax.set_title("both sweeps, motion-corrected to the frame time, coloured by class")
     return ax
+
+
+def plot_association(frame: Frame, drive: Drive, semantics: dict, candidates=None, camera: str | None = None,
+                     ax=None, max_range_m: float = 40.0):
+    """The paper's Fig. 3 for one camera: the fisheye image, its curb pixels (red), every lidar
+    point of the frame projected with the Kannala-Brandt model (coloured by range) and the
+    curb candidates (blue)."""
+    from .associate import fuse, project
+    from .classes import CURB
+
+    name = camera or next(iter(frame.images))
+    im = frame.images[name]
+    cam = drive.rig.cameras[name]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(12, 7.5))
+    img = im.image.copy()
+    curb = semantics[name] == CURB
+    img[curb] = (0.4 * img[curb] + 0.6 * np.array([255, 0, 0])).astype(np.uint8)
+    ax.imshow(img)
+    T_bl = {n: l.T_base_sensor for n, l in drive.rig.lidars.items()}
+    cloud = fuse(frame.sweeps_in_window(), T_bl, list(drive.rig.lidars), drive.poses, frame.stamp)
+    uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
+    ok &= rng < max_range_m
+    ax.scatter(uv[ok, 0], uv[ok, 1], c=np.log(rng[ok]), cmap="turbo_r", s=0.15, alpha=0.6)
+    if candidates is not None:
+        sel = (candidates.frame == frame.index) & (np.asarray(candidates.meta["cameras"])[candidates.camera] == name)
+        ax.scatter(candidates.uv[sel, 0], candidates.uv[sel, 1], s=2.0, c="#1f5cff")
+    ax.set_xlim(0, cam.model.width)
+    ax.set_ylim(cam.model.height, 0)
+    ax.axis("off")
+    ax.set_title(f"{name}, frame {frame.index}: curb pixels (red), lidar points by range, candidates (blue)")
+    return ax
+
+
+def plot_candidates_map(drive: Drive, candidates, ax=None, title: str | None = None):
+    """Candidates (blue) over the HD-map curbs (green), in the drive's local frame."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 8))
+    o = drive.local_origin_utm
+    for c in drive.curbs:
+        p = c.points_utm - o
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:green", lw=1.0)
+    q = candidates.points_utm - o
+    ax.scatter(q[:, 0], q[:, 1], s=0.2, c="#1f5cff")
+    ax.set_aspect("equal")
+    ax.set_title(title or f"{len(candidates)} curb candidates (blue) and the HD map (green)")
+    return ax
+
+
+def plot_sweep_table(rows: list[dict], key: str):
+    """Two panels: fraction within 0.3 m and candidate count against ``key``."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    x = [r[key] for r in rows]
+    axes[0].plot(x, [r["within"] for r in rows], "o-", label="within 0.3 m of a curb")
+    axes[0].plot(x, [r["coverage"] for r in rows], "s--", label="curb length covered")
+    axes[0].set_ylim(0, 1.02)
+    axes[0].set_xlabel(key)
+    axes[0].legend()
+    axes[1].plot(x, [r["points"] for r in rows], "o-")
+    axes[1].set_xlabel(key)
+    axes[1].set_ylabel("candidates")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,197 @@
+"""Projection and semantic association: constructed cases with known answers, and the stage on the ci drive."""
+
+import numpy as np
+import pytest
+
+from curbkit.associate import (associate_frame, curb_distance, curb_distance_map, fuse, motion_correct, project,
+                               visible)
+from curbkit.candidates import Candidates, run_associate
+from curbkit.classes import CLASS_ID, CURB
+from curbkit.config import AssociationConfig
+from curbkit.dataset import LidarSweep
+from curbkit.geometry import PoseStream, invert, make_T, rpy_to_matrix, transform_points
+from curbkit.metrics import CurbIndex, covered, curb_samples, visible_curb_samples
+from curbkit.rig import default_rig
+from curbkit.semantics import DegradedOracle, Oracle
+
+ROAD = CLASS_ID["road"]
+
+
+def moving_base(speed=10.0, yaw_rate=0.5):
+    t = np.linspace(0.0, 2.0, 201)
+    yaw = yaw_rate * t
+    p = np.column_stack([speed * t, np.zeros_like(t), np.zeros_like(t)])
+    return PoseStream(t, make_T(np.stack([rpy_to_matrix(0, 0, y) for y in yaw]), p))
+
+
+def test_motion_correction_puts_a_static_point_where_it_is():
+    poses = moving_base()
+    T_bl = make_T(rpy_to_matrix(0.1, 0.0, 0.3), [8.8, 1.3, 2.6])
+    p_world = np.array([30.0, 4.0, 0.2])
+    times = np.array([0.50, 0.55, 0.60])  # the same point seen at three times while the base moves and turns
+    pts_lidar = np.stack([transform_points(invert(poses.at(t) @ T_bl), p_world[None])[0] for t in times])
+    out, kept, dt, dn = motion_correct(pts_lidar, times, T_bl, poses, t_ref=0.58)
+    expected = transform_points(invert(poses.at(0.58)), p_world[None])[0]
+    np.testing.assert_allclose(out, np.tile(expected, (3, 1)), atol=1e-9)
+    assert kept.all() and dt == 0 and dn == 0
+    # without per-point times (all at the sweep stamp) the points smear by the motion in between
+    smeared, *_ = motion_correct(pts_lidar, np.full(3, 0.5), T_bl, poses, t_ref=0.58)
+    assert np.linalg.norm(smeared - expected, axis=1).max() > 0.5
+
+
+def test_points_outside_the_pose_stream_and_nonfinite_are_dropped_and_counted():
+    poses = moving_base()
+    pts = np.array([[1.0, 0, 0], [2.0, 0, 0], [np.nan, 0, 0], [np.inf, 1, 1], [3.0, 0, 0]])
+    times = np.array([0.5, 2.5, 0.5, 0.5, -1.0])
+    out, kept, dt, dn = motion_correct(pts, times, np.eye(4), poses, t_ref=1.0)
+    assert kept.tolist() == [True, False, False, False, False] and dt == 2 and dn == 2 and len(out) == 1
+    sweep = LidarSweep("lidar_fl", 0.5, pts.astype(np.float32), times)
+    cloud = fuse([sweep], {"lidar_fl": np.eye(4)}, ["lidar_fl"], poses, 1.0)
+    assert (cloud.dropped_time, cloud.dropped_nonfinite, len(cloud.points)) == (2, 2, 1)
+    with pytest.raises(ValueError, match="outside the pose stream"):
+        motion_correct(pts, times, np.eye(4), poses, t_ref=5.0)
+
+
+def test_empty_sweeps_give_no_candidates():
+    rig = default_rig()
+    poses = moving_base()
+    empty = LidarSweep("lidar_fl", 0.5, np.zeros((0, 3), np.float32), np.zeros(0))
+    cloud = fuse([empty], {"lidar_fl": np.eye(4)}, ["lidar_fl"], poses, 0.5)
+    sem = {n: np.full((c.model.height, c.model.width), CURB, np.uint8) for n, c in rig.cameras.items()}
+    res = associate_frame(cloud, rig.cameras, sem)
+    assert len(res.index) == 0 and res.stats["candidates"] == 0
+    assert len(fuse([], {}, [], poses, 0.5).points) == 0
+
+
+def test_curb_distance_from_a_hand_made_mask():
+    sem = np.full((50, 80), ROAD, np.uint8)
+    sem[20, 30] = CURB
+    dmap = curb_distance_map(sem)
+    uv = np.array([[30.0, 20.0], [32.0, 20.0], [34.0, 20.0], [30.0, 23.0], [33.0, 24.0]])
+    d = curb_distance(uv, np.ones(5, bool), dmap)
+    np.testing.assert_allclose(d, [0.0, 2.0, 4.0, 3.0, 5.0], atol=1e-3)
+    assert (d <= 3.0).tolist() == [True, True, False, True, False]
+    assert np.isinf(curb_distance_map(np.full((5, 5), ROAD, np.uint8))).all(), "no curb pixels: infinitely far"
+
+
+def _points_at_pixels(cam, pixels, rng_m):
+    rays, ok = cam.model.unproject(np.asarray(pixels, float))
+    assert ok.all()
+    return transform_points(cam.T_base_sensor, rays * np.asarray(rng_m, float)[:, None])
+
+
+def _cloud(points):
+    from curbkit.associate import FusedCloud
+
+    n = len(points)
+    return FusedCloud(points, np.zeros(n), np.zeros(n, np.uint8), None, 0.0, 0, 0)
+
+
+def test_association_keeps_2px_and_drops_4px_and_frames_without_curbs():
+    rig = default_rig()
+    name = "camera_fl"
+    cam = rig.cameras[name]
+    h, w = cam.model.height, cam.model.width
+    sem = np.full((h, w), ROAD, np.uint8)
+    sem[300, 600] = CURB
+    pts = _points_at_pixels(cam, [[602, 300], [604, 300], [600, 300]], [8.0, 8.0, 8.0])
+    res = associate_frame(_cloud(pts), {name: cam}, {name: sem}, radius_px=3.0, zbuffer=False)
+    assert res.index.tolist() == [0, 2]
+    np.testing.assert_allclose(res.pixel_dist, [2.0, 0.0], atol=1e-3)
+    none = associate_frame(_cloud(pts), {name: cam}, {name: np.full((h, w), ROAD, np.uint8)})
+    assert len(none.index) == 0
+
+
+def test_points_on_the_own_vehicle_body_are_not_candidates():
+    rig = default_rig()
+    name = "camera_fl"
+    cam = rig.cameras[name]
+    sem = np.full((cam.model.height, cam.model.width), CLASS_ID["ego_vehicle"], np.uint8)
+    sem[:, 500:] = ROAD
+    sem[300, 500] = CURB
+    pts = _points_at_pixels(cam, [[499, 300], [501, 300]], [8.0, 8.0])
+    res = associate_frame(_cloud(pts), {name: cam}, {name: sem}, zbuffer=False)
+    assert res.index.tolist() == [1]
+
+
+def test_zbuffer_hides_points_behind_a_nearer_surface():
+    rig = default_rig()
+    cam = rig.cameras["camera_fl"]
+    shape = (cam.model.height, cam.model.width)
+    # a sparse occluder at 5 m (every 3rd pixel of a 30x30 patch) and a dense background at 15 m
+    occ = [[u, v] for u in range(500, 530, 3) for v in range(300, 330, 3)]
+    behind = [[u, v] for u in range(501, 529) for v in range(301, 329)]
+    beside = [[u, v] for u in range(600, 620) for v in range(300, 320)]
+    pts = np.concatenate([_points_at_pixels(cam, occ, [5.0] * len(occ)),
+                          _points_at_pixels(cam, behind, [15.0] * len(behind)),
+                          _points_at_pixels(cam, beside, [15.0] * len(beside))])
+    uv, rng, ok = project(pts, cam.T_base_sensor, cam.model)
+    vis = visible(uv, rng, ok, shape, window_px=2)
+    n_occ, n_b = len(occ), len(behind)
+    assert vis[:n_occ].all(), "the occluder is visible"
+    assert vis[n_occ:n_occ + n_b].mean() < 0.05, "what is behind it is not"
+    assert vis[n_occ + n_b:].all(), "the background beside it is"
+    assert visible(uv, rng, ok, shape, window_px=0)[n_occ:n_occ + n_b].mean() > 0.5, "no neighbourhood: leaks"
+
+
+def test_degraded_semantics_move_the_boundary_and_add_blobs(ci_drive):
+    im = next(ci_drive.images("camera_fl"))
+    base = (Oracle()(im) == CURB).sum()
+    grown = (DegradedOracle(k_px=2, fp_blobs=0)(im) == CURB).sum()
+    shrunk = (DegradedOracle(k_px=-1, fp_blobs=0)(im) == CURB).sum()
+    blobs = DegradedOracle(k_px=0, fp_blobs=20, seed=1)(im)
+    assert shrunk < base < grown
+    assert (blobs == CURB).sum() > base
+    np.testing.assert_array_equal(blobs, DegradedOracle(k_px=0, fp_blobs=20, seed=1)(im))
+
+
+@pytest.fixture(scope="module")
+def oracle_candidates(ci_drive, tmp_path_factory):
+    return Candidates.load(run_associate(AssociationConfig(), ci_drive, tmp_path_factory.mktemp("assoc"),
+                                         progress=False))
+
+
+def test_oracle_candidates_lie_on_curbs_and_cover_them(ci_drive, oracle_candidates):
+    """The issue's check: >= 90% of the candidates within 0.3 m of a ground-truth curb, and
+    candidates along >= 80% of the curb length within 20 m of the route that the cameras see."""
+    c = oracle_candidates
+    d, _ = CurbIndex(ci_drive.curbs).query(c.points_utm)
+    assert np.mean(d <= 0.3) >= 0.90
+    samples, length = curb_samples(ci_drive.curbs)
+    vis = visible_curb_samples(ci_drive, samples)
+    cov = covered(samples[vis], c.points_utm, 0.3)
+    assert (length[vis] * cov).sum() / length[vis].sum() >= 0.80
+    assert c.points_utm.dtype == np.float64 and c.points_utm[:, 1].min() > 6.5e6
+
+
+def test_candidates_artifact_and_provenance(ci_drive, oracle_candidates):
+    c = oracle_candidates
+    assert set(c.meta["cameras"]) == set(ci_drive.rig.cameras) and c.meta["epsg"] == 32633
+    assert len(c.frames["index"]) == len(ci_drive) and c.frames["candidates"].sum() == len(c)
+    assert set(np.unique(c.camera)) <= {0, 1} and set(np.unique(c.lidar)) == {0, 1}
+    assert np.all(c.pixel_dist <= 3.0) and np.all(c.range_m <= 12.0)
+    # provenance is consistent: base-frame point + the pose at the frame time = UTM point
+    i = np.arange(0, len(c), 997)
+    T = ci_drive.poses.at(c.stamp[i])
+    np.testing.assert_allclose(transform_points(T, c.points_base[i].astype(np.float64)), c.points_utm[i], atol=1e-3)
+
+
+def test_resume_after_interruption(ci_drive, tmp_path):
+    cfg = AssociationConfig(chunk_frames=4)
+    calls = {"n": 0}
+
+    def flaky(image):
+        calls["n"] += 1
+        if calls["n"] == 13:  # inside the 2nd part (2 cameras x 4 frames per part)
+            raise KeyboardInterrupt
+        return image.labels
+
+    with pytest.raises(KeyboardInterrupt):
+        run_associate(cfg, ci_drive, tmp_path, progress=False, max_frames=12, semantics=flaky)
+    assert (tmp_path / "parts" / "part_00000.npz").exists()
+    calls["n"] = -10**9  # no more interruptions
+    before = calls["n"]
+    out = run_associate(cfg, ci_drive, tmp_path, progress=False, max_frames=12, semantics=flaky)
+    assert calls["n"] - before == 2 * 8, "the first part was reused, parts 2 and 3 computed"
+    full = run_associate(cfg, ci_drive, tmp_path / "fresh", progress=False, max_frames=12)
+    np.testing.assert_array_equal(Candidates.load(out).points_utm, Candidates.load(full).points_utm)
