@@ -35,6 +35,7 @@ __all__ = [
     "project",
     "visible",
     "curb_distance_map",
+    "CHAMFER_EXACT_RADII",
     "curb_distance",
     "associate_frame",
 ]
@@ -175,12 +176,22 @@ def _sees_world(uv: np.ndarray, ok: np.ndarray, semantic: np.ndarray) -> np.ndar
     return out
 
 
-def curb_distance_map(semantic: np.ndarray, curb_class: int = CURB) -> np.ndarray:
-    """Per-pixel Euclidean distance (float32, px) to the nearest curb pixel; inf without curb pixels."""
+# Radii for which the 5x5 chamfer distance transform (a=1, b=1.4, c=2.1969) keeps exactly the
+# pixels the Euclidean one keeps (checked over every offset by tests/test_associate.py); it is 4x
+# faster than the exact algorithm and its distances are within 0.08 px of it there.
+CHAMFER_EXACT_RADII = (1.0, 2.0, 3.0, 4.0, 5.0)
+
+
+def curb_distance_map(semantic: np.ndarray, curb_class: int = CURB, radius_px: float | None = None) -> np.ndarray:
+    """Per-pixel distance (float32, px) to the nearest curb pixel; inf without curb pixels.
+
+    With ``radius_px`` in :data:`CHAMFER_EXACT_RADII` the faster 5x5 chamfer transform is used
+    (same decisions ``d <= radius_px``), else OpenCV's exact Euclidean transform."""
     curb = semantic == curb_class
     if not curb.any():
         return np.full(semantic.shape, np.inf, np.float32)
-    return cv2.distanceTransform((~curb).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    mask = cv2.DIST_MASK_5 if radius_px in CHAMFER_EXACT_RADII else cv2.DIST_MASK_PRECISE
+    return cv2.distanceTransform((~curb).astype(np.uint8), cv2.DIST_L2, mask)
 
 
 def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.ndarray:
@@ -222,7 +233,7 @@ def associate_frame(cloud: FusedCloud, cameras: dict, semantics: dict[str, np.nd
             vis = visible(uv, rng, ok, (cam.model.height, cam.model.width), window_px, margin_m, rel)
             stats[f"{name}/occluded"] = int((ok & ~vis).sum())
             ok = vis
-        d = curb_distance(uv, ok, curb_distance_map(semantics[name]))
+        d = curb_distance(uv, ok, curb_distance_map(semantics[name], radius_px=radius_px))
         better = d < best
         best[better] = d[better]
         best_cam[better] = ci

@@ -32,6 +32,9 @@ import numpy as np
 
 __all__ = ["KannalaBrandt"]
 
+_BLOCK = 32768  # points per block in project(): seven float64 rows of it fit in L2
+_TINY = np.finfo(np.float64).tiny
+
 
 @dataclass(frozen=True)
 class KannalaBrandt:
@@ -129,28 +132,72 @@ class KannalaBrandt:
 
         Invalid: non-finite or zero points, ``theta > theta_max`` (their uv is NaN) and, with
         ``check_bounds``, pixels outside the image (their uv is still the model's value).
+
+        The work runs in cache-sized blocks of contiguous coordinates: numpy's strided
+        column arithmetic and the page faults of full-size temporaries cost more than the
+        arithmetic itself (see ``benchmarks/bench_associate.py``).
         """
         p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        n = len(p)
+        uv = np.empty((n, 2))
+        valid = np.empty(n, dtype=bool)
+        k1, k2, k3, k4 = self.k
+        inside = np.empty(n, dtype=bool) if check_bounds else None
+        buf = np.empty((7, min(_BLOCK, max(n, 1))))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
-            r = np.sqrt(x * x + y * y)
-            extreme = (r < 1e-150) | (r > 1e150)  # x*x under- or overflowed: hypot is exact but 4x slower
-            if extreme.any():
-                r[extreme] = np.hypot(x[extreme], y[extreme])
-            theta = np.arctan2(r, z)
-            # theta_d / r; on the axis (r == 0) x = y = 0, so any finite factor gives the principal point
-            scale = np.divide(self._theta_d(theta), r, out=np.zeros_like(r), where=r > 0)
-            uv = np.empty((len(p), 2))
-            np.multiply(x, scale * self.fu, out=uv[:, 0])
-            np.multiply(y, scale * self.fv, out=uv[:, 1])
-            uv[:, 0] += self.cu
-            uv[:, 1] += self.cv
-        # r and z are finite exactly when x, y, z are; the point is nonzero exactly when r > 0 or z != 0
-        valid = np.isfinite(r) & np.isfinite(z) & ((r > 0) | (z != 0)) & (theta <= self.theta_max)
-        uv[~valid] = np.nan
-        if check_bounds:
-            u, v = uv[:, 0], uv[:, 1]
-            valid &= (u >= -0.5) & (u < self.width - 0.5) & (v >= -0.5) & (v < self.height - 0.5)
+            for i in range(0, n, _BLOCK):
+                j = min(i + _BLOCK, n)
+                x, y, z, r, theta, t2, a = (row[: j - i] for row in buf)
+                q = p[i:j].T
+                np.copyto(x, q[0])
+                np.copyto(y, q[1])
+                np.copyto(z, q[2])
+                np.multiply(x, x, out=r)
+                np.multiply(y, y, out=t2)
+                r += t2
+                lo, hi = r.min(), r.max()
+                np.sqrt(r, out=r)
+                if not (lo >= 1e-290 and hi <= 1e290):  # x*x under- or overflowed (or NaN): exact hypot there
+                    ext = ~((r >= 1e-145) & (r <= 1e145))
+                    r[ext] = np.hypot(x[ext], y[ext])
+                np.arctan2(r, z, out=theta)
+                np.multiply(theta, theta, out=t2)
+                np.multiply(t2, k4, out=a)  # theta_d by Horner's rule
+                a += k3
+                a *= t2
+                a += k2
+                a *= t2
+                a += k1
+                a *= t2
+                a += 1.0
+                a *= theta
+                # theta_d / r; on the axis (r == 0) x = y = 0, so any finite factor gives the principal point
+                np.maximum(r, _TINY, out=t2)  # r > 0 below _TINY only for coordinates under 1e-308 m
+                a /= t2
+                np.multiply(x, a, out=t2)
+                t2 *= self.fu
+                t2 += self.cu
+                uv[i:j, 0] = t2
+                if inside is not None:  # half-open image [-0.5, w - 0.5) x [-0.5, h - 0.5)
+                    np.greater_equal(t2, -0.5, out=inside[i:j])
+                    inside[i:j] &= t2 < self.width - 0.5
+                np.multiply(y, a, out=t2)
+                t2 *= self.fv
+                t2 += self.cv
+                uv[i:j, 1] = t2
+                if inside is not None:
+                    inside[i:j] &= t2 >= -0.5
+                    inside[i:j] &= t2 < self.height - 0.5
+                ok = valid[i:j]
+                np.less_equal(theta, self.theta_max, out=ok)  # NaN -> False
+                ok &= np.abs(z) < np.inf
+                ok &= r < np.inf
+                if not lo > 0:  # the zero vector projects nowhere
+                    ok &= (r > 0) | (z != 0)
+        if not valid.all():
+            uv[~valid] = np.nan
+        if inside is not None:
+            valid &= inside
         return uv, valid
 
     def unproject(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .classes import CURB, CLASS_ID
+from .classes import CLASS_ID, CURB
+from .config import ConfigError
 from .dataset import CameraImage
 
 __all__ = ["SemanticSource", "Oracle", "DegradedOracle", "SEMANTIC_SOURCES", "make_semantics"]
@@ -76,5 +77,5 @@ SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle}
 
 def make_semantics(name: str, **params) -> SemanticSource:
     if name not in SEMANTIC_SOURCES:
-        raise ValueError(f"unknown semantics {name!r}; choose one of {sorted(SEMANTIC_SOURCES)}")
+        raise ConfigError(f"unknown semantics {name!r}; choose one of {sorted(SEMANTIC_SOURCES)}")
     return SEMANTIC_SOURCES[name](**params)

@@ -74,6 +74,21 @@ def test_curb_distance_from_a_hand_made_mask():
     assert np.isinf(curb_distance_map(np.full((5, 5), ROAD, np.uint8))).all(), "no curb pixels: infinitely far"
 
 
+def test_chamfer_transform_decides_like_the_euclidean_one_for_its_radii():
+    import cv2
+
+    from curbkit.associate import CHAMFER_EXACT_RADII
+
+    sem = np.full((41, 41), ROAD, np.uint8)
+    sem[20, 20] = CURB  # one source: every offset up to 20 px is a pure chamfer path
+    exact = cv2.distanceTransform((sem != CURB).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    for r in CHAMFER_EXACT_RADII:
+        fast = curb_distance_map(sem, radius_px=r)
+        assert ((fast <= r) == (exact <= r)).all(), r
+        assert np.abs(fast - exact)[exact <= r].max() < 0.1
+    np.testing.assert_allclose(curb_distance_map(sem, radius_px=2.5), exact, atol=1e-5)  # the exact transform
+
+
 def _points_at_pixels(cam, pixels, rng_m):
     rays, ok = cam.model.unproject(np.asarray(pixels, float))
     assert ok.all()

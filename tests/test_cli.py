@@ -48,3 +48,16 @@ def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
 def test_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "curbkit", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "generate" in out.stdout and "run" in out.stdout
+
+
+def test_associate_verb(ci_drive_dir, tmp_path):
+    from curbkit.candidates import Candidates
+
+    out = tmp_path / "assoc"
+    rrd = tmp_path / "assoc.rrd"
+    assert main(["associate", str(ci_drive_dir), "--semantics", "degraded", "--radius-px", "2", "--out", str(out),
+                 "--rrd", str(rrd), "--no-progress"]) == 0
+    c = Candidates.load(out / "candidates.npz")
+    assert len(c) > 1000 and c.meta["config"]["semantics"] == "degraded" and c.meta["config"]["radius_px"] == 2.0
+    _rrd_verify(rrd)
+    assert main(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)]) == 2
