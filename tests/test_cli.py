@@ -60,4 +60,11 @@ def test_associate_verb(ci_drive_dir, tmp_path):
     c = Candidates.load(out / "candidates.npz")
     assert len(c) > 1000 and c.meta["config"]["semantics"] == "degraded" and c.meta["config"]["radius_px"] == 2.0
     _rrd_verify(rrd)
+    import rerun.chunk as rrc
+
+    paths = {ch.entity_path for ch in rrc.RrdReader(rrd).stream()}
+    for p in ("/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/semantics", "/world/ego/camera_fl/image/lidar",
+              "/world/ego/camera_fr/image/candidates", "/world/ego/candidates", "/world/curbs/candidates",
+              "/world/curbs/candidates_accumulated"):
+        assert p in paths, p
     assert main(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)]) == 2
