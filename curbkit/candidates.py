@@ -132,11 +132,13 @@ def _config_hash(cfg: AssociationConfig, drive: Drive) -> str:
 
 
 def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec=None, progress: bool = True,
-                  overwrite: bool = False, max_frames: int | None = None, semantics=None) -> Path:
+                  overwrite: bool = False, max_frames: int | None = None, semantics=None,
+                  rec_image_every: int = 1) -> Path:
     """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``.
 
     ``semantics`` overrides the source named by ``cfg.semantics`` (any callable
-    ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter)."""
+    ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter).  With a recording ``rec``,
+    every frame's candidates are logged and every ``rec_image_every``-th frame's images."""
     out = Path(out_dir)
     result = out / "candidates.npz"
     summary = out / "association.yaml"
@@ -188,7 +190,7 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
             elif not drive.poses.covers(frame.stamp):
                 log.warning("frame %d at %.3f s lies outside the pose stream; skipped", frame.index, frame.stamp)
             else:
-                buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec))
+                buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every))
             bar.update(1)
             last_of_chunk = frame.index == min((k + 1) * chunk, n_frames) - 1
             if last_of_chunk:
@@ -217,7 +219,8 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     return result
 
 
-def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, rec) -> Candidates:
+def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, rec,
+                      rec_image_every: int = 1) -> Candidates:
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
     sem = {name: semantics(im) for name, im in frame.images.items()}
     res = associate_frame(cloud, drive.rig.cameras, sem, radius_px=cfg.radius_px, zbuffer=cfg.zbuffer,
@@ -251,5 +254,5 @@ def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_
     if rec is not None:
         from .viz import log_association
 
-        log_association(rec, frame, drive, cloud, res, sem, pts["points_utm"])
+        log_association(rec, frame, drive, cloud, res, sem, pts["points_utm"], images=frame.index % rec_image_every == 0)
     return Candidates(pts, frames)

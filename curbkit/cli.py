@@ -120,7 +120,8 @@ def cmd_run(args) -> int:
         logging.info("stage 3/3: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
         assoc_rrd = out_dir / f"associate-{acfg.semantics}.rrd"
         with viz.recording(assoc_rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
-            path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress)
+            path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress,
+                                 rec_image_every=1 if cfg.preset == "ci" else 5)
     print(path)
     return 0
 

@@ -295,6 +295,11 @@ class _Parser:
             self.fail(sensor, fld, "a positive number", value)
         return float(value)
 
+    def non_negative(self, value: Any, sensor: str, fld: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value < 0:
+            self.fail(sensor, fld, "a number >= 0", value)
+        return float(value)
+
     def unit(self, value: Any, sensor: str, fld: str) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
             self.fail(sensor, fld, "a number in [0, 1]", value)
@@ -361,7 +366,7 @@ class _Parser:
             rate_hz=self.positive(b["rate_hz"], name, "beam_model.rate_hz"),
             min_range=self.positive(b["min_range"], name, "beam_model.min_range"),
             max_range=self.positive(b["max_range"], name, "beam_model.max_range"),
-            range_noise_std=float(b.get("range_noise_std", 0.0)),
+            range_noise_std=self.non_negative(b.get("range_noise_std", 0.0), name, "beam_model.range_noise_std"),
             dropout_prob=self.unit(b.get("dropout_prob", 0.0), name, "beam_model.dropout_prob"),
         )
         if beam.max_range <= beam.min_range:

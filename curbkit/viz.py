@@ -153,23 +153,26 @@ def depth_colors(rng: np.ndarray, near: float = 2.0, far: float = 40.0) -> np.nd
 
 
 def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result, semantics: dict,
-                    candidates_utm: np.ndarray) -> None:
-    """One frame of the association stage: per camera the image, its semantics, every
-    projected lidar point coloured by range and the candidates; the candidates in 3D in the
-    base frame (under ``world/ego``) and in the world."""
+                    candidates_utm: np.ndarray, images: bool = True, max_points_2d: int = 20000) -> None:
+    """One frame of the association stage: per camera (when ``images``) the image, its
+    semantics, the projected lidar points coloured by range (at most ``max_points_2d``, an
+    even subsample) and the candidates; the candidates in 3D in the base frame (under
+    ``world/ego``) and in the world."""
     from .associate import project
 
     rec.set_time("frame", sequence=frame.index)
     rec.set_time("sensor_time", timestamp=drive.t0_ns * 1e-9 + frame.stamp)
     log_pose(rec, drive.poses.at(frame.stamp), drive.local_origin_utm)
-    for ci, (name, cam) in enumerate(drive.rig.cameras.items()):
+    for ci, (name, cam) in enumerate(drive.rig.cameras.items() if images else ()):
         if name not in frame.images:
             continue
         root = image_path(name)
         rec.log(f"{root}/rgb", rr.Image(frame.images[name].image).compress(jpeg_quality=85))
         rec.log(f"{root}/semantics", rr.SegmentationImage(semantics[name], opacity=0.35))
         uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
-        rec.log(f"{root}/lidar", rr.Points2D(uv[ok], colors=depth_colors(rng[ok]), radii=1.0))
+        idx = np.flatnonzero(ok)
+        idx = idx[:: max(1, len(idx) // max_points_2d)]
+        rec.log(f"{root}/lidar", rr.Points2D(uv[idx], colors=depth_colors(rng[idx]), radii=1.0))
         mine = result.camera == ci
         rec.log(f"{root}/candidates", rr.Points2D(result.uv[mine], colors=[(0, 90, 255)], radii=2.5))
     rec.log(f"{EGO}/candidates", rr.Points3D(cloud.points[result.index], colors=[(0, 90, 255)], radii=0.05))

@@ -107,3 +107,10 @@ def test_perturbed_extrinsics_stay_rigid():
         T0, T1 = rig.cameras[name].T_base_sensor, bad.cameras[name].T_base_sensor
         assert is_rotation(T1[:3, :3])
         assert 0 < np.linalg.norm(T1[:3, 3] - T0[:3, 3]) < 0.5
+
+
+def test_beam_noise_must_be_a_non_negative_number(tmp_path):
+    d = rig_dict()
+    d["sensors"]["lidar_fl"]["beam_model"]["range_noise_std"] = "3cm"
+    with pytest.raises(CalibrationError, match=r"sensor 'lidar_fl': field 'beam_model.range_noise_std'"):
+        Rig.load(write(tmp_path, d))

@@ -76,8 +76,10 @@ def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise HDMapError(f"{path}: field 'type': expected 'FeatureCollection', got {doc.get('type') if isinstance(doc, dict) else doc!r}")
     epsg = None
-    crs = doc.get("crs", {}).get("properties", {}).get("name", "")
-    if crs:
+    crs = ((doc.get("crs") or {}).get("properties") or {}).get("name", "")
+    if "CRS84" in str(crs):  # OGC's name for WGS84 lon/lat
+        epsg = 4326
+    elif crs:
         try:
             epsg = int(str(crs).rsplit(":", 1)[-1])
         except ValueError:
