@@ -135,8 +135,9 @@ def project(points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrand
 
 
 def _pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    iu = np.clip(np.rint(uv[:, 0]), 0, shape[1] - 1).astype(np.intp)
-    iv = np.clip(np.rint(uv[:, 1]), 0, shape[0] - 1).astype(np.intp)
+    # pixel k covers [k - 0.5, k + 0.5): floor(u + 0.5), not rint (which rounds ties to even)
+    iu = np.clip(np.floor(uv[:, 0] + 0.5), 0, shape[1] - 1).astype(np.intp)
+    iv = np.clip(np.floor(uv[:, 1] + 0.5), 0, shape[0] - 1).astype(np.intp)
     return iu, iv
 
 

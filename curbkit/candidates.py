@@ -45,6 +45,7 @@ from .associate import associate_frame, fuse
 from .config import AssociationConfig, to_dict
 from .dataset import Drive
 from .geometry import transform_points
+from .paths import project_root
 from .semantics import make_semantics
 
 __all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "FORMAT_VERSION"]
@@ -55,7 +56,8 @@ POINT_FIELDS = {"points_utm": (np.float64, (3,)), "points_base": (np.float32, (3
                 "stamp": (np.float64, ()), "point_time": (np.float64, ()), "camera": (np.uint8, ()),
                 "lidar": (np.uint8, ()), "pixel_dist": (np.float32, ()), "uv": (np.float32, (2,)),
                 "range_m": (np.float32, ()), "label": (np.uint8, ())}
-FRAME_FIELDS = ("index", "stamp", "points", "in_view", "occluded", "candidates", "dropped_time", "dropped_nonfinite")
+FRAME_FIELDS = {"index": np.int32, "stamp": np.float64, "points": np.int64, "in_view": np.int64,
+                "occluded": np.int64, "candidates": np.int64, "dropped_time": np.int64, "dropped_nonfinite": np.int64}
 
 
 class CandidatesError(ValueError):
@@ -85,7 +87,8 @@ class Candidates:
     def concatenate(cls, parts: list["Candidates"], meta: dict) -> "Candidates":
         pts = {k: np.concatenate([p.points[k] for p in parts]) if parts else np.zeros((0, *s), d)
                for k, (d, s) in POINT_FIELDS.items()}
-        frames = {k: np.concatenate([p.frames[k] for p in parts]) if parts else np.zeros(0) for k in FRAME_FIELDS}
+        frames = {k: np.concatenate([np.zeros(0, d), *(p.frames[k] for p in parts)]).astype(d)
+                  for k, d in FRAME_FIELDS.items()}
         return cls(pts, frames, meta)
 
     def save(self, path: str | Path) -> None:
@@ -115,18 +118,48 @@ class Candidates:
             if len(n) != 1:
                 raise CandidatesError(f"{path}: point fields have different lengths {sorted(n)}")
             frames = {f: z[f"frames_{f}"] for f in FRAME_FIELDS}
+            bad = [f for f, d in FRAME_FIELDS.items() if frames[f].dtype != d or len(frames[f]) != len(frames["index"])]
+            if bad:
+                raise CandidatesError(f"{path}: frame field(s) {bad}: expected {[str(np.dtype(FRAME_FIELDS[f])) for f in bad]} "
+                                      f"arrays of one length")
             meta = json.loads(str(z["meta"]))
         return cls(pts, frames, meta)
+
+
+def _checkpoint(cfg: AssociationConfig) -> Path:
+    p = Path(cfg.model_checkpoint)
+    return p if p.is_absolute() else project_root() / p
 
 
 def semantics_for(cfg: AssociationConfig):
     if cfg.semantics == "degraded":
         return make_semantics("degraded", k_px=cfg.degraded_k_px, fp_blobs=cfg.degraded_fp_blobs, seed=cfg.seed)
+    if cfg.semantics == "model":
+        return make_semantics("model", checkpoint=_checkpoint(cfg))
     return make_semantics(cfg.semantics)
 
 
-def _config_hash(cfg: AssociationConfig, drive: Drive) -> str:
-    key = json.dumps({"config": to_dict(cfg), "drive": str(drive.bag_path.resolve()),
+def _deduplicate(c: Candidates) -> Candidates:
+    """One row per lidar point.  A sweep serves the two frames nearest to it (one camera
+    period of sweeps per frame), so a point can be a candidate twice, at the same UTM position
+    up to rounding; keep the row with the smallest pixel distance."""
+    if len(c) == 0:
+        return c
+    ident = np.column_stack([c.lidar.astype(np.int64), np.round(c.point_time * 1e9).astype(np.int64),
+                             np.round(c.points_utm[:, :2] * 1000).astype(np.int64)])
+    order = np.lexsort((c.pixel_dist, *ident.T[::-1]))
+    ident = ident[order]
+    first = np.concatenate([[True], np.any(ident[1:] != ident[:-1], axis=1)])
+    keep = np.sort(order[first])
+    return c.select(keep)
+
+
+def _config_hash(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") -> str:
+    model = ""
+    if cfg.semantics == "model" and _checkpoint(cfg).is_file():  # a retrained model invalidates the candidates
+        model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()
+    key = json.dumps({"config": to_dict(cfg), "drive": str(drive.bag_path.resolve()), "model": model,
+                      "semantics": semantics_key,
                       "drive_config": drive.manifest.get("config")}, sort_keys=True)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
@@ -137,12 +170,15 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``.
 
     ``semantics`` overrides the source named by ``cfg.semantics`` (any callable
-    ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter).  With a recording ``rec``,
+    ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter); its ``cache_key`` attribute,
+    or its qualified name, keys the cached parts and result.  With a recording ``rec``,
     every frame's candidates are logged and every ``rec_image_every``-th frame's images."""
     out = Path(out_dir)
     result = out / "candidates.npz"
     summary = out / "association.yaml"
-    key = _config_hash(cfg, drive) + (f"-first{max_frames}" if max_frames else "")
+    semantics_key = "" if semantics is None else (getattr(semantics, "cache_key", None) or
+                                                  f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}")
+    key = _config_hash(cfg, drive, semantics_key) + ("" if max_frames is None else f"-first{max_frames}")
     if result.exists() and summary.exists() and not overwrite:
         if yaml.safe_load(summary.read_text()).get("key") == key:
             log.info("candidates %s already computed with this config; skipping", result)
@@ -154,7 +190,6 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     semantics = semantics if semantics is not None else semantics_for(cfg)
     rate = next(iter(drive.rig.cameras.values())).rate_hz
     window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / rate
-    n_frames = len(drive) if max_frames is None else min(max_frames, len(drive))
     chunk = max(1, cfg.chunk_frames)
     cams, lids = list(drive.rig.cameras), list(drive.rig.lidars)
     meta = {"format_version": FORMAT_VERSION, "cameras": cams, "lidars": lids, "epsg": drive.epsg,
@@ -170,36 +205,44 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
             return False
         try:
             return Candidates.load(p).meta.get("key") == key
-        except (CandidatesError, ValueError, OSError):
+        except Exception:  # a damaged part is simply recomputed
             return False
 
-    n_chunks = (n_frames + chunk - 1) // chunk
-    todo = [k for k in range(n_chunks) if not part_done(k)]
-    todo_set = set(todo)
+    first_missing = 0
+    while part_done(first_missing):
+        first_missing += 1
     T_base_lidar = {n: l.T_base_sensor for n, l in drive.rig.lidars.items()}
-    if todo:
-        first = todo[0] * chunk
-        bar = tqdm(total=n_frames, initial=first, desc=f"associate ({cfg.semantics})", unit="frame",
-                   disable=not progress)
-        buf: list[Candidates] = []
-        for frame in drive.frames(start=first, stop=n_frames, with_labels=cfg.semantics != "model",
-                                  sweep_window_s=window):
-            k = frame.index // chunk
-            if k not in todo_set:
-                pass  # this part is on disk already
-            elif not drive.poses.covers(frame.stamp):
-                log.warning("frame %d at %.3f s lies outside the pose stream; skipped", frame.index, frame.stamp)
-            else:
-                buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every))
-            bar.update(1)
-            last_of_chunk = frame.index == min((k + 1) * chunk, n_frames) - 1
-            if last_of_chunk:
-                if k in todo_set:
-                    Candidates.concatenate(buf, {**meta, "key": key}).save(part_path(k))
-                buf = []
-        bar.close()
-    parts = [Candidates.load(part_path(k)) for k in range(n_chunks) if part_path(k).exists()]
-    cands = Candidates.concatenate(parts, meta)
+    total = len(drive) if max_frames is None else min(max_frames, len(drive))
+    bar = tqdm(total=total, initial=min(first_missing * chunk, total), desc=f"associate ({cfg.semantics})",
+               unit="frame", disable=not progress)
+    buf: list[Candidates] = []
+    k_buf = None
+    done: dict[int, bool] = {}
+
+    def flush() -> None:
+        if k_buf is not None and not done[k_buf]:
+            Candidates.concatenate(buf, {**meta, "key": key}).save(part_path(k_buf))
+
+    # the drive is read to its end (its frame count is what frames() yields, not a message count)
+    for frame in drive.frames(start=first_missing * chunk, stop=max_frames,
+                              with_labels=cfg.semantics != "model", sweep_window_s=window):
+        k = frame.index // chunk
+        if k != k_buf:
+            flush()
+            buf, k_buf = [], k
+            done[k] = part_done(k)
+        if done[k]:
+            pass  # this part is on disk already
+        elif not drive.poses.covers(frame.stamp):
+            log.warning("frame %d at %.3f s lies outside the pose stream; skipped", frame.index, frame.stamp)
+        else:
+            buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every))
+        bar.update(1)
+    flush()
+    bar.close()
+    n_parts = max([first_missing, *(k + 1 for k in done)])
+    parts = [Candidates.load(part_path(k)) for k in range(n_parts) if part_path(k).exists()]
+    cands = _deduplicate(Candidates.concatenate(parts, meta))
     cands.save(result)
     if rec is not None:
         from .viz import log_accumulated_candidates

@@ -2,7 +2,7 @@
 
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``run`` (the main
-job on the built-in drive).
+job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter).
 """
 
 from __future__ import annotations
@@ -96,6 +96,41 @@ def cmd_associate(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    import yaml
+
+    from .config import ConfigError, apply_overrides
+    from .segmentation.train import TrainConfig, train
+
+    overrides = {}
+    if args.config:
+        try:
+            overrides = yaml.safe_load(Path(args.config).read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ConfigError(f"{args.config}: cannot read training config: {e}") from None
+    cfg = apply_overrides(TrainConfig(), overrides)
+    out = Path(args.out) if args.out else outputs_dir() / "segmentation" / "run"
+    print(train(cfg, out, progress=not args.no_progress))
+    return 0
+
+
+def cmd_evaluate_segmenter(args) -> int:
+    import json
+
+    from .dataset import Drive
+    from .segmentation.infer import Segmenter, evaluate_on_drive
+
+    seg = Segmenter.load(args.checkpoint)
+    with Drive.open(args.drive) as d:
+        result = evaluate_on_drive(seg, d, step=args.step, progress=not args.no_progress)
+    result = {"checkpoint": str(args.checkpoint), "drive": str(args.drive), **result}
+    text = json.dumps(result, indent=2)
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM."""
     from . import viz
@@ -168,6 +203,20 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(func=cmd_associate)
 
+    t = sub.add_parser("train", help="train the fisheye segmenter")
+    t.add_argument("--config", default=None, help="YAML overrides of TrainConfig (curbkit/segmentation/train.py)")
+    t.add_argument("--out", default=None, help="run directory (default outputs/segmentation/run); resumes if present")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("evaluate-segmenter", help="pixel accuracy, per-class IoU and mIoU on a drive")
+    e.add_argument("drive")
+    e.add_argument("--checkpoint", default="data/models/segmenter.pt")
+    e.add_argument("--step", type=int, default=1, help="every step-th image")
+    e.add_argument("--out", default=None, help="also write the JSON here")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=cmd_evaluate_segmenter)
+
     r = sub.add_parser("run", help="the main job on the built-in drive")
     drive_config(r)
     association_options(r)
@@ -184,9 +233,11 @@ def main(argv: list[str] | None = None) -> int:
     from .io.bag import BagError
     from .candidates import CandidatesError
     from .rig import CalibrationError
+    from .segmentation import SegmenterError
 
     try:
         return args.func(args)
-    except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, FileExistsError) as e:
+    except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, SegmenterError,
+            FileExistsError) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

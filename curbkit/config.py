@@ -102,7 +102,8 @@ class AssociationConfig:
     sweeps of one camera period around each trigger (each sweep serves its two nearest
     frames, motion-corrected to each) fill in what a single sweep's rings miss."""
 
-    semantics: str = "oracle"  # oracle | degraded (| model, once the segmenter lands)
+    semantics: str = "oracle"  # oracle | degraded | model
+    model_checkpoint: str = "data/models/segmenter.pt"  # semantics 'model'; relative to the project root
     radius_px: float = 3.0
     max_range_m: float = 12.0  # from the camera; 0 disables the limit
     sweep_window_s: float = -1.0  # sweeps whose mid-time is within this of the trigger; < 0: one camera period

@@ -35,6 +35,7 @@ from .rig import Rig
 __all__ = ["DriveError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 
 log = logging.getLogger(__name__)
+LIDAR_TIMEOUT_S = 2.0  # frames() stops waiting for a silent lidar after this much image time
 
 IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
@@ -253,6 +254,7 @@ class Drive:
         pending: list[dict[str, CameraImage]] = []
         index = 0
         ended = False
+        last_image_ns = 0
 
         def stamp_ns(group: dict[str, CameraImage]) -> int:
             return sum(im.stamp_ns for im in group.values()) // len(group)  # integer mean: float64 loses 256 ns here
@@ -264,7 +266,12 @@ class Drive:
             if len(group) < len(cams) and k == len(pending) - 1:
                 return False  # its other images may still come
             t_end = max(im.stamp_ns for im in group.values()) + w_ns
-            return all(recent[n] and recent[n][-1].stamp_ns > t_end for n in lids)
+            if all(recent[n] and recent[n][-1].stamp_ns > t_end for n in lids):
+                return True
+            # a lidar that fell silent must not hold every later frame back: give up on it once
+            # the images have run LIDAR_TIMEOUT_S past the frame's window
+            newest = max(im.stamp_ns for g in pending for im in g.values())
+            return newest > t_end + int(LIDAR_TIMEOUT_S * 1e9)
 
         def emit(group: dict[str, CameraImage]) -> Frame:
             t_ns = stamp_ns(group)
@@ -301,11 +308,13 @@ class Drive:
                     recent[name].append(self._sweep(topic, msg))
                 else:
                     ns = header_stamp_ns(msg)
+                    last_image_ns = max(last_image_ns, ns)
                     group = next((g for g in pending if abs(stamp_ns(g) - ns) < tol_ns and name not in g), None)
                     if group is None:
                         group = {}
                         pending.append(group)
-                    if want(index + pending.index(group)):  # decode only the frames asked for
+                    position = next(i for i, g in enumerate(pending) if g is group)
+                    if want(index + position):  # decode only the frames asked for
                         group[name] = self._image(topic, msg, with_labels)
                     else:
                         group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
@@ -317,8 +326,9 @@ class Drive:
                 if stop is not None and index >= stop:
                     return
             # keep the sweeps that a pending or future frame can still use
-            horizon = (min(min(im.stamp_ns for im in g.values()) for g in pending) if pending else
-                       max((s.stamp_ns for sw in recent.values() for s in sw[-1:]), default=0))
+            # (with nothing pending, the next frame can still be as old as the newest image)
+            newest_image = max((im.stamp_ns for g in pending for im in g.values()), default=last_image_ns)
+            horizon = min((min(im.stamp_ns for im in g.values()) for g in pending), default=newest_image)
             for n, sw in recent.items():
                 cut = horizon - w_ns - 2 * period_ns[n]
                 while len(sw) > 1 and sw[0].stamp_ns + period_ns[n] < cut:

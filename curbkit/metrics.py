@@ -1,9 +1,11 @@
 """Distances between detected points and HD-map curb polylines.
 
-Exact point-to-polyline distances: a KD-tree over the polylines densified to ``step``
-metres proposes the nearest segments, and the distance to those segments is computed
-exactly (the proposal is exact when the true nearest point lies within ``step`` of a
-sample, which holds for any ``step`` smaller than the segment length; 0.25 m here).
+Exact point-to-polyline distances.  Every segment is sampled at most ``step`` apart, both
+ends included, and a KD-tree over the samples proposes segments: the segment holding the true
+nearest point (at distance d) has a sample within ``d + step / 2``, and the nearest sample is
+at r0 >= d, so every segment with a sample within ``r0 + step / 2`` is a candidate.  The k
+nearest samples are taken; a point whose k-th sample is still inside that radius is
+re-queried with all samples in the ball.  Distances to the candidate segments are exact.
 """
 
 from __future__ import annotations
@@ -31,22 +33,36 @@ class CurbIndex:
         self._a, self._ab = a, b - a
         self._seg_curb = np.concatenate([np.full(len(c.points_utm) - 1, i) for i, c in enumerate(self.curbs)])
         lengths = np.linalg.norm(self._ab, axis=1)
-        reps = np.maximum(1, np.ceil(lengths / self.step).astype(int))
+        reps = np.maximum(1, np.ceil(lengths / self.step).astype(int)) + 1  # both ends of every segment
         seg = np.repeat(np.arange(len(a)), reps)
-        frac = (np.arange(len(seg)) - np.repeat(np.cumsum(reps) - reps, reps)) / np.repeat(reps, reps)
+        frac = (np.arange(len(seg)) - np.repeat(np.cumsum(reps) - reps, reps)) / np.repeat(reps - 1, reps)
         self._sample_seg = seg
         self._tree = cKDTree(a[seg] + frac[:, None] * self._ab[seg])
         self._origin = a.mean(0)
 
-    def query(self, points: np.ndarray, k: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, points: np.ndarray, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
         """Distance (m) from each point to the nearest curb and that curb's index."""
         points = np.asarray(points, dtype=np.float64)
         if len(points) == 0:
             return np.zeros(0), np.zeros(0, int)
         k = min(k, len(self._sample_seg))
-        _, nn = self._tree.query(points, k=k)
-        nn = nn.reshape(len(points), -1)
-        seg = self._sample_seg[nn]  # (N, k) candidate segments
+        dist, nn = self._tree.query(points, k=k)
+        dist, nn = dist.reshape(len(points), -1), nn.reshape(len(points), -1)
+        d, c = self._exact(points, self._sample_seg[nn])
+        unsure = np.flatnonzero(dist[:, -1] <= dist[:, 0] + self.step / 2)
+        if len(unsure) and k < len(self._sample_seg):  # points far from every curb: a wider net first
+            k2 = min(64, len(self._sample_seg))
+            dist2, nn2 = self._tree.query(points[unsure], k=k2)
+            dist2, nn2 = dist2.reshape(len(unsure), -1), nn2.reshape(len(unsure), -1)
+            d[unsure], c[unsure] = self._exact(points[unsure], self._sample_seg[nn2])
+            unsure = unsure[dist2[:, -1] <= dist2[:, 0] + self.step / 2] if k2 < len(self._sample_seg) else unsure[:0]
+        for i in unsure:  # rare: more candidate segments than 64 samples
+            ball = self._tree.query_ball_point(points[i], dist[i, 0] + self.step / 2 + 1e-9)
+            di, ci = self._exact(points[i:i + 1], self._sample_seg[np.asarray(ball)][None])
+            d[i], c[i] = di[0], ci[0]
+        return d, c
+
+    def _exact(self, points: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         a, ab = self._a[seg], self._ab[seg]
         ap = points[:, None, :] - a
         t = np.clip(np.einsum("nki,nki->nk", ap, ab) / np.maximum(np.einsum("nki,nki->nk", ab, ab), 1e-12), 0, 1)

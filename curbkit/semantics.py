@@ -4,7 +4,8 @@
 * ``degraded`` - the oracle's curb mask made worse in a controlled way: its boundary moved
   by ``k_px`` (dilated for k > 0, eroded for k < 0) and random false-positive curb blobs
   added, deterministic per seed and image stamp.
-* ``model`` - the trained segmenter (issue 4) plugs in here through the same ``__call__``.
+* ``model`` - the trained segmenter (:class:`curbkit.segmentation.infer.Segmenter`), loaded
+  from a checkpoint, through the same ``__call__``.
 
 ``make_semantics(name, **params)`` picks one by name (the config's ``semantics`` string).
 """
@@ -72,7 +73,13 @@ class DegradedOracle(SemanticSource):
         return labels
 
 
-SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle}
+def _model(checkpoint: str, **params) -> SemanticSource:
+    from .segmentation.infer import Segmenter  # torch is imported only when a model is asked for
+
+    return Segmenter.load(checkpoint, **params)
+
+
+SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle, "model": _model}
 
 
 def make_semantics(name: str, **params) -> SemanticSource:

@@ -29,7 +29,7 @@ from .rig import Rig
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
-    "log_accumulated_candidates",
+    "log_accumulated_candidates", "log_training_step",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
     "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
 ]
@@ -183,6 +183,16 @@ def log_accumulated_candidates(rec: rr.RecordingStream, candidates) -> None:
     origin = np.asarray(candidates.meta["local_origin_utm"])
     rec.log(f"{CANDIDATES}_accumulated", rr.Points3D(candidates.points_utm - origin, colors=[(0, 90, 255)],
                                                       radii=0.04), static=True)
+
+
+def log_training_step(rec: rr.RecordingStream, entry: dict) -> None:
+    """Training curves: the loss per step, validation IoUs when evaluated."""
+    rec.set_time("step", sequence=entry["step"])
+    rec.log("train/loss", rr.Scalars(entry["loss"]))
+    rec.log("train/lr", rr.Scalars(entry["lr"]))
+    if "val" in entry:
+        rec.log("val/curb_iou", rr.Scalars(entry["val"]["curb_iou"]))
+        rec.log("val/miou", rr.Scalars(entry["val"]["miou"]))
 
 
 def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,

@@ -182,13 +182,47 @@ def test_oracle_candidates_lie_on_curbs_and_cover_them(ci_drive, oracle_candidat
 def test_candidates_artifact_and_provenance(ci_drive, oracle_candidates):
     c = oracle_candidates
     assert set(c.meta["cameras"]) == set(ci_drive.rig.cameras) and c.meta["epsg"] == 32633
-    assert len(c.frames["index"]) == len(ci_drive) and c.frames["candidates"].sum() == len(c)
+    assert len(c.frames["index"]) == len(ci_drive) and c.frames["candidates"].sum() >= len(c)
+    ident = np.column_stack([c.lidar, np.round(c.point_time * 1e9), np.round(c.points_utm * 1000)])
+    assert len(np.unique(ident, axis=0)) == len(c), "a lidar point is a candidate once, not once per frame"
     assert set(np.unique(c.camera)) <= {0, 1} and set(np.unique(c.lidar)) == {0, 1}
     assert np.all(c.pixel_dist <= 3.0) and np.all(c.range_m <= 12.0)
     # provenance is consistent: base-frame point + the pose at the frame time = UTM point
     i = np.arange(0, len(c), 997)
     T = ci_drive.poses.at(c.stamp[i])
     np.testing.assert_allclose(transform_points(T, c.points_base[i].astype(np.float64)), c.points_utm[i], atol=1e-3)
+
+
+def test_curb_index_is_exact():
+    from curbkit.io.hdmap import CurbLine
+
+    # a long segment 0.29 m away and a finely sampled curb 0.305 m away (the review's case)
+    long = CurbLine("long", np.array([[-50.0, 0.29, 0], [50.0, 0.29, 0]]))
+    fine = CurbLine("fine", np.column_stack([np.linspace(-1, 1, 41), np.full(41, -0.305), np.zeros(41)]))
+    d, c = CurbIndex([long, fine]).query(np.array([[0.0, 0.0, 0.0], [49.99, 0.0, 0.0], [3.0, 7.0, 0.0]]))
+    np.testing.assert_allclose(d, [0.29, 0.29, 6.71], atol=1e-9)
+    assert c.tolist() == [0, 0, 0]
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-60, 60, (500, 3))
+    brute = np.min([np.abs(q[:, 1] - 0.29) * (np.abs(q[:, 0]) <= 50) + np.where(np.abs(q[:, 0]) <= 50, 0, np.inf)], 0)
+    d, _ = CurbIndex([long]).query(q * [1, 1, 0])
+    inside = np.abs(q[:, 0]) <= 50
+    np.testing.assert_allclose(d[inside], brute[inside], atol=1e-9)
+
+
+def test_empty_candidates_roundtrip(tmp_path):
+    empty = Candidates.concatenate([], {"cameras": ["a"], "t0_ns": 1780000000000000000})
+    empty.save(tmp_path / "e.npz")
+    back = Candidates.load(tmp_path / "e.npz")
+    assert len(back) == 0 and back.meta["t0_ns"] == 1780000000000000000
+    assert back.frames["index"].dtype == np.int32 and back.points_utm.shape == (0, 3)
+
+
+def test_pixel_rounding_follows_the_half_open_convention():
+    from curbkit.associate import _pixels
+
+    iu, iv = _pixels(np.array([[0.5, 0.49], [1.5, 2.5], [2.4999, -0.5]]), (10, 10))
+    assert iu.tolist() == [1, 2, 2] and iv.tolist() == [0, 3, 0]
 
 
 def test_resume_after_interruption(ci_drive, tmp_path):

@@ -1,1 +1,6 @@
-"""Fisheye semantic segmentation (paper section III-B.1): the network, and later its training and inference."""
+"""Fisheye semantic segmentation (paper section III-B.1): the network (``model``), its data
+(``data``), training and evaluation (``train``) and inference (``infer``)."""
+
+
+class SegmenterError(RuntimeError):
+    """A checkpoint that cannot be used; names the file, the tensor, expected and found."""

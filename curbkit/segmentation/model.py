@@ -44,7 +44,7 @@ STAGES: tuple[tuple[int, int, int, int, int], ...] = (
 
 
 def _bn(c: int) -> nn.BatchNorm2d:
-    return nn.BatchNorm2d(c, eps=1e-3, momentum=0.01)
+    return nn.BatchNorm2d(c, eps=1e-3, momentum=0.1)
 
 
 class SqueezeExcite(nn.Module):

@@ -1,0 +1,265 @@
+"""Training, checkpoints and evaluation of the segmenter.
+
+``train(cfg, out_dir)`` trains :class:`~curbkit.segmentation.model.CurbSegNet` on the cached
+images of ``cfg.train_drives`` and evaluates on ``cfg.val_drives`` (other routes).  It is
+deterministic under ``cfg.seed``: the batch of step ``k`` is drawn from
+``numpy.random.default_rng([seed, k])`` and torch is re-seeded per step, so a run resumed from
+a checkpoint continues exactly as an uninterrupted one.  ``out_dir/checkpoint.pt`` is written
+atomically every ``checkpoint_every`` steps with the config, the optimizer and the history.
+
+Loss (class imbalance: curbs are ~2 % of the pixels): cross-entropy weighted per class by
+``1 / ln(1.02 + f_c)`` of the training set's class frequencies (ENet's weighting, normalised to
+mean 1 over the classes present), plus ``curb_dice_weight`` times a soft Dice loss on the curb
+class, which optimises the overlap measure directly.  ``loss: ce`` trains the plain
+cross-entropy baseline for comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm.auto import tqdm
+
+from ..classes import CLASSES, CURB, NUM_CLASSES
+from ..config import apply_overrides, to_dict
+from ..paths import drives_dir, outputs_dir
+from . import SegmenterError
+from .data import Augment, build_cache, class_frequencies, load_cache
+from .model import CurbSegNet, ModelConfig
+
+__all__ = ["TrainConfig", "SegmenterError", "train", "save_checkpoint", "load_model", "confusion", "scores",
+           "export", "CHECKPOINT_FORMAT"]
+
+log = logging.getLogger(__name__)
+CHECKPOINT_FORMAT = "curbkit-segmenter-v1"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    train_drives: tuple[str, ...] = ("default-seed0",)  # drive directories, or names under data/drives
+    val_drives: tuple[str, ...] = ("ci-seed0",)
+    image_size: tuple[int, int] = (320, 512)  # (H, W) the images are cached and evaluated at
+    crop: tuple[int, int] = (256, 384)  # random training crops at native scale
+    batch_size: int = 8
+    iterations: int = 1500
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    warmup: int = 50
+    loss: str = "weighted_ce+dice"  # or "ce"
+    curb_dice_weight: float = 1.0
+    seed: int = 0
+    eval_every: int = 250
+    eval_images: int = 40  # validation images per evaluation during training
+    checkpoint_every: int = 25
+    threads: int = 0  # torch threads; 0 keeps torch's default
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+
+def _drive_path(name: str) -> Path:
+    p = Path(name)
+    return p if p.is_dir() else drives_dir() / name
+
+
+def _device() -> torch.device:
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def confusion(pred: np.ndarray, target: np.ndarray, num_classes: int = NUM_CLASSES) -> np.ndarray:
+    """(C, C) counts, rows = ground truth, columns = prediction; unlabeled (id 0) pixels ignored."""
+    m = target != 0
+    idx = target[m].astype(np.int64) * num_classes + pred[m].astype(np.int64)
+    return np.bincount(idx, minlength=num_classes * num_classes).reshape(num_classes, num_classes)
+
+
+def scores(conf: np.ndarray) -> dict:
+    """Pixel accuracy, per-class accuracy and IoU, mIoU over the classes present in the ground truth."""
+    tp = np.diag(conf).astype(float)
+    gt = conf.sum(1).astype(float)
+    pr = conf.sum(0).astype(float)
+    present = gt > 0
+    iou = np.where(present, tp / np.maximum(gt + pr - tp, 1), np.nan)
+    acc = np.where(present, tp / np.maximum(gt, 1), np.nan)
+    return {"pixel_accuracy": float(tp.sum() / max(conf.sum(), 1)),
+            "miou": float(np.nanmean(iou[present])) if present.any() else float("nan"),
+            "curb_iou": float(iou[CURB]), "curb_accuracy": float(acc[CURB]),
+            "iou": {CLASSES[i].name: float(iou[i]) for i in np.flatnonzero(present)},
+            "accuracy": {CLASSES[i].name: float(acc[i]) for i in np.flatnonzero(present)}}
+
+
+def _to_tensor(images: np.ndarray, device) -> torch.Tensor:
+    x = torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float()
+    return (x - 128.0) / 64.0
+
+
+def _loss(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None, cfg: TrainConfig):
+    ce = F.cross_entropy(logits, target, weight=weights, ignore_index=0)
+    if cfg.loss == "ce":
+        return ce
+    p = torch.softmax(logits, 1)[:, CURB]
+    t = (target == CURB).float()
+    valid = (target != 0).float()
+    inter = (p * t * valid).sum()
+    dice = 1 - (2 * inter + 1) / ((p * valid).sum() + (t * valid).sum() + 1)
+    return ce + cfg.curb_dice_weight * dice
+
+
+def save_checkpoint(path: Path, model: torch.nn.Module, cfg: TrainConfig, step: int, history: list,
+                    optimizer=None, extra: dict | None = None) -> None:
+    state = {"format": CHECKPOINT_FORMAT, "model": model.state_dict(), "model_config": to_dict(model.cfg),
+             "train_config": json.dumps(to_dict(cfg)), "step": step, "history": json.dumps(history)}
+    if optimizer is not None:
+        state["optimizer"] = optimizer.state_dict()
+    if extra:
+        state.update(extra)
+    tmp = path.with_name(path.name + ".partial")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def _read(path: Path) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise SegmenterError(f"{path}: checkpoint not found") from None
+    except Exception as e:  # corrupt or foreign files: unpickling / zip errors of many kinds
+        raise SegmenterError(f"{path}: not a readable torch checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        found = state.get("format") if isinstance(state, dict) else type(state).__name__
+        raise SegmenterError(f"{path}: field 'format': expected {CHECKPOINT_FORMAT!r}, found {found!r}")
+    return state
+
+
+def load_model(path: str | Path, device=None) -> tuple[CurbSegNet, dict]:
+    """The network of a checkpoint (``torch.load(..., weights_only=True)``), checked tensor by tensor."""
+    path = Path(path)
+    state = _read(path)
+    try:
+        mcfg = apply_overrides(ModelConfig(), state["model_config"])
+    except Exception as e:
+        raise SegmenterError(f"{path}: field 'model_config': {e}") from None
+    model = CurbSegNet(mcfg)
+    expected = model.state_dict()
+    found = state["model"]
+    for k, v in expected.items():
+        if k not in found:
+            raise SegmenterError(f"{path}: tensor '{k}' missing (expected shape {tuple(v.shape)})")
+        if tuple(found[k].shape) != tuple(v.shape):
+            raise SegmenterError(f"{path}: tensor '{k}': expected shape {tuple(v.shape)}, found {tuple(found[k].shape)}")
+    extra = sorted(set(found) - set(expected))
+    if extra:
+        raise SegmenterError(f"{path}: unexpected tensor(s) {extra[:3]}{'...' if len(extra) > 3 else ''}")
+    model.load_state_dict(found)
+    return model.to(device or "cpu").eval(), state
+
+
+def _evaluate(model, images, labels, device, batch: int = 4) -> dict:
+    model.eval()
+    conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
+    with torch.inference_mode():
+        for i in range(0, len(images), batch):
+            pred = model(_to_tensor(images[i:i + batch], device)).argmax(1).cpu().numpy()
+            for p, t in zip(pred, labels[i:i + batch]):
+                conf += confusion(p, np.asarray(t))
+    model.train()
+    return scores(conf)
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None) -> Path:
+    """Train (or resume) into ``out_dir``; returns the checkpoint path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "checkpoint.pt"
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = _device()
+    cache = outputs_dir() / "segmentation" / "cache"
+    train_sets = [load_cache(build_cache(_drive_path(n), cache, cfg.image_size, progress)) for n in cfg.train_drives]
+    val_sets = [load_cache(build_cache(_drive_path(n), cache, cfg.image_size, progress)) for n in cfg.val_drives]
+    tr_img = np.concatenate([s[0] for s in train_sets])
+    tr_lab = np.concatenate([s[1] for s in train_sets])
+    va_img = np.concatenate([s[0] for s in val_sets])
+    va_lab = np.concatenate([s[1] for s in val_sets])
+    freq = class_frequencies(tr_lab, NUM_CLASSES)
+    w = np.where(freq > 0, 1.0 / np.log(1.02 + freq), 0.0)
+    w[0] = 0.0
+    w = w / w[freq > 0].mean()
+    weights = torch.tensor(w, dtype=torch.float32, device=device) if cfg.loss != "ce" else None
+
+    torch.manual_seed(cfg.seed)
+    model = CurbSegNet(cfg.model).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, history = 0, []
+    if ckpt.exists():
+        _, state = load_model(ckpt)
+        if json.loads(state["train_config"]) != to_dict(cfg):
+            raise SegmenterError(f"{ckpt}: was trained with a different config; use another output directory")
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, history = int(state["step"]), json.loads(state["history"])
+        log.info("resuming %s at step %d", ckpt, step)
+    (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
+    aug = Augment(crop=tuple(cfg.crop))
+    eval_idx = np.linspace(0, len(va_img) - 1, min(cfg.eval_images, len(va_img))).astype(int)
+
+    def lr_at(k: int) -> float:
+        if k < cfg.warmup:
+            return cfg.lr * (k + 1) / cfg.warmup
+        return 0.5 * cfg.lr * (1 + math.cos(math.pi * (k - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)))
+
+    model.train()
+    bar = tqdm(total=cfg.iterations, initial=step, desc="train", disable=not progress)
+    t0 = time.time()
+    while step < cfg.iterations:
+        rng = np.random.default_rng([cfg.seed, step])
+        torch.manual_seed(cfg.seed * 1_000_003 + step)
+        idx = rng.integers(0, len(tr_img), cfg.batch_size)
+        pairs = [aug(tr_img[i], tr_lab[i], rng) for i in idx]
+        x = _to_tensor(np.stack([p[0] for p in pairs]), device)
+        y = torch.from_numpy(np.stack([p[1] for p in pairs]).astype(np.int64)).to(device)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step)
+        opt.zero_grad(set_to_none=True)
+        loss = _loss(model(x), y, weights, cfg)
+        loss.backward()
+        opt.step()
+        step += 1
+        entry = {"step": step, "loss": float(loss.item()), "lr": lr_at(step - 1), "time_s": time.time() - t0}
+        if step % cfg.eval_every == 0 or step == cfg.iterations:
+            entry["val"] = _evaluate(model, va_img[eval_idx], va_lab[eval_idx], device)
+            log.info("step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f", step, entry["loss"],
+                     entry["val"]["curb_iou"], entry["val"]["miou"])
+        history.append(entry)
+        if rec is not None:
+            from ..viz import log_training_step
+
+            log_training_step(rec, entry)
+        bar.update(1)
+        bar.set_postfix(loss=f"{entry['loss']:.3f}")
+        if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
+            save_checkpoint(ckpt, model, cfg, step, history, opt, {"class_weights": torch.tensor(w)})
+    bar.close()
+    return ckpt
+
+
+def export(checkpoint: str | Path, dest: str | Path, metrics: dict | None = None) -> Path:
+    """A model-only copy of a training checkpoint (what the repository ships), with metrics JSON beside."""
+    model, state = load_model(checkpoint)
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    cfg = apply_overrides(TrainConfig(), json.loads(state["train_config"]))
+    save_checkpoint(dest, model, cfg, int(state["step"]), json.loads(state["history"]))
+    if metrics is not None:
+        tmp = dest.with_suffix(".json.partial")
+        tmp.write_text(json.dumps(metrics, indent=2))
+        os.replace(tmp, dest.with_suffix(".json"))
+    return dest
+
