@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["project_root", "drives_dir", "outputs_dir", "drive_dir"]
+__all__ = ["project_root", "drives_dir", "outputs_dir", "drive_dir", "resolve_drive", "parse_drive_name"]
 
 
 def project_root() -> Path:
@@ -35,3 +35,17 @@ def outputs_dir() -> Path:
 def drive_dir(preset: str, seed: int) -> Path:
     """The built-in drive of a preset and seed: ``data/drives/<preset>-seed<seed>``."""
     return drives_dir() / f"{preset}-seed{seed}"
+
+
+def resolve_drive(name: str | Path) -> Path:
+    """A drive directory given as a path, or as a name under ``data/drives`` (``ci-seed0``)."""
+    p = Path(name)
+    return p if p.is_dir() else drives_dir() / str(name)
+
+
+def parse_drive_name(name: str) -> tuple[str, int]:
+    """``"<preset>-seed<seed>"`` -> ``(preset, seed)``."""
+    preset, _, seed = str(name).rpartition("-seed")
+    if not preset or not seed.isdigit():
+        raise ValueError(f"drive name {name!r}: expected '<preset>-seed<seed>', e.g. 'ci-seed0'")
+    return preset, int(seed)

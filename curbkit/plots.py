@@ -9,7 +9,8 @@ from .classes import CLASSES, palette
 from .dataset import Drive, Frame
 from .geometry import transform_points
 
-__all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table"]
+__all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
+           "plot_class_iou", "plot_predictions"]
 
 
 def plot_route(drive: Drive, ax=None, title: str | None = None):
@@ -142,5 +143,32 @@ def plot_sweep_table(rows: list[dict], key: str):
     axes[1].plot(x, [r["points"] for r in rows], "o-")
     axes[1].set_xlabel(key)
     axes[1].set_ylabel("candidates")
+    fig.tight_layout()
+    return fig
+
+
+def plot_class_iou(scores: dict, ax=None):
+    """Per-class IoU (classes present in the ground truth), curb highlighted."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 3.5))
+    names = list(scores["iou"])
+    vals = [scores["iou"][n] for n in names]
+    ax.bar(names, vals, color=["tab:red" if n == "curb" else "tab:blue" for n in names])
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("IoU")
+    ax.set_title(f"per-class IoU, mIoU {scores['miou']:.3f}, curb {scores['curb_iou']:.3f}")
+    ax.tick_params(axis="x", rotation=60)
+    return ax
+
+
+def plot_predictions(images: list, predictions: np.ndarray, alpha: float = 0.5):
+    """Each camera image with its ground-truth labels and the prediction, side by side."""
+    pal = palette()
+    fig, axes = plt.subplots(len(images), 2, figsize=(12, 3.8 * len(images)), squeeze=False)
+    for i, (im, pred) in enumerate(zip(images, predictions)):
+        for j, (lab, title) in enumerate(((im.labels, "ground truth"), (pred, "prediction"))):
+            axes[i, j].imshow(((1 - alpha) * im.image + alpha * pal[lab]).astype(np.uint8))
+            axes[i, j].set_title(f"{im.sensor} t={im.stamp:.2f} s: {title}")
+            axes[i, j].axis("off")
     fig.tight_layout()
     return fig

@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 
 from ..classes import CLASSES, CURB, NUM_CLASSES
 from ..config import apply_overrides, to_dict
-from ..paths import drives_dir, outputs_dir
+from ..paths import outputs_dir, resolve_drive
 from . import SegmenterError
 from .data import Augment, build_cache, class_frequencies, load_cache
 from .model import CurbSegNet, ModelConfig
@@ -64,11 +64,6 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
-def _drive_path(name: str) -> Path:
-    p = Path(name)
-    return p if p.is_dir() else drives_dir() / name
-
-
 def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
@@ -96,7 +91,7 @@ def scores(conf: np.ndarray) -> dict:
 
 
 def _to_tensor(images: np.ndarray, device) -> torch.Tensor:
-    x = torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float()
+    x = torch.from_numpy(np.array(images, dtype=np.uint8)).to(device).permute(0, 3, 1, 2).float()  # a copy: caches are read-only
     return (x - 128.0) / 64.0
 
 
@@ -182,8 +177,8 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None
         torch.set_num_threads(cfg.threads)
     device = _device()
     cache = outputs_dir() / "segmentation" / "cache"
-    train_sets = [load_cache(build_cache(_drive_path(n), cache, cfg.image_size, progress)) for n in cfg.train_drives]
-    val_sets = [load_cache(build_cache(_drive_path(n), cache, cfg.image_size, progress)) for n in cfg.val_drives]
+    train_sets = [load_cache(build_cache(resolve_drive(n), cache, cfg.image_size, progress)) for n in cfg.train_drives]
+    val_sets = [load_cache(build_cache(resolve_drive(n), cache, cfg.image_size, progress)) for n in cfg.val_drives]
     tr_img = np.concatenate([s[0] for s in train_sets])
     tr_lab = np.concatenate([s[1] for s in train_sets])
     va_img = np.concatenate([s[0] for s in val_sets])

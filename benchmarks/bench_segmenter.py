@@ -1,0 +1,62 @@
+"""Segmenter inference speed on this machine: images per second at 640x1024 and at the
+reduced training size, ``Segmenter.predict`` (resize, forward, bilinear upsampling to the
+camera's 640x1024, arg-max) against the bare network forward at the same size in the same run.
+
+    python benchmarks/bench_segmenter.py [--batch 4] [--repeat 3] [--checkpoint data/models/segmenter.pt]
+
+Results go to ``outputs/benchmarks/segmenter.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from curbkit.paths import outputs_dir, project_root
+from curbkit.segmentation.infer import Segmenter
+from curbkit.segmentation.model import CurbSegNet
+
+
+def best_of(fn, repeat: int) -> float:
+    fn()  # warm-up
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--checkpoint", default=str(project_root() / "data" / "models" / "segmenter.pt"))
+    args = ap.parse_args(argv)
+    model = Segmenter.load(args.checkpoint).model if Path(args.checkpoint).is_file() else CurbSegNet().eval()
+    images = np.random.default_rng(0).integers(0, 255, (args.batch, 640, 1024, 3), dtype=np.uint8)
+    result = {"threads": torch.get_num_threads(), "batch": args.batch, "device": "cpu"}
+    for size in ((640, 1024), (320, 512)):
+        seg = Segmenter(model, size, device=torch.device("cpu"), batch_size=args.batch)
+        x = torch.zeros(args.batch, 3, *size)
+        with torch.inference_mode():
+            bare = best_of(lambda: model(x), args.repeat)
+        full = best_of(lambda: seg.predict(images), args.repeat)
+        key = f"{size[0]}x{size[1]}"
+        result[key] = {"images_per_s": args.batch / full, "forward_only_images_per_s": args.batch / bare,
+                       "predict_vs_forward": full / bare}
+        print(f"input {key}: {args.batch / full:5.2f} images/s end to end (to 640x1024 class images), "
+              f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f})")
+    dest = outputs_dir() / "benchmarks" / "segmenter.json"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
