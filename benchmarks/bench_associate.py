@@ -18,7 +18,6 @@ Results go to ``outputs/benchmarks/associate.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import replace
 
@@ -28,21 +27,15 @@ import numpy as np
 from curbkit.associate import curb_distance, curb_distance_map, fuse, project, visible
 from curbkit.config import load_drive_config
 from curbkit.dataset import LidarSweep
-from curbkit.paths import outputs_dir
 from curbkit.rig import BeamModel, default_rig
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, make_scene, make_trajectory
 from curbkit.sim.world import build_world
 
+from common import best_of, write_result
+
 OS1_64 = BeamModel(name="OS1-64", vertical_angles_deg=tuple(np.linspace(-22.5, 22.5, 64)), columns=1024)
 
 
-def best_of(fn, repeat: int) -> float:
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def bench_projection(repeat: int) -> dict:
@@ -134,9 +127,7 @@ def main(argv=None) -> dict:
     print(f"  {'total':<26} {fr['frame_ms']:6.1f} ms   (OpenCV projectPoints alone for both cameras: "
           f"{fr['opencv_projectPoints_both_cameras_ms']:.1f} ms)")
     result = {"projection": {str(k): v for k, v in proj.items()}, "frame": fr}
-    dest = outputs_dir() / "benchmarks" / "associate.json"
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    dest.write_text(json.dumps(result, indent=2))
+    write_result("associate", result)
     return result
 
 

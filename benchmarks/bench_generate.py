@@ -14,7 +14,6 @@ Results are printed and written to ``outputs/benchmarks/generate_<preset>.json``
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import tempfile
 import time
@@ -24,11 +23,12 @@ import numpy as np
 import yaml
 
 from curbkit.config import load_drive_config
-from curbkit.paths import outputs_dir
 from curbkit.rig import default_rig
 from curbkit.sim.drive import generate_drive
 from curbkit.sim.sensors import cast, make_scene, make_trajectory
 from curbkit.sim.world import build_world
+
+from common import write_result
 
 BUDGETS = {"ci": (60.0, 150e6), "default": (600.0, 4e9)}
 
@@ -92,9 +92,7 @@ def main(argv=None) -> dict:
     print(f"  size   {size / 1e6:7.1f} MB  ({result['size_vs_budget']:.2f} of the {budget_b / 1e6:.0f} MB budget)")
     print(f"  rays   {rate / 1e6:7.2f} M/s generator vs {ref / 1e6:.2f} M/s raw cast_rays "
           f"(ratio {result['efficiency_vs_raw_cast']:.2f})")
-    dest = outputs_dir() / "benchmarks" / f"generate_{args.preset}.json"
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    dest.write_text(json.dumps(result, indent=2))
+    write_result(f"generate_{args.preset}", result)
     return result
 
 

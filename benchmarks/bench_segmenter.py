@@ -10,26 +10,18 @@ Results go to ``outputs/benchmarks/segmenter.json``.
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from curbkit.paths import outputs_dir, project_root
+from curbkit.paths import project_root
 from curbkit.segmentation.infer import Segmenter
 from curbkit.segmentation.model import CurbSegNet
 
+from common import best_of, write_result
 
-def best_of(fn, repeat: int) -> float:
-    fn()  # warm-up
-    best = np.inf
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+
 
 
 def main(argv=None) -> dict:
@@ -45,16 +37,14 @@ def main(argv=None) -> dict:
         seg = Segmenter(model, size, device=torch.device("cpu"), batch_size=args.batch)
         x = torch.zeros(args.batch, 3, *size)
         with torch.inference_mode():
-            bare = best_of(lambda: model(x), args.repeat)
-        full = best_of(lambda: seg.predict(images), args.repeat)
+            bare = best_of(lambda: model(x), args.repeat, warmup=True)
+        full = best_of(lambda: seg.predict(images), args.repeat, warmup=True)
         key = f"{size[0]}x{size[1]}"
         result[key] = {"images_per_s": args.batch / full, "forward_only_images_per_s": args.batch / bare,
                        "predict_vs_forward": full / bare}
         print(f"input {key}: {args.batch / full:5.2f} images/s end to end (to 640x1024 class images), "
               f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f})")
-    dest = outputs_dir() / "benchmarks" / "segmenter.json"
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    dest.write_text(json.dumps(result, indent=2))
+    write_result("segmenter", result)
     return result
 
 
