@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from curbkit.classes import CURB
+from curbkit.config import to_dict
 from curbkit.segmentation import SegmenterError
 from curbkit.segmentation.infer import Segmenter
 from curbkit.segmentation.model import CurbSegNet, ModelConfig
@@ -78,21 +79,16 @@ def test_training_loss_falls_and_checkpoints(tmp_path):
 
 def test_training_resumes_exactly(tmp_path):
     a = train(TrainConfig(**{**TINY, "iterations": 4}), tmp_path / "straight", progress=False)
-    first = train(TrainConfig(**{**TINY, "iterations": 4, "checkpoint_every": 2}), tmp_path / "resumed",
-                  progress=False) if False else None
-    del first
-    # interrupt: train 2 steps with a config whose iteration count is 4 by stopping early via a 2-step run dir copy
+    # an interrupted 4-step run: the checkpoint of a 2-step run, relabelled with the 4-step config
     import json
     import shutil
 
     cfg4 = TrainConfig(**{**TINY, "iterations": 4})
-    _, state = load_model(a)
     run = tmp_path / "resumed"
     run.mkdir()
-    # a checkpoint at step 2 of the same config: train a copy that stops at 2, then relabel it as the 4-step config
     two = train(TrainConfig(**{**TINY, "iterations": 2}), tmp_path / "two", progress=False)
     st = torch.load(two, weights_only=True)
-    st["train_config"] = json.dumps(__import__("curbkit.config", fromlist=["to_dict"]).to_dict(cfg4))
+    st["train_config"] = json.dumps(to_dict(cfg4))
     torch.save(st, run / "checkpoint.pt")
     b = train(cfg4, run, progress=False)
     ma, _ = load_model(a)
