@@ -33,6 +33,7 @@ __all__ = [
     "motion_correct",
     "fuse",
     "project",
+    "pixels",
     "visible",
     "curb_distance_map",
     "CHAMFER_EXACT_RADII",
@@ -134,7 +135,8 @@ def project(points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrand
     return uv, rng, valid
 
 
-def _pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Integer pixel (column, row) of each projection, clipped to the image."""
     # pixel k covers [k - 0.5, k + 0.5): floor(u + 0.5), not rint (which rounds ties to even)
     iu = np.clip(np.floor(uv[:, 0] + 0.5), 0, shape[1] - 1).astype(np.intp)
     iv = np.clip(np.floor(uv[:, 1] + 0.5), 0, shape[0] - 1).astype(np.intp)
@@ -155,7 +157,7 @@ def visible(uv: np.ndarray, rng: np.ndarray, valid: np.ndarray, shape: tuple[int
     idx = np.flatnonzero(valid)
     if len(idx) == 0:
         return out
-    iu, iv = _pixels(uv[idx], shape)
+    iu, iv = pixels(uv[idx], shape)
     zbuf = np.full(shape, np.inf, np.float32)
     np.minimum.at(zbuf, (iv, iu), rng[idx].astype(np.float32))
     if window_px > 0:
@@ -171,7 +173,7 @@ def _sees_world(uv: np.ndarray, ok: np.ndarray, semantic: np.ndarray) -> np.ndar
     out = ok.copy()
     idx = np.flatnonzero(ok)
     if len(idx):
-        iu, iv = _pixels(uv[idx], semantic.shape)
+        iu, iv = pixels(uv[idx], semantic.shape)
         cls = semantic[iv, iu]
         out[idx] = (cls != EGO_VEHICLE) & (cls != UNLABELED)
     return out
@@ -200,7 +202,7 @@ def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.nd
     out = np.full(len(uv), np.inf, np.float32)
     idx = np.flatnonzero(ok)
     if len(idx):
-        iu, iv = _pixels(uv[idx], dist_map.shape)
+        iu, iv = pixels(uv[idx], dist_map.shape)
         out[idx] = dist_map[iv, iu]
     return out
 

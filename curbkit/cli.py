@@ -62,16 +62,9 @@ def cmd_visualize(args) -> int:
 
 
 def _association_config(args):
-    from .config import AssociationConfig, ConfigError, apply_overrides
+    from .config import AssociationConfig, apply_overrides, read_overrides
 
-    overrides = {}
-    if getattr(args, "association_config", None):
-        import yaml
-
-        try:
-            overrides = yaml.safe_load(Path(args.association_config).read_text()) or {}
-        except (OSError, yaml.YAMLError) as e:
-            raise ConfigError(f"{args.association_config}: cannot read association config: {e}") from None
+    overrides = read_overrides(args.association_config) if getattr(args, "association_config", None) else {}
     if getattr(args, "semantics", None):
         overrides["semantics"] = args.semantics
     if getattr(args, "radius_px", None) is not None:
@@ -97,18 +90,10 @@ def cmd_associate(args) -> int:
 
 
 def cmd_train(args) -> int:
-    import yaml
-
-    from .config import ConfigError, apply_overrides
+    from .config import apply_overrides, read_overrides
     from .segmentation.train import TrainConfig, train
 
-    overrides = {}
-    if args.config:
-        try:
-            overrides = yaml.safe_load(Path(args.config).read_text()) or {}
-        except (OSError, yaml.YAMLError) as e:
-            raise ConfigError(f"{args.config}: cannot read training config: {e}") from None
-    cfg = apply_overrides(TrainConfig(), overrides)
+    cfg = apply_overrides(TrainConfig(), read_overrides(args.config) if args.config else {})
     out = Path(args.out) if args.out else outputs_dir() / "segmentation" / "run"
     print(train(cfg, out, progress=not args.no_progress))
     return 0

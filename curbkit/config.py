@@ -27,6 +27,7 @@ __all__ = [
     "load_drive_config",
     "to_dict",
     "apply_overrides",
+    "read_overrides",
 ]
 
 
@@ -178,17 +179,22 @@ def _coerce(current: Any, value: Any, name: str) -> Any:
     return value
 
 
+def read_overrides(path: str | Path) -> dict:
+    """A YAML file of config overrides (empty file: none)."""
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: cannot read config overrides: {e}") from None
+
+
 def load_drive_config(preset: str = "default", overrides: dict | str | Path | None = None,
                       seed: int | None = None) -> DriveConfig:
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
     cfg = PRESETS[preset]
     if isinstance(overrides, (str, Path)):
-        path = Path(overrides)
-        try:
-            overrides = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as e:
-            raise ConfigError(f"{path}: cannot read config overrides: {e}") from None
+        overrides = read_overrides(overrides)
     if overrides:
         cfg = apply_overrides(cfg, overrides)
     if seed is not None:

@@ -94,7 +94,7 @@ def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 2
     pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
     import cv2
 
-    from .associate import project
+    from .associate import pixels, project
     from .classes import CURB
     from .geometry import invert, transform_points
 
@@ -113,8 +113,7 @@ def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 2
             if len(idx) == 0:
                 continue
             curb = cv2.dilate((im.labels == CURB).astype(np.uint8), kernel)
-            iu = np.clip(np.rint(uv[idx, 0]), 0, cam.model.width - 1).astype(int)
-            iv = np.clip(np.rint(uv[idx, 1]), 0, cam.model.height - 1).astype(int)
+            iu, iv = pixels(uv[idx], curb.shape)
             seen[idx[curb[iv, iu] > 0]] = True
     return near & seen
 

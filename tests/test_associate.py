@@ -219,9 +219,9 @@ def test_empty_candidates_roundtrip(tmp_path):
 
 
 def test_pixel_rounding_follows_the_half_open_convention():
-    from curbkit.associate import _pixels
+    from curbkit.associate import pixels
 
-    iu, iv = _pixels(np.array([[0.5, 0.49], [1.5, 2.5], [2.4999, -0.5]]), (10, 10))
+    iu, iv = pixels(np.array([[0.5, 0.49], [1.5, 2.5], [2.4999, -0.5]]), (10, 10))
     assert iu.tolist() == [1, 2, 2] and iv.tolist() == [0, 3, 0]
 
 
