@@ -118,6 +118,22 @@ class AssociationConfig:
     chunk_frames: int = 20  # frames per resumable part
 
 
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Clustering and frame-to-frame curb association (issue 5, ``curbkit.clustering``).
+    Defaults tuned on the default drive with oracle semantics (notebook 03)."""
+
+    method: str = "dbscan"  # dbscan | optics | agglomerative | birch
+    params: dict = field(default_factory=dict)  # the method's parameters, plus voxel_m / min_points
+    merge_m: float = 2.0  # boundary point of one cluster within this of the other's points: one curb
+    gap_m: float = 6.0  # ends facing each other across a gap up to this long: one curb (0 disables)
+    lateral_m: float = 2.0  # ... when each end lies within this of the other's outward line
+    rule: str = "ends"  # boundary points: ends (principal path) | paper (furthest from the centroid)
+    split_height: bool = True  # split curbs into runs of high and lowered curb
+    low_m: float = 0.05  # step height below which a curb is lowered
+    min_curb_points: int = 60  # smaller curbs are noise
+
 def _ci() -> DriveConfig:
     return DriveConfig(
         preset="ci",

@@ -17,7 +17,8 @@ from scipy.spatial import cKDTree
 
 from .io.hdmap import CurbLine
 
-__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality"]
+__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality",
+           "curb_runs", "ground_truth_segments", "clustering_scores"]
 
 
 @dataclass
@@ -139,3 +140,72 @@ def candidate_quality(points_utm: np.ndarray, curbs: list[CurbLine], visible: np
     return {"points": int(len(points_utm)), "within": fraction_within(d, tol),
             "coverage": float((length[vis] * cov).sum() / max(length[vis].sum(), 1e-9)),
             "visible_length_m": float(length[vis].sum()), "median_dist_m": float(np.median(d)) if len(d) else np.nan}
+
+
+def curb_runs(curbs: list[CurbLine], tol: float = 1e-3) -> np.ndarray:
+    """Group id per ground-truth segment: segments that share an end point (within ``tol``) and
+    the same ``lowered`` flag are one run of curb.  Map suppliers cap segment lengths (the
+    built-in HD map at 120 m); nothing in sensor data tells such pieces apart, so clustering is
+    scored against the runs, and the raw segment count is reported beside them."""
+    parent = list(range(len(curbs)))
+
+    def find(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    ends = np.array([[c.points_utm[0], c.points_utm[-1]] for c in curbs]).reshape(-1, 3) if curbs else np.zeros((0, 3))
+    low = [bool(c.properties.get("lowered", False)) for c in curbs]
+    for i, j in cKDTree(ends).query_pairs(tol) if len(ends) else []:
+        a, b = i // 2, j // 2
+        if a != b and low[a] == low[b]:
+            parent[find(a)] = find(b)
+    return np.unique([find(i) for i in range(len(curbs))], return_inverse=True)[1].ravel()
+
+
+def ground_truth_segments(points_utm: np.ndarray, curbs: list[CurbLine], tol: float = 0.5,
+                          runs: bool = False) -> np.ndarray:
+    """Index of the nearest ground-truth curb segment of every point (of its run, :func:`curb_runs`,
+    when ``runs``), -1 beyond ``tol`` metres."""
+    d, k = CurbIndex(curbs).query(points_utm)
+    if runs:
+        k = curb_runs(curbs)[k] if len(k) else k
+    return np.where(d <= tol, k, -1)
+
+
+def clustering_scores(labels: np.ndarray, segment: np.ndarray, min_segment_points: int = 30) -> dict:
+    """How well clusters (``labels``, -1 = noise) recover ground-truth segments (``segment``,
+    -1 = not near any curb), per point.
+
+    * ``purity`` of a cluster: the fraction of its points that belong to its majority segment
+      (points near no curb count as a segment of their own, so a cluster of clutter is pure
+      clutter); mean over clusters, and point-weighted.
+    * ``completeness`` of a segment: the fraction of its points in its majority cluster (noise
+      never counts); mean over the segments with at least ``min_segment_points`` points (the
+      ones the drive observed), and point-weighted.
+    * ``curbs_found`` against ``segments_observed``."""
+    labels = np.asarray(labels)
+    segment = np.asarray(segment)
+    clusters = np.unique(labels[labels >= 0])
+    seg_ids, seg_counts = np.unique(segment[segment >= 0], return_counts=True)
+    observed = seg_ids[seg_counts >= min_segment_points]
+    pur, pur_w = [], []
+    for c in clusters:
+        s = segment[labels == c]
+        counts = np.unique(s, return_counts=True)[1]
+        pur.append(counts.max() / len(s))
+        pur_w.append(len(s))
+    comp, comp_w = [], []
+    for g in observed:
+        lab = labels[segment == g]
+        inside = lab[lab >= 0]
+        best = np.unique(inside, return_counts=True)[1].max() if len(inside) else 0
+        comp.append(best / len(lab))
+        comp_w.append(len(lab))
+    wavg = lambda v, w: float(np.average(v, weights=w)) if len(v) else float("nan")  # noqa: E731
+    return {"curbs_found": int(len(clusters)), "segments_observed": int(len(observed)),
+            "count_ratio": float(len(clusters) / max(len(observed), 1)),
+            "purity": float(np.mean(pur)) if pur else float("nan"), "purity_weighted": wavg(pur, pur_w),
+            "completeness": float(np.mean(comp)) if comp else float("nan"),
+            "completeness_weighted": wavg(comp, comp_w), "noise_fraction": float(np.mean(labels < 0))}

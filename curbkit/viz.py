@@ -29,7 +29,7 @@ from .rig import Rig
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
-    "log_accumulated_candidates", "log_training_step",
+    "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
     "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
 ]
@@ -183,6 +183,43 @@ def log_accumulated_candidates(rec: rr.RecordingStream, candidates) -> None:
     origin = np.asarray(candidates.meta["local_origin_utm"])
     rec.log(f"{CANDIDATES}_accumulated", rr.Points3D(candidates.points_utm - origin, colors=[(0, 90, 255)],
                                                       radii=0.04), static=True)
+
+
+_PALETTE = (np.random.default_rng(7).uniform(0.25, 1.0, (256, 3)) * 255).astype(np.uint8)
+
+
+def curb_colors(ids: np.ndarray) -> np.ndarray:
+    """A stable random colour per curb id (grey for -1, noise)."""
+    ids = np.asarray(ids)
+    out = _PALETTE[np.mod(ids, len(_PALETTE))]
+    out[ids < 0] = (120, 120, 120)
+    return out
+
+
+def log_tracker_frame(rec: rr.RecordingStream, frame: int, tracker, roots: list[int], points_utm: np.ndarray,
+                      origin_utm: np.ndarray, events: list[dict]) -> None:
+    """One frame of the curb tracker: the frame's clusters coloured by the curb they joined,
+    their boundary points, and merge events as text on the timeline."""
+    rec.set_time("frame", sequence=frame)
+    lab = tracker.labels_by_frame.get(frame)
+    if lab is None or len(lab) == 0:
+        return
+    curb = np.where(lab >= 0, np.asarray(roots + [-1])[np.where(lab >= 0, lab, len(roots))], -1)
+    log_points_world(rec, CLUSTERS, points_utm, origin_utm, colors=curb_colors(curb), radii=0.05)
+    new = tracker.clusters[len(tracker.clusters) - len(roots):]
+    bnd = [c.boundary for c in new if len(c.boundary)]
+    if bnd:
+        log_points_world(rec, f"{CLUSTERS}/boundary", np.concatenate(bnd), origin_utm, colors=[(255, 0, 255)],
+                         radii=0.25)
+    for e in events:
+        rec.log("events/merges", rr.TextLog(f"frame {frame}: {e['kind']} of curbs {e['curbs']}", level="INFO"))
+
+
+def log_curbs(rec: rr.RecordingStream, clusters) -> None:
+    """The final curbs of the clustering stage, one stable colour per curb (static)."""
+    origin = np.asarray(clusters.meta["local_origin_utm"])
+    log_points_world(rec, f"{CLUSTERS}_final", clusters.points_utm, origin, colors=curb_colors(clusters.curb),
+                     radii=0.05)
 
 
 def log_training_step(rec: rr.RecordingStream, entry: dict) -> None:

@@ -49,3 +49,14 @@ def tiny_drive_dir(tmp_path_factory) -> Path:
     from curbkit.sim.drive import generate_drive
 
     return generate_drive(load_drive_config("ci", TINY), tmp_path_factory.mktemp("tiny") / "drive", progress=False)
+
+
+@pytest.fixture(scope="session")
+def ci_candidates(ci_drive) -> Path:
+    """Oracle candidates of the ci drive, in ``outputs/ci-seed0/associate-oracle`` (where
+    ``make run`` and the notebooks find them; computed once, reused while the config holds)."""
+    from curbkit.candidates import run_associate
+    from curbkit.config import AssociationConfig
+    from curbkit.paths import outputs_dir
+
+    return run_associate(AssociationConfig(), ci_drive, outputs_dir() / "ci-seed0" / "associate-oracle", progress=False)

@@ -161,9 +161,8 @@ def test_degraded_semantics_move_the_boundary_and_add_blobs(ci_drive):
 
 
 @pytest.fixture(scope="module")
-def oracle_candidates(ci_drive, tmp_path_factory):
-    return Candidates.load(run_associate(AssociationConfig(), ci_drive, tmp_path_factory.mktemp("assoc"),
-                                         progress=False))
+def oracle_candidates(ci_candidates):
+    return Candidates.load(ci_candidates)
 
 
 def test_oracle_candidates_lie_on_curbs_and_cover_them(ci_drive, oracle_candidates):

@@ -1,0 +1,555 @@
+"""Spatial clustering of curb candidates and the frame-to-frame curb tracker (paper §III-C.1).
+
+Single clouds: ``cluster(points, method="dbscan", **params) -> labels`` (int, -1 = noise)
+with the scikit-learn backends of :data:`METHODS` (``dbscan``, ``optics``, ``agglomerative``,
+``birch``).  Every parameter is in metres; the defaults are tuned on the built-in drive
+(notebook 03).  Clouds are voxel-downsampled to ``voxel_m`` first (the candidates of one frame
+are far denser than a curb's geometry needs), clustered on the voxel centroids, and the labels
+are spread back to every point; clusters of fewer than ``min_points`` voxels become noise.
+
+The tracker (:class:`CurbTracker`) clusters each frame's candidates in UTM and joins a new
+cluster to earlier ones when one's *boundary points* lie within ``merge_m`` of the other's
+points.  The paper takes as boundary points the points furthest from the centroid; they
+collapse onto one end of a cluster that bends through 90 degrees at a corner, so here the
+boundary points are the two ends of the cluster's *principal path* (the longest path through
+the minimum spanning tree of its voxel centroids, :func:`principal_path`), with the paper's
+rule kept as ``rule="paper"`` for comparison.  The relation is symmetric and tested between
+every pair of clusters that come near each other, so the curbs (connected components of it)
+do not depend on the order of the frames.
+
+Curbs touch where a curb is lowered (driveways, crossings): map makers split them there, and
+so does :func:`split_by_height`: the step height across the curb is estimated along each
+curb's principal path from the candidates themselves (road side against sidewalk side), and
+runs of high and lowered curb become curbs of their own.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import median_filter
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+__all__ = ["METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
+           "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
+
+log = logging.getLogger(__name__)
+
+
+class ClusteringError(ValueError):
+    pass
+
+
+# ----------------------------------------------------------------------------- single clouds
+def voxel_downsample(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids of the occupied ``voxel``-sized cells and, per point, the index of its cell."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0 or voxel <= 0:
+        return points.copy(), np.arange(len(points))
+    origin = points.min(0)
+    keys = np.floor((points - origin) / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    sums = np.zeros((len(counts), points.shape[1]))
+    np.add.at(sums, inverse, points - origin)
+    return sums / counts[:, None] + origin, inverse
+
+
+def _dbscan(x, eps=1.0, min_samples=5):
+    from sklearn.cluster import DBSCAN
+
+    return DBSCAN(eps=eps, min_samples=min_samples).fit_predict(x)
+
+
+def _optics(x, min_samples=5, max_eps=1.0, eps=1.0, cluster_method="dbscan", xi=0.05):
+    from sklearn.cluster import OPTICS
+
+    return OPTICS(min_samples=min_samples, max_eps=max_eps, cluster_method=cluster_method,
+                  eps=eps if cluster_method == "dbscan" else None, xi=xi).fit_predict(x)
+
+
+def _agglomerative(x, distance_threshold=1.0, linkage="single"):
+    from sklearn.cluster import AgglomerativeClustering
+
+    if len(x) < 2:
+        return np.zeros(len(x), int)
+    return AgglomerativeClustering(n_clusters=None, distance_threshold=distance_threshold,
+                                   linkage=linkage).fit_predict(x)
+
+
+def _birch(x, threshold=0.25, distance_threshold=1.0):
+    """BIRCH's CF-tree summarises the cloud into subclusters of radius ``threshold``; the global
+    step joins subclusters by single linkage within ``distance_threshold`` (no fixed count)."""
+    from sklearn.cluster import AgglomerativeClustering, Birch
+
+    sub = Birch(threshold=threshold, n_clusters=None).fit(x)
+    centers = sub.subcluster_centers_
+    if len(centers) < 2:
+        return np.zeros(len(x), int)
+    glob = AgglomerativeClustering(n_clusters=None, distance_threshold=distance_threshold,
+                                   linkage="single").fit_predict(centers)
+    return glob[sub.predict(x)]
+
+
+#: name -> (function, default parameters in metres / counts, tuned on the built-in drive)
+METHODS = {
+    "dbscan": (_dbscan, {"eps": 1.0, "min_samples": 5}),
+    "optics": (_optics, {"min_samples": 5, "max_eps": 1.0, "eps": 1.0, "cluster_method": "dbscan", "xi": 0.05}),
+    "agglomerative": (_agglomerative, {"distance_threshold": 1.0, "linkage": "single"}),
+    "birch": (_birch, {"threshold": 0.25, "distance_threshold": 1.0}),
+}
+#: parameters every method shares
+DEFAULTS = {"voxel_m": 0.1, "min_points": 8}
+
+
+def _method(method: str, params: dict) -> tuple:
+    if method not in METHODS:
+        raise ClusteringError(f"clustering method {method!r}: expected one of {sorted(METHODS)}")
+    fn, defaults = METHODS[method]
+    unknown = set(params) - set(defaults) - set(DEFAULTS)
+    if unknown:
+        raise ClusteringError(f"clustering method {method!r}: unknown parameter(s) {sorted(unknown)}; "
+                              f"expected {sorted(defaults) + sorted(DEFAULTS)}")
+    return fn, {**defaults, **{k: v for k, v in params.items() if k in defaults}}, \
+        {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
+
+
+def cluster(points: np.ndarray, method: str = "dbscan", **params) -> np.ndarray:
+    """Cluster labels (int64, -1 = noise) of an (N, 2|3) cloud in metres.
+
+    ``params``: the method's own (see :data:`METHODS`), plus ``voxel_m`` (downsampling cell,
+    0 disables) and ``min_points`` (clusters with fewer voxels become noise).  Labels are
+    numbered 0.. by decreasing cluster size."""
+    fn, kw, common = _method(method, params)
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] not in (2, 3):
+        raise ClusteringError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise ClusteringError("points: contains NaN or infinite coordinates")
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    centre = points.mean(0)  # UTM-sized coordinates lose precision in the backends' float math
+    vox, inv = voxel_downsample(points - centre, common["voxel_m"])
+    if len(vox) < max(common["min_points"], 1):
+        return np.full(n, -1, np.int64)
+    lab = np.asarray(fn(vox, **kw), dtype=np.int64)
+    lab = _relabel(lab, common["min_points"])
+    return lab[inv]
+
+
+def _relabel(lab: np.ndarray, min_points: int) -> np.ndarray:
+    """Clusters smaller than ``min_points`` to -1, the rest numbered by decreasing size."""
+    out = np.full(len(lab), -1, np.int64)
+    ok = lab >= 0
+    if not ok.any():
+        return out
+    ids, inv, counts = np.unique(lab[ok], return_inverse=True, return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    rank = np.empty(len(ids), np.int64)
+    rank[order] = np.arange(len(ids))
+    new = rank[inv.ravel()]
+    new[counts[inv.ravel()] < min_points] = -1
+    keep = np.unique(new[new >= 0])
+    remap = np.full(len(ids), -1, np.int64)
+    remap[keep] = np.arange(len(keep))
+    out[ok] = np.where(new >= 0, remap[np.maximum(new, 0)], -1)
+    return out
+
+
+# ----------------------------------------------------------------------------- principal path
+@dataclass
+class Path1D:
+    """An ordered polyline through a cluster: ``nodes`` (M, 3), arc length ``s`` (M,), and
+    whether the cluster is a closed ring (an island)."""
+
+    nodes: np.ndarray
+    s: np.ndarray
+    closed: bool
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1]) if len(self.s) else 0.0
+
+    @property
+    def ends(self) -> np.ndarray:
+        return self.nodes[[0, -1]]
+
+    def locate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, signed lateral offset (left of the direction of travel > 0) and the index of
+        the nearest node, for every point."""
+        j = cKDTree(self.nodes[:, :2]).query(points[:, :2])[1]
+        t = np.gradient(self.nodes[:, :2], axis=0) if len(self.nodes) > 1 else np.array([[1.0, 0.0]])
+        t = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+        d = points[:, :2] - self.nodes[j, :2]
+        along = np.einsum("ij,ij->i", d, t[j])
+        lateral = t[j, 0] * d[:, 1] - t[j, 1] * d[:, 0]
+        return self.s[j] + along, lateral, j
+
+
+def principal_path(points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5, smooth: int = 5) -> Path1D:
+    """The longest path through the minimum spanning tree of the cluster's ``node_m`` voxel
+    centroids (edges up to ``link_m``; on a tree the double sweep finds it exactly), smoothed
+    by a moving average over ``smooth`` nodes.  For a ring the tree drops one link and the
+    path runs round it: the ring is ``closed`` when its two ends are within ``link_m`` of each
+    other and the path is long compared with that gap (islands)."""
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return Path1D(np.zeros((0, 3)), np.zeros(0), False)
+    nodes, _ = voxel_downsample(points, node_m)
+    if len(nodes) == 1:
+        return Path1D(nodes, np.zeros(1), False)
+    tree = cKDTree(nodes)
+    pairs = tree.query_pairs(link_m, output_type="ndarray")
+    n = len(nodes)
+    if len(pairs) == 0:  # isolated nodes: fall back to the principal axis
+        axis = np.linalg.svd(nodes - nodes.mean(0), full_matrices=False)[2][0]
+        order = np.argsort((nodes - nodes.mean(0)) @ axis)
+        return _make_path(nodes[order], False)
+    w = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) + 1e-9
+    g = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    ncomp, comp = connected_components(g, directed=False)
+    if ncomp > 1:  # path through the largest component; the rest project onto it
+        big = np.argmax(np.bincount(comp))
+        keep = np.flatnonzero(comp == big)
+        g = g[keep][:, keep]
+        nodes = nodes[keep]
+    mst = minimum_spanning_tree(g)
+    d0 = dijkstra(mst, directed=False, indices=0)
+    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
+    da, pred = dijkstra(mst, directed=False, indices=a, return_predecessors=True)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    p = nodes[path[::-1]]
+    gap = np.linalg.norm(p[0] - p[-1])
+    closed = bool(gap <= link_m and da[b] > 6 * link_m)
+    if smooth > 1 and len(p) >= smooth:
+        k = np.ones(smooth) / smooth
+        mode = "wrap" if closed else "nearest"
+        from scipy.ndimage import convolve1d
+
+        p = convolve1d(p, k, axis=0, mode=mode)
+    return _make_path(p, closed)
+
+
+def _make_path(p: np.ndarray, closed: bool) -> Path1D:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return Path1D(p, s, closed)
+
+
+def boundary_points(points: np.ndarray, rule: str = "ends", k: int = 2, **path_kw) -> np.ndarray:
+    """A cluster's boundary points: ``ends`` = the two ends of its principal path (one point
+    per end; none for a closed ring, which has no ends), ``paper`` = the ``k`` points furthest
+    from its centroid (the paper's rule)."""
+    return _boundary(np.asarray(points, dtype=np.float64), rule, k, **path_kw)[0]
+
+
+def _boundary(points: np.ndarray, rule: str, k: int = 2, tangent_m: float = 1.0, **path_kw):
+    """Boundary points and, for ``ends``, the outward unit direction (xy) of the path at each."""
+    dim = points.shape[1] if points.ndim == 2 else 3
+    if len(points) == 0:
+        return np.zeros((0, dim)), np.zeros((0, 2))
+    if rule == "paper":
+        d = np.linalg.norm(points - points.mean(0), axis=1)
+        return points[np.argsort(-d)[:k]], np.zeros((0, 2))
+    if rule != "ends":
+        raise ClusteringError(f"boundary rule {rule!r}: expected 'ends' or 'paper'")
+    path = principal_path(points, **path_kw)
+    if path.closed:
+        return np.zeros((0, dim)), np.zeros((0, 2))
+    idx = cKDTree(points).query(path.ends)[1]  # the nearest real point to each end of the path
+    if len(path.nodes) < 2 or path.length < 1e-6:
+        return points[np.unique(idx)], np.zeros((0, 2))
+    j0 = min(np.searchsorted(path.s, tangent_m), len(path.s) - 1)
+    j1 = max(np.searchsorted(path.s, path.length - tangent_m) - 1, 0)
+    dirs = np.array([path.nodes[0, :2] - path.nodes[j0, :2], path.nodes[-1, :2] - path.nodes[j1, :2]])
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+    return points[idx], dirs
+
+
+def _continues(a_ends, a_dirs, b_ends, b_dirs, gap_m: float, lateral_m: float) -> bool:
+    """An end of a and an end of b face each other across a gap of at most ``gap_m``, each within
+    ``lateral_m`` of the other's outward line (a curb seen in patches, frame after frame)."""
+    if len(a_dirs) == 0 or len(b_dirs) == 0:
+        return False
+    for ea, da in zip(a_ends, a_dirs):
+        for eb, db in zip(b_ends, b_dirs):
+            v = eb[:2] - ea[:2]
+            dist = np.linalg.norm(v)
+            if dist > gap_m:
+                continue
+            if dist < 1e-9:
+                return True
+            ok_a = v @ da > 0 and abs(da[0] * v[1] - da[1] * v[0]) <= lateral_m
+            ok_b = -v @ db > 0 and abs(db[0] * v[1] - db[1] * v[0]) <= lateral_m
+            if ok_a and ok_b:
+                return True
+    return False
+
+
+def reaches(a_points: np.ndarray, a_boundary: np.ndarray, b_points: np.ndarray, b_boundary: np.ndarray,
+            merge_m: float, rule: str = "ends", a_tree: cKDTree | None = None, b_tree: cKDTree | None = None,
+            overlap_m: float = 0.5) -> bool:
+    """Whether two clusters belong to one curb by proximity (symmetric in a and b).
+
+    ``ends``: a boundary point of either lies within ``merge_m`` of the other's points (so
+    overlapping and end-to-end clusters join); a closed ring (no ends) joins a cluster that
+    comes within ``overlap_m`` of it.  ``paper``: a boundary point of one lies within
+    ``merge_m`` of a boundary point of the other."""
+    if rule == "paper":
+        if len(a_boundary) == 0 or len(b_boundary) == 0:
+            return False
+        return bool(cKDTree(a_boundary).query(b_boundary, distance_upper_bound=merge_m)[0].min() <= merge_m)
+    a_tree = a_tree or cKDTree(a_points)
+    b_tree = b_tree or cKDTree(b_points)
+    if len(a_boundary) and b_tree.query(a_boundary, distance_upper_bound=merge_m)[0].min() <= merge_m:
+        return True
+    if len(b_boundary) and a_tree.query(b_boundary, distance_upper_bound=merge_m)[0].min() <= merge_m:
+        return True
+    if len(a_boundary) == 0 or len(b_boundary) == 0:  # a closed ring has no ends: the same ring seen again
+        small, big = (a_points, b_tree) if len(a_points) <= len(b_points) else (b_points, a_tree)
+        return bool(big.query(small, distance_upper_bound=overlap_m)[0].min() <= overlap_m)
+    return False
+
+
+# ----------------------------------------------------------------------------- height split
+def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_side: int = 4,
+                   clip_m: float = 0.4, offsets_m: tuple[float, ...] = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3)
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Step height across the curb at every path node: least squares ``z = a + b ds + c side``
+    over the points within ``window_m`` along the path, ``side`` = left of a line parallel to the
+    path at lateral offset ``delta`` (the curb face need not be where the path runs: each node
+    takes the ``delta`` of ``offsets_m`` with the largest step), so neither the road's grade along
+    the curb nor the path's place in the candidate band reads as a step.  Returns (c, nearest
+    node per point); c is NaN where either side has fewer than ``min_side`` points."""
+    s, lat, node = path.locate(points)
+    m = len(path.nodes)
+    z = points[:, 2]
+    # coarse robust z reference per node: points far off it (cars, poles) are left out
+    order = np.argsort(node, kind="stable")
+    bounds = np.searchsorted(node[order], np.arange(m + 1))
+    zmed = np.array([np.median(z[order[bounds[j]:bounds[j + 1]]]) if bounds[j + 1] > bounds[j] else np.nan
+                     for j in range(m)])  # m is small: one node per 0.5 m
+    zmed = _fill_nan(zmed)
+    idx = np.flatnonzero(np.abs(z - zmed[node]) <= clip_m)
+    spacing = max(np.median(np.diff(path.s)) if m > 1 else 1.0, 1e-3)
+    reach = int(np.ceil(window_m / spacing))
+    # every (point, node) pair within the window, once
+    ii, tg, ds = [], [], []
+    for off in range(-reach, reach + 1):
+        t = node[idx] + off
+        v = (t >= 0) & (t < m)
+        d = s[idx[v]] - path.s[t[v]]
+        inside = np.abs(d) <= window_m
+        ii.append(idx[v][inside]), tg.append(t[v][inside]), ds.append(d[inside])
+    ii, tg, ds = np.concatenate(ii), np.concatenate(tg), np.concatenate(ds)
+    best = np.full(m, np.nan)
+    zz = z[ii]
+    n0 = np.bincount(tg, minlength=m).astype(float)
+    s_d, s_dd = np.bincount(tg, ds, m), np.bincount(tg, ds * ds, m)
+    s_z, s_dz = np.bincount(tg, zz, m), np.bincount(tg, ds * zz, m)
+    for delta in offsets_m:
+        side = lat[ii] > delta
+        n1 = np.bincount(tg[side], minlength=m).astype(float)
+        s_1d = np.bincount(tg[side], ds[side], m)
+        s_1z = np.bincount(tg[side], zz[side], m)
+        # normal equations of z = a + b ds + c side, per node
+        A = np.stack([np.stack([n0, s_d, n1], -1), np.stack([s_d, s_dd, s_1d], -1), np.stack([n1, s_1d, n1], -1)], -2)
+        rhs = np.stack([s_z, s_dz, s_1z], -1)
+        good = (np.minimum(n1, n0 - n1) >= min_side) & (np.abs(np.linalg.det(A)) > 1e-9)
+        if not good.any():
+            continue
+        c = np.linalg.solve(A[good], rhs[good][..., None])[..., 0][:, 2]
+        cur = best[good]
+        better = ~np.isfinite(cur) | (np.abs(c) > np.abs(cur))
+        cur[better] = c[better]
+        best[good] = cur
+    return best, node
+
+
+def _fill_nan(x: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(x)
+    if not ok.any():
+        return np.zeros_like(x)
+    i = np.arange(len(x))
+    return np.interp(i, i[ok], x[ok])
+
+
+def split_by_height(points: np.ndarray, low_m: float = 0.05, min_run_m: float = 2.0, filter_m: float = 2.0,
+                    path: Path1D | None = None, **path_kw) -> tuple[np.ndarray, list[dict]]:
+    """Split one curb into runs of high and lowered curb.
+
+    Returns a run index per point and per run ``{"lowered", "height_m", "length_m"}``.  The step
+    profile of :func:`height_profile` is oriented by its dominant sign (the sidewalk stays on
+    one side of a curb), median-filtered over ``filter_m``, thresholded at ``low_m``; runs
+    shorter than ``min_run_m`` join their neighbours.  A curb whose step cannot be measured
+    anywhere (or a flat cloud) stays in one piece."""
+    points = np.asarray(points, dtype=np.float64)
+    path = path or principal_path(points, **path_kw)
+    if len(path.nodes) < 3:
+        return np.zeros(len(points), np.int64), [{"lowered": False, "height_m": float("nan"), "length_m": path.length}]
+    c, node = height_profile(points, path)
+    if not np.isfinite(c).any():
+        return np.zeros(len(points), np.int64), [{"lowered": False, "height_m": float("nan"), "length_m": path.length}]
+    h = _fill_nan(c) * np.sign(np.nanmedian(c) or 1.0)
+    spacing = max(np.median(np.diff(path.s)), 1e-3)
+    width = max(1, int(round(filter_m / spacing)) | 1)
+    h = median_filter(h, size=width, mode="wrap" if path.closed else "nearest")
+    low = h < low_m
+    # runs; the shortest run under min_run_m joins its neighbours, until none is left
+    while True:
+        starts = np.flatnonzero(np.diff(np.concatenate([[-1], low.astype(int)])) != 0)
+        if len(starts) < 2:
+            break
+        ends = np.append(starts[1:], len(low))
+        lengths = path.s[ends - 1] - path.s[starts] + spacing
+        k = int(np.argmin(lengths))
+        if lengths[k] >= min_run_m:
+            break
+        low[starts[k]:ends[k]] = ~low[starts[k]]
+    run = np.concatenate([[0], np.cumsum(low[1:] != low[:-1])])
+    if path.closed and run[-1] > 0 and low[0] == low[-1]:
+        run[run == run[-1]] = 0  # a ring's first and last runs are one
+        run = np.unique(run, return_inverse=True)[1].ravel()
+    runs = []
+    for r in range(run.max() + 1):
+        sel = run == r
+        runs.append({"lowered": bool(low[sel][0]), "height_m": float(np.median(h[sel])),
+                     "length_m": float(sel.sum() * spacing)})
+    return run[node], runs
+
+
+# ----------------------------------------------------------------------------- tracker
+@dataclass
+class TrackedCurb:
+    id: int
+    points: np.ndarray  # indices into the tracker's input rows
+    members: list[int]  # the frame clusters it is made of
+    first_frame: int
+    last_frame: int
+    closed: bool = False
+    lowered: bool = False
+    height_m: float = float("nan")
+
+
+@dataclass
+class _Cluster:
+    frame: int
+    rows: np.ndarray  # rows of the input
+    vox: np.ndarray  # its voxel centroids (UTM)
+    boundary: np.ndarray
+    dirs: np.ndarray  # outward directions at the boundary points (rule "ends")
+    lo: np.ndarray
+    hi: np.ndarray
+    tree: cKDTree | None = None
+
+
+@dataclass
+class CurbTracker:
+    """Frame-by-frame clustering and association of curb candidates in UTM.
+
+    ``update(points, rows, frame)`` clusters one frame's candidates and joins each new cluster
+    to every earlier cluster it reaches (:func:`reaches`); curbs are the connected components
+    (union-find), and a new cluster that reaches two curbs merges them (an ``event``).
+    ``finalize()`` returns the curbs, split by curb height unless ``split_height`` is False."""
+
+    method: str = "dbscan"
+    params: dict = field(default_factory=dict)
+    merge_m: float = 2.0
+    gap_m: float = 6.0  # rule "ends": facing ends across a gap up to this far join (0 disables)
+    lateral_m: float = 2.0
+    rule: str = "ends"
+    split_height: bool = True
+    low_m: float = 0.05
+    split_params: dict = field(default_factory=dict)
+    min_curb_points: int = 60
+
+    def __post_init__(self) -> None:
+        _method(self.method, self.params)  # fail early on bad parameters
+        self.clusters: list[_Cluster] = []
+        self._parent: list[int] = []
+        self.events: list[dict] = []
+        self.labels_by_frame: dict[int, np.ndarray] = {}
+
+    def _find(self, i: int) -> int:
+        while self._parent[i] != i:
+            self._parent[i] = self._parent[self._parent[i]]
+            i = self._parent[i]
+        return i
+
+    def curb_of(self, cluster: int) -> int:
+        return self._find(cluster)
+
+    def update(self, points: np.ndarray, rows: np.ndarray, frame: int) -> list[int]:
+        """Cluster one frame; returns the curb (root cluster) id of each new cluster."""
+        points = np.asarray(points, dtype=np.float64)
+        rows = np.asarray(rows)
+        if len(points) == 0:
+            return []
+        lab = cluster(points, self.method, **self.params)
+        voxel = {**DEFAULTS, **self.params}["voxel_m"]
+        out = []
+        lo_all = np.array([c.lo for c in self.clusters]).reshape(-1, 3)
+        hi_all = np.array([c.hi for c in self.clusters]).reshape(-1, 3)
+        for k in range(lab.max() + 1):
+            sel = lab == k
+            p = points[sel]
+            vox = voxel_downsample(p, max(voxel, 0.2))[0]
+            bnd, dirs = _boundary(vox, self.rule)
+            pad = max(self.merge_m, self.gap_m if self.rule == "ends" else 0.0)
+            c = _Cluster(frame, rows[sel], vox, bnd, dirs, vox.min(0) - pad, vox.max(0) + pad)
+            i = len(self.clusters)
+            self.clusters.append(c)
+            self._parent.append(i)
+            near = np.flatnonzero(np.all(lo_all[:, :2] <= c.hi[:2], 1) & np.all(hi_all[:, :2] >= c.lo[:2], 1)) \
+                if len(lo_all) else np.zeros(0, int)
+            c.tree = cKDTree(vox)
+            roots = set()
+            for j in near:
+                o = self.clusters[j]
+                if reaches(vox, bnd, o.vox, o.boundary, self.merge_m, self.rule, c.tree, o.tree) or (
+                        self.gap_m > 0 and _continues(bnd, dirs, o.boundary, o.dirs, self.gap_m, self.lateral_m)):
+                    roots.add(self._find(j))
+            for r in sorted(roots):
+                ri = self._find(i)
+                if ri != r:
+                    if len(roots) > 1:
+                        self.events.append({"frame": frame, "kind": "merge", "curbs": sorted(roots)})
+                    self._parent[max(ri, r)] = min(ri, r)
+            out.append(self._find(i))
+        self.labels_by_frame[frame] = lab
+        return out
+
+    def finalize(self, points_all: np.ndarray) -> tuple[np.ndarray, list[TrackedCurb]]:
+        """Curb id per input row (-1 = noise) and the curbs; ``points_all`` are the rows' points."""
+        labels = np.full(len(points_all), -1, np.int64)
+        groups: dict[int, list[int]] = {}
+        for i in range(len(self.clusters)):
+            groups.setdefault(self._find(i), []).append(i)
+        curbs: list[TrackedCurb] = []
+        for root in sorted(groups):
+            members = groups[root]
+            rows = np.unique(np.concatenate([self.clusters[m].rows for m in members]))
+            frames = [self.clusters[m].frame for m in members]
+            pts = points_all[rows]
+            path = principal_path(pts)
+            if self.split_height and len(rows) >= self.min_curb_points:
+                run, runs = split_by_height(pts, low_m=self.low_m, path=path, **self.split_params)
+            else:
+                run, runs = np.zeros(len(rows), np.int64), [{"lowered": False, "height_m": float("nan")}]
+            for r, info in enumerate(runs):
+                sel = rows[run == r]
+                if len(sel) < self.min_curb_points:
+                    continue
+                cid = len(curbs)
+                labels[sel] = cid
+                curbs.append(TrackedCurb(cid, sel, members, min(frames), max(frames),
+                                         closed=path.closed and len(runs) == 1, lowered=info["lowered"],
+                                         height_m=info["height_m"]))
+        return labels, curbs
