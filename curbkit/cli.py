@@ -1,7 +1,8 @@
 """``python -m curbkit <verb>``: the command-line front end.
 
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
-(a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``run`` (the main
+(a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
+from candidates), ``run`` (the main
 job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter).
 """
 
@@ -89,6 +90,31 @@ def cmd_associate(args) -> int:
     return 0
 
 
+def _cluster_config(args):
+    from .config import ClusterConfig, apply_overrides, read_overrides
+
+    overrides = read_overrides(args.cluster_config) if getattr(args, "cluster_config", None) else {}
+    if getattr(args, "method", None):
+        overrides["method"] = args.method
+    return apply_overrides(ClusterConfig(), overrides)
+
+
+def cmd_cluster(args) -> int:
+    from . import viz
+    from .curbs import run_cluster
+
+    cfg = _cluster_config(args)
+    cands = Path(args.candidates)
+    out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
+    if args.rrd:
+        with viz.recording(args.rrd) as rec:
+            path = run_cluster(cfg, cands, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+    else:
+        path = run_cluster(cfg, cands, out, progress=not args.no_progress, overwrite=args.overwrite)
+    print(path)
+    return 0
+
+
 def cmd_train(args) -> int:
     from .config import apply_overrides, read_overrides
     from .segmentation.train import TrainConfig, train
@@ -117,9 +143,11 @@ def cmd_evaluate_segmenter(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM."""
+    """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM,
+    curbs (clustering and frame-to-frame association)."""
     from . import viz
     from .candidates import run_associate
+    from .curbs import run_cluster
     from .dataset import Drive
     from .sim.drive import generate_drive
 
@@ -128,20 +156,25 @@ def cmd_run(args) -> int:
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    logging.info("stage 1/3: drive -> %s", drive_path)
+    logging.info("stage 1/4: drive -> %s", drive_path)
     generate_drive(cfg, drive_path, progress=progress)
     with Drive.open(drive_path) as d:
         rrd = out_dir / "drive.rrd"
-        logging.info("stage 2/3: recording of the drive -> %s", rrd)
+        logging.info("stage 2/4: recording of the drive -> %s", rrd)
         if not rrd.exists():
             viz.write_drive_recording(d, rrd, progress=progress)
         acfg = _association_config(args)
         assoc_dir = out_dir / f"associate-{acfg.semantics}"
-        logging.info("stage 3/3: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
+        logging.info("stage 3/4: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
         assoc_rrd = out_dir / f"associate-{acfg.semantics}.rrd"
         with viz.recording(assoc_rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
             path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress,
                                  rec_image_every=1 if cfg.preset == "ci" else 5)
+    ccfg = _cluster_config(args)
+    cluster_dir = out_dir / f"cluster-{acfg.semantics}-{ccfg.method}"
+    logging.info("stage 4/4: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
+    with viz.recording(out_dir / f"cluster-{acfg.semantics}-{ccfg.method}.rrd") as rec:
+        path = run_cluster(ccfg, path, cluster_dir, rec=rec, progress=progress)
     print(path)
     return 0
 
@@ -188,6 +221,19 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(func=cmd_associate)
 
+    def cluster_options(sp):
+        sp.add_argument("--method", default=None, help="dbscan | optics | agglomerative | birch")
+        sp.add_argument("--cluster-config", default=None, help="YAML overrides of ClusterConfig")
+
+    c = sub.add_parser("cluster", help="curbs: clustering and frame-to-frame association of candidates")
+    c.add_argument("candidates", help="a candidates.npz of the associate stage")
+    cluster_options(c)
+    c.add_argument("--out", default=None, help="output directory (default beside the candidates' directory)")
+    c.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    c.add_argument("--overwrite", action="store_true")
+    c.add_argument("--no-progress", action="store_true")
+    c.set_defaults(func=cmd_cluster)
+
     t = sub.add_parser("train", help="train the fisheye segmenter")
     t.add_argument("--config", default=None, help="YAML overrides of TrainConfig (curbkit/segmentation/train.py)")
     t.add_argument("--out", default=None, help="run directory (default outputs/segmentation/run); resumes if present")
@@ -205,6 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="the main job on the built-in drive")
     drive_config(r)
     association_options(r)
+    cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
     r.set_defaults(func=cmd_run)
     return p
@@ -217,12 +264,14 @@ def main(argv: list[str] | None = None) -> int:
     from .dataset import DriveError
     from .io.bag import BagError
     from .candidates import CandidatesError
+    from .clustering import ClusteringError
+    from .curbs import CurbClustersError
     from .rig import CalibrationError
     from .segmentation import SegmenterError
 
     try:
         return args.func(args)
     except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, SegmenterError,
-            FileExistsError) as e:
+            ClusteringError, CurbClustersError, FileExistsError) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

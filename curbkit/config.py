@@ -134,6 +134,14 @@ class ClusterConfig:
     low_m: float = 0.05  # step height below which a curb is lowered
     min_curb_points: int = 60  # smaller curbs are noise
 
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Outlier removal per curb (issue 6, ``curbkit.filters``)."""
+
+    method: str = "delaunay"  # delaunay | ransac
+    params: dict = field(default_factory=dict)  # keyword arguments of the filter function
+
 def _ci() -> DriveConfig:
     return DriveConfig(
         preset="ci",

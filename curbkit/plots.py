@@ -172,3 +172,68 @@ def plot_predictions(images: list, predictions: np.ndarray, alpha: float = 0.5):
             axes[i, j].axis("off")
     fig.tight_layout()
     return fig
+
+
+def plot_clusters_map(points_utm: np.ndarray, labels: np.ndarray, curbs=None, origin_utm=None, ax=None,
+                      title: str | None = None, max_points: int = 200_000, boundary: np.ndarray | None = None):
+    """Points in a random colour per cluster (noise grey), over the ground-truth curbs in thin
+    black when given, like the paper's Fig. 4; ``boundary`` points as magenta crosses."""
+    from .viz import curb_colors
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 8))
+    o = np.asarray(points_utm.mean(0) if origin_utm is None else origin_utm)
+    for c in curbs or []:
+        p = c.points_utm - o
+        ax.plot(p[:, 0], p[:, 1], "-", color="k", lw=0.5, alpha=0.6)
+    idx = np.arange(len(points_utm))[:: max(1, len(points_utm) // max_points)]
+    q = points_utm[idx] - o
+    ax.scatter(q[:, 0], q[:, 1], s=0.5, c=curb_colors(labels[idx]) / 255.0)
+    if boundary is not None and len(boundary):
+        b = boundary - o
+        ax.plot(b[:, 0], b[:, 1], "x", color="magenta", ms=9, mew=2)
+    ax.set_aspect("equal")
+    ax.set_title(title or f"{len(np.unique(labels[labels >= 0]))} clusters")
+    return ax
+
+
+def plot_score_sweep(values, rows: list[dict], xlabel: str, ax=None, target_ratio: tuple = (0.8, 1.2)):
+    """Curbs found / ground-truth runs, purity and completeness against a parameter."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(values, [r["count_ratio"] for r in rows], "o-", label="curbs found / GT runs")
+    ax.plot(values, [r["purity"] for r in rows], "s-", label="mean purity")
+    ax.plot(values, [r["completeness"] for r in rows], "^-", label="mean completeness")
+    ax.axhspan(*target_ratio, color="tab:blue", alpha=0.08)
+    ax.set_xlabel(xlabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return ax
+
+
+def plot_height_profile(s: np.ndarray, step: np.ndarray, gt_lowered: np.ndarray | None = None, low_m: float = 0.05,
+                        ax=None):
+    """The measured step height along a curb, the lowered threshold, and the ground truth's
+    lowered sections shaded."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 2.8))
+    ax.plot(s, step * 100, lw=1, label="measured step (cm)")
+    ax.axhline(low_m * 100, color="tab:red", ls="--", lw=1, label="lowered below")
+    if gt_lowered is not None:
+        ax.fill_between(s, 0, 1, where=gt_lowered, color="tab:orange", alpha=0.3, transform=ax.get_xaxis_transform(),
+                        label="lowered in the HD map")
+    ax.set_xlabel("arc length along the curb (m)")
+    ax.set_ylabel("cm")
+    ax.legend(fontsize=8, loc="upper right")
+    return ax
+
+
+def markdown_table(rows: list[dict], floatfmt: str = ".3f") -> str:
+    """A GitHub-flavoured markdown table of a list of dicts with the same keys."""
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    fmt = lambda v: format(v, floatfmt) if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(keys) + " |", "|" + "|".join("---" for _ in keys) + "|"]
+    lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
+    return "\n".join(lines)

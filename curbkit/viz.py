@@ -29,7 +29,7 @@ from .rig import Rig
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
-    "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs",
+    "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs", "log_filtered_curb",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
     "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
 ]
@@ -220,6 +220,33 @@ def log_curbs(rec: rr.RecordingStream, clusters) -> None:
     origin = np.asarray(clusters.meta["local_origin_utm"])
     log_points_world(rec, f"{CLUSTERS}_final", clusters.points_utm, origin, colors=curb_colors(clusters.curb),
                      radii=0.05)
+
+
+def log_filtered_curb(rec: rr.RecordingStream, curb: int, points_utm: np.ndarray, result, method: str,
+                      origin_utm: np.ndarray, max_edges: int = 20000) -> None:
+    """One curb through a filter: its unfiltered points, inliers (green) and outliers (red),
+    the axis (the medial axis or the fitted curve), and for Delaunay filtering the kept
+    simplices' edges (subsampled to ``max_edges``) and the Voronoi subgraph (static)."""
+    root = f"{FILTERED}/{method}/curb_{curb:04d}"
+    colors = np.where(result.inliers[:, None], np.array([[40, 200, 60]]), np.array([[230, 40, 40]])).astype(np.uint8)
+    rec.log(f"{root}/points", rr.Points3D(points_utm - origin_utm, colors=colors, radii=0.03), static=True)
+    axis = result.axis - origin_utm
+    if result.closed and len(axis) > 2:
+        axis = np.vstack([axis, axis[:1]])
+    rec.log(f"{root}/axis", rr.LineStrips3D([axis], colors=[(255, 200, 0)], radii=0.05), static=True)
+    d = result.diagnostics
+    if method == "delaunay" and "kept" in d and d.get("dim") == 2:
+        # kept triangles' edges and the Voronoi subgraph in the xy plane, at the points' median height
+        tri = d["simplices"][d["kept"]]
+        tri = tri[:: max(1, len(tri) * 3 // max_edges)]
+        xy = d["coords"]
+        off = np.array([*d["coords_origin"][:2], np.median(points_utm[:, 2])]) - origin_utm
+        strips = [np.column_stack([xy[t[[0, 1, 2, 0]]], np.zeros(4)]) + off for t in tri]
+        rec.log(f"{root}/simplices", rr.LineStrips3D(strips, colors=[(120, 120, 255)], radii=0.005), static=True)
+        cc = d["circumcentres"]
+        e = d["edges"][:max_edges]
+        seg = [np.column_stack([cc[[a, b]], np.zeros(2)]) + off for a, b in e]
+        rec.log(f"{root}/voronoi", rr.LineStrips3D(seg, colors=[(200, 0, 200)], radii=0.008), static=True)
 
 
 def log_training_step(rec: rr.RecordingStream, entry: dict) -> None:

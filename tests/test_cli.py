@@ -43,6 +43,8 @@ def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
 def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
     assert main(["run", "--preset", "ci", "--out", str(tmp_path), "--no-progress"]) == 0
     _rrd_verify(tmp_path / "drive.rrd")
+    assert (tmp_path / "cluster-oracle-dbscan" / "curbs.npz").is_file()
+    _rrd_verify(tmp_path / "cluster-oracle-dbscan.rrd")
 
 
 def test_module_entry_point():
@@ -68,3 +70,21 @@ def test_associate_verb(ci_drive_dir, tmp_path):
               "/world/curbs/candidates_accumulated"):
         assert p in paths, p
     assert main(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)]) == 2
+
+
+def test_cluster_verb(ci_candidates, tmp_path, capsys):
+    from curbkit.curbs import CurbClusters
+
+    rrd = tmp_path / "cluster.rrd"
+    assert main(["cluster", str(ci_candidates), "--method", "birch", "--out", str(tmp_path / "cl"), "--rrd", str(rrd),
+                 "--no-progress"]) == 0
+    c = CurbClusters.load(tmp_path / "cl" / "curbs.npz")
+    assert len(c) >= 5 and c.meta["config"]["method"] == "birch"
+    _rrd_verify(rrd)
+    import rerun.chunk as rrc
+
+    paths = {ch.entity_path for ch in rrc.RrdReader(rrd).stream()}
+    for p in ("/world/curbs/clusters", "/world/curbs/clusters/boundary", "/world/curbs/clusters_final", "/events/merges"):
+        assert p in paths, p
+    assert main(["cluster", str(ci_candidates), "--method", "kmeans", "--out", str(tmp_path / "x")]) == 2
+    assert "expected one of" in capsys.readouterr().err

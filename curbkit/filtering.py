@@ -1,0 +1,158 @@
+"""The filtering stage and its artifact: each curb's inlier points and axis polyline, in UTM.
+
+``run_filter(cfg, curbs_path, out_dir)`` runs ``curbkit.filters.FILTERS[cfg.method]`` on every
+curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
+
+=====================  ===========  ==========================================================
+``points_utm``         (N, 3) f8    the inlier points of every curb, UTM, metres
+``curb``               (N,) i4      their curb id (as in ``curbs.npz``)
+``candidate``          (N,) i8      their row in ``candidates.npz``
+``axis_utm``           (M, 3) f8    the axis polylines (medial axis / fitted curve), curb after curb
+``axis_curb``          (M,) i4      the curb each axis vertex belongs to (vertices in order)
+``curbs_points_in``    (C,) i8      points before filtering
+``curbs_points_kept``  (C,) i8      inliers
+``curbs_closed``       (C,) bool    the axis is a closed loop (an island)
+``curbs_lowered``      (C,) bool    copied from ``curbs.npz``
+``curbs_status``       (C,) str     "ok", or why the curb could not be filtered (kept whole)
+``meta``               str          JSON: format_version, method, params, curbs file, epsg, local origin
+=====================  ===========  ==========================================================
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from .config import FilterConfig, to_dict
+from .curbs import CurbClusters
+from .filters import FILTERS, FilterError
+
+__all__ = ["FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
+
+log = logging.getLogger(__name__)
+FORMAT_VERSION = 1
+FIELDS = {"points_utm": (np.float64, (3,)), "curb": (np.int32, ()), "candidate": (np.int64, ()),
+          "axis_utm": (np.float64, (3,)), "axis_curb": (np.int32, ())}
+CURB_FIELDS = ("points_in", "points_kept", "closed", "lowered", "status")
+
+
+class FilteredCurbsError(ValueError):
+    pass
+
+
+@dataclass
+class FilteredCurbs:
+    arrays: dict[str, np.ndarray]
+    curbs: dict[str, np.ndarray]
+    meta: dict
+
+    def __len__(self) -> int:
+        return len(self.curbs["status"])
+
+    @property
+    def points_utm(self) -> np.ndarray:
+        return self.arrays["points_utm"]
+
+    @property
+    def curb(self) -> np.ndarray:
+        return self.arrays["curb"]
+
+    def axis(self, i: int) -> np.ndarray:
+        return self.arrays["axis_utm"][self.arrays["axis_curb"] == i]
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        tmp = path.with_name(path.name + ".partial.npz")
+        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **self.arrays,
+                 **{f"curbs_{k}": v for k, v in self.curbs.items()})
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "FilteredCurbs":
+        path = Path(path)
+        if not path.is_file():
+            raise FilteredCurbsError(f"{path}: filtered curbs file not found (run `python -m curbkit filter`)")
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in [*FIELDS, *(f"curbs_{f}" for f in CURB_FIELDS), "meta"] if k not in z.files]
+            if missing:
+                raise FilteredCurbsError(f"{path}: missing field(s) {missing}")
+            arrays = {}
+            for k, (dtype, shape) in FIELDS.items():
+                a = z[k]
+                if a.dtype != dtype or a.shape[1:] != shape:
+                    raise FilteredCurbsError(f"{path}: field '{k}': expected {np.dtype(dtype)} of shape (N, {shape}), "
+                                             f"got {a.dtype} {a.shape}")
+                arrays[k] = a
+            curbs = {f: z[f"curbs_{f}"] for f in CURB_FIELDS}
+            meta = json.loads(str(z["meta"]))
+        return cls(arrays, curbs, meta)
+
+
+def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), progress: bool = False, rec=None):
+    """Filter every curb; returns (FilteredCurbs without meta, per-curb FilterResults)."""
+    if cfg.method not in FILTERS:
+        raise FilterError(f"filter method {cfg.method!r}: expected one of {sorted(FILTERS)}")
+    fn = FILTERS[cfg.method]
+    pts, cid, cand, axes, axis_id, results = [], [], [], [], [], []
+    table = {k: [] for k in CURB_FIELDS}
+    cand_all = clusters.points["candidate"]
+    for i, rows in enumerate(tqdm(clusters.groups(), desc=f"filter ({cfg.method})", unit="curb", disable=not progress)):
+        p = clusters.points_utm[rows]
+        r = fn(p, **cfg.params)
+        results.append(r)
+        pts.append(p[r.inliers])
+        cid.append(np.full(int(r.inliers.sum()), i, np.int32))
+        cand.append(cand_all[rows][r.inliers])
+        axes.append(r.axis)
+        axis_id.append(np.full(len(r.axis), i, np.int32))
+        table["points_in"].append(len(p))
+        table["points_kept"].append(int(r.inliers.sum()))
+        table["closed"].append(r.closed)
+        table["lowered"].append(bool(clusters.curbs["lowered"][i]))
+        table["status"].append(r.status)
+        if rec is not None:
+            from .viz import log_filtered_curb
+
+            log_filtered_curb(rec, i, p, r, cfg.method, np.asarray(clusters.meta["local_origin_utm"]))
+    cat = lambda xs, shape, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt)  # noqa: E731
+    arrays = {"points_utm": cat(pts, (0, 3), np.float64), "curb": cat(cid, (0,), np.int32),
+              "candidate": cat(cand, (0,), np.int64), "axis_utm": cat(axes, (0, 3), np.float64),
+              "axis_curb": cat(axis_id, (0,), np.int32)}
+    curbs = {"points_in": np.array(table["points_in"], np.int64), "points_kept": np.array(table["points_kept"], np.int64),
+             "closed": np.array(table["closed"], bool), "lowered": np.array(table["lowered"], bool),
+             "status": np.array(table["status"], dtype=str) if table["status"] else np.zeros(0, "U1")}
+    return FilteredCurbs(arrays, curbs, {}), results
+
+
+def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, rec=None, progress: bool = True,
+               overwrite: bool = False) -> Path:
+    """Filtered curbs of a ``curbs.npz`` -> ``out_dir/filtered.npz`` (skipped when up to date)."""
+    curbs_path = Path(curbs_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    result = out / "filtered.npz"
+    clusters = CurbClusters.load(curbs_path)
+    stamp = {"method": cfg.method, "params": to_dict(cfg)["params"], "curbs": str(curbs_path.resolve()),
+             "curbs_mtime_ns": curbs_path.stat().st_mtime_ns}
+    if result.exists() and not overwrite and rec is None:
+        try:
+            if FilteredCurbs.load(result).meta.get("stamp") == stamp:
+                log.info("filtered curbs %s already computed; skipping", result)
+                return result
+        except FilteredCurbsError:
+            pass
+    t = time.perf_counter()
+    filtered, _ = filter_curbs(clusters, cfg, progress=progress, rec=rec)
+    filtered.meta = {"format_version": FORMAT_VERSION, "method": cfg.method, "params": to_dict(cfg)["params"],
+                     "curbs_file": str(curbs_path), "epsg": clusters.meta.get("epsg"),
+                     "local_origin_utm": clusters.meta.get("local_origin_utm"), "stamp": stamp,
+                     "seconds": round(time.perf_counter() - t, 3)}
+    filtered.save(result)
+    return result

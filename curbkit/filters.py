@@ -1,0 +1,267 @@
+"""Outlier removal on one curb cluster: Delaunay filtering (the medial axis) and RANSAC
+polynomial fitting (paper §III-C.2, §III-C.3).
+
+``delaunay_filter(points)``: tetrahedralize the cluster (``scipy.spatial.Delaunay``, Qhull), compute
+every tetrahedron's circumscribed sphere at once (centre = Voronoi vertex, from the linear
+system ``2 (p_i - p_0) . c = |p_i|^2 - |p_0|^2`` of the paper's equation 3), drop the tetrahedra
+whose circumradius is large (they span gaps and outliers), join the circumcentres of kept
+tetrahedra that share a face (the Voronoi subgraph), take the shortest path through it between
+the curb's two ends as the medial axis (``scipy.sparse.csgraph``), and keep the points close to
+it (exact point-to-segment distances).  Thresholds are relative to the data by default:
+
+* circumradius: ``radius_factor`` times the median circumradius (``radius_m`` sets metres);
+* distance to the axis: ``median + keep_mads * 1.4826 * MAD`` of the points' distances, at
+  least ``min_keep_m`` (``keep_m`` sets metres).
+
+The two ends are those of the longest shortest path through the subgraph's largest connected
+piece (a double sweep), so a curb turning through 90 degrees runs from leg to leg.  A closed
+curb (an island ring, found by :func:`curbkit.clustering.principal_path`) has no ends: its axis
+is a loop, the shortest path from a node to the node farthest from it and back the other way
+round.  Flat clouds (coplanar points) are triangulated in their plane (triangles and
+circumcircles), duplicates are merged, and fewer than ``d + 2`` distinct points give a
+result with ``status`` saying so and every point kept.
+
+``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
+``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
+degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
+within ``residual_m`` metres of the curve (an absolute threshold, as in the paper).  It cannot describe a curb that folds back on
+itself in that frame (an island ring, a U-turn): the notebook shows it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.spatial import Delaunay, QhullError, cKDTree
+
+__all__ = ["FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
+           "FilterError"]
+
+
+class FilterError(ValueError):
+    pass
+
+
+@dataclass
+class FilterResult:
+    """``inliers`` (N,) bool, ``axis`` (M, 3) polyline, ``closed`` loop or not, ``status`` ("ok" or
+    why the input could not be filtered), and method-specific ``diagnostics``."""
+
+    inliers: np.ndarray
+    axis: np.ndarray
+    closed: bool = False
+    status: str = "ok"
+    diagnostics: dict = field(default_factory=dict)
+
+
+def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centres and radii of the circumscribed spheres of simplices ``vertices`` (S, d+1, d), all at
+    once: ``2 (p_i - p_0) . c = |p_i|^2 - |p_0|^2``, i = 1..d.  Degenerate simplices get radius inf."""
+    p0 = vertices[:, :1, :]
+    A = 2.0 * (vertices[:, 1:, :] - p0)
+    b = (vertices[:, 1:, :] ** 2).sum(-1) - (p0 ** 2).sum(-1)
+    det = np.linalg.det(A)
+    scale = np.abs(A).max(axis=(1, 2)) ** A.shape[1] + 1e-300
+    ok = np.abs(det) > 1e-12 * scale
+    centres = np.full((len(vertices), vertices.shape[2]), np.nan)
+    if ok.any():
+        centres[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+    radii = np.where(ok, np.linalg.norm(centres - vertices[:, 0, :], axis=1), np.inf)
+    return centres, radii
+
+
+def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False) -> np.ndarray:
+    """Exact distance from every point to a polyline (point-to-segment)."""
+    from .io.hdmap import CurbLine
+    from .metrics import CurbIndex
+
+    line = np.asarray(line, dtype=np.float64)
+    if closed and len(line) > 2 and np.linalg.norm(line[0] - line[-1]) > 0:
+        line = np.vstack([line, line[:1]])
+    if len(line) < 2:
+        return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
+    pts3 = np.column_stack([points, np.zeros(len(points))]) if points.shape[1] == 2 else points
+    line3 = np.column_stack([line, np.zeros(len(line))]) if line.shape[1] == 2 else line
+    step = max(float(np.median(np.linalg.norm(np.diff(line3, axis=0), axis=1))), 1e-3)
+    return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
+
+
+def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float) -> float:
+    med = float(np.median(d))
+    mad = float(np.median(np.abs(d - med)))
+    return max(med + keep_mads * 1.4826 * mad, min_keep)
+
+
+def _pca_line(points: np.ndarray) -> np.ndarray:
+    c = points.mean(0)
+    u = np.linalg.svd(points - c, full_matrices=False)[2][0]
+    t = (points - c) @ u
+    return c + np.outer([t.min(), t.max()], u)
+
+
+def _shortest(graph, a: int, b: int) -> list[int]:
+    _, pred = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
+    if pred[b] < 0 and a != b:
+        return []
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
+
+
+def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: float | None = None,
+                    keep_mads: float = 2.0, min_keep_m: float = 0.05, keep_m: float | None = None,
+                    closed: bool | None = None, space: str = "xy") -> FilterResult:
+    """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
+    decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise FilterError("points: contains NaN or infinite coordinates")
+    n = len(points)
+    centre = points.mean(0) if n else np.zeros(3)
+    local = points - centre  # UTM-sized coordinates would cost Qhull its precision
+    uniq, inv = np.unique(np.round(local, 6), axis=0, return_inverse=True)
+    inv = inv.ravel()
+    # flat clouds: triangulate in their plane
+    if len(uniq) >= 3:
+        _, sv, vt = np.linalg.svd(uniq - uniq.mean(0), full_matrices=False)
+    else:
+        sv, vt = np.zeros(3), np.eye(3)
+    dim = 3 if space == "xyz" and len(uniq) >= 5 and sv[2] > 1e-6 * max(sv[0], 1e-12) else 2
+    if space == "xy":
+        vt = np.eye(3)
+    if dim == 2 and len(uniq) >= 4 and sv[1] <= 1e-6 * max(sv[0], 1e-12):
+        return FilterResult(np.ones(n, bool), _pca_line(points) if n else np.zeros((0, 3)), status="collinear")
+    if len(uniq) < dim + 2:
+        return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")
+    coords = uniq if dim == 3 else (uniq - uniq.mean(0)) @ vt[:2].T
+    if space == "xy":
+        coords = uniq[:, :2] - uniq[:, :2].mean(0)
+    try:
+        tri = Delaunay(coords)
+    except QhullError as e:
+        return FilterResult(np.ones(n, bool), _pca_line(points), status=f"qhull failed: {str(e).splitlines()[0]}")
+    simplices = tri.simplices
+    cc, radii = circumspheres(coords[simplices])
+    finite = np.isfinite(radii)
+    thr = radius_m if radius_m is not None else radius_factor * float(np.median(radii[finite])) if finite.any() else 0.0
+    keep = finite & (radii <= thr)
+    kept = np.flatnonzero(keep)
+    if len(kept) < 2:
+        return FilterResult(np.ones(n, bool), _pca_line(points), status="no simplices under the radius threshold",
+                            diagnostics={"radii": radii, "radius_threshold": thr})
+    # Voronoi subgraph: kept simplices that share a face
+    nb = tri.neighbors[kept]
+    src = np.repeat(kept, nb.shape[1])
+    dst = nb.ravel()
+    m = (dst >= 0) & keep[np.maximum(dst, 0)] & (src < dst)
+    src, dst = src[m], dst[m]
+    index = np.full(len(simplices), -1)
+    index[kept] = np.arange(len(kept))
+    a, b = index[src], index[dst]
+    w = np.linalg.norm(cc[src] - cc[dst], axis=1) + 1e-12
+    g = coo_matrix((w, (a, b)), shape=(len(kept), len(kept))).tocsr()
+    ncomp, comp = connected_components(g, directed=False)
+    main = np.argmax(np.bincount(comp))
+    nodes = np.flatnonzero(comp == main)
+    sub = g[nodes][:, nodes]
+    d0 = dijkstra(sub, directed=False, indices=0)
+    s = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
+    ds = dijkstra(sub, directed=False, indices=s)
+    t = int(np.argmax(np.where(np.isfinite(ds), ds, -1)))
+    path = _shortest(sub, s, t)
+    loop = False
+    if closed is not False and len(path) > 2:
+        # a ring: without the path's inner nodes, t is still reached from s the other way round,
+        # far from the first path (an open band would give a path alongside it)
+        inner = np.array(path[1:-1])
+        mask = np.ones(len(nodes), bool)
+        mask[inner] = False
+        keep_idx = np.flatnonzero(mask)
+        sub2 = sub[keep_idx][:, keep_idx]
+        pos = {v: i for i, v in enumerate(keep_idx)}
+        back = [int(keep_idx[i]) for i in _shortest(sub2, pos[t], pos[s])]
+        if len(back) > 2:
+            fwd_pts, back_pts = cc[kept[nodes[path]]], cc[kept[nodes[back]]]
+            apart = cKDTree(fwd_pts).query(back_pts)[0].max()
+            length = np.linalg.norm(np.diff(fwd_pts, axis=0), axis=1).sum()
+            loop = bool(closed) or apart > 0.25 * length
+            if loop:
+                path = path + back[1:-1]
+    closed = loop
+    centres = cc[kept[nodes[path]]]
+    if space == "xy":  # heights of the axis: the mean of each triangle's corners
+        zc = uniq[simplices[kept[nodes[path]]], 2].mean(1)
+        axis_local = np.column_stack([centres + uniq[:, :2].mean(0), zc])
+    else:
+        axis_local = centres if dim == 3 else centres @ vt[:2] + uniq.mean(0)
+    d_uniq = polyline_distance(uniq[:, :2], axis_local[:, :2], closed=closed) if space == "xy" else \
+        polyline_distance(uniq, axis_local, closed=closed)
+    keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
+    inliers = d_uniq[inv] <= keep_thr
+    diag = {"dim": dim, "simplices": simplices, "coords": coords, "radii": radii, "radius_threshold": thr,
+            "kept": kept, "circumcentres": cc, "edges": np.column_stack([src, dst]), "component_nodes": kept[nodes],
+            "keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre, "plane": vt,
+            "coords_origin": centre + (np.array([*uniq[:, :2].mean(0), 0.0]) if space == "xy" else 0.0)}
+    return FilterResult(inliers, axis_local + centre, closed=bool(closed), diagnostics=diag)
+
+
+def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int = 5, residual_m: float = 0.15,
+                  samples: int = 200, seed: int = 0, max_trials: int = 100, fit_points: int = 1500) -> FilterResult:
+    """RANSAC polynomial filtering of one curb cluster (see the module docstring).  ``degree``
+    None chooses 1..``max_degree`` per cluster: the smallest of ``n ln(mean truncated squared
+    residual) + k ln n`` (a BIC on residuals capped at the threshold)."""
+    from sklearn.linear_model import LinearRegression, RANSACRegressor
+
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise FilterError("points: contains NaN or infinite coordinates")
+    n = len(points)
+    if n < 4:
+        return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")
+    centre = points.mean(0)
+    q = points - centre
+    _, sv, vt = np.linalg.svd(q[:, :2], full_matrices=False)
+    u, v = vt[0], vt[1]
+    x, y = q[:, :2] @ u, q[:, :2] @ v
+    if sv[0] < 1e-9:
+        return FilterResult(np.ones(n, bool), points[:1].copy(), status="collinear")
+    thr = float(residual_m)
+    # the consensus search runs on at most ``fit_points`` points; residuals are then taken for all
+    sub = np.random.default_rng(seed).choice(n, fit_points, replace=False) if n > fit_points else np.arange(n)
+    best = None
+    scale = max(float(np.abs(x).max()), 1e-9)  # powers of x / scale stay in [-1, 1]
+    powers = lambda xx, deg: np.column_stack([(xx / scale) ** k for k in range(1, deg + 1)])  # noqa: E731
+    for deg in ([degree] if degree else range(1, max_degree + 1)):
+        if n < deg + 2:
+            break
+        F = powers(x, deg)
+        try:
+            r = RANSACRegressor(LinearRegression(), residual_threshold=thr, random_state=seed, max_trials=max_trials,
+                                min_samples=deg + 1).fit(F[sub], y[sub])
+        except ValueError:  # no consensus set found for this degree
+            continue
+        res = np.abs(y - r.predict(F))
+        score = n * np.log(np.mean(np.minimum(res, thr) ** 2) + 1e-12) + (deg + 1) * np.log(n)
+        if best is None or score < best[0]:
+            best = (score, deg, r, res)
+    if best is None:
+        return FilterResult(np.ones(n, bool), _pca_line(points), status="ransac found no consensus")
+    _, deg, r, res = best
+    inliers = res <= thr
+    xs = np.linspace(x[inliers].min(), x[inliers].max(), samples)
+    ys = r.predict(powers(xs, deg))
+    zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
+    axis = np.column_stack([xs[:, None] * u + ys[:, None] * v, np.polyval(zfit, xs)]) + centre
+    return FilterResult(inliers, axis, diagnostics={"degree": deg, "residual_threshold": thr, "residuals": res,
+                                                   "frame_u": u, "frame_v": v})
+
+
+FILTERS = {"delaunay": delaunay_filter, "ransac": ransac_filter}

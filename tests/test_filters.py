@@ -1,0 +1,112 @@
+"""Delaunay (medial axis) and RANSAC filtering of curb clusters, and the filtering stage."""
+
+import numpy as np
+import pytest
+
+from curbkit.filters import FilterError, circumspheres, delaunay_filter, polyline_distance, ransac_filter
+from curbkit.sim.shapes import curb_line, sample_curb
+
+UTM = np.array([650_000.0, 6_565_000.0, 30.0])
+
+
+def _curb(kind, noise=0.05, outliers=0.2, seed=0, **kw):
+    line = curb_line(kind, 40.0, radius=12.0)
+    pts, out, s = sample_curb(line, density=100, band_m=0.05, lateral_noise=noise, outlier_fraction=outliers,
+                              rng=seed, **kw)
+    return pts + UTM, out, line + UTM
+
+
+@pytest.mark.parametrize("kind", ["straight", "curve", "corner", "ring"])
+def test_delaunay_keeps_the_curb_and_rejects_outliers(kind):
+    """The issue's check, with one set of parameters: 5 cm noise, 20 % outliers."""
+    pts, out, line = _curb(kind)
+    r = delaunay_filter(pts)
+    assert r.status == "ok"
+    assert r.inliers[~out].mean() >= 0.85
+    assert (~r.inliers[out]).mean() >= 0.90
+    # the axis follows the curb
+    assert np.percentile(polyline_distance(r.axis, line), 90) < 0.15
+    assert r.closed == (kind == "ring")
+
+
+@pytest.mark.parametrize("kind", ["straight", "curve"])
+def test_ransac_on_shapes_a_polynomial_describes(kind):
+    pts, out, _ = _curb(kind)
+    r = ransac_filter(pts)
+    assert r.inliers[~out].mean() >= 0.85 and (~r.inliers[out]).mean() >= 0.90
+    assert 1 <= r.diagnostics["degree"] <= 5
+
+
+def test_ransac_fails_on_an_island_where_delaunay_does_not():
+    pts, out, _ = _curb("ring")
+    assert ransac_filter(pts).inliers[~out].mean() < 0.6  # a ring is no function in any frame
+    assert delaunay_filter(pts).inliers[~out].mean() > 0.9
+
+
+def test_quarter_circle_axis_follows_the_curve():
+    pts, _, line = _curb("curve", outliers=0.0)
+    r = delaunay_filter(pts)
+    d = polyline_distance(r.axis, line)
+    assert np.max(d) < 0.2
+    # covers the arc from end to end
+    assert np.linalg.norm(r.axis[0, :2] - line[0, :2]) < 1.0 or np.linalg.norm(r.axis[0, :2] - line[-1, :2]) < 1.0
+
+
+def test_circumspheres_exact():
+    rng = np.random.default_rng(0)
+    c = rng.normal(size=(50, 3))
+    r = rng.uniform(0.5, 2, 50)
+    dirs = rng.normal(size=(50, 4, 3))
+    dirs /= np.linalg.norm(dirs, axis=2, keepdims=True)
+    cc, rr_ = circumspheres(c[:, None, :] + r[:, None, None] * dirs)
+    np.testing.assert_allclose(cc, c, atol=1e-9)
+    np.testing.assert_allclose(rr_, r, atol=1e-9)
+    flat = np.zeros((1, 4, 3))
+    flat[0, :, :2] = rng.normal(size=(4, 2))  # coplanar: no sphere
+    assert np.isinf(circumspheres(flat)[1][0])
+
+
+def test_invariance_under_rigid_transform():
+    pts, out, _ = _curb("corner", seed=3)
+    r0 = delaunay_filter(pts - UTM)
+    a = 0.7
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    moved = (pts - UTM) @ R.T + np.array([512_345.678, 7_001_234.5, 120.0])
+    r1 = delaunay_filter(moved)
+    assert (r0.inliers != r1.inliers).mean() < 0.002
+    r2 = ransac_filter(moved)
+    assert (ransac_filter(pts - UTM).inliers != r2.inliers).mean() < 0.01
+
+
+def test_degenerate_inputs():
+    assert delaunay_filter(np.zeros((0, 3))).status == "too_few_points"
+    r = delaunay_filter(UTM + np.random.default_rng(0).normal(size=(3, 3)))
+    assert r.status == "too_few_points" and r.inliers.all()
+    line = UTM + np.outer(np.linspace(0, 10, 50), [1.0, 0.5, 0.0])
+    assert delaunay_filter(line).status == "collinear"
+    dup = np.repeat(_curb("straight", outliers=0.0)[0][:200], 3, axis=0)  # every point three times
+    r = delaunay_filter(dup)
+    assert r.status == "ok" and r.inliers.reshape(-1, 3).all(1).sum() == r.inliers.reshape(-1, 3).any(1).sum()
+    flat = _curb("straight", outliers=0.1)[0]
+    flat[:, 2] = UTM[2]  # coplanar points: triangulated in their plane
+    assert delaunay_filter(flat, space="xyz").status == "ok"
+    assert ransac_filter(np.zeros((2, 3))).status == "too_few_points"
+    with pytest.raises(FilterError, match=r"\(N, 3\)"):
+        delaunay_filter(np.zeros((5, 2)))
+    with pytest.raises(FilterError, match="NaN"):
+        ransac_filter(np.full((9, 3), np.nan))
+
+
+def test_stage_filters_every_curb(ci_candidates, tmp_path):
+    from curbkit.config import ClusterConfig, FilterConfig
+    from curbkit.curbs import CurbClusters, run_cluster
+    from curbkit.filtering import FilteredCurbs, run_filter
+
+    curbs = run_cluster(ClusterConfig(), ci_candidates, tmp_path / "cl", progress=False)
+    n = len(CurbClusters.load(curbs))
+    for method in ("delaunay", "ransac"):
+        f = FilteredCurbs.load(run_filter(FilterConfig(method=method), curbs, tmp_path / method, progress=False))
+        assert len(f) == n and set(np.unique(f.curb)) <= set(range(n))
+        assert (f.curbs["points_kept"] <= f.curbs["points_in"]).all()
+        assert 0.5 < f.curbs["points_kept"].sum() / f.curbs["points_in"].sum() < 1.0
+        assert all(len(f.axis(i)) >= 2 for i in range(n))
