@@ -89,10 +89,20 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
     return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
 
 
-def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float) -> float:
-    med = float(np.median(d))
-    mad = float(np.median(np.abs(d - med)))
-    return max(med + keep_mads * 1.4826 * mad, min_keep)
+def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float, iterations: int = 4) -> float:
+    """``median + keep_mads * 1.4826 * MAD`` of the distances, recomputed on the points inside the
+    previous threshold a few times, so a large outlier fraction does not widen it."""
+    sel = d
+    thr = np.inf
+    for _ in range(iterations):
+        med = float(np.median(sel))
+        mad = float(np.median(np.abs(sel - med)))
+        thr = max(med + keep_mads * 1.4826 * mad, min_keep)
+        inside = d[d <= thr]
+        if len(inside) == len(sel) or len(inside) < 3:
+            break
+        sel = inside
+    return thr
 
 
 def _pca_line(points: np.ndarray) -> np.ndarray:
@@ -100,6 +110,41 @@ def _pca_line(points: np.ndarray) -> np.ndarray:
     u = np.linalg.svd(points - c, full_matrices=False)[2][0]
     t = (points - c) @ u
     return c + np.outer([t.min(), t.max()], u)
+
+
+def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
+    """The graph's larger connected pieces (at least ``min_share`` of the nodes, and the largest),
+    joined by their shortest links (a minimum spanning tree over the pieces): a gap in a thin
+    curb's triangulation (simplices over the radius threshold) does not cut its axis short.
+    Returns the graph with the bridges and the nodes of the joined pieces."""
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    ncomp, comp = connected_components(g, directed=False)
+    sizes = np.bincount(comp)
+    big = np.flatnonzero((sizes >= max(3, min_share * len(comp))) | (sizes == sizes.max()))
+    nodes = np.flatnonzero(np.isin(comp, big))
+    if len(big) == 1:
+        return g, nodes
+    trees = {c: cKDTree(pos[comp == c]) for c in big}
+    members = {c: np.flatnonzero(comp == c) for c in big}
+    k = len(big)
+    dist = np.zeros((k, k))
+    link = {}
+    for i in range(k):
+        for j in range(i + 1, k):
+            d, idx = trees[big[j]].query(pos[members[big[i]]])
+            a = int(np.argmin(d))
+            dist[i, j] = d[a] + 1e-9
+            link[i, j] = (int(members[big[i]][a]), int(members[big[j]][idx[a]]), float(d[a]) + 1e-9)
+    mst = minimum_spanning_tree(dist).tocoo()
+    rows, cols, vals = [], [], []
+    for i, j in zip(mst.row, mst.col):
+        a, b, w = link[min(i, j), max(i, j)]
+        rows += [a]
+        cols += [b]
+        vals += [w]
+    bridges = coo_matrix((vals, (rows, cols)), shape=g.shape)
+    return (g + bridges).tocsr(), nodes
 
 
 def _shortest(graph, a: int, b: int) -> list[int]:
@@ -113,8 +158,9 @@ def _shortest(graph, a: int, b: int) -> list[int]:
 
 
 def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: float | None = None,
-                    keep_mads: float = 2.0, min_keep_m: float = 0.05, keep_m: float | None = None,
-                    closed: bool | None = None, space: str = "xy") -> FilterResult:
+                    keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = None,
+                    closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
+                    corridor_factor: float = 5.0, smooth: int = 9) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
     points = np.asarray(points, dtype=np.float64)
@@ -166,10 +212,9 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     a, b = index[src], index[dst]
     w = np.linalg.norm(cc[src] - cc[dst], axis=1) + 1e-12
     g = coo_matrix((w, (a, b)), shape=(len(kept), len(kept))).tocsr()
-    ncomp, comp = connected_components(g, directed=False)
-    main = np.argmax(np.bincount(comp))
-    nodes = np.flatnonzero(comp == main)
+    g, nodes = _bridged(g, cc[kept], min_share=bridge_share)
     sub = g[nodes][:, nodes]
+    pos_cc = cc[kept[nodes]]
     d0 = dijkstra(sub, directed=False, indices=0)
     s = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
     ds = dijkstra(sub, directed=False, indices=s)
@@ -177,24 +222,31 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     path = _shortest(sub, s, t)
     loop = False
     if closed is not False and len(path) > 2:
-        # a ring: without the path's inner nodes, t is still reached from s the other way round,
-        # far from the first path (an open band would give a path alongside it)
-        inner = np.array(path[1:-1])
-        mask = np.ones(len(nodes), bool)
-        mask[inner] = False
-        keep_idx = np.flatnonzero(mask)
+        # a ring: with a corridor round the first path removed (but the ends kept), t is still
+        # reached from s the other way round, far from the first path
+        corridor = corridor_factor * thr
+        tree = cKDTree(pos_cc)
+        near_path = np.zeros(len(nodes), bool)
+        near_path[np.concatenate(tree.query_ball_point(pos_cc[path], corridor))] = True
+        near_ends = np.zeros(len(nodes), bool)
+        near_ends[np.concatenate(tree.query_ball_point(pos_cc[[s, t]], corridor))] = True
+        keep_idx = np.flatnonzero(~near_path | near_ends)
         sub2 = sub[keep_idx][:, keep_idx]
         pos = {v: i for i, v in enumerate(keep_idx)}
         back = [int(keep_idx[i]) for i in _shortest(sub2, pos[t], pos[s])]
         if len(back) > 2:
-            fwd_pts, back_pts = cc[kept[nodes[path]]], cc[kept[nodes[back]]]
-            apart = cKDTree(fwd_pts).query(back_pts)[0].max()
-            length = np.linalg.norm(np.diff(fwd_pts, axis=0), axis=1).sum()
-            loop = bool(closed) or apart > 0.25 * length
+            # the other half of a ring runs well outside the corridor and is about as densely
+            # triangulated as the first; a detour through sparse outliers is not
+            apart = cKDTree(pos_cc[path]).query(pos_cc[back])[0].max()
+            loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
             if loop:
                 path = path + back[1:-1]
     closed = loop
     centres = cc[kept[nodes[path]]]
+    if smooth > 1 and len(centres) > smooth:  # the Voronoi path zigzags across the band
+        from scipy.ndimage import uniform_filter1d
+
+        centres = uniform_filter1d(centres, smooth, axis=0, mode="wrap" if closed else "nearest")
     if space == "xy":  # heights of the axis: the mean of each triangle's corners
         zc = uniq[simplices[kept[nodes[path]]], 2].mean(1)
         axis_local = np.column_stack([centres + uniq[:, :2].mean(0), zc])
