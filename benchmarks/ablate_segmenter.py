@@ -9,6 +9,7 @@ Three runs with everything else equal (train route default-seed0, val ci-seed0, 
 
 each evaluated on every image of the held-out test route ci-seed1 at 320x512.  Results go
 to ``outputs/benchmarks/segmenter_ablation.json`` and a bar plot beside it; runs resume.
+The shipped copy of the result is ``data/models/segmenter_ablation.json`` (notebook 01 shows it).
 
     python benchmarks/ablate_segmenter.py --iterations 600 --threads 1
 """
@@ -63,19 +64,9 @@ def plot(result: dict, dest) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from curbkit.plots import plot_ablation
 
-    names = list(result["runs"])
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    x = np.arange(len(names))
-    for j, (key, label) in enumerate([("curb_iou", "curb IoU"), ("curb_accuracy", "curb accuracy"), ("miou", "mIoU")]):
-        ax.bar(x + (j - 1) * 0.27, [result["runs"][n][key] for n in names], 0.27, label=label)
-    ax.set_xticks(x, names)
-    ax.set_ylim(0, 1)
-    ax.legend(loc="lower right")
-    ax.set_title(f"test route {result['test_route']}, {result['iterations']} steps, {result['image_size'][0]}x{result['image_size'][1]}")
-    fig.tight_layout()
-    fig.savefig(dest, dpi=120)
+    plot_ablation(result).figure.savefig(dest, dpi=120)
 
 
 if __name__ == "__main__":

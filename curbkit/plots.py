@@ -237,3 +237,22 @@ def markdown_table(rows: list[dict], floatfmt: str = ".3f") -> str:
     lines = ["| " + " | ".join(keys) + " |", "|" + "|".join("---" for _ in keys) + "|"]
     lines += ["| " + " | ".join(fmt(r.get(k, "")) for k in keys) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def plot_ablation(result: dict, ax=None):
+    """Curb IoU, curb accuracy and mIoU of the segmenter ablation runs (benchmarks/ablate_segmenter.py)."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 3.2))
+    names = list(result["runs"])
+    x = np.arange(len(names))
+    for j, (key, label) in enumerate([("curb_iou", "curb IoU"), ("curb_accuracy", "curb accuracy"), ("miou", "mIoU")]):
+        vals = [result["runs"][n][key] for n in names]
+        bars = ax.bar(x + (j - 1) * 0.27, vals, 0.27, label=label)
+        ax.bar_label(bars, fmt="%.2f", fontsize=7)
+    ax.set_xticks(x, names, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.legend(loc="lower right", fontsize=8)
+    h, w = result["image_size"]
+    ax.set_title(f"test route {result['test_route']}, {result['iterations']} steps each, {h}x{w}")
+    ax.figure.tight_layout()
+    return ax
