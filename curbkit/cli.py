@@ -2,7 +2,7 @@
 
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
-from candidates), ``run`` (the main
+from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
 job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter).
 """
 
@@ -115,6 +115,25 @@ def cmd_cluster(args) -> int:
     return 0
 
 
+def cmd_filter(args) -> int:
+    import json
+
+    from . import viz
+    from .config import FilterConfig
+    from .filtering import run_filter
+
+    cfg = FilterConfig(method=args.method, params=json.loads(args.params) if args.params else {})
+    curbs = Path(args.curbs)
+    out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
+    if args.rrd:
+        with viz.recording(args.rrd) as rec:
+            path = run_filter(cfg, curbs, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+    else:
+        path = run_filter(cfg, curbs, out, progress=not args.no_progress, overwrite=args.overwrite)
+    print(path)
+    return 0
+
+
 def cmd_train(args) -> int:
     from .config import apply_overrides, read_overrides
     from .segmentation.train import TrainConfig, train
@@ -144,10 +163,12 @@ def cmd_evaluate_segmenter(args) -> int:
 
 def cmd_run(args) -> int:
     """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM,
-    curbs (clustering and frame-to-frame association)."""
+    curbs (clustering and frame-to-frame association), outlier removal (Delaunay and RANSAC)."""
     from . import viz
     from .candidates import run_associate
+    from .config import FilterConfig
     from .curbs import run_cluster
+    from .filtering import run_filter
     from .dataset import Drive
     from .sim.drive import generate_drive
 
@@ -172,9 +193,14 @@ def cmd_run(args) -> int:
                                  rec_image_every=1 if cfg.preset == "ci" else 5)
     ccfg = _cluster_config(args)
     cluster_dir = out_dir / f"cluster-{acfg.semantics}-{ccfg.method}"
-    logging.info("stage 4/4: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
+    logging.info("stage 4/5: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
     with viz.recording(out_dir / f"cluster-{acfg.semantics}-{ccfg.method}.rrd") as rec:
         path = run_cluster(ccfg, path, cluster_dir, rec=rec, progress=progress)
+    for method in ("delaunay", "ransac"):
+        fdir = out_dir / f"{cluster_dir.name}-{method}"
+        logging.info("stage 5/5: outlier removal (%s) -> %s", method, fdir)
+        with viz.recording(out_dir / f"{fdir.name}.rrd") as rec:
+            run_filter(FilterConfig(method=method), path, fdir, rec=rec, progress=progress)
     print(path)
     return 0
 
@@ -234,6 +260,16 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_cluster)
 
+    f = sub.add_parser("filter", help="outlier removal per curb: Delaunay (medial axis) or RANSAC")
+    f.add_argument("curbs", help="a curbs.npz of the cluster stage")
+    f.add_argument("--method", default="delaunay", help="delaunay | ransac")
+    f.add_argument("--params", default=None, help='JSON keyword arguments of the filter, e.g. \'{"keep_mads": 2}\'')
+    f.add_argument("--out", default=None, help="output directory (default beside the curbs' directory)")
+    f.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    f.add_argument("--overwrite", action="store_true")
+    f.add_argument("--no-progress", action="store_true")
+    f.set_defaults(func=cmd_filter)
+
     t = sub.add_parser("train", help="train the fisheye segmenter")
     t.add_argument("--config", default=None, help="YAML overrides of TrainConfig (curbkit/segmentation/train.py)")
     t.add_argument("--out", default=None, help="run directory (default outputs/segmentation/run); resumes if present")
@@ -266,12 +302,14 @@ def main(argv: list[str] | None = None) -> int:
     from .candidates import CandidatesError
     from .clustering import ClusteringError
     from .curbs import CurbClustersError
+    from .filtering import FilteredCurbsError
+    from .filters import FilterError
     from .rig import CalibrationError
     from .segmentation import SegmenterError
 
     try:
         return args.func(args)
     except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, SegmenterError,
-            ClusteringError, CurbClustersError, FileExistsError) as e:
+            ClusteringError, CurbClustersError, FilterError, FilteredCurbsError, FileExistsError) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

@@ -256,3 +256,77 @@ def plot_ablation(result: dict, ax=None):
     ax.set_title(f"test route {result['test_route']}, {result['iterations']} steps each, {h}x{w}")
     ax.figure.tight_layout()
     return ax
+
+
+def plot_delaunay_steps(points_utm: np.ndarray, result, max_triangles: int = 6000):
+    """The paper's Fig. 5 for one curb: the unfiltered cloud, the kept triangles, the Voronoi
+    subgraph (circumcentres of kept simplices joined across shared faces) and the medial axis
+    with the inliers.  Needs a 2D (``space="xy"``) Delaunay result."""
+    from matplotlib.collections import LineCollection
+
+    d = result.diagnostics
+    o = d["coords_origin"][:2]
+    p = points_utm[:, :2] - o
+    fig, axes = plt.subplots(1, 4, figsize=(18, 4.5), sharex=True, sharey=True)
+    axes[0].scatter(p[:, 0], p[:, 1], s=1, c="0.3")
+    axes[0].set_title(f"unfiltered: {len(p)} points")
+    tri = d["simplices"][d["kept"]]
+    tri = tri[:: max(1, len(tri) // max_triangles)]
+    xy = d["coords"]
+    segs = np.concatenate([xy[tri[:, [0, 1]]], xy[tri[:, [1, 2]]], xy[tri[:, [2, 0]]]])
+    axes[1].add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.2))
+    axes[1].set_title(f"{len(d['kept'])} of {len(d['simplices'])} triangles under r = {d['radius_threshold']:.2f} m")
+    cc = d["circumcentres"]
+    e = d["edges"]
+    axes[2].add_collection(LineCollection(cc[e], colors="tab:purple", linewidths=0.4))
+    axes[2].set_title(f"Voronoi subgraph: {len(e)} edges")
+    ax_xy = result.axis[:, :2] - o
+    inl = result.inliers
+    axes[3].scatter(p[~inl, 0], p[~inl, 1], s=2, c="tab:red", label=f"outliers ({(~inl).sum()})")
+    axes[3].scatter(p[inl, 0], p[inl, 1], s=1, c="tab:green", label=f"inliers ({inl.sum()})")
+    axes[3].plot(*(np.vstack([ax_xy, ax_xy[:1]]) if result.closed else ax_xy).T, "-", color="gold", lw=2,
+                 label="medial axis")
+    axes[3].legend(fontsize=7, markerscale=4)
+    axes[3].set_title(f"kept within {d['keep_threshold']:.2f} m of the axis")
+    for a in axes:
+        a.set_aspect("equal")
+        a.autoscale_view()
+    fig.tight_layout()
+    return fig
+
+
+def plot_filter_comparison(points_utm: np.ndarray, delaunay, ransac, gt_lines=(), ax=None, origin=None, title=""):
+    """The paper's Fig. 6: RANSAC inliers and Delaunay inliers against the ground-truth curve."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 5))
+    o = points_utm[:, :2].mean(0) if origin is None else np.asarray(origin)[:2]
+    p = points_utm[:, :2] - o
+    ax.scatter(p[:, 0], p[:, 1], s=1, c="0.8", label="unfiltered")
+    ax.scatter(p[ransac.inliers, 0], p[ransac.inliers, 1], s=2, c="tab:orange", label=f"RANSAC ({ransac.inliers.sum()})")
+    ax.scatter(p[delaunay.inliers, 0], p[delaunay.inliers, 1], s=1, c="tab:blue", label=f"Delaunay ({delaunay.inliers.sum()})")
+    for k, line in enumerate(gt_lines):
+        q = line[:, :2] - o
+        ax.plot(q[:, 0], q[:, 1], "-", color="tab:green", lw=1.5, label="ground truth" if k == 0 else None)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, markerscale=4)
+    ax.set_title(title)
+    return ax
+
+
+def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axis_error_m")):
+    """Each method's mean precision / recall / axis error against noise or the outlier fraction."""
+    from .experiments import summarise
+
+    methods = sorted({r["method"] for r in rows})
+    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5))
+    for ax, key in zip(axes, keys):
+        for m in methods:
+            xs, ys = summarise(rows, by, m, key)
+            if np.isfinite(ys).any():
+                ax.plot(xs * (100 if by == "noise_m" else 100), ys, "o-", label=m)
+        ax.set_xlabel("lateral noise (cm)" if by == "noise_m" else "outliers (%)")
+        ax.set_title(key.replace("_m", " (m)"))
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig

@@ -45,6 +45,8 @@ def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
     _rrd_verify(tmp_path / "drive.rrd")
     assert (tmp_path / "cluster-oracle-dbscan" / "curbs.npz").is_file()
     _rrd_verify(tmp_path / "cluster-oracle-dbscan.rrd")
+    for method in ("delaunay", "ransac"):
+        assert (tmp_path / f"cluster-oracle-dbscan-{method}" / "filtered.npz").is_file()
 
 
 def test_module_entry_point():
@@ -87,4 +89,18 @@ def test_cluster_verb(ci_candidates, tmp_path, capsys):
     for p in ("/world/curbs/clusters", "/world/curbs/clusters/boundary", "/world/curbs/clusters_final", "/events/merges"):
         assert p in paths, p
     assert main(["cluster", str(ci_candidates), "--method", "kmeans", "--out", str(tmp_path / "x")]) == 2
+    assert "expected one of" in capsys.readouterr().err
+
+
+def test_filter_verb(ci_candidates, tmp_path, capsys):
+    from curbkit.filtering import FilteredCurbs
+
+    assert main(["cluster", str(ci_candidates), "--out", str(tmp_path / "cl"), "--no-progress"]) == 0
+    rrd = tmp_path / "filter.rrd"
+    assert main(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "delaunay", "--out", str(tmp_path / "f"),
+                 "--rrd", str(rrd), "--no-progress"]) == 0
+    f = FilteredCurbs.load(tmp_path / "f" / "filtered.npz")
+    assert f.meta["method"] == "delaunay" and len(f) > 0
+    _rrd_verify(rrd)
+    assert main(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "kalman", "--out", str(tmp_path / "x")]) == 2
     assert "expected one of" in capsys.readouterr().err
