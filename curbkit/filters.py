@@ -19,7 +19,9 @@ curb (an island ring, found by :func:`curbkit.clustering.principal_path`) has no
 is a loop, the shortest path from a node to the node farthest from it and back the other way
 round.  Flat clouds (coplanar points) are triangulated in their plane (triangles and
 circumcircles), duplicates are merged, and fewer than ``d + 2`` distinct points give a
-result with ``status`` saying so and every point kept.
+result with ``status`` saying so and every point kept.  Above ``max_points`` distinct points the
+axis comes from a random subset of that size (every point is still scored against it), so
+the cost grows about linearly.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -85,7 +87,7 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
         return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
     pts3 = np.column_stack([points, np.zeros(len(points))]) if points.shape[1] == 2 else points
     line3 = np.column_stack([line, np.zeros(len(line))]) if line.shape[1] == 2 else line
-    step = max(float(np.median(np.linalg.norm(np.diff(line3, axis=0), axis=1))), 1e-3)
+    step = max(float(np.median(np.linalg.norm(np.diff(line3, axis=0), axis=1))), 0.05)
     return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
 
 
@@ -147,6 +149,15 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
     return (g + bridges).tocsr(), nodes
 
 
+def _resample_index(line: np.ndarray, step: float) -> np.ndarray:
+    """Indices of polyline vertices at least ``step`` apart along it (first and last kept)."""
+    if len(line) < 3 or step <= 0:
+        return np.arange(len(line))
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    idx = np.unique(np.searchsorted(s, np.arange(0.0, s[-1], step)))
+    return np.unique(np.append(idx, len(line) - 1))
+
+
 def _shortest(graph, a: int, b: int) -> list[int]:
     _, pred = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
     if pred[b] < 0 and a != b:
@@ -160,7 +171,8 @@ def _shortest(graph, a: int, b: int) -> list[int]:
 def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: float | None = None,
                     keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = None,
                     closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
-                    corridor_factor: float = 5.0, smooth: int = 9) -> FilterResult:
+                    corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
+                    max_points: int = 30000) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
     points = np.asarray(points, dtype=np.float64)
@@ -185,6 +197,9 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
         return FilterResult(np.ones(n, bool), _pca_line(points) if n else np.zeros((0, 3)), status="collinear")
     if len(uniq) < dim + 2:
         return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")
+    full = uniq
+    if len(uniq) > max_points:  # the axis from a random subset; every point is still scored against it
+        uniq = uniq[np.sort(np.random.default_rng(0).choice(len(uniq), max_points, replace=False))]
     coords = uniq if dim == 3 else (uniq - uniq.mean(0)) @ vt[:2].T
     if space == "xy":
         coords = uniq[:, :2] - uniq[:, :2].mean(0)
@@ -225,11 +240,8 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
         # a ring: with a corridor round the first path removed (but the ends kept), t is still
         # reached from s the other way round, far from the first path
         corridor = corridor_factor * thr
-        tree = cKDTree(pos_cc)
-        near_path = np.zeros(len(nodes), bool)
-        near_path[np.concatenate(tree.query_ball_point(pos_cc[path], corridor))] = True
-        near_ends = np.zeros(len(nodes), bool)
-        near_ends[np.concatenate(tree.query_ball_point(pos_cc[[s, t]], corridor))] = True
+        near_path = cKDTree(pos_cc[path]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
+        near_ends = cKDTree(pos_cc[[s, t]]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
         keep_idx = np.flatnonzero(~near_path | near_ends)
         sub2 = sub[keep_idx][:, keep_idx]
         pos = {v: i for i, v in enumerate(keep_idx)}
@@ -247,13 +259,16 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
         from scipy.ndimage import uniform_filter1d
 
         centres = uniform_filter1d(centres, smooth, axis=0, mode="wrap" if closed else "nearest")
+    keep_nodes = _resample_index(centres[:, :2], axis_step_m)
+    centres = centres[keep_nodes]
+    path = [path[i] for i in keep_nodes]
     if space == "xy":  # heights of the axis: the mean of each triangle's corners
         zc = uniq[simplices[kept[nodes[path]]], 2].mean(1)
         axis_local = np.column_stack([centres + uniq[:, :2].mean(0), zc])
     else:
         axis_local = centres if dim == 3 else centres @ vt[:2] + uniq.mean(0)
-    d_uniq = polyline_distance(uniq[:, :2], axis_local[:, :2], closed=closed) if space == "xy" else \
-        polyline_distance(uniq, axis_local, closed=closed)
+    d_uniq = polyline_distance(full[:, :2], axis_local[:, :2], closed=closed) if space == "xy" else \
+        polyline_distance(full, axis_local, closed=closed)
     keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
     inliers = d_uniq[inv] <= keep_thr
     diag = {"dim": dim, "simplices": simplices, "coords": coords, "radii": radii, "radius_threshold": thr,
