@@ -34,7 +34,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-__all__ = ["METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
+#: bumped whenever the tracker's results change, so stages computed with an older version rerun
+ALGORITHM_VERSION = 1
+
+__all__ = ["ALGORITHM_VERSION", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
            "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
 
 log = logging.getLogger(__name__)

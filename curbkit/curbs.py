@@ -42,7 +42,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from .candidates import Candidates
-from .clustering import CurbTracker, principal_path
+from .clustering import ALGORITHM_VERSION, CurbTracker, principal_path
 from .config import ClusterConfig, to_dict
 
 __all__ = ["CurbClusters", "CurbClustersError", "run_cluster", "track", "FORMAT_VERSION"]
@@ -159,7 +159,7 @@ def track(points_utm: np.ndarray, frame: np.ndarray, cfg: ClusterConfig = Cluste
 
 
 def _key(cfg: ClusterConfig, candidates_path: Path) -> str:
-    h = hashlib.sha256(json.dumps(to_dict(cfg), sort_keys=True).encode())
+    h = hashlib.sha256(json.dumps({"config": to_dict(cfg), "version": ALGORITHM_VERSION}, sort_keys=True).encode())
     with open(candidates_path, "rb") as f:
         for block in iter(lambda: f.read(1 << 22), b""):
             h.update(block)

@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 
 from .config import FilterConfig, to_dict
 from .curbs import CurbClusters
-from .filters import FILTERS, FilterError
+from .filters import ALGORITHM_VERSION, FILTERS, FilterError
 
 __all__ = ["FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
 
@@ -105,7 +105,10 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
     cand_all = clusters.points["candidate"]
     for i, rows in enumerate(tqdm(clusters.groups(), desc=f"filter ({cfg.method})", unit="curb", disable=not progress)):
         p = clusters.points_utm[rows]
-        r = fn(p, **cfg.params)
+        params = dict(cfg.params)
+        if cfg.method == "delaunay" and bool(clusters.curbs["closed"][i]):
+            params.setdefault("closed", True)  # the clustering stage found a ring
+        r = fn(p, **params)
         results.append(r)
         pts.append(p[r.inliers])
         cid.append(np.full(int(r.inliers.sum()), i, np.int32))
@@ -140,6 +143,7 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, r
     result = out / "filtered.npz"
     clusters = CurbClusters.load(curbs_path)
     stamp = {"method": cfg.method, "params": to_dict(cfg)["params"], "curbs": str(curbs_path.resolve()),
+             "algorithm_version": ALGORITHM_VERSION,
              "curbs_mtime_ns": curbs_path.stat().st_mtime_ns}
     if result.exists() and not overwrite and rec is None:
         try:

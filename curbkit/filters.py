@@ -19,7 +19,9 @@ curb (an island ring, found by :func:`curbkit.clustering.principal_path`) has no
 is a loop, the shortest path from a node to the node farthest from it and back the other way
 round.  Flat clouds (coplanar points) are triangulated in their plane (triangles and
 circumcircles), duplicates are merged, and fewer than ``d + 2`` distinct points give a
-result with ``status`` saying so and every point kept.  Above ``max_points`` distinct points the
+result with ``status`` saying so and every point kept.  The shortest path cuts the inside of bends, so each axis vertex is
+then moved across the axis to the median of the points within ``center_m`` of it.  Above
+``max_points`` distinct points the
 axis comes from a random subset of that size (every point is still scored against it), so
 the cost grows about linearly.
 
@@ -39,7 +41,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-__all__ = ["FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
+#: bumped whenever the filters' results change, so stages computed with an older version rerun
+ALGORITHM_VERSION = 3
+
+__all__ = ["ALGORITHM_VERSION", "FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
            "FilterError"]
 
 
@@ -149,6 +154,33 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
     return (g + bridges).tocsr(), nodes
 
 
+def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, iterations: int = 2) -> np.ndarray:
+    """Shift every axis vertex across the axis to the median lateral offset of the points within
+    ``radius`` of it and ``radius / 4`` of the line across the axis there (xy), smoothed along it."""
+    from scipy.ndimage import uniform_filter1d
+
+    axis = axis.copy()
+    if len(axis) < 3:
+        return axis
+    tree = cKDTree(points[:, :2])
+    for _ in range(iterations):
+        t = np.gradient(axis[:, :2], axis=0)
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+        nrm = np.column_stack([-t[:, 1], t[:, 0]])
+        shift = np.zeros(len(axis))
+        for i, idx in enumerate(tree.query_ball_point(axis[:, :2], radius)):
+            if len(idx) < 5:
+                continue
+            d = points[idx, :2] - axis[i, :2]
+            across = np.abs(d @ t[i]) <= radius / 4  # a thin slab across the axis: no bias at bends or ends
+            if across.sum() >= 5:
+                shift[i] = np.median(d[across] @ nrm[i])
+        k = max(3, int(round(radius / max(np.median(np.linalg.norm(np.diff(axis[:, :2], axis=0), axis=1)), 1e-3))))
+        shift = uniform_filter1d(shift, k, mode="wrap" if closed else "nearest")
+        axis[:, :2] += nrm * shift[:, None]
+    return axis
+
+
 def _resample_index(line: np.ndarray, step: float) -> np.ndarray:
     """Indices of polyline vertices at least ``step`` apart along it (first and last kept)."""
     if len(line) < 3 or step <= 0:
@@ -172,7 +204,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                     keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = None,
                     closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
                     corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
-                    max_points: int = 30000) -> FilterResult:
+                    max_points: int = 30000, center_m: float = 1.0) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
     points = np.asarray(points, dtype=np.float64)
@@ -253,6 +285,8 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
             loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
             if loop:
                 path = path + back[1:-1]
+        elif closed:  # a ring with a gap: the path runs round it, the loop closes across the gap
+            loop = True
     closed = loop
     centres = cc[kept[nodes[path]]]
     if smooth > 1 and len(centres) > smooth:  # the Voronoi path zigzags across the band
@@ -267,6 +301,8 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
         axis_local = np.column_stack([centres + uniq[:, :2].mean(0), zc])
     else:
         axis_local = centres if dim == 3 else centres @ vt[:2] + uniq.mean(0)
+    if center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
+        axis_local = _center(axis_local, full, center_m, closed)
     d_uniq = polyline_distance(full[:, :2], axis_local[:, :2], closed=closed) if space == "xy" else \
         polyline_distance(full, axis_local, closed=closed)
     keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
