@@ -35,7 +35,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spannin
 from scipy.spatial import cKDTree
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 1
+ALGORITHM_VERSION = 2
 
 __all__ = ["ALGORITHM_VERSION", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
            "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
@@ -323,8 +323,8 @@ def reaches(a_points: np.ndarray, a_boundary: np.ndarray, b_points: np.ndarray, 
 
 # ----------------------------------------------------------------------------- height split
 def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_side: int = 4,
-                   clip_m: float = 0.4, offsets_m: tuple[float, ...] = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3)
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   clip_m: float = 0.4, offsets_m: tuple[float, ...] = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3),
+                   face_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Step height across the curb at every path node: least squares ``z = a + b ds + c side``
     over the points within ``window_m`` along the path, ``side`` = left of a line parallel to the
     path at lateral offset ``delta`` (the curb face need not be where the path runs: each node
@@ -353,15 +353,18 @@ def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_
         ii.append(idx[v][inside]), tg.append(t[v][inside]), ds.append(d[inside])
     ii, tg, ds = np.concatenate(ii), np.concatenate(tg), np.concatenate(ds)
     best = np.full(m, np.nan)
-    zz = z[ii]
-    n0 = np.bincount(tg, minlength=m).astype(float)
-    s_d, s_dd = np.bincount(tg, ds, m), np.bincount(tg, ds * ds, m)
-    s_z, s_dz = np.bincount(tg, zz, m), np.bincount(tg, ds * zz, m)
+    zz_all, lat_all = z[ii], lat[ii]
     for delta in offsets_m:
-        side = lat[ii] > delta
-        n1 = np.bincount(tg[side], minlength=m).astype(float)
-        s_1d = np.bincount(tg[side], ds[side], m)
-        s_1z = np.bincount(tg[side], zz[side], m)
+        # points on the curb face itself (within face_m of the step line) sit between the two levels
+        use = np.abs(lat_all - delta) > face_m
+        tg_u, ds_u, zz = tg[use], ds[use], zz_all[use]
+        n0 = np.bincount(tg_u, minlength=m).astype(float)
+        s_d, s_dd = np.bincount(tg_u, ds_u, m), np.bincount(tg_u, ds_u * ds_u, m)
+        s_z, s_dz = np.bincount(tg_u, zz, m), np.bincount(tg_u, ds_u * zz, m)
+        side = lat_all[use] > delta
+        n1 = np.bincount(tg_u[side], minlength=m).astype(float)
+        s_1d = np.bincount(tg_u[side], ds_u[side], m)
+        s_1z = np.bincount(tg_u[side], zz[side], m)
         # normal equations of z = a + b ds + c side, per node
         A = np.stack([np.stack([n0, s_d, n1], -1), np.stack([s_d, s_dd, s_1d], -1), np.stack([n1, s_1d, n1], -1)], -2)
         rhs = np.stack([s_z, s_dz, s_1z], -1)
@@ -384,13 +387,16 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
     return np.interp(i, i[ok], x[ok])
 
 
-def split_by_height(points: np.ndarray, low_m: float = 0.05, min_run_m: float = 2.0, filter_m: float = 2.0,
+def split_by_height(points: np.ndarray, low_m: float = 0.06, min_run_m: float = 2.0, filter_m: float = 2.0,
+                    baseline_m: float = 20.0, dip: float = 0.6, min_base_m: float = 0.04,
                     path: Path1D | None = None, **path_kw) -> tuple[np.ndarray, list[dict]]:
     """Split one curb into runs of high and lowered curb.
 
     Returns a run index per point and per run ``{"lowered", "height_m", "length_m"}``.  The step
     profile of :func:`height_profile` is oriented by its dominant sign (the sidewalk stays on
-    one side of a curb), median-filtered over ``filter_m``, thresholded at ``low_m``; runs
+    one side of a curb), median-filtered over ``filter_m``; a node is lowered where the step is
+    under ``low_m`` and under ``dip`` times the median step over ``baseline_m`` around it (which
+    must itself be a curb, at least ``min_base_m``); runs
     shorter than ``min_run_m`` join their neighbours.  A curb whose step cannot be measured
     anywhere (or a flat cloud) stays in one piece."""
     points = np.asarray(points, dtype=np.float64)
@@ -403,8 +409,12 @@ def split_by_height(points: np.ndarray, low_m: float = 0.05, min_run_m: float = 
     h = _fill_nan(c) * np.sign(np.nanmedian(c) or 1.0)
     spacing = max(np.median(np.diff(path.s)), 1e-3)
     width = max(1, int(round(filter_m / spacing)) | 1)
-    h = median_filter(h, size=width, mode="wrap" if path.closed else "nearest")
-    low = h < low_m
+    mode = "wrap" if path.closed else "nearest"
+    h = median_filter(h, size=width, mode=mode)
+    # a lowered section is a dip against the curb around it, not only a small reading: the step
+    # estimate's scale varies with how the candidates spread over the kerb face
+    base = median_filter(h, size=max(width, int(round(baseline_m / spacing)) | 1), mode=mode)
+    low = (h < low_m) & (h < dip * base) & (base >= min_base_m)  # no dip without a curb around it
     # runs; the shortest run under min_run_m joins its neighbours, until none is left
     while True:
         starts = np.flatnonzero(np.diff(np.concatenate([[-1], low.astype(int)])) != 0)
@@ -469,7 +479,7 @@ class CurbTracker:
     lateral_m: float = 2.0
     rule: str = "ends"
     split_height: bool = True
-    low_m: float = 0.05
+    low_m: float = 0.06
     split_params: dict = field(default_factory=dict)
     min_curb_points: int = 60
 

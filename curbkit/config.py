@@ -131,7 +131,7 @@ class ClusterConfig:
     lateral_m: float = 2.0  # ... when each end lies within this of the other's outward line
     rule: str = "ends"  # boundary points: ends (principal path) | paper (furthest from the centroid)
     split_height: bool = True  # split curbs into runs of high and lowered curb
-    low_m: float = 0.05  # step height below which a curb is lowered
+    low_m: float = 0.06  # step height below which (and below 0.6x the curb around it) a curb is lowered
     min_curb_points: int = 60  # smaller curbs are noise
 
 
