@@ -1,0 +1,150 @@
+"""Detected curbs against HD-map ground truth (paper §IV), and stronger metrics.
+
+Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unless noted):
+
+* **Chamfer distance** (the paper's equation 4), between a detection set ``S1`` and ground-truth
+  samples ``S2`` (the HD-map polylines sampled every ``sample_m``):
+  ``CD = mean_{x in S1} min_{y in S2} |x - y|^2 + mean_{y in S2} min_{x in S1} |x - y|^2`` (m^2).
+  Each term is a mean over its set, so a constant 0.1 m offset gives 0.01 + 0.01 = 0.02 m^2.
+* **normalized L2** (the paper's manual association): every detection is assigned to its nearest
+  ground-truth segment (known ids) within ``assign_m``; per segment the L2 norm of the
+  point-to-polyline distances divided by the square root of their number, i.e. the RMS distance
+  ``sqrt(sum d_i^2 / N)`` (m); reported as the point-weighted mean over segments (= the RMS over
+  all assigned points) and per segment.  (The paper fits a polynomial to each segment's map points
+  and samples it; the built-in map is an exact polyline, used as is.)
+* **precision@t / recall@t / F1@t** for t in ``tolerances``: the fraction of detected points within
+  t of a ground-truth curb, the fraction of ground-truth samples within t of a detection.
+* **completeness**: the fraction of ground-truth curb *length* (of the segments the drive observed,
+  or all) within 0.3 m of a detection; **correctness**: the fraction of detections within 0.3 m.
+* **lateral error**: the distances of detections assigned to a curb (within ``assign_m``):
+  mean, median, 95th percentile.
+* **recall per range bin**: ground-truth samples binned by their distance to the nearest vehicle
+  position (0-5, 5-10, 10-20 m), recall@0.3 m per bin.
+* **curbs found** against the ground truth's segment count.
+
+Nearest-neighbour queries use ``scipy.spatial.cKDTree`` (``workers=-1``); point-to-polyline
+distances are exact (:class:`curbkit.metrics.CurbIndex`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .io.hdmap import CurbLine
+from .metrics import CurbIndex
+
+__all__ = ["sample_curbs", "chamfer", "nn_distances", "evaluate_points", "normalized_l2", "assign_automatic",
+           "RANGE_BINS"]
+
+RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
+
+
+def sample_curbs(curbs: list[CurbLine], sample_m: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points every ``sample_m`` along every curb, the index of their curb, and the length each
+    stands for."""
+    pts, ids, w = [], [], []
+    for i, c in enumerate(curbs):
+        p = c.points_utm
+        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        q = np.arange(0.0, s[-1], sample_m) if s[-1] > 0 else np.zeros(1)
+        pts.append(np.column_stack([np.interp(q, s, p[:, k]) for k in range(3)]))
+        ids.append(np.full(len(q), i))
+        w.append(np.full(len(q), s[-1] / max(len(q), 1)))
+    if not pts:
+        return np.zeros((0, 3)), np.zeros(0, int), np.zeros(0)
+    return np.concatenate(pts), np.concatenate(ids), np.concatenate(w)
+
+
+def nn_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from every point of ``a`` to its nearest point of ``b`` (inf when b is empty)."""
+    if len(b) == 0:
+        return np.full(len(a), np.inf)
+    if len(a) == 0:
+        return np.zeros(0)
+    origin = b.mean(0)
+    return cKDTree(b - origin).query(a - origin, workers=-1)[0]
+
+
+def chamfer(detections: np.ndarray, truth: np.ndarray) -> float:
+    """The paper's equation 4 with each term a mean over its set (m^2); inf if either set is empty."""
+    if len(detections) == 0 or len(truth) == 0:
+        return float("inf")
+    return float(np.mean(nn_distances(detections, truth) ** 2) + np.mean(nn_distances(truth, detections) ** 2))
+
+
+def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float = 1.0) -> dict:
+    """The manual segment-wise association: each detection to its nearest ground-truth segment
+    within ``assign_m``; per segment RMS distance; overall RMS over all assigned points."""
+    if len(detections) == 0 or not curbs:
+        return {"normalized_l2_m": float("nan"), "assigned": 0, "per_segment": {}}
+    d, k = CurbIndex(curbs).query(detections)
+    ok = d <= assign_m
+    per = {}
+    for seg in np.unique(k[ok]):
+        m = ok & (k == seg)
+        per[curbs[seg].id] = {"points": int(m.sum()), "normalized_l2_m": float(np.sqrt(np.mean(d[m] ** 2)))}
+    return {"normalized_l2_m": float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan"),
+            "assigned": int(ok.sum()), "per_segment": per}
+
+
+def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sample_m: float = 0.1,
+                     near_m: float = 5.0) -> list[tuple[int, float]]:
+    """The automatic segment-wise association: each cluster to the ground-truth segment that
+    minimises its Chamfer distance (segments with a sample within ``near_m`` of the cluster are
+    tried); returns (segment index or -1, Chamfer distance) per cluster."""
+    samples, seg_of, _ = sample_curbs(curbs, sample_m)
+    tree = cKDTree(samples) if len(samples) else None
+    out = []
+    for p in cluster_points:
+        if tree is None or len(p) == 0:
+            out.append((-1, float("inf")))
+            continue
+        near = tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
+        hits = [np.asarray(x, int) for x in near]
+        cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
+        best = (-1, float("inf"))
+        for g in cand:
+            cd = chamfer(p, samples[seg_of == g])
+            if cd < best[1]:
+                best = (int(g), cd)
+        out.append(best)
+    return out
+
+
+def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: np.ndarray | None = None,
+                    observed: np.ndarray | None = None, tolerances=(0.1, 0.2, 0.3), sample_m: float = 0.1,
+                    assign_m: float = 1.0, cover_m: float = 0.3) -> dict:
+    """Every point-set metric of the module docstring for one detection set.
+
+    ``observed``: a bool per ground-truth segment (the ones the drive saw); recall, completeness
+    and Chamfer's ground-truth term count only their samples (all segments when None)."""
+    detections = np.asarray(detections, dtype=np.float64).reshape(-1, 3)
+    samples, seg_of, w = sample_curbs(curbs, sample_m)
+    if observed is not None:
+        keep = np.asarray(observed, bool)[seg_of]
+        samples, seg_of, w = samples[keep], seg_of[keep], w[keep]
+    d_det, _ = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), None)
+    d_gt = nn_distances(samples, detections)
+    out = {"detections": int(len(detections)), "truth_samples": int(len(samples)),
+           "chamfer_m2": chamfer(detections, samples)}
+    for t in tolerances:
+        p = float(np.mean(d_det <= t)) if len(d_det) else float("nan")
+        r = float(np.mean(d_gt <= t)) if len(d_gt) else float("nan")
+        out[f"precision@{t:g}"] = p
+        out[f"recall@{t:g}"] = r
+        out[f"f1@{t:g}"] = float(2 * p * r / (p + r)) if (p + r) > 0 else 0.0
+    out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
+    out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
+    lat = d_det[d_det <= assign_m]
+    out["lateral_mean_m"] = float(lat.mean()) if len(lat) else float("nan")
+    out["lateral_median_m"] = float(np.median(lat)) if len(lat) else float("nan")
+    out["lateral_p95_m"] = float(np.percentile(lat, 95)) if len(lat) else float("nan")
+    out.update({k: v for k, v in normalized_l2(detections, curbs, assign_m).items() if k != "per_segment"})
+    if trajectory is not None and len(samples):
+        rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])
+        for lo, hi in RANGE_BINS:
+            m = (rng >= lo) & (rng < hi)
+            out[f"recall@{cover_m:g}_range_{lo:g}-{hi:g}m"] = float(np.mean(d_gt[m] <= cover_m)) if m.any() else float("nan")
+    return out
