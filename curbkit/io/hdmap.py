@@ -52,7 +52,7 @@ def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> N
     features = []
     for c in curbs:
         props = {"id": c.id, "type": "curb", **c.properties}
-        coords = [[round(float(x), 4), round(float(y), 4), round(float(z), 4)] for x, y, z in c.points_utm]
+        coords = [[round(float(x), 6), round(float(y), 6), round(float(z), 6)] for x, y, z in c.points_utm]
         features.append({"type": "Feature", "properties": props,
                          "geometry": {"type": "LineString", "coordinates": coords}})
     doc = {"type": "FeatureCollection", "name": "curbs",

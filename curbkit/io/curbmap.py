@@ -1,0 +1,155 @@
+"""Curb maps in the formats map teams use: GeoJSON (WGS84 lon/lat per RFC 7946, or UTM with a
+named CRS) and Lanelet2-style OSM (``type=curbstone`` line strings, ``subtype`` high / low).
+
+``export_curbs(lines, epsg, dest_dir)`` writes ``curbs.geojson`` (WGS84), ``curbs_utm.geojson`` and
+``curbs.osm``; ``load_curbs(path, epsg)`` reads any of them (or a supplier's GeoJSON HD map) back
+as :class:`~curbkit.io.hdmap.CurbLine` in UTM, so a user's own map can serve as ground truth.
+
+OSM: nodes carry ``lat``/``lon`` (WGS84, 11 decimals, ~1 µm) and an ``ele`` tag (metres); ways
+carry ``type=curbstone``, ``subtype=high|low`` and curbkit's ``curbkit:id``; a closed curb repeats
+its first node.  Lanelet2 loads the file with ``lanelet2.io.load(path, UtmProjector(Origin(lat, lon)))``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from .hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
+
+__all__ = ["to_wgs84", "from_wgs84", "write_geojson_wgs84", "write_lanelet2_osm", "read_lanelet2_osm",
+           "load_curbs", "export_curbs"]
+
+
+def _transformer(src: int, dst: int):
+    from pyproj import Transformer
+
+    return Transformer.from_crs(f"EPSG:{src}", f"EPSG:{dst}", always_xy=True)
+
+
+def to_wgs84(points_utm: np.ndarray, epsg: int) -> np.ndarray:
+    """(N, 3) UTM -> (N, 3) lon, lat (degrees), height."""
+    lon, lat = _transformer(epsg, 4326).transform(points_utm[:, 0], points_utm[:, 1])
+    return np.column_stack([lon, lat, points_utm[:, 2]])
+
+
+def from_wgs84(lonlat: np.ndarray, epsg: int) -> np.ndarray:
+    e, n = _transformer(4326, epsg).transform(lonlat[:, 0], lonlat[:, 1])
+    return np.column_stack([e, n, lonlat[:, 2] if lonlat.shape[1] > 2 else np.zeros(len(lonlat))])
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
+    """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member), heights in metres."""
+    feats = []
+    for c in lines:
+        ll = to_wgs84(c.points_utm, epsg)
+        feats.append({"type": "Feature", "properties": {"id": c.id, "type": "curb", **c.properties},
+                      "geometry": {"type": "LineString",
+                                   "coordinates": [[float(x), float(y), round(float(z), 6)] for x, y, z in ll]}})
+    _atomic_write(Path(path), json.dumps({"type": "FeatureCollection", "name": "curbs", "features": feats}))
+
+
+def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
+    root = ET.Element("osm", version="0.6", generator="curbkit")
+    node_id = 1
+    way_id = 1_000_000
+    ways = []
+    for c in lines:
+        pts = c.points_utm
+        closed = bool(c.properties.get("closed")) and len(pts) > 3
+        if closed and np.allclose(pts[0], pts[-1]):
+            pts = pts[:-1]
+        ll = to_wgs84(pts, epsg)
+        refs = []
+        for lon, lat, z in ll:
+            n = ET.SubElement(root, "node", id=str(node_id), visible="true", version="1",
+                              lat=f"{lat:.11f}", lon=f"{lon:.11f}")
+            ET.SubElement(n, "tag", k="ele", v=f"{z:.6f}")
+            refs.append(node_id)
+            node_id += 1
+        if closed:
+            refs.append(refs[0])
+        ways.append((way_id, refs, c))
+        way_id += 1
+    for wid, refs, c in ways:
+        w = ET.SubElement(root, "way", id=str(wid), visible="true", version="1")
+        for r in refs:
+            ET.SubElement(w, "nd", ref=str(r))
+        ET.SubElement(w, "tag", k="type", v="curbstone")
+        ET.SubElement(w, "tag", k="subtype", v="low" if c.properties.get("lowered") else "high")
+        ET.SubElement(w, "tag", k="curbkit:id", v=str(c.id))
+    ET.indent(root)
+    _atomic_write(Path(path), ET.tostring(root, encoding="unicode", xml_declaration=True))
+
+
+def read_lanelet2_osm(path: str | Path, epsg: int) -> list[CurbLine]:
+    """``type=curbstone`` ways of an OSM file as curbs in UTM zone ``epsg``."""
+    path = Path(path)
+    try:
+        root = ET.parse(path).getroot()
+    except FileNotFoundError:
+        raise HDMapError(f"{path}: OSM file not found") from None
+    except ET.ParseError as e:
+        raise HDMapError(f"{path}: not valid OSM XML: {e}") from None
+    nodes = {}
+    for n in root.iter("node"):
+        try:
+            ele = next((float(t.get("v")) for t in n.iter("tag") if t.get("k") == "ele"), 0.0)
+            nodes[n.get("id")] = (float(n.get("lon")), float(n.get("lat")), ele)
+        except (TypeError, ValueError):
+            raise HDMapError(f"{path}: node {n.get('id')!r}: expected numeric 'lat', 'lon' and tag 'ele'") from None
+    lines = []
+    for w in root.iter("way"):
+        tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
+        if tags.get("type") != "curbstone":
+            continue
+        refs = [nd.get("ref") for nd in w.iter("nd")]
+        missing = [r for r in refs if r not in nodes]
+        if missing:
+            raise HDMapError(f"{path}: way {w.get('id')}: node(s) {missing[:3]} not in the file")
+        ll = np.array([nodes[r] for r in refs], dtype=np.float64)
+        closed = len(refs) > 2 and refs[0] == refs[-1]
+        lines.append(CurbLine(tags.get("curbkit:id", f"way_{w.get('id')}"), from_wgs84(ll, epsg),
+                              {"lowered": tags.get("subtype") == "low", "closed": closed}))
+    return lines
+
+
+def load_curbs(path: str | Path, epsg: int) -> list[CurbLine]:
+    """Curbs of a GeoJSON (UTM with a named CRS, or WGS84 lon/lat) or Lanelet2 OSM file, in UTM ``epsg``."""
+    path = Path(path)
+    if path.suffix.lower() == ".osm":
+        return read_lanelet2_osm(path, epsg)
+    lines, file_epsg = read_curbs_geojson(path)
+    if file_epsg is None:  # RFC 7946: lon/lat unless said otherwise
+        first = lines[0].points_utm if lines else np.zeros((1, 3))
+        file_epsg = 4326 if np.all(np.abs(first[:, :2]) <= 180) else epsg
+    if file_epsg == 4326:
+        return [CurbLine(c.id, from_wgs84(c.points_utm, epsg), c.properties) for c in lines]
+    if file_epsg != epsg:
+        t = _transformer(file_epsg, epsg)
+        out = []
+        for c in lines:
+            e, n = t.transform(c.points_utm[:, 0], c.points_utm[:, 1])
+            out.append(CurbLine(c.id, np.column_stack([e, n, c.points_utm[:, 2]]), c.properties))
+        return out
+    return lines
+
+
+def export_curbs(lines: list[CurbLine], epsg: int, dest_dir: str | Path) -> dict[str, Path]:
+    dest = Path(dest_dir)
+    paths = {"geojson": dest / "curbs.geojson", "geojson_utm": dest / "curbs_utm.geojson", "osm": dest / "curbs.osm"}
+    write_geojson_wgs84(paths["geojson"], lines, epsg)
+    write_curbs_geojson(paths["geojson_utm"], lines, epsg)
+    write_lanelet2_osm(paths["osm"], lines, epsg)
+    return paths
