@@ -6,6 +6,8 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   samples ``S2`` (the HD-map polylines sampled every ``sample_m``):
   ``CD = mean_{x in S1} min_{y in S2} |x - y|^2 + mean_{y in S2} min_{x in S1} |x - y|^2`` (m^2).
   Each term is a mean over its set, so a constant 0.1 m offset gives 0.01 + 0.01 = 0.02 m^2.
+  In the automatic association (each cluster to the segment minimising it) the segment's term
+  runs over its samples within 2 m of the cluster: the part of a long segment the cluster saw.
 * **normalized L2** (the paper's manual association): every detection is assigned to its nearest
   ground-truth segment (known ids) within ``assign_m``; per segment the L2 norm of the
   point-to-polyline distances divided by the square root of their number, i.e. the RMS distance
@@ -90,10 +92,12 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
 
 
 def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sample_m: float = 0.1,
-                     near_m: float = 5.0) -> list[tuple[int, float]]:
+                     near_m: float = 5.0, window_m: float = 2.0) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth segment that
     minimises its Chamfer distance (segments with a sample within ``near_m`` of the cluster are
-    tried); returns (segment index or -1, Chamfer distance) per cluster."""
+    tried); returns (segment index or -1, Chamfer distance) per cluster.  A segment is usually
+    longer than the cluster that saw part of it, so its term of equation 4 runs over the
+    segment's samples within ``window_m`` of the cluster (the part the cluster stands for)."""
     samples, seg_of, _ = sample_curbs(curbs, sample_m)
     tree = cKDTree(samples) if len(samples) else None
     out = []
@@ -106,7 +110,12 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
         cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float("inf"))
         for g in cand:
-            cd = chamfer(p, samples[seg_of == g])
+            truth = samples[seg_of == g]
+            d_t = nn_distances(truth, p)
+            local = d_t <= window_m  # the part of the segment the cluster stands for
+            if not local.any():
+                continue
+            cd = float(np.mean(nn_distances(p, truth) ** 2) + np.mean(d_t[local] ** 2))
             if cd < best[1]:
                 best = (int(g), cd)
         out.append(best)
