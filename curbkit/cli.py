@@ -163,13 +163,15 @@ def cmd_evaluate_segmenter(args) -> int:
 
 def cmd_run(args) -> int:
     """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM,
-    curbs (clustering and frame-to-frame association), outlier removal (Delaunay and RANSAC)."""
+    curbs (clustering and frame-to-frame association), outlier removal (Delaunay and RANSAC),
+    evaluation against the HD map (table2.md, metrics.json) and export (curbs.geojson, curbs.osm)."""
     from . import viz
     from .candidates import run_associate
     from .config import FilterConfig
     from .curbs import run_cluster
     from .filtering import run_filter
     from .dataset import Drive
+    from .pipeline import run_pipeline
     from .sim.drive import generate_drive
 
     cfg = _config(args)
@@ -177,31 +179,38 @@ def cmd_run(args) -> int:
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     out_dir.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    logging.info("stage 1/4: drive -> %s", drive_path)
+    logging.info("stage 1/6: drive -> %s", drive_path)
     generate_drive(cfg, drive_path, progress=progress)
     with Drive.open(drive_path) as d:
         rrd = out_dir / "drive.rrd"
-        logging.info("stage 2/4: recording of the drive -> %s", rrd)
+        logging.info("stage 2/6: recording of the drive -> %s", rrd)
         if not rrd.exists():
             viz.write_drive_recording(d, rrd, progress=progress)
         acfg = _association_config(args)
         assoc_dir = out_dir / f"associate-{acfg.semantics}"
-        logging.info("stage 3/4: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
+        logging.info("stage 3/6: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
         assoc_rrd = out_dir / f"associate-{acfg.semantics}.rrd"
         with viz.recording(assoc_rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
             path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress,
                                  rec_image_every=1 if cfg.preset == "ci" else 5)
     ccfg = _cluster_config(args)
     cluster_dir = out_dir / f"cluster-{acfg.semantics}-{ccfg.method}"
-    logging.info("stage 4/5: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
+    logging.info("stage 4/6: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
     with viz.recording(out_dir / f"cluster-{acfg.semantics}-{ccfg.method}.rrd") as rec:
         path = run_cluster(ccfg, path, cluster_dir, rec=rec, progress=progress)
     for method in ("delaunay", "ransac"):
         fdir = out_dir / f"{cluster_dir.name}-{method}"
-        logging.info("stage 5/5: outlier removal (%s) -> %s", method, fdir)
+        logging.info("stage 5/6: outlier removal (%s) -> %s", method, fdir)
         with viz.recording(out_dir / f"{fdir.name}.rrd") as rec:
             run_filter(FilterConfig(method=method), path, fdir, rec=rec, progress=progress)
-    print(path)
+    logging.info("stage 6/6: evaluation against the HD map and export -> %s", out_dir)
+    m = run_pipeline(drive_path, out_dir, semantics=(acfg.semantics,), methods=(ccfg.method,), progress=progress,
+                     main=(acfg.semantics, ccfg.method, "delaunay"), association=acfg, cluster=ccfg)
+    for r in m["combinations"]:
+        print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
+              f"Chamfer {r['chamfer_auto_m2']:.4f} m², precision@0.2 {r['precision@0.2']:.3f}, "
+              f"completeness {r['completeness']:.3f}")
+    print(out_dir / "table2.md")
     return 0
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .candidates import Candidates, run_associate
-from .config import AssociationConfig, ClusterConfig, FilterConfig, to_dict
+from .config import AssociationConfig, ClusterConfig, FilterConfig
 from .curbs import CurbClusters, run_cluster
 from .dataset import Drive
 from .evaluate import assign_automatic, evaluate_points, normalized_l2, sample_curbs
@@ -89,7 +89,12 @@ def _axis_lines(filtered: FilteredCurbs, clusters: CurbClusters) -> list[CurbLin
 
 
 def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model", "oracle"), methods=METHODS,
-                 filters=FILTERS, progress: bool = True, rec=None) -> dict:
+                 filters=FILTERS, progress: bool = True, rec=None, main: tuple = MAIN,
+                 association: AssociationConfig = AssociationConfig(), cluster: ClusterConfig = ClusterConfig()) -> dict:
+    """See the module docstring; ``main`` = (semantics, clustering, filter) of the exported curbs;
+    ``association`` / ``cluster``: base configs (their ``semantics`` / ``method`` are replaced)."""
+    from dataclasses import replace
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -99,7 +104,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
         epsg = drive.epsg
         for sem in semantics:
             t = time.perf_counter()
-            cand_path = run_associate(AssociationConfig(semantics=sem), drive, out / f"associate-{sem}", rec=rec,
+            cand_path = run_associate(replace(association, semantics=sem), drive, out / f"associate-{sem}", rec=rec,
                                       progress=progress, rec_image_every=10)
             cands = Candidates.load(cand_path)
             fr = cands.frames
@@ -113,7 +118,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
             observed[ids[counts >= 30]] = True
             for method in methods:
                 t = time.perf_counter()
-                curbs_path = run_cluster(ClusterConfig(method=method), cand_path, out / f"cluster-{sem}-{method}",
+                curbs_path = run_cluster(replace(cluster, method=method), cand_path, out / f"cluster-{sem}-{method}",
                                          progress=progress)
                 clusters = CurbClusters.load(curbs_path)
                 summary["stages"][f"cluster-{sem}-{method}"] = round(time.perf_counter() - t, 1)
@@ -122,14 +127,14 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
                     if filt == "none":
                         groups = [clusters.points_utm[g] for g in clusters.groups()]
                     else:
-                        fpath = run_filter(FilterConfig(method=filt), curbs_path, out / f"filter-{sem}-{method}-{filt}",
+                        fpath = run_filter(FilterConfig(method=filt), curbs_path, out / f"cluster-{sem}-{method}-{filt}",
                                            progress=progress)
                         f = FilteredCurbs.load(fpath)
                         order = np.argsort(f.curb, kind="stable")
                         bounds = np.searchsorted(f.curb[order], np.arange(len(f) + 1))
                         groups = [f.points_utm[order[bounds[i]:bounds[i + 1]]] for i in range(len(f))]
                         groups = [g for g in groups if len(g)]
-                        if (sem, method, filt) == MAIN:
+                        if (sem, method, filt) == tuple(main):
                             summary["exports"] = {k: str(v) for k, v in
                                                   export_curbs(_axis_lines(f, clusters), epsg, out).items()}
                     m = evaluate_combination(groups, drive, observed)
@@ -138,10 +143,10 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
                     log.info("%s/%s/%s: CD %.4f, precision@0.2 %.3f, completeness %.3f", sem, method, filt,
                              m["chamfer_auto_m2"], m["precision@0.2"], m["completeness"])
     summary["seconds"] = round(time.perf_counter() - t0, 1)
-    main = next((r for r in rows if (r["semantics"], r["clustering"], r["filter"]) == MAIN), None)
+    main_row = next((r for r in rows if (r["semantics"], r["clustering"], r["filter"]) == tuple(main)), None)
     filtered_rows = [r for r in rows if r["filter"] != "none"]
     best = max(filtered_rows or rows, key=lambda r: r["f1@0.2"]) if rows else None
-    metrics = {"combinations": rows, "main": main, "best_by_f1@0.2": best, "summary": summary,
+    metrics = {"combinations": rows, "main": main_row, "best_by_f1@0.2": best, "summary": summary,
                "definitions": "curbkit/evaluate.py module docstring"}
     _atomic(out / "metrics.json", json.dumps(metrics, indent=2))
     _atomic(out / "table2.json", json.dumps(rows, indent=2))

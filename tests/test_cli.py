@@ -47,6 +47,8 @@ def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
     _rrd_verify(tmp_path / "cluster-oracle-dbscan.rrd")
     for method in ("delaunay", "ransac"):
         assert (tmp_path / f"cluster-oracle-dbscan-{method}" / "filtered.npz").is_file()
+    for name in ("table2.md", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm"):
+        assert (tmp_path / name).is_file(), name
 
 
 def test_module_entry_point():
