@@ -42,7 +42,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 3
+ALGORITHM_VERSION = 4
 
 __all__ = ["ALGORITHM_VERSION", "FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
            "FilterError"]
@@ -181,6 +181,13 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
     return axis
 
 
+def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15) -> bool:
+    """A path whose ends come back near each other (a ring seen with a gap)."""
+    length = float(np.linalg.norm(np.diff(path_xy, axis=0), axis=1).sum())
+    gap = float(np.linalg.norm(path_xy[0] - path_xy[-1]))
+    return gap <= max_gap_m and gap <= ratio * length
+
+
 def _resample_index(line: np.ndarray, step: float) -> np.ndarray:
     """Indices of polyline vertices at least ``step`` apart along it (first and last kept)."""
     if len(line) < 3 or step <= 0:
@@ -204,7 +211,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                     keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = None,
                     closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
                     corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
-                    max_points: int = 30000, center_m: float = 1.0) -> FilterResult:
+                    max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
     points = np.asarray(points, dtype=np.float64)
@@ -271,7 +278,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     if closed is not False and len(path) > 2:
         # a ring: with a corridor round the first path removed (but the ends kept), t is still
         # reached from s the other way round, far from the first path
-        corridor = corridor_factor * thr
+        corridor = max(corridor_factor * thr, min_corridor_m)  # wider than a kerb's double strand
         near_path = cKDTree(pos_cc[path]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
         near_ends = cKDTree(pos_cc[[s, t]]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
         keep_idx = np.flatnonzero(~near_path | near_ends)
@@ -285,8 +292,8 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
             loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
             if loop:
                 path = path + back[1:-1]
-        elif closed:  # a ring with a gap: the path runs round it, the loop closes across the gap
-            loop = True
+        elif closed or (closed is None and _gap_closes(pos_cc[path])):
+            loop = True  # a ring with a gap: the path runs round it, the loop closes across the gap
     closed = loop
     centres = cc[kept[nodes[path]]]
     if smooth > 1 and len(centres) > smooth:  # the Voronoi path zigzags across the band

@@ -318,12 +318,13 @@ def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axi
     from .experiments import summarise
 
     methods = sorted({r["method"] for r in rows})
+    colors = {m: f"C{i}" for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5))
     for ax, key in zip(axes, keys):
         for m in methods:
             xs, ys = summarise(rows, by, m, key)
             if np.isfinite(ys).any():
-                ax.plot(xs * (100 if by == "noise_m" else 100), ys, "o-", label=m)
+                ax.plot(xs * 100, ys, "o-", label=m, color=colors[m])
         ax.set_xlabel("lateral noise (cm)" if by == "noise_m" else "outliers (%)")
         ax.set_title(key.replace("_m", " (m)"))
         ax.grid(alpha=0.3)
