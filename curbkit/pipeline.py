@@ -56,11 +56,13 @@ def evaluate_combination(curb_points: list[np.ndarray], drive: Drive, observed: 
 
 
 def table_markdown(rows: list[dict]) -> str:
-    head = ("| semantics | clustering | filter | Chamfer (auto, m²) | detected points | normalized L2 (manual, m) | "
-            "precision@0.2 | recall@0.2 | F1@0.2 | completeness | lateral median (m) | curbs / GT segments |")
-    lines = [head, "|" + "---|" * 12]
+    head = ("| semantics | clustering | filter | Chamfer (auto, mean over curbs, m²) | Chamfer (median) | detected points | "
+            "normalized L2 (manual, m) | precision@0.2 | recall@0.2 | F1@0.2 | completeness | lateral median (m) | "
+            "curbs / GT segments |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         lines.append(f"| {r['semantics']} | {r['clustering']} | {r['filter']} | {r['chamfer_auto_m2']:.4f} | "
+                     f"{r['chamfer_auto_median_m2']:.4f} | "
                      f"{r['detections']:,} | {r['normalized_l2_manual_m']:.3f} | {r['precision@0.2']:.3f} | "
                      f"{r['recall@0.2']:.3f} | {r['f1@0.2']:.3f} | {r['completeness']:.3f} | "
                      f"{r['lateral_median_m']:.3f} | {r['curbs_found']} / {r['segments_observed']} |")
