@@ -253,7 +253,10 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
              "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
              "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
              "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
-             "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()), "config": to_dict(cfg),
+             "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+             "images_skipped": len(drive.skipped),  # undecodable camera messages (this run's frames)
+             "images_skipped_reasons": [f"frame {s['frame']} {s['sensor']}: {s['reason']}" for s in drive.skipped[:20]],
+             "config": to_dict(cfg),
              "drive": str(drive.bag_path.parent)}
     tmp = summary.with_suffix(".yaml.partial")
     tmp.write_text(yaml.safe_dump(stats, sort_keys=False))

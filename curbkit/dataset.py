@@ -32,7 +32,7 @@ from .io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointc
 from .io.hdmap import CurbLine, read_curbs_geojson
 from .rig import Rig
 
-__all__ = ["DriveError", "LidarSweep", "CameraImage", "Frame", "Drive"]
+__all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 
 log = logging.getLogger(__name__)
 LIDAR_TIMEOUT_S = 2.0  # frames() stops waiting for a silent lidar after this much image time
@@ -45,6 +45,10 @@ POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
 
 class DriveError(RuntimeError):
     """A drive that cannot be read as asked; the message names the file, topic or field."""
+
+
+class ImageDecodeError(DriveError):
+    """One camera message that cannot be decoded (corrupt data): ``frames`` goes on without it."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,7 @@ class Drive:
                  labels_dir: str | Path | None = None, t0_ns: int | None = None,
                  local_origin_utm: np.ndarray | None = None, manifest: dict | None = None):
         self.bag_path = Path(bag)
+        self.skipped: list[dict] = []  # camera messages left out of frames (corrupt data), with the reason
         self.rig = rig if isinstance(rig, Rig) else Rig.load(rig)
         self.labels_dir = Path(labels_dir) if labels_dir else None
         self.manifest = manifest or {}
@@ -193,7 +198,7 @@ class Drive:
         try:
             img = image_from_msg(msg)
         except ValueError as e:
-            raise DriveError(f"{self.bag_path}: topic {topic}: {e}") from None
+            raise ImageDecodeError(f"{self.bag_path}: topic {topic}: {e}") from None
         model = self.rig.cameras[name].model
         if img.shape[:2] != (model.height, model.width):
             raise DriveError(f"{self.bag_path}: topic {topic}: image is {img.shape[1]}x{img.shape[0]} but the rig's "
@@ -291,7 +296,8 @@ class Drive:
             if w_ns > 0:
                 window = tuple(s for n, sw in recent.items() for s in sw
                                if t_ns - w_ns <= s.stamp_ns + period_ns[n] // 2 < t_ns + w_ns)
-            return Frame(index, self.time(t_ns), group, sweeps, window)
+            images = {n: im for n, im in group.items() if im.image.size}  # corrupt images left out
+            return Frame(index, self.time(t_ns), images, sweeps, window)
 
         def want(i: int) -> bool:
             return i >= start and (stop is None or i < stop) and (i - start) % step == 0
@@ -315,7 +321,13 @@ class Drive:
                         pending.append(group)
                     position = next(i for i, g in enumerate(pending) if g is group)
                     if want(index + position):  # decode only the frames asked for
-                        group[name] = self._image(topic, msg, with_labels)
+                        try:
+                            group[name] = self._image(topic, msg, with_labels)
+                        except ImageDecodeError as e:  # skipped and counted; the frame goes on without it
+                            self.skipped.append({"frame": index + position, "sensor": name, "stamp_ns": ns,
+                                                 "reason": str(e)})
+                            log.warning("frame %d: %s; image skipped", index + position, e)
+                            group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
                     else:
                         group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
             while pending and ready(0):

@@ -112,7 +112,8 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
             fr = cands.frames
             summary["frames"][sem] = {"frames": int(len(fr["index"])), "candidates": int(len(cands)),
                                       "points_dropped_time": int(fr["dropped_time"].sum()),
-                                      "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum())}
+                                      "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+                                      "images_skipped": len(drive.skipped)}
             summary["stages"][f"associate-{sem}"] = round(time.perf_counter() - t, 1)
             seg = ground_truth_segments(cands.points_utm, drive.curbs)
             observed = np.zeros(len(drive.curbs), bool)

@@ -190,3 +190,41 @@ def test_missing_topic_and_wrong_image_size_are_named(tiny_drive_dir, tmp_path):
 def test_not_a_drive(tmp_path):
     with pytest.raises(DriveError, match="drive.yaml is missing"):
         Drive.open(tmp_path)
+
+
+def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
+    """One undecodable camera message: the frame goes on without that image, the skip is recorded
+    with its reason, and every other frame is untouched."""
+    from curbkit.io.bag import BagReader, BagWriter
+
+    dst = tmp_path / "drive"
+    shutil.copytree(tiny_drive_dir, dst, ignore=shutil.ignore_patterns("bag"))
+    broken = None
+    with BagReader(tiny_drive_dir / "bag") as r, BagWriter(dst / "bag") as w:
+        for topic, (msgtype, _) in r.topics.items():
+            w.add_connection(topic, msgtype)
+        n_images = 0
+        for topic, t, msg in r.messages(None):
+            if hasattr(msg, "format") and hasattr(msg, "data") and topic.endswith("compressed"):
+                n_images += 1
+                if n_images == 3:
+                    msg.data = np.frombuffer(b"\xff\xd8 not a jpeg" * 8, np.uint8)
+                    broken = topic
+            w.write(topic, t, msg)
+    assert broken is not None
+    with Drive.open(tiny_drive_dir) as d:
+        ref = [sorted(f.images) for f in d.frames(with_labels=False)]
+    with Drive.open(dst) as d:
+        got = [sorted(f.images) for f in d.frames(with_labels=False)]
+        assert len(d.skipped) == 1 and "cannot decode" in d.skipped[0]["reason"]
+        assert d.skipped[0]["sensor"] in d.rig.cameras
+    assert len(got) == len(ref)
+    assert sum(len(a) - len(b) for a, b in zip(ref, got)) == 1
+    # the association stage runs through it and counts the skip
+    from curbkit.candidates import run_associate
+    from curbkit.config import AssociationConfig
+
+    with Drive.open(dst) as d:
+        run_associate(AssociationConfig(), d, tmp_path / "assoc", progress=False)
+    stats = yaml.safe_load((tmp_path / "assoc" / "association.yaml").read_text())
+    assert stats["images_skipped"] == 1 and "cannot decode" in stats["images_skipped_reasons"][0]
