@@ -175,12 +175,16 @@ def cmd_run(args) -> int:
     from .sim.drive import generate_drive
 
     cfg = _config(args)
-    drive_path = drive_dir(cfg.preset, cfg.seed)
+    drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
-    out_dir.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
-    logging.info("stage 1/6: drive -> %s", drive_path)
-    generate_drive(cfg, drive_path, progress=progress)
+    if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
+        Drive.open(drive_path).close()  # a missing or malformed drive stops the run here, named
+        logging.info("stage 1/6: drive %s (given)", drive_path)
+    else:
+        logging.info("stage 1/6: drive -> %s", drive_path)
+        generate_drive(cfg, drive_path, progress=progress)
+    out_dir.mkdir(parents=True, exist_ok=True)
     with Drive.open(drive_path) as d:
         rrd = out_dir / "drive.rrd"
         logging.info("stage 2/6: recording of the drive -> %s", rrd)
@@ -293,8 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_evaluate_segmenter)
 
-    r = sub.add_parser("run", help="the main job on the built-in drive")
+    r = sub.add_parser("run", help="the main job on the built-in drive (or --data DIR)")
     drive_config(r)
+    r.add_argument("--data", default=None, help="a drive directory to run on instead of generating the preset's")
     association_options(r)
     cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")

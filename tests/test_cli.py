@@ -49,6 +49,13 @@ def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
         assert (tmp_path / f"cluster-oracle-dbscan-{method}" / "filtered.npz").is_file()
     for name in ("table2.md", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm"):
         assert (tmp_path / name).is_file(), name
+    # the same drive given as --data: the finished stages are reused
+    assert main(["run", "--data", str(ci_drive_dir), "--out", str(tmp_path), "--no-progress"]) == 0
+
+
+def test_run_on_a_given_drive_and_a_missing_one(ci_drive_dir, tmp_path, capsys):
+    assert main(["run", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
+    assert "nowhere" in capsys.readouterr().err and not (tmp_path / "o").exists()
 
 
 def test_module_entry_point():
