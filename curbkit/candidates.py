@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +44,7 @@ from .associate import associate_frame, fuse
 from .config import AssociationConfig, to_dict
 from .dataset import Drive
 from .geometry import transform_points
+from .io.files import atomic_write_text, check_lengths, load_npz, save_npz
 from .paths import project_root
 from .semantics import make_semantics
 
@@ -92,37 +92,18 @@ class Candidates:
         return cls(pts, frames, meta)
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        tmp = path.with_name(path.name + ".partial.npz")
-        arrays = {**self.points, **{f"frames_{k}": v for k, v in self.frames.items()}}
-        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **arrays)
-        os.replace(tmp, path)
+        save_npz(path, {**self.points, **{f"frames_{k}": v for k, v in self.frames.items()}}, self.meta)
 
     @classmethod
     def load(cls, path: str | Path) -> "Candidates":
-        path = Path(path)
-        if not path.is_file():
-            raise CandidatesError(f"{path}: candidates file not found (run `python -m curbkit associate`)")
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in [*POINT_FIELDS, *(f"frames_{f}" for f in FRAME_FIELDS), "meta"] if k not in z.files]
-            if missing:
-                raise CandidatesError(f"{path}: missing field(s) {missing}")
-            pts = {}
-            for k, (dtype, shape) in POINT_FIELDS.items():
-                a = z[k]
-                if a.dtype != dtype or a.shape[1:] != shape:
-                    raise CandidatesError(f"{path}: field '{k}': expected {np.dtype(dtype)} of shape (N, {shape}), "
-                                          f"got {a.dtype} {a.shape}")
-                pts[k] = a
-            n = {len(a) for a in pts.values()}
-            if len(n) != 1:
-                raise CandidatesError(f"{path}: point fields have different lengths {sorted(n)}")
-            frames = {f: z[f"frames_{f}"] for f in FRAME_FIELDS}
-            bad = [f for f, d in FRAME_FIELDS.items() if frames[f].dtype != d or len(frames[f]) != len(frames["index"])]
-            if bad:
-                raise CandidatesError(f"{path}: frame field(s) {bad}: expected {[str(np.dtype(FRAME_FIELDS[f])) for f in bad]} "
-                                      f"arrays of one length")
-            meta = json.loads(str(z["meta"]))
+        pts, frames, meta = load_npz(path, POINT_FIELDS, [f"frames_{f}" for f in FRAME_FIELDS], CandidatesError,
+                                     "candidates file not found (run `python -m curbkit associate`)")
+        check_lengths(path, pts, "point fields", CandidatesError)
+        frames = {f: frames[f"frames_{f}"] for f in FRAME_FIELDS}
+        bad = [f for f, d in FRAME_FIELDS.items() if frames[f].dtype != d or len(frames[f]) != len(frames["index"])]
+        if bad:
+            raise CandidatesError(f"{path}: frame field(s) {bad}: expected {[str(np.dtype(FRAME_FIELDS[f])) for f in bad]} "
+                                  f"arrays of one length")
         return cls(pts, frames, meta)
 
 
@@ -258,9 +239,7 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
              "images_skipped_reasons": [f"frame {s['frame']} {s['sensor']}: {s['reason']}" for s in drive.skipped[:20]],
              "config": to_dict(cfg),
              "drive": str(drive.bag_path.parent)}
-    tmp = summary.with_suffix(".yaml.partial")
-    tmp.write_text(yaml.safe_dump(stats, sort_keys=False))
-    os.replace(tmp, summary)
+    atomic_write_text(summary, yaml.safe_dump(stats, sort_keys=False))
     shutil.rmtree(parts_dir, ignore_errors=True)
     return result
 

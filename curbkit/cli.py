@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 from .paths import drive_dir, outputs_dir
@@ -81,11 +82,9 @@ def cmd_associate(args) -> int:
     cfg = _association_config(args)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
-        if args.rrd:
-            with viz.recording(args.rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
-                path = run_associate(cfg, d, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
-        else:
-            path = run_associate(cfg, d, out, progress=not args.no_progress, overwrite=args.overwrite)
+        rrd = viz.recording(args.rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) if args.rrd else nullcontext()
+        with rrd as rec:
+            path = run_associate(cfg, d, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
     print(path)
     return 0
 
@@ -106,11 +105,8 @@ def cmd_cluster(args) -> int:
     cfg = _cluster_config(args)
     cands = Path(args.candidates)
     out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
-    if args.rrd:
-        with viz.recording(args.rrd) as rec:
-            path = run_cluster(cfg, cands, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
-    else:
-        path = run_cluster(cfg, cands, out, progress=not args.no_progress, overwrite=args.overwrite)
+    with viz.recording(args.rrd) if args.rrd else nullcontext() as rec:
+        path = run_cluster(cfg, cands, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
     print(path)
     return 0
 
@@ -125,11 +121,8 @@ def cmd_filter(args) -> int:
     cfg = FilterConfig(method=args.method, params=json.loads(args.params) if args.params else {})
     curbs = Path(args.curbs)
     out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
-    if args.rrd:
-        with viz.recording(args.rrd) as rec:
-            path = run_filter(cfg, curbs, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
-    else:
-        path = run_filter(cfg, curbs, out, progress=not args.no_progress, overwrite=args.overwrite)
+    with viz.recording(args.rrd) if args.rrd else nullcontext() as rec:
+        path = run_filter(cfg, curbs, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
     print(path)
     return 0
 

@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 2
 
-__all__ = ["ALGORITHM_VERSION", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
+__all__ = ["ALGORITHM_VERSION", "group_rows", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
            "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,13 @@ log = logging.getLogger(__name__)
 
 class ClusteringError(ValueError):
     pass
+
+
+def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
+    """Row indices of each id 0..n-1 (one sort, not one mask per id)."""
+    order = np.argsort(ids, kind="stable")
+    bounds = np.searchsorted(ids[order], np.arange(n + 1))
+    return [order[bounds[i]:bounds[i + 1]] for i in range(n)]
 
 
 # ----------------------------------------------------------------------------- single clouds
@@ -335,10 +342,8 @@ def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_
     m = len(path.nodes)
     z = points[:, 2]
     # coarse robust z reference per node: points far off it (cars, poles) are left out
-    order = np.argsort(node, kind="stable")
-    bounds = np.searchsorted(node[order], np.arange(m + 1))
-    zmed = np.array([np.median(z[order[bounds[j]:bounds[j + 1]]]) if bounds[j + 1] > bounds[j] else np.nan
-                     for j in range(m)])  # m is small: one node per 0.5 m
+    zmed = np.array([np.median(z[rows]) if len(rows) else np.nan
+                     for rows in group_rows(node, m)])  # m is small: one node per 0.5 m
     zmed = _fill_nan(zmed)
     idx = np.flatnonzero(np.abs(z - zmed[node]) <= clip_m)
     spacing = max(np.median(np.diff(path.s)) if m > 1 else 1.0, 1e-3)
@@ -495,9 +500,6 @@ class CurbTracker:
             self._parent[i] = self._parent[self._parent[i]]
             i = self._parent[i]
         return i
-
-    def curb_of(self, cluster: int) -> int:
-        return self._find(cluster)
 
     def update(self, points: np.ndarray, rows: np.ndarray, frame: int) -> list[int]:
         """Cluster one frame; returns the curb (root cluster) id of each new cluster."""

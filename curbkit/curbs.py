@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,8 +41,9 @@ import yaml
 from tqdm.auto import tqdm
 
 from .candidates import Candidates
-from .clustering import ALGORITHM_VERSION, CurbTracker, principal_path
+from .clustering import ALGORITHM_VERSION, CurbTracker, group_rows, principal_path
 from .config import ClusterConfig, to_dict
+from .io.files import atomic_write_text, check_lengths, load_npz, save_npz
 
 __all__ = ["CurbClusters", "CurbClustersError", "run_cluster", "track", "FORMAT_VERSION"]
 
@@ -84,42 +84,21 @@ class CurbClusters:
         return self.points_utm[self.curb == i]
 
     def groups(self) -> list[np.ndarray]:
-        """Row indices of every curb, in curb order (one pass, not one mask per curb)."""
-        order = np.argsort(self.curb, kind="stable")
-        bounds = np.searchsorted(self.curb[order], np.arange(len(self) + 1))
-        return [order[bounds[i]:bounds[i + 1]] for i in range(len(self))]
+        """Row indices of every curb, in curb order."""
+        return group_rows(self.curb, len(self))
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **self.points,
-                 **{f"curbs_{k}": v for k, v in self.curbs.items()})
-        os.replace(tmp, path)
+        save_npz(path, {**self.points, **{f"curbs_{k}": v for k, v in self.curbs.items()}}, self.meta)
 
     @classmethod
     def load(cls, path: str | Path) -> "CurbClusters":
-        path = Path(path)
-        if not path.is_file():
-            raise CurbClustersError(f"{path}: curbs file not found (run `python -m curbkit cluster`)")
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in [*POINT_FIELDS, *(f"curbs_{f}" for f in CURB_FIELDS), "meta"] if k not in z.files]
-            if missing:
-                raise CurbClustersError(f"{path}: missing field(s) {missing}")
-            pts = {}
-            for k, (dtype, shape) in POINT_FIELDS.items():
-                a = z[k]
-                if a.dtype != dtype or a.shape[1:] != shape:
-                    raise CurbClustersError(f"{path}: field '{k}': expected {np.dtype(dtype)} of shape (N, {shape}), "
-                                            f"got {a.dtype} {a.shape}")
-                pts[k] = a
-            if len({len(a) for a in pts.values()}) != 1:
-                raise CurbClustersError(f"{path}: point fields have different lengths")
-            curbs = {f: z[f"curbs_{f}"] for f in CURB_FIELDS}
-            if len({len(a) for a in curbs.values()}) != 1:
-                raise CurbClustersError(f"{path}: curbs_* fields have different lengths")
-            if len(pts["curb"]) and (pts["curb"].min() < 0 or pts["curb"].max() >= len(curbs["points"])):
-                raise CurbClustersError(f"{path}: field 'curb': ids must lie in [0, {len(curbs['points'])})")
-            meta = json.loads(str(z["meta"]))
+        pts, curbs, meta = load_npz(path, POINT_FIELDS, [f"curbs_{f}" for f in CURB_FIELDS], CurbClustersError,
+                                    "curbs file not found (run `python -m curbkit cluster`)")
+        check_lengths(path, pts, "point fields", CurbClustersError)
+        curbs = {f: curbs[f"curbs_{f}"] for f in CURB_FIELDS}
+        check_lengths(path, curbs, "curbs_* fields", CurbClustersError)
+        if len(pts["curb"]) and (pts["curb"].min() < 0 or pts["curb"].max() >= len(curbs["points"])):
+            raise CurbClustersError(f"{path}: field 'curb': ids must lie in [0, {len(curbs['points'])})")
         return cls(pts, curbs, meta)
 
 
@@ -173,12 +152,12 @@ def run_cluster(cfg: ClusterConfig, candidates_path: str | Path, out_dir: str | 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     result, summary = out / "curbs.npz", out / "clustering.yaml"
-    cands = Candidates.load(candidates_path)
     key = _key(cfg, candidates_path)
     if result.exists() and summary.exists() and not overwrite and rec is None:
         if (yaml.safe_load(summary.read_text()) or {}).get("key") == key:
             log.info("curbs %s already computed with this config; skipping", result)
             return result
+    cands = Candidates.load(candidates_path)
     origin = np.asarray(cands.meta.get("local_origin_utm", cands.points_utm.mean(0) if len(cands) else np.zeros(3)))
     t0 = time.perf_counter()
     labels, curbs, tr, times = track(cands.points_utm, cands.frame, cfg, progress=progress, rec=rec, origin_utm=origin)
@@ -212,7 +191,5 @@ def run_cluster(cfg: ClusterConfig, candidates_path: str | Path, out_dir: str | 
              "merge_events": len(tr.events), "seconds": round(elapsed, 2),
              "ms_per_frame_median": round(float(np.median(times)) * 1e3, 2) if len(times) else 0.0,
              "config": to_dict(cfg), "candidates_file": str(candidates_path)}
-    tmp = summary.with_suffix(".yaml.partial")
-    tmp.write_text(yaml.safe_dump(stats, sort_keys=False))
-    os.replace(tmp, summary)
+    atomic_write_text(summary, yaml.safe_dump(stats, sort_keys=False))
     return result

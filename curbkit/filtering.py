@@ -20,9 +20,7 @@ curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,8 +29,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .config import FilterConfig, to_dict
+from .clustering import group_rows
 from .curbs import CurbClusters
 from .filters import ALGORITHM_VERSION, FILTERS, FilterError
+from .io.files import load_npz, save_npz
 
 __all__ = ["FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
 
@@ -64,35 +64,21 @@ class FilteredCurbs:
     def curb(self) -> np.ndarray:
         return self.arrays["curb"]
 
+    def groups(self) -> list[np.ndarray]:
+        """Row indices of every curb's inliers, in curb order."""
+        return group_rows(self.curb, len(self))
+
     def axis(self, i: int) -> np.ndarray:
         return self.arrays["axis_utm"][self.arrays["axis_curb"] == i]
 
     def save(self, path: str | Path) -> None:
-        path = Path(path)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez(tmp, meta=np.array(json.dumps(self.meta)), **self.arrays,
-                 **{f"curbs_{k}": v for k, v in self.curbs.items()})
-        os.replace(tmp, path)
+        save_npz(path, {**self.arrays, **{f"curbs_{k}": v for k, v in self.curbs.items()}}, self.meta)
 
     @classmethod
     def load(cls, path: str | Path) -> "FilteredCurbs":
-        path = Path(path)
-        if not path.is_file():
-            raise FilteredCurbsError(f"{path}: filtered curbs file not found (run `python -m curbkit filter`)")
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in [*FIELDS, *(f"curbs_{f}" for f in CURB_FIELDS), "meta"] if k not in z.files]
-            if missing:
-                raise FilteredCurbsError(f"{path}: missing field(s) {missing}")
-            arrays = {}
-            for k, (dtype, shape) in FIELDS.items():
-                a = z[k]
-                if a.dtype != dtype or a.shape[1:] != shape:
-                    raise FilteredCurbsError(f"{path}: field '{k}': expected {np.dtype(dtype)} of shape (N, {shape}), "
-                                             f"got {a.dtype} {a.shape}")
-                arrays[k] = a
-            curbs = {f: z[f"curbs_{f}"] for f in CURB_FIELDS}
-            meta = json.loads(str(z["meta"]))
-        return cls(arrays, curbs, meta)
+        arrays, curbs, meta = load_npz(path, FIELDS, [f"curbs_{f}" for f in CURB_FIELDS], FilteredCurbsError,
+                                       "filtered curbs file not found (run `python -m curbkit filter`)")
+        return cls(arrays, {f: curbs[f"curbs_{f}"] for f in CURB_FIELDS}, meta)
 
 
 def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), progress: bool = False, rec=None):
@@ -141,7 +127,8 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, r
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     result = out / "filtered.npz"
-    clusters = CurbClusters.load(curbs_path)
+    if not curbs_path.is_file():
+        CurbClusters.load(curbs_path)  # the loader's error names the missing file
     stamp = {"method": cfg.method, "params": to_dict(cfg)["params"], "curbs": str(curbs_path.resolve()),
              "algorithm_version": ALGORITHM_VERSION,
              "curbs_mtime_ns": curbs_path.stat().st_mtime_ns}
@@ -152,6 +139,7 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, r
                 return result
         except FilteredCurbsError:
             pass
+    clusters = CurbClusters.load(curbs_path)
     t = time.perf_counter()
     filtered, _ = filter_curbs(clusters, cfg, progress=progress, rec=rec)
     filtered.meta = {"format_version": FORMAT_VERSION, "method": cfg.method, "params": to_dict(cfg)["params"],

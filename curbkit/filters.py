@@ -96,6 +96,15 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
     return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
 
 
+def _check_points(points) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
+    if not np.isfinite(points).all():
+        raise FilterError("points: contains NaN or infinite coordinates")
+    return points
+
+
 def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float, iterations: int = 4) -> float:
     """``median + keep_mads * 1.4826 * MAD`` of the distances, recomputed on the points inside the
     previous threshold a few times, so a large outlier fraction does not widen it."""
@@ -213,12 +222,9 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                     corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
                     max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
-    decides from the cloud (:func:`curbkit.clustering.principal_path`)."""
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
-    if not np.isfinite(points).all():
-        raise FilterError("points: contains NaN or infinite coordinates")
+    decides from the Voronoi subgraph (a second path round the other side, or ends that meet);
+    True is a hint (a ring found by the clustering stage), False never closes the axis."""
+    points = _check_points(points)
     n = len(points)
     centre = points.mean(0) if n else np.zeros(3)
     local = points - centre  # UTM-sized coordinates would cost Qhull its precision
@@ -328,11 +334,7 @@ def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int
     residual) + k ln n`` (a BIC on residuals capped at the threshold)."""
     from sklearn.linear_model import LinearRegression, RANSACRegressor
 
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
-    if not np.isfinite(points).all():
-        raise FilterError("points: contains NaN or infinite coordinates")
+    points = _check_points(points)
     n = len(points)
     if n < 4:
         return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")

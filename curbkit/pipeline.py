@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -27,9 +26,10 @@ from .candidates import Candidates, run_associate
 from .config import AssociationConfig, ClusterConfig, FilterConfig
 from .curbs import CurbClusters, run_cluster
 from .dataset import Drive
-from .evaluate import assign_automatic, evaluate_points, normalized_l2, sample_curbs
+from .evaluate import assign_automatic, evaluate_points, normalized_l2
 from .filtering import FilteredCurbs, run_filter
 from .io.curbmap import export_curbs
+from .io.files import atomic_write_text
 from .io.hdmap import CurbLine
 from .metrics import ground_truth_segments
 
@@ -67,12 +67,6 @@ def table_markdown(rows: list[dict]) -> str:
                      f"{r['recall@0.2']:.3f} | {r['f1@0.2']:.3f} | {r['completeness']:.3f} | "
                      f"{r['lateral_median_m']:.3f} | {r['curbs_found']} / {r['segments_observed']} |")
     return "\n".join(lines)
-
-
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _axis_lines(filtered: FilteredCurbs, clusters: CurbClusters) -> list[CurbLine]:
@@ -133,10 +127,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
                         fpath = run_filter(FilterConfig(method=filt), curbs_path, out / f"cluster-{sem}-{method}-{filt}",
                                            progress=progress)
                         f = FilteredCurbs.load(fpath)
-                        order = np.argsort(f.curb, kind="stable")
-                        bounds = np.searchsorted(f.curb[order], np.arange(len(f) + 1))
-                        groups = [f.points_utm[order[bounds[i]:bounds[i + 1]]] for i in range(len(f))]
-                        groups = [g for g in groups if len(g)]
+                        groups = [f.points_utm[g] for g in f.groups() if len(g)]
                         if (sem, method, filt) == tuple(main):
                             summary["exports"] = {k: str(v) for k, v in
                                                   export_curbs(_axis_lines(f, clusters), epsg, out).items()}
@@ -151,7 +142,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics=("model",
     best = max(filtered_rows or rows, key=lambda r: r["f1@0.2"]) if rows else None
     metrics = {"combinations": rows, "main": main_row, "best_by_f1@0.2": best, "summary": summary,
                "definitions": "curbkit/evaluate.py module docstring"}
-    _atomic(out / "metrics.json", json.dumps(metrics, indent=2))
-    _atomic(out / "table2.json", json.dumps(rows, indent=2))
-    _atomic(out / "table2.md", "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    atomic_write_text(out / "table2.json", json.dumps(rows, indent=2))
+    atomic_write_text(out / "table2.md", "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")
     return metrics

@@ -13,12 +13,12 @@ its first node.  Lanelet2 loads the file with ``lanelet2.io.load(path, UtmProjec
 from __future__ import annotations
 
 import json
-import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_write_text
 from .hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
 
 __all__ = ["to_wgs84", "from_wgs84", "write_geojson_wgs84", "write_lanelet2_osm", "read_lanelet2_osm",
@@ -42,13 +42,6 @@ def from_wgs84(lonlat: np.ndarray, epsg: int) -> np.ndarray:
     return np.column_stack([e, n, lonlat[:, 2] if lonlat.shape[1] > 2 else np.zeros(len(lonlat))])
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
     """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member), heights in metres."""
     feats = []
@@ -57,7 +50,7 @@ def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int) -> N
         feats.append({"type": "Feature", "properties": {"id": c.id, "type": "curb", **c.properties},
                       "geometry": {"type": "LineString",
                                    "coordinates": [[float(x), float(y), round(float(z), 6)] for x, y, z in ll]}})
-    _atomic_write(Path(path), json.dumps({"type": "FeatureCollection", "name": "curbs", "features": feats}))
+    atomic_write_text(path, json.dumps({"type": "FeatureCollection", "name": "curbs", "features": feats}))
 
 
 def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
@@ -90,7 +83,7 @@ def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> No
         ET.SubElement(w, "tag", k="subtype", v="low" if c.properties.get("lowered") else "high")
         ET.SubElement(w, "tag", k="curbkit:id", v=str(c.id))
     ET.indent(root)
-    _atomic_write(Path(path), ET.tostring(root, encoding="unicode", xml_declaration=True))
+    atomic_write_text(path, ET.tostring(root, encoding="unicode", xml_declaration=True))
 
 
 def read_lanelet2_osm(path: str | Path, epsg: int) -> list[CurbLine]:
