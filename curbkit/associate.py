@@ -84,7 +84,7 @@ def motion_correct(points: np.ndarray, times: np.ndarray, T_base_lidar: np.ndarr
     dropped_nonfinite = int((~finite).sum())
     dropped_time = int((finite & ~in_time).sum())
     if not poses.covers(t_ref):
-        raise ValueError(f"reference time {t_ref:.6f} s lies outside the pose stream [{poses.start:.3f}, {poses.end:.3f}]")
+        raise ValueError(f"reference time {t_ref:.6f} s: {poses.why_not(t_ref)}")
     t = times[kept]
     if len(t) == 0:
         return np.zeros((0, 3)), kept, dropped_time, dropped_nonfinite
@@ -115,7 +115,7 @@ def fuse(sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[st
         if have_labels:
             labels.append(s.label[kept])
         d_time += dt
-        d_nonfinite += dn
+        d_nonfinite += dn + getattr(s, "dropped_nonfinite", 0)  # left out at decoding, or here
     if not sweeps:
         return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
     return FusedCloud(np.concatenate(pts), np.concatenate(times), np.concatenate(lid),

@@ -41,6 +41,7 @@ import yaml
 from tqdm.auto import tqdm
 
 from .associate import associate_frame, fuse
+from .classes import CURB
 from .config import AssociationConfig, to_dict
 from .dataset import Drive
 from .geometry import transform_points
@@ -199,10 +200,14 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     buf: list[Candidates] = []
     k_buf = None
     done: dict[int, bool] = {}
+    events: list[dict] = []  # this part's frames skipped and images left out or without curb pixels
 
     def flush() -> None:
         if k_buf is not None and not done[k_buf]:
-            Candidates.concatenate(buf, {**meta, "key": key}).save(part_path(k_buf))
+            lo, hi = k_buf * chunk, (k_buf + 1) * chunk
+            images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
+                      for e in drive.skipped if lo <= e["frame"] < hi]
+            Candidates.concatenate(buf, {**meta, "key": key, "events": images + events}).save(part_path(k_buf))
 
     # the drive is read to its end (its frame count is what frames() yields, not a message count)
     for frame in drive.frames(start=first_missing * chunk, stop=max_frames,
@@ -210,19 +215,23 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
         k = frame.index // chunk
         if k != k_buf:
             flush()
-            buf, k_buf = [], k
+            buf, k_buf, events = [], k, []
             done[k] = part_done(k)
         if done[k]:
             pass  # this part is on disk already
         elif not drive.poses.covers(frame.stamp):
-            log.warning("frame %d at %.3f s lies outside the pose stream; skipped", frame.index, frame.stamp)
+            why = drive.poses.why_not(frame.stamp)
+            log.warning("frame %d at %.3f s: %s; skipped", frame.index, frame.stamp, why)
+            events.append({"frame": int(frame.index), "kind": "frame skipped", "reason": f"camera time {why}"})
         else:
-            buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every))
+            buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every,
+                                         events))
         bar.update(1)
     flush()
     bar.close()
     n_parts = max([first_missing, *(k + 1 for k in done)])
     parts = [Candidates.load(part_path(k)) for k in range(n_parts) if part_path(k).exists()]
+    meta["events"] = [e for p in parts for e in p.meta.get("events", [])]
     cands = _deduplicate(Candidates.concatenate(parts, meta))
     cands.save(result)
     if rec is not None:
@@ -235,8 +244,9 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
              "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
              "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
              "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
-             "images_skipped": len(drive.skipped),  # undecodable camera messages (this run's frames)
-             "images_skipped_reasons": [f"frame {s['frame']} {s['sensor']}: {s['reason']}" for s in drive.skipped[:20]],
+             **event_counts(meta["events"]),
+             "events": [f"frame {e['frame']}{' ' + e['camera'] if 'camera' in e else ''}: {e['kind']}: {e['reason']}"
+                        for e in meta["events"] if e["kind"] != "no curb pixels"][:50],
              "config": to_dict(cfg),
              "drive": str(drive.bag_path.parent)}
     atomic_write_text(summary, yaml.safe_dump(stats, sort_keys=False))
@@ -244,10 +254,21 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     return result
 
 
+def event_counts(events: list[dict]) -> dict:
+    """The association's skipped frames, skipped images and images without curb pixels, counted."""
+    n = lambda kind: sum(e["kind"] == kind for e in events)  # noqa: E731
+    return {"frames_skipped": n("frame skipped"), "images_skipped": n("image skipped"),
+            "images_without_curb_pixels": n("no curb pixels")}
+
+
 def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, rec,
-                      rec_image_every: int = 1) -> Candidates:
+                      rec_image_every: int = 1, events: list | None = None) -> Candidates:
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
     sem = {name: semantics(im) for name, im in frame.images.items()}
+    for name, labels in sem.items():
+        if events is not None and not (labels == CURB).any():
+            events.append({"frame": int(frame.index), "camera": name, "kind": "no curb pixels",
+                           "reason": "the semantics mark no curb in this image"})
     res = associate_frame(cloud, drive.rig.cameras, sem, radius_px=cfg.radius_px, zbuffer=cfg.zbuffer,
                           window_px=cfg.zbuffer_window_px, margin_m=cfg.zbuffer_margin_m, rel=cfg.zbuffer_rel,
                           max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None)

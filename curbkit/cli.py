@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 import sys
 from contextlib import nullcontext
 from pathlib import Path
@@ -64,14 +65,17 @@ def cmd_visualize(args) -> int:
 
 
 def _association_config(args):
-    from .config import AssociationConfig, apply_overrides, read_overrides
+    from .config import AssociationConfig, apply_overrides, load_overrides
 
-    overrides = read_overrides(args.association_config) if getattr(args, "association_config", None) else {}
+    cfg = AssociationConfig()
+    if getattr(args, "association_config", None):
+        cfg = load_overrides(cfg, args.association_config)
+    overrides = {}
     if getattr(args, "semantics", None):
         overrides["semantics"] = args.semantics
     if getattr(args, "radius_px", None) is not None:
         overrides["radius_px"] = args.radius_px
-    return apply_overrides(AssociationConfig(), overrides)
+    return apply_overrides(cfg, overrides)
 
 
 def cmd_associate(args) -> int:
@@ -90,12 +94,12 @@ def cmd_associate(args) -> int:
 
 
 def _cluster_config(args):
-    from .config import ClusterConfig, apply_overrides, read_overrides
+    from .config import ClusterConfig, apply_overrides, load_overrides
 
-    overrides = read_overrides(args.cluster_config) if getattr(args, "cluster_config", None) else {}
-    if getattr(args, "method", None):
-        overrides["method"] = args.method
-    return apply_overrides(ClusterConfig(), overrides)
+    cfg = ClusterConfig()
+    if getattr(args, "cluster_config", None):
+        cfg = load_overrides(cfg, args.cluster_config)
+    return apply_overrides(cfg, {"method": args.method} if getattr(args, "method", None) else {})
 
 
 def cmd_cluster(args) -> int:
@@ -128,10 +132,10 @@ def cmd_filter(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .config import apply_overrides, read_overrides
+    from .config import load_overrides
     from .segmentation.train import TrainConfig, train
 
-    cfg = apply_overrides(TrainConfig(), read_overrides(args.config) if args.config else {})
+    cfg = load_overrides(TrainConfig(), args.config) if args.config else TrainConfig()
     out = Path(args.out) if args.out else outputs_dir() / "segmentation" / "run"
     print(train(cfg, out, progress=not args.no_progress))
     return 0
@@ -155,59 +159,46 @@ def cmd_evaluate_segmenter(args) -> int:
 
 
 def cmd_run(args) -> int:
-    """The main job.  Stages so far: the built-in drive, its recording, curb candidates in UTM,
-    curbs (clustering and frame-to-frame association), outlier removal (Delaunay and RANSAC),
-    evaluation against the HD map (table2.md, metrics.json) and export (curbs.geojson, curbs.osm)."""
-    from . import viz
-    from .candidates import run_associate
-    from .config import FilterConfig
-    from .curbs import run_cluster
-    from .filtering import run_filter
+    """The main job: the drive (generated, cached), segmentation with the shipped model, association,
+    clustering (every method), both filters, evaluation, export, report and one recording."""
     from .dataset import Drive
-    from .pipeline import run_pipeline
+    from .pipeline import FILTERS, MAIN, METHODS, run_pipeline
     from .sim.drive import generate_drive
 
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     progress = not args.no_progress
+    acfg = _association_config(args)  # a bad config file stops the run here, named
+    ccfg = _cluster_config(args)
+    t0 = time.perf_counter()
     if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
         Drive.open(drive_path).close()  # a missing or malformed drive stops the run here, named
-        logging.info("stage 1/6: drive %s (given)", drive_path)
+        logging.info("drive %s (given)", drive_path)
     else:
-        logging.info("stage 1/6: drive -> %s", drive_path)
+        logging.info("drive -> %s", drive_path)
         generate_drive(cfg, drive_path, progress=progress)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with Drive.open(drive_path) as d:
-        rrd = out_dir / "drive.rrd"
-        logging.info("stage 2/6: recording of the drive -> %s", rrd)
-        if not rrd.exists():
-            viz.write_drive_recording(d, rrd, progress=progress)
-        acfg = _association_config(args)
-        assoc_dir = out_dir / f"associate-{acfg.semantics}"
-        logging.info("stage 3/6: curb candidates (%s semantics) -> %s", acfg.semantics, assoc_dir)
-        assoc_rrd = out_dir / f"associate-{acfg.semantics}.rrd"
-        with viz.recording(assoc_rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) as rec:
-            path = run_associate(acfg, d, assoc_dir, rec=rec, progress=progress,
-                                 rec_image_every=1 if cfg.preset == "ci" else 5)
-    ccfg = _cluster_config(args)
-    cluster_dir = out_dir / f"cluster-{acfg.semantics}-{ccfg.method}"
-    logging.info("stage 4/6: curbs (%s clustering) -> %s", ccfg.method, cluster_dir)
-    with viz.recording(out_dir / f"cluster-{acfg.semantics}-{ccfg.method}.rrd") as rec:
-        path = run_cluster(ccfg, path, cluster_dir, rec=rec, progress=progress)
-    for method in ("delaunay", "ransac"):
-        fdir = out_dir / f"{cluster_dir.name}-{method}"
-        logging.info("stage 5/6: outlier removal (%s) -> %s", method, fdir)
-        with viz.recording(out_dir / f"{fdir.name}.rrd") as rec:
-            run_filter(FilterConfig(method=method), path, fdir, rec=rec, progress=progress)
-    logging.info("stage 6/6: evaluation against the HD map and export -> %s", out_dir)
-    m = run_pipeline(drive_path, out_dir, semantics=(acfg.semantics,), methods=(ccfg.method,), progress=progress,
-                     main=(acfg.semantics, ccfg.method, "delaunay"), association=acfg, cluster=ccfg)
+    semantics = (args.semantics,) if args.semantics else None
+    methods = (args.method,) if args.method else METHODS
+    main = ((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2])
+    m = run_pipeline(drive_path, out_dir, semantics=semantics, methods=methods, filters=FILTERS, main=main,
+                     jobs=args.jobs, progress=progress, association=acfg, cluster=ccfg)
+    s = m["summary"]
+    for sem, fr in s["frames"].items():
+        print(f"{sem}: {fr['frames_read']} of {fr['frames_in_drive']} frames read, {fr['frames_skipped']} skipped, "
+              f"{fr['images_skipped']} images skipped, {fr['images_without_curb_pixels']} images without curb pixels, "
+              f"{fr['points_dropped_nonfinite']:,} non-finite points dropped ({fr['frames_with_nonfinite_points']} frames), "
+              f"{fr['candidates']:,} candidates")
+        for reason in fr["skip_reasons"][:5]:
+            print(f"  skipped: {reason}")
     for r in m["combinations"]:
-        print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
-              f"Chamfer {r['chamfer_auto_m2']:.4f} m², precision@0.2 {r['precision@0.2']:.3f}, "
-              f"completeness {r['completeness']:.3f}")
-    print(out_dir / "table2.md")
+        if r["clustering"] == main[1]:
+            print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
+                  f"Chamfer {r['chamfer_auto_m2']:.4f} m² (median {r['chamfer_auto_median_m2']:.4f}), "
+                  f"L2 {r['normalized_l2_manual_m']:.3f} m, precision@0.2 {r['precision@0.2']:.3f}, "
+                  f"completeness {r['completeness']:.3f}, filter outcomes {r['filter_status'] or '-'}")
+    print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: report.md, metrics.json, table2.md, "
+          f"curbs.geojson, curbs.osm, pipeline.rrd")
     return 0
 
 
@@ -240,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_visualize)
 
     def association_options(sp):
-        sp.add_argument("--semantics", default=None, help="oracle | degraded")
+        sp.add_argument("--semantics", default=None, help="model | oracle | degraded (run: default model, plus oracle when the drive has label images)")
         sp.add_argument("--radius-px", type=float, default=None, help="association radius (default 3 px)")
         sp.add_argument("--association-config", default=None, help="YAML overrides of AssociationConfig")
 
@@ -296,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     association_options(r)
     cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
+    r.add_argument("--jobs", type=int, default=2, help="worker processes for the clustering/filtering branches")
     r.set_defaults(func=cmd_run)
     return p
 

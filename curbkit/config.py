@@ -212,14 +212,23 @@ def read_overrides(path: str | Path) -> dict:
         raise ConfigError(f"{path}: cannot read config overrides: {e}") from None
 
 
+def load_overrides(cfg: Any, path: str | Path) -> Any:
+    """``cfg`` with the overrides of the YAML file ``path`` applied; errors name the file."""
+    try:
+        return apply_overrides(cfg, read_overrides(path))
+    except ConfigError as e:
+        msg = str(e)
+        raise ConfigError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
+
+
 def load_drive_config(preset: str = "default", overrides: dict | str | Path | None = None,
                       seed: int | None = None) -> DriveConfig:
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
     cfg = PRESETS[preset]
     if isinstance(overrides, (str, Path)):
-        overrides = read_overrides(overrides)
-    if overrides:
+        cfg = load_overrides(cfg, overrides)
+    elif overrides:
         cfg = apply_overrides(cfg, overrides)
     if seed is not None:
         cfg = dataclasses.replace(cfg, seed=int(seed))

@@ -35,6 +35,8 @@ from .rig import Rig
 __all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 
 log = logging.getLogger(__name__)
+#: GNSS/INS poses further apart than this are an outage: nothing is interpolated across it
+MAX_POSE_GAP_S = 0.5
 LIDAR_TIMEOUT_S = 2.0  # frames() stops waiting for a silent lidar after this much image time
 
 IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
@@ -61,6 +63,7 @@ class LidarSweep:
     intensity: np.ndarray | None = None
     ring: np.ndarray | None = None
     label: np.ndarray | None = None  # ground-truth class per point (built-in drive only)
+    dropped_nonfinite: int = 0  # points of the message with a NaN/inf coordinate, left out (no return)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -168,7 +171,7 @@ class Drive:
         stamps, Ts = stamps[order], np.asarray(Ts)[order]
         keep = np.concatenate([[True], np.diff(stamps) > 0])
         t0 = int(stamps[0]) if t0_ns is None else int(t0_ns)
-        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep]), t0
+        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep], max_gap_s=MAX_POSE_GAP_S), t0
 
     def time(self, stamp_ns: int) -> float:
         return (int(stamp_ns) - self.t0_ns) / 1e9
@@ -191,7 +194,8 @@ class Drive:
         return LidarSweep(name, self.time(stamp_ns), sel(pts), sel(times), stamp_ns=stamp_ns,
                           intensity=sel(f["intensity"]) if "intensity" in f else None,
                           ring=sel(f["ring"]) if "ring" in f else None,
-                          label=sel(f["label"]) if "label" in f else None)
+                          label=sel(f["label"]) if "label" in f else None,
+                          dropped_nonfinite=int((~ok).sum()))
 
     def _image(self, topic: str, msg, with_labels: bool) -> CameraImage:
         name = self._topic_sensor[topic]

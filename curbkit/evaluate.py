@@ -6,8 +6,20 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   samples ``S2`` (the HD-map polylines sampled every ``sample_m``):
   ``CD = mean_{x in S1} min_{y in S2} |x - y|^2 + mean_{y in S2} min_{x in S1} |x - y|^2`` (m^2).
   Each term is a mean over its set, so a constant 0.1 m offset gives 0.01 + 0.01 = 0.02 m^2.
-  In the automatic association (each cluster to the segment minimising it) the segment's term
-  runs over its samples within 2 m of the cluster: the part of a long segment the cluster saw.
+* **automatic association** (the paper's): each cluster goes to the ground-truth segment that
+  minimises its Chamfer distance, the segment's term running over its samples within 2 m of the
+  cluster (the part of a long curb the cluster saw).  The segments are the HD map's *kerb lines*
+  (:func:`curbkit.metrics.curb_runs` with ``split_lowered=False``: lines that touch end to end,
+  dropped sections included): map suppliers cut curbs into pieces of bounded length (the
+  built-in map every 120 m) and at driveways, pieces nothing in the geometry tells apart, and a
+  cluster running along two such pieces would otherwise be charged the squared distance of
+  half its points to the other piece (on the default drive one 208 m cluster along five pieces
+  scored 860 m^2 and made the mean over clusters 10 m^2).  A cluster with no map curb within
+  ``near_m`` (a false detection) scores the mean squared distance of its points to the map.
+* **reference ground truth**: the HD-map curb length within ``reference_m`` (12 m, the
+  association stage's range limit) of the driven trajectory, in the ground plane: the curb the
+  sensors could reach.  Recall, completeness, Chamfer's ground-truth term and the per-range
+  recall count its samples only; ``completeness_all`` is the same over the whole map.
 * **normalized L2** (the paper's manual association): every detection is assigned to its nearest
   ground-truth segment (known ids) within ``assign_m``; per segment the L2 norm of the
   point-to-polyline distances divided by the square root of their number, i.e. the RMS distance
@@ -16,13 +28,16 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   and samples it; the built-in map is an exact polyline, used as is.)
 * **precision@t / recall@t / F1@t** for t in ``tolerances``: the fraction of detected points within
   t of a ground-truth curb, the fraction of ground-truth samples within t of a detection.
-* **completeness**: the fraction of ground-truth curb *length* (of the segments the drive observed,
-  or all) within 0.3 m of a detection; **correctness**: the fraction of detections within 0.3 m.
+* **completeness**: the fraction of the reference ground-truth curb *length* within 0.3 m of a
+  detection; **correctness**: the fraction of detections within 0.3 m.
 * **lateral error**: the distances of detections assigned to a curb (within ``assign_m``):
   mean, median, 95th percentile.
 * **recall per range bin**: ground-truth samples binned by their distance to the nearest vehicle
   position (0-5, 5-10, 10-20 m), recall@0.3 m per bin.
 * **curbs found** against the ground truth's segment count.
+* **curve metrics** (``curve_*``): the same point metrics for the filters' curves (the Delaunay
+  medial axes, the RANSAC polynomials, the clusters' principal paths without a filter) sampled
+  every 0.1 m: the map a user exports (``curbs.geojson``), not the points behind it.
 
 Nearest-neighbour queries use ``scipy.spatial.cKDTree`` (``workers=-1``); point-to-polyline
 distances are exact (:class:`curbkit.metrics.CurbIndex`).
@@ -34,12 +49,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .io.hdmap import CurbLine
-from .metrics import CurbIndex
+from .metrics import CurbIndex, curb_runs
 
-__all__ = ["sample_curbs", "chamfer", "nn_distances", "evaluate_points", "normalized_l2", "assign_automatic",
-           "RANGE_BINS"]
+__all__ = ["sample_curbs", "sample_polylines", "chamfer", "nn_distances", "evaluate_points", "normalized_l2",
+           "assign_automatic", "reference_mask", "RANGE_BINS", "REFERENCE_M"]
 
 RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
+REFERENCE_M = 12.0  # the association stage's range limit (AssociationConfig.max_range_m)
 
 
 def sample_curbs(curbs: list[CurbLine], sample_m: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,6 +73,21 @@ def sample_curbs(curbs: list[CurbLine], sample_m: float = 0.1) -> tuple[np.ndarr
     if not pts:
         return np.zeros((0, 3)), np.zeros(0, int), np.zeros(0)
     return np.concatenate(pts), np.concatenate(ids), np.concatenate(w)
+
+
+def sample_polylines(lines: list[np.ndarray], sample_m: float = 0.1) -> np.ndarray:
+    """Points every ``sample_m`` along each (M, 3) polyline (a closed one repeats its first vertex)."""
+    out = [sample_curbs([CurbLine("", np.asarray(p, dtype=np.float64), {})], sample_m)[0] for p in lines if len(p) >= 2]
+    out += [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in lines if len(p) == 1]
+    return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def reference_mask(samples: np.ndarray, trajectory: np.ndarray | None, reference_m: float | None = REFERENCE_M) -> np.ndarray:
+    """The ground-truth samples within ``reference_m`` of the trajectory in the ground plane
+    (all when either is None)."""
+    if trajectory is None or reference_m is None or len(samples) == 0:
+        return np.ones(len(samples), bool)
+    return nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2]) <= reference_m
 
 
 def nn_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -93,13 +124,17 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
 
 def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sample_m: float = 0.1,
                      near_m: float = 5.0, window_m: float = 2.0) -> list[tuple[int, float]]:
-    """The automatic segment-wise association: each cluster to the ground-truth segment that
-    minimises its Chamfer distance (segments with a sample within ``near_m`` of the cluster are
-    tried); returns (segment index or -1, Chamfer distance) per cluster.  A segment is usually
+    """The automatic segment-wise association: each cluster to the ground-truth segment (run, see
+    the module docstring) that minimises its Chamfer distance (those with a sample within
+    ``near_m`` of the cluster are tried); returns (kerb-line index of
+    :func:`curbkit.metrics.curb_runs` with ``split_lowered=False``, or -1 with the mean squared
+    distance to the map when none is near, Chamfer distance) per cluster.  A segment is usually
     longer than the cluster that saw part of it, so its term of equation 4 runs over the
     segment's samples within ``window_m`` of the cluster (the part the cluster stands for)."""
     samples, seg_of, _ = sample_curbs(curbs, sample_m)
+    seg_of = curb_runs(curbs, split_lowered=False)[seg_of] if len(seg_of) else seg_of
     tree = cKDTree(samples) if len(samples) else None
+    index = CurbIndex(curbs) if curbs else None
     out = []
     for p in cluster_points:
         if tree is None or len(p) == 0:
@@ -108,7 +143,7 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
         near = tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
         cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
-        best = (-1, float("inf"))
+        best = (-1, float(np.mean(index.query(p)[0] ** 2)))  # no curb near: a false detection
         for g in cand:
             truth = samples[seg_of == g]
             d_t = nn_distances(truth, p)
@@ -116,34 +151,40 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
             if not local.any():
                 continue
             cd = float(np.mean(nn_distances(p, truth) ** 2) + np.mean(d_t[local] ** 2))
-            if cd < best[1]:
+            if best[0] < 0 or cd < best[1]:
                 best = (int(g), cd)
         out.append(best)
     return out
 
 
 def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: np.ndarray | None = None,
-                    observed: np.ndarray | None = None, tolerances=(0.1, 0.2, 0.3), sample_m: float = 0.1,
-                    assign_m: float = 1.0, cover_m: float = 0.3) -> dict:
-    """Every point-set metric of the module docstring for one detection set.
+                    reference_m: float | None = REFERENCE_M, tolerances=(0.1, 0.2, 0.3), sample_m: float = 0.1,
+                    assign_m: float = 1.0, cover_m: float = 0.3, pr_tolerances=None) -> dict:
+    """Every point-set metric of the module docstring for one detection set; with
+    ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them.
 
-    ``observed``: a bool per ground-truth segment (the ones the drive saw); recall, completeness
-    and Chamfer's ground-truth term count only their samples (all segments when None)."""
+    The reference ground truth is the curb within ``reference_m`` of ``trajectory`` (the whole
+    map when either is None); ``completeness_all`` is over the whole map regardless."""
     detections = np.asarray(detections, dtype=np.float64).reshape(-1, 3)
     samples, seg_of, w = sample_curbs(curbs, sample_m)
-    if observed is not None:
-        keep = np.asarray(observed, bool)[seg_of]
-        samples, seg_of, w = samples[keep], seg_of[keep], w[keep]
+    d_all = nn_distances(samples, detections)
+    out = {"completeness_all": float((w * (d_all <= cover_m)).sum() / max(w.sum(), 1e-9))}
+    keep = reference_mask(samples, trajectory, reference_m)
+    samples, seg_of, w, d_gt = samples[keep], seg_of[keep], w[keep], d_all[keep]
     d_det, _ = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), None)
-    d_gt = nn_distances(samples, detections)
-    out = {"detections": int(len(detections)), "truth_samples": int(len(samples)),
-           "chamfer_m2": chamfer(detections, samples)}
+    out.update({"detections": int(len(detections)), "truth_samples": int(len(samples)),
+                "truth_length_m": float(w.sum()),
+                "chamfer_m2": float(np.mean(d_det ** 2) + np.mean(d_gt ** 2)) if len(d_det) and len(d_gt) else float("inf")})
     for t in tolerances:
         p = float(np.mean(d_det <= t)) if len(d_det) else float("nan")
         r = float(np.mean(d_gt <= t)) if len(d_gt) else float("nan")
         out[f"precision@{t:g}"] = p
         out[f"recall@{t:g}"] = r
         out[f"f1@{t:g}"] = float(2 * p * r / (p + r)) if (p + r) > 0 else 0.0
+    if pr_tolerances is not None:
+        out["pr_curve"] = {"tolerance_m": [float(t) for t in pr_tolerances],
+                           "precision": [float(np.mean(d_det <= t)) if len(d_det) else float("nan") for t in pr_tolerances],
+                           "recall": [float(np.mean(d_gt <= t)) if len(d_gt) else float("nan") for t in pr_tolerances]}
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
     lat = d_det[d_det <= assign_m]

@@ -9,6 +9,8 @@ curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
 ``candidate``          (N,) i8      their row in ``candidates.npz``
 ``axis_utm``           (M, 3) f8    the axis polylines (medial axis / fitted curve), curb after curb
 ``axis_curb``          (M,) i4      the curb each axis vertex belongs to (vertices in order)
+``axis_piece``         (M,) i4      which of the curb's polylines: 0 the axis, 1.. further pieces
+                                    (Delaunay filtering of a branching curb; always open)
 ``curbs_points_in``    (C,) i8      points before filtering
 ``curbs_points_kept``  (C,) i8      inliers
 ``curbs_closed``       (C,) bool    the axis is a closed loop (an island)
@@ -37,9 +39,9 @@ from .io.files import load_npz, save_npz
 __all__ = ["FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 FIELDS = {"points_utm": (np.float64, (3,)), "curb": (np.int32, ()), "candidate": (np.int64, ()),
-          "axis_utm": (np.float64, (3,)), "axis_curb": (np.int32, ())}
+          "axis_utm": (np.float64, (3,)), "axis_curb": (np.int32, ()), "axis_piece": (np.int32, ())}
 CURB_FIELDS = ("points_in", "points_kept", "closed", "lowered", "status")
 
 
@@ -69,7 +71,24 @@ class FilteredCurbs:
         return group_rows(self.curb, len(self))
 
     def axis(self, i: int) -> np.ndarray:
-        return self.arrays["axis_utm"][self.arrays["axis_curb"] == i]
+        """Curb ``i``'s axis (its first polyline)."""
+        return self.arrays["axis_utm"][(self.arrays["axis_curb"] == i) & (self.arrays["axis_piece"] == 0)]
+
+    def axes(self, i: int) -> list[np.ndarray]:
+        """All of curb ``i``'s polylines: the axis, then further pieces."""
+        m = self.arrays["axis_curb"] == i
+        pieces = self.arrays["axis_piece"][m]
+        return [self.arrays["axis_utm"][m][pieces == k] for k in np.unique(pieces)]
+
+    def curves(self) -> list[list[np.ndarray]]:
+        """Every curb's polylines (closed axes with their first vertex repeated at the end)."""
+        out = []
+        for i in range(len(self)):
+            lines = self.axes(i)
+            if lines and bool(self.curbs["closed"][i]) and len(lines[0]) > 2:
+                lines[0] = np.vstack([lines[0], lines[0][:1]])
+            out.append(lines)
+        return out
 
     def save(self, path: str | Path) -> None:
         save_npz(path, {**self.arrays, **{f"curbs_{k}": v for k, v in self.curbs.items()}}, self.meta)
@@ -86,7 +105,7 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
     if cfg.method not in FILTERS:
         raise FilterError(f"filter method {cfg.method!r}: expected one of {sorted(FILTERS)}")
     fn = FILTERS[cfg.method]
-    pts, cid, cand, axes, axis_id, results = [], [], [], [], [], []
+    pts, cid, cand, axes, axis_id, axis_piece, results = [], [], [], [], [], [], []
     table = {k: [] for k in CURB_FIELDS}
     cand_all = clusters.points["candidate"]
     for i, rows in enumerate(tqdm(clusters.groups(), desc=f"filter ({cfg.method})", unit="curb", disable=not progress)):
@@ -99,8 +118,10 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
         pts.append(p[r.inliers])
         cid.append(np.full(int(r.inliers.sum()), i, np.int32))
         cand.append(cand_all[rows][r.inliers])
-        axes.append(r.axis)
-        axis_id.append(np.full(len(r.axis), i, np.int32))
+        for k, line in enumerate([r.axis, *r.pieces]):
+            axes.append(line)
+            axis_id.append(np.full(len(line), i, np.int32))
+            axis_piece.append(np.full(len(line), k, np.int32))
         table["points_in"].append(len(p))
         table["points_kept"].append(int(r.inliers.sum()))
         table["closed"].append(r.closed)
@@ -113,7 +134,7 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
     cat = lambda xs, shape, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt)  # noqa: E731
     arrays = {"points_utm": cat(pts, (0, 3), np.float64), "curb": cat(cid, (0,), np.int32),
               "candidate": cat(cand, (0,), np.int64), "axis_utm": cat(axes, (0, 3), np.float64),
-              "axis_curb": cat(axis_id, (0,), np.int32)}
+              "axis_curb": cat(axis_id, (0,), np.int32), "axis_piece": cat(axis_piece, (0,), np.int32)}
     curbs = {"points_in": np.array(table["points_in"], np.int64), "points_kept": np.array(table["points_kept"], np.int64),
              "closed": np.array(table["closed"], bool), "lowered": np.array(table["lowered"], bool),
              "status": np.array(table["status"], dtype=str) if table["status"] else np.zeros(0, "U1")}

@@ -10,8 +10,20 @@ the curb's two ends as the medial axis (``scipy.sparse.csgraph``), and keep the 
 it (exact point-to-segment distances).  Thresholds are relative to the data by default:
 
 * circumradius: ``radius_factor`` times the median circumradius (``radius_m`` sets metres);
-* distance to the axis: ``median + keep_mads * 1.4826 * MAD`` of the points' distances, at
-  least ``min_keep_m`` (``keep_m`` sets metres).
+* distance to the axis: within ``keep_m`` (0.15 m, the band RANSAC keeps too, so the two
+  filters differ only in the curve they fit); ``keep_m=None`` uses the data-relative
+  ``median + keep_mads * 1.4826 * MAD`` of the points' distances, at least ``min_keep_m``,
+  which on the wide bands of far curbs kept points 0.3-0.5 m off (precision@0.2 0.75
+  against 0.92 on the default drive).
+
+**Pieces.** One path cannot describe a cluster that branches (a curb and the corner of a side
+street joined at a junction) or whose far, sparsely sampled stretch triangulates into slivers
+over the radius threshold (a lidar ring crosses a far curb in a short, nearly straight run of
+points); the points more than ``piece_gap_m`` from every axis so far are grouped, and the
+largest group longer than ``piece_min_m`` gets an axis of its own (the same procedure on its
+points, so with its own median radius), kept when at least ``piece_min_inside`` of the points
+within ``piece_gap_m`` of it (less those earlier axes keep) lie within the keep band (a thin
+band: a curb, not a scatter of outliers); up to ``max_pieces`` axes per cluster.
 
 The two ends are those of the longest shortest path through the subgraph's largest connected
 piece (a double sweep), so a curb turning through 90 degrees runs from leg to leg.  A closed
@@ -42,7 +54,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 4
+ALGORITHM_VERSION = 5
 
 __all__ = ["ALGORITHM_VERSION", "FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
            "FilterError"]
@@ -55,13 +67,15 @@ class FilterError(ValueError):
 @dataclass
 class FilterResult:
     """``inliers`` (N,) bool, ``axis`` (M, 3) polyline, ``closed`` loop or not, ``status`` ("ok" or
-    why the input could not be filtered), and method-specific ``diagnostics``."""
+    why the input could not be filtered), method-specific ``diagnostics``, and ``pieces``: further
+    (open) axis polylines of the same cluster (Delaunay filtering of a branching curb)."""
 
     inliers: np.ndarray
     axis: np.ndarray
     closed: bool = False
     status: str = "ok"
     diagnostics: dict = field(default_factory=dict)
+    pieces: list = field(default_factory=list)  # further axis polylines (open), e.g. a branch at a junction
 
 
 def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -217,19 +231,83 @@ def _shortest(graph, a: int, b: int) -> list[int]:
 
 
 def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: float | None = None,
-                    keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = None,
+                    keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = 0.15,
                     closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
                     corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
-                    max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0) -> FilterResult:
+                    max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0,
+                    max_pieces: int = 4, piece_gap_m: float = 1.0, piece_min_m: float = 3.0,
+                    piece_min_inside: float = 0.6) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the Voronoi subgraph (a second path round the other side, or ends that meet);
-    True is a hint (a ring found by the clustering stage), False never closes the axis."""
+    True is a hint (a ring found by the clustering stage), False never closes the axis.
+    Up to ``max_pieces`` axes per cluster (see "pieces" in the module docstring)."""
     points = _check_points(points)
     n = len(points)
     centre = points.mean(0) if n else np.zeros(3)
     local = points - centre  # UTM-sized coordinates would cost Qhull its precision
     uniq, inv = np.unique(np.round(local, 6), axis=0, return_inverse=True)
     inv = inv.ravel()
+    opts = dict(radius_factor=radius_factor, radius_m=radius_m, space=space, bridge_share=bridge_share,
+                corridor_factor=corridor_factor, smooth=smooth, axis_step_m=axis_step_m, max_points=max_points,
+                center_m=center_m, min_corridor_m=min_corridor_m)
+    axis_local, is_closed, status, diag = _medial_axis(uniq, closed, **opts)
+    if axis_local is None:
+        return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status=status,
+                            diagnostics=diag)
+    dims = slice(0, 2) if space == "xy" else slice(0, 3)
+    d_uniq = polyline_distance(uniq[:, dims], axis_local[:, dims], closed=is_closed)
+    keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
+    pieces = [axis_local]
+    # parts of the cluster the first axis does not reach (a branch at a junction, a far stretch
+    # the first triangulation left out): each gets an axis of its own if it is a thin band
+    tried = np.zeros(len(uniq), bool)
+    for _ in range(max_pieces - 1):
+        rest = np.flatnonzero((d_uniq > piece_gap_m) & ~tried)
+        if len(rest) < 30:
+            break
+        group = rest[_largest_group(uniq[rest, :2], piece_gap_m)]
+        tried[group] = True
+        extent = np.ptp(uniq[group, :2], axis=0).max()
+        if extent < piece_min_m:
+            continue
+        ax, _, st, _ = _medial_axis(uniq[group], False, **opts)
+        if ax is None:
+            continue
+        d_piece = polyline_distance(uniq[:, dims], ax[:, dims])
+        near = (d_piece <= piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
+        if np.mean(d_piece[near] <= keep_thr) < piece_min_inside:
+            continue  # a scatter of outliers, not a curb
+        pieces.append(ax)
+        d_uniq = np.minimum(d_uniq, d_piece)
+    inliers = d_uniq[inv] <= keep_thr
+    diag.update({"keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre,
+                 "coords_origin": centre + diag["coords_offset"],
+                 "pieces": [pc + centre for pc in pieces]})
+    return FilterResult(inliers, axis_local + centre, closed=bool(is_closed), diagnostics=diag,
+                        pieces=[pc + centre for pc in pieces[1:]])
+
+
+def _largest_group(xy: np.ndarray, link_m: float) -> np.ndarray:
+    """Indices of the largest group of points chained by links of at most ``link_m`` (on 0.25 m
+    voxel centroids, so the cost stays low on dense clouds)."""
+    keys = np.floor((xy - xy.min(0)) / 0.25).astype(np.int64)
+    _, cell, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    cell = cell.ravel()
+    cent = np.zeros((len(counts), 2))
+    np.add.at(cent, cell, xy)
+    cent /= counts[:, None]
+    pairs = cKDTree(cent).query_pairs(link_m, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cent), len(cent)))
+    _, comp = connected_components(g, directed=False)
+    weight = np.bincount(comp, weights=counts)
+    return np.flatnonzero(comp[cell] == int(np.argmax(weight)))
+
+
+def _medial_axis(uniq: np.ndarray, closed: bool | None, radius_factor: float, radius_m: float | None, space: str,
+                 bridge_share: float, corridor_factor: float, smooth: int, axis_step_m: float, max_points: int,
+                 center_m: float, min_corridor_m: float):
+    """The medial axis of distinct points ``uniq`` (local coordinates): (axis, closed, status,
+    diagnostics); axis None when the points cannot give one (status says why)."""
     # flat clouds: triangulate in their plane
     if len(uniq) >= 3:
         _, sv, vt = np.linalg.svd(uniq - uniq.mean(0), full_matrices=False)
@@ -239,9 +317,9 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     if space == "xy":
         vt = np.eye(3)
     if dim == 2 and len(uniq) >= 4 and sv[1] <= 1e-6 * max(sv[0], 1e-12):
-        return FilterResult(np.ones(n, bool), _pca_line(points) if n else np.zeros((0, 3)), status="collinear")
+        return None, False, "collinear", {}
     if len(uniq) < dim + 2:
-        return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")
+        return None, False, "too_few_points", {}
     full = uniq
     if len(uniq) > max_points:  # the axis from a random subset; every point is still scored against it
         uniq = uniq[np.sort(np.random.default_rng(0).choice(len(uniq), max_points, replace=False))]
@@ -251,7 +329,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     try:
         tri = Delaunay(coords)
     except QhullError as e:
-        return FilterResult(np.ones(n, bool), _pca_line(points), status=f"qhull failed: {str(e).splitlines()[0]}")
+        return None, False, f"qhull failed: {str(e).splitlines()[0]}", {}
     simplices = tri.simplices
     cc, radii = circumspheres(coords[simplices])
     finite = np.isfinite(radii)
@@ -259,8 +337,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     keep = finite & (radii <= thr)
     kept = np.flatnonzero(keep)
     if len(kept) < 2:
-        return FilterResult(np.ones(n, bool), _pca_line(points), status="no simplices under the radius threshold",
-                            diagnostics={"radii": radii, "radius_threshold": thr})
+        return None, False, "no simplices under the radius threshold", {"radii": radii, "radius_threshold": thr}
     # Voronoi subgraph: kept simplices that share a face
     nb = tri.neighbors[kept]
     src = np.repeat(kept, nb.shape[1])
@@ -300,12 +377,11 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                 path = path + back[1:-1]
         elif closed or (closed is None and _gap_closes(pos_cc[path])):
             loop = True  # a ring with a gap: the path runs round it, the loop closes across the gap
-    closed = loop
     centres = cc[kept[nodes[path]]]
     if smooth > 1 and len(centres) > smooth:  # the Voronoi path zigzags across the band
         from scipy.ndimage import uniform_filter1d
 
-        centres = uniform_filter1d(centres, smooth, axis=0, mode="wrap" if closed else "nearest")
+        centres = uniform_filter1d(centres, smooth, axis=0, mode="wrap" if loop else "nearest")
     keep_nodes = _resample_index(centres[:, :2], axis_step_m)
     centres = centres[keep_nodes]
     path = [path[i] for i in keep_nodes]
@@ -315,16 +391,12 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
     else:
         axis_local = centres if dim == 3 else centres @ vt[:2] + uniq.mean(0)
     if center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
-        axis_local = _center(axis_local, full, center_m, closed)
-    d_uniq = polyline_distance(full[:, :2], axis_local[:, :2], closed=closed) if space == "xy" else \
-        polyline_distance(full, axis_local, closed=closed)
-    keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
-    inliers = d_uniq[inv] <= keep_thr
+        axis_local = _center(axis_local, full, center_m, loop)
+    origin = np.array([*uniq[:, :2].mean(0), 0.0]) if space == "xy" else np.zeros(3)
     diag = {"dim": dim, "simplices": simplices, "coords": coords, "radii": radii, "radius_threshold": thr,
             "kept": kept, "circumcentres": cc, "edges": np.column_stack([src, dst]), "component_nodes": kept[nodes],
-            "keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre, "plane": vt,
-            "coords_origin": centre + (np.array([*uniq[:, :2].mean(0), 0.0]) if space == "xy" else 0.0)}
-    return FilterResult(inliers, axis_local + centre, closed=bool(closed), diagnostics=diag)
+            "plane": vt, "coords_offset": origin}
+    return axis_local, loop, "ok", diag
 
 
 def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int = 5, residual_m: float = 0.15,

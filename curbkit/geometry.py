@@ -86,6 +86,7 @@ class PoseStream:
 
     times: np.ndarray
     T_world_base: np.ndarray
+    max_gap_s: float = float("inf")  # poses further apart than this are a gap (a GNSS outage): not covered
 
     def __post_init__(self) -> None:
         times = np.asarray(self.times, dtype=np.float64)
@@ -112,9 +113,29 @@ class PoseStream:
         return float(self.times[-1])
 
     def covers(self, t: np.ndarray) -> np.ndarray:
-        """Boolean mask of the query times that lie inside the stream."""
+        """Boolean mask of the query times that lie inside the stream and outside its gaps
+        (consecutive poses more than ``max_gap_s`` apart: no interpolation across an outage)."""
         t = np.asarray(t, dtype=np.float64)
-        return (t >= self.times[0]) & (t <= self.times[-1])
+        inside = (t >= self.times[0]) & (t <= self.times[-1])
+        if len(self.gaps()):
+            j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
+            inside &= (np.diff(self.times)[j] <= self.max_gap_s) | (t == self.times[j])
+        return inside
+
+    def gaps(self) -> np.ndarray:
+        """(G, 2) start and end times of the gaps longer than ``max_gap_s``."""
+        dt = np.diff(self.times)
+        i = np.flatnonzero(dt > self.max_gap_s)
+        return np.column_stack([self.times[i], self.times[i + 1]])
+
+    def why_not(self, t: float) -> str:
+        """Why time ``t`` is not covered ('' if it is)."""
+        if t < self.times[0] or t > self.times[-1]:
+            return f"outside the pose stream [{self.start:.3f}, {self.end:.3f}] s"
+        for a, b in self.gaps():
+            if a < t < b:
+                return f"in a {b - a:.2f} s gap of the poses ({a:.3f}-{b:.3f} s)"
+        return ""
 
     def at(self, t: float | np.ndarray) -> np.ndarray:
         """Interpolated ``T_world_base`` at time(s) ``t``: ``(4, 4)`` for a scalar, else ``(N, 4, 4)``."""
@@ -122,8 +143,8 @@ class PoseStream:
         if not np.all(self.covers(t_arr)):
             bad = t_arr[~self.covers(t_arr)]
             raise ValueError(
-                f"PoseStream.at: {len(bad)} query time(s) outside the pose stream "
-                f"[{self.start:.6f}, {self.end:.6f}] s (first: {bad[0]:.6f}); poses are not extrapolated"
+                f"PoseStream.at: {len(bad)} query time(s) not covered (first: {bad[0]:.6f} s, "
+                f"{self.why_not(float(bad[0]))}); poses are not extrapolated or bridged across gaps"
             )
         idx = np.clip(np.searchsorted(self.times, t_arr, side="right") - 1, 0, len(self.times) - 2)
         t0, t1 = self.times[idx], self.times[idx + 1]

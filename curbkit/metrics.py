@@ -142,11 +142,12 @@ def candidate_quality(points_utm: np.ndarray, curbs: list[CurbLine], visible: np
             "visible_length_m": float(length[vis].sum()), "median_dist_m": float(np.median(d)) if len(d) else np.nan}
 
 
-def curb_runs(curbs: list[CurbLine], tol: float = 1e-3) -> np.ndarray:
+def curb_runs(curbs: list[CurbLine], tol: float = 1e-3, split_lowered: bool = True) -> np.ndarray:
     """Group id per ground-truth segment: segments that share an end point (within ``tol``) and
-    the same ``lowered`` flag are one run of curb.  Map suppliers cap segment lengths (the
-    built-in HD map at 120 m); nothing in sensor data tells such pieces apart, so clustering is
-    scored against the runs, and the raw segment count is reported beside them."""
+    the same ``lowered`` flag are one run of curb (``split_lowered=False``: whatever their flags,
+    one kerb line with its dropped sections).  Map suppliers cap segment lengths (the built-in HD
+    map at 120 m); nothing in sensor data tells such pieces apart, so clustering is scored
+    against the runs, and the raw segment count is reported beside them."""
     parent = list(range(len(curbs)))
 
     def find(i):
@@ -159,7 +160,7 @@ def curb_runs(curbs: list[CurbLine], tol: float = 1e-3) -> np.ndarray:
     low = [bool(c.properties.get("lowered", False)) for c in curbs]
     for i, j in cKDTree(ends).query_pairs(tol) if len(ends) else []:
         a, b = i // 2, j // 2
-        if a != b and low[a] == low[b]:
+        if a != b and (low[a] == low[b] or not split_lowered):
             parent[find(a)] = find(b)
     return np.unique([find(i) for i in range(len(curbs))], return_inverse=True)[1].ravel()
 

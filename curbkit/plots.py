@@ -10,7 +10,8 @@ from .dataset import Drive, Frame
 from .geometry import transform_points
 
 __all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
-           "plot_class_iou", "plot_predictions"]
+           "plot_class_iou", "plot_predictions", "plot_curb_map", "plot_segment_errors", "plot_pr_tolerance",
+           "plot_table2", "route_position"]
 
 
 def plot_route(drive: Drive, ax=None, title: str | None = None):
@@ -331,3 +332,106 @@ def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axi
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def route_position(curbs, trajectory: np.ndarray) -> np.ndarray:
+    """Per ground-truth curb, the distance along the driven route (m) of the trajectory point
+    nearest its middle: where along the drive the curb was passed."""
+    from scipy.spatial import cKDTree
+
+    traj = np.asarray(trajectory)[:, :2]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj, axis=0), axis=1))])
+    mid = np.array([c.points_utm[len(c.points_utm) // 2, :2] for c in curbs])
+    return s[cKDTree(traj).query(mid)[1]]
+
+
+def plot_curb_map(curbs, trajectory: np.ndarray, points_utm: np.ndarray | None = None, lines=(), ax=None,
+                  title: str = "", max_points: int = 150_000, origin=None):
+    """The paper's Fig. 1: the route, the ground-truth curbs (green) and the detections (blue
+    points, and the exported curves in dark blue when given), local metres."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(11, 9))
+    o = np.asarray(origin if origin is not None else np.round(trajectory[0], -2) * [1, 1, 0])
+    t = np.asarray(trajectory) - o
+    ax.plot(t[:, 0], t[:, 1], "-", color="0.75", lw=4, zorder=0, label="route")
+    for k, c in enumerate(curbs):
+        p = c.points_utm - o
+        ax.plot(p[:, 0], p[:, 1], "-", color="tab:green", lw=1.6, zorder=1, label="ground truth (HD map)" if k == 0 else None)
+    if points_utm is not None and len(points_utm):
+        q = points_utm[:: max(1, len(points_utm) // max_points)] - o
+        ax.scatter(q[:, 0], q[:, 1], s=0.3, color="tab:blue", zorder=2, label="detected curb points")
+    for k, line in enumerate(lines):
+        p = np.asarray(line) - o
+        ax.plot(p[:, 0], p[:, 1], "-", color="navy", lw=0.9, zorder=3, label="exported curves" if k == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"easting - {o[0]:.0f} m")
+    ax.set_ylabel(f"northing - {o[1]:.0f} m")
+    ax.legend(loc="best", fontsize=8, markerscale=10)
+    ax.set_title(title)
+    return ax
+
+
+def plot_segment_errors(per_filter: dict, curbs, trajectory: np.ndarray, ax=None, title: str = ""):
+    """Normalized L2 (RMS distance, m) of every ground-truth segment against where along the
+    route it lies, one series per filter (``per_filter``: name -> ``per_segment`` dict)."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(12, 4))
+    pos = dict(zip([c.id for c in curbs], route_position(curbs, trajectory)))
+    markers = {"none": "o", "delaunay": "s", "ransac": "^"}
+    for name, per in per_filter.items():
+        ids = [k for k in per if k in pos]
+        x = np.array([pos[k] for k in ids])
+        y = np.array([per[k]["normalized_l2_m"] for k in ids])
+        o = np.argsort(x)
+        ax.plot(x[o], y[o], markers.get(name, "o") + "-", ms=3, lw=0.6, label=f"{name} (median {np.median(y):.3f} m)")
+    ax.set_xlabel("position along the route (m)")
+    ax.set_ylabel("normalized L2 per segment (m)")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    return ax
+
+
+def plot_pr_tolerance(rows: list[dict], ax=None, title: str = ""):
+    """Precision (solid) and recall (dashed) of detected points against the distance tolerance,
+    one colour per row (each with a ``pr_curve``)."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 4.5))
+    for k, r in enumerate(rows):
+        c = r["pr_curve"]
+        color = f"C{k}"
+        label = f"{r['semantics']}/{r['clustering']}/{r['filter']}"
+        ax.plot(c["tolerance_m"], c["precision"], "-", color=color, label=f"{label} precision")
+        ax.plot(c["tolerance_m"], c["recall"], "--", color=color, label=f"{label} recall")
+    ax.axvline(0.2, color="0.6", lw=0.8)
+    ax.set_xlabel("tolerance (m)")
+    ax.set_ylabel("fraction")
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title)
+    return ax
+
+
+def plot_table2(rows: list[dict], key: str = "chamfer_auto_median_m2", ax=None, title: str = ""):
+    """One bar per clustering method x filter of a metric of Table II, per semantics."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(10, 4))
+    sems = list(dict.fromkeys(r["semantics"] for r in rows))
+    methods = list(dict.fromkeys(r["clustering"] for r in rows))
+    filters = list(dict.fromkeys(r["filter"] for r in rows))
+    width = 0.8 / (len(filters) * len(sems))
+    for i, sem in enumerate(sems):
+        for j, f in enumerate(filters):
+            y = [next((r[key] for r in rows if (r["semantics"], r["clustering"], r["filter"]) == (sem, m, f)), np.nan)
+                 for m in methods]
+            x = np.arange(len(methods)) + (i * len(filters) + j) * width
+            ax.bar(x, y, width, label=f"{sem} / {f}", color=f"C{j}", alpha=1.0 if i == 0 else 0.5,
+                   hatch="" if i == 0 else "//")
+    ax.set_xticks(np.arange(len(methods)) + 0.4 - width / 2)
+    ax.set_xticklabels(methods)
+    ax.set_ylabel(key)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title(title or key)
+    return ax

@@ -31,7 +31,7 @@ __all__ = [
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
     "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs", "log_filtered_curb",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
-    "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording",
+    "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording", "write_pipeline_recording",
 ]
 
 WORLD = "world"
@@ -142,8 +142,8 @@ def log_hdmap_curbs(rec: rr.RecordingStream, curbs: list[CurbLine], origin_utm: 
 
 
 def log_points_world(rec: rr.RecordingStream, path: str, points_utm: np.ndarray, origin_utm: np.ndarray,
-                     **kwargs) -> None:
-    rec.log(path, rr.Points3D(np.asarray(points_utm, dtype=np.float64) - origin_utm, **kwargs))
+                     static: bool = False, **kwargs) -> None:
+    rec.log(path, rr.Points3D(np.asarray(points_utm, dtype=np.float64) - origin_utm, **kwargs), static=static)
 
 
 def depth_colors(rng: np.ndarray, near: float = 2.0, far: float = 40.0) -> np.ndarray:
@@ -233,7 +233,8 @@ def log_filtered_curb(rec: rr.RecordingStream, curb: int, points_utm: np.ndarray
     axis = result.axis - origin_utm
     if result.closed and len(axis) > 2:
         axis = np.vstack([axis, axis[:1]])
-    rec.log(f"{root}/axis", rr.LineStrips3D([axis], colors=[(255, 200, 0)], radii=0.05), static=True)
+    strips = [axis] + [pc - origin_utm for pc in result.pieces]
+    rec.log(f"{root}/axis", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.05), static=True)
     d = result.diagnostics
     if method == "delaunay" and "kept" in d and d.get("dim") == 2:
         # kept triangles' edges and the Voronoi subgraph in the xy plane, at the points' median height
@@ -285,3 +286,94 @@ def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None
                 log_camera_image(rec, image)
     return Path(path)
 
+
+
+def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods=("dbscan",), image_every: int = 10,
+                             progress: bool = True, path: str | Path | None = None) -> Path:
+    """Every stage of the main job in one recording (``out/pipeline.rrd``), from the artifacts in
+    ``out`` (so it is complete however many stages a re-run reused):
+
+    * static: rig, trajectory, HD-map curbs (green);
+    * per frame (timeline ``frame``): the pose, the main semantics' candidates, the main method's
+      clusters coloured by the curb they joined; every ``image_every``-th frame the camera images
+      with the semantics (the shipped segmenter run again on them for ``model``) and the
+      candidates' pixels;
+    * static results: every method's final curbs, the main method's filtered points (inliers)
+      and curves per filter, and the main combination's points coloured by their distance to the
+      ground truth (green within 0.1 m, yellow 0.2, red beyond 0.3).
+    """
+    from .candidates import Candidates, semantics_for
+    from .config import AssociationConfig
+    from .curbs import CurbClusters
+    from .filtering import FilteredCurbs
+    from .metrics import CurbIndex
+
+    out = Path(out)
+    sem, method, filt = main
+    cands = Candidates.load(out / f"associate-{sem}" / "candidates.npz")
+    clusters = CurbClusters.load(out / f"cluster-{sem}-{method}" / "curbs.npz")
+    origin = drive.local_origin_utm
+    cams = list(drive.rig.cameras)
+    source = semantics_for(AssociationConfig(semantics=sem)) if sem != "oracle" else None
+    path = Path(path) if path else out / "pipeline.rrd"
+    t0 = drive.t0_ns * 1e-9
+    with recording(path, "curbkit", default_blueprint(cams)) as rec:
+        log_annotation_context(rec)
+        log_rig(rec, drive.rig)
+        log_origin(rec, origin, drive.epsg)
+        log_trajectory(rec, drive.poses.T_world_base, origin)
+        if drive.curbs:
+            log_hdmap_curbs(rec, drive.curbs, origin)
+        order = np.argsort(cands.frame, kind="stable")
+        bounds = np.searchsorted(cands.frame[order], np.arange(int(cands.frame.max(initial=-1)) + 2))
+        c_order = np.argsort(clusters.points["frame"], kind="stable")
+        c_bounds = np.searchsorted(clusters.points["frame"][c_order], np.arange(int(cands.frame.max(initial=-1)) + 2))
+        stamps = dict(zip(cands.frames["index"].tolist(), cands.frames["stamp"].tolist()))
+        for f in tqdm(sorted(stamps), desc="pipeline.rrd", unit="frame", disable=not progress):
+            rec.set_time("frame", sequence=int(f))
+            rec.set_time("sensor_time", timestamp=t0 + stamps[f])
+            log_pose(rec, drive.poses.at(stamps[f]), origin)
+            rows = order[bounds[f]:bounds[f + 1]] if f + 1 < len(bounds) else np.zeros(0, int)
+            log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=[(0, 90, 255)], radii=0.05)
+            crow = c_order[c_bounds[f]:c_bounds[f + 1]] if f + 1 < len(c_bounds) else np.zeros(0, int)
+            log_points_world(rec, CLUSTERS, clusters.points_utm[crow], origin,
+                             colors=curb_colors(clusters.curb[crow]), radii=0.05)
+        for frame in drive.frames(step=image_every, with_labels=sem == "oracle"):
+            if frame.index not in stamps:
+                continue
+            rec.set_time("frame", sequence=frame.index)
+            rows = order[bounds[frame.index]:bounds[frame.index + 1]]
+            for ci, (name, im) in enumerate(frame.images.items()):
+                root = image_path(name)
+                rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))
+                labels = im.labels if source is None else source(im)
+                if labels is not None:
+                    rec.log(f"{root}/semantics", rr.SegmentationImage(labels, opacity=0.35))
+                mine = rows[cands.camera[rows] == cams.index(name)] if name in cams else rows[:0]
+                rec.log(f"{root}/candidates", rr.Points2D(cands.uv[mine], colors=[(0, 90, 255)], radii=2.5))
+        rec.reset_time()
+        for m in methods:
+            p = out / f"cluster-{sem}-{m}" / "curbs.npz"
+            if p.exists():
+                cl = CurbClusters.load(p)
+                log_points_world(rec, f"{CLUSTERS}_final/{m}", cl.points_utm, origin, colors=curb_colors(cl.curb),
+                                 radii=0.04, static=True)
+        for fname in ("delaunay", "ransac"):
+            p = out / f"cluster-{sem}-{method}-{fname}" / "filtered.npz"
+            if not p.exists():
+                continue
+            fc = FilteredCurbs.load(p)
+            log_points_world(rec, f"{FILTERED}/{fname}/points", fc.points_utm, origin, colors=curb_colors(fc.curb),
+                             radii=0.04, static=True)
+            strips = [c - origin for pieces in fc.curves() for c in pieces if len(c) >= 2]
+            rec.log(f"{FILTERED}/{fname}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06),
+                    static=True)
+        p = out / (f"cluster-{sem}-{method}-{filt}/filtered.npz" if filt != "none" else f"cluster-{sem}-{method}/curbs.npz")
+        pts = FilteredCurbs.load(p).points_utm if filt != "none" else clusters.points_utm
+        if drive.curbs and len(pts):
+            d, _ = CurbIndex(drive.curbs).query(pts)
+            colors = np.where((d <= 0.1)[:, None], [[40, 200, 60]],
+                              np.where((d <= 0.2)[:, None], [[240, 220, 0]],
+                                       np.where((d <= 0.3)[:, None], [[255, 140, 0]], [[230, 30, 30]]))).astype(np.uint8)
+            log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
+    return path

@@ -40,22 +40,41 @@ def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
     assert "drive.yaml is missing" in capsys.readouterr().err
 
 
-def test_run_reuses_the_ci_drive_and_writes_a_recording(ci_drive_dir, tmp_path):
+def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
+    """The main job end to end: every output, one recording with every stage, within the ci
+    drive's 3-minute budget; a re-run (here through --data) reuses every finished stage."""
+    import json
+    import time
+
+    import rerun.chunk as rrc
+
+    t = time.perf_counter()
     assert main(["run", "--preset", "ci", "--out", str(tmp_path), "--no-progress"]) == 0
-    _rrd_verify(tmp_path / "drive.rrd")
-    assert (tmp_path / "cluster-oracle-dbscan" / "curbs.npz").is_file()
-    _rrd_verify(tmp_path / "cluster-oracle-dbscan.rrd")
-    for method in ("delaunay", "ransac"):
-        assert (tmp_path / f"cluster-oracle-dbscan-{method}" / "filtered.npz").is_file()
-    for name in ("table2.md", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm"):
+    first = time.perf_counter() - t
+    assert first < 180, f"the main job took {first:.0f} s on the ci drive (budget 180 s)"
+    printed = capsys.readouterr().out
+    assert "frames read" in printed and "model/dbscan/delaunay" in printed
+    for name in ("table2.md", "table2.json", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm",
+                 "report.md", "report/fig1_map.png", "report/segment_error.png", "report/pr_tolerance.png",
+                 "pipeline.rrd"):
         assert (tmp_path / name).is_file(), name
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert len(m["combinations"]) == 2 * 4 * 3  # model and oracle x four methods x three filters
+    assert (m["main_combination"]["semantics"], m["main"]["filter"]) == ("model", "delaunay")
+    assert m["summary"]["frames"]["model"]["frames_read"] > 0
+    report = (tmp_path / "report.md").read_text()
+    assert "report/fig1_map.png" in report and "| model | dbscan | delaunay |" in report
+    _rrd_verify(tmp_path / "pipeline.rrd")
+    paths = {ch.entity_path for ch in rrc.RrdReader(tmp_path / "pipeline.rrd").stream()}
+    for p in ("/world/hdmap/curbs", "/world/trajectory", "/world/curbs/candidates", "/world/curbs/clusters",
+              "/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/semantics",
+              "/world/curbs/clusters_final/optics", "/world/curbs/filtered/delaunay/curves",
+              "/world/curbs/filtered/ransac/points", "/world/evaluation/error"):
+        assert p in paths, p
     # the same drive given as --data: the finished stages are reused
+    t = time.perf_counter()
     assert main(["run", "--data", str(ci_drive_dir), "--out", str(tmp_path), "--no-progress"]) == 0
-
-
-def test_run_on_a_given_drive_and_a_missing_one(ci_drive_dir, tmp_path, capsys):
-    assert main(["run", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
-    assert "nowhere" in capsys.readouterr().err and not (tmp_path / "o").exists()
+    assert time.perf_counter() - t < first / 2
 
 
 def test_module_entry_point():

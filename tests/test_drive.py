@@ -227,4 +227,4 @@ def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
     with Drive.open(dst) as d:
         run_associate(AssociationConfig(), d, tmp_path / "assoc", progress=False)
     stats = yaml.safe_load((tmp_path / "assoc" / "association.yaml").read_text())
-    assert stats["images_skipped"] == 1 and "cannot decode" in stats["images_skipped_reasons"][0]
+    assert stats["images_skipped"] == 1 and "cannot decode" in stats["events"][0]

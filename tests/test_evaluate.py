@@ -51,3 +51,29 @@ def test_automatic_association_picks_the_right_segment():
     got = assign_automatic(clusters, [a, b])
     assert [g for g, _ in got] == [1, 0]
     assert got[1][1] == pytest.approx(0.5 * 0.1 ** 2, rel=1e-3)  # every other sample 0.1 m from the kept ones
+
+
+def test_automatic_association_joins_touching_pieces_into_kerb_lines():
+    """A map cut into pieces (as suppliers cut curbs, here at a driveway): a cluster along the
+    whole kerb is compared with the line of touching pieces, not charged for the half off one
+    piece; a cluster far from every curb scores its mean squared distance to the map."""
+    x = np.arange(0.0, 20.0 + 1e-9, 0.5)
+    line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]) + UTM
+    a, b = CurbLine("a", line[:21]), CurbLine("b", line[20:], {"lowered": True})  # share the vertex at x = 10
+    cluster = sample_curbs([CurbLine("all", line)], 0.1)[0] + [0, 0.1, 0]
+    (run, cd), = assign_automatic([cluster], [a, b])
+    assert run == 0 and cd == pytest.approx(0.02, rel=0.05)
+    far = CurbLine("c", line + [0, 30.0, 0])  # not touching: a line of its own
+    assert assign_automatic([cluster + [0, 30.0, 0]], [a, b, far])[0][0] == 1
+    (g, cd), = assign_automatic([cluster[:50] + [0, 8.0, 0]], [a, b])
+    assert g == -1 and cd == pytest.approx(8.1 ** 2, rel=1e-3)
+
+
+def test_reference_is_the_curb_within_range_of_the_trajectory():
+    near, far = _line(0.0, name="near"), _line(30.0, name="far")
+    traj = np.column_stack([np.arange(0.0, 20.0, 1.0), np.full(20, -5.0), np.zeros(20)]) + UTM
+    det = sample_curbs([near])[0]
+    m = evaluate_points(det, [near, far], trajectory=traj, reference_m=12.0)
+    assert m["completeness"] == pytest.approx(1.0) and m["completeness_all"] == pytest.approx(0.5, abs=0.02)
+    assert m["truth_length_m"] == pytest.approx(20.0, abs=0.2)
+    assert evaluate_points(det, [near, far])["completeness"] == pytest.approx(0.5, abs=0.02)  # no trajectory: all

@@ -14,7 +14,8 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     for f in ci_candidates.parent.iterdir():  # reuse the session's candidates: same config, same key
         if f.is_file():
             (out / "associate-oracle" / f.name).write_bytes(f.read_bytes())
-    m = run_pipeline(ci_drive_dir, out, semantics=("oracle",), methods=("dbscan",), progress=False)
+    m = run_pipeline(ci_drive_dir, out, semantics=("oracle",), methods=("dbscan",), progress=False,
+                     main=("oracle", "dbscan", "delaunay"), recording=False)
     rows = {r["filter"]: r for r in m["combinations"]}
     assert set(rows) == {"none", "delaunay", "ransac"}
     for r in rows.values():
@@ -26,4 +27,7 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     table = (out / "table2.md").read_text()
     assert table.count("| oracle | dbscan |") == 3
     assert json.loads((out / "metrics.json").read_text())["combinations"]
-    assert "exports" not in m["summary"]  # the main combination uses model semantics
+    # the exported map is the main combination's curves, and it reads back
+    curves = load_curbs(out / "curbs_utm.geojson", m["summary"].get("epsg", 32633))
+    assert len(curves) >= rows["delaunay"]["curbs_found"]
+    assert rows["delaunay"]["curve_precision@0.2"] > 0.5 and (out / "report.md").is_file()
