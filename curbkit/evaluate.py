@@ -7,8 +7,8 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   ``CD = mean_{x in S1} min_{y in S2} |x - y|^2 + mean_{y in S2} min_{x in S1} |x - y|^2`` (m^2).
   Each term is a mean over its set, so a constant 0.1 m offset gives 0.01 + 0.01 = 0.02 m^2.
 * **automatic association** (the paper's): each cluster goes to the ground-truth segment that
-  minimises its Chamfer distance, the segment's term running over its samples within 2 m of the
-  cluster (the part of a long curb the cluster saw).  The segments are the HD map's *kerb lines*
+  minimises its Chamfer distance, the segment's term running over the part of it the cluster
+  stands for (between the cluster's first and last nearest samples, within 2 m of it).  The segments are the HD map's *kerb lines*
   (:func:`curbkit.metrics.curb_runs` with ``split_lowered=False``: lines that touch end to end,
   dropped sections included): map suppliers cut curbs into pieces of bounded length (the
   built-in map every 120 m) and at driveways, pieces nothing in the geometry tells apart, and a
@@ -123,34 +123,59 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
 
 
 def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sample_m: float = 0.1,
-                     near_m: float = 5.0, window_m: float = 2.0) -> list[tuple[int, float]]:
-    """The automatic segment-wise association: each cluster to the ground-truth segment (run, see
+                     near_m: float = 5.0, window_m: float = 2.0,
+                     extent_points: list[np.ndarray] | None = None) -> list[tuple[int, float]]:
+    """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
     ``near_m`` of the cluster are tried); returns (kerb-line index of
     :func:`curbkit.metrics.curb_runs` with ``split_lowered=False``, or -1 with the mean squared
-    distance to the map when none is near, Chamfer distance) per cluster.  A segment is usually
-    longer than the cluster that saw part of it, so its term of equation 4 runs over the
-    segment's samples within ``window_m`` of the cluster (the part the cluster stands for)."""
-    samples, seg_of, _ = sample_curbs(curbs, sample_m)
-    seg_of = curb_runs(curbs, split_lowered=False)[seg_of] if len(seg_of) else seg_of
+    distance to the map when none is near, Chamfer distance) per cluster.
+
+    A kerb line is usually longer than the cluster that saw part of it, so its term of equation 4
+    runs over the part the cluster stands for: on each of the line's map segments, the samples
+    between the first and the last one nearest to a cluster point (gaps inside the cluster's
+    extent count, the curb beyond its ends does not), within ``window_m`` of the cluster.
+    ``extent_points`` (one per cluster, e.g. the clusters before filtering) set that part instead
+    of the points scored, so a filter that drops a stretch of a curb is charged for the map it no
+    longer covers."""
+    samples, raw, _ = sample_curbs(curbs, sample_m)
+    seg_of = curb_runs(curbs, split_lowered=False)[raw] if len(raw) else raw
+    first = np.searchsorted(raw, np.arange(len(curbs))) if len(raw) else np.zeros(0, int)
+    order = np.arange(len(raw)) - first[raw] if len(raw) else np.zeros(0, int)  # sample number along its segment
     tree = cKDTree(samples) if len(samples) else None
     index = CurbIndex(curbs) if curbs else None
     out = []
-    for p in cluster_points:
+    for i, p in enumerate(cluster_points):
         if tree is None or len(p) == 0:
             out.append((-1, float("inf")))
             continue
+        ext = p if extent_points is None else np.asarray(extent_points[i], dtype=np.float64).reshape(-1, 3)
         near = tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
         cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float(np.mean(index.query(p)[0] ** 2)))  # no curb near: a false detection
         for g in cand:
-            truth = samples[seg_of == g]
-            d_t = nn_distances(truth, p)
-            local = d_t <= window_m  # the part of the segment the cluster stands for
+            mine = np.flatnonzero(seg_of == g)
+            truth = samples[mine]
+            t_tree = cKDTree(truth)
+            d_p, j = t_tree.query(p, workers=-1)
+            d_e, j = (d_p, j) if extent_points is None else t_tree.query(ext, workers=-1)
+            # the cluster's extent along each of the line's segments
+            span = {}
+            for sg, o in zip(raw[mine[j[d_e <= window_m]]], order[mine[j[d_e <= window_m]]]):
+                lo, hi = span.get(sg, (o, o))
+                span[sg] = (min(lo, o), max(hi, o))
+            if not span:
+                continue
+            seg_m, ord_m = raw[mine], order[mine]
+            within = np.zeros(len(mine), bool)
+            for sg, (lo, hi) in span.items():
+                within |= (seg_m == sg) & (ord_m >= lo) & (ord_m <= hi)
+            d_t = nn_distances(truth[within], p)
+            local = d_t <= window_m
             if not local.any():
                 continue
-            cd = float(np.mean(nn_distances(p, truth) ** 2) + np.mean(d_t[local] ** 2))
+            cd = float(np.mean(d_p ** 2) + np.mean(d_t[local] ** 2))
             if best[0] < 0 or cd < best[1]:
                 best = (int(g), cd)
         out.append(best)

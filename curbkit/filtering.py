@@ -81,10 +81,11 @@ class FilteredCurbs:
         return [self.arrays["axis_utm"][m][pieces == k] for k in np.unique(pieces)]
 
     def curves(self) -> list[list[np.ndarray]]:
-        """Every curb's polylines (closed axes with their first vertex repeated at the end)."""
+        """Every curb's polylines (closed axes with their first vertex repeated at the end); none
+        for a curb the filter rejected whole (no points kept)."""
         out = []
         for i in range(len(self)):
-            lines = self.axes(i)
+            lines = self.axes(i) if self.curbs["points_kept"][i] > 0 else []
             if lines and bool(self.curbs["closed"][i]) and len(lines[0]) > 2:
                 lines[0] = np.vstack([lines[0], lines[0][:1]])
             out.append(lines)

@@ -16,6 +16,15 @@ it (exact point-to-segment distances).  Thresholds are relative to the data by d
   which on the wide bands of far curbs kept points 0.3-0.5 m off (precision@0.2 0.75
   against 0.92 on the default drive).
 
+**Band test.** A cluster with fewer than ``min_inside`` (0.4) of its points within the keep
+band of its axes is no curb line (on the built-in drive: 2-3 m wide blobs of candidates at
+lowered crossings, where the segmentation marks the whole ramp); it is rejected whole, with a
+status saying so.  On the default drive (model semantics, DBSCAN) it rejects 10 of 95 curbs
+(10k of 540k points) and lowers the normalized L2 from 0.140 to 0.130 m.  ``ransac_filter`` has the
+same switch, off by default (the paper's RANSAC): there its inlier fraction also fails on curbs
+the polynomial cannot follow (corners, rings), so it drops 13 curbs and completeness falls from
+0.73 to 0.64.
+
 **Pieces.** One path cannot describe a cluster that branches (a curb and the corner of a side
 street joined at a junction) or whose far, sparsely sampled stretch triangulates into slivers
 over the radius threshold (a lidar ring crosses a far curb in a short, nearly straight run of
@@ -54,7 +63,7 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 5
+ALGORITHM_VERSION = 6
 
 __all__ = ["ALGORITHM_VERSION", "FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
            "FilterError"]
@@ -236,7 +245,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                     corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
                     max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0,
                     max_pieces: int = 4, piece_gap_m: float = 1.0, piece_min_m: float = 3.0,
-                    piece_min_inside: float = 0.6) -> FilterResult:
+                    piece_min_inside: float = 0.6, min_inside: float = 0.4) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
     decides from the Voronoi subgraph (a second path round the other side, or ends that meet);
     True is a hint (a ring found by the clustering stage), False never closes the axis.
@@ -280,11 +289,15 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
         pieces.append(ax)
         d_uniq = np.minimum(d_uniq, d_piece)
     inliers = d_uniq[inv] <= keep_thr
+    status = "ok"
+    if inliers.mean() < min_inside:  # a blob, not a band: no line describes it
+        status = f"not a thin band ({inliers.mean():.0%} within {keep_thr:g} m of the axis)"
+        inliers = np.zeros(n, bool)
     diag.update({"keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre,
                  "coords_origin": centre + diag["coords_offset"],
                  "pieces": [pc + centre for pc in pieces]})
     return FilterResult(inliers, axis_local + centre, closed=bool(is_closed), diagnostics=diag,
-                        pieces=[pc + centre for pc in pieces[1:]])
+                        pieces=[pc + centre for pc in pieces[1:]], status=status)
 
 
 def _largest_group(xy: np.ndarray, link_m: float) -> np.ndarray:
@@ -400,7 +413,8 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, radius_factor: float, ra
 
 
 def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int = 5, residual_m: float = 0.15,
-                  samples: int = 200, seed: int = 0, max_trials: int = 100, fit_points: int = 1500) -> FilterResult:
+                  samples: int = 200, seed: int = 0, max_trials: int = 100, fit_points: int = 1500,
+                  min_inside: float = 0.0) -> FilterResult:
     """RANSAC polynomial filtering of one curb cluster (see the module docstring).  ``degree``
     None chooses 1..``max_degree`` per cluster: the smallest of ``n ln(mean truncated squared
     residual) + k ln n`` (a BIC on residuals capped at the threshold)."""
@@ -444,8 +458,12 @@ def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int
     ys = r.predict(powers(xs, deg))
     zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
     axis = np.column_stack([xs[:, None] * u + ys[:, None] * v, np.polyval(zfit, xs)]) + centre
-    return FilterResult(inliers, axis, diagnostics={"degree": deg, "residual_threshold": thr, "residuals": res,
-                                                   "frame_u": u, "frame_v": v})
+    status = "ok"
+    if inliers.mean() < min_inside:  # no curve describes most of it
+        status = f"not a thin band ({inliers.mean():.0%} within {thr:g} m of the curve)"
+        inliers = np.zeros(n, bool)
+    return FilterResult(inliers, axis, status=status, diagnostics={"degree": deg, "residual_threshold": thr,
+                                                                  "residuals": res, "frame_u": u, "frame_v": v})
 
 
 FILTERS = {"delaunay": delaunay_filter, "ransac": ransac_filter}

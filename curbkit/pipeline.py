@@ -53,21 +53,25 @@ METHODS = ("dbscan", "optics", "agglomerative", "birch")
 FILTERS = ("none", "delaunay", "ransac")
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 3
+EVAL_VERSION = 6
 
 
 def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray], curbs: list[CurbLine],
-                         trajectory: np.ndarray | None, reference_m: float | None = REFERENCE_M) -> dict:
+                         trajectory: np.ndarray | None, reference_m: float | None = REFERENCE_M,
+                         extent_points: list[np.ndarray] | None = None) -> dict:
     """The paper's columns and the stronger metrics for one set of detected curbs:
     ``curb_points`` per curb (the detected points), ``curves`` (every polyline of the map they
-    give), against the HD-map ``curbs`` (reference: within ``reference_m`` of ``trajectory``)."""
+    give), against the HD-map ``curbs`` (reference: within ``reference_m`` of ``trajectory``);
+    ``extent_points``: the same curbs before filtering (the map part each stands for)."""
     pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
-    auto = assign_automatic(curb_points, curbs)
+    kept = [i for i, p in enumerate(curb_points) if len(p)]
+    auto = assign_automatic([curb_points[i] for i in kept], curbs,
+                            extent_points=None if extent_points is None else [extent_points[i] for i in kept])
     cds = [cd for _, cd in auto if np.isfinite(cd)]
     unassigned = sum(g < 0 for g, _ in auto)
     m = evaluate_points(pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES)
     l2 = normalized_l2(pts, curbs)
-    m.update({"curbs_found": len(curb_points), "curbs_far_from_the_map": int(unassigned), "chamfer_auto_m2": float(np.mean(cds)) if cds else float("nan"),
+    m.update({"curbs_found": len(kept), "curbs_far_from_the_map": int(unassigned), "chamfer_auto_m2": float(np.mean(cds)) if cds else float("nan"),
               "chamfer_auto_median_m2": float(np.median(cds)) if cds else float("nan"),
               "normalized_l2_manual_m": l2["normalized_l2_m"], "per_segment": l2["per_segment"]})
     c = evaluate_points(sample_polylines(curves), curbs, trajectory=trajectory, reference_m=reference_m)
@@ -151,18 +155,17 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
             except (ValueError, KeyError):
                 row = None
         if row is None:
+            clusters = clusters or CurbClusters.load(curbs_path)
+            unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
             if filt == "none":
-                clusters = clusters or CurbClusters.load(curbs_path)
-                groups = [clusters.points_utm[g] for g in clusters.groups()]
-                curves = _curves_none(clusters)
-                statuses = {}
+                groups, curves, statuses = unfiltered, _curves_none(clusters), {}
             else:
                 f = FilteredCurbs.load(fpath)
-                groups = [f.points_utm[g] for g in f.groups() if len(g)]
+                groups = [f.points_utm[g] for g in f.groups()]
                 curves = [c for pieces in f.curves() for c in pieces]
-                st, n = np.unique(f.curbs["status"], return_counts=True)
+                st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
                 statuses = {str(a): int(b) for a, b in zip(st, n)}
-            m = evaluate_combination(groups, curves, curbs, trajectory, reference_m)
+            m = evaluate_combination(groups, curves, curbs, trajectory, reference_m, extent_points=unfiltered)
             row = {"semantics": sem, "clustering": method, "filter": filt, **m, "filter_status": statuses}
             cache.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(cache, json.dumps({"key": key, "row": row}))

@@ -50,7 +50,7 @@ def test_automatic_association_picks_the_right_segment():
     clusters = [sample_curbs([b])[0][::3] + [0, 0.05, 0], sample_curbs([a])[0][::2]]
     got = assign_automatic(clusters, [a, b])
     assert [g for g, _ in got] == [1, 0]
-    assert got[1][1] == pytest.approx(0.5 * 0.1 ** 2, rel=1e-3)  # every other sample 0.1 m from the kept ones
+    assert got[1][1] == pytest.approx(0.5 * 0.1 ** 2, rel=1e-2)  # every other sample 0.1 m from the kept ones
 
 
 def test_automatic_association_joins_touching_pieces_into_kerb_lines():
@@ -67,6 +67,12 @@ def test_automatic_association_joins_touching_pieces_into_kerb_lines():
     assert assign_automatic([cluster + [0, 30.0, 0]], [a, b, far])[0][0] == 1
     (g, cd), = assign_automatic([cluster[:50] + [0, 8.0, 0]], [a, b])
     assert g == -1 and cd == pytest.approx(8.1 ** 2, rel=1e-3)
+    # a cluster along the first quarter is compared with that quarter, not the curb beyond its end;
+    # a gap inside its extent counts
+    part = cluster[:50]
+    assert assign_automatic([part], [a, b])[0][1] == pytest.approx(0.02, rel=0.05)
+    holed = np.vstack([part[:10], part[40:]])
+    assert assign_automatic([holed], [a, b])[0][1] > 0.1
 
 
 def test_reference_is_the_curb_within_range_of_the_trajectory():

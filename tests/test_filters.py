@@ -110,3 +110,15 @@ def test_stage_filters_every_curb(ci_candidates, tmp_path):
         assert (f.curbs["points_kept"] <= f.curbs["points_in"]).all()
         assert 0.5 < f.curbs["points_kept"].sum() / f.curbs["points_in"].sum() < 1.0
         assert all(len(f.axis(i)) >= 2 for i in range(n))
+
+
+def test_a_blob_is_no_curb_line():
+    """Candidates spread over a 3 x 2.5 m patch (a lowered crossing marked whole) fail the band
+    test and are rejected whole; a curb with 20 % outliers passes it."""
+    rng = np.random.default_rng(0)
+    blob = np.column_stack([rng.uniform(0, 3, 3000), rng.uniform(0, 2.5, 3000), rng.normal(0, 0.02, 3000)]) + UTM
+    r = delaunay_filter(blob)
+    assert r.status.startswith("not a thin band") and not r.inliers.any()
+    pts, _, _ = _curb("straight")
+    assert delaunay_filter(pts).status == "ok"
+    assert ransac_filter(blob).status == "ok" and ransac_filter(blob, min_inside=0.4).status.startswith("not a thin")
