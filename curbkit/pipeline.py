@@ -11,6 +11,8 @@ every combination against the drive's HD map (:mod:`curbkit.evaluate`), and writ
   candidates, curbs, filter outcomes) and the seconds per stage;
 * ``curbs.geojson`` (WGS84), ``curbs_utm.geojson``, ``curbs.osm`` (Lanelet2): the curves of the
   main combination (``model`` semantics, DBSCAN, Delaunay filtering), one line per axis piece;
+* ``reference_curbs_utm.geojson``: the ground truth the metrics count (the HD-map curb within
+  the range limit of the trajectory), in the HD map's format;
 * ``report.md`` with the table and the key plots as PNG beside it (``report/``);
 * ``pipeline.rrd``: one rerun recording of every stage, written from the artifacts;
 * the stages' own artifacts in sub-directories, each reused when finished, so a re-run (or an
@@ -174,6 +176,23 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
     return res
 
 
+def _reference_lines(curbs: list[CurbLine], trajectory: np.ndarray, reference_m: float) -> list[CurbLine]:
+    """The parts of the HD-map curbs within ``reference_m`` of the trajectory, as lines (what the
+    metrics count as ground truth), for anyone who recomputes them."""
+    out = []
+    for c in curbs:
+        s = sample_curbs([c], 0.1)[0]
+        s = np.vstack([s, c.points_utm[-1:]])
+        inside = reference_mask(s, trajectory, reference_m)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+        for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+            if b - a >= 2:
+                whole = bool(inside.all() and c.properties.get("closed", False))
+                out.append(CurbLine(f"{c.id}" + (f"_{k}" if k else ""), s[a:b],
+                                    {**c.properties, "closed": whole, "source": c.id}))
+    return out
+
+
 def _reference(curbs: list[CurbLine], trajectory: np.ndarray, reference_m: float) -> dict:
     samples, seg, w = sample_curbs(curbs, 0.1)
     ref = reference_mask(samples, trajectory, reference_m)
@@ -259,6 +278,10 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     else:
         lines = _axis_lines(FilteredCurbs.load(fdir / "filtered.npz"), clusters)
     exports = {k: str(v) for k, v in export_curbs(lines, epsg, out).items()}
+    from .io.hdmap import write_curbs_geojson
+
+    write_curbs_geojson(out / "reference_curbs_utm.geojson", _reference_lines(curbs, trajectory, reference_m), epsg)
+    exports["reference"] = str(out / "reference_curbs_utm.geojson")
     main_row = next(r for r in rows if (r["semantics"], r["clustering"], r["filter"]) == tuple(main))
     filtered_rows = [r for r in rows if r["filter"] != "none"]
     best = max(filtered_rows or rows, key=lambda r: r["f1@0.2"])
@@ -274,7 +297,8 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
                "main_combination": dict(zip(("semantics", "clustering", "filter"), main)),
                "best_by_f1@0.2": {k: best[k] for k in ("semantics", "clustering", "filter", "f1@0.2", "precision@0.2",
                                                        "completeness", "chamfer_auto_m2", "normalized_l2_manual_m")},
-               "reference": {**ref, "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson")},
+               "reference": {**ref, "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson"),
+                             "lines": "reference_curbs_utm.geojson"},
                "combinations": rows, "summary": summary,
                "definitions": "curbkit/evaluate.py module docstring; curve_* = the same metrics of the exported curves"}
     atomic_write_text(out / "table2.json", json.dumps(table_rows, indent=1))
