@@ -192,7 +192,10 @@ def cmd_run(args) -> int:
         for reason in fr["skip_reasons"][:5]:
             print(f"  skipped: {reason}")
     for r in m["combinations"]:
-        if r["clustering"] == main[1]:
+        if r["clustering"] == main[1] and not m["evaluated"]:
+            print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
+                  f"{r['curve_length_m']:.0f} m of curves (no HD map: not evaluated)")
+        elif r["clustering"] == main[1]:
             print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
                   f"Chamfer {r['chamfer_auto_m2']:.4f} m² (median {r['chamfer_auto_median_m2']:.4f}), "
                   f"L2 {r['normalized_l2_manual_m']:.3f} m, precision@0.2 {r['precision@0.2']:.3f}, "

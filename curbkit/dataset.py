@@ -148,7 +148,8 @@ class Drive:
         for key in ("t0_ns", "local_origin_utm"):
             if key not in manifest:
                 raise DriveError(f"{manifest_path}: missing field '{key}'")
-        return cls(bag=path / "bag", rig=path / "rig.yaml", hdmap=path / "hdmap_curbs.geojson",
+        hdmap = path / "hdmap_curbs.geojson"  # optional: a recording without a map is mapped, not scored
+        return cls(bag=path / "bag", rig=path / "rig.yaml", hdmap=hdmap if hdmap.is_file() else None,
                    labels_dir=path / "labels", t0_ns=int(manifest["t0_ns"]),
                    local_origin_utm=manifest["local_origin_utm"], manifest=manifest)
 

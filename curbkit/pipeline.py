@@ -147,7 +147,7 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
             out / f"cluster-{sem}-{method}-{filt}", progress=False)
         res["seconds"][f"filter-{sem}-{method}-{filt}"] = round(time.perf_counter() - t, 1)
         t = time.perf_counter()
-        key = hashlib.sha256(json.dumps([_stamp(fpath), EVAL_VERSION, reference_m]).encode()).hexdigest()[:16]
+        key = hashlib.sha256(json.dumps([_stamp(fpath), EVAL_VERSION, reference_m, len(curbs)]).encode()).hexdigest()[:16]
         cache = out / "evaluation" / f"{sem}-{method}-{filt}.json"
         row = None
         if cache.exists():
@@ -167,7 +167,12 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
                 curves = [c for pieces in f.curves() for c in pieces]
                 st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
                 statuses = {str(a): int(b) for a, b in zip(st, n)}
-            m = evaluate_combination(groups, curves, curbs, trajectory, reference_m, extent_points=unfiltered)
+            if curbs:
+                m = evaluate_combination(groups, curves, curbs, trajectory, reference_m, extent_points=unfiltered)
+            else:  # no HD map: the curbs are found, filtered and exported, not scored
+                m = {"detections": int(sum(len(g) for g in groups)), "curbs_found": int(sum(len(g) > 0 for g in groups)),
+                     "curve_length_m": float(sum(np.linalg.norm(np.diff(c, axis=0), axis=1).sum() for c in curves
+                                                 if len(c) > 1))}
             row = {"semantics": sem, "clustering": method, "filter": filt, **m, "filter_status": statuses}
             cache.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(cache, json.dumps({"key": key, "row": row}))
@@ -225,7 +230,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
             raise ValueError(f"main combination {main} is not among semantics {sems} x methods {tuple(methods)} x "
                              f"filters {tuple(filters)}")
         if not drive.curbs:
-            raise ValueError(f"{drive_dir}: the drive has no HD-map curbs to evaluate against")
+            log.warning("%s has no HD map: curbs are found, filtered and exported, not evaluated", drive_dir)
         curbs, trajectory, epsg = drive.curbs, drive.poses.T_world_base[:, :3, 3].copy(), drive.epsg
         reference_m = association.max_range_m if association.max_range_m > 0 else REFERENCE_M
         n_frames = len(drive)
@@ -243,7 +248,8 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
                        "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
                        "frames_with_nonfinite_points": int((fr["dropped_nonfinite"] > 0).sum()),
                        "skip_reasons": sorted({e["reason"] for e in events if e["kind"] != "no curb pixels"})[:20]}
-    ref = _reference(curbs, trajectory, reference_m)
+    evaluated = bool(curbs)
+    ref = _reference(curbs, trajectory, reference_m) if evaluated else {}
     tasks = [(sem, method) for sem in sems for method in methods]
     slow_first = sorted(tasks, key=lambda t: t[1] != "optics")  # the longest branches first: no lone tail
     work = [(out, sem, method, cand_paths[sem], cluster, tuple(filters), filter_params, curbs, trajectory, reference_m)
@@ -267,7 +273,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     for key in tasks:
         seconds.update(results[key]["seconds"])
     for r in rows:
-        r["gt_runs"] = ref["runs"]
+        r["gt_runs"] = ref.get("runs", 0)
     # the main combination's curves, exported
     sem, method, filt = main
     fdir = out / f"cluster-{sem}-{method}" if filt == "none" else out / f"cluster-{sem}-{method}-{filt}"
@@ -278,13 +284,14 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     else:
         lines = _axis_lines(FilteredCurbs.load(fdir / "filtered.npz"), clusters)
     exports = {k: str(v) for k, v in export_curbs(lines, epsg, out).items()}
-    from .io.hdmap import write_curbs_geojson
+    if evaluated:
+        from .io.hdmap import write_curbs_geojson
 
-    write_curbs_geojson(out / "reference_curbs_utm.geojson", _reference_lines(curbs, trajectory, reference_m), epsg)
-    exports["reference"] = str(out / "reference_curbs_utm.geojson")
+        write_curbs_geojson(out / "reference_curbs_utm.geojson", _reference_lines(curbs, trajectory, reference_m), epsg)
+        exports["reference"] = str(out / "reference_curbs_utm.geojson")
     main_row = next(r for r in rows if (r["semantics"], r["clustering"], r["filter"]) == tuple(main))
     filtered_rows = [r for r in rows if r["filter"] != "none"]
-    best = max(filtered_rows or rows, key=lambda r: r["f1@0.2"])
+    best = max(filtered_rows or rows, key=lambda r: r["f1@0.2"]) if evaluated else None
     summary = {"drive": str(drive_dir), "out": str(out), "semantics": list(sems), "frames": frames,
                "curbs": {f"{r['semantics']}/{r['clustering']}/{r['filter']}": r["curbs_found"] for r in rows},
                "filter_status": {f"{r['semantics']}/{r['clustering']}/{r['filter']}": r["filter_status"]
@@ -295,16 +302,19 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     table_rows = [{k: v for k, v in r.items() if k not in ("per_segment", "pr_curve")} for r in rows]
     metrics = {"main": {k: v for k, v in main_row.items() if k != "per_segment"},
                "main_combination": dict(zip(("semantics", "clustering", "filter"), main)),
+               "evaluated": evaluated,
                "best_by_f1@0.2": {k: best[k] for k in ("semantics", "clustering", "filter", "f1@0.2", "precision@0.2",
-                                                       "completeness", "chamfer_auto_m2", "normalized_l2_manual_m")},
+                                                       "completeness", "chamfer_auto_m2", "normalized_l2_manual_m")}
+               if best else None,
                "reference": {**ref, "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson"),
-                             "lines": "reference_curbs_utm.geojson"},
+                             "lines": "reference_curbs_utm.geojson"} if evaluated else None,
                "combinations": rows, "summary": summary,
                "definitions": "curbkit/evaluate.py module docstring; curve_* = the same metrics of the exported curves"}
     atomic_write_text(out / "table2.json", json.dumps(table_rows, indent=1))
-    atomic_write_text(out / "table2.md", "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")
+    if evaluated:
+        atomic_write_text(out / "table2.md", "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")
     summary["seconds"] = round(time.perf_counter() - t0, 1)
-    if report:
+    if report and evaluated:
         t = time.perf_counter()
         from .report import write_report
 

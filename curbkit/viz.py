@@ -31,7 +31,8 @@ __all__ = [
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
     "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs", "log_filtered_curb",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
-    "log_sweep", "log_camera_image", "log_hdmap_curbs", "write_drive_recording", "write_pipeline_recording",
+    "log_sweep", "log_camera_image", "log_hdmap_curbs", "log_drive_static", "write_drive_recording",
+    "write_pipeline_recording",
 ]
 
 WORLD = "world"
@@ -260,6 +261,16 @@ def log_training_step(rec: rr.RecordingStream, entry: dict) -> None:
         rec.log("val/miou", rr.Scalars(entry["val"]["miou"]))
 
 
+def log_drive_static(rec: rr.RecordingStream, drive: Drive) -> None:
+    """What does not change over a drive: classes, rig, local origin, trajectory, HD-map curbs."""
+    log_annotation_context(rec)
+    log_rig(rec, drive.rig)
+    log_origin(rec, drive.local_origin_utm, drive.epsg)
+    log_trajectory(rec, drive.poses.T_world_base, drive.local_origin_utm)
+    if drive.curbs:
+        log_hdmap_curbs(rec, drive.curbs, drive.local_origin_utm)
+
+
 def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,
                           progress: bool = True) -> Path:
     """The drive as a recording: rig, trajectory, HD map, and per frame the pose, both
@@ -269,12 +280,7 @@ def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None
     n = len(drive) if max_frames is None else min(max_frames, len(drive))
     t0 = drive.t0_ns * 1e-9
     with recording(path, "curbkit", default_blueprint(cams)) as rec:
-        log_annotation_context(rec)
-        log_rig(rec, drive.rig)
-        log_origin(rec, origin, drive.epsg)
-        log_trajectory(rec, drive.poses.T_world_base, origin)
-        if drive.curbs:
-            log_hdmap_curbs(rec, drive.curbs, origin)
+        log_drive_static(rec, drive)
         for frame in tqdm(drive.frames(stop=n), total=n, desc="rerun", disable=not progress):
             rec.set_time("frame", sequence=frame.index)
             rec.set_time("sensor_time", timestamp=t0 + frame.stamp)
@@ -318,12 +324,7 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
     path = Path(path) if path else out / "pipeline.rrd"
     t0 = drive.t0_ns * 1e-9
     with recording(path, "curbkit", default_blueprint(cams)) as rec:
-        log_annotation_context(rec)
-        log_rig(rec, drive.rig)
-        log_origin(rec, origin, drive.epsg)
-        log_trajectory(rec, drive.poses.T_world_base, origin)
-        if drive.curbs:
-            log_hdmap_curbs(rec, drive.curbs, origin)
+        log_drive_static(rec, drive)
         order = np.argsort(cands.frame, kind="stable")
         bounds = np.searchsorted(cands.frame[order], np.arange(int(cands.frame.max(initial=-1)) + 2))
         c_order = np.argsort(clusters.points["frame"], kind="stable")

@@ -122,3 +122,25 @@ def test_a_bad_config_or_missing_input_stops_the_run(ci_drive_dir, tmp_path, cap
     assert "radius_pix" in err and not (tmp_path / "o").exists()
     assert main(["run", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     assert "nowhere" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_a_drive_without_an_hd_map_is_mapped_not_scored(tiny_drive_dir, tmp_path, capsys):
+    """A real recording often has no HD map: the run finds, filters and exports the curbs."""
+    drive = tmp_path / "drive"
+    shutil.copytree(tiny_drive_dir, drive)
+    (drive / "hdmap_curbs.geojson").unlink()
+    manifest = drive / "drive.yaml"
+    import yaml
+
+    doc = yaml.safe_load(manifest.read_text())
+    if "hdmap" in doc:
+        doc.pop("hdmap")
+    manifest.write_text(yaml.safe_dump(doc))
+    with Drive.open(drive) as d:
+        assert not d.curbs
+    assert main(["run", "--data", str(drive), "--out", str(tmp_path / "out"), "--semantics", "oracle",
+                 "--method", "dbscan", "--no-progress", "--jobs", "1"]) == 0
+    assert "not evaluated" in capsys.readouterr().out
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["evaluated"] is False and m["main"]["curbs_found"] > 0
+    assert (tmp_path / "out" / "curbs.geojson").is_file() and not (tmp_path / "out" / "table2.md").exists()
