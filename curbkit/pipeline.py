@@ -325,7 +325,8 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
         from .viz import write_pipeline_recording
 
         with Drive.open(drive_dir) as drive:
-            write_pipeline_recording(drive, out, main, methods=methods, progress=progress)
+            write_pipeline_recording(drive, out, main, methods=methods, progress=progress,
+                                     table=rows if evaluated else None)
         seconds["recording"] = round(time.perf_counter() - t, 1)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))

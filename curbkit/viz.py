@@ -31,7 +31,7 @@ __all__ = [
     "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
     "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs", "log_filtered_curb",
     "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
-    "log_sweep", "log_camera_image", "log_hdmap_curbs", "log_drive_static", "write_drive_recording",
+    "log_sweep", "log_camera_image", "log_hdmap_curbs", "log_drive_static", "log_evaluation", "write_drive_recording",
     "write_pipeline_recording",
 ]
 
@@ -80,6 +80,18 @@ def default_blueprint(cameras: list[str]) -> rrb.Blueprint:
             rrb.Vertical(*views),
             column_shares=[3, 2],
         ),
+        collapse_panels=True,
+    )
+
+
+def pipeline_blueprint(cameras: list[str]) -> rrb.Blueprint:
+    """The main job's recording: the world, the cameras, and the evaluation plots."""
+    views = [rrb.Spatial2DView(name=c, origin=image_path(c)) for c in cameras]
+    plots = rrb.Tabs(rrb.TimeSeriesView(name="error per segment along the route", origin="evaluation/segment_error"),
+                     rrb.TimeSeriesView(name="precision", origin="evaluation/precision"),
+                     rrb.TimeSeriesView(name="recall", origin="evaluation/recall"))
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(name="world", origin=WORLD), rrb.Vertical(*views, plots), column_shares=[3, 2]),
         collapse_panels=True,
     )
 
@@ -294,8 +306,31 @@ def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None
 
 
 
+def log_evaluation(rec: rr.RecordingStream, rows: list[dict], curbs, trajectory: np.ndarray, main: tuple) -> None:
+    """The evaluation as plots: per filter of the main semantics and method, the normalized L2 of every
+    ground-truth segment against its position along the route (timeline ``route_m``) and precision
+    and recall against the tolerance (timeline ``tolerance_cm``)."""
+    from .plots import route_position
+
+    pos = dict(zip([c.id for c in curbs], route_position(curbs, trajectory)))
+    for r in rows:
+        if (r["semantics"], r["clustering"]) != tuple(main[:2]):
+            continue
+        per = r.get("per_segment", {})
+        for seg in sorted(per, key=lambda k: pos.get(k, 0.0)):
+            if seg in pos:
+                rec.set_time("route_m", sequence=int(round(pos[seg])))
+                rec.log(f"evaluation/segment_error/{r['filter']}", rr.Scalars(per[seg]["normalized_l2_m"]))
+        c = r.get("pr_curve")
+        for k, tol in enumerate(c["tolerance_m"] if c else []):
+            rec.set_time("tolerance_cm", sequence=int(round(tol * 100)))
+            rec.log(f"evaluation/precision/{r['filter']}", rr.Scalars(c["precision"][k]))
+            rec.log(f"evaluation/recall/{r['filter']}", rr.Scalars(c["recall"][k]))
+    rec.reset_time()
+
+
 def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods=("dbscan",), image_every: int = 10,
-                             progress: bool = True, path: str | Path | None = None) -> Path:
+                             progress: bool = True, path: str | Path | None = None, table: list[dict] | None = None) -> Path:
     """Every stage of the main job in one recording (``out/pipeline.rrd``), from the artifacts in
     ``out`` (so it is complete however many stages a re-run reused):
 
@@ -305,8 +340,11 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
       with the semantics (the shipped segmenter run again on them for ``model``) and the
       candidates' pixels;
     * static results: every method's final curbs, the main method's filtered points (inliers)
-      and curves per filter, and the main combination's points coloured by their distance to the
-      ground truth (green within 0.1 m, yellow 0.2, red beyond 0.3).
+      and curves per filter, the main combination's points in blue over the green HD map (the
+      paper's Fig. 1) and coloured by their distance to the ground truth (green within 0.1 m,
+      yellow 0.2, orange 0.3, red beyond);
+    * with ``table`` (Table II's rows), the per-segment error along the route and precision / recall
+      against the tolerance as plots (:func:`log_evaluation`).
     """
     from .candidates import Candidates, semantics_for
     from .config import AssociationConfig
@@ -323,7 +361,7 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
     source = semantics_for(AssociationConfig(semantics=sem)) if sem != "oracle" else None
     path = Path(path) if path else out / "pipeline.rrd"
     t0 = drive.t0_ns * 1e-9
-    with recording(path, "curbkit", default_blueprint(cams)) as rec:
+    with recording(path, "curbkit", pipeline_blueprint(cams)) as rec:
         log_drive_static(rec, drive)
         order = np.argsort(cands.frame, kind="stable")
         bounds = np.searchsorted(cands.frame[order], np.arange(int(cands.frame.max(initial=-1)) + 2))
@@ -377,4 +415,8 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
                               np.where((d <= 0.2)[:, None], [[240, 220, 0]],
                                        np.where((d <= 0.3)[:, None], [[255, 140, 0]], [[230, 30, 30]]))).astype(np.uint8)
             log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
+            log_points_world(rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04,
+                             static=True)
+            if table:
+                log_evaluation(rec, table, drive.curbs, drive.poses.T_world_base[:, :3, 3], main)
     return path

@@ -69,7 +69,8 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     for p in ("/world/hdmap/curbs", "/world/trajectory", "/world/curbs/candidates", "/world/curbs/clusters",
               "/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/semantics",
               "/world/curbs/clusters_final/optics", "/world/curbs/filtered/delaunay/curves",
-              "/world/curbs/filtered/ransac/points", "/world/evaluation/error"):
+              "/world/curbs/filtered/ransac/points", "/world/evaluation/error", "/world/evaluation/detections",
+              "/evaluation/segment_error/delaunay", "/evaluation/precision/ransac", "/evaluation/recall/none"):
         assert p in paths, p
     # the same drive given as --data: the finished stages are reused
     t = time.perf_counter()
