@@ -115,7 +115,7 @@ def fuse(sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[st
         if have_labels:
             labels.append(s.label[kept])
         d_time += dt
-        d_nonfinite += dn + getattr(s, "dropped_nonfinite", 0)  # left out at decoding, or here
+        d_nonfinite += dn
     if not sweeps:
         return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
     return FusedCloud(np.concatenate(pts), np.concatenate(times), np.concatenate(lid),

@@ -53,6 +53,8 @@ __all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "F
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
+#: bumped whenever the stage's results change (2: pose gaps, skip events, non-finite counts)
+ASSOCIATION_VERSION = 2
 POINT_FIELDS = {"points_utm": (np.float64, (3,)), "points_base": (np.float32, (3,)), "frame": (np.int32, ()),
                 "stamp": (np.float64, ()), "point_time": (np.float64, ()), "camera": (np.uint8, ()),
                 "lidar": (np.uint8, ()), "pixel_dist": (np.float32, ()), "uv": (np.float32, (2,)),
@@ -141,6 +143,7 @@ def _config_hash(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") 
     if cfg.semantics == "model" and _checkpoint(cfg).is_file():  # a retrained model invalidates the candidates
         model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()
     key = json.dumps({"config": to_dict(cfg), "drive": str(drive.bag_path.resolve()), "model": model,
+                      "format": FORMAT_VERSION, "version": ASSOCIATION_VERSION,
                       "semantics": semantics_key,
                       "drive_config": drive.manifest.get("config")}, sort_keys=True)
     return hashlib.sha256(key.encode()).hexdigest()[:16]
@@ -201,12 +204,13 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     k_buf = None
     done: dict[int, bool] = {}
     events: list[dict] = []  # this part's frames skipped and images left out or without curb pixels
+    skipped_before = len(drive.skipped)  # the drive may have been read before (another semantics)
 
     def flush() -> None:
         if k_buf is not None and not done[k_buf]:
             lo, hi = k_buf * chunk, (k_buf + 1) * chunk
             images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
-                      for e in drive.skipped if lo <= e["frame"] < hi]
+                      for e in drive.skipped[skipped_before:] if lo <= e["frame"] < hi]
             Candidates.concatenate(buf, {**meta, "key": key, "events": images + events}).save(part_path(k_buf))
 
     # the drive is read to its end (its frame count is what frames() yields, not a message count)
@@ -254,6 +258,18 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     return result
 
 
+def _decode_drops(frame, drive: Drive) -> int:
+    """Non-finite points the reader left out of this frame's sweeps, each sweep counted once: by
+    the frame nearest its middle (a window sweep serves two frames)."""
+    half = 0.5 / next(iter(drive.rig.cameras.values())).rate_hz
+    n = 0
+    for s in frame.sweeps_in_window():
+        mid = s.stamp + 0.5 * drive.rig.lidars[s.sensor].beam.period
+        if -half <= mid - frame.stamp < half:
+            n += int(getattr(s, "dropped_nonfinite", 0))
+    return n
+
+
 def event_counts(events: list[dict]) -> dict:
     """The association's skipped frames, skipped images and images without curb pixels, counted."""
     n = lambda kind: sum(e["kind"] == kind for e in events)  # noqa: E731
@@ -296,7 +312,7 @@ def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_
               "occluded": np.array([sum(s.get(f"{c}/occluded", 0) for c in names)], np.int64),
               "candidates": np.array([n], np.int64),
               "dropped_time": np.array([s["dropped_time"]], np.int64),
-              "dropped_nonfinite": np.array([s["dropped_nonfinite"]], np.int64)}
+              "dropped_nonfinite": np.array([s["dropped_nonfinite"] + _decode_drops(frame, drive)], np.int64)}
     if rec is not None:
         from .viz import log_association
 

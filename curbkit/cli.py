@@ -200,8 +200,9 @@ def cmd_run(args) -> int:
                   f"Chamfer {r['chamfer_auto_m2']:.4f} m² (median {r['chamfer_auto_median_m2']:.4f}), "
                   f"L2 {r['normalized_l2_manual_m']:.3f} m, precision@0.2 {r['precision@0.2']:.3f}, "
                   f"completeness {r['completeness']:.3f}, filter outcomes {r['filter_status'] or '-'}")
-    print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: report.md, metrics.json, table2.md, "
-          f"curbs.geojson, curbs.osm, pipeline.rrd")
+    names = [n for n in ("report.md", "metrics.json", "table2.md", "curbs.geojson", "curbs.osm", "pipeline.rrd")
+             if (out_dir / n).exists()]
+    print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: {', '.join(names)}")
     return 0
 
 

@@ -35,7 +35,8 @@ from .rig import Rig
 __all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 
 log = logging.getLogger(__name__)
-#: GNSS/INS poses further apart than this are an outage: nothing is interpolated across it
+#: GNSS/INS poses further apart than this (or five of the rig's GNSS periods) are an outage:
+#: nothing is interpolated across it
 MAX_POSE_GAP_S = 0.5
 LIDAR_TIMEOUT_S = 2.0  # frames() stops waiting for a silent lidar after this much image time
 
@@ -172,7 +173,8 @@ class Drive:
         stamps, Ts = stamps[order], np.asarray(Ts)[order]
         keep = np.concatenate([[True], np.diff(stamps) > 0])
         t0 = int(stamps[0]) if t0_ns is None else int(t0_ns)
-        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep], max_gap_s=MAX_POSE_GAP_S), t0
+        gap = max(MAX_POSE_GAP_S, 5.0 / self.rig.gnss.rate_hz)  # five missed messages, at least 0.5 s
+        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep], max_gap_s=gap), t0
 
     def time(self, stamp_ns: int) -> float:
         return (int(stamp_ns) - self.t0_ns) / 1e9

@@ -172,7 +172,7 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
             for sg, (lo, hi) in span.items():
                 within |= (seg_m == sg) & (ord_m >= lo) & (ord_m <= hi)
             d_t = nn_distances(truth[within], p)
-            local = d_t <= window_m
+            local = (d_t if extent_points is None else nn_distances(truth[within], ext)) <= window_m
             if not local.any():
                 continue
             cd = float(np.mean(d_p ** 2) + np.mean(d_t[local] ** 2))

@@ -284,7 +284,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
             continue
         d_piece = polyline_distance(uniq[:, dims], ax[:, dims])
         near = (d_piece <= piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
-        if np.mean(d_piece[near] <= keep_thr) < piece_min_inside:
+        if not near.any() or np.mean(d_piece[near] <= keep_thr) < piece_min_inside:
             continue  # a scatter of outliers, not a curb
         pieces.append(ax)
         d_uniq = np.minimum(d_uniq, d_piece)

@@ -119,7 +119,7 @@ class PoseStream:
         inside = (t >= self.times[0]) & (t <= self.times[-1])
         if len(self.gaps()):
             j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
-            inside &= (np.diff(self.times)[j] <= self.max_gap_s) | (t == self.times[j])
+            inside &= (np.diff(self.times)[j] <= self.max_gap_s) | (t == self.times[j]) | (t == self.times[j + 1])
         return inside
 
     def gaps(self) -> np.ndarray:

@@ -55,7 +55,7 @@ METHODS = ("dbscan", "optics", "agglomerative", "birch")
 FILTERS = ("none", "delaunay", "ransac")
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 6
+EVAL_VERSION = 7
 
 
 def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray], curbs: list[CurbLine],
@@ -131,6 +131,11 @@ def _stamp(path: Path) -> str:
 def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: ClusterConfig, filters: tuple,
             filter_params: dict, curbs: list[CurbLine], trajectory: np.ndarray, reference_m: float,
             worker: bool = False) -> dict:
+    h = hashlib.sha256(np.ascontiguousarray(trajectory, dtype=np.float64).tobytes())
+    for c in curbs:
+        h.update(np.ascontiguousarray(c.points_utm, dtype=np.float64).tobytes())
+        h.update(json.dumps(c.properties, sort_keys=True, default=str).encode())
+    truth_key = h.hexdigest()[:16]  # the ground truth and trajectory the metrics depend on
     """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
     if worker:
         logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
@@ -147,7 +152,7 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
             out / f"cluster-{sem}-{method}-{filt}", progress=False)
         res["seconds"][f"filter-{sem}-{method}-{filt}"] = round(time.perf_counter() - t, 1)
         t = time.perf_counter()
-        key = hashlib.sha256(json.dumps([_stamp(fpath), EVAL_VERSION, reference_m, len(curbs)]).encode()).hexdigest()[:16]
+        key = hashlib.sha256(json.dumps([_stamp(fpath), EVAL_VERSION, reference_m, truth_key]).encode()).hexdigest()[:16]
         cache = out / "evaluation" / f"{sem}-{method}-{filt}.json"
         row = None
         if cache.exists():
@@ -311,6 +316,9 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
                "combinations": rows, "summary": summary,
                "definitions": "curbkit/evaluate.py module docstring; curve_* = the same metrics of the exported curves"}
     atomic_write_text(out / "table2.json", json.dumps(table_rows, indent=1))
+    if not evaluated:  # an earlier run's scores would sit beside this unscored one
+        for stale in ("table2.md", "report.md", "reference_curbs_utm.geojson"):
+            (out / stale).unlink(missing_ok=True)
     if evaluated:
         atomic_write_text(out / "table2.md", "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")
     summary["seconds"] = round(time.perf_counter() - t0, 1)
@@ -320,13 +328,14 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
 
         write_report(out, metrics, curbs, trajectory, clusters, main)
         seconds["report"] = round(time.perf_counter() - t, 1)
+    atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))  # before the recording, which may fail
     if recording:
         t = time.perf_counter()
         from .viz import write_pipeline_recording
 
         with Drive.open(drive_dir) as drive:
             write_pipeline_recording(drive, out, main, methods=methods, progress=progress,
-                                     table=rows if evaluated else None)
+                                     table=rows if evaluated else None, association=association)
         seconds["recording"] = round(time.perf_counter() - t, 1)
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))

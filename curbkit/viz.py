@@ -330,7 +330,8 @@ def log_evaluation(rec: rr.RecordingStream, rows: list[dict], curbs, trajectory:
 
 
 def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods=("dbscan",), image_every: int = 10,
-                             progress: bool = True, path: str | Path | None = None, table: list[dict] | None = None) -> Path:
+                             progress: bool = True, path: str | Path | None = None, table: list[dict] | None = None,
+                             association=None) -> Path:
     """Every stage of the main job in one recording (``out/pipeline.rrd``), from the artifacts in
     ``out`` (so it is complete however many stages a re-run reused):
 
@@ -358,7 +359,9 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
     clusters = CurbClusters.load(out / f"cluster-{sem}-{method}" / "curbs.npz")
     origin = drive.local_origin_utm
     cams = list(drive.rig.cameras)
-    source = semantics_for(AssociationConfig(semantics=sem)) if sem != "oracle" else None
+    from dataclasses import replace
+
+    source = semantics_for(replace(association or AssociationConfig(), semantics=sem)) if sem != "oracle" else None
     path = Path(path) if path else out / "pipeline.rrd"
     t0 = drive.t0_ns * 1e-9
     with recording(path, "curbkit", pipeline_blueprint(cams)) as rec:
@@ -381,7 +384,7 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
             if frame.index not in stamps:
                 continue
             rec.set_time("frame", sequence=frame.index)
-            rows = order[bounds[frame.index]:bounds[frame.index + 1]]
+            rows = order[bounds[frame.index]:bounds[frame.index + 1]] if frame.index + 1 < len(bounds) else order[:0]
             for ci, (name, im) in enumerate(frame.images.items()):
                 root = image_path(name)
                 rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))

@@ -68,19 +68,22 @@ def test_pose_stream_gaps():
     assert p.gaps().shape == (1, 2) and PoseStream(t, T).covers(1.5)  # no limit by default
     with pytest.raises(ValueError, match="gap"):
         p.at(1.5)
+    edge = PoseStream(np.array([0.0, 0.1, 0.2, 1.5]), T[:4], max_gap_s=0.5)  # a gap before the last pose
+    assert edge.covers(1.5) and edge.covers(0.2) and not edge.covers(1.0)
 
 
 def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
     from curbkit.pipeline import run_pipeline
 
     drive, cam = bad_drive
-    m = run_pipeline(drive, tmp_path / "out", semantics=("oracle",), methods=("dbscan",), jobs=1, progress=False,
-                     main=("oracle", "dbscan", "delaunay"), recording=False)
+    m = run_pipeline(drive, tmp_path / "out", semantics=("degraded", "oracle"), methods=("dbscan",), jobs=1,
+                     progress=False, main=("oracle", "dbscan", "delaunay"), recording=False)
+    assert m["summary"]["frames"]["degraded"]["images_skipped"] == 1  # each pass over the drive counts its own
     fr = m["summary"]["frames"]["oracle"]
     assert fr["images_skipped"] == 1
     assert fr["frames_skipped"] >= 1 and any("gap" in r for r in fr["skip_reasons"])
     assert any("cannot decode" in r for r in fr["skip_reasons"])
-    assert fr["points_dropped_nonfinite"] >= 500 and fr["frames_with_nonfinite_points"] >= 1
+    assert fr["points_dropped_nonfinite"] == 500 and fr["frames_with_nonfinite_points"] == 1  # each sweep once
     assert fr["images_without_curb_pixels"] >= fr["frames_read"] - 1  # every image of that camera (one was corrupt)
     assert fr["frames_read"] + fr["frames_skipped"] == fr["frames_in_drive"]
     assert fr["candidates"] > 0 and m["main"]["curbs_found"] > 0  # and the run went on to the end
