@@ -153,7 +153,7 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
         near = tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
         cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
-        best = (-1, float(np.mean(index.query(p)[0] ** 2)))  # no curb near: a false detection
+        best = (-1, float("inf"))
         for g in cand:
             mine = np.flatnonzero(seg_of == g)
             truth = samples[mine]
@@ -176,8 +176,10 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
             if not local.any():
                 continue
             cd = float(np.mean(d_p ** 2) + np.mean(d_t[local] ** 2))
-            if best[0] < 0 or cd < best[1]:
+            if cd < best[1]:
                 best = (int(g), cd)
+        if best[0] < 0:  # no curb near: a false detection, scored by its distance to the map
+            best = (-1, float(np.mean(index.query(p)[0] ** 2)))
         out.append(best)
     return out
 

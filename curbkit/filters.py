@@ -144,6 +144,14 @@ def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float, iterations: i
     return thr
 
 
+def _band_test(inliers: np.ndarray, min_inside: float, thr: float, curve: str) -> tuple[np.ndarray, str]:
+    """(inliers, "ok"), or no inliers and why when fewer than ``min_inside`` of the points lie in
+    the band: a blob, not a curb line."""
+    if inliers.mean() >= min_inside:
+        return inliers, "ok"
+    return np.zeros(len(inliers), bool), f"not a thin band ({inliers.mean():.0%} within {thr:g} m of the {curve})"
+
+
 def _pca_line(points: np.ndarray) -> np.ndarray:
     c = points.mean(0)
     u = np.linalg.svd(points - c, full_matrices=False)[2][0]
@@ -288,11 +296,7 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
             continue  # a scatter of outliers, not a curb
         pieces.append(ax)
         d_uniq = np.minimum(d_uniq, d_piece)
-    inliers = d_uniq[inv] <= keep_thr
-    status = "ok"
-    if inliers.mean() < min_inside:  # a blob, not a band: no line describes it
-        status = f"not a thin band ({inliers.mean():.0%} within {keep_thr:g} m of the axis)"
-        inliers = np.zeros(n, bool)
+    inliers, status = _band_test(d_uniq[inv] <= keep_thr, min_inside, keep_thr, "axis")
     diag.update({"keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre,
                  "coords_origin": centre + diag["coords_offset"],
                  "pieces": [pc + centre for pc in pieces]})
@@ -458,10 +462,7 @@ def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int
     ys = r.predict(powers(xs, deg))
     zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
     axis = np.column_stack([xs[:, None] * u + ys[:, None] * v, np.polyval(zfit, xs)]) + centre
-    status = "ok"
-    if inliers.mean() < min_inside:  # no curve describes most of it
-        status = f"not a thin band ({inliers.mean():.0%} within {thr:g} m of the curve)"
-        inliers = np.zeros(n, bool)
+    inliers, status = _band_test(inliers, min_inside, thr, "curve")
     return FilterResult(inliers, axis, status=status, diagnostics={"degree": deg, "residual_threshold": thr,
                                                                   "residuals": res, "frame_u": u, "frame_v": v})
 

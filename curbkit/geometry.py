@@ -100,6 +100,7 @@ class PoseStream:
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "T_world_base", T)
         object.__setattr__(self, "_slerp", Slerp(times, Rotation.from_matrix(T[:, :3, :3])))
+        object.__setattr__(self, "_gap", np.diff(times) > self.max_gap_s)  # per interval: an outage
 
     def __len__(self) -> int:
         return len(self.times)
@@ -117,15 +118,14 @@ class PoseStream:
         (consecutive poses more than ``max_gap_s`` apart: no interpolation across an outage)."""
         t = np.asarray(t, dtype=np.float64)
         inside = (t >= self.times[0]) & (t <= self.times[-1])
-        if len(self.gaps()):
+        if self._gap.any():
             j = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
-            inside &= (np.diff(self.times)[j] <= self.max_gap_s) | (t == self.times[j]) | (t == self.times[j + 1])
+            inside &= ~self._gap[j] | (t == self.times[j]) | (t == self.times[j + 1])
         return inside
 
     def gaps(self) -> np.ndarray:
         """(G, 2) start and end times of the gaps longer than ``max_gap_s``."""
-        dt = np.diff(self.times)
-        i = np.flatnonzero(dt > self.max_gap_s)
+        i = np.flatnonzero(self._gap)
         return np.column_stack([self.times[i], self.times[i + 1]])
 
     def why_not(self, t: float) -> str:

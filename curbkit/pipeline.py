@@ -33,6 +33,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import yaml
 from tqdm.auto import tqdm
 
 from .candidates import Candidates, event_counts, run_associate
@@ -80,7 +81,7 @@ def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray]
     m.update({f"curve_{k}": c[k] for k in ("detections", "chamfer_m2", "precision@0.1", "precision@0.2",
                                            "precision@0.3", "recall@0.2", "completeness", "completeness_all",
                                            "lateral_median_m", "lateral_p95_m")})
-    m["curve_length_m"] = float(sum(np.linalg.norm(np.diff(c_, axis=0), axis=1).sum() for c_ in curves if len(c_) > 1))
+    m["curve_length_m"] = _curve_length(curves)
     return m
 
 
@@ -130,20 +131,17 @@ def _stamp(path: Path) -> str:
 
 def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: ClusterConfig, filters: tuple,
             filter_params: dict, curbs: list[CurbLine], trajectory: np.ndarray, reference_m: float,
-            worker: bool = False) -> dict:
-    h = hashlib.sha256(np.ascontiguousarray(trajectory, dtype=np.float64).tobytes())
-    for c in curbs:
-        h.update(np.ascontiguousarray(c.points_utm, dtype=np.float64).tobytes())
-        h.update(json.dumps(c.properties, sort_keys=True, default=str).encode())
-    truth_key = h.hexdigest()[:16]  # the ground truth and trajectory the metrics depend on
-    """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
+            truth_key: str, worker: bool = False) -> dict:
+    """One semantics x clustering method: the tracker, the filters, the evaluations (each cached;
+    ``truth_key`` digests the ground truth and trajectory the evaluations depend on)."""
     if worker:
         logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
-    res = {"rows": [], "seconds": {}, "filters": {}, "curbs": 0}
+    res = {"rows": [], "seconds": {}}
     t = time.perf_counter()
     curbs_path = run_cluster(replace(cluster_cfg, method=method), cand_path, out / f"cluster-{sem}-{method}",
                              progress=False)
     res["seconds"][f"cluster-{sem}-{method}"] = round(time.perf_counter() - t, 1)
+    res["noise_points"] = (yaml.safe_load((curbs_path.parent / "clustering.yaml").read_text()) or {}).get("noise_points")
     clusters = None
     for filt in filters:
         t = time.perf_counter()
@@ -176,14 +174,25 @@ def _branch(out: Path, sem: str, method: str, cand_path: Path, cluster_cfg: Clus
                 m = evaluate_combination(groups, curves, curbs, trajectory, reference_m, extent_points=unfiltered)
             else:  # no HD map: the curbs are found, filtered and exported, not scored
                 m = {"detections": int(sum(len(g) for g in groups)), "curbs_found": int(sum(len(g) > 0 for g in groups)),
-                     "curve_length_m": float(sum(np.linalg.norm(np.diff(c, axis=0), axis=1).sum() for c in curves
-                                                 if len(c) > 1))}
+                     "curve_length_m": _curve_length(curves)}
             row = {"semantics": sem, "clustering": method, "filter": filt, **m, "filter_status": statuses}
             cache.parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(cache, json.dumps({"key": key, "row": row}))
         res["seconds"][f"evaluate-{sem}-{method}-{filt}"] = round(time.perf_counter() - t, 1)
         res["rows"].append(row)
     return res
+
+
+def _truth_key(curbs: list[CurbLine], trajectory: np.ndarray) -> str:
+    h = hashlib.sha256(np.ascontiguousarray(trajectory, dtype=np.float64).tobytes())
+    for c in curbs:
+        h.update(np.ascontiguousarray(c.points_utm, dtype=np.float64).tobytes())
+        h.update(json.dumps(c.properties, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def _curve_length(curves: list[np.ndarray]) -> float:
+    return float(sum(np.linalg.norm(np.diff(c, axis=0), axis=1).sum() for c in curves if len(c) > 1))
 
 
 def _reference_lines(curbs: list[CurbLine], trajectory: np.ndarray, reference_m: float) -> list[CurbLine]:
@@ -257,8 +266,9 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     ref = _reference(curbs, trajectory, reference_m) if evaluated else {}
     tasks = [(sem, method) for sem in sems for method in methods]
     slow_first = sorted(tasks, key=lambda t: t[1] != "optics")  # the longest branches first: no lone tail
-    work = [(out, sem, method, cand_paths[sem], cluster, tuple(filters), filter_params, curbs, trajectory, reference_m)
-            for sem, method in slow_first]
+    truth_key = _truth_key(curbs, trajectory)
+    work = [(out, sem, method, cand_paths[sem], cluster, tuple(filters), filter_params, curbs, trajectory, reference_m,
+             truth_key) for sem, method in slow_first]
     results = {}
     bar = tqdm(total=len(tasks), desc="cluster, filter, evaluate", unit="branch", disable=not progress)
     if jobs > 1 and len(tasks) > 1:
@@ -301,8 +311,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
                "curbs": {f"{r['semantics']}/{r['clustering']}/{r['filter']}": r["curbs_found"] for r in rows},
                "filter_status": {f"{r['semantics']}/{r['clustering']}/{r['filter']}": r["filter_status"]
                                  for r in rows if r["filter"] != "none"},
-               "noise_points": {f"{s}/{m}": CurbClusters.load(out / f"cluster-{s}-{m}" / "curbs.npz").meta.get("noise")
-                                for s, m in tasks},
+               "noise_points": {f"{s}/{m}": results[(s, m)]["noise_points"] for s, m in tasks},
                "exports": exports, "seconds_per_stage": seconds}
     table_rows = [{k: v for k, v in r.items() if k not in ("per_segment", "pr_curve")} for r in rows]
     metrics = {"main": {k: v for k, v in main_row.items() if k != "per_segment"},

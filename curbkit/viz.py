@@ -397,26 +397,26 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
         for m in methods:
             p = out / f"cluster-{sem}-{m}" / "curbs.npz"
             if p.exists():
-                cl = CurbClusters.load(p)
+                cl = clusters if m == method else CurbClusters.load(p)
                 log_points_world(rec, f"{CLUSTERS}_final/{m}", cl.points_utm, origin, colors=curb_colors(cl.curb),
                                  radii=0.04, static=True)
+        pts = clusters.points_utm  # the main combination's points
         for fname in ("delaunay", "ransac"):
             p = out / f"cluster-{sem}-{method}-{fname}" / "filtered.npz"
             if not p.exists():
                 continue
             fc = FilteredCurbs.load(p)
+            if fname == filt:
+                pts = fc.points_utm
             log_points_world(rec, f"{FILTERED}/{fname}/points", fc.points_utm, origin, colors=curb_colors(fc.curb),
                              radii=0.04, static=True)
             strips = [c - origin for pieces in fc.curves() for c in pieces if len(c) >= 2]
             rec.log(f"{FILTERED}/{fname}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06),
                     static=True)
-        p = out / (f"cluster-{sem}-{method}-{filt}/filtered.npz" if filt != "none" else f"cluster-{sem}-{method}/curbs.npz")
-        pts = FilteredCurbs.load(p).points_utm if filt != "none" else clusters.points_utm
         if drive.curbs and len(pts):
             d, _ = CurbIndex(drive.curbs).query(pts)
-            colors = np.where((d <= 0.1)[:, None], [[40, 200, 60]],
-                              np.where((d <= 0.2)[:, None], [[240, 220, 0]],
-                                       np.where((d <= 0.3)[:, None], [[255, 140, 0]], [[230, 30, 30]]))).astype(np.uint8)
+            palette = np.array([[40, 200, 60], [240, 220, 0], [255, 140, 0], [230, 30, 30]], np.uint8)
+            colors = palette[np.digitize(d, [0.1, 0.2, 0.3], right=True)]
             log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
             log_points_world(rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04,
                              static=True)
