@@ -64,7 +64,7 @@ def plot(result: dict, dest) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from curbkit.plots import plot_ablation
+    from curbkit.report.plots import plot_ablation
 
     plot_ablation(result).figure.savefig(dest, dpi=120)
 

@@ -24,10 +24,10 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from curbkit.associate import curb_distance, curb_distance_map, fuse, project, visible
-from curbkit.config import load_drive_config
-from curbkit.dataset import LidarSweep
-from curbkit.rig import BeamModel, default_rig
+from curbkit.algorithms.association import curb_distance, curb_distance_map, fuse, project, visible
+from curbkit.sim.config import load_drive_config
+from curbkit.io.drive import LidarSweep
+from curbkit.io.rig import BeamModel, default_rig
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, make_scene, make_trajectory
 from curbkit.sim.world import build_world
 

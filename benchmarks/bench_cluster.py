@@ -9,7 +9,7 @@ curb tracker's time per frame.
    ``open3d.geometry.PointCloud.cluster_dbscan(eps, min_points)`` with the same parameters;
    the adjusted Rand index of the two labelings is printed (the algorithms agree up to
    border points, which DBSCAN may give to either neighbouring cluster).
-2. The tracker (``curbkit.curbs.track``, default ``ClusterConfig``) over every frame of the
+2. The tracker (``curbkit.stages.clustering.track``, default ``ClusterConfig``) over every frame of the
    drive: median and 95th percentile time per frame, and the whole stage.
 
 Results go to ``outputs/benchmarks/cluster.json``.
@@ -23,11 +23,12 @@ import time
 import numpy as np
 
 from common import best_of, write_result
-from curbkit.candidates import Candidates, run_associate
-from curbkit.clustering import voxel_downsample
-from curbkit.config import AssociationConfig, ClusterConfig
-from curbkit.curbs import track
-from curbkit.dataset import Drive
+from curbkit.stages.association import Candidates, run_associate
+from curbkit.algorithms.clustering import voxel_downsample
+from curbkit.stages.association import AssociationConfig
+from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.stages.clustering import track
+from curbkit.io.drive import Drive
 from curbkit.paths import outputs_dir, resolve_drive
 
 

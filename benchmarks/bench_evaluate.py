@@ -20,10 +20,10 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from curbkit.dataset import Drive
-from curbkit.evaluate import assign_automatic, evaluate_points, sample_curbs
-from curbkit.filtering import FilteredCurbs
-from curbkit.metrics import CurbIndex
+from curbkit.io.drive import Drive
+from curbkit.algorithms.evaluation import assign_automatic, evaluate_points, sample_curbs
+from curbkit.stages.filtering import FilteredCurbs
+from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.paths import drive_dir, outputs_dir
 
 from common import best_of, write_result

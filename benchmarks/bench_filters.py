@@ -16,7 +16,7 @@ import argparse
 import numpy as np
 
 from common import best_of, write_result
-from curbkit.filters import delaunay_filter, ransac_filter
+from curbkit.algorithms.filtering import delaunay_filter, ransac_filter
 from curbkit.sim.shapes import curb_line, sample_curb
 
 

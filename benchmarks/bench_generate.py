@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from curbkit.config import load_drive_config
-from curbkit.rig import default_rig
+from curbkit.sim.config import load_drive_config
+from curbkit.io.rig import default_rig
 from curbkit.sim.drive import generate_drive
 from curbkit.sim.sensors import cast, make_scene, make_trajectory
 from curbkit.sim.world import build_world

@@ -15,19 +15,19 @@ import sys
 from contextlib import nullcontext
 from pathlib import Path
 
-from .paths import drive_dir, outputs_dir
+from curbkit.paths import drive_dir, outputs_dir
 
 __all__ = ["main"]
 
 
 def _config(args):
-    from .config import load_drive_config
+    from curbkit.sim.config import load_drive_config
 
     return load_drive_config(args.preset, args.config, seed=args.seed)
 
 
 def cmd_generate(args) -> int:
-    from .sim.drive import generate_drive
+    from curbkit.sim.drive import generate_drive
 
     cfg = _config(args)
     out = Path(args.out) if args.out else drive_dir(cfg.preset, cfg.seed)
@@ -37,7 +37,7 @@ def cmd_generate(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from .dataset import Drive
+    from curbkit.io.drive import Drive
 
     with Drive.open(args.drive) as d:
         m = d.manifest
@@ -54,8 +54,8 @@ def cmd_info(args) -> int:
 
 
 def cmd_visualize(args) -> int:
-    from .dataset import Drive
-    from .viz import write_drive_recording
+    from curbkit.io.drive import Drive
+    from curbkit.viz.rerun_log import write_drive_recording
 
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / f"{Path(args.drive).name}.rrd"
@@ -65,7 +65,8 @@ def cmd_visualize(args) -> int:
 
 
 def _association_config(args):
-    from .config import AssociationConfig, apply_overrides, load_overrides
+    from curbkit.stages.association import AssociationConfig
+    from curbkit.config import apply_overrides, load_overrides
 
     cfg = AssociationConfig()
     if getattr(args, "association_config", None):
@@ -79,9 +80,9 @@ def _association_config(args):
 
 
 def cmd_associate(args) -> int:
-    from . import viz
-    from .candidates import run_associate
-    from .dataset import Drive
+    from curbkit.viz import rerun_log as viz
+    from curbkit.stages.association import run_associate
+    from curbkit.io.drive import Drive
 
     cfg = _association_config(args)
     with Drive.open(args.drive) as d:
@@ -94,7 +95,8 @@ def cmd_associate(args) -> int:
 
 
 def _cluster_config(args):
-    from .config import ClusterConfig, apply_overrides, load_overrides
+    from curbkit.algorithms.clustering import ClusterConfig
+    from curbkit.config import apply_overrides, load_overrides
 
     cfg = ClusterConfig()
     if getattr(args, "cluster_config", None):
@@ -103,8 +105,8 @@ def _cluster_config(args):
 
 
 def cmd_cluster(args) -> int:
-    from . import viz
-    from .curbs import run_cluster
+    from curbkit.viz import rerun_log as viz
+    from curbkit.stages.clustering import run_cluster
 
     cfg = _cluster_config(args)
     cands = Path(args.candidates)
@@ -118,9 +120,9 @@ def cmd_cluster(args) -> int:
 def cmd_filter(args) -> int:
     import json
 
-    from . import viz
-    from .config import FilterConfig
-    from .filtering import run_filter
+    from curbkit.viz import rerun_log as viz
+    from curbkit.stages.filtering import FilterConfig
+    from curbkit.stages.filtering import run_filter
 
     cfg = FilterConfig(method=args.method, params=json.loads(args.params) if args.params else {})
     curbs = Path(args.curbs)
@@ -132,8 +134,8 @@ def cmd_filter(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .config import load_overrides
-    from .segmentation.train import TrainConfig, train
+    from curbkit.config import load_overrides
+    from curbkit.segmentation.train import TrainConfig, train
 
     cfg = load_overrides(TrainConfig(), args.config) if args.config else TrainConfig()
     out = Path(args.out) if args.out else outputs_dir() / "segmentation" / "run"
@@ -144,8 +146,8 @@ def cmd_train(args) -> int:
 def cmd_evaluate_segmenter(args) -> int:
     import json
 
-    from .dataset import Drive
-    from .segmentation.infer import Segmenter, evaluate_on_drive
+    from curbkit.io.drive import Drive
+    from curbkit.segmentation.infer import Segmenter, evaluate_on_drive
 
     seg = Segmenter.load(args.checkpoint)
     with Drive.open(args.drive) as d:
@@ -161,9 +163,9 @@ def cmd_evaluate_segmenter(args) -> int:
 def cmd_run(args) -> int:
     """The main job: the drive (generated, cached), segmentation with the shipped model, association,
     clustering (every method), both filters, evaluation, export, report and one recording."""
-    from .dataset import Drive
-    from .pipeline import FILTERS, MAIN, METHODS, run_pipeline
-    from .sim.drive import generate_drive
+    from curbkit.io.drive import Drive
+    from curbkit.pipeline import FILTERS, MAIN, METHODS, run_pipeline
+    from curbkit.sim.drive import generate_drive
 
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
@@ -299,16 +301,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
-    from .config import ConfigError
-    from .dataset import DriveError
-    from .io.bag import BagError
-    from .candidates import CandidatesError
-    from .clustering import ClusteringError
-    from .curbs import CurbClustersError
-    from .filtering import FilteredCurbsError
-    from .filters import FilterError
-    from .rig import CalibrationError
-    from .segmentation import SegmenterError
+    from curbkit.config import ConfigError
+    from curbkit.io.drive import DriveError
+    from curbkit.io.bag import BagError
+    from curbkit.stages.association import CandidatesError
+    from curbkit.algorithms.clustering import ClusteringError
+    from curbkit.stages.clustering import CurbClustersError
+    from curbkit.stages.filtering import FilteredCurbsError
+    from curbkit.algorithms.filtering import FilterError
+    from curbkit.io.rig import CalibrationError
+    from curbkit.segmentation import SegmenterError
 
     try:
         return args.func(args)

@@ -3,7 +3,7 @@
 ``run_pipeline(drive_dir, out_dir)`` runs, for each semantic source (the shipped segmenter
 ``model``, and the ``oracle`` when the drive has label images), the association stage, every
 clustering method's tracker and every filter (``none``, ``delaunay``, ``ransac``), evaluates
-every combination against the drive's HD map (:mod:`curbkit.evaluate`), and writes to ``out_dir``:
+every combination against the drive's HD map (:mod:`curbkit.algorithms.evaluation`), and writes to ``out_dir``:
 
 * ``table2.md`` / ``table2.json``: the paper's Table II and the stronger metrics per combination;
 * ``metrics.json``: every metric of every combination, the main and the best combination, the
@@ -36,17 +36,19 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from .candidates import Candidates, event_counts, run_associate
-from .config import AssociationConfig, ClusterConfig, FilterConfig
-from .curbs import CurbClusters, run_cluster
-from .dataset import Drive
-from .evaluate import (REFERENCE_M, assign_automatic, evaluate_points, normalized_l2, reference_mask, sample_curbs,
+from curbkit.stages.association import Candidates, event_counts, run_associate
+from curbkit.stages.association import AssociationConfig
+from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.stages.filtering import FilterConfig
+from curbkit.stages.clustering import CurbClusters, run_cluster
+from curbkit.io.drive import Drive
+from curbkit.algorithms.evaluation import (REFERENCE_M, assign_automatic, evaluate_points, normalized_l2, reference_mask, sample_curbs,
                        sample_polylines)
-from .filtering import FilteredCurbs, run_filter
-from .io.curbmap import export_curbs
-from .io.files import atomic_write_text
-from .io.hdmap import CurbLine
-from .metrics import curb_runs
+from curbkit.stages.filtering import FilteredCurbs, run_filter
+from curbkit.io.curbmap import export_curbs
+from curbkit.io.files import atomic_write_text
+from curbkit.io.hdmap import CurbLine
+from curbkit.algorithms.ground_truth import curb_runs
 
 __all__ = ["run_pipeline", "evaluate_combination", "MAIN", "METHODS", "FILTERS", "table_markdown", "EVAL_VERSION"]
 
@@ -101,7 +103,7 @@ def table_markdown(rows: list[dict]) -> str:
 
 
 def _curves_none(clusters: CurbClusters) -> list[np.ndarray]:
-    from .clustering import principal_path
+    from curbkit.algorithms.clustering import principal_path
 
     out = []
     for g in clusters.groups():
@@ -300,7 +302,7 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
         lines = _axis_lines(FilteredCurbs.load(fdir / "filtered.npz"), clusters)
     exports = {k: str(v) for k, v in export_curbs(lines, epsg, out).items()}
     if evaluated:
-        from .io.hdmap import write_curbs_geojson
+        from curbkit.io.hdmap import write_curbs_geojson
 
         write_curbs_geojson(out / "reference_curbs_utm.geojson", _reference_lines(curbs, trajectory, reference_m), epsg)
         exports["reference"] = str(out / "reference_curbs_utm.geojson")
@@ -333,14 +335,14 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, semantics: tuple | 
     summary["seconds"] = round(time.perf_counter() - t0, 1)
     if report and evaluated:
         t = time.perf_counter()
-        from .report import write_report
+        from curbkit.report.markdown import write_report
 
         write_report(out, metrics, curbs, trajectory, clusters, main)
         seconds["report"] = round(time.perf_counter() - t, 1)
     atomic_write_text(out / "metrics.json", json.dumps(metrics, indent=1))  # before the recording, which may fail
     if recording:
         t = time.perf_counter()
-        from .viz import write_pipeline_recording
+        from curbkit.viz.rerun_log import write_pipeline_recording
 
         with Drive.open(drive_dir) as drive:
             write_pipeline_recording(drive, out, main, methods=methods, progress=progress,

@@ -22,7 +22,7 @@ TINY = {
 
 @pytest.fixture(scope="session")
 def ci_drive_dir() -> Path:
-    from curbkit.config import load_drive_config
+    from curbkit.sim.config import load_drive_config
     from curbkit.paths import drive_dir
     from curbkit.sim.drive import generate_drive
 
@@ -32,7 +32,7 @@ def ci_drive_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def ci_drive(ci_drive_dir):
-    from curbkit.dataset import Drive
+    from curbkit.io.drive import Drive
 
     with Drive.open(ci_drive_dir) as d:
         yield d
@@ -45,7 +45,7 @@ def tiny_overrides() -> dict:
 
 @pytest.fixture(scope="session")
 def tiny_drive_dir(tmp_path_factory) -> Path:
-    from curbkit.config import load_drive_config
+    from curbkit.sim.config import load_drive_config
     from curbkit.sim.drive import generate_drive
 
     return generate_drive(load_drive_config("ci", TINY), tmp_path_factory.mktemp("tiny") / "drive", progress=False)
@@ -55,8 +55,8 @@ def tiny_drive_dir(tmp_path_factory) -> Path:
 def ci_candidates(ci_drive) -> Path:
     """Oracle candidates of the ci drive, in ``outputs/ci-seed0/associate-oracle`` (where
     ``make run`` and the notebooks find them; computed once, reused while the config holds)."""
-    from curbkit.candidates import run_associate
-    from curbkit.config import AssociationConfig
+    from curbkit.stages.association import run_associate
+    from curbkit.stages.association import AssociationConfig
     from curbkit.paths import outputs_dir
 
     return run_associate(AssociationConfig(), ci_drive, outputs_dir() / "ci-seed0" / "associate-oracle", progress=False)

@@ -3,16 +3,16 @@
 import numpy as np
 import pytest
 
-from curbkit.associate import (associate_frame, curb_distance, curb_distance_map, fuse, motion_correct, project,
+from curbkit.algorithms.association import (associate_frame, curb_distance, curb_distance_map, fuse, motion_correct, project,
                                visible)
-from curbkit.candidates import Candidates, run_associate
+from curbkit.stages.association import Candidates, run_associate
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.config import AssociationConfig
-from curbkit.dataset import LidarSweep
-from curbkit.geometry import PoseStream, invert, make_T, rpy_to_matrix, transform_points
-from curbkit.metrics import CurbIndex, covered, curb_samples, visible_curb_samples
-from curbkit.rig import default_rig
-from curbkit.semantics import DegradedOracle, Oracle
+from curbkit.stages.association import AssociationConfig
+from curbkit.io.drive import LidarSweep
+from curbkit.geometry.transforms import PoseStream, invert, make_T, rpy_to_matrix, transform_points
+from curbkit.algorithms.ground_truth import CurbIndex, covered, curb_samples, visible_curb_samples
+from curbkit.io.rig import default_rig
+from curbkit.algorithms.semantics import DegradedOracle, Oracle
 
 ROAD = CLASS_ID["road"]
 
@@ -77,7 +77,7 @@ def test_curb_distance_from_a_hand_made_mask():
 def test_chamfer_transform_decides_like_the_euclidean_one_for_its_radii():
     import cv2
 
-    from curbkit.associate import CHAMFER_EXACT_RADII
+    from curbkit.algorithms.association import CHAMFER_EXACT_RADII
 
     sem = np.full((41, 41), ROAD, np.uint8)
     sem[20, 20] = CURB  # one source: every offset up to 20 px is a pure chamfer path
@@ -96,7 +96,7 @@ def _points_at_pixels(cam, pixels, rng_m):
 
 
 def _cloud(points):
-    from curbkit.associate import FusedCloud
+    from curbkit.algorithms.association import FusedCloud
 
     n = len(points)
     return FusedCloud(points, np.zeros(n), np.zeros(n, np.uint8), None, 0.0, 0, 0)
@@ -218,7 +218,7 @@ def test_empty_candidates_roundtrip(tmp_path):
 
 
 def test_pixel_rounding_follows_the_half_open_convention():
-    from curbkit.associate import pixels
+    from curbkit.algorithms.association import pixels
 
     iu, iv = pixels(np.array([[0.5, 0.49], [1.5, 2.5], [2.4999, -0.5]]), (10, 10))
     assert iu.tolist() == [1, 2, 2] and iv.tolist() == [0, 3, 0]

@@ -1,4 +1,4 @@
-"""Tests for curbkit.camera.KannalaBrandt against OpenCV's cv2.fisheye and the model's own formula."""
+"""Tests for curbkit.geometry.camera.KannalaBrandt against OpenCV's cv2.fisheye and the model's own formula."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from curbkit.camera import KannalaBrandt
+from curbkit.geometry.camera import KannalaBrandt
 
 # A 1024x640 190-degree rig camera and a second one with other coefficients and fu != fv.
 CAM_A = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640)

@@ -84,7 +84,7 @@ def test_module_entry_point():
 
 
 def test_associate_verb(ci_drive_dir, tmp_path):
-    from curbkit.candidates import Candidates
+    from curbkit.stages.association import Candidates
 
     out = tmp_path / "assoc"
     rrd = tmp_path / "assoc.rrd"
@@ -104,7 +104,7 @@ def test_associate_verb(ci_drive_dir, tmp_path):
 
 
 def test_cluster_verb(ci_candidates, tmp_path, capsys):
-    from curbkit.curbs import CurbClusters
+    from curbkit.stages.clustering import CurbClusters
 
     rrd = tmp_path / "cluster.rrd"
     assert main(["cluster", str(ci_candidates), "--method", "birch", "--out", str(tmp_path / "cl"), "--rrd", str(rrd),
@@ -122,7 +122,7 @@ def test_cluster_verb(ci_candidates, tmp_path, capsys):
 
 
 def test_filter_verb(ci_candidates, tmp_path, capsys):
-    from curbkit.filtering import FilteredCurbs
+    from curbkit.stages.filtering import FilteredCurbs
 
     assert main(["cluster", str(ci_candidates), "--out", str(tmp_path / "cl"), "--no-progress"]) == 0
     rrd = tmp_path / "filter.rrd"

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from curbkit.clustering import (METHODS, ClusteringError, CurbTracker, boundary_points, cluster, principal_path,
+from curbkit.algorithms.clustering import (METHODS, ClusteringError, CurbTracker, boundary_points, cluster, principal_path,
                                 split_by_height, voxel_downsample)
-from curbkit.config import ClusterConfig
-from curbkit.curbs import CurbClusters, CurbClustersError, run_cluster, track
-from curbkit.metrics import clustering_scores
+from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.stages.clustering import CurbClusters, CurbClustersError, run_cluster, track
+from curbkit.algorithms.ground_truth import clustering_scores
 from curbkit.sim.shapes import curb_line, frames_along, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])

@@ -1,6 +1,8 @@
 import pytest
 
-from curbkit.config import PRESETS, ConfigError, load_drive_config, to_dict
+from curbkit.sim.config import PRESETS, load_drive_config
+
+from curbkit.config import ConfigError, to_dict
 
 
 def test_presets_resolve():

@@ -11,11 +11,11 @@ from rosbags.highlevel import AnyReader
 from scipy.spatial import cKDTree
 
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.config import load_drive_config
-from curbkit.dataset import Drive, DriveError
-from curbkit.geometry import transform_points
+from curbkit.sim.config import load_drive_config
+from curbkit.io.drive import Drive, DriveError
+from curbkit.geometry.transforms import transform_points
 from curbkit.io.hdmap import read_curbs_geojson
-from curbkit.rig import Rig
+from curbkit.io.rig import Rig
 from curbkit.sim.drive import generate_drive
 
 
@@ -221,8 +221,8 @@ def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
     assert len(got) == len(ref)
     assert sum(len(a) - len(b) for a, b in zip(ref, got)) == 1
     # the association stage runs through it and counts the skip
-    from curbkit.candidates import run_associate
-    from curbkit.config import AssociationConfig
+    from curbkit.stages.association import run_associate
+    from curbkit.stages.association import AssociationConfig
 
     with Drive.open(dst) as d:
         run_associate(AssociationConfig(), d, tmp_path / "assoc", progress=False)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from curbkit.evaluate import assign_automatic, chamfer, evaluate_points, normalized_l2, sample_curbs
+from curbkit.algorithms.evaluation import assign_automatic, chamfer, evaluate_points, normalized_l2, sample_curbs
 from curbkit.io.hdmap import CurbLine
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])

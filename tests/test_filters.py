@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from curbkit.filters import FilterError, circumspheres, delaunay_filter, polyline_distance, ransac_filter
+from curbkit.algorithms.filtering import FilterError, circumspheres, delaunay_filter, polyline_distance, ransac_filter
 from curbkit.sim.shapes import curb_line, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
@@ -98,9 +98,10 @@ def test_degenerate_inputs():
 
 
 def test_stage_filters_every_curb(ci_candidates, tmp_path):
-    from curbkit.config import ClusterConfig, FilterConfig
-    from curbkit.curbs import CurbClusters, run_cluster
-    from curbkit.filtering import FilteredCurbs, run_filter
+    from curbkit.algorithms.clustering import ClusterConfig
+    from curbkit.stages.filtering import FilterConfig
+    from curbkit.stages.clustering import CurbClusters, run_cluster
+    from curbkit.stages.filtering import FilteredCurbs, run_filter
 
     curbs = run_cluster(ClusterConfig(), ci_candidates, tmp_path / "cl", progress=False)
     n = len(CurbClusters.load(curbs))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from curbkit.geometry import PoseStream, invert, is_rotation, make_T, rpy_to_matrix, transform_points
+from curbkit.geometry.transforms import PoseStream, invert, is_rotation, make_T, rpy_to_matrix, transform_points
 
 
 def random_T(rng, n=None):

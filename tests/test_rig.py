@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import yaml
 
-from curbkit.geometry import is_rotation
-from curbkit.rig import CalibrationError, Rig, default_rig, perturb_extrinsics
+from curbkit.geometry.transforms import is_rotation
+from curbkit.io.rig import CalibrationError, Rig, default_rig, perturb_extrinsics
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -11,8 +11,8 @@ import pytest
 
 from curbkit.cli import main
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.dataset import Drive
-from curbkit.geometry import PoseStream, make_T
+from curbkit.io.drive import Drive
+from curbkit.geometry.transforms import PoseStream, make_T
 
 
 @pytest.fixture(scope="module")
@@ -94,9 +94,9 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
 
 
 def test_a_curb_with_three_points_is_kept_whole_and_counted():
-    from curbkit.curbs import CurbClusters
-    from curbkit.filtering import filter_curbs
-    from curbkit.config import FilterConfig
+    from curbkit.stages.clustering import CurbClusters
+    from curbkit.stages.filtering import filter_curbs
+    from curbkit.stages.filtering import FilterConfig
     from curbkit.sim.shapes import curb_line, sample_curb
 
     pts, _, _ = sample_curb(curb_line("straight", 20.0), density=50, rng=0)

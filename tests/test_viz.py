@@ -1,6 +1,6 @@
 import rerun.chunk as rrc
 
-from curbkit import viz
+from curbkit.viz import rerun_log as viz
 
 
 def test_recording_holds_the_drive(ci_drive, tmp_path):

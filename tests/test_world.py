@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import shapely
 
-from curbkit.config import PRESETS, load_drive_config
+from curbkit.sim.config import PRESETS, load_drive_config
 from curbkit.sim.world import CURB_BATTER, build_world, plan_route
 
 

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import atomic_write_text
-from .hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
+from curbkit.io.files import atomic_write_text
+from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
 
 __all__ = ["to_wgs84", "from_wgs84", "write_geojson_wgs84", "write_lanelet2_osm", "read_lanelet2_osm",
            "load_curbs", "export_curbs"]

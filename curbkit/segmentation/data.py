@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from tqdm.auto import tqdm
 
-from ..dataset import Drive
+from curbkit.io.drive import Drive
 
 __all__ = ["build_cache", "load_cache", "Augment", "class_frequencies"]
 

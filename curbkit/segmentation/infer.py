@@ -17,9 +17,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..dataset import CameraImage
-from ..semantics import SemanticSource
-from .train import _device, _to_tensor, load_model
+from curbkit.io.drive import CameraImage
+from curbkit.algorithms.semantics import SemanticSource
+from curbkit.segmentation.train import _device, _to_tensor, load_model
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
 
@@ -70,8 +70,8 @@ def evaluate_on_drive(segmenter: Segmenter, drive, step: int = 1, progress: bool
     cameras' full resolution, over every ``step``-th image of a drive with label images."""
     from tqdm.auto import tqdm
 
-    from ..classes import NUM_CLASSES
-    from .train import confusion, scores
+    from curbkit.classes import NUM_CLASSES
+    from curbkit.segmentation.train import confusion, scores
 
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     n = 0

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..classes import NUM_CLASSES
+from curbkit.classes import NUM_CLASSES
 
 __all__ = ["STAGES", "MBConv", "EfficientNetB0Backbone", "CurbSegNet", "ModelConfig"]
 

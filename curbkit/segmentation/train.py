@@ -29,12 +29,12 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-from ..classes import CLASSES, CURB, NUM_CLASSES
-from ..config import apply_overrides, to_dict
-from ..paths import outputs_dir, resolve_drive
-from . import SegmenterError
-from .data import Augment, build_cache, class_frequencies, load_cache
-from .model import CurbSegNet, ModelConfig
+from curbkit.classes import CLASSES, CURB, NUM_CLASSES
+from curbkit.config import apply_overrides, to_dict
+from curbkit.paths import outputs_dir, resolve_drive
+from curbkit.segmentation import SegmenterError
+from curbkit.segmentation.data import Augment, build_cache, class_frequencies, load_cache
+from curbkit.segmentation.model import CurbSegNet, ModelConfig
 
 __all__ = ["TrainConfig", "SegmenterError", "train", "save_checkpoint", "load_model", "confusion", "scores",
            "export", "CHECKPOINT_FORMAT"]
@@ -234,7 +234,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None
                      entry["val"]["curb_iou"], entry["val"]["miou"])
         history.append(entry)
         if rec is not None:
-            from ..viz import log_training_step
+            from curbkit.viz.rerun_log import log_training_step
 
             log_training_step(rec, entry)
         bar.update(1)

@@ -30,13 +30,15 @@ from pyproj import Transformer
 from scipy.spatial.transform import Rotation
 from tqdm.auto import tqdm
 
-from ..config import DriveConfig, to_dict
-from ..geometry import make_T
-from ..io.bag import BagWriter, compressed_image_msg, odometry_msg, pointcloud2_msg, tf_static_msg
-from ..io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
-from ..rig import default_rig, perturb_extrinsics
-from .sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
-from .world import World, build_world
+from curbkit.sim.config import DriveConfig
+
+from curbkit.config import to_dict
+from curbkit.geometry.transforms import make_T
+from curbkit.io.bag import BagWriter, compressed_image_msg, odometry_msg, pointcloud2_msg, tf_static_msg
+from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
+from curbkit.io.rig import default_rig, perturb_extrinsics
+from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
+from curbkit.sim.world import World, build_world
 
 __all__ = ["generate_drive", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
 

@@ -14,11 +14,11 @@ import open3d as o3d
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
-from ..classes import CLASS_ID
-from ..config import ErrorConfig, RenderConfig, SensorConfig
-from ..geometry import PoseStream, make_T
-from ..rig import CameraSensor, LidarSensor, Vehicle
-from .world import World
+from curbkit.classes import CLASS_ID
+from curbkit.sim.config import ErrorConfig, RenderConfig, SensorConfig
+from curbkit.geometry.transforms import PoseStream, make_T
+from curbkit.io.rig import CameraSensor, LidarSensor, Vehicle
+from curbkit.sim.world import World
 
 __all__ = ["make_scene", "make_trajectory", "gnss_measurements", "LidarSimulator", "FisheyeRenderer"]
 

@@ -19,8 +19,8 @@ from scipy.spatial import cKDTree
 from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
-from ..classes import CLASS_ID
-from ..config import RouteConfig
+from curbkit.classes import CLASS_ID
+from curbkit.sim.config import RouteConfig
 
 __all__ = ["Terrain", "RoutePlan", "CurbSegment", "World", "plan_route", "build_world"]
 

@@ -4,7 +4,7 @@ Pure functions over numpy arrays, one per step:
 
 1. :func:`motion_correct` - each point, with its own time, into the base frame at the camera
    time: ``p_B(t_cam) = T_world_base(t_cam)^-1 T_world_base(t_pt) T_base_lidar p_L``.
-2. :func:`project` - into a fisheye camera with :class:`~curbkit.camera.KannalaBrandt`.
+2. :func:`project` - into a fisheye camera with :class:`~curbkit.geometry.camera.KannalaBrandt`.
 3. :func:`visible` - a z-buffer over small pixel neighbourhoods: a point behind a nearer
    projected point (a parked car, seen by the lidar from metres away) cannot take the pixel's class.
 4. :func:`curb_distance` - pixel distance of each projection to the nearest curb pixel, from
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import KannalaBrandt
-from .classes import CLASS_ID, CURB
-from .geometry import PoseStream, invert
+from curbkit.geometry.camera import KannalaBrandt
+from curbkit.classes import CLASS_ID, CURB
+from curbkit.geometry.transforms import PoseStream, invert
 
 EGO_VEHICLE = CLASS_ID["ego_vehicle"]
 UNLABELED = CLASS_ID["unlabeled"]

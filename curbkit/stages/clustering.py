@@ -1,7 +1,7 @@
 """The clustering stage and its artifact: curbs found in the candidates, in UTM.
 
 ``run_cluster(cfg, candidates_path, out_dir)`` feeds the candidates of every frame, in frame
-order, to :class:`curbkit.clustering.CurbTracker` and writes ``out_dir/curbs.npz`` (format
+order, to :class:`curbkit.algorithms.clustering.CurbTracker` and writes ``out_dir/curbs.npz`` (format
 below) and ``out_dir/clustering.yaml`` (config, counts, merge events, timings).  A finished
 stage with the same config and candidates is skipped.
 
@@ -40,10 +40,11 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from .candidates import Candidates
-from .clustering import ALGORITHM_VERSION, CurbTracker, group_rows, principal_path
-from .config import ClusterConfig, to_dict
-from .io.files import atomic_write_text, check_lengths, load_npz, save_npz
+from curbkit.stages.association import Candidates
+from curbkit.algorithms.clustering import ALGORITHM_VERSION, CurbTracker, group_rows, principal_path
+from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.config import to_dict
+from curbkit.io.files import atomic_write_text, check_lengths, load_npz, save_npz
 
 __all__ = ["CurbClusters", "CurbClustersError", "run_cluster", "track", "FORMAT_VERSION"]
 
@@ -130,7 +131,7 @@ def track(points_utm: np.ndarray, frame: np.ndarray, cfg: ClusterConfig = Cluste
         roots = tr.update(points_utm[rows], rows, int(fr[a]))
         times.append(time.perf_counter() - t)
         if rec is not None:
-            from .viz import log_tracker_frame
+            from curbkit.viz.rerun_log import log_tracker_frame
 
             log_tracker_frame(rec, int(fr[a]), tr, roots, points_utm[rows], origin, tr.events[n_events:])
     labels, curbs = tr.finalize(points_utm)
@@ -182,7 +183,7 @@ def run_cluster(cfg: ClusterConfig, candidates_path: str | Path, out_dir: str | 
     clusters = CurbClusters(pts, table, meta)
     clusters.save(result)
     if rec is not None:
-        from .viz import log_curbs
+        from curbkit.viz.rerun_log import log_curbs
 
         log_curbs(rec, clusters)
     stats = {"key": key, "candidates": int(len(cands)), "frames": int(len(np.unique(cands.frame))),

@@ -11,7 +11,7 @@ matplotlib.use("Agg")  # the report is written headless; notebooks draw inline w
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .io.files import atomic_write_text  # noqa: E402
+from curbkit.io.files import atomic_write_text  # noqa: E402
 
 __all__ = ["write_report"]
 
@@ -29,9 +29,9 @@ def _fmt(x, spec=".3f") -> str:
 
 def write_report(out: Path, metrics: dict, curbs, trajectory: np.ndarray, clusters, main: tuple) -> Path:
     """PNGs under ``out/report/`` and ``out/report.md`` (see the module docstring)."""
-    from .filtering import FilteredCurbs
-    from .pipeline import table_markdown
-    from .plots import plot_curb_map, plot_pr_tolerance, plot_segment_errors, plot_table2
+    from curbkit.stages.filtering import FilteredCurbs
+    from curbkit.pipeline import table_markdown
+    from curbkit.report.plots import plot_curb_map, plot_pr_tolerance, plot_segment_errors, plot_table2
 
     out = Path(out)
     figdir = out / "report"

@@ -1,6 +1,6 @@
 """The association stage and its artifact: curb candidates in UTM with their provenance.
 
-``run_associate(cfg, drive, out_dir)`` runs :func:`curbkit.associate.associate_frame` on every
+``run_associate(cfg, drive, out_dir)`` runs :func:`curbkit.algorithms.association.associate_frame` on every
 frame of a drive and writes ``out_dir/candidates.npz`` (format below) and
 ``out_dir/association.yaml`` (resolved config, drive, per-step counts).  Work is written in
 parts of ``cfg.chunk_frames`` frames under ``out_dir/parts/``; an interrupted run resumes at
@@ -40,16 +40,17 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from .associate import associate_frame, fuse
-from .classes import CURB
-from .config import AssociationConfig, to_dict
-from .dataset import Drive
-from .geometry import transform_points
-from .io.files import atomic_write_text, check_lengths, load_npz, save_npz
-from .paths import project_root
-from .semantics import make_semantics
+from curbkit.algorithms.association import associate_frame, fuse
+from curbkit.classes import CURB
+from curbkit.config import to_dict
+from curbkit.io.drive import Drive
+from curbkit.geometry.transforms import transform_points
+from curbkit.io.files import atomic_write_text, check_lengths, load_npz, save_npz
+from curbkit.paths import project_root
+from curbkit.config import ConfigError
+from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 
-__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "FORMAT_VERSION"]
+__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "AssociationConfig", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
@@ -65,6 +66,29 @@ FRAME_FIELDS = {"index": np.int32, "stamp": np.float64, "points": np.int64, "in_
 
 class CandidatesError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class AssociationConfig:
+    """Projection and semantic association (issue 3).  Defaults measured on the ci drive
+    (notebook 02): 3 px is the paper's radius; beyond ~12 m a 3 px band on a fisheye covers
+    decimetres of road at grazing angles, so farther points are left to later frames; the
+    sweeps of one camera period around each trigger (each sweep serves its two nearest
+    frames, motion-corrected to each) fill in what a single sweep's rings miss."""
+
+    semantics: str = "oracle"  # oracle | degraded | model
+    model_checkpoint: str = "data/models/segmenter.pt"  # semantics 'model'; relative to the project root
+    radius_px: float = 3.0
+    max_range_m: float = 12.0  # from the camera; 0 disables the limit
+    sweep_window_s: float = -1.0  # sweeps whose mid-time is within this of the trigger; < 0: one camera period
+    zbuffer: bool = True
+    zbuffer_window_px: int = 2
+    zbuffer_margin_m: float = 0.3
+    zbuffer_rel: float = 0.05
+    degraded_k_px: int = 2  # semantics 'degraded': curb boundary shift (px, > 0 dilates)
+    degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
+    seed: int = 0
+    chunk_frames: int = 20  # frames per resumable part
 
 
 @dataclass
@@ -108,6 +132,22 @@ class Candidates:
             raise CandidatesError(f"{path}: frame field(s) {bad}: expected {[str(np.dtype(FRAME_FIELDS[f])) for f in bad]} "
                                   f"arrays of one length")
         return cls(pts, frames, meta)
+
+
+
+def _model_source(checkpoint: str, **params) -> SemanticSource:
+    from curbkit.segmentation.infer import Segmenter  # torch is imported only when a model is asked for
+
+    return Segmenter.load(checkpoint, **params)
+
+
+SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle, "model": _model_source}
+
+
+def make_semantics(name: str, **params) -> SemanticSource:
+    if name not in SEMANTIC_SOURCES:
+        raise ConfigError(f"unknown semantics {name!r}; choose one of {sorted(SEMANTIC_SOURCES)}")
+    return SEMANTIC_SOURCES[name](**params)
 
 
 def _checkpoint(cfg: AssociationConfig) -> Path:
@@ -239,7 +279,7 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec
     cands = _deduplicate(Candidates.concatenate(parts, meta))
     cands.save(result)
     if rec is not None:
-        from .viz import log_accumulated_candidates
+        from curbkit.viz.rerun_log import log_accumulated_candidates
 
         log_accumulated_candidates(rec, cands)
     fr = cands.frames
@@ -314,7 +354,7 @@ def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_
               "dropped_time": np.array([s["dropped_time"]], np.int64),
               "dropped_nonfinite": np.array([s["dropped_nonfinite"] + _decode_drops(frame, drive)], np.int64)}
     if rec is not None:
-        from .viz import log_association
+        from curbkit.viz.rerun_log import log_association
 
         log_association(rec, frame, drive, cloud, res, sem, pts["points_utm"], images=frame.index % rec_image_every == 0)
     return Candidates(pts, frames)

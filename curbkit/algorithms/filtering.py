@@ -36,7 +36,7 @@ band: a curb, not a scatter of outliers); up to ``max_pieces`` axes per cluster.
 
 The two ends are those of the longest shortest path through the subgraph's largest connected
 piece (a double sweep), so a curb turning through 90 degrees runs from leg to leg.  A closed
-curb (an island ring, found by :func:`curbkit.clustering.principal_path`) has no ends: its axis
+curb (an island ring, found by :func:`curbkit.algorithms.clustering.principal_path`) has no ends: its axis
 is a loop, the shortest path from a node to the node farthest from it and back the other way
 round.  Flat clouds (coplanar points) are triangulated in their plane (triangles and
 circumcircles), duplicates are merged, and fewer than ``d + 2`` distinct points give a
@@ -105,8 +105,8 @@ def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False) -> np.ndarray:
     """Exact distance from every point to a polyline (point-to-segment)."""
-    from .io.hdmap import CurbLine
-    from .metrics import CurbIndex
+    from curbkit.io.hdmap import CurbLine
+    from curbkit.algorithms.ground_truth import CurbIndex
 
     line = np.asarray(line, dtype=np.float64)
     if closed and len(line) > 2 and np.linalg.norm(line[0] - line[-1]) > 0:

@@ -9,7 +9,7 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
 * **automatic association** (the paper's): each cluster goes to the ground-truth segment that
   minimises its Chamfer distance, the segment's term running over the part of it the cluster
   stands for (between the cluster's first and last nearest samples, within 2 m of it).  The segments are the HD map's *kerb lines*
-  (:func:`curbkit.metrics.curb_runs` with ``split_lowered=False``: lines that touch end to end,
+  (:func:`curbkit.algorithms.ground_truth.curb_runs` with ``split_lowered=False``: lines that touch end to end,
   dropped sections included): map suppliers cut curbs into pieces of bounded length (the
   built-in map every 120 m) and at driveways, pieces nothing in the geometry tells apart, and a
   cluster running along two such pieces would otherwise be charged the squared distance of
@@ -40,7 +40,7 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   every 0.1 m: the map a user exports (``curbs.geojson``), not the points behind it.
 
 Nearest-neighbour queries use ``scipy.spatial.cKDTree`` (``workers=-1``); point-to-polyline
-distances are exact (:class:`curbkit.metrics.CurbIndex`).
+distances are exact (:class:`curbkit.algorithms.ground_truth.CurbIndex`).
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .io.hdmap import CurbLine
-from .metrics import CurbIndex, curb_runs
+from curbkit.io.hdmap import CurbLine
+from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
 
 __all__ = ["sample_curbs", "sample_polylines", "chamfer", "nn_distances", "evaluate_points", "normalized_l2",
            "assign_automatic", "reference_mask", "RANGE_BINS", "REFERENCE_M"]
@@ -128,7 +128,7 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
     ``near_m`` of the cluster are tried); returns (kerb-line index of
-    :func:`curbkit.metrics.curb_runs` with ``split_lowered=False``, or -1 with the mean squared
+    :func:`curbkit.algorithms.ground_truth.curb_runs` with ``split_lowered=False``, or -1 with the mean squared
     distance to the map when none is near, Chamfer distance) per cluster.
 
     A kerb line is usually longer than the cluster that saw part of it, so its term of equation 4

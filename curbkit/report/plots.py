@@ -5,9 +5,9 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .classes import CLASSES, palette
-from .dataset import Drive, Frame
-from .geometry import transform_points
+from curbkit.classes import CLASSES, palette
+from curbkit.io.drive import Drive, Frame
+from curbkit.geometry.transforms import transform_points
 
 __all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
            "plot_class_iou", "plot_predictions", "plot_curb_map", "plot_segment_errors", "plot_pr_tolerance",
@@ -90,8 +90,8 @@ def plot_association(frame: Frame, drive: Drive, semantics: dict, candidates=Non
     """The paper's Fig. 3 for one camera: the fisheye image, its curb pixels (red), every lidar
     point of the frame projected with the Kannala-Brandt model (coloured by range) and the
     curb candidates (blue)."""
-    from .associate import fuse, project
-    from .classes import CURB
+    from curbkit.algorithms.association import fuse, project
+    from curbkit.classes import CURB
 
     name = camera or next(iter(frame.images))
     im = frame.images[name]
@@ -179,7 +179,7 @@ def plot_clusters_map(points_utm: np.ndarray, labels: np.ndarray, curbs=None, or
                       title: str | None = None, max_points: int = 200_000, boundary: np.ndarray | None = None):
     """Points in a random colour per cluster (noise grey), over the ground-truth curbs in thin
     black when given, like the paper's Fig. 4; ``boundary`` points as magenta crosses."""
-    from .viz import curb_colors
+    from curbkit.viz.rerun_log import curb_colors
 
     if ax is None:
         _, ax = plt.subplots(figsize=(10, 8))
@@ -316,7 +316,7 @@ def plot_filter_comparison(points_utm: np.ndarray, delaunay, ransac, gt_lines=()
 
 def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axis_error_m")):
     """Each method's mean precision / recall / axis error against noise or the outlier fraction."""
-    from .experiments import summarise
+    from curbkit.stages.robustness import summarise
 
     methods = sorted({r["method"] for r in rows})
     colors = {m: f"C{i}" for i, m in enumerate(methods)}

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .io.hdmap import CurbLine
+from curbkit.io.hdmap import CurbLine
 
 __all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality",
            "curb_runs", "ground_truth_segments", "clustering_scores"]
@@ -95,9 +95,9 @@ def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 2
     pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
     import cv2
 
-    from .associate import pixels, project
-    from .classes import CURB
-    from .geometry import invert, transform_points
+    from curbkit.algorithms.association import pixels, project
+    from curbkit.classes import CURB
+    from curbkit.geometry.transforms import invert, transform_points
 
     traj = drive.poses.T_world_base[:, :3, 3]
     near = cKDTree(traj[:, :2]).query(samples[:, :2])[0] <= max_route_dist_m

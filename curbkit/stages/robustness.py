@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from tqdm.auto import tqdm
 
-from .filters import delaunay_filter, polyline_distance, ransac_filter
-from .sim.shapes import curb_line, sample_curb
+from curbkit.algorithms.filtering import delaunay_filter, polyline_distance, ransac_filter
+from curbkit.sim.shapes import curb_line, sample_curb
 
 __all__ = ["METHODS", "filter_robustness", "summarise"]
 

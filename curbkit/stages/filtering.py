@@ -1,6 +1,6 @@
 """The filtering stage and its artifact: each curb's inlier points and axis polyline, in UTM.
 
-``run_filter(cfg, curbs_path, out_dir)`` runs ``curbkit.filters.FILTERS[cfg.method]`` on every
+``run_filter(cfg, curbs_path, out_dir)`` runs ``curbkit.algorithms.filtering.FILTERS[cfg.method]`` on every
 curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
 
 =====================  ===========  ==========================================================
@@ -24,19 +24,19 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from .config import FilterConfig, to_dict
-from .clustering import group_rows
-from .curbs import CurbClusters
-from .filters import ALGORITHM_VERSION, FILTERS, FilterError
-from .io.files import load_npz, save_npz
+from curbkit.config import to_dict
+from curbkit.algorithms.clustering import group_rows
+from curbkit.stages.clustering import CurbClusters
+from curbkit.algorithms.filtering import ALGORITHM_VERSION, FILTERS, FilterError
+from curbkit.io.files import load_npz, save_npz
 
-__all__ = ["FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
+__all__ = ["FilterConfig", "FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 2
@@ -47,6 +47,14 @@ CURB_FIELDS = ("points_in", "points_kept", "closed", "lowered", "status")
 
 class FilteredCurbsError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Outlier removal per curb (issue 6, ``curbkit.algorithms.filtering``)."""
+
+    method: str = "delaunay"  # delaunay | ransac
+    params: dict = field(default_factory=dict)  # keyword arguments of the filter function
 
 
 @dataclass
@@ -129,7 +137,7 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
         table["lowered"].append(bool(clusters.curbs["lowered"][i]))
         table["status"].append(r.status)
         if rec is not None:
-            from .viz import log_filtered_curb
+            from curbkit.viz.rerun_log import log_filtered_curb
 
             log_filtered_curb(rec, i, p, r, cfg.method, np.asarray(clusters.meta["local_origin_utm"]))
     cat = lambda xs, shape, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(shape, dt)  # noqa: E731

@@ -21,8 +21,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from .camera import KannalaBrandt
-from .geometry import is_rotation, make_T, rpy_to_matrix
+from curbkit.geometry.camera import KannalaBrandt
+from curbkit.geometry.transforms import is_rotation, make_T, rpy_to_matrix
 
 __all__ = [
     "CalibrationError",

@@ -17,11 +17,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .classes import CLASS_ID, CURB
-from .config import ConfigError
-from .dataset import CameraImage
+from curbkit.classes import CLASS_ID, CURB
+from curbkit.io.drive import CameraImage
 
-__all__ = ["SemanticSource", "Oracle", "DegradedOracle", "SEMANTIC_SOURCES", "make_semantics"]
+__all__ = ["SemanticSource", "Oracle", "DegradedOracle"]
 
 
 class SemanticSource:
@@ -72,17 +71,3 @@ class DegradedOracle(SemanticSource):
         labels[(curb == 1) & inside] = CURB
         return labels
 
-
-def _model(checkpoint: str, **params) -> SemanticSource:
-    from .segmentation.infer import Segmenter  # torch is imported only when a model is asked for
-
-    return Segmenter.load(checkpoint, **params)
-
-
-SEMANTIC_SOURCES = {"oracle": Oracle, "degraded": DegradedOracle, "model": _model}
-
-
-def make_semantics(name: str, **params) -> SemanticSource:
-    if name not in SEMANTIC_SOURCES:
-        raise ConfigError(f"unknown semantics {name!r}; choose one of {sorted(SEMANTIC_SOURCES)}")
-    return SEMANTIC_SOURCES[name](**params)

@@ -27,10 +27,10 @@ import cv2
 import numpy as np
 import yaml
 
-from .geometry import PoseStream
-from .io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
-from .io.hdmap import CurbLine, read_curbs_geojson
-from .rig import Rig
+from curbkit.geometry.transforms import PoseStream
+from curbkit.io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
+from curbkit.io.hdmap import CurbLine, read_curbs_geojson
+from curbkit.io.rig import Rig
 
 __all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 

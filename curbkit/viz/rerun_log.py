@@ -21,10 +21,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 from tqdm.auto import tqdm
 
-from .classes import CLASSES
-from .dataset import CameraImage, Drive, LidarSweep
-from .io.hdmap import CurbLine
-from .rig import Rig
+from curbkit.classes import CLASSES
+from curbkit.io.drive import CameraImage, Drive, LidarSweep
+from curbkit.io.hdmap import CurbLine
+from curbkit.io.rig import Rig
 
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
@@ -171,7 +171,7 @@ def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result,
     semantics, the projected lidar points coloured by range (at most ``max_points_2d``, an
     even subsample) and the candidates; the candidates in 3D in the base frame (under
     ``world/ego``) and in the world."""
-    from .associate import project
+    from curbkit.algorithms.association import project
 
     rec.set_time("frame", sequence=frame.index)
     rec.set_time("sensor_time", timestamp=drive.t0_ns * 1e-9 + frame.stamp)
@@ -310,7 +310,7 @@ def log_evaluation(rec: rr.RecordingStream, rows: list[dict], curbs, trajectory:
     """The evaluation as plots: per filter of the main semantics and method, the normalized L2 of every
     ground-truth segment against its position along the route (timeline ``route_m``) and precision
     and recall against the tolerance (timeline ``tolerance_cm``)."""
-    from .plots import route_position
+    from curbkit.report.plots import route_position
 
     pos = dict(zip([c.id for c in curbs], route_position(curbs, trajectory)))
     for r in rows:
@@ -347,11 +347,11 @@ def write_pipeline_recording(drive: Drive, out: str | Path, main: tuple, methods
     * with ``table`` (Table II's rows), the per-segment error along the route and precision / recall
       against the tolerance as plots (:func:`log_evaluation`).
     """
-    from .candidates import Candidates, semantics_for
-    from .config import AssociationConfig
-    from .curbs import CurbClusters
-    from .filtering import FilteredCurbs
-    from .metrics import CurbIndex
+    from curbkit.stages.association import Candidates, semantics_for
+    from curbkit.stages.association import AssociationConfig
+    from curbkit.stages.clustering import CurbClusters
+    from curbkit.stages.filtering import FilteredCurbs
+    from curbkit.algorithms.ground_truth import CurbIndex
 
     out = Path(out)
     sem, method, filt = main

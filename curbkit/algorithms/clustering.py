@@ -37,7 +37,7 @@ from scipy.spatial import cKDTree
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 2
 
-__all__ = ["ALGORITHM_VERSION", "group_rows", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
+__all__ = ["ClusterConfig", "ALGORITHM_VERSION", "group_rows", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
            "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,22 @@ log = logging.getLogger(__name__)
 
 class ClusteringError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Clustering and frame-to-frame curb association (issue 5, ``curbkit.algorithms.clustering``).
+    Defaults tuned on the default drive with oracle semantics (notebook 03)."""
+
+    method: str = "dbscan"  # dbscan | optics | agglomerative | birch
+    params: dict = field(default_factory=dict)  # the method's parameters, plus voxel_m / min_points
+    merge_m: float = 2.0  # boundary point of one cluster within this of the other's points: one curb
+    gap_m: float = 6.0  # ends facing each other across a gap up to this long: one curb (0 disables)
+    lateral_m: float = 2.0  # ... when each end lies within this of the other's outward line
+    rule: str = "ends"  # boundary points: ends (principal path) | paper (furthest from the centroid)
+    split_height: bool = True  # split curbs into runs of high and lowered curb
+    low_m: float = 0.06  # step height below which (and below 0.6x the curb around it) a curb is lowered
+    min_curb_points: int = 60  # smaller curbs are noise
 
 
 def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
