@@ -36,6 +36,24 @@ _BLOCK = 32768  # points per block in project(): seven float64 rows of it fit in
 _TINY = np.finfo(np.float64).tiny
 
 
+def _polar_block(q: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray, theta: np.ndarray,
+                 t2: np.ndarray) -> float:
+    """Copy the ``(3, n)`` coordinates ``q`` into ``x, y, z``, fill ``r`` and ``theta``; return the least ``r^2``."""
+    np.copyto(x, q[0])
+    np.copyto(y, q[1])
+    np.copyto(z, q[2])
+    np.multiply(x, x, out=r)
+    np.multiply(y, y, out=t2)
+    r += t2
+    lo, hi = r.min(), r.max()
+    np.sqrt(r, out=r)
+    if not (lo >= 1e-290 and hi <= 1e290):  # x*x under- or overflowed (or NaN): exact hypot there
+        ext = ~((r >= 1e-145) & (r <= 1e145))
+        r[ext] = np.hypot(x[ext], y[ext])
+    np.arctan2(r, z, out=theta)
+    return lo
+
+
 @dataclass(frozen=True)
 class KannalaBrandt:
     """Kannala-Brandt fisheye camera; intrinsics and ``k1..k4`` as Kalibr/OpenCV give them.
@@ -141,64 +159,64 @@ class KannalaBrandt:
         n = len(p)
         uv = np.empty((n, 2))
         valid = np.empty(n, dtype=bool)
-        k1, k2, k3, k4 = self.k
         inside = np.empty(n, dtype=bool) if check_bounds else None
         buf = np.empty((7, min(_BLOCK, max(n, 1))))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore", under="ignore"):
             for i in range(0, n, _BLOCK):
                 j = min(i + _BLOCK, n)
                 x, y, z, r, theta, t2, a = (row[: j - i] for row in buf)
-                q = p[i:j].T
-                np.copyto(x, q[0])
-                np.copyto(y, q[1])
-                np.copyto(z, q[2])
-                np.multiply(x, x, out=r)
-                np.multiply(y, y, out=t2)
-                r += t2
-                lo, hi = r.min(), r.max()
-                np.sqrt(r, out=r)
-                if not (lo >= 1e-290 and hi <= 1e290):  # x*x under- or overflowed (or NaN): exact hypot there
-                    ext = ~((r >= 1e-145) & (r <= 1e145))
-                    r[ext] = np.hypot(x[ext], y[ext])
-                np.arctan2(r, z, out=theta)
-                np.multiply(theta, theta, out=t2)
-                np.multiply(t2, k4, out=a)  # theta_d by Horner's rule
-                a += k3
-                a *= t2
-                a += k2
-                a *= t2
-                a += k1
-                a *= t2
-                a += 1.0
-                a *= theta
-                # theta_d / r; on the axis (r == 0) x = y = 0, so any finite factor gives the principal point
-                np.maximum(r, _TINY, out=t2)  # r > 0 below _TINY only for coordinates under 1e-308 m
-                a /= t2
-                np.multiply(x, a, out=t2)
-                t2 *= self.fu
-                t2 += self.cu
-                uv[i:j, 0] = t2
-                if inside is not None:  # half-open image [-0.5, w - 0.5) x [-0.5, h - 0.5)
-                    np.greater_equal(t2, -0.5, out=inside[i:j])
-                    inside[i:j] &= t2 < self.width - 0.5
-                np.multiply(y, a, out=t2)
-                t2 *= self.fv
-                t2 += self.cv
-                uv[i:j, 1] = t2
-                if inside is not None:
-                    inside[i:j] &= t2 >= -0.5
-                    inside[i:j] &= t2 < self.height - 0.5
-                ok = valid[i:j]
-                np.less_equal(theta, self.theta_max, out=ok)  # NaN -> False
-                ok &= np.abs(z) < np.inf
-                ok &= r < np.inf
-                if not lo > 0:  # the zero vector projects nowhere
-                    ok &= (r > 0) | (z != 0)
+                lo = _polar_block(p[i:j].T, x, y, z, r, theta, t2)
+                self._radial_scale_block(theta, r, t2, a)
+                self._pixel_block(x, y, a, t2, uv[i:j], None if inside is None else inside[i:j])
+                self._valid_block(theta, z, r, lo, valid[i:j])
         if not valid.all():
             uv[~valid] = np.nan
         if inside is not None:
             valid &= inside
         return uv, valid
+
+    def _radial_scale_block(self, theta: np.ndarray, r: np.ndarray, t2: np.ndarray, a: np.ndarray) -> None:
+        """``a = theta_d(theta) / r`` in place for one block of project() (``t2`` is scratch)."""
+        k1, k2, k3, k4 = self.k
+        np.multiply(theta, theta, out=t2)
+        np.multiply(t2, k4, out=a)  # theta_d by Horner's rule
+        a += k3
+        a *= t2
+        a += k2
+        a *= t2
+        a += k1
+        a *= t2
+        a += 1.0
+        a *= theta
+        # theta_d / r; on the axis (r == 0) x = y = 0, so any finite factor gives the principal point
+        np.maximum(r, _TINY, out=t2)  # r > 0 below _TINY only for coordinates under 1e-308 m
+        a /= t2
+
+    def _pixel_block(self, x: np.ndarray, y: np.ndarray, a: np.ndarray, t2: np.ndarray, uv: np.ndarray,
+                     inside: np.ndarray | None) -> None:
+        """Pixels ``uv`` of one block of project() and, if given, its in-image mask ``inside``."""
+        np.multiply(x, a, out=t2)
+        t2 *= self.fu
+        t2 += self.cu
+        uv[:, 0] = t2
+        if inside is not None:  # half-open image [-0.5, w - 0.5) x [-0.5, h - 0.5)
+            np.greater_equal(t2, -0.5, out=inside)
+            inside &= t2 < self.width - 0.5
+        np.multiply(y, a, out=t2)
+        t2 *= self.fv
+        t2 += self.cv
+        uv[:, 1] = t2
+        if inside is not None:
+            inside &= t2 >= -0.5
+            inside &= t2 < self.height - 0.5
+
+    def _valid_block(self, theta: np.ndarray, z: np.ndarray, r: np.ndarray, lo: float, ok: np.ndarray) -> None:
+        """The model-valid mask ``ok`` of one block of project(); ``lo`` is the block's smallest ``x^2 + y^2``."""
+        np.less_equal(theta, self.theta_max, out=ok)  # NaN -> False
+        ok &= np.abs(z) < np.inf
+        ok &= r < np.inf
+        if not lo > 0:  # the zero vector projects nowhere
+            ok &= (r > 0) | (z != 0)
 
     def unproject(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unit rays ``(N, 3)`` for pixels ``(N, 2)`` and a ``valid (N,)`` mask (invalid rays are NaN).

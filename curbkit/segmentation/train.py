@@ -168,14 +168,8 @@ def _evaluate(model, images, labels, device, batch: int = 4) -> dict:
     return scores(conf)
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None) -> Path:
-    """Train (or resume) into ``out_dir``; returns the checkpoint path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt = out / "checkpoint.pt"
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    device = _device()
+def _load_images(cfg: TrainConfig, progress: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Training and validation images and labels from the caches of ``cfg``'s drives (built if missing)."""
     cache = outputs_dir() / "segmentation" / "cache"
     train_sets = [load_cache(build_cache(resolve_drive(n), cache, cfg.image_size, progress)) for n in cfg.train_drives]
     val_sets = [load_cache(build_cache(resolve_drive(n), cache, cfg.image_size, progress)) for n in cfg.val_drives]
@@ -183,15 +177,19 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None
     tr_lab = np.concatenate([s[1] for s in train_sets])
     va_img = np.concatenate([s[0] for s in val_sets])
     va_lab = np.concatenate([s[1] for s in val_sets])
-    freq = class_frequencies(tr_lab, NUM_CLASSES)
+    return tr_img, tr_lab, va_img, va_lab
+
+
+def _class_weights(labels: np.ndarray) -> np.ndarray:
+    """ENet class weights ``1 / ln(1.02 + f_c)``, zero for unlabeled and absent classes, mean 1 over the present."""
+    freq = class_frequencies(labels, NUM_CLASSES)
     w = np.where(freq > 0, 1.0 / np.log(1.02 + freq), 0.0)
     w[0] = 0.0
-    w = w / w[freq > 0].mean()
-    weights = torch.tensor(w, dtype=torch.float32, device=device) if cfg.loss != "ce" else None
+    return w / w[freq > 0].mean()
 
-    torch.manual_seed(cfg.seed)
-    model = CurbSegNet(cfg.model).to(device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+def _resume(ckpt: Path, cfg: TrainConfig, model: torch.nn.Module, opt) -> tuple[int, list]:
+    """Load the model and optimizer state of ``ckpt`` if it exists; the step and history to continue from."""
     step, history = 0, []
     if ckpt.exists():
         _, state = load_model(ckpt)
@@ -201,33 +199,61 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None
         opt.load_state_dict(state["optimizer"])
         step, history = int(state["step"]), json.loads(state["history"])
         log.info("resuming %s at step %d", ckpt, step)
+    return step, history
+
+
+def _lr_at(cfg: TrainConfig, k: int) -> float:
+    """Learning rate of step ``k``: linear warm-up, then cosine decay to zero at ``cfg.iterations``."""
+    if k < cfg.warmup:
+        return cfg.lr * (k + 1) / cfg.warmup
+    return 0.5 * cfg.lr * (1 + math.cos(math.pi * (k - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)))
+
+
+def _train_step(model, opt, cfg: TrainConfig, step: int, images, labels, aug: Augment,
+                weights: torch.Tensor | None, device) -> torch.Tensor:
+    """One optimizer step on the batch of step ``step`` (drawn and seeded from ``cfg.seed`` and ``step``); its loss."""
+    rng = np.random.default_rng([cfg.seed, step])
+    torch.manual_seed(cfg.seed * 1_000_003 + step)
+    idx = rng.integers(0, len(images), cfg.batch_size)
+    pairs = [aug(images[i], labels[i], rng) for i in idx]
+    x = _to_tensor(np.stack([p[0] for p in pairs]), device)
+    y = torch.from_numpy(np.stack([p[1] for p in pairs]).astype(np.int64)).to(device)
+    for g in opt.param_groups:
+        g["lr"] = _lr_at(cfg, step)
+    opt.zero_grad(set_to_none=True)
+    loss = _loss(model(x), y, weights, cfg)
+    loss.backward()
+    opt.step()
+    return loss
+
+
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None) -> Path:
+    """Train (or resume) into ``out_dir``; returns the checkpoint path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt = out / "checkpoint.pt"
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = _device()
+    tr_img, tr_lab, va_img, va_lab = _load_images(cfg, progress)
+    w = _class_weights(tr_lab)
+    weights = torch.tensor(w, dtype=torch.float32, device=device) if cfg.loss != "ce" else None
+
+    torch.manual_seed(cfg.seed)
+    model = CurbSegNet(cfg.model).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, history = _resume(ckpt, cfg, model, opt)
     (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
     aug = Augment(crop=tuple(cfg.crop))
     eval_idx = np.linspace(0, len(va_img) - 1, min(cfg.eval_images, len(va_img))).astype(int)
-
-    def lr_at(k: int) -> float:
-        if k < cfg.warmup:
-            return cfg.lr * (k + 1) / cfg.warmup
-        return 0.5 * cfg.lr * (1 + math.cos(math.pi * (k - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)))
 
     model.train()
     bar = tqdm(total=cfg.iterations, initial=step, desc="train", disable=not progress)
     t0 = time.time()
     while step < cfg.iterations:
-        rng = np.random.default_rng([cfg.seed, step])
-        torch.manual_seed(cfg.seed * 1_000_003 + step)
-        idx = rng.integers(0, len(tr_img), cfg.batch_size)
-        pairs = [aug(tr_img[i], tr_lab[i], rng) for i in idx]
-        x = _to_tensor(np.stack([p[0] for p in pairs]), device)
-        y = torch.from_numpy(np.stack([p[1] for p in pairs]).astype(np.int64)).to(device)
-        for g in opt.param_groups:
-            g["lr"] = lr_at(step)
-        opt.zero_grad(set_to_none=True)
-        loss = _loss(model(x), y, weights, cfg)
-        loss.backward()
-        opt.step()
+        loss = _train_step(model, opt, cfg, step, tr_img, tr_lab, aug, weights, device)
         step += 1
-        entry = {"step": step, "loss": float(loss.item()), "lr": lr_at(step - 1), "time_s": time.time() - t0}
+        entry = {"step": step, "loss": float(loss.item()), "lr": _lr_at(cfg, step - 1), "time_s": time.time() - t0}
         if step % cfg.eval_every == 0 or step == cfg.iterations:
             entry["val"] = _evaluate(model, va_img[eval_idx], va_lab[eval_idx], device)
             log.info("step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f", step, entry["loss"],

@@ -71,21 +71,8 @@ def _twist(T: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
     out = Path(out_dir)
-    manifest_path = out / "drive.yaml"
-    if out.exists():
-        if manifest_path.exists() and not overwrite:
-            manifest = yaml.safe_load(manifest_path.read_text())
-            if manifest.get("config") != to_dict(cfg):
-                raise FileExistsError(f"{out}: a drive generated with a different config is there; "
-                                      "pass overwrite=True (--overwrite) to replace it")
-            if manifest.get("format_version") == DRIVE_FORMAT_VERSION:
-                log.info("drive %s already generated with this config; skipping", out)
-                return out
-            log.warning("drive %s was made by generator version %s; regenerating with version %s", out,
-                        manifest.get("format_version"), DRIVE_FORMAT_VERSION)
-            overwrite = True
-        if not overwrite and any(out.iterdir()):
-            raise FileExistsError(f"{out}: exists and is not a complete drive; pass overwrite=True to replace it")
+    if _drive_is_current(out, cfg, overwrite):
+        return out
     work = out.with_name(out.name + ".partial")
     if work.exists():
         shutil.rmtree(work)
@@ -104,6 +91,42 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     T_utm_local = make_T(t=origin)
     epsg = utm_epsg(cfg.utm_zone)
 
+    _write_ground_truth(work, world, truth, nominal, origin, T_utm_local, epsg)
+    counts = _write_bag(cfg, world, truth, T_gnss_local, T_utm_local, nominal, true_rig, work,
+                        rng_lidar, rng_cam, progress)
+
+    manifest = _manifest(cfg, world, truth, true_rig, origin, epsg, counts, t_wall)
+    (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
+    if out.exists():
+        shutil.rmtree(out)
+    work.rename(out)
+    log.info("wrote drive %s in %.1f s", out, time.time() - t_wall)
+    return out
+
+
+def _drive_is_current(out: Path, cfg: DriveConfig, overwrite: bool) -> bool:
+    """Whether ``out`` already holds this drive at this format version; raise if it may not be replaced."""
+    manifest_path = out / "drive.yaml"
+    if out.exists():
+        if manifest_path.exists() and not overwrite:
+            manifest = yaml.safe_load(manifest_path.read_text())
+            if manifest.get("config") != to_dict(cfg):
+                raise FileExistsError(f"{out}: a drive generated with a different config is there; "
+                                      "pass overwrite=True (--overwrite) to replace it")
+            if manifest.get("format_version") == DRIVE_FORMAT_VERSION:
+                log.info("drive %s already generated with this config; skipping", out)
+                return True
+            log.warning("drive %s was made by generator version %s; regenerating with version %s", out,
+                        manifest.get("format_version"), DRIVE_FORMAT_VERSION)
+            overwrite = True
+        if not overwrite and any(out.iterdir()):
+            raise FileExistsError(f"{out}: exists and is not a complete drive; pass overwrite=True to replace it")
+    return False
+
+
+def _write_ground_truth(work: Path, world: World, truth, nominal, origin: np.ndarray, T_utm_local: np.ndarray,
+                        epsg: int) -> None:
+    """Write the nominal rig, the HD-map curbs (UTM) and the true trajectory into ``work``."""
     nominal.save(work / "rig.yaml")
     curbs = [CurbLine(c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered,
                                                   "closed": c.closed}) for c in world.curbs]
@@ -112,10 +135,11 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     np.savez_compressed(work / "ground_truth" / "trajectory.npz", times=truth.times,
                         T_utm_base=T_utm_local @ truth.T_world_base, t0_ns=T0_NS)
 
-    counts = _write_bag(cfg, world, truth, T_gnss_local, T_utm_local, nominal, true_rig, work,
-                        rng_lidar, rng_cam, progress)
 
-    manifest = {
+def _manifest(cfg: DriveConfig, world: World, truth, true_rig, origin: np.ndarray, epsg: int,
+              counts: dict[str, int], t_wall: float) -> dict:
+    """The ``drive.yaml`` manifest: format, config, UTM frame, counts and the true extrinsics."""
+    return {
         "format_version": DRIVE_FORMAT_VERSION,
         "generator": "curbkit built-in drive",
         "preset": cfg.preset,
@@ -137,12 +161,6 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
         "generation_seconds": round(time.time() - t_wall, 1),
         "config": to_dict(cfg),
     }
-    (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
-    if out.exists():
-        shutil.rmtree(out)
-    work.rename(out)
-    log.info("wrote drive %s in %.1f s", out, time.time() - t_wall)
-    return out
 
 
 def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local, nominal, true_rig, work: Path,
@@ -153,31 +171,11 @@ def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local,
     for n in cams:
         (work / "labels" / n).mkdir(parents=True)
 
-    # events in log-time order: (log_time, priority, kind, payload)
-    events: list[tuple[float, int, str, object]] = []
+    events = _sensor_events(truth, nominal)
     end = truth.end
-    for i, t in enumerate(truth.times):
-        events.append((t, 0, "pose", i))
-    for k, (name, lid) in enumerate(nominal.lidars.items()):
-        period = lid.beam.period
-        phase = 0.5 * period * k  # the lidars are phase-locked half a turn apart
-        t = phase
-        while t + period <= end:
-            events.append((t + period, 1, name, t))
-            t += period
-    rate = nominal.cameras[next(iter(nominal.cameras))].rate_hz
-    t = 0.5 / rate
-    while t + IMAGE_LATENCY_S < end - 0.2:
-        events.append((t + IMAGE_LATENCY_S, 2, "cameras", t))
-        t += 1.0 / rate
-    heapq.heapify(events)
-
     T_utm_gnss = T_utm_local @ T_gnss_local
     v_b, w_b = _twist(truth.T_world_base, truth.times)
-    g = cfg.errors
-    cov = np.diag([g.gnss_pos_std_m**2, g.gnss_pos_std_m**2, (1.5 * g.gnss_pos_std_m) ** 2,
-                   np.radians(0.5 * g.gnss_rot_std_deg) ** 2, np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
-                   np.radians(g.gnss_rot_std_deg) ** 2])
+    cov = _pose_covariance(cfg.errors)
     counts = {"poses": 0, **{n: 0 for n in lidars}, **{n: 0 for n in cams}}
     log_exposure = 0.0
     gnss = nominal.gnss
@@ -197,17 +195,9 @@ def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local,
                     twist_linear=v_b[i], twist_angular=w_b[i], pose_cov=cov))
                 counts["poses"] += 1
             elif kind == "cameras":
-                t_cap = payload
                 log_exposure = 0.8 * log_exposure + 0.08 * rng_cam.standard_normal()
-                stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
-                T_wb = truth.at(t_cap)
-                for name, r in cams.items():
-                    rgb, labels = r.render(T_wb, rng_cam, exposure=float(np.exp(log_exposure)) * 1.05)
-                    bag.write(nominal.cameras[name].topic, _stamp(t_log),
-                              compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality))
-                    cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels,
-                                [cv2.IMWRITE_PNG_COMPRESSION, 3])
-                    counts[name] += 1
+                _write_camera_frames(bag, cams, cfg, nominal, truth, work, payload, t_log,
+                                     float(np.exp(log_exposure)), rng_cam, counts)
             else:
                 t_start = payload
                 fields = lidars[kind].sweep(truth, t_start, rng_lidar)
@@ -219,3 +209,46 @@ def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local,
     bar.update(max(0.0, round(end - shown, 1)))
     bar.close()
     return counts
+
+
+def _sensor_events(truth, nominal) -> list[tuple[float, int, str, object]]:
+    """The heap of events in log-time order: ``(log_time, priority, kind, payload)``."""
+    events: list[tuple[float, int, str, object]] = []
+    end = truth.end
+    for i, t in enumerate(truth.times):
+        events.append((t, 0, "pose", i))
+    for k, (name, lid) in enumerate(nominal.lidars.items()):
+        period = lid.beam.period
+        phase = 0.5 * period * k  # the lidars are phase-locked half a turn apart
+        t = phase
+        while t + period <= end:
+            events.append((t + period, 1, name, t))
+            t += period
+    rate = nominal.cameras[next(iter(nominal.cameras))].rate_hz
+    t = 0.5 / rate
+    while t + IMAGE_LATENCY_S < end - 0.2:
+        events.append((t + IMAGE_LATENCY_S, 2, "cameras", t))
+        t += 1.0 / rate
+    heapq.heapify(events)
+    return events
+
+
+def _pose_covariance(g) -> np.ndarray:
+    """The 6x6 pose covariance the odometry messages report, from the GNSS error config ``g``."""
+    return np.diag([g.gnss_pos_std_m**2, g.gnss_pos_std_m**2, (1.5 * g.gnss_pos_std_m) ** 2,
+                    np.radians(0.5 * g.gnss_rot_std_deg) ** 2, np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
+                    np.radians(g.gnss_rot_std_deg) ** 2])
+
+
+def _write_camera_frames(bag: BagWriter, cams: dict, cfg: DriveConfig, nominal, truth, work: Path, t_cap: float,
+                         t_log: float, exposure: float, rng_cam, counts: dict[str, int]) -> None:
+    """Render every camera at capture time ``t_cap``: the JPEG into the bag, the label PNG into ``labels/``."""
+    stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
+    T_wb = truth.at(t_cap)
+    for name, r in cams.items():
+        rgb, labels = r.render(T_wb, rng_cam, exposure=exposure * 1.05)
+        bag.write(nominal.cameras[name].topic, _stamp(t_log),
+                  compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality))
+        cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels,
+                    [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        counts[name] += 1

@@ -388,58 +388,19 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
     """Lay out roads, curbs, sidewalks and street furniture along a freshly drawn route."""
     plan = plan_route(cfg, rng)
     terrain = Terrain.random(cfg.terrain_amplitude_m, rng)
-    left = plan.offset_line(plan.half_left)
-    right = plan.offset_line(-plan.half_right)
-    route_poly = shapely.make_valid(Polygon(np.concatenate([left, right[::-1]])))
-    parts = [route_poly]
-    for ix in plan.intersections:
-        i = plan.index(ix["s"])
-        for tip in _side_street_tips(plan, ix, cfg.side_street_length_m):
-            parts.append(LineString([plan.xy[i], tip]).buffer(ix["half_width"], cap_style="flat"))
-    r = cfg.corner_radius_m
-    road_filled = shapely.union_all(parts).buffer(r, quad_segs=16).buffer(-r, quad_segs=16)
-    road_filled = shapely.segmentize(road_filled, 0.5)
-    islands = []
-    for a, b in plan.islands:
-        m = (plan.s >= a) & (plan.s <= b) & (plan.island > 0.3)
-        if m.sum() < 4:
-            continue
-        off = plan.island[m] - 0.3
-        poly = Polygon(np.concatenate([plan.xy[m] + plan.normal[m] * off[:, None],
-                                       (plan.xy[m] - plan.normal[m] * off[:, None])[::-1]]))
-        islands.append(shapely.segmentize(poly.buffer(0.3, quad_segs=8), 0.5))
-    road = orient(road_filled.difference(shapely.union_all(islands)) if islands else road_filled, 1.0)
-    if road.geom_type != "Polygon":
-        road = max(shapely.get_parts(road), key=lambda g: g.area)
-    road = shapely.segmentize(road, 0.5)
+    road_filled = _filled_road(plan, cfg)
+    islands = _island_polygons(plan)
+    road = _carve_islands(road_filled, islands)
 
     mesh = Mesh()
     curbs, curb_xy, curb_h = _curbs_and_mesh(road, plan, terrain, cfg, rng, mesh)
-    curb_tree = cKDTree(curb_xy)
 
     sidewalk_w = rng.uniform(*cfg.sidewalk_width_m)
     verge_w = rng.uniform(1.5, 4.0)
 
-    def z_sidewalk(xy):
-        d, k = curb_tree.query(xy)
-        w = np.clip((d - CURB_WIDTH) / sidewalk_w, 0.0, 1.0)
-        return terrain.height(xy) + (1 - w) * curb_h[k] + w * GROUND_LEVEL
-
     # road surface, sidewalks, islands, verge and ground
-    asphalt = np.array([0.20, 0.20, 0.21])
-    mesh.add(_drape(triangulate(road), terrain.height), CLASS_ID["road"], asphalt)
-    inner = road_filled.buffer(CURB_WIDTH, quad_segs=8)
-    walk_outer = road_filled.buffer(CURB_WIDTH + sidewalk_w, quad_segs=8)
-    mesh.add(_drape(triangulate(walk_outer.difference(inner)), z_sidewalk), CLASS_ID["sidewalk"], [0.58, 0.55, 0.50])
-    island_curbs = [c for c in curbs if c.kind == "island"]
-    for isl in islands:  # drape each island's top at the height of its own curb ring
-        inside = [c for c in island_curbs if isl.buffer(0.5).contains(shapely.Point(c.points[0, :2]))]
-        if not inside:
-            continue
-        top = isl.buffer(-CURB_WIDTH)
-        h_top = inside[0].height
-        mesh.add(_drape(triangulate(top), lambda xy, h=h_top: terrain.height(xy) + h),
-                 CLASS_ID["traffic_island"], [0.52, 0.47, 0.42])
+    walk_outer = _road_and_sidewalk_surfaces(road, road_filled, terrain, curb_xy, curb_h, sidewalk_w, mesh)
+    _island_tops(islands, curbs, terrain, mesh)
     area = road_filled.buffer(150.0, quad_segs=4)
     ground = area.difference(walk_outer)
     mesh.add(_drape(triangulate(ground, cell=20.0), lambda xy: terrain.height(xy) + GROUND_LEVEL),
@@ -456,6 +417,74 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
     sun = np.array([np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)])
     return World(plan=plan, terrain=terrain, road=road, curbs=curbs, vertices=verts, faces=faces,
                  face_class=cls, face_albedo=alb, sun_dir=sun, parked_cars=n_cars)
+
+
+def _filled_road(plan: RoutePlan, cfg: RouteConfig):
+    """The carriageway without islands: route and side streets, closed to corner arcs of ``corner_radius_m``."""
+    left = plan.offset_line(plan.half_left)
+    right = plan.offset_line(-plan.half_right)
+    route_poly = shapely.make_valid(Polygon(np.concatenate([left, right[::-1]])))
+    parts = [route_poly]
+    for ix in plan.intersections:
+        i = plan.index(ix["s"])
+        for tip in _side_street_tips(plan, ix, cfg.side_street_length_m):
+            parts.append(LineString([plan.xy[i], tip]).buffer(ix["half_width"], cap_style="flat"))
+    r = cfg.corner_radius_m
+    road_filled = shapely.union_all(parts).buffer(r, quad_segs=16).buffer(-r, quad_segs=16)
+    return shapely.segmentize(road_filled, 0.5)
+
+
+def _island_polygons(plan: RoutePlan) -> list[Polygon]:
+    """The splitter islands of the plan as polygons (rounded by 0.3 m, sampled every 0.5 m)."""
+    islands = []
+    for a, b in plan.islands:
+        m = (plan.s >= a) & (plan.s <= b) & (plan.island > 0.3)
+        if m.sum() < 4:
+            continue
+        off = plan.island[m] - 0.3
+        poly = Polygon(np.concatenate([plan.xy[m] + plan.normal[m] * off[:, None],
+                                       (plan.xy[m] - plan.normal[m] * off[:, None])[::-1]]))
+        islands.append(shapely.segmentize(poly.buffer(0.3, quad_segs=8), 0.5))
+    return islands
+
+
+def _carve_islands(road_filled, islands: list[Polygon]) -> Polygon:
+    """The carriageway minus the islands, oriented counter-clockwise (its largest part), sampled every 0.5 m."""
+    road = orient(road_filled.difference(shapely.union_all(islands)) if islands else road_filled, 1.0)
+    if road.geom_type != "Polygon":
+        road = max(shapely.get_parts(road), key=lambda g: g.area)
+    return shapely.segmentize(road, 0.5)
+
+
+def _road_and_sidewalk_surfaces(road: Polygon, road_filled, terrain: Terrain, curb_xy: np.ndarray,
+                                curb_h: np.ndarray, sidewalk_w: float, mesh: Mesh):
+    """Mesh the road surface and the sidewalks (sloping from curb top to ground level); the sidewalks' outline."""
+    curb_tree = cKDTree(curb_xy)
+
+    def z_sidewalk(xy):
+        d, k = curb_tree.query(xy)
+        w = np.clip((d - CURB_WIDTH) / sidewalk_w, 0.0, 1.0)
+        return terrain.height(xy) + (1 - w) * curb_h[k] + w * GROUND_LEVEL
+
+    asphalt = np.array([0.20, 0.20, 0.21])
+    mesh.add(_drape(triangulate(road), terrain.height), CLASS_ID["road"], asphalt)
+    inner = road_filled.buffer(CURB_WIDTH, quad_segs=8)
+    walk_outer = road_filled.buffer(CURB_WIDTH + sidewalk_w, quad_segs=8)
+    mesh.add(_drape(triangulate(walk_outer.difference(inner)), z_sidewalk), CLASS_ID["sidewalk"], [0.58, 0.55, 0.50])
+    return walk_outer
+
+
+def _island_tops(islands: list[Polygon], curbs: list[CurbSegment], terrain: Terrain, mesh: Mesh) -> None:
+    """Mesh each island's top, draped at the height of its own curb ring."""
+    island_curbs = [c for c in curbs if c.kind == "island"]
+    for isl in islands:
+        inside = [c for c in island_curbs if isl.buffer(0.5).contains(shapely.Point(c.points[0, :2]))]
+        if not inside:
+            continue
+        top = isl.buffer(-CURB_WIDTH)
+        h_top = inside[0].height
+        mesh.add(_drape(triangulate(top), lambda xy, h=h_top: terrain.height(xy) + h),
+                 CLASS_ID["traffic_island"], [0.52, 0.47, 0.42])
 
 
 def _curbs_and_mesh(road: Polygon, plan: RoutePlan, terrain: Terrain, cfg: RouteConfig,
