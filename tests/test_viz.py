@@ -1,10 +1,11 @@
 import rerun.chunk as rrc
 
 from curbkit.viz import rerun_log as viz
+from curbkit.viz.recordings import write_drive_recording
 
 
 def test_recording_holds_the_drive(ci_drive, tmp_path):
-    path = viz.write_drive_recording(ci_drive, tmp_path / "d.rrd", max_frames=3, progress=False)
+    path = write_drive_recording(ci_drive, tmp_path / "d.rrd", max_frames=3, progress=False)
     reader = rrc.RrdReader(path)
     assert reader.recordings() and reader.blueprints(), "a recording store and the default blueprint"
     paths = {c.entity_path for c in reader.stream()}

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_write_text", "save_npz", "load_npz", "check_lengths"]
+__all__ = ["atomic_write_text", "atomic_write_json", "save_npz", "load_npz", "check_lengths"]
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -24,6 +24,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     tmp = path.with_name(path.name + ".partial")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def atomic_write_json(path: str | Path, obj) -> None:
+    """``obj`` as indented JSON, written atomically."""
+    atomic_write_text(path, json.dumps(obj, indent=1))
 
 
 def save_npz(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> None:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
+from curbkit.algorithms.route import route_position
 from curbkit.classes import CLASSES, palette
 from curbkit.io.drive import Drive, Frame
+from curbkit.io.records import EvaluationRow
 from curbkit.geometry.transforms import transform_points
 
 __all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
            "plot_class_iou", "plot_predictions", "plot_curb_map", "plot_segment_errors", "plot_pr_tolerance",
-           "plot_table2", "route_position"]
+           "plot_table2"]
 
 
 def plot_route(drive: Drive, ax=None, title: str | None = None):
@@ -334,17 +336,6 @@ def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axi
     return fig
 
 
-def route_position(curbs, trajectory: np.ndarray) -> np.ndarray:
-    """Per ground-truth curb, the distance along the driven route (m) of the trajectory point
-    nearest its middle: where along the drive the curb was passed."""
-    from scipy.spatial import cKDTree
-
-    traj = np.asarray(trajectory)[:, :2]
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj, axis=0), axis=1))])
-    mid = np.array([c.points_utm[len(c.points_utm) // 2, :2] for c in curbs])
-    return s[cKDTree(traj).query(mid)[1]]
-
-
 def plot_curb_map(curbs, trajectory: np.ndarray, points_utm: np.ndarray | None = None, lines=(), ax=None,
                   title: str = "", max_points: int = 150_000, origin=None):
     """The paper's Fig. 1: the route, the ground-truth curbs (green) and the detections (blue
@@ -393,17 +384,16 @@ def plot_segment_errors(per_filter: dict, curbs, trajectory: np.ndarray, ax=None
     return ax
 
 
-def plot_pr_tolerance(rows: list[dict], ax=None, title: str = ""):
+def plot_pr_tolerance(rows: list[EvaluationRow], ax=None, title: str = ""):
     """Precision (solid) and recall (dashed) of detected points against the distance tolerance,
-    one colour per row (each with a ``pr_curve``)."""
+    one colour per Table II row."""
     if ax is None:
         _, ax = plt.subplots(figsize=(7, 4.5))
     for k, r in enumerate(rows):
-        c = r["pr_curve"]
+        tol = [a.tolerance_m for a in r.pr_curve]
         color = f"C{k}"
-        label = f"{r['semantics']}/{r['clustering']}/{r['filter']}"
-        ax.plot(c["tolerance_m"], c["precision"], "-", color=color, label=f"{label} precision")
-        ax.plot(c["tolerance_m"], c["recall"], "--", color=color, label=f"{label} recall")
+        ax.plot(tol, [a.precision for a in r.pr_curve], "-", color=color, label=f"{r.combination.name} precision")
+        ax.plot(tol, [a.recall for a in r.pr_curve], "--", color=color, label=f"{r.combination.name} recall")
     ax.axvline(0.2, color="0.6", lw=0.8)
     ax.set_xlabel("tolerance (m)")
     ax.set_ylabel("fraction")
@@ -414,24 +404,25 @@ def plot_pr_tolerance(rows: list[dict], ax=None, title: str = ""):
     return ax
 
 
-def plot_table2(rows: list[dict], key: str = "chamfer_auto_median_m2", ax=None, title: str = ""):
-    """One bar per clustering method x filter of a metric of Table II, per semantics."""
+def plot_table2(rows: list[EvaluationRow], value=lambda r: r.chamfer_auto_median_m2, ax=None, title: str = "",
+                ylabel: str = "Chamfer, median over curbs (m²)"):
+    """One bar per clustering method x filter of a metric of Table II (``value(row)``), per semantics."""
     if ax is None:
         _, ax = plt.subplots(figsize=(10, 4))
-    sems = list(dict.fromkeys(r["semantics"] for r in rows))
-    methods = list(dict.fromkeys(r["clustering"] for r in rows))
-    filters = list(dict.fromkeys(r["filter"] for r in rows))
+    by = {(r.combination.semantics, r.combination.clustering, r.combination.filter): value(r) for r in rows}
+    sems = list(dict.fromkeys(k[0] for k in by))
+    methods = list(dict.fromkeys(k[1] for k in by))
+    filters = list(dict.fromkeys(k[2] for k in by))
     width = 0.8 / (len(filters) * len(sems))
     for i, sem in enumerate(sems):
         for j, f in enumerate(filters):
-            y = [next((r[key] for r in rows if (r["semantics"], r["clustering"], r["filter"]) == (sem, m, f)), np.nan)
-                 for m in methods]
+            y = [by.get((sem, m, f), np.nan) for m in methods]
             x = np.arange(len(methods)) + (i * len(filters) + j) * width
             ax.bar(x, y, width, label=f"{sem} / {f}", color=f"C{j}", alpha=1.0 if i == 0 else 0.5,
                    hatch="" if i == 0 else "//")
     ax.set_xticks(np.arange(len(methods)) + 0.4 - width / 2)
     ax.set_xticklabels(methods)
-    ax.set_ylabel(key)
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize=7, ncol=2)
-    ax.set_title(title or key)
+    ax.set_title(title or ylabel)
     return ax

@@ -50,7 +50,7 @@ from curbkit.paths import project_root
 from curbkit.config import ConfigError
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 
-__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "AssociationConfig", "FORMAT_VERSION"]
+__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "association_summary", "event_counts", "AssociationConfig", "FORMAT_VERSION"]
 
 log = logging.getLogger(__name__)
 FORMAT_VERSION = 1
@@ -308,6 +308,18 @@ def _decode_drops(frame, drive: Drive) -> int:
         if -half <= mid - frame.stamp < half:
             n += int(getattr(s, "dropped_nonfinite", 0))
     return n
+
+
+def association_summary(candidates_path: str | Path, frames_in_drive: int) -> dict:
+    """The association's counts as ``metrics.json`` records them per semantic source: frames read
+    and skipped, images skipped or without curb pixels, points dropped, candidates, skip reasons."""
+    c = Candidates.load(candidates_path)
+    fr, events = c.frames, c.meta.get("events", [])
+    return {"frames_in_drive": frames_in_drive, "frames_read": int(len(fr["index"])), **event_counts(events),
+            "candidates": int(len(c)), "points_dropped_outside_poses": int(fr["dropped_time"].sum()),
+            "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+            "frames_with_nonfinite_points": int((fr["dropped_nonfinite"] > 0).sum()),
+            "skip_reasons": sorted({e["reason"] for e in events if e["kind"] != "no curb pixels"})[:20]}
 
 
 def event_counts(events: list[dict]) -> dict:

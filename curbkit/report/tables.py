@@ -1,0 +1,38 @@
+"""Table II as markdown and JSON, from the typed evaluation rows."""
+
+from __future__ import annotations
+
+from curbkit.io.files import atomic_write_json, atomic_write_text
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import EvaluationRow
+
+__all__ = ["table_markdown", "write_tables"]
+
+HEADER = ("| semantics | clustering | filter | Chamfer (auto, mean over curbs, m²) | Chamfer (median) | detected points | "
+          "normalized L2 (manual, m) | precision@0.2 | recall@0.2 | F1@0.2 | completeness | lateral median (m) | "
+          "curve precision@0.2 | curve completeness | curbs / GT runs |")
+
+
+def table_markdown(rows: list[EvaluationRow]) -> str:
+    """Table II: the paper's columns (Chamfer, detected points, normalized L2) and the stronger metrics."""
+    lines = [HEADER, "|" + "---|" * 15]
+    for r in rows:
+        c, p, k = r.combination, r.points, r.curves
+        at = p.at(0.2)
+        lines.append(f"| {c.semantics} | {c.clustering} | {c.filter} | {r.chamfer_auto_mean_m2:.4f} | "
+                     f"{r.chamfer_auto_median_m2:.4f} | {r.detections:,} | {r.normalized_l2_m:.3f} | "
+                     f"{at.precision:.3f} | {at.recall:.3f} | {at.f1:.3f} | {p.completeness:.3f} | "
+                     f"{p.lateral_median_m:.3f} | {k.at(0.2).precision:.3f} | {k.completeness:.3f} | "
+                     f"{r.curbs_found} / {r.gt_runs} |")
+    return "\n".join(lines)
+
+
+def write_tables(layout: RunLayout, rows: list[EvaluationRow], evaluated: bool) -> None:
+    """``table2.json`` always; ``table2.md`` when the rows are scored (else an earlier run's scored
+    table, report and reference would sit beside this unscored run, and are removed)."""
+    atomic_write_json(layout.table2_json, [r.to_json(per_segment=False, pr_curve=False) for r in rows])
+    if not evaluated:
+        for stale in (layout.table2_md, layout.report, layout.reference):
+            stale.unlink(missing_ok=True)
+        return
+    atomic_write_text(layout.table2_md, "# Table II on the built-in drive\n\n" + table_markdown(rows) + "\n")

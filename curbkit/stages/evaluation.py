@@ -1,0 +1,197 @@
+"""The evaluation stage: one combination's curbs against the HD map -> one cached Table II row.
+
+``run_evaluation(combo, layout, truth)`` loads the combination's artifacts (the clusters, and
+the filtered curbs unless the filter is ``none``), scores them with
+:func:`evaluate_combination` (metric definitions: :mod:`curbkit.algorithms.evaluation`) and
+caches the row in ``evaluation/<semantics>-<method>-<filter>.json``, keyed by the artifact it
+scored, the ground truth and :data:`EVAL_VERSION`; a drive without an HD map gets a row of
+counts only.  :class:`GroundTruth` is what the rows are scored against: the HD-map curbs within
+``reference_m`` of the driven trajectory (``reference_lines`` writes that part out, for anyone
+who recomputes the metrics).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from curbkit.algorithms.clustering import principal_path
+from curbkit.algorithms.evaluation import (
+    REFERENCE_M,
+    assign_automatic,
+    evaluate_points,
+    normalized_l2,
+    reference_mask,
+    sample_curbs,
+    sample_polylines,
+)
+from curbkit.algorithms.ground_truth import curb_runs
+from curbkit.io.files import atomic_write_text
+from curbkit.io.hdmap import CurbLine
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import Combination, EvaluationRow
+from curbkit.stages.clustering import CurbClusters
+from curbkit.stages.filtering import FilteredCurbs
+
+__all__ = ["EVAL_VERSION", "GroundTruth", "evaluate_combination", "run_evaluation", "curves_without_filter",
+           "export_lines", "curve_length"]
+
+#: bumped whenever the evaluation changes, so cached evaluations are recomputed
+EVAL_VERSION = 7
+PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
+CURVE_KEYS = ("detections", "chamfer_m2", "precision@0.1", "precision@0.2", "precision@0.3", "recall@0.2",
+              "completeness", "completeness_all", "lateral_median_m", "lateral_p95_m")
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """The HD-map curbs, the driven trajectory (UTM positions) and the reference range."""
+
+    curbs: list[CurbLine]
+    trajectory: np.ndarray
+    reference_m: float = REFERENCE_M
+
+    @cached_property
+    def key(self) -> str:
+        """A digest of everything the scores depend on (map geometry and properties, trajectory)."""
+        h = hashlib.sha256(np.ascontiguousarray(self.trajectory, dtype=np.float64).tobytes())
+        for c in self.curbs:
+            h.update(np.ascontiguousarray(c.points_utm, dtype=np.float64).tobytes())
+            h.update(json.dumps(c.properties, sort_keys=True, default=str).encode())
+        return h.hexdigest()[:16]
+
+    def summary(self) -> dict:
+        """The reference as ``metrics.json`` records it: its definition, length and segment counts."""
+        samples, seg, w = sample_curbs(self.curbs, 0.1)
+        ref = reference_mask(samples, self.trajectory, self.reference_m)
+        runs = curb_runs(self.curbs)
+        per_seg = np.bincount(seg[ref], weights=w[ref], minlength=len(self.curbs))
+        return {"definition": f"HD-map curb length within {self.reference_m:g} m of the driven trajectory (ground plane)",
+                "range_m": self.reference_m, "length_m": round(float(w[ref].sum()), 1),
+                "map_length_m": round(float(w.sum()), 1), "segments": int((per_seg > 0).sum()),
+                "segments_total": len(self.curbs), "runs": int(len(np.unique(runs[per_seg > 0]))),
+                "segment_length_m": {c.id: round(float(x), 2) for c, x in zip(self.curbs, per_seg) if x > 0}}
+
+    def reference_lines(self) -> list[CurbLine]:
+        """The parts of the HD-map curbs within ``reference_m`` of the trajectory, as lines."""
+        out = []
+        for c in self.curbs:
+            s = np.vstack([sample_curbs([c], 0.1)[0], c.points_utm[-1:]])
+            inside = reference_mask(s, self.trajectory, self.reference_m)
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], inside.astype(int), [0]])))
+            for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+                if b - a >= 2:
+                    whole = bool(inside.all() and c.properties.get("closed", False))
+                    out.append(CurbLine(f"{c.id}" + (f"_{k}" if k else ""), s[a:b],
+                                        {**c.properties, "closed": whole, "source": c.id}))
+        return out
+
+
+def curve_length(curves: list[np.ndarray]) -> float:
+    return float(sum(np.linalg.norm(np.diff(c, axis=0), axis=1).sum() for c in curves if len(c) > 1))
+
+
+def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray], truth: GroundTruth,
+                         extent_points: list[np.ndarray] | None = None) -> dict:
+    """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
+    per curb (the detected points), ``curves`` (every polyline of the map they give), against
+    ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for)."""
+    curbs, trajectory, reference_m = truth.curbs, truth.trajectory, truth.reference_m
+    pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
+    kept = [i for i, p in enumerate(curb_points) if len(p)]
+    auto = assign_automatic([curb_points[i] for i in kept], curbs,
+                            extent_points=None if extent_points is None else [extent_points[i] for i in kept])
+    cds = [cd for _, cd in auto if np.isfinite(cd)]
+    m = evaluate_points(pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES)
+    l2 = normalized_l2(pts, curbs)
+    m.update({"curbs_found": len(kept), "curbs_far_from_the_map": int(sum(g < 0 for g, _ in auto)),
+              "chamfer_auto_m2": float(np.mean(cds)) if cds else float("nan"),
+              "chamfer_auto_median_m2": float(np.median(cds)) if cds else float("nan"),
+              "normalized_l2_manual_m": l2["normalized_l2_m"], "per_segment": l2["per_segment"]})
+    c = evaluate_points(sample_polylines(curves), curbs, trajectory=trajectory, reference_m=reference_m)
+    m.update({f"curve_{k}": c[k] for k in CURVE_KEYS})
+    m["curve_length_m"] = curve_length(curves)
+    return m
+
+
+def curves_without_filter(clusters: CurbClusters) -> list[np.ndarray]:
+    """The map the clusters give without a filter: each curb's principal path (rings closed)."""
+    out = []
+    for g in clusters.groups():
+        p = principal_path(clusters.points_utm[g])
+        out.append(np.vstack([p.nodes, p.nodes[:1]]) if p.closed and len(p.nodes) > 2 else p.nodes)
+    return out
+
+
+def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
+    """The curves of a combination as exported lines: one per axis piece, with its properties."""
+    clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
+    if combo.filter == "none":
+        return [CurbLine(f"curb_{i:04d}", c, {"curb": i, "piece": 0})
+                for i, c in enumerate(curves_without_filter(clusters)) if len(c) >= 2]
+    filtered = FilteredCurbs.load(layout.filtered(combo))
+    lines = []
+    for i, pieces in enumerate(filtered.curves()):
+        for k, ax in enumerate(pieces):
+            if len(ax) < 2:
+                continue
+            closed = bool(filtered.curbs["closed"][i]) and k == 0
+            lines.append(CurbLine(f"curb_{i:04d}" + (f"_{k}" if k else ""), ax,
+                                  {"curb": i, "piece": k, "lowered": bool(clusters.curbs["lowered"][i]),
+                                   "closed": closed, "points": int(filtered.curbs["points_kept"][i]),
+                                   "status": str(filtered.curbs["status"][i])}))
+    return lines
+
+
+def _stamp(path: Path) -> str:
+    st = path.stat()
+    return f"{path.resolve()}:{st.st_mtime_ns}:{st.st_size}"
+
+
+def _cached(path: Path, key: str) -> dict | None:
+    try:
+        got = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return got.get("row") if isinstance(got, dict) and got.get("key") == key else None
+
+
+def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth) -> dict:
+    unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
+    statuses: dict[str, int] = {}
+    if combo.filter == "none":
+        groups, curves = unfiltered, curves_without_filter(clusters)
+    else:
+        f = FilteredCurbs.load(layout.filtered(combo))
+        groups = [f.points_utm[g] for g in f.groups()]
+        curves = [c for pieces in f.curves() for c in pieces]
+        st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
+        statuses = {str(a): int(b) for a, b in zip(st, n)}
+    if truth.curbs:
+        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered)
+    else:  # no HD map: the curbs are found, filtered and exported, not scored
+        m = {"detections": int(sum(len(g) for g in groups)), "curbs_found": int(sum(len(g) > 0 for g in groups)),
+             "curve_length_m": curve_length(curves)}
+    return {"semantics": combo.semantics, "clustering": combo.clustering, "filter": combo.filter, **m,
+            "filter_status": statuses}
+
+
+def run_evaluation(combo: Combination, layout: RunLayout, truth: GroundTruth,
+                   clusters: CurbClusters | None = None) -> EvaluationRow:
+    """The combination's row, from its cache when the artifact and the ground truth are unchanged
+    (``clusters``: the combination's clusters when the caller has them loaded already; a
+    ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
+    key = hashlib.sha256(json.dumps([_stamp(layout.filtered(combo)), EVAL_VERSION, truth.reference_m,
+                                     truth.key]).encode()).hexdigest()[:16]
+    cache = layout.evaluation(combo)
+    row = _cached(cache, key)
+    if row is None:
+        clusters = clusters or CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
+        row = _score(combo, clusters, layout, truth)
+        atomic_write_text(cache, json.dumps({"key": key, "row": row}))
+    return EvaluationRow.from_json(row)

@@ -1,0 +1,189 @@
+"""Whole recordings: a drive as it was recorded, and the main job's stages from their artifacts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+from tqdm.auto import tqdm
+
+from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.algorithms.route import route_position
+from curbkit.io.drive import Drive
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import Combination, EvaluationRow
+from curbkit.stages.association import Candidates
+from curbkit.stages.clustering import CurbClusters
+from curbkit.stages.filtering import FilteredCurbs
+from curbkit.viz.rerun_log import (
+    CANDIDATES,
+    CLUSTERS,
+    FILTERED,
+    curb_colors,
+    default_blueprint,
+    image_path,
+    log_camera_image,
+    log_drive_static,
+    log_points_world,
+    log_pose,
+    log_sweep,
+    pipeline_blueprint,
+    recording,
+)
+
+__all__ = ["write_drive_recording", "write_pipeline_recording", "log_evaluation"]
+
+
+def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,
+                          progress: bool = True) -> Path:
+    """The drive as a recording: rig, trajectory, HD map, and per frame the pose, both
+    sweeps and all camera images with their labels."""
+    origin = drive.local_origin_utm
+    cams = list(drive.rig.cameras)
+    n = len(drive) if max_frames is None else min(max_frames, len(drive))
+    t0 = drive.t0_ns * 1e-9
+    with recording(path, "curbkit", default_blueprint(cams)) as rec:
+        log_drive_static(rec, drive)
+        for frame in tqdm(drive.frames(stop=n), total=n, desc="rerun", disable=not progress):
+            rec.set_time("frame", sequence=frame.index)
+            rec.set_time("sensor_time", timestamp=t0 + frame.stamp)
+            if drive.poses.covers(frame.stamp):
+                log_pose(rec, drive.poses.at(frame.stamp), origin)
+            for sweep in frame.sweeps.values():
+                log_sweep(rec, sweep)
+            for image in frame.images.values():
+                log_camera_image(rec, image)
+    return Path(path)
+
+
+def log_evaluation(rec: rr.RecordingStream, rows: list[EvaluationRow], curbs, trajectory: np.ndarray,
+                   combo: Combination) -> None:
+    """The evaluation as plots: per filter of the main semantics and method, the normalized L2 of every
+    ground-truth segment against its position along the route (timeline ``route_m``) and precision
+    and recall against the tolerance (timeline ``tolerance_cm``)."""
+    pos = dict(zip([c.id for c in curbs], route_position(curbs, trajectory)))
+    for r in rows:
+        if (r.combination.semantics, r.combination.clustering) != (combo.semantics, combo.clustering):
+            continue
+        for seg in sorted(r.per_segment, key=lambda k: pos.get(k, 0.0)):
+            if seg in pos:
+                rec.set_time("route_m", sequence=int(round(pos[seg])))
+                rec.log(f"evaluation/segment_error/{r.combination.filter}",
+                        rr.Scalars(r.per_segment[seg]["normalized_l2_m"]))
+        for at in r.pr_curve:
+            rec.set_time("tolerance_cm", sequence=int(round(at.tolerance_m * 100)))
+            rec.log(f"evaluation/precision/{r.combination.filter}", rr.Scalars(at.precision))
+            rec.log(f"evaluation/recall/{r.combination.filter}", rr.Scalars(at.recall))
+    rec.reset_time()
+
+
+def _frame_rows(frame_of_row: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rows sorted by frame and each frame's bounds in that order: rows of frame f are
+    ``order[bounds[f]:bounds[f + 1]]``."""
+    order = np.argsort(frame_of_row, kind="stable")
+    return order, np.searchsorted(frame_of_row[order], np.arange(n_frames + 1))
+
+
+def _log_frames(rec, drive: Drive, cands: Candidates, clusters: CurbClusters, progress: bool) -> None:
+    """Per frame: the pose, the candidates, the clusters coloured by the curb they joined."""
+    origin, t0 = drive.local_origin_utm, drive.t0_ns * 1e-9
+    n = int(cands.frame.max(initial=-1)) + 1
+    order, bounds = _frame_rows(cands.frame, n)
+    c_order, c_bounds = _frame_rows(clusters.points["frame"], n)
+    stamps = dict(zip(cands.frames["index"].tolist(), cands.frames["stamp"].tolist()))
+    for f in tqdm(sorted(stamps), desc="pipeline.rrd", unit="frame", disable=not progress):
+        rec.set_time("frame", sequence=int(f))
+        rec.set_time("sensor_time", timestamp=t0 + stamps[f])
+        log_pose(rec, drive.poses.at(stamps[f]), origin)
+        rows = order[bounds[f]:bounds[f + 1]] if f < n else np.zeros(0, int)
+        log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=[(0, 90, 255)], radii=0.05)
+        crow = c_order[c_bounds[f]:c_bounds[f + 1]] if f < n else np.zeros(0, int)
+        log_points_world(rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]),
+                         radii=0.05)
+
+
+def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bool, image_every: int) -> None:
+    """Every ``image_every``-th frame: the camera images, their semantics, the candidates' pixels."""
+    cams = list(drive.rig.cameras)
+    n = int(cands.frame.max(initial=-1)) + 1
+    order, bounds = _frame_rows(cands.frame, n)
+    stamps = set(cands.frames["index"].tolist())
+    for frame in drive.frames(step=image_every, with_labels=with_labels):
+        if frame.index not in stamps:
+            continue
+        rec.set_time("frame", sequence=frame.index)
+        rows = order[bounds[frame.index]:bounds[frame.index + 1]] if frame.index < n else order[:0]
+        for name, im in frame.images.items():
+            root = image_path(name)
+            rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))
+            labels = im.labels if semantics is None else semantics(im)
+            if labels is not None:
+                rec.log(f"{root}/semantics", rr.SegmentationImage(labels, opacity=0.35))
+            mine = rows[cands.camera[rows] == cams.index(name)] if name in cams else rows[:0]
+            rec.log(f"{root}/candidates", rr.Points2D(cands.uv[mine], colors=[(0, 90, 255)], radii=2.5))
+
+
+def _log_results(rec, drive: Drive, layout: RunLayout, combo: Combination, clusters: CurbClusters,
+                 methods) -> np.ndarray:
+    """Static results: every method's final curbs, the main method's filtered points and curves per
+    filter, the main combination's points over the HD map and coloured by their error (returned)."""
+    origin, sem, method = drive.local_origin_utm, combo.semantics, combo.clustering
+    for m in methods:
+        p = layout.curbs(sem, m)
+        if p.exists():
+            cl = clusters if m == method else CurbClusters.load(p)
+            log_points_world(rec, f"{CLUSTERS}_final/{m}", cl.points_utm, origin, colors=curb_colors(cl.curb),
+                             radii=0.04, static=True)
+    pts = clusters.points_utm  # the main combination's points
+    for fname in ("delaunay", "ransac"):
+        p = layout.filtered(Combination(sem, method, fname))
+        if not p.exists():
+            continue
+        fc = FilteredCurbs.load(p)
+        if fname == combo.filter:
+            pts = fc.points_utm
+        log_points_world(rec, f"{FILTERED}/{fname}/points", fc.points_utm, origin, colors=curb_colors(fc.curb),
+                         radii=0.04, static=True)
+        strips = [c - origin for pieces in fc.curves() for c in pieces if len(c) >= 2]
+        rec.log(f"{FILTERED}/{fname}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06), static=True)
+    if drive.curbs and len(pts):
+        d, _ = CurbIndex(drive.curbs).query(pts)
+        palette = np.array([[40, 200, 60], [240, 220, 0], [255, 140, 0], [230, 30, 30]], np.uint8)
+        colors = palette[np.digitize(d, [0.1, 0.2, 0.3], right=True)]
+        log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
+        log_points_world(rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04,
+                         static=True)
+    return pts
+
+
+def write_pipeline_recording(drive: Drive, layout: RunLayout, combo: Combination, rows: list[EvaluationRow] | None,
+                             methods=("dbscan",), semantics=None, image_every: int = 10, progress: bool = True,
+                             path: str | Path | None = None) -> Path:
+    """Every stage of the main job in one recording (``pipeline.rrd``), from the artifacts of the
+    run (so it is complete however many stages a re-run reused):
+
+    * static: rig, trajectory, HD-map curbs (green);
+    * per frame (timeline ``frame``): the pose, the main semantics' candidates, the main method's
+      clusters coloured by the curb they joined; every ``image_every``-th frame the camera images
+      with the semantics (``semantics``, a semantic source run again on them; None: the drive's
+      label images) and the candidates' pixels;
+    * static results: every method's final curbs, the main method's filtered points (inliers)
+      and curves per filter, the main combination's points in blue over the green HD map (the
+      paper's Fig. 1) and coloured by their distance to the ground truth (green within 0.1 m,
+      yellow 0.2, orange 0.3, red beyond);
+    * with ``rows`` (Table II), the per-segment error along the route and precision / recall
+      against the tolerance as plots (:func:`log_evaluation`).
+    """
+    cands = Candidates.load(layout.candidates(combo.semantics))
+    clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
+    path = Path(path) if path else layout.recording
+    with recording(path, "curbkit", pipeline_blueprint(list(drive.rig.cameras))) as rec:
+        log_drive_static(rec, drive)
+        _log_frames(rec, drive, cands, clusters, progress)
+        _log_images(rec, drive, cands, semantics, combo.semantics == "oracle", image_every)
+        rec.reset_time()
+        pts = _log_results(rec, drive, layout, combo, clusters, methods)
+        if drive.curbs and len(pts) and rows:
+            log_evaluation(rec, rows, drive.curbs, drive.poses.T_world_base[:, :3, 3], combo)
+    return path
