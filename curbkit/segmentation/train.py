@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from curbkit.classes import CLASSES, CURB, NUM_CLASSES
 from curbkit.config import apply_overrides, to_dict
+from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.segmentation import SegmenterError
 from curbkit.segmentation.data import Augment, build_cache, class_frequencies, load_cache
@@ -227,8 +228,9 @@ def _train_step(model, opt, cfg: TrainConfig, step: int, images, labels, aug: Au
     return loss
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None) -> Path:
-    """Train (or resume) into ``out_dir``; returns the checkpoint path."""
+def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True,
+          observer: StageObserver = NULL_OBSERVER) -> Path:
+    """Train (or resume) into ``out_dir``; returns the checkpoint path.  ``observer`` sees every step."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt = out / "checkpoint.pt"
@@ -259,10 +261,7 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True, rec=None
             log.info("step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f", step, entry["loss"],
                      entry["val"]["curb_iou"], entry["val"]["miou"])
         history.append(entry)
-        if rec is not None:
-            from curbkit.viz.rerun_log import log_training_step
-
-            log_training_step(rec, entry)
+        observer.training_step(entry)
         bar.update(1)
         bar.set_postfix(loss=f"{entry['loss']:.3f}")
         if step % cfg.checkpoint_every == 0 or step == cfg.iterations:

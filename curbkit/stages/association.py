@@ -32,7 +32,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,7 +45,9 @@ from curbkit.config import to_dict
 from curbkit.io.drive import Drive
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.files import atomic_write_text, check_lengths, load_npz, save_npz
+from curbkit.io.parts import ResumableParts
 from curbkit.paths import project_root
+from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.config import ConfigError
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 
@@ -189,113 +190,92 @@ def _config_hash(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") 
     return hashlib.sha256(key.encode()).hexdigest()[:16]
 
 
-def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, rec=None, progress: bool = True,
-                  overwrite: bool = False, max_frames: int | None = None, semantics=None,
-                  rec_image_every: int = 1) -> Path:
+def _semantics_key(semantics) -> str:
+    if semantics is None:
+        return ""
+    return getattr(semantics, "cache_key", None) or \
+        f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}"
+
+
+def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, observer: StageObserver = NULL_OBSERVER,
+                  progress: bool = True, overwrite: bool = False, max_frames: int | None = None,
+                  semantics=None) -> Path:
     """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``.
 
     ``semantics`` overrides the source named by ``cfg.semantics`` (any callable
     ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter); its ``cache_key`` attribute,
-    or its qualified name, keys the cached parts and result.  With a recording ``rec``,
-    every frame's candidates are logged and every ``rec_image_every``-th frame's images."""
+    or its qualified name, keys the cached parts and result.  ``observer`` sees every frame's
+    association and the candidates (a finished stage: the candidates only)."""
     out = Path(out_dir)
-    result = out / "candidates.npz"
-    summary = out / "association.yaml"
-    semantics_key = "" if semantics is None else (getattr(semantics, "cache_key", None) or
-                                                  f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}")
-    key = _config_hash(cfg, drive, semantics_key) + ("" if max_frames is None else f"-first{max_frames}")
+    result, summary = out / "candidates.npz", out / "association.yaml"
+    key = _config_hash(cfg, drive, _semantics_key(semantics)) + ("" if max_frames is None else f"-first{max_frames}")
     if result.exists() and summary.exists() and not overwrite:
         if yaml.safe_load(summary.read_text()).get("key") == key:
             log.info("candidates %s already computed with this config; skipping", result)
+            observer.candidates(Candidates.load(result))
             return result
-    parts_dir = out / "parts"
-    if overwrite and parts_dir.exists():
-        shutil.rmtree(parts_dir)
-    parts_dir.mkdir(parents=True, exist_ok=True)
-    semantics = semantics if semantics is not None else semantics_for(cfg)
-    rate = next(iter(drive.rig.cameras.values())).rate_hz
-    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / rate
-    chunk = max(1, cfg.chunk_frames)
-    cams, lids = list(drive.rig.cameras), list(drive.rig.lidars)
-    meta = {"format_version": FORMAT_VERSION, "cameras": cams, "lidars": lids, "epsg": drive.epsg,
-            "local_origin_utm": [float(x) for x in drive.local_origin_utm], "t0_ns": drive.t0_ns,
+    parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
+    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / next(iter(drive.rig.cameras.values())).rate_hz
+    meta = {"format_version": FORMAT_VERSION, "cameras": list(drive.rig.cameras), "lidars": list(drive.rig.lidars),
+            "epsg": drive.epsg, "local_origin_utm": [float(x) for x in drive.local_origin_utm], "t0_ns": drive.t0_ns,
             "drive": str(drive.bag_path.parent), "config": to_dict(cfg), "sweep_window_s": window}
+    step = _FrameStep(drive, semantics if semantics is not None else semantics_for(cfg), cfg, observer)
+    _associate_parts(drive, cfg, parts, meta, step, window, max_frames, progress)
+    parts_done = parts.load_all()
+    meta["events"] = [e for p in parts_done for e in p.meta.get("events", [])]
+    cands = _deduplicate(Candidates.concatenate(parts_done, meta))
+    cands.save(result)
+    observer.candidates(cands)
+    atomic_write_text(summary, yaml.safe_dump(_stats(cands, key, cfg, drive), sort_keys=False))
+    parts.clear()
+    return result
 
-    def part_path(k: int) -> Path:
-        return parts_dir / f"part_{k:05d}.npz"
 
-    def part_done(k: int) -> bool:
-        p = part_path(k)
-        if not p.exists():
-            return False
-        try:
-            return Candidates.load(p).meta.get("key") == key
-        except Exception:  # a damaged part is simply recomputed
-            return False
-
-    first_missing = 0
-    while part_done(first_missing):
-        first_missing += 1
-    T_base_lidar = {n: l.T_base_sensor for n, l in drive.rig.lidars.items()}
+def _associate_parts(drive: Drive, cfg: AssociationConfig, parts: ResumableParts, meta: dict, step: "_FrameStep",
+                     window: float, max_frames: int | None, progress: bool) -> None:
+    """Every frame from the first missing part on, written part by part (``cfg.chunk_frames``
+    frames each); the drive is read to its end (its frame count is what ``frames()`` yields)."""
+    chunk = max(1, cfg.chunk_frames)
+    first = parts.first_missing()
     total = len(drive) if max_frames is None else min(max_frames, len(drive))
-    bar = tqdm(total=total, initial=min(first_missing * chunk, total), desc=f"associate ({cfg.semantics})",
-               unit="frame", disable=not progress)
-    buf: list[Candidates] = []
-    k_buf = None
-    done: dict[int, bool] = {}
-    events: list[dict] = []  # this part's frames skipped and images left out or without curb pixels
+    bar = tqdm(total=total, initial=min(first * chunk, total), desc=f"associate ({cfg.semantics})", unit="frame",
+               disable=not progress)
     skipped_before = len(drive.skipped)  # the drive may have been read before (another semantics)
+    buf, k_buf, events = [], None, []
 
     def flush() -> None:
-        if k_buf is not None and not done[k_buf]:
-            lo, hi = k_buf * chunk, (k_buf + 1) * chunk
-            images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
-                      for e in drive.skipped[skipped_before:] if lo <= e["frame"] < hi]
-            Candidates.concatenate(buf, {**meta, "key": key, "events": images + events}).save(part_path(k_buf))
+        if k_buf is None or parts.done(k_buf):
+            return
+        lo, hi = k_buf * chunk, (k_buf + 1) * chunk
+        images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
+                  for e in drive.skipped[skipped_before:] if lo <= e["frame"] < hi]
+        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "key": parts.key, "events": images + events}))
 
-    # the drive is read to its end (its frame count is what frames() yields, not a message count)
-    for frame in drive.frames(start=first_missing * chunk, stop=max_frames,
-                              with_labels=cfg.semantics != "model", sweep_window_s=window):
-        k = frame.index // chunk
-        if k != k_buf:
+    for frame in drive.frames(start=first * chunk, stop=max_frames, with_labels=cfg.semantics != "model",
+                              sweep_window_s=window):
+        if frame.index // chunk != k_buf:
             flush()
-            buf, k_buf, events = [], k, []
-            done[k] = part_done(k)
-        if done[k]:
-            pass  # this part is on disk already
-        elif not drive.poses.covers(frame.stamp):
-            why = drive.poses.why_not(frame.stamp)
-            log.warning("frame %d at %.3f s: %s; skipped", frame.index, frame.stamp, why)
-            events.append({"frame": int(frame.index), "kind": "frame skipped", "reason": f"camera time {why}"})
-        else:
-            buf.append(_frame_candidates(frame, drive, semantics, cfg, T_base_lidar, lids, rec, rec_image_every,
-                                         events))
+            buf, k_buf, events = [], frame.index // chunk, []
+        if not parts.done(k_buf):
+            step(frame, buf, events)
         bar.update(1)
     flush()
     bar.close()
-    n_parts = max([first_missing, *(k + 1 for k in done)])
-    parts = [Candidates.load(part_path(k)) for k in range(n_parts) if part_path(k).exists()]
-    meta["events"] = [e for p in parts for e in p.meta.get("events", [])]
-    cands = _deduplicate(Candidates.concatenate(parts, meta))
-    cands.save(result)
-    if rec is not None:
-        from curbkit.viz.rerun_log import log_accumulated_candidates
 
-        log_accumulated_candidates(rec, cands)
-    fr = cands.frames
-    stats = {"key": key, "frames": int(len(fr["index"])), "candidates": int(len(cands)),
-             "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
-             "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
-             "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
-             "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
-             **event_counts(meta["events"]),
-             "events": [f"frame {e['frame']}{' ' + e['camera'] if 'camera' in e else ''}: {e['kind']}: {e['reason']}"
-                        for e in meta["events"] if e["kind"] != "no curb pixels"][:50],
-             "config": to_dict(cfg),
-             "drive": str(drive.bag_path.parent)}
-    atomic_write_text(summary, yaml.safe_dump(stats, sort_keys=False))
-    shutil.rmtree(parts_dir, ignore_errors=True)
-    return result
+
+def _stats(cands: Candidates, key: str, cfg: AssociationConfig, drive: Drive) -> dict:
+    """``association.yaml``: the key, counts per step, the events, the config."""
+    fr, events = cands.frames, cands.meta["events"]
+    return {"key": key, "frames": int(len(fr["index"])), "candidates": int(len(cands)),
+            "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
+            "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
+            "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
+            "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+            **event_counts(events),
+            "events": [f"frame {e['frame']}{' ' + e['camera'] if 'camera' in e else ''}: {e['kind']}: {e['reason']}"
+                       for e in events if e["kind"] != "no curb pixels"][:50],
+            "config": to_dict(cfg),
+            "drive": str(drive.bag_path.parent)}
 
 
 def _decode_drops(frame, drive: Drive) -> int:
@@ -329,12 +309,32 @@ def event_counts(events: list[dict]) -> dict:
             "images_without_curb_pixels": n("no curb pixels")}
 
 
-def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, rec,
-                      rec_image_every: int = 1, events: list | None = None) -> Candidates:
+class _FrameStep:
+    """One frame of the association: skipped (with its reason) when the poses do not cover it,
+    else its candidates appended to the part's buffer."""
+
+    def __init__(self, drive: Drive, semantics, cfg: AssociationConfig, observer: StageObserver):
+        self.drive, self.semantics, self.cfg, self.observer = drive, semantics, cfg, observer
+        self.T_base_lidar = {n: sensor.T_base_sensor for n, sensor in drive.rig.lidars.items()}
+        self.lidars = list(drive.rig.lidars)
+
+    def __call__(self, frame, buf: list, events: list) -> None:
+        poses = self.drive.poses
+        if not poses.covers(frame.stamp):
+            why = poses.why_not(frame.stamp)
+            log.warning("frame %d at %.3f s: %s; skipped", frame.index, frame.stamp, why)
+            events.append({"frame": int(frame.index), "kind": "frame skipped", "reason": f"camera time {why}"})
+            return
+        buf.append(_frame_candidates(frame, self.drive, self.semantics, self.cfg, self.T_base_lidar, self.lidars,
+                                     self.observer, events))
+
+
+def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids,
+                      observer: StageObserver, events: list) -> Candidates:
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
     sem = {name: semantics(im) for name, im in frame.images.items()}
     for name, labels in sem.items():
-        if events is not None and not (labels == CURB).any():
+        if not (labels == CURB).any():
             events.append({"frame": int(frame.index), "camera": name, "kind": "no curb pixels",
                            "reason": "the semantics mark no curb in this image"})
     res = associate_frame(cloud, drive.rig.cameras, sem, radius_px=cfg.radius_px, zbuffer=cfg.zbuffer,
@@ -365,8 +365,5 @@ def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_
               "candidates": np.array([n], np.int64),
               "dropped_time": np.array([s["dropped_time"]], np.int64),
               "dropped_nonfinite": np.array([s["dropped_nonfinite"] + _decode_drops(frame, drive)], np.int64)}
-    if rec is not None:
-        from curbkit.viz.rerun_log import log_association
-
-        log_association(rec, frame, drive, cloud, res, sem, pts["points_utm"], images=frame.index % rec_image_every == 0)
+    observer.association_frame(frame, drive, cloud, res, sem, pts["points_utm"])
     return Candidates(pts, frames)

@@ -1,0 +1,65 @@
+"""Resumable work in numbered parts: a stage that writes its result part by part survives an
+interruption and resumes at the first part that is missing (or was written with another key).
+
+``parts = ResumableParts(directory, key, load)``; ``parts.done(k)`` says whether part ``k`` is on
+disk with this ``key`` (a damaged part counts as missing), ``parts.first_missing()`` where work
+resumes, ``parts.write(k, artifact)`` saves one (the artifact's ``save(path)``, which is atomic),
+``parts.load_all(n)`` the parts 0..n-1 that exist, ``parts.clear()`` removes them once the stage
+has written its result.  Any artifact with ``.meta['key']`` and ``.save(path)`` works.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["ResumableParts"]
+
+
+class ResumableParts:
+    def __init__(self, directory: str | Path, key: str, load: Callable[[Path], Any], fresh: bool = False):
+        self.directory = Path(directory)
+        self.key = key
+        self._load = load
+        self._done: dict[int, bool] = {}
+        if fresh and self.directory.exists():
+            shutil.rmtree(self.directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+
+    def path(self, k: int) -> Path:
+        return self.directory / f"part_{k:05d}.npz"
+
+    def done(self, k: int) -> bool:
+        if k not in self._done:
+            self._done[k] = self._valid(k)
+        return self._done[k]
+
+    def _valid(self, k: int) -> bool:
+        p = self.path(k)
+        if not p.exists():
+            return False
+        try:
+            return self._load(p).meta.get("key") == self.key
+        except Exception:  # a damaged part is simply recomputed
+            return False
+
+    def first_missing(self) -> int:
+        k = 0
+        while self.done(k):
+            k += 1
+        return k
+
+    def write(self, k: int, artifact) -> None:
+        artifact.save(self.path(k))
+        self._done[k] = True
+
+    def count(self) -> int:
+        """One past the highest part seen so far (done or written)."""
+        return max([0, *(k + 1 for k, d in self._done.items() if d)])
+
+    def load_all(self) -> list:
+        return [self._load(self.path(k)) for k in range(self.count()) if self.path(k).exists()]
+
+    def clear(self) -> None:
+        shutil.rmtree(self.directory, ignore_errors=True)

@@ -1,0 +1,83 @@
+"""The stages' observer that logs to rerun (:class:`curbkit.observer.StageObserver`)."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from curbkit.viz.rerun_log import (
+    log_accumulated_candidates,
+    log_association,
+    log_curbs,
+    log_filtered_curb,
+    log_tracker_frame,
+    log_training_step,
+    recording,
+)
+
+__all__ = ["RerunObserver", "recording_sink", "add_recording_args"]
+
+
+class RerunObserver:
+    """Logs every stage step to ``rec``; camera images every ``image_every``-th frame."""
+
+    def __init__(self, rec: rr.RecordingStream, image_every: int = 1):
+        self.rec = rec
+        self.image_every = max(1, int(image_every))
+
+    def association_frame(self, frame, drive, cloud, result, semantics, candidates_utm) -> None:
+        log_association(self.rec, frame, drive, cloud, result, semantics, candidates_utm,
+                        images=frame.index % self.image_every == 0)
+
+    def candidates(self, candidates) -> None:
+        log_accumulated_candidates(self.rec, candidates)
+
+    def tracker_frame(self, frame, tracker, roots, points_utm, origin_utm, events) -> None:
+        log_tracker_frame(self.rec, frame, tracker, roots, points_utm, np.asarray(origin_utm), events)
+
+    def curbs(self, clusters) -> None:
+        log_curbs(self.rec, clusters)
+
+    def filtered_curb(self, curb, points_utm, result, method, origin_utm) -> None:
+        log_filtered_curb(self.rec, curb, points_utm, result, method, np.asarray(origin_utm))
+
+    def training_step(self, entry) -> None:
+        log_training_step(self.rec, entry)
+
+
+def add_recording_args(parser) -> None:
+    """``--rrd FILE`` / ``--connect [URL]`` / ``--spawn``: where a verb's recording goes (none: no recording)."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--rrd", default=None, metavar="FILE", help="write a rerun recording of the stage to FILE")
+    g.add_argument("--connect", nargs="?", const="", default=None, metavar="URL",
+                   help="stream the recording to a running rerun viewer (default URL: rerun's local viewer)")
+    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream the recording to it")
+
+
+@contextmanager
+def recording_sink(args, blueprint: rrb.Blueprint | None = None,
+                   application_id: str = "curbkit") -> Iterator[rr.RecordingStream | None]:
+    """The recording that the verb's ``--rrd``/``--connect``/``--spawn`` asked for, or None.
+    A file is written atomically (``FILE.partial``, renamed on success)."""
+    if getattr(args, "rrd", None):
+        with recording(args.rrd, application_id, blueprint) as rec:
+            yield rec
+        return
+    if getattr(args, "connect", None) is None and not getattr(args, "spawn", False):
+        yield None
+        return
+    rec = rr.RecordingStream(application_id)
+    if args.spawn:
+        rec.spawn(default_blueprint=blueprint)
+    else:
+        rec.connect_grpc(args.connect or None, default_blueprint=blueprint)
+    try:
+        yield rec
+        rec.flush()
+    finally:
+        rec.disconnect()
