@@ -31,6 +31,7 @@ from curbkit.geometry.transforms import PoseStream
 from curbkit.io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
 from curbkit.io.hdmap import CurbLine, read_curbs_geojson
 from curbkit.io.rig import Rig
+from curbkit.io.sync import FrameSync, SyncedFrame
 
 __all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
 
@@ -253,107 +254,53 @@ class Drive:
         lidar has a sweep starting after the frame's window.  With ``sweep_window_s > 0`` each
         frame also carries (``Frame.window``) every sweep whose mid-time lies in
         ``[stamp - w, stamp + w)``, decided in integer nanoseconds; ``w`` = half the camera
-        period uses every sweep exactly once, for the frame nearest in time.
+        period uses every sweep exactly once, for the frame nearest in time.  The rules are
+        those of :class:`curbkit.io.sync.FrameSync`; only the frames asked for are decoded.
         """
-        if step < 1 or start < 0:
-            raise ValueError(f"frames: need start >= 0 and step >= 1, got start={start}, step={step}")
-        cams, lids = self.rig.cameras, self.rig.lidars
-        topics = [c.topic for c in cams.values()] + [l.topic for l in lids.values()]
-        w_ns = int(round(sweep_window_s * 1e9))
-        period_ns = {n: int(round(l.beam.period * 1e9)) for n, l in lids.items()}
-        tol_ns = int(round(group_tol_s * 1e9))
-        recent: dict[str, list[LidarSweep]] = {n: [] for n in lids}
-        pending: list[dict[str, CameraImage]] = []
-        index = 0
-        ended = False
-        last_image_ns = 0
-
-        def stamp_ns(group: dict[str, CameraImage]) -> int:
-            return sum(im.stamp_ns for im in group.values()) // len(group)  # integer mean: float64 loses 256 ns here
-
-        def ready(k: int) -> bool:
-            group = pending[k]
-            if ended:
-                return True
-            if len(group) < len(cams) and k == len(pending) - 1:
-                return False  # its other images may still come
-            t_end = max(im.stamp_ns for im in group.values()) + w_ns
-            if all(recent[n] and recent[n][-1].stamp_ns > t_end for n in lids):
-                return True
-            # a lidar that fell silent must not hold every later frame back: give up on it once
-            # the images have run LIDAR_TIMEOUT_S past the frame's window
-            newest = max(im.stamp_ns for g in pending for im in g.values())
-            return newest > t_end + int(LIDAR_TIMEOUT_S * 1e9)
-
-        def emit(group: dict[str, CameraImage]) -> Frame:
-            t_ns = stamp_ns(group)
-            if len(group) < len(cams):
-                log.warning("frame %d at %.3f s has no image from %s", index, self.time(t_ns),
-                            sorted(set(cams) - set(group)))
-            sweeps = {}
-            for n, sw in recent.items():
-                inside = [s for s in sw if s.stamp_ns <= t_ns < s.stamp_ns + period_ns[n]]
-                if inside:
-                    sweeps[n] = inside[-1]
-                elif sw:
-                    sweeps[n] = min(sw, key=lambda s: abs(s.stamp_ns + period_ns[n] // 2 - t_ns))
-                    log.warning("frame %d: no %s sweep spans the trigger; using the nearest (%.3f s away)", index, n,
-                                abs(sweeps[n].stamp + period_ns[n] * 5e-10 - self.time(t_ns)))
-            window: tuple[LidarSweep, ...] = ()
-            if w_ns > 0:
-                window = tuple(s for n, sw in recent.items() for s in sw
-                               if t_ns - w_ns <= s.stamp_ns + period_ns[n] // 2 < t_ns + w_ns)
-            images = {n: im for n, im in group.items() if im.image.size}  # corrupt images left out
-            return Frame(index, self.time(t_ns), images, sweeps, window)
-
-        def want(i: int) -> bool:
-            return i >= start and (stop is None or i < stop) and (i - start) % step == 0
-
-        messages = self._reader.messages(topics)
-        while True:
-            item = next(messages, None)
-            if item is None:
-                ended = True
-            else:
-                topic, _, msg = item
-                name = self._topic_sensor[topic]
-                if name in lids:
-                    recent[name].append(self._sweep(topic, msg))
-                else:
-                    ns = header_stamp_ns(msg)
-                    last_image_ns = max(last_image_ns, ns)
-                    group = next((g for g in pending if abs(stamp_ns(g) - ns) < tol_ns and name not in g), None)
-                    if group is None:
-                        group = {}
-                        pending.append(group)
-                    position = next(i for i, g in enumerate(pending) if g is group)
-                    if want(index + position):  # decode only the frames asked for
-                        try:
-                            group[name] = self._image(topic, msg, with_labels)
-                        except ImageDecodeError as e:  # skipped and counted; the frame goes on without it
-                            self.skipped.append({"frame": index + position, "sensor": name, "stamp_ns": ns,
-                                                 "reason": str(e)})
-                            log.warning("frame %d: %s; image skipped", index + position, e)
-                            group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
-                    else:
-                        group[name] = CameraImage(name, self.time(ns), ns, np.empty((0, 0, 3), np.uint8))
-            while pending and ready(0):
-                group = pending.pop(0)
-                if want(index):
-                    yield emit(group)
-                index += 1
-                if stop is not None and index >= stop:
-                    return
-            # keep the sweeps that a pending or future frame can still use
-            # (with nothing pending, the next frame can still be as old as the newest image)
-            newest_image = max((im.stamp_ns for g in pending for im in g.values()), default=last_image_ns)
-            horizon = min((min(im.stamp_ns for im in g.values()) for g in pending), default=newest_image)
-            for n, sw in recent.items():
-                cut = horizon - w_ns - 2 * period_ns[n]
-                while len(sw) > 1 and sw[0].stamp_ns + period_ns[n] < cut:
-                    sw.pop(0)
-            if ended:
+        sync = FrameSync(list(self.rig.cameras), self._periods_ns(), group_tol_ns=int(round(group_tol_s * 1e9)),
+                         window_ns=int(round(sweep_window_s * 1e9)), timeout_ns=int(LIDAR_TIMEOUT_S * 1e9),
+                         start=start, stop=stop, step=step)
+        topics = [c.topic for c in self.rig.cameras.values()] + [lidar.topic for lidar in self.rig.lidars.values()]
+        for topic, _, msg in self._reader.messages(topics):
+            sync.push(*self._event(sync, topic, msg, with_labels))
+            for out in sync.drain():
+                yield self._frame(out)
+            if sync.finished:
                 return
+        sync.finish()
+        for out in sync.drain():
+            yield self._frame(out)
+
+    def _periods_ns(self) -> dict[str, int]:
+        return {n: int(round(lidar.beam.period * 1e9)) for n, lidar in self.rig.lidars.items()}
+
+    def _event(self, sync: FrameSync, topic: str, msg, with_labels: bool) -> tuple[str, int, object]:
+        """``(sensor, stamp_ns, payload)`` of one message; images decoded only for a wanted frame."""
+        name = self._topic_sensor[topic]
+        if name in self.rig.lidars:
+            sweep = self._sweep(topic, msg)
+            return name, sweep.stamp_ns, sweep
+        ns = header_stamp_ns(msg)
+        index = sync.frame_of(name, ns)
+        if not sync.wants(index):
+            return name, ns, None  # a placeholder: the stamp is all the synchronizer needs
+        try:
+            return name, ns, self._image(topic, msg, with_labels)
+        except ImageDecodeError as e:  # skipped and counted; the frame goes on without it
+            self.skipped.append({"frame": index, "sensor": name, "stamp_ns": ns, "reason": str(e)})
+            log.warning("frame %d: %s; image skipped", index, e)
+            return name, ns, None
+
+    def _frame(self, out: SyncedFrame) -> Frame:
+        """The ``Frame`` of a closed synchronizer frame, logging what it lacks."""
+        t = self.time(out.stamp_ns)
+        if out.missing:
+            log.warning("frame %d at %.3f s has no image from %s", out.index, t, list(out.missing))
+        for n in out.nearest:
+            period_ns = self._periods_ns()[n]
+            log.warning("frame %d: no %s sweep spans the trigger; using the nearest (%.3f s away)", out.index, n,
+                        abs(out.sweeps[n].stamp + period_ns * 5e-10 - t))
+        return Frame(out.index, t, out.images, out.sweeps, out.window)
 
     def close(self) -> None:
         self._reader.close()
