@@ -4,7 +4,7 @@ curb tracker's time per frame.
     python benchmarks/bench_cluster.py [--drive default-seed0] [--repeat 3]
 
 1. The drive's accumulated oracle candidates (``outputs/<drive>/associate-oracle``, computed
-   when missing), voxel-downsampled to 0.1 m, clustered whole by
+   when missing), voxel-downsampled to ``ClusterConfig().voxel_m`` (0.1 m), clustered whole by
    ``sklearn.cluster.DBSCAN(eps, min_samples)`` and by
    ``open3d.geometry.PointCloud.cluster_dbscan(eps, min_points)`` with the same parameters;
    the adjusted Rand index of the two labelings is printed (the algorithms agree up to
@@ -21,15 +21,15 @@ import argparse
 import time
 
 import numpy as np
-
 from common import best_of, write_result
-from curbkit.stages.association import Candidates, run_associate
-from curbkit.algorithms.clustering import voxel_downsample
-from curbkit.stages.association import AssociationConfig
+
 from curbkit.algorithms.clustering import ClusterConfig
-from curbkit.stages.clustering import track
+from curbkit.config import to_dict
+from curbkit.geometry.polyline import voxel_grid
 from curbkit.io.drive import Drive
 from curbkit.paths import outputs_dir, resolve_drive
+from curbkit.stages.association import AssociationConfig, Candidates, run_associate
+from curbkit.stages.clustering import track
 
 
 def main() -> None:
@@ -48,8 +48,9 @@ def main() -> None:
         with Drive.open(resolve_drive(args.drive)) as d:
             run_associate(AssociationConfig(), d, path.parent)
     cands = Candidates.load(path)
+    cfg = ClusterConfig()
     pts = cands.points_utm - cands.points_utm.mean(0)
-    vox, _ = voxel_downsample(pts, 0.1)
+    vox = voxel_grid(pts, cfg.voxel_m)[0]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vox))
     res = {}
     t_sk = best_of(lambda: res.__setitem__("sk", DBSCAN(eps=args.eps, min_samples=args.min_samples).fit_predict(vox)),
@@ -57,12 +58,13 @@ def main() -> None:
     t_o3d = best_of(lambda: res.__setitem__("o3d", np.asarray(pcd.cluster_dbscan(args.eps, args.min_samples))),
                     args.repeat)
     ari = adjusted_rand_score(res["sk"], res["o3d"])
-    print(f"cloud: {len(cands):,} candidates -> {len(vox):,} points at 0.1 m; eps {args.eps} m, min {args.min_samples}")
+    print(f"cloud: {len(cands):,} candidates -> {len(vox):,} points at {cfg.voxel_m} m; eps {args.eps} m, "
+          f"min {args.min_samples}")
     print(f"  sklearn DBSCAN       {t_sk * 1e3:8.1f} ms  ({res['sk'].max() + 1} clusters)")
     print(f"  open3d cluster_dbscan {t_o3d * 1e3:7.1f} ms  ({res['o3d'].max() + 1} clusters)  "
           f"sklearn/open3d time ratio {t_sk / t_o3d:.2f}, adjusted Rand index {ari:.4f}")
     t = time.perf_counter()
-    labels, curbs, tr, times = track(cands.points_utm, cands.frame, ClusterConfig())
+    labels, curbs, tr, times = track(cands.points_utm, cands.frame, cfg)
     stage = time.perf_counter() - t
     print(f"tracker: {len(times)} frames, median {np.median(times) * 1e3:.1f} ms/frame, "
           f"p95 {np.percentile(times, 95) * 1e3:.1f} ms; whole stage {stage:.1f} s "
@@ -73,7 +75,7 @@ def main() -> None:
         "sklearn_over_open3d": t_sk / t_o3d, "adjusted_rand_index": ari,
         "tracker_ms_per_frame_median": float(np.median(times) * 1e3),
         "tracker_ms_per_frame_p95": float(np.percentile(times, 95) * 1e3), "tracker_stage_s": stage,
-        "frames": int(len(times)), "curbs": len(curbs)})
+        "frames": int(len(times)), "curbs": len(curbs), "tracker_config": to_dict(cfg)})
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from contextlib import nullcontext
 from pathlib import Path
 
 from curbkit.paths import drive_dir, outputs_dir
+from curbkit.viz.observer import add_recording_args
 
 __all__ = ["main"]
 
@@ -55,7 +56,7 @@ def cmd_info(args) -> int:
 
 def cmd_visualize(args) -> int:
     from curbkit.io.drive import Drive
-    from curbkit.viz.rerun_log import write_drive_recording
+    from curbkit.viz.recordings import write_drive_recording
 
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / f"{Path(args.drive).name}.rrd"
@@ -80,18 +81,27 @@ def _association_config(args):
 
 
 def cmd_associate(args) -> int:
-    from curbkit.viz import rerun_log as viz
-    from curbkit.stages.association import run_associate
     from curbkit.io.drive import Drive
+    from curbkit.stages.association import run_associate
+    from curbkit.viz.observer import recording_sink
+    from curbkit.viz.rerun_log import default_blueprint
 
     cfg = _association_config(args)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
-        rrd = viz.recording(args.rrd, blueprint=viz.default_blueprint(list(d.rig.cameras))) if args.rrd else nullcontext()
-        with rrd as rec:
-            path = run_associate(cfg, d, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+        with recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
+            path = run_associate(cfg, d, out, observer=_observer(rec), progress=not args.no_progress,
+                                 overwrite=args.overwrite)
     print(path)
     return 0
+
+
+def _observer(rec):
+    """The stages' observer: rerun logging when the verb records, else none."""
+    from curbkit.observer import NULL_OBSERVER
+    from curbkit.viz.observer import RerunObserver
+
+    return NULL_OBSERVER if rec is None else RerunObserver(rec)
 
 
 def _cluster_config(args):
@@ -118,13 +128,13 @@ def cmd_cluster(args) -> int:
 
 
 def cmd_filter(args) -> int:
-    import json
-
+    from curbkit.config import apply_overrides, load_overrides
     from curbkit.viz import rerun_log as viz
-    from curbkit.stages.filtering import FilterConfig
-    from curbkit.stages.filtering import run_filter
+    from curbkit.stages.filtering import FilterConfig, run_filter
 
-    cfg = FilterConfig(method=args.method, params=json.loads(args.params) if args.params else {})
+    cfg = load_overrides(FilterConfig(), args.filter_config) if args.filter_config else FilterConfig()
+    cfg = apply_overrides(cfg, {"method": args.method} if args.method else {})
+    cfg.method_params()  # an unknown method stops here, named
     curbs = Path(args.curbs)
     out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
     with viz.recording(args.rrd) if args.rrd else nullcontext() as rec:
@@ -164,15 +174,18 @@ def cmd_run(args) -> int:
     """The main job: the drive (generated, cached), segmentation with the shipped model, association,
     clustering (every method), both filters, evaluation, export, report and one recording."""
     from curbkit.io.drive import Drive
-    from curbkit.pipeline import FILTERS, MAIN, METHODS, run_pipeline
+    from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
     from curbkit.sim.drive import generate_drive
 
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     progress = not args.no_progress
-    acfg = _association_config(args)  # a bad config file stops the run here, named
-    ccfg = _cluster_config(args)
+    config = PipelineConfig(semantics=(args.semantics,) if args.semantics else (),
+                            methods=(args.method,) if args.method else METHODS, filters=FILTERS,
+                            main=((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2]), jobs=args.jobs,
+                            association=_association_config(args),  # a bad config file stops the run here, named
+                            cluster=_cluster_config(args))
     t0 = time.perf_counter()
     if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
         Drive.open(drive_path).close()  # a missing or malformed drive stops the run here, named
@@ -180,32 +193,32 @@ def cmd_run(args) -> int:
     else:
         logging.info("drive -> %s", drive_path)
         generate_drive(cfg, drive_path, progress=progress)
-    semantics = (args.semantics,) if args.semantics else None
-    methods = (args.method,) if args.method else METHODS
-    main = ((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2])
-    m = run_pipeline(drive_path, out_dir, semantics=semantics, methods=methods, filters=FILTERS, main=main,
-                     jobs=args.jobs, progress=progress, association=acfg, cluster=ccfg)
-    s = m["summary"]
-    for sem, fr in s["frames"].items():
+    result = run_pipeline(drive_path, out_dir, config, progress=progress)
+    _print_run(result, config)
+    names = [p.name for p in result.layout.deliverables if p.exists()]
+    print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: {', '.join(names)}")
+    return 0
+
+
+def _print_run(result, config) -> None:
+    """The counts per semantic source and the main method's rows."""
+    for sem, fr in result.metrics["summary"]["frames"].items():
         print(f"{sem}: {fr['frames_read']} of {fr['frames_in_drive']} frames read, {fr['frames_skipped']} skipped, "
               f"{fr['images_skipped']} images skipped, {fr['images_without_curb_pixels']} images without curb pixels, "
               f"{fr['points_dropped_nonfinite']:,} non-finite points dropped ({fr['frames_with_nonfinite_points']} frames), "
               f"{fr['candidates']:,} candidates")
         for reason in fr["skip_reasons"][:5]:
             print(f"  skipped: {reason}")
-    for r in m["combinations"]:
-        if r["clustering"] == main[1] and not m["evaluated"]:
-            print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
-                  f"{r['curve_length_m']:.0f} m of curves (no HD map: not evaluated)")
-        elif r["clustering"] == main[1]:
-            print(f"{r['semantics']}/{r['clustering']}/{r['filter']}: {r['curbs_found']} curbs, {r['detections']:,} points, "
-                  f"Chamfer {r['chamfer_auto_m2']:.4f} m² (median {r['chamfer_auto_median_m2']:.4f}), "
-                  f"L2 {r['normalized_l2_manual_m']:.3f} m, precision@0.2 {r['precision@0.2']:.3f}, "
-                  f"completeness {r['completeness']:.3f}, filter outcomes {r['filter_status'] or '-'}")
-    names = [n for n in ("report.md", "metrics.json", "table2.md", "curbs.geojson", "curbs.osm", "pipeline.rrd")
-             if (out_dir / n).exists()]
-    print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: {', '.join(names)}")
-    return 0
+    for r in result.rows:
+        if r.combination.clustering != config.main[1]:
+            continue
+        head = f"{r.combination.name}: {r.curbs_found} curbs, {r.detections:,} points"
+        if not r.evaluated:
+            print(f"{head}, {r.curve_length_m:.0f} m of curves (no HD map: not evaluated)")
+            continue
+        print(f"{head}, Chamfer {r.chamfer_auto_mean_m2:.4f} m² (median {r.chamfer_auto_median_m2:.4f}), "
+              f"L2 {r.normalized_l2_m:.3f} m, precision@0.2 {r.points.at(0.2).precision:.3f}, "
+              f"completeness {r.points.completeness:.3f}, filter outcomes {r.filter_status or '-'}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -245,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("drive")
     association_options(a)
     a.add_argument("--out", default=None, help="output directory (default outputs/<drive>/associate-<semantics>)")
-    a.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    add_recording_args(a)
     a.add_argument("--overwrite", action="store_true")
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(func=cmd_associate)
@@ -265,8 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("filter", help="outlier removal per curb: Delaunay (medial axis) or RANSAC")
     f.add_argument("curbs", help="a curbs.npz of the cluster stage")
-    f.add_argument("--method", default="delaunay", help="delaunay | ransac")
-    f.add_argument("--params", default=None, help='JSON keyword arguments of the filter, e.g. \'{"keep_mads": 2}\'')
+    f.add_argument("--method", default=None, help="delaunay | ransac (default: the config's, delaunay)")
+    f.add_argument("--filter-config", default=None,
+                   help="YAML overrides of FilterConfig, e.g. 'method: ransac' and 'ransac: {residual_m: 0.1}'")
     f.add_argument("--out", default=None, help="output directory (default beside the curbs' directory)")
     f.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
     f.add_argument("--overwrite", action="store_true")

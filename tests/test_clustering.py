@@ -3,12 +3,22 @@
 import numpy as np
 import pytest
 
-from curbkit.algorithms.clustering import (METHODS, ClusteringError, CurbTracker, boundary_points, cluster, principal_path,
-                                split_by_height, voxel_downsample)
-from curbkit.algorithms.clustering import ClusterConfig
-from curbkit.stages.clustering import CurbClusters, CurbClustersError, run_cluster, track
+from curbkit.algorithms.clustering import (
+    METHODS,
+    BirchParams,
+    ClusterConfig,
+    ClusteringError,
+    CurbTracker,
+    DbscanParams,
+    OpticsParams,
+    boundary_points,
+    cluster,
+    principal_path,
+    split_by_height,
+)
 from curbkit.algorithms.ground_truth import clustering_scores
 from curbkit.sim.shapes import curb_line, frames_along, sample_curb
+from curbkit.stages.clustering import CurbClusters, CurbClustersError, run_cluster, track
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
 
@@ -42,19 +52,28 @@ def test_cluster_small_and_bad_input():
     assert cluster(np.zeros((0, 3))).shape == (0,)
     few = np.random.default_rng(0).normal(size=(3, 3)) * 0.01
     assert (cluster(few, min_points=8) == -1).all()  # fewer points than a cluster needs: all noise
-    with pytest.raises(ClusteringError, match="unknown parameter"):
-        cluster(few, "dbscan", epsilon=1.0)
+    with pytest.raises(ClusteringError, match="'dbscan': expected DbscanParams parameters, got OpticsParams"):
+        cluster(few, "dbscan", OpticsParams())
+    with pytest.raises(ClusteringError, match="expected DbscanParams parameters, got dict"):
+        cluster(few, "dbscan", {"eps": 1.0})
     with pytest.raises(ClusteringError, match="expected one of"):
         cluster(few, "kmeans")
     with pytest.raises(ClusteringError, match="NaN"):
         cluster(np.full((5, 3), np.nan))
 
 
-def test_voxel_downsample_keeps_every_point_mapped():
-    pts = np.random.default_rng(0).uniform(0, 2, (5000, 3))
-    vox, inv = voxel_downsample(pts, 0.5)
-    assert len(vox) <= 64 and inv.shape == (5000,)
-    assert np.all(np.abs(vox[inv] - pts) <= 0.5 * np.sqrt(3))
+def test_typed_parameters_reach_the_backend():
+    """Two lines 1.5 m apart end to end: one cluster with eps 2 m, two with the default 1 m."""
+    a, _, _ = sample_curb(curb_line("straight", 10.0), density=60, rng=0)
+    b, _, _ = sample_curb(curb_line("straight", 10.0, origin=(11.5, 0, 0)), density=60, rng=1)
+    pts = np.concatenate([a, b]) + UTM
+    assert cluster(pts).max() == 1 and cluster(pts, "dbscan", DbscanParams(eps=2.0)).max() == 0
+    assert (cluster(pts, voxel_m=0.1, min_points=10_000) == -1).all()  # the shared parameters too
+    cfg = ClusterConfig(method="birch", birch=BirchParams(distance_threshold=2.0))
+    assert CurbTracker(cfg).params == BirchParams(distance_threshold=2.0) == cfg.method_params()
+    assert ClusterConfig().method_params() == DbscanParams()
+    with pytest.raises(ClusteringError, match="expected one of"):
+        CurbTracker(ClusterConfig(method="kmeans"))  # fails when built, before any frame
 
 
 def test_parallel_curbs_8m_apart_stay_two():

@@ -1,8 +1,7 @@
 import pytest
 
-from curbkit.sim.config import PRESETS, load_drive_config
-
 from curbkit.config import ConfigError, to_dict
+from curbkit.sim.config import PRESETS, load_drive_config
 
 
 def test_presets_resolve():
@@ -31,3 +30,31 @@ def test_yaml_overrides(tmp_path):
     p.write_text("render: {shadow: false}\n")
     with pytest.raises(ConfigError, match="render.shadow"):
         load_drive_config("ci", p)
+
+
+def test_clustering_and_filter_configs_take_nested_overrides(tmp_path):
+    """The methods' parameters are nested frozen dataclasses: overridable from a dict or YAML,
+    a typo named with a suggestion, and ``method`` picks the parameters used."""
+    from curbkit.algorithms.clustering import ClusterConfig, ClusteringError, OpticsParams
+    from curbkit.algorithms.filtering import DelaunayParams, FilterError
+    from curbkit.config import apply_overrides, load_overrides
+    from curbkit.stages.filtering import FilterConfig
+
+    cfg = apply_overrides(ClusterConfig(), {"method": "optics", "optics": {"max_eps": 2.0}, "voxel_m": 0.2})
+    assert cfg.method_params() == OpticsParams(max_eps=2.0) and cfg.voxel_m == 0.2
+    assert cfg.dbscan == ClusterConfig().dbscan  # the other methods keep their defaults
+    with pytest.raises(ConfigError, match=r"unknown key 'optics.max_esp'.*did you mean 'max_eps'"):
+        apply_overrides(ClusterConfig(), {"optics": {"max_esp": 2.0}})
+    with pytest.raises(ConfigError, match="expects an integer"):
+        apply_overrides(ClusterConfig(), {"dbscan": {"min_samples": 2.5}})
+    with pytest.raises(ClusteringError, match="expected one of"):
+        ClusterConfig(method="kmeans").method_params()
+    p = tmp_path / "filter.yaml"
+    p.write_text("delaunay: {keep_m: 0.2}\n")
+    f = load_overrides(FilterConfig(), p)
+    assert f.method_params() == DelaunayParams(keep_m=0.2) and to_dict(f)["delaunay"]["keep_m"] == 0.2
+    p.write_text("delaunay: {keep: 0.2}\n")
+    with pytest.raises(ConfigError, match=r"filter.yaml: config: unknown key 'delaunay.keep'.*did you mean 'keep_m'"):
+        load_overrides(FilterConfig(), p)
+    with pytest.raises(FilterError, match="expected one of"):
+        FilterConfig(method="kalman").method_params()

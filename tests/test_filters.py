@@ -3,7 +3,16 @@
 import numpy as np
 import pytest
 
-from curbkit.algorithms.filtering import FilterError, circumspheres, delaunay_filter, polyline_distance, ransac_filter
+from curbkit.algorithms.filtering import (
+    FILTERS,
+    DelaunayParams,
+    FilterError,
+    RansacParams,
+    circumspheres,
+    delaunay_filter,
+    polyline_distance,
+    ransac_filter,
+)
 from curbkit.sim.shapes import curb_line, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
@@ -89,7 +98,7 @@ def test_degenerate_inputs():
     assert r.status == "ok" and r.inliers.reshape(-1, 3).all(1).sum() == r.inliers.reshape(-1, 3).any(1).sum()
     flat = _curb("straight", outliers=0.1)[0]
     flat[:, 2] = UTM[2]  # coplanar points: triangulated in their plane
-    assert delaunay_filter(flat, space="xyz").status == "ok"
+    assert delaunay_filter(flat, DelaunayParams(space="xyz")).status == "ok"
     assert ransac_filter(np.zeros((2, 3))).status == "too_few_points"
     with pytest.raises(FilterError, match=r"\(N, 3\)"):
         delaunay_filter(np.zeros((5, 2)))
@@ -99,9 +108,8 @@ def test_degenerate_inputs():
 
 def test_stage_filters_every_curb(ci_candidates, tmp_path):
     from curbkit.algorithms.clustering import ClusterConfig
-    from curbkit.stages.filtering import FilterConfig
     from curbkit.stages.clustering import CurbClusters, run_cluster
-    from curbkit.stages.filtering import FilteredCurbs, run_filter
+    from curbkit.stages.filtering import FilterConfig, FilteredCurbs, run_filter
 
     curbs = run_cluster(ClusterConfig(), ci_candidates, tmp_path / "cl", progress=False)
     n = len(CurbClusters.load(curbs))
@@ -122,4 +130,39 @@ def test_a_blob_is_no_curb_line():
     assert r.status.startswith("not a thin band") and not r.inliers.any()
     pts, _, _ = _curb("straight")
     assert delaunay_filter(pts).status == "ok"
-    assert ransac_filter(blob).status == "ok" and ransac_filter(blob, min_inside=0.4).status.startswith("not a thin")
+    assert ransac_filter(blob).status == "ok"
+    assert ransac_filter(blob, RansacParams(min_inside=0.4)).status.startswith("not a thin")
+
+
+def test_typed_parameters_and_the_registry():
+    assert FILTERS["delaunay"] == (delaunay_filter, DelaunayParams) and FILTERS["ransac"].params is RansacParams
+    pts, out, _ = _curb("ring")
+    assert delaunay_filter(pts).closed and not delaunay_filter(pts, closed=False).closed  # the ring hint
+    wide = delaunay_filter(pts, DelaunayParams(keep_m=0.5))
+    assert wide.diagnostics["keep_threshold"] == 0.5 and wide.inliers.sum() > delaunay_filter(pts).inliers.sum()
+    assert ransac_filter(pts, RansacParams(degree=1)).diagnostics["degree"] == 1
+    with pytest.raises(FilterError, match="expected DelaunayParams, got RansacParams"):
+        delaunay_filter(pts, RansacParams())
+    with pytest.raises(FilterError, match="expected RansacParams, got dict"):
+        ransac_filter(pts, {"residual_m": 0.1})
+    with pytest.raises(TypeError):
+        delaunay_filter(pts, None, True)  # closed is keyword-only: a hint, not a parameter
+
+
+def test_filter_config_on_the_command_line(ci_candidates, tmp_path, capsys):
+    """``curbkit filter --filter-config YAML``: overrides of FilterConfig; a typo is named."""
+    from curbkit.algorithms.clustering import ClusterConfig
+    from curbkit.cli import main
+    from curbkit.stages.clustering import run_cluster
+    from curbkit.stages.filtering import FilteredCurbs
+
+    curbs = run_cluster(ClusterConfig(), ci_candidates, tmp_path / "cl", progress=False)
+    yml = tmp_path / "filter.yaml"
+    yml.write_text("method: ransac\nransac: {residual_m: 0.1}\n")
+    assert main(["filter", str(curbs), "--filter-config", str(yml), "--out", str(tmp_path / "f"), "--no-progress"]) == 0
+    meta = FilteredCurbs.load(tmp_path / "f" / "filtered.npz").meta
+    assert meta["method"] == "ransac" and meta["params"]["residual_m"] == 0.1
+    assert meta["config"]["ransac"]["residual_m"] == 0.1 and meta["config"]["delaunay"]["keep_m"] == 0.15
+    yml.write_text("ransac: {residual: 0.1}\n")
+    assert main(["filter", str(curbs), "--filter-config", str(yml), "--out", str(tmp_path / "x")]) == 2
+    assert "unknown key 'ransac.residual' (did you mean 'residual_m'?)" in capsys.readouterr().err

@@ -73,11 +73,12 @@ def test_pose_stream_gaps():
 
 
 def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
-    from curbkit.pipeline import run_pipeline
+    from curbkit.pipeline import PipelineConfig, run_pipeline
 
     drive, cam = bad_drive
-    m = run_pipeline(drive, tmp_path / "out", semantics=("degraded", "oracle"), methods=("dbscan",), jobs=1,
-                     progress=False, main=("oracle", "dbscan", "delaunay"), recording=False)
+    m = run_pipeline(drive, tmp_path / "out", PipelineConfig(semantics=("degraded", "oracle"), methods=("dbscan",),
+                                                             jobs=1, main=("oracle", "dbscan", "delaunay"),
+                                                             recording=False), progress=False).metrics
     assert m["summary"]["frames"]["degraded"]["images_skipped"] == 1  # each pass over the drive counts its own
     fr = m["summary"]["frames"]["oracle"]
     assert fr["images_skipped"] == 1

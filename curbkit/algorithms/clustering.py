@@ -1,11 +1,14 @@
 """Spatial clustering of curb candidates and the frame-to-frame curb tracker (paper §III-C.1).
 
-Single clouds: ``cluster(points, method="dbscan", **params) -> labels`` (int, -1 = noise)
+Single clouds: ``cluster(points, method="dbscan", params=None) -> labels`` (int, -1 = noise)
 with the scikit-learn backends of :data:`METHODS` (``dbscan``, ``optics``, ``agglomerative``,
-``birch``).  Every parameter is in metres; the defaults are tuned on the built-in drive
-(notebook 03).  Clouds are voxel-downsampled to ``voxel_m`` first (the candidates of one frame
-are far denser than a curb's geometry needs), clustered on the voxel centroids, and the labels
-are spread back to every point; clusters of fewer than ``min_points`` voxels become noise.
+``birch``), each with its frozen parameter dataclass (:class:`DbscanParams`, :class:`OpticsParams`,
+:class:`AgglomerativeParams`, :class:`BirchParams`; None = the defaults).  Every parameter is in
+metres; the defaults are tuned on the built-in drive (notebook 03).  Clouds are voxel-downsampled
+to ``voxel_m`` first (the candidates of one frame are far denser than a curb's geometry needs),
+clustered on the voxel centroids, and the labels are spread back to every point; clusters of
+fewer than ``min_points`` voxels become noise.  :class:`ClusterConfig` holds ``method``,
+``voxel_m``, ``min_points``, one field per method with its parameters, and the tracker's fields.
 
 The tracker (:class:`CurbTracker`) clusters each frame's candidates in UTM and joins a new
 cluster to earlier ones when one's *boundary points* lie within ``merge_m`` of the other's
@@ -26,19 +29,24 @@ runs of high and lowered curb become curbs of their own.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from scipy.ndimage import median_filter
+from scipy.ndimage import convolve1d, median_filter
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
+
+from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 2
 
-__all__ = ["ClusterConfig", "ALGORITHM_VERSION", "group_rows", "METHODS", "DEFAULTS", "cluster", "voxel_downsample", "principal_path", "Path1D", "boundary_points",
-           "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
+__all__ = ["ClusterConfig", "DbscanParams", "OpticsParams", "AgglomerativeParams", "BirchParams", "ClusterMethod",
+           "ALGORITHM_VERSION", "group_rows", "METHODS", "VOXEL_M", "MIN_POINTS", "cluster", "principal_path", "Path1D",
+           "boundary_points", "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
 
 log = logging.getLogger(__name__)
 
@@ -47,13 +55,59 @@ class ClusteringError(ValueError):
     pass
 
 
+#: parameters every method shares: the downsampling cell (m, 0 disables), the smallest cluster (voxels)
+VOXEL_M = 0.1
+MIN_POINTS = 8
+
+
+@dataclass(frozen=True)
+class DbscanParams:
+    """``sklearn.cluster.DBSCAN`` on the voxel centroids."""
+
+    eps: float = 1.0  # neighbourhood radius (m)
+    min_samples: int = 5  # neighbours of a core point (count)
+
+
+@dataclass(frozen=True)
+class OpticsParams:
+    """``sklearn.cluster.OPTICS`` on the voxel centroids."""
+
+    min_samples: int = 5  # neighbours of a core point (count)
+    max_eps: float = 1.0  # the largest neighbourhood searched (m)
+    eps: float = 1.0  # cluster_method dbscan: the reachability cut (m)
+    cluster_method: str = "dbscan"  # dbscan | xi
+    xi: float = 0.05  # cluster_method xi: the steepness of a cluster boundary
+
+
+@dataclass(frozen=True)
+class AgglomerativeParams:
+    """``sklearn.cluster.AgglomerativeClustering`` with a distance threshold (no cluster count)."""
+
+    distance_threshold: float = 1.0  # clusters further apart than this stay apart (m)
+    linkage: str = "single"  # single | complete | average | ward
+
+
+@dataclass(frozen=True)
+class BirchParams:
+    """``sklearn.cluster.Birch`` subclusters joined by single linkage."""
+
+    threshold: float = 0.25  # subcluster radius of the CF tree (m)
+    distance_threshold: float = 1.0  # subclusters within this join (m)
+
+
 @dataclass(frozen=True)
 class ClusterConfig:
     """Clustering and frame-to-frame curb association (issue 5, ``curbkit.algorithms.clustering``).
-    Defaults tuned on the default drive with oracle semantics (notebook 03)."""
+    Defaults tuned on the default drive with oracle semantics (notebook 03).  One field per
+    method holds its parameters; ``method`` picks the one used (:meth:`method_params`)."""
 
     method: str = "dbscan"  # dbscan | optics | agglomerative | birch
-    params: dict = field(default_factory=dict)  # the method's parameters, plus voxel_m / min_points
+    voxel_m: float = VOXEL_M  # clouds are downsampled to centroids of cells this size first (m, 0 disables)
+    min_points: int = MIN_POINTS  # clusters of fewer voxels are noise
+    dbscan: DbscanParams = DbscanParams()
+    optics: OpticsParams = OpticsParams()
+    agglomerative: AgglomerativeParams = AgglomerativeParams()
+    birch: BirchParams = BirchParams()
     merge_m: float = 2.0  # boundary point of one cluster within this of the other's points: one curb
     gap_m: float = 6.0  # ends facing each other across a gap up to this long: one curb (0 disables)
     lateral_m: float = 2.0  # ... when each end lies within this of the other's outward line
@@ -61,6 +115,10 @@ class ClusterConfig:
     split_height: bool = True  # split curbs into runs of high and lowered curb
     low_m: float = 0.06  # step height below which (and below 0.6x the curb around it) a curb is lowered
     min_curb_points: int = 60  # smaller curbs are noise
+
+    def method_params(self):
+        """The parameters of the chosen method (ClusteringError for an unknown method)."""
+        return _resolve(self.method, getattr(self, self.method, None))[1]
 
 
 def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
@@ -71,86 +129,83 @@ def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
 
 
 # ----------------------------------------------------------------------------- single clouds
-def voxel_downsample(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """Centroids of the occupied ``voxel``-sized cells and, per point, the index of its cell."""
-    points = np.asarray(points, dtype=np.float64)
-    if len(points) == 0 or voxel <= 0:
-        return points.copy(), np.arange(len(points))
-    origin = points.min(0)
-    keys = np.floor((points - origin) / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
-    sums = np.zeros((len(counts), points.shape[1]))
-    np.add.at(sums, inverse, points - origin)
-    return sums / counts[:, None] + origin, inverse
-
-
-def _dbscan(x, eps=1.0, min_samples=5):
+def _dbscan(x, p: DbscanParams):
+    """DBSCAN labels of the voxel centroids."""
     from sklearn.cluster import DBSCAN
 
-    return DBSCAN(eps=eps, min_samples=min_samples).fit_predict(x)
+    return DBSCAN(eps=p.eps, min_samples=p.min_samples).fit_predict(x)
 
 
-def _optics(x, min_samples=5, max_eps=1.0, eps=1.0, cluster_method="dbscan", xi=0.05):
+def _optics(x, p: OpticsParams):
+    """OPTICS labels of the voxel centroids."""
     from sklearn.cluster import OPTICS
 
-    return OPTICS(min_samples=min_samples, max_eps=max_eps, cluster_method=cluster_method,
-                  eps=eps if cluster_method == "dbscan" else None, xi=xi).fit_predict(x)
+    return OPTICS(min_samples=p.min_samples, max_eps=p.max_eps, cluster_method=p.cluster_method,
+                  eps=p.eps if p.cluster_method == "dbscan" else None, xi=p.xi).fit_predict(x)
 
 
-def _agglomerative(x, distance_threshold=1.0, linkage="single"):
+def _agglomerative(x, p: AgglomerativeParams):
+    """Agglomerative labels of the voxel centroids (one cluster for fewer than two)."""
     from sklearn.cluster import AgglomerativeClustering
 
     if len(x) < 2:
         return np.zeros(len(x), int)
-    return AgglomerativeClustering(n_clusters=None, distance_threshold=distance_threshold,
-                                   linkage=linkage).fit_predict(x)
+    return AgglomerativeClustering(n_clusters=None, distance_threshold=p.distance_threshold,
+                                   linkage=p.linkage).fit_predict(x)
 
 
-def _birch(x, threshold=0.25, distance_threshold=1.0):
+def _birch(x, p: BirchParams):
     """BIRCH's CF-tree summarises the cloud into subclusters of radius ``threshold``; the global
     step joins subclusters by single linkage within ``distance_threshold`` (no fixed count)."""
     from sklearn.cluster import AgglomerativeClustering, Birch
 
-    sub = Birch(threshold=threshold, n_clusters=None).fit(x)
+    sub = Birch(threshold=p.threshold, n_clusters=None).fit(x)
     centers = sub.subcluster_centers_
     if len(centers) < 2:
         return np.zeros(len(x), int)
-    glob = AgglomerativeClustering(n_clusters=None, distance_threshold=distance_threshold,
+    glob = AgglomerativeClustering(n_clusters=None, distance_threshold=p.distance_threshold,
                                    linkage="single").fit_predict(centers)
     return glob[sub.predict(x)]
 
 
-#: name -> (function, default parameters in metres / counts, tuned on the built-in drive)
+class ClusterMethod(NamedTuple):
+    """One backend of :data:`METHODS`: its function ``(points, params) -> labels`` and its parameters' dataclass."""
+
+    function: Callable[..., np.ndarray]
+    params: type
+
+
+#: name (a config's ``method`` string) -> (function, params class); defaults tuned on the built-in drive
 METHODS = {
-    "dbscan": (_dbscan, {"eps": 1.0, "min_samples": 5}),
-    "optics": (_optics, {"min_samples": 5, "max_eps": 1.0, "eps": 1.0, "cluster_method": "dbscan", "xi": 0.05}),
-    "agglomerative": (_agglomerative, {"distance_threshold": 1.0, "linkage": "single"}),
-    "birch": (_birch, {"threshold": 0.25, "distance_threshold": 1.0}),
+    "dbscan": ClusterMethod(_dbscan, DbscanParams),
+    "optics": ClusterMethod(_optics, OpticsParams),
+    "agglomerative": ClusterMethod(_agglomerative, AgglomerativeParams),
+    "birch": ClusterMethod(_birch, BirchParams),
 }
-#: parameters every method shares
-DEFAULTS = {"voxel_m": 0.1, "min_points": 8}
 
 
-def _method(method: str, params: dict) -> tuple:
+def _resolve(method: str, params) -> tuple[Callable[..., np.ndarray], object]:
+    """(function, params) of a method, ``params`` None giving its defaults; ClusteringError for an
+    unknown method or parameters of another method's type."""
     if method not in METHODS:
         raise ClusteringError(f"clustering method {method!r}: expected one of {sorted(METHODS)}")
-    fn, defaults = METHODS[method]
-    unknown = set(params) - set(defaults) - set(DEFAULTS)
-    if unknown:
-        raise ClusteringError(f"clustering method {method!r}: unknown parameter(s) {sorted(unknown)}; "
-                              f"expected {sorted(defaults) + sorted(DEFAULTS)}")
-    return fn, {**defaults, **{k: v for k, v in params.items() if k in defaults}}, \
-        {**DEFAULTS, **{k: v for k, v in params.items() if k in DEFAULTS}}
+    fn, cls = METHODS[method]
+    if params is None:
+        return fn, cls()
+    if not isinstance(params, cls):
+        raise ClusteringError(f"clustering method {method!r}: expected {cls.__name__} parameters, "
+                              f"got {type(params).__name__}")
+    return fn, params
 
 
-def cluster(points: np.ndarray, method: str = "dbscan", **params) -> np.ndarray:
+def cluster(points: np.ndarray, method: str = "dbscan", params=None, voxel_m: float = VOXEL_M,
+            min_points: int = MIN_POINTS) -> np.ndarray:
     """Cluster labels (int64, -1 = noise) of an (N, 2|3) cloud in metres.
 
-    ``params``: the method's own (see :data:`METHODS`), plus ``voxel_m`` (downsampling cell,
-    0 disables) and ``min_points`` (clusters with fewer voxels become noise).  Labels are
-    numbered 0.. by decreasing cluster size."""
-    fn, kw, common = _method(method, params)
+    ``params``: the method's parameters (its dataclass of :data:`METHODS`; None = the defaults);
+    ``voxel_m``: downsampling cell (0 disables); ``min_points``: clusters with fewer voxels become
+    noise.  Labels are numbered 0.. by decreasing cluster size."""
+    fn, params = _resolve(method, params)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] not in (2, 3):
         raise ClusteringError(f"points: expected an (N, 2) or (N, 3) array, got shape {points.shape}")
@@ -160,11 +215,11 @@ def cluster(points: np.ndarray, method: str = "dbscan", **params) -> np.ndarray:
     if n == 0:
         return np.zeros(0, np.int64)
     centre = points.mean(0)  # UTM-sized coordinates lose precision in the backends' float math
-    vox, inv = voxel_downsample(points - centre, common["voxel_m"])
-    if len(vox) < max(common["min_points"], 1):
+    vox, inv, _ = voxel_grid(points - centre, voxel_m)
+    if len(vox) < max(min_points, 1):
         return np.full(n, -1, np.int64)
-    lab = np.asarray(fn(vox, **kw), dtype=np.int64)
-    lab = _relabel(lab, common["min_points"])
+    lab = np.asarray(fn(vox, params), dtype=np.int64)
+    lab = _relabel(lab, min_points)
     return lab[inv]
 
 
@@ -226,47 +281,39 @@ def principal_path(points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5,
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return Path1D(np.zeros((0, 3)), np.zeros(0), False)
-    nodes, _ = voxel_downsample(points, node_m)
+    nodes, _, _ = voxel_grid(points, node_m)
     if len(nodes) == 1:
         return Path1D(nodes, np.zeros(1), False)
-    tree = cKDTree(nodes)
-    pairs = tree.query_pairs(link_m, output_type="ndarray")
-    n = len(nodes)
+    pairs = cKDTree(nodes).query_pairs(link_m, output_type="ndarray")
     if len(pairs) == 0:  # isolated nodes: fall back to the principal axis
-        axis = np.linalg.svd(nodes - nodes.mean(0), full_matrices=False)[2][0]
-        order = np.argsort((nodes - nodes.mean(0)) @ axis)
-        return _make_path(nodes[order], False)
-    w = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) + 1e-9
-    g = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
-    ncomp, comp = connected_components(g, directed=False)
-    if ncomp > 1:  # path through the largest component; the rest project onto it
-        big = np.argmax(np.bincount(comp))
-        keep = np.flatnonzero(comp == big)
-        g = g[keep][:, keep]
-        nodes = nodes[keep]
-    mst = minimum_spanning_tree(g)
-    d0 = dijkstra(mst, directed=False, indices=0)
-    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
-    da, pred = dijkstra(mst, directed=False, indices=a, return_predecessors=True)
-    b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
-    path = [b]
-    while path[-1] != a:
-        path.append(int(pred[path[-1]]))
-    p = nodes[path[::-1]]
+        centre, _, vt = pca_frame(nodes)
+        return _make_path(nodes[np.argsort((nodes - centre) @ vt[0])], False)
+    g, nodes = _largest_component(nodes, pairs)
+    path, length = double_sweep(minimum_spanning_tree(g))
+    p = nodes[path]
     gap = np.linalg.norm(p[0] - p[-1])
-    closed = bool(gap <= link_m and da[b] > 6 * link_m)
+    closed = bool(gap <= link_m and length > 6 * link_m)
     if smooth > 1 and len(p) >= smooth:
-        k = np.ones(smooth) / smooth
-        mode = "wrap" if closed else "nearest"
-        from scipy.ndimage import convolve1d
-
-        p = convolve1d(p, k, axis=0, mode=mode)
+        p = convolve1d(p, np.ones(smooth) / smooth, axis=0, mode="wrap" if closed else "nearest")
     return _make_path(p, closed)
 
 
+def _largest_component(nodes: np.ndarray, pairs: np.ndarray):
+    """The graph of the node pairs (weighted by their distance) and its nodes, cut to its largest
+    connected component (the rest project onto the path through it)."""
+    n = len(nodes)
+    w = np.linalg.norm(nodes[pairs[:, 0]] - nodes[pairs[:, 1]], axis=1) + 1e-9
+    g = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    ncomp, comp = connected_components(g, directed=False)
+    if ncomp == 1:
+        return g, nodes
+    keep = np.flatnonzero(comp == np.argmax(np.bincount(comp)))
+    return g[keep][:, keep], nodes[keep]
+
+
 def _make_path(p: np.ndarray, closed: bool) -> Path1D:
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    return Path1D(p, s, closed)
+    """A Path1D through the nodes ``p``, in order."""
+    return Path1D(p, cumulative_length(p), closed)
 
 
 def boundary_points(points: np.ndarray, rule: str = "ends", k: int = 2, **path_kw) -> np.ndarray:
@@ -491,21 +538,12 @@ class CurbTracker:
     ``update(points, rows, frame)`` clusters one frame's candidates and joins each new cluster
     to every earlier cluster it reaches (:func:`reaches`); curbs are the connected components
     (union-find), and a new cluster that reaches two curbs merges them (an ``event``).
-    ``finalize()`` returns the curbs, split by curb height unless ``split_height`` is False."""
+    ``finalize()`` returns the curbs, split by curb height unless ``config.split_height`` is False."""
 
-    method: str = "dbscan"
-    params: dict = field(default_factory=dict)
-    merge_m: float = 2.0
-    gap_m: float = 6.0  # rule "ends": facing ends across a gap up to this far join (0 disables)
-    lateral_m: float = 2.0
-    rule: str = "ends"
-    split_height: bool = True
-    low_m: float = 0.06
-    split_params: dict = field(default_factory=dict)
-    min_curb_points: int = 60
+    config: ClusterConfig = ClusterConfig()
 
     def __post_init__(self) -> None:
-        _method(self.method, self.params)  # fail early on bad parameters
+        self.params = self.config.method_params()  # fails early on a bad method or parameters
         self.clusters: list[_Cluster] = []
         self._parent: list[int] = []
         self.events: list[dict] = []
@@ -523,17 +561,17 @@ class CurbTracker:
         rows = np.asarray(rows)
         if len(points) == 0:
             return []
-        lab = cluster(points, self.method, **self.params)
-        voxel = {**DEFAULTS, **self.params}["voxel_m"]
+        cfg = self.config
+        lab = cluster(points, cfg.method, self.params, voxel_m=cfg.voxel_m, min_points=cfg.min_points)
         out = []
         lo_all = np.array([c.lo for c in self.clusters]).reshape(-1, 3)
         hi_all = np.array([c.hi for c in self.clusters]).reshape(-1, 3)
         for k in range(lab.max() + 1):
             sel = lab == k
             p = points[sel]
-            vox = voxel_downsample(p, max(voxel, 0.2))[0]
-            bnd, dirs = _boundary(vox, self.rule)
-            pad = max(self.merge_m, self.gap_m if self.rule == "ends" else 0.0)
+            vox = voxel_grid(p, max(cfg.voxel_m, 0.2))[0]
+            bnd, dirs = _boundary(vox, cfg.rule)
+            pad = max(cfg.merge_m, cfg.gap_m if cfg.rule == "ends" else 0.0)
             c = _Cluster(frame, rows[sel], vox, bnd, dirs, vox.min(0) - pad, vox.max(0) + pad)
             i = len(self.clusters)
             self.clusters.append(c)
@@ -544,8 +582,8 @@ class CurbTracker:
             roots = set()
             for j in near:
                 o = self.clusters[j]
-                if reaches(vox, bnd, o.vox, o.boundary, self.merge_m, self.rule, c.tree, o.tree) or (
-                        self.gap_m > 0 and _continues(bnd, dirs, o.boundary, o.dirs, self.gap_m, self.lateral_m)):
+                if reaches(vox, bnd, o.vox, o.boundary, cfg.merge_m, cfg.rule, c.tree, o.tree) or (
+                        cfg.gap_m > 0 and _continues(bnd, dirs, o.boundary, o.dirs, cfg.gap_m, cfg.lateral_m)):
                     roots.add(self._find(j))
             for r in sorted(roots):
                 ri = self._find(i)
@@ -559,6 +597,7 @@ class CurbTracker:
 
     def finalize(self, points_all: np.ndarray) -> tuple[np.ndarray, list[TrackedCurb]]:
         """Curb id per input row (-1 = noise) and the curbs; ``points_all`` are the rows' points."""
+        cfg = self.config
         labels = np.full(len(points_all), -1, np.int64)
         groups: dict[int, list[int]] = {}
         for i in range(len(self.clusters)):
@@ -570,13 +609,13 @@ class CurbTracker:
             frames = [self.clusters[m].frame for m in members]
             pts = points_all[rows]
             path = principal_path(pts)
-            if self.split_height and len(rows) >= self.min_curb_points:
-                run, runs = split_by_height(pts, low_m=self.low_m, path=path, **self.split_params)
+            if cfg.split_height and len(rows) >= cfg.min_curb_points:
+                run, runs = split_by_height(pts, low_m=cfg.low_m, path=path)
             else:
                 run, runs = np.zeros(len(rows), np.int64), [{"lowered": False, "height_m": float("nan")}]
             for r, info in enumerate(runs):
                 sel = rows[run == r]
-                if len(sel) < self.min_curb_points:
+                if len(sel) < cfg.min_curb_points:
                     continue
                 cid = len(curbs)
                 labels[sel] = cid

@@ -48,8 +48,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from curbkit.io.hdmap import CurbLine
 from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
+from curbkit.geometry.polyline import cumulative_length
+from curbkit.io.hdmap import CurbLine
 
 __all__ = ["sample_curbs", "sample_polylines", "chamfer", "nn_distances", "evaluate_points", "normalized_l2",
            "assign_automatic", "reference_mask", "RANGE_BINS", "REFERENCE_M"]
@@ -64,8 +65,7 @@ def sample_curbs(curbs: list[CurbLine], sample_m: float = 0.1) -> tuple[np.ndarr
     pts, ids, w = [], [], []
     for i, c in enumerate(curbs):
         p = c.points_utm
-        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
+        s = cumulative_length(p)
         q = np.arange(0.0, s[-1], sample_m) if s[-1] > 0 else np.zeros(1)
         pts.append(np.column_stack([np.interp(q, s, p[:, k]) for k in range(3)]))
         ids.append(np.full(len(q), i))

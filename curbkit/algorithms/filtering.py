@@ -51,26 +51,85 @@ the cost grows about linearly.
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
 within ``residual_m`` metres of the curve (an absolute threshold, as in the paper).  It cannot describe a curb that folds back on
 itself in that frame (an island ring, a U-turn): the notebook shows it.
+
+Parameters are frozen dataclasses, :class:`DelaunayParams` and :class:`RansacParams` (every field
+named above; ``delaunay_filter(points, DelaunayParams(keep_m=0.2))``), None for the defaults;
+:data:`FILTERS` maps a filter's name to its function and its parameters' class.  The ring hint
+``closed`` of :func:`delaunay_filter` is an argument of its own: it belongs to one curb, not to
+the filter's configuration.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
+
+from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.geometry.polyline import (
+    cumulative_length,
+    double_sweep,
+    pca_frame,
+    polyline_length,
+    segment_lengths,
+    shortest_path,
+    voxel_grid,
+)
+from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 6
 
-__all__ = ["ALGORITHM_VERSION", "FilterResult", "delaunay_filter", "ransac_filter", "circumspheres", "polyline_distance", "FILTERS",
-           "FilterError"]
+__all__ = ["ALGORITHM_VERSION", "FilterResult", "DelaunayParams", "RansacParams", "FilterMethod", "delaunay_filter",
+           "ransac_filter", "circumspheres", "polyline_distance", "FILTERS", "FilterError"]
 
 
 class FilterError(ValueError):
     pass
+
+
+@dataclass(frozen=True)
+class DelaunayParams:
+    """Parameters of :func:`delaunay_filter` (metres unless noted; see the module docstring)."""
+
+    radius_factor: float = 3.0  # simplices with a circumradius over this times the median are dropped
+    radius_m: float | None = None  # an absolute circumradius threshold instead (None: radius_factor)
+    keep_mads: float = 3.0  # keep_m None: the band is median + keep_mads * 1.4826 * MAD of the distances
+    min_keep_m: float = 0.05  # ... and at least this wide
+    keep_m: float | None = 0.15  # points within this of an axis are inliers (None: the MAD band above)
+    space: str = "xy"  # xy: triangulate in the ground plane | xyz: tetrahedra (the paper's variant)
+    bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis
+    corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
+    smooth: int = 9  # moving average over this many axis vertices (1: none)
+    axis_step_m: float = 0.1  # axis vertices at least this far apart along it
+    max_points: int = 30000  # above this many distinct points the axis comes from a random subset (count)
+    center_m: float = 1.0  # axis vertices move to the median of the points within this (0: not moved)
+    min_corridor_m: float = 1.0  # ... and at least this wide
+    max_pieces: int = 4  # axes per cluster at most (count)
+    piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
+    piece_min_m: float = 3.0  # a further piece spans at least this
+    piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
+    min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected
+
+
+@dataclass(frozen=True)
+class RansacParams:
+    """Parameters of :func:`ransac_filter` (see the module docstring)."""
+
+    degree: int | None = None  # polynomial degree; None chooses 1..max_degree per cluster
+    max_degree: int = 5  # the largest degree tried
+    residual_m: float = 0.15  # inliers lie within this of the curve (m), also RANSAC's threshold
+    samples: int = 200  # vertices of the fitted curve (the axis)
+    seed: int = 0  # random state of RANSAC and of the fitting subset
+    max_trials: int = 100  # RANSAC iterations per degree
+    fit_points: int = 1500  # the consensus search runs on at most this many points (all are scored)
+    min_inside: float = 0.0  # band test (0: off, the paper's RANSAC): fewer inliers than this share reject the cluster
 
 
 @dataclass
@@ -105,9 +164,6 @@ def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False) -> np.ndarray:
     """Exact distance from every point to a polyline (point-to-segment)."""
-    from curbkit.io.hdmap import CurbLine
-    from curbkit.algorithms.ground_truth import CurbIndex
-
     line = np.asarray(line, dtype=np.float64)
     if closed and len(line) > 2 and np.linalg.norm(line[0] - line[-1]) > 0:
         line = np.vstack([line, line[:1]])
@@ -115,17 +171,27 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
         return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
     pts3 = np.column_stack([points, np.zeros(len(points))]) if points.shape[1] == 2 else points
     line3 = np.column_stack([line, np.zeros(len(line))]) if line.shape[1] == 2 else line
-    step = max(float(np.median(np.linalg.norm(np.diff(line3, axis=0), axis=1))), 0.05)
+    step = max(float(np.median(segment_lengths(line3))), 0.05)
     return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
 
 
 def _check_points(points) -> np.ndarray:
+    """``points`` as an (N, 3) float64 array; FilterError for another shape or non-finite values."""
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise FilterError(f"points: expected an (N, 3) array, got shape {points.shape}")
     if not np.isfinite(points).all():
         raise FilterError("points: contains NaN or infinite coordinates")
     return points
+
+
+def _check_params(params, cls: type):
+    """``params``, or ``cls()`` for None; FilterError naming both types for parameters of another type."""
+    if params is None:
+        return cls()
+    if not isinstance(params, cls):
+        raise FilterError(f"filter parameters: expected {cls.__name__}, got {type(params).__name__}")
+    return params
 
 
 def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float, iterations: int = 4) -> float:
@@ -153,10 +219,10 @@ def _band_test(inliers: np.ndarray, min_inside: float, thr: float, curve: str) -
 
 
 def _pca_line(points: np.ndarray) -> np.ndarray:
-    c = points.mean(0)
-    u = np.linalg.svd(points - c, full_matrices=False)[2][0]
-    t = (points - c) @ u
-    return c + np.outer([t.min(), t.max()], u)
+    """The segment the points span along their principal axis."""
+    c, _, vt = pca_frame(points)
+    t = (points - c) @ vt[0]
+    return c + np.outer([t.min(), t.max()], vt[0])
 
 
 def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
@@ -164,8 +230,6 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
     joined by their shortest links (a minimum spanning tree over the pieces): a gap in a thin
     curb's triangulation (simplices over the radius threshold) does not cut its axis short.
     Returns the graph with the bridges and the nodes of the joined pieces."""
-    from scipy.sparse.csgraph import minimum_spanning_tree
-
     ncomp, comp = connected_components(g, directed=False)
     sizes = np.bincount(comp)
     big = np.flatnonzero((sizes >= max(3, min_share * len(comp))) | (sizes == sizes.max()))
@@ -197,8 +261,6 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
 def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, iterations: int = 2) -> np.ndarray:
     """Shift every axis vertex across the axis to the median lateral offset of the points within
     ``radius`` of it and ``radius / 4`` of the line across the axis there (xy), smoothed along it."""
-    from scipy.ndimage import uniform_filter1d
-
     axis = axis.copy()
     if len(axis) < 3:
         return axis
@@ -215,7 +277,7 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
             across = np.abs(d @ t[i]) <= radius / 4  # a thin slab across the axis: no bias at bends or ends
             if across.sum() >= 5:
                 shift[i] = np.median(d[across] @ nrm[i])
-        k = max(3, int(round(radius / max(np.median(np.linalg.norm(np.diff(axis[:, :2], axis=0), axis=1)), 1e-3))))
+        k = max(3, int(round(radius / max(np.median(segment_lengths(axis[:, :2])), 1e-3))))
         shift = uniform_filter1d(shift, k, mode="wrap" if closed else "nearest")
         axis[:, :2] += nrm * shift[:, None]
     return axis
@@ -223,80 +285,46 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
 
 def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15) -> bool:
     """A path whose ends come back near each other (a ring seen with a gap)."""
-    length = float(np.linalg.norm(np.diff(path_xy, axis=0), axis=1).sum())
     gap = float(np.linalg.norm(path_xy[0] - path_xy[-1]))
-    return gap <= max_gap_m and gap <= ratio * length
+    return gap <= max_gap_m and gap <= ratio * polyline_length(path_xy)
 
 
 def _resample_index(line: np.ndarray, step: float) -> np.ndarray:
     """Indices of polyline vertices at least ``step`` apart along it (first and last kept)."""
     if len(line) < 3 or step <= 0:
         return np.arange(len(line))
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
+    s = cumulative_length(line)
     idx = np.unique(np.searchsorted(s, np.arange(0.0, s[-1], step)))
     return np.unique(np.append(idx, len(line) - 1))
 
 
-def _shortest(graph, a: int, b: int) -> list[int]:
-    _, pred = dijkstra(graph, directed=False, indices=a, return_predecessors=True)
-    if pred[b] < 0 and a != b:
-        return []
-    path = [b]
-    while path[-1] != a:
-        path.append(int(pred[path[-1]]))
-    return path[::-1]
+def _dims(space: str) -> slice:
+    """The coordinates distances to the axis are measured in: xy, or all three."""
+    return slice(0, 2) if space == "xy" else slice(0, 3)
 
 
-def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: float | None = None,
-                    keep_mads: float = 3.0, min_keep_m: float = 0.05, keep_m: float | None = 0.15,
-                    closed: bool | None = None, space: str = "xy", bridge_share: float = 0.02,
-                    corridor_factor: float = 5.0, smooth: int = 9, axis_step_m: float = 0.1,
-                    max_points: int = 30000, center_m: float = 1.0, min_corridor_m: float = 1.0,
-                    max_pieces: int = 4, piece_gap_m: float = 1.0, piece_min_m: float = 3.0,
-                    piece_min_inside: float = 0.6, min_inside: float = 0.4) -> FilterResult:
-    """Delaunay filtering of one curb cluster (see the module docstring).  ``closed``: None
-    decides from the Voronoi subgraph (a second path round the other side, or ends that meet);
-    True is a hint (a ring found by the clustering stage), False never closes the axis.
-    Up to ``max_pieces`` axes per cluster (see "pieces" in the module docstring)."""
+def delaunay_filter(points: np.ndarray, params: DelaunayParams | None = None, *,
+                    closed: bool | None = None) -> FilterResult:
+    """Delaunay filtering of one curb cluster (see the module docstring); ``params`` None: the
+    defaults.  ``closed``, the ring hint: None decides from the Voronoi subgraph (a second path
+    round the other side, or ends that meet); True is a hint (a ring found by the clustering
+    stage), False never closes the axis.  Up to ``max_pieces`` axes per cluster."""
+    p = _check_params(params, DelaunayParams)
     points = _check_points(points)
     n = len(points)
     centre = points.mean(0) if n else np.zeros(3)
     local = points - centre  # UTM-sized coordinates would cost Qhull its precision
     uniq, inv = np.unique(np.round(local, 6), axis=0, return_inverse=True)
     inv = inv.ravel()
-    opts = dict(radius_factor=radius_factor, radius_m=radius_m, space=space, bridge_share=bridge_share,
-                corridor_factor=corridor_factor, smooth=smooth, axis_step_m=axis_step_m, max_points=max_points,
-                center_m=center_m, min_corridor_m=min_corridor_m)
-    axis_local, is_closed, status, diag = _medial_axis(uniq, closed, **opts)
+    axis_local, is_closed, status, diag = _medial_axis(uniq, closed, p)
     if axis_local is None:
         return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status=status,
                             diagnostics=diag)
-    dims = slice(0, 2) if space == "xy" else slice(0, 3)
+    dims = _dims(p.space)
     d_uniq = polyline_distance(uniq[:, dims], axis_local[:, dims], closed=is_closed)
-    keep_thr = keep_m if keep_m is not None else _robust_keep(d_uniq[inv], keep_mads, min_keep_m)
-    pieces = [axis_local]
-    # parts of the cluster the first axis does not reach (a branch at a junction, a far stretch
-    # the first triangulation left out): each gets an axis of its own if it is a thin band
-    tried = np.zeros(len(uniq), bool)
-    for _ in range(max_pieces - 1):
-        rest = np.flatnonzero((d_uniq > piece_gap_m) & ~tried)
-        if len(rest) < 30:
-            break
-        group = rest[_largest_group(uniq[rest, :2], piece_gap_m)]
-        tried[group] = True
-        extent = np.ptp(uniq[group, :2], axis=0).max()
-        if extent < piece_min_m:
-            continue
-        ax, _, st, _ = _medial_axis(uniq[group], False, **opts)
-        if ax is None:
-            continue
-        d_piece = polyline_distance(uniq[:, dims], ax[:, dims])
-        near = (d_piece <= piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
-        if not near.any() or np.mean(d_piece[near] <= keep_thr) < piece_min_inside:
-            continue  # a scatter of outliers, not a curb
-        pieces.append(ax)
-        d_uniq = np.minimum(d_uniq, d_piece)
-    inliers, status = _band_test(d_uniq[inv] <= keep_thr, min_inside, keep_thr, "axis")
+    keep_thr = p.keep_m if p.keep_m is not None else _robust_keep(d_uniq[inv], p.keep_mads, p.min_keep_m)
+    pieces, d_uniq = _pieces(uniq, axis_local, d_uniq, keep_thr, p)
+    inliers, status = _band_test(d_uniq[inv] <= keep_thr, p.min_inside, keep_thr, "axis")
     diag.update({"keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre,
                  "coords_origin": centre + diag["coords_offset"],
                  "pieces": [pc + centre for pc in pieces]})
@@ -304,15 +332,37 @@ def delaunay_filter(points: np.ndarray, radius_factor: float = 3.0, radius_m: fl
                         pieces=[pc + centre for pc in pieces[1:]], status=status)
 
 
+def _pieces(uniq: np.ndarray, axis: np.ndarray, d_uniq: np.ndarray, keep_thr: float,
+            p: DelaunayParams) -> tuple[list[np.ndarray], np.ndarray]:
+    """The axis and further axes of the parts it does not reach (a branch at a junction, a far
+    stretch the first triangulation left out), each a thin band; and each point's distance to them."""
+    dims = _dims(p.space)
+    pieces = [axis]
+    tried = np.zeros(len(uniq), bool)
+    for _ in range(p.max_pieces - 1):
+        rest = np.flatnonzero((d_uniq > p.piece_gap_m) & ~tried)
+        if len(rest) < 30:
+            break
+        group = rest[_largest_group(uniq[rest, :2], p.piece_gap_m)]
+        tried[group] = True
+        if np.ptp(uniq[group, :2], axis=0).max() < p.piece_min_m:
+            continue
+        ax = _medial_axis(uniq[group], False, p)[0]
+        if ax is None:
+            continue
+        d_piece = polyline_distance(uniq[:, dims], ax[:, dims])
+        near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
+        if not near.any() or np.mean(d_piece[near] <= keep_thr) < p.piece_min_inside:
+            continue  # a scatter of outliers, not a curb
+        pieces.append(ax)
+        d_uniq = np.minimum(d_uniq, d_piece)
+    return pieces, d_uniq
+
+
 def _largest_group(xy: np.ndarray, link_m: float) -> np.ndarray:
     """Indices of the largest group of points chained by links of at most ``link_m`` (on 0.25 m
     voxel centroids, so the cost stays low on dense clouds)."""
-    keys = np.floor((xy - xy.min(0)) / 0.25).astype(np.int64)
-    _, cell, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    cell = cell.ravel()
-    cent = np.zeros((len(counts), 2))
-    np.add.at(cent, cell, xy)
-    cent /= counts[:, None]
+    cent, cell, counts = voxel_grid(xy, 0.25, relative=False)
     pairs = cKDTree(cent).query_pairs(link_m, output_type="ndarray")
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(cent), len(cent)))
     _, comp = connected_components(g, directed=False)
@@ -320,134 +370,215 @@ def _largest_group(xy: np.ndarray, link_m: float) -> np.ndarray:
     return np.flatnonzero(comp[cell] == int(np.argmax(weight)))
 
 
-def _medial_axis(uniq: np.ndarray, closed: bool | None, radius_factor: float, radius_m: float | None, space: str,
-                 bridge_share: float, corridor_factor: float, smooth: int, axis_step_m: float, max_points: int,
-                 center_m: float, min_corridor_m: float):
+# ----------------------------------------------------------------------------- the medial axis
+class _NoAxis(Exception):
+    """A step of :func:`_medial_axis` found no axis: ``status`` says why, ``diagnostics`` what it had."""
+
+    def __init__(self, status: str, diagnostics: dict | None = None) -> None:
+        super().__init__(status)
+        self.status, self.diagnostics = status, diagnostics or {}
+
+
+@dataclass
+class _Mesh:
+    """The triangulation of (a sample of) one cluster's distinct points and its kept simplices."""
+
+    space: str  # DelaunayParams.space
+    dim: int  # 2: triangles (in the ground plane, or the cloud's plane), 3: tetrahedra
+    plane: np.ndarray  # (3, 3) principal axes as rows (identity for space xy)
+    sample: np.ndarray  # the points triangulated (local coordinates)
+    coords: np.ndarray  # their coordinates in the triangulation (S, dim)
+    simplices: np.ndarray
+    neighbors: np.ndarray
+    cc: np.ndarray  # circumcentres
+    radii: np.ndarray  # circumradii (inf: degenerate)
+    thr: float  # the radius threshold
+    keep: np.ndarray  # simplices under it (mask)
+    kept: np.ndarray  # ... and their indices
+
+
+@dataclass
+class _Graph:
+    """The Voronoi subgraph's joined pieces: ``nodes`` (indices into the mesh's ``kept``), their
+    graph ``sub`` (bridges included), circumcentres ``pos``, and the face-sharing ``edges`` (simplices)."""
+
+    nodes: np.ndarray
+    sub: object
+    pos: np.ndarray
+    edges: np.ndarray
+
+
+def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     """The medial axis of distinct points ``uniq`` (local coordinates): (axis, closed, status,
     diagnostics); axis None when the points cannot give one (status says why)."""
-    # flat clouds: triangulate in their plane
+    try:
+        mesh = _mesh(uniq, p)
+        graph = _voronoi_graph(mesh, p.bridge_share)
+    except _NoAxis as e:
+        return None, False, e.status, e.diagnostics
+    corridor = max(p.corridor_factor * mesh.thr, p.min_corridor_m)  # wider than a kerb's double strand
+    path, loop = _close_ring(graph, double_sweep(graph.sub)[0], closed, corridor)
+    axis = _axis_polyline(mesh, graph, path, loop, p)
+    if p.center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
+        axis = _center(axis, uniq, p.center_m, loop)
+    return axis, loop, "ok", _diagnostics(mesh, graph)
+
+
+def _plane(uniq: np.ndarray, space: str) -> tuple[int, np.ndarray]:
+    """(2 or 3, principal axes) of the triangulation: tetrahedra for ``xyz`` clouds that are not
+    flat, else triangles (flat clouds in their plane); _NoAxis for collinear or too few points."""
     if len(uniq) >= 3:
-        _, sv, vt = np.linalg.svd(uniq - uniq.mean(0), full_matrices=False)
+        _, sv, vt = pca_frame(uniq)
     else:
         sv, vt = np.zeros(3), np.eye(3)
     dim = 3 if space == "xyz" and len(uniq) >= 5 and sv[2] > 1e-6 * max(sv[0], 1e-12) else 2
-    if space == "xy":
-        vt = np.eye(3)
     if dim == 2 and len(uniq) >= 4 and sv[1] <= 1e-6 * max(sv[0], 1e-12):
-        return None, False, "collinear", {}
+        raise _NoAxis("collinear")
     if len(uniq) < dim + 2:
-        return None, False, "too_few_points", {}
-    full = uniq
-    if len(uniq) > max_points:  # the axis from a random subset; every point is still scored against it
-        uniq = uniq[np.sort(np.random.default_rng(0).choice(len(uniq), max_points, replace=False))]
-    coords = uniq if dim == 3 else (uniq - uniq.mean(0)) @ vt[:2].T
-    if space == "xy":
-        coords = uniq[:, :2] - uniq[:, :2].mean(0)
+        raise _NoAxis("too_few_points")
+    return dim, (np.eye(3) if space == "xy" else vt)
+
+
+def _mesh(uniq: np.ndarray, p: DelaunayParams) -> _Mesh:
+    """Triangulate the points (a random subset above ``max_points``; the axis comes from it, every
+    point is still scored against it) and keep the simplices under the radius threshold."""
+    dim, plane = _plane(uniq, p.space)
+    sample = uniq
+    if len(uniq) > p.max_points:
+        sample = uniq[np.sort(np.random.default_rng(0).choice(len(uniq), p.max_points, replace=False))]
+    if p.space == "xy":
+        coords = sample[:, :2] - sample[:, :2].mean(0)
+    else:
+        coords = sample if dim == 3 else (sample - sample.mean(0)) @ plane[:2].T
     try:
         tri = Delaunay(coords)
     except QhullError as e:
-        return None, False, f"qhull failed: {str(e).splitlines()[0]}", {}
-    simplices = tri.simplices
-    cc, radii = circumspheres(coords[simplices])
+        raise _NoAxis(f"qhull failed: {str(e).splitlines()[0]}") from None
+    cc, radii = circumspheres(coords[tri.simplices])
     finite = np.isfinite(radii)
-    thr = radius_m if radius_m is not None else radius_factor * float(np.median(radii[finite])) if finite.any() else 0.0
+    thr = (p.radius_m if p.radius_m is not None else
+           p.radius_factor * float(np.median(radii[finite])) if finite.any() else 0.0)
     keep = finite & (radii <= thr)
     kept = np.flatnonzero(keep)
     if len(kept) < 2:
-        return None, False, "no simplices under the radius threshold", {"radii": radii, "radius_threshold": thr}
-    # Voronoi subgraph: kept simplices that share a face
-    nb = tri.neighbors[kept]
+        raise _NoAxis("no simplices under the radius threshold", {"radii": radii, "radius_threshold": thr})
+    return _Mesh(p.space, dim, plane, sample, coords, tri.simplices, tri.neighbors, cc, radii, thr, keep, kept)
+
+
+def _voronoi_graph(mesh: _Mesh, bridge_share: float) -> _Graph:
+    """Kept simplices that share a face, joined (edges weighted by the distance of their
+    circumcentres); the larger pieces bridged into one (:func:`_bridged`)."""
+    kept = mesh.kept
+    nb = mesh.neighbors[kept]
     src = np.repeat(kept, nb.shape[1])
     dst = nb.ravel()
-    m = (dst >= 0) & keep[np.maximum(dst, 0)] & (src < dst)
+    m = (dst >= 0) & mesh.keep[np.maximum(dst, 0)] & (src < dst)
     src, dst = src[m], dst[m]
-    index = np.full(len(simplices), -1)
+    index = np.full(len(mesh.simplices), -1)
     index[kept] = np.arange(len(kept))
-    a, b = index[src], index[dst]
-    w = np.linalg.norm(cc[src] - cc[dst], axis=1) + 1e-12
-    g = coo_matrix((w, (a, b)), shape=(len(kept), len(kept))).tocsr()
-    g, nodes = _bridged(g, cc[kept], min_share=bridge_share)
-    sub = g[nodes][:, nodes]
-    pos_cc = cc[kept[nodes]]
-    d0 = dijkstra(sub, directed=False, indices=0)
-    s = int(np.argmax(np.where(np.isfinite(d0), d0, -1)))
-    ds = dijkstra(sub, directed=False, indices=s)
-    t = int(np.argmax(np.where(np.isfinite(ds), ds, -1)))
-    path = _shortest(sub, s, t)
-    loop = False
-    if closed is not False and len(path) > 2:
-        # a ring: with a corridor round the first path removed (but the ends kept), t is still
-        # reached from s the other way round, far from the first path
-        corridor = max(corridor_factor * thr, min_corridor_m)  # wider than a kerb's double strand
-        near_path = cKDTree(pos_cc[path]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
-        near_ends = cKDTree(pos_cc[[s, t]]).query(pos_cc, distance_upper_bound=corridor)[0] <= corridor
-        keep_idx = np.flatnonzero(~near_path | near_ends)
-        sub2 = sub[keep_idx][:, keep_idx]
-        pos = {v: i for i, v in enumerate(keep_idx)}
-        back = [int(keep_idx[i]) for i in _shortest(sub2, pos[t], pos[s])]
-        if len(back) > 2:
-            # the other half of a ring runs well outside the corridor and is about as densely
-            # triangulated as the first; a detour through sparse outliers is not
-            apart = cKDTree(pos_cc[path]).query(pos_cc[back])[0].max()
-            loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
-            if loop:
-                path = path + back[1:-1]
-        elif closed or (closed is None and _gap_closes(pos_cc[path])):
-            loop = True  # a ring with a gap: the path runs round it, the loop closes across the gap
-    centres = cc[kept[nodes[path]]]
-    if smooth > 1 and len(centres) > smooth:  # the Voronoi path zigzags across the band
-        from scipy.ndimage import uniform_filter1d
-
-        centres = uniform_filter1d(centres, smooth, axis=0, mode="wrap" if loop else "nearest")
-    keep_nodes = _resample_index(centres[:, :2], axis_step_m)
-    centres = centres[keep_nodes]
-    path = [path[i] for i in keep_nodes]
-    if space == "xy":  # heights of the axis: the mean of each triangle's corners
-        zc = uniq[simplices[kept[nodes[path]]], 2].mean(1)
-        axis_local = np.column_stack([centres + uniq[:, :2].mean(0), zc])
-    else:
-        axis_local = centres if dim == 3 else centres @ vt[:2] + uniq.mean(0)
-    if center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
-        axis_local = _center(axis_local, full, center_m, loop)
-    origin = np.array([*uniq[:, :2].mean(0), 0.0]) if space == "xy" else np.zeros(3)
-    diag = {"dim": dim, "simplices": simplices, "coords": coords, "radii": radii, "radius_threshold": thr,
-            "kept": kept, "circumcentres": cc, "edges": np.column_stack([src, dst]), "component_nodes": kept[nodes],
-            "plane": vt, "coords_offset": origin}
-    return axis_local, loop, "ok", diag
+    w = np.linalg.norm(mesh.cc[src] - mesh.cc[dst], axis=1) + 1e-12
+    g = coo_matrix((w, (index[src], index[dst])), shape=(len(kept), len(kept))).tocsr()
+    g, nodes = _bridged(g, mesh.cc[kept], min_share=bridge_share)
+    return _Graph(nodes, g[nodes][:, nodes], mesh.cc[kept[nodes]], np.column_stack([src, dst]))
 
 
-def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int = 5, residual_m: float = 0.15,
-                  samples: int = 200, seed: int = 0, max_trials: int = 100, fit_points: int = 1500,
-                  min_inside: float = 0.0) -> FilterResult:
-    """RANSAC polynomial filtering of one curb cluster (see the module docstring).  ``degree``
-    None chooses 1..``max_degree`` per cluster: the smallest of ``n ln(mean truncated squared
-    residual) + k ln n`` (a BIC on residuals capped at the threshold)."""
-    from sklearn.linear_model import LinearRegression, RANSACRegressor
+def _close_ring(graph: _Graph, path: list[int], closed: bool | None, corridor: float) -> tuple[list[int], bool]:
+    """(path, loop): a ring's path runs on round it.  With a corridor round the first path
+    removed (but its ends kept), its end is still reached from its start the other way round, far
+    from the first path; or the path's ends meet across a gap.  ``closed``: see delaunay_filter."""
+    if closed is False or len(path) <= 2:
+        return path, False
+    pos = graph.pos
+    near_path = cKDTree(pos[path]).query(pos, distance_upper_bound=corridor)[0] <= corridor
+    near_ends = cKDTree(pos[[path[0], path[-1]]]).query(pos, distance_upper_bound=corridor)[0] <= corridor
+    keep_idx = np.flatnonzero(~near_path | near_ends)
+    t, s = (int(i) for i in np.searchsorted(keep_idx, [path[-1], path[0]]))
+    back = [int(keep_idx[i]) for i in shortest_path(graph.sub[keep_idx][:, keep_idx], t, s)]
+    if len(back) > 2:
+        # the other half of a ring runs well outside the corridor and is about as densely
+        # triangulated as the first; a detour through sparse outliers is not
+        apart = cKDTree(pos[path]).query(pos[back])[0].max()
+        loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
+        return (path + back[1:-1] if loop else path), loop
+    # a ring with a gap: the path runs round it, the loop closes across the gap
+    return path, bool(closed or (closed is None and _gap_closes(pos[path])))
 
+
+def _axis_polyline(mesh: _Mesh, graph: _Graph, path: list[int], loop: bool, p: DelaunayParams) -> np.ndarray:
+    """The path's circumcentres, smoothed (the Voronoi path zigzags across the band), resampled
+    every ``axis_step_m`` and lifted to 3D: (xy) each simplex's mean corner height, else out of its plane."""
+    centres = graph.pos[path]
+    if p.smooth > 1 and len(centres) > p.smooth:
+        centres = uniform_filter1d(centres, p.smooth, axis=0, mode="wrap" if loop else "nearest")
+    keep = _resample_index(centres[:, :2], p.axis_step_m)
+    centres, path = centres[keep], [path[i] for i in keep]
+    if mesh.space == "xy":
+        zc = mesh.sample[mesh.simplices[mesh.kept[graph.nodes[path]]], 2].mean(1)
+        return np.column_stack([centres + mesh.sample[:, :2].mean(0), zc])
+    return centres if mesh.dim == 3 else centres @ mesh.plane[:2] + mesh.sample.mean(0)
+
+
+def _diagnostics(mesh: _Mesh, graph: _Graph) -> dict:
+    """What the notebook and the recording show of one medial axis."""
+    origin = np.array([*mesh.sample[:, :2].mean(0), 0.0]) if mesh.space == "xy" else np.zeros(3)
+    return {"dim": mesh.dim, "simplices": mesh.simplices, "coords": mesh.coords, "radii": mesh.radii,
+            "radius_threshold": mesh.thr, "kept": mesh.kept, "circumcentres": mesh.cc, "edges": graph.edges,
+            "component_nodes": mesh.kept[graph.nodes], "plane": mesh.plane, "coords_offset": origin}
+
+
+# ----------------------------------------------------------------------------- RANSAC
+def ransac_filter(points: np.ndarray, params: RansacParams | None = None) -> FilterResult:
+    """RANSAC polynomial filtering of one curb cluster (see the module docstring); ``params``
+    None: the defaults.  ``degree`` None chooses 1..``max_degree`` per cluster: the smallest of
+    ``n ln(mean truncated squared residual) + k ln n`` (a BIC on residuals capped at the threshold)."""
+    p = _check_params(params, RansacParams)
     points = _check_points(points)
     n = len(points)
     if n < 4:
         return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status="too_few_points")
     centre = points.mean(0)
     q = points - centre
-    _, sv, vt = np.linalg.svd(q[:, :2], full_matrices=False)
+    _, sv, vt = pca_frame(points[:, :2], centre[:2])
     u, v = vt[0], vt[1]
     x, y = q[:, :2] @ u, q[:, :2] @ v
     if sv[0] < 1e-9:
         return FilterResult(np.ones(n, bool), points[:1].copy(), status="collinear")
-    thr = float(residual_m)
+    thr = float(p.residual_m)
+    best = _ransac_fit(x, y, thr, p)
+    if best is None:
+        return FilterResult(np.ones(n, bool), _pca_line(points), status="ransac found no consensus")
+    deg, curve, res = best
+    inliers = res <= thr
+    xs = np.linspace(x[inliers].min(), x[inliers].max(), p.samples)
+    zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
+    axis = np.column_stack([xs[:, None] * u + curve(xs)[:, None] * v, np.polyval(zfit, xs)]) + centre
+    inliers, status = _band_test(inliers, p.min_inside, thr, "curve")
+    return FilterResult(inliers, axis, status=status, diagnostics={"degree": deg, "residual_threshold": thr,
+                                                                  "residuals": res, "frame_u": u, "frame_v": v})
+
+
+def _powers(x: np.ndarray, deg: int, scale: float) -> np.ndarray:
+    """The columns (x / scale) ** k, k = 1..deg."""
+    return np.column_stack([(x / scale) ** k for k in range(1, deg + 1)])
+
+
+def _ransac_fit(x: np.ndarray, y: np.ndarray, thr: float, p: RansacParams):
+    """The polynomial y(x) of the best degree: (degree, the curve as a function of x, |residual| of
+    every point), or None when RANSAC finds no consensus at any degree."""
+    from sklearn.linear_model import LinearRegression, RANSACRegressor
+
+    n = len(x)
     # the consensus search runs on at most ``fit_points`` points; residuals are then taken for all
-    sub = np.random.default_rng(seed).choice(n, fit_points, replace=False) if n > fit_points else np.arange(n)
-    best = None
+    sub = np.random.default_rng(p.seed).choice(n, p.fit_points, replace=False) if n > p.fit_points else np.arange(n)
     scale = max(float(np.abs(x).max()), 1e-9)  # powers of x / scale stay in [-1, 1]
-    powers = lambda xx, deg: np.column_stack([(xx / scale) ** k for k in range(1, deg + 1)])  # noqa: E731
-    for deg in ([degree] if degree else range(1, max_degree + 1)):
+    best = None
+    for deg in ([p.degree] if p.degree else range(1, p.max_degree + 1)):
         if n < deg + 2:
             break
-        F = powers(x, deg)
+        F = _powers(x, deg, scale)
         try:
-            r = RANSACRegressor(LinearRegression(), residual_threshold=thr, random_state=seed, max_trials=max_trials,
-                                min_samples=deg + 1).fit(F[sub], y[sub])
+            r = RANSACRegressor(LinearRegression(), residual_threshold=thr, random_state=p.seed,
+                                max_trials=p.max_trials, min_samples=deg + 1).fit(F[sub], y[sub])
         except ValueError:  # no consensus set found for this degree
             continue
         res = np.abs(y - r.predict(F))
@@ -455,16 +586,19 @@ def ransac_filter(points: np.ndarray, degree: int | None = None, max_degree: int
         if best is None or score < best[0]:
             best = (score, deg, r, res)
     if best is None:
-        return FilterResult(np.ones(n, bool), _pca_line(points), status="ransac found no consensus")
+        return None
     _, deg, r, res = best
-    inliers = res <= thr
-    xs = np.linspace(x[inliers].min(), x[inliers].max(), samples)
-    ys = r.predict(powers(xs, deg))
-    zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
-    axis = np.column_stack([xs[:, None] * u + ys[:, None] * v, np.polyval(zfit, xs)]) + centre
-    inliers, status = _band_test(inliers, min_inside, thr, "curve")
-    return FilterResult(inliers, axis, status=status, diagnostics={"degree": deg, "residual_threshold": thr,
-                                                                  "residuals": res, "frame_u": u, "frame_v": v})
+    return deg, lambda xs: r.predict(_powers(xs, deg, scale)), res
 
 
-FILTERS = {"delaunay": delaunay_filter, "ransac": ransac_filter}
+# ----------------------------------------------------------------------------- registry
+class FilterMethod(NamedTuple):
+    """One filter of :data:`FILTERS`: its function and its parameters' dataclass."""
+
+    function: Callable[..., FilterResult]
+    params: type
+
+
+#: name (a config's ``method`` string) -> (function, params class)
+FILTERS = {"delaunay": FilterMethod(delaunay_filter, DelaunayParams),
+           "ransac": FilterMethod(ransac_filter, RansacParams)}

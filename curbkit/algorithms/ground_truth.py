@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from curbkit.geometry.polyline import segment_lengths
 from curbkit.io.hdmap import CurbLine
 
 __all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality",
@@ -82,9 +83,8 @@ def curb_samples(curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
     pts, w = [], []
     for c in curbs:
         p = c.points_utm
-        seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
         pts.append(p[:-1])
-        w.append(seg)
+        w.append(segment_lengths(p))
     return np.concatenate(pts), np.concatenate(w)
 
 

@@ -40,11 +40,10 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from curbkit.stages.association import Candidates
-from curbkit.algorithms.clustering import ALGORITHM_VERSION, CurbTracker, group_rows, principal_path
-from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.algorithms.clustering import ALGORITHM_VERSION, ClusterConfig, CurbTracker, group_rows, principal_path
 from curbkit.config import to_dict
 from curbkit.io.files import atomic_write_text, check_lengths, load_npz, save_npz
+from curbkit.stages.association import Candidates
 
 __all__ = ["CurbClusters", "CurbClustersError", "run_cluster", "track", "FORMAT_VERSION"]
 
@@ -103,19 +102,13 @@ class CurbClusters:
         return cls(pts, curbs, meta)
 
 
-def _tracker(cfg: ClusterConfig) -> CurbTracker:
-    return CurbTracker(method=cfg.method, params=dict(cfg.params), merge_m=cfg.merge_m, gap_m=cfg.gap_m,
-                       lateral_m=cfg.lateral_m, rule=cfg.rule, split_height=cfg.split_height, low_m=cfg.low_m,
-                       min_curb_points=cfg.min_curb_points)
-
-
 def track(points_utm: np.ndarray, frame: np.ndarray, cfg: ClusterConfig = ClusterConfig(), reverse: bool = False,
           progress: bool = False, rec=None, origin_utm: np.ndarray | None = None):
     """Run the tracker over the frames of a candidate cloud; returns (labels per point, curbs,
     tracker, seconds spent in ``update`` per frame)."""
     points_utm = np.asarray(points_utm, dtype=np.float64)
     frame = np.asarray(frame)
-    tr = _tracker(cfg)
+    tr = CurbTracker(cfg)
     order = np.argsort(frame, kind="stable")
     fr = frame[order]
     starts = np.flatnonzero(np.concatenate([[True], fr[1:] != fr[:-1]])) if len(fr) else np.zeros(0, int)

@@ -1,7 +1,9 @@
 """The filtering stage and its artifact: each curb's inlier points and axis polyline, in UTM.
 
-``run_filter(cfg, curbs_path, out_dir)`` runs ``curbkit.algorithms.filtering.FILTERS[cfg.method]`` on every
-curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
+``run_filter(cfg, curbs_path, out_dir)`` runs the filter ``cfg.method`` of
+``curbkit.algorithms.filtering.FILTERS`` with its parameters ``cfg.method_params()`` on every curb
+of a ``curbs.npz`` (clustering stage), with the ring hint ``closed=True`` for the Delaunay filter
+on the curbs the clustering stage found closed, and writes ``out_dir/filtered.npz``:
 
 =====================  ===========  ==========================================================
 ``points_utm``         (N, 3) f8    the inlier points of every curb, UTM, metres
@@ -16,7 +18,8 @@ curb of a ``curbs.npz`` (clustering stage) and writes ``out_dir/filtered.npz``:
 ``curbs_closed``       (C,) bool    the axis is a closed loop (an island)
 ``curbs_lowered``      (C,) bool    copied from ``curbs.npz``
 ``curbs_status``       (C,) str     "ok", or why the curb could not be filtered (kept whole)
-``meta``               str          JSON: format_version, method, params, curbs file, epsg, local origin
+``meta``               str          JSON: format_version, method, params (the method's), config (all of
+                                    FilterConfig), curbs file, epsg, local origin
 =====================  ===========  ==========================================================
 """
 
@@ -24,17 +27,17 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
-from curbkit.config import to_dict
 from curbkit.algorithms.clustering import group_rows
-from curbkit.stages.clustering import CurbClusters
-from curbkit.algorithms.filtering import ALGORITHM_VERSION, FILTERS, FilterError
+from curbkit.algorithms.filtering import ALGORITHM_VERSION, FILTERS, DelaunayParams, FilterError, RansacParams
+from curbkit.config import to_dict
 from curbkit.io.files import load_npz, save_npz
+from curbkit.stages.clustering import CurbClusters
 
 __all__ = ["FilterConfig", "FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "FORMAT_VERSION"]
 
@@ -51,10 +54,18 @@ class FilteredCurbsError(ValueError):
 
 @dataclass(frozen=True)
 class FilterConfig:
-    """Outlier removal per curb (issue 6, ``curbkit.algorithms.filtering``)."""
+    """Outlier removal per curb (issue 6, ``curbkit.algorithms.filtering``): one field per filter
+    holds its parameters; ``method`` picks the one used (:meth:`method_params`)."""
 
     method: str = "delaunay"  # delaunay | ransac
-    params: dict = field(default_factory=dict)  # keyword arguments of the filter function
+    delaunay: DelaunayParams = DelaunayParams()
+    ransac: RansacParams = RansacParams()
+
+    def method_params(self):
+        """The parameters of the chosen filter (FilterError for an unknown method)."""
+        if self.method not in FILTERS:
+            raise FilterError(f"filter method {self.method!r}: expected one of {sorted(FILTERS)}")
+        return getattr(self, self.method)
 
 
 @dataclass
@@ -111,18 +122,15 @@ class FilteredCurbs:
 
 def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), progress: bool = False, rec=None):
     """Filter every curb; returns (FilteredCurbs without meta, per-curb FilterResults)."""
-    if cfg.method not in FILTERS:
-        raise FilterError(f"filter method {cfg.method!r}: expected one of {sorted(FILTERS)}")
-    fn = FILTERS[cfg.method]
+    params = cfg.method_params()
+    fn = FILTERS[cfg.method].function
     pts, cid, cand, axes, axis_id, axis_piece, results = [], [], [], [], [], [], []
     table = {k: [] for k in CURB_FIELDS}
     cand_all = clusters.points["candidate"]
     for i, rows in enumerate(tqdm(clusters.groups(), desc=f"filter ({cfg.method})", unit="curb", disable=not progress)):
         p = clusters.points_utm[rows]
-        params = dict(cfg.params)
-        if cfg.method == "delaunay" and bool(clusters.curbs["closed"][i]):
-            params.setdefault("closed", True)  # the clustering stage found a ring
-        r = fn(p, **params)
+        ring = cfg.method == "delaunay" and bool(clusters.curbs["closed"][i])  # the clustering stage found a ring
+        r = fn(p, params, closed=True) if ring else fn(p, params)
         results.append(r)
         pts.append(p[r.inliers])
         cid.append(np.full(int(r.inliers.sum()), i, np.int32))
@@ -159,7 +167,8 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, r
     result = out / "filtered.npz"
     if not curbs_path.is_file():
         CurbClusters.load(curbs_path)  # the loader's error names the missing file
-    stamp = {"method": cfg.method, "params": to_dict(cfg)["params"], "curbs": str(curbs_path.resolve()),
+    params = to_dict(cfg.method_params())  # the other filters' parameters do not change the result
+    stamp = {"method": cfg.method, "params": params, "curbs": str(curbs_path.resolve()),
              "algorithm_version": ALGORITHM_VERSION,
              "curbs_mtime_ns": curbs_path.stat().st_mtime_ns}
     if result.exists() and not overwrite and rec is None:
@@ -172,7 +181,7 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, r
     clusters = CurbClusters.load(curbs_path)
     t = time.perf_counter()
     filtered, _ = filter_curbs(clusters, cfg, progress=progress, rec=rec)
-    filtered.meta = {"format_version": FORMAT_VERSION, "method": cfg.method, "params": to_dict(cfg)["params"],
+    filtered.meta = {"format_version": FORMAT_VERSION, "method": cfg.method, "params": params, "config": to_dict(cfg),
                      "curbs_file": str(curbs_path), "epsg": clusters.meta.get("epsg"),
                      "local_origin_utm": clusters.meta.get("local_origin_utm"), "stamp": stamp,
                      "seconds": round(time.perf_counter() - t, 3)}

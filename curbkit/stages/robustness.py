@@ -2,7 +2,8 @@
 the medial axis under noise?), for notebook 04 and the benchmarks.
 
 ``filter_robustness`` draws curbs of each shape (``curbkit.sim.shapes``) at every lateral noise
-level and outlier fraction, runs every method with its defaults (no per-case tuning) and
+level and outlier fraction, runs every method with its defaults (no per-case tuning; the filters of
+``curbkit.algorithms.filtering.FILTERS`` with their parameters' defaults) and
 reports per run: inlier precision (kept points that are curb) and recall (curb points kept),
 and for the filters that produce an axis, the axis error (mean of both directed mean xy distances
 between the axis and the true curb line, metres).  Open3D's ``remove_statistical_outlier`` and
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.filtering import delaunay_filter, polyline_distance, ransac_filter
+from curbkit.algorithms.filtering import FILTERS, FilterMethod, polyline_distance
 from curbkit.sim.shapes import curb_line, sample_curb
 
 __all__ = ["METHODS", "filter_robustness", "summarise"]
@@ -40,21 +41,23 @@ def _open3d_radius(points, radius=0.15, nb_points=8):
     return keep, None
 
 
-def _with_axis(fn):
+def _with_axis(method: FilterMethod):
+    """A filter of FILTERS as a method here, with its default parameters: ``points -> (inliers, (axis, closed))``."""
     def run(points):
-        r = fn(points)
+        r = method.function(points, method.params())
         return r.inliers, (r.axis, r.closed)
 
     return run
 
 
-METHODS = {"delaunay": _with_axis(delaunay_filter), "ransac": _with_axis(ransac_filter),
+METHODS = {**{name: _with_axis(m) for name, m in FILTERS.items()},
            "open3d_statistical": _open3d_statistical, "open3d_radius": _open3d_radius}
 
 
 def filter_robustness(shapes=("straight", "curve", "corner", "ring"), noises=(0.0, 0.025, 0.05, 0.075, 0.1),
                       outliers=(0.0, 0.1, 0.2, 0.3, 0.4), methods=tuple(METHODS), density: float = 60.0,
                       seed: int = 0, progress: bool = True) -> list[dict]:
+    """One row per shape, noise level, outlier fraction and method (see the module docstring)."""
     rows = []
     grid = [(s, n, o) for s in shapes for n in noises for o in outliers]
     for k, (shape, noise, frac) in enumerate(tqdm(grid, desc="filter robustness", disable=not progress)):

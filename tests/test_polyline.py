@@ -1,0 +1,87 @@
+"""The low-level point-set, polyline and graph helpers, on constructed geometry with known answers."""
+
+import numpy as np
+import pytest
+from scipy.sparse import coo_matrix
+
+from curbkit.geometry.polyline import (
+    cumulative_length,
+    double_sweep,
+    pca_frame,
+    polyline_length,
+    segment_lengths,
+    shortest_path,
+    voxel_grid,
+)
+
+UTM = np.array([650_000.0, 6_565_000.0, 30.0])
+
+
+def _graph(edges, n):
+    a, b, w = np.array(edges, dtype=float).T
+    return coo_matrix((w, (a.astype(int), b.astype(int))), shape=(n, n)).tocsr()
+
+
+def test_voxel_grid_centroids_cells_and_counts():
+    pts = np.array([[0.1, 0.1, 0.0], [0.3, 0.1, 0.0], [1.2, 0.0, 0.0], [1.4, 0.4, 0.0], [1.3, 0.2, 0.0]]) + UTM
+    cent, cell, counts = voxel_grid(pts, 0.5)  # grid corner at the minimum: cells x in [0.1, 0.6), [1.1, 1.6)
+    assert len(cent) == 2 and sorted(counts) == [2, 3] and cell.shape == (5,)
+    assert cell[0] == cell[1] != cell[2] == cell[3] == cell[4]
+    np.testing.assert_allclose(cent[cell[0]], UTM + [0.2, 0.1, 0.0], atol=1e-9)
+    np.testing.assert_allclose(cent[cell[2]], UTM + [1.3, 0.2, 0.0], atol=1e-9)
+    np.testing.assert_allclose(voxel_grid(pts, 0.5, relative=False)[0], cent, atol=1e-6)  # same up to rounding
+    rnd = np.random.default_rng(0).uniform(0, 2, (5000, 3))
+    cent, cell, counts = voxel_grid(rnd, 0.5)
+    assert len(cent) <= 64 and counts.sum() == 5000 and np.all(np.abs(cent[cell] - rnd) <= 0.5 * np.sqrt(3))
+
+
+def test_voxel_grid_without_cells():
+    pts = np.arange(6.0).reshape(2, 3)
+    cent, cell, counts = voxel_grid(pts, 0.0)
+    assert np.array_equal(cent, pts) and list(cell) == [0, 1] and list(counts) == [1, 1]
+    assert voxel_grid(np.zeros((0, 3)), 0.5)[0].shape == (0, 3)
+
+
+def test_pca_frame_of_a_line_and_a_plane():
+    rng = np.random.default_rng(1)
+    d = np.array([3.0, 4.0, 0.0]) / 5
+    t = rng.uniform(-10, 10, 500)
+    pts = UTM + np.outer(t, d) + rng.normal(0, 0.01, (500, 3))
+    centre, sv, vt = pca_frame(pts)
+    np.testing.assert_allclose(centre, pts.mean(0))
+    assert abs(abs(vt[0] @ d) - 1) < 1e-6 and sv[0] > 100 * sv[1] and sv[1] >= sv[2]
+    np.testing.assert_allclose(vt @ vt.T, np.eye(3), atol=1e-12)
+    square = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 2.0], [0.0, -2.0]])  # axes y (longer) then x
+    centre, sv, vt = pca_frame(square, centre=np.zeros(2))
+    np.testing.assert_allclose(np.abs(vt), [[0, 1], [1, 0]], atol=1e-12)
+    np.testing.assert_allclose(sv, [np.sqrt(8), np.sqrt(2)])
+    assert np.allclose(pca_frame(square + 5, centre=np.zeros(2))[0], 0)  # the centre given is used as is
+
+
+def test_arc_length_of_known_polylines():
+    tri = np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [3.0, 4.0, 12.0]])
+    np.testing.assert_allclose(segment_lengths(tri), [5.0, 12.0])
+    np.testing.assert_allclose(cumulative_length(tri), [0.0, 5.0, 17.0])
+    assert polyline_length(tri) == 17.0
+    a = np.linspace(0, 2 * np.pi, 2001)
+    circle = np.column_stack([2 * np.cos(a), 2 * np.sin(a)])
+    assert polyline_length(circle) == pytest.approx(4 * np.pi, rel=1e-6)
+    assert cumulative_length(circle)[-1] == pytest.approx(polyline_length(circle), rel=1e-12)
+    assert polyline_length(tri[:1]) == 0.0 and list(cumulative_length(tri[:1])) == [0.0]
+
+
+def test_shortest_path_and_its_absence():
+    # 0-1-2-3 in a chain (weights 1) and a shortcut 0-3 of weight 5; node 4 unconnected
+    g = _graph([(0, 1, 1), (1, 2, 1), (2, 3, 1), (0, 3, 5)], 5)
+    assert shortest_path(g, 0, 3) == [0, 1, 2, 3] and shortest_path(g, 3, 0) == [3, 2, 1, 0]
+    assert shortest_path(g, 2, 2) == [2] and shortest_path(g, 0, 4) == []
+
+
+def test_double_sweep_finds_a_trees_diameter():
+    # a tree: a branch 0-1-2-3 (weights 1, 2, 5), a twig 1-4 (weight 1), a spur 2-5 (weight 4);
+    # its one longest path is 3-2-5 (9), the node farthest from 0 is 3
+    g = _graph([(0, 1, 1), (1, 2, 2), (2, 3, 5), (1, 4, 1), (2, 5, 4)], 6)
+    assert double_sweep(g) == ([3, 2, 5], 9.0)
+    assert double_sweep(g, start=5) == ([3, 2, 5], 9.0)  # from the spur's end: 3 is the farthest too
+    g = _graph([(0, 1, 2.5)], 3)  # node 2 unreachable: ignored
+    assert double_sweep(g) == ([1, 0], 2.5)
