@@ -8,13 +8,23 @@ PRESET ?= default
 SEED   ?= 0
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test bootstrap system-deps benchmarks notebooks clean
+.PHONY: run test lint format bootstrap system-deps benchmarks notebooks clean
 
 run: $(STAMP)
 	$(BIN)/python -m curbkit run --preset $(PRESET) --seed $(SEED)
 
-test: $(STAMP)
+test: lint
 	CURBKIT_PRESET=ci $(BIN)/python -m pytest tests --nbmake notebooks
+
+# ruff (lint + format check) and the import-linter contracts of pyproject.toml (the dependency rule)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports --no-cache
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
 
 bootstrap: $(STAMP)
 

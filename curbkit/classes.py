@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["SemanticClass", "CLASSES", "NUM_CLASSES", "CLASS_ID", "CURB", "palette", "SIMULATED_IDS"]
+__all__ = ["SemanticClass", "CLASSES", "NUM_CLASSES", "CLASS_ID", "CURB", "palette", "SIMULATED_IDS", "curb_colors"]
 
 
 @dataclass(frozen=True)
@@ -62,3 +62,14 @@ SIMULATED_IDS = tuple(c.id for c in CLASSES if c.simulated)
 def palette() -> np.ndarray:
     """(24, 3) uint8 RGB colours indexed by class id (label image -> colour image: ``palette()[labels]``)."""
     return np.array([c.color for c in CLASSES], dtype=np.uint8)
+
+
+_CURB_PALETTE = (np.random.default_rng(7).uniform(0.25, 1.0, (256, 3)) * 255).astype(np.uint8)
+
+
+def curb_colors(ids: np.ndarray) -> np.ndarray:
+    """A stable random colour per curb id (grey for -1, noise)."""
+    ids = np.asarray(ids)
+    out = _CURB_PALETTE[np.mod(ids, len(_CURB_PALETTE))]
+    out[ids < 0] = (120, 120, 120)
+    return out

@@ -9,27 +9,39 @@ job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye se
 from __future__ import annotations
 
 import argparse
+import json
 import logging
-import time
 import sys
-from contextlib import nullcontext
+import time
 from pathlib import Path
 
+from curbkit.algorithms.clustering import ClusterConfig, ClusteringError
+from curbkit.algorithms.filtering import FilterError
+from curbkit.config import ConfigError, apply_overrides, load_overrides
+from curbkit.io.bag import BagError
+from curbkit.io.drive import Drive, DriveError
+from curbkit.io.rig import CalibrationError
+from curbkit.observer import NULL_OBSERVER
 from curbkit.paths import drive_dir, outputs_dir
-from curbkit.viz.observer import add_recording_args
+from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
+from curbkit.segmentation import SegmenterError
+from curbkit.sim.config import load_drive_config
+from curbkit.sim.drive import generate_drive
+from curbkit.stages.association import AssociationConfig, CandidatesError, run_associate
+from curbkit.stages.clustering import CurbClustersError, run_cluster
+from curbkit.stages.filtering import FilterConfig, FilteredCurbsError, run_filter
+from curbkit.viz.observer import RerunObserver, add_recording_args, recording_sink
+from curbkit.viz.recordings import write_drive_recording
+from curbkit.viz.rerun_log import default_blueprint
 
 __all__ = ["main"]
 
 
 def _config(args):
-    from curbkit.sim.config import load_drive_config
-
     return load_drive_config(args.preset, args.config, seed=args.seed)
 
 
 def cmd_generate(args) -> int:
-    from curbkit.sim.drive import generate_drive
-
     cfg = _config(args)
     out = Path(args.out) if args.out else drive_dir(cfg.preset, cfg.seed)
     generate_drive(cfg, out, overwrite=args.overwrite, progress=not args.no_progress)
@@ -38,8 +50,6 @@ def cmd_generate(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from curbkit.io.drive import Drive
-
     with Drive.open(args.drive) as d:
         m = d.manifest
         print(f"drive      {args.drive}")
@@ -55,9 +65,6 @@ def cmd_info(args) -> int:
 
 
 def cmd_visualize(args) -> int:
-    from curbkit.io.drive import Drive
-    from curbkit.viz.recordings import write_drive_recording
-
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / f"{Path(args.drive).name}.rrd"
         write_drive_recording(d, out, max_frames=args.max_frames, progress=not args.no_progress)
@@ -66,9 +73,6 @@ def cmd_visualize(args) -> int:
 
 
 def _association_config(args):
-    from curbkit.stages.association import AssociationConfig
-    from curbkit.config import apply_overrides, load_overrides
-
     cfg = AssociationConfig()
     if getattr(args, "association_config", None):
         cfg = load_overrides(cfg, args.association_config)
@@ -81,11 +85,6 @@ def _association_config(args):
 
 
 def cmd_associate(args) -> int:
-    from curbkit.io.drive import Drive
-    from curbkit.stages.association import run_associate
-    from curbkit.viz.observer import recording_sink
-    from curbkit.viz.rerun_log import default_blueprint
-
     cfg = _association_config(args)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
@@ -98,16 +97,10 @@ def cmd_associate(args) -> int:
 
 def _observer(rec):
     """The stages' observer: rerun logging when the verb records, else none."""
-    from curbkit.observer import NULL_OBSERVER
-    from curbkit.viz.observer import RerunObserver
-
     return NULL_OBSERVER if rec is None else RerunObserver(rec)
 
 
 def _cluster_config(args):
-    from curbkit.algorithms.clustering import ClusterConfig
-    from curbkit.config import apply_overrides, load_overrides
-
     cfg = ClusterConfig()
     if getattr(args, "cluster_config", None):
         cfg = load_overrides(cfg, args.cluster_config)
@@ -115,36 +108,30 @@ def _cluster_config(args):
 
 
 def cmd_cluster(args) -> int:
-    from curbkit.viz import rerun_log as viz
-    from curbkit.stages.clustering import run_cluster
-
     cfg = _cluster_config(args)
     cands = Path(args.candidates)
     out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
-    with viz.recording(args.rrd) if args.rrd else nullcontext() as rec:
-        path = run_cluster(cfg, cands, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+    with recording_sink(args) as rec:
+        path = run_cluster(cfg, cands, out, observer=_observer(rec), progress=not args.no_progress,
+                           overwrite=args.overwrite)
     print(path)
     return 0
 
 
 def cmd_filter(args) -> int:
-    from curbkit.config import apply_overrides, load_overrides
-    from curbkit.viz import rerun_log as viz
-    from curbkit.stages.filtering import FilterConfig, run_filter
-
     cfg = load_overrides(FilterConfig(), args.filter_config) if args.filter_config else FilterConfig()
     cfg = apply_overrides(cfg, {"method": args.method} if args.method else {})
     cfg.method_params()  # an unknown method stops here, named
     curbs = Path(args.curbs)
     out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
-    with viz.recording(args.rrd) if args.rrd else nullcontext() as rec:
-        path = run_filter(cfg, curbs, out, rec=rec, progress=not args.no_progress, overwrite=args.overwrite)
+    with recording_sink(args) as rec:
+        path = run_filter(cfg, curbs, out, observer=_observer(rec), progress=not args.no_progress,
+                          overwrite=args.overwrite)
     print(path)
     return 0
 
 
 def cmd_train(args) -> int:
-    from curbkit.config import load_overrides
     from curbkit.segmentation.train import TrainConfig, train
 
     cfg = load_overrides(TrainConfig(), args.config) if args.config else TrainConfig()
@@ -154,9 +141,6 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate_segmenter(args) -> int:
-    import json
-
-    from curbkit.io.drive import Drive
     from curbkit.segmentation.infer import Segmenter, evaluate_on_drive
 
     seg = Segmenter.load(args.checkpoint)
@@ -173,10 +157,6 @@ def cmd_evaluate_segmenter(args) -> int:
 def cmd_run(args) -> int:
     """The main job: the drive (generated, cached), segmentation with the shipped model, association,
     clustering (every method), both filters, evaluation, export, report and one recording."""
-    from curbkit.io.drive import Drive
-    from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
-    from curbkit.sim.drive import generate_drive
-
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
@@ -271,7 +251,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("candidates", help="a candidates.npz of the associate stage")
     cluster_options(c)
     c.add_argument("--out", default=None, help="output directory (default beside the candidates' directory)")
-    c.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    add_recording_args(c)
     c.add_argument("--overwrite", action="store_true")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_cluster)
@@ -282,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--filter-config", default=None,
                    help="YAML overrides of FilterConfig, e.g. 'method: ransac' and 'ransac: {residual_m: 0.1}'")
     f.add_argument("--out", default=None, help="output directory (default beside the curbs' directory)")
-    f.add_argument("--rrd", default=None, help="also write a rerun recording of the stage here")
+    add_recording_args(f)
     f.add_argument("--overwrite", action="store_true")
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(func=cmd_filter)
@@ -315,16 +295,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
-    from curbkit.config import ConfigError
-    from curbkit.io.drive import DriveError
-    from curbkit.io.bag import BagError
-    from curbkit.stages.association import CandidatesError
-    from curbkit.algorithms.clustering import ClusteringError
-    from curbkit.stages.clustering import CurbClustersError
-    from curbkit.stages.filtering import FilteredCurbsError
-    from curbkit.algorithms.filtering import FilterError
-    from curbkit.io.rig import CalibrationError
-    from curbkit.segmentation import SegmenterError
 
     try:
         return args.func(args)

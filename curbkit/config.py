@@ -44,7 +44,9 @@ def apply_overrides(cfg: Any, overrides: dict, where: str = "") -> Any:
             raise ConfigError(f"config: unknown key '{where.lstrip('.')}{'.' if where else ''}{key}'{hint}; "
                               f"known: {sorted(known)}")
         current = getattr(cfg, key)
-        if is_dataclass(current):
+        if value is None and "None" in str(known[key].type):  # an optional field may be switched off
+            changes[key] = None
+        elif is_dataclass(current):
             changes[key] = apply_overrides(current, value, f"{where}.{key}")
         else:
             changes[key] = _coerce(current, value, f"{where.lstrip('.')}{'.' if where else ''}{key}")

@@ -5,7 +5,7 @@ and never asks whether a viewer exists).
 A stage takes ``observer: StageObserver = NULL_OBSERVER`` and calls it at each step with plain
 data; :class:`NullObserver` does nothing, :class:`curbkit.viz.observer.RerunObserver` logs to a
 rerun recording.  Observing never changes what a stage computes or caches: a stage whose
-artifact is already on disk reports that artifact (``candidates``, ``curbs``, ``filtered``)
+artifact is already on disk reports that artifact (``candidates``, ``curbs``; a finished filter reports nothing)
 without its per-frame steps; run it with ``overwrite=True`` to watch every step again.
 """
 

@@ -39,13 +39,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 2
 
 __all__ = ["ClusterConfig", "DbscanParams", "OpticsParams", "AgglomerativeParams", "BirchParams", "ClusterMethod",
-           "ALGORITHM_VERSION", "group_rows", "METHODS", "VOXEL_M", "MIN_POINTS", "cluster", "principal_path", "Path1D",
+           "ALGORITHM_VERSION", "METHODS", "VOXEL_M", "MIN_POINTS", "cluster", "principal_path", "Path1D",
            "boundary_points", "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
 
 log = logging.getLogger(__name__)
@@ -120,12 +121,6 @@ class ClusterConfig:
         """The parameters of the chosen method (ClusteringError for an unknown method)."""
         return _resolve(self.method, getattr(self, self.method, None))[1]
 
-
-def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
-    """Row indices of each id 0..n-1 (one sort, not one mask per id)."""
-    order = np.argsort(ids, kind="stable")
-    bounds = np.searchsorted(ids[order], np.arange(n + 1))
-    return [order[bounds[i]:bounds[i + 1]] for i in range(n)]
 
 
 # ----------------------------------------------------------------------------- single clouds

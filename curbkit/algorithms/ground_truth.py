@@ -17,6 +17,10 @@ from scipy.spatial import cKDTree
 
 from curbkit.geometry.polyline import segment_lengths
 from curbkit.io.hdmap import CurbLine
+import cv2
+from curbkit.algorithms.association import pixels, project
+from curbkit.classes import CURB
+from curbkit.geometry.transforms import invert, transform_points
 
 __all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality",
            "curb_runs", "ground_truth_segments", "clustering_scores"]
@@ -93,11 +97,7 @@ def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 2
     """Which curb samples a camera sees: within ``max_route_dist_m`` of the trajectory, and at
     some frame projected into a camera image onto (within ``tol_px`` of) a ground-truth curb
     pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
-    import cv2
 
-    from curbkit.algorithms.association import pixels, project
-    from curbkit.classes import CURB
-    from curbkit.geometry.transforms import invert, transform_points
 
     traj = drive.poses.T_world_base[:, :3, 3]
     near = cKDTree(traj[:, :2]).query(samples[:, :2])[0] <= max_route_dist_m

@@ -60,6 +60,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
+import cv2
 
 __all__ = [
     "TYPESTORE",
@@ -277,7 +278,6 @@ def compressed_image_msg(
     ``quality`` ignored).  ``format`` follows image_transport, e.g.
     ``"rgb8; jpeg compressed bgr8"``.
     """
-    import cv2
 
     img = np.asarray(image_rgb)
     fmt = fmt.lower()
@@ -314,7 +314,6 @@ def image_from_msg(msg: Any) -> np.ndarray:
     rgb8, bgr8, mono8, rgba8, bgra8 (row ``step`` padding honoured).  Raises
     ValueError on an unknown encoding, an undecodable or non-8-bit image.
     """
-    import cv2
 
     if hasattr(msg, "format") and not hasattr(msg, "encoding"):
         if "compresseddepth" in msg.format.lower():

@@ -20,13 +20,13 @@ import numpy as np
 
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
+from pyproj import Transformer
 
 __all__ = ["to_wgs84", "from_wgs84", "write_geojson_wgs84", "write_lanelet2_osm", "read_lanelet2_osm",
            "load_curbs", "export_curbs"]
 
 
 def _transformer(src: int, dst: int):
-    from pyproj import Transformer
 
     return Transformer.from_crs(f"EPSG:{src}", f"EPSG:{dst}", always_xy=True)
 

@@ -10,12 +10,11 @@ from matplotlib.figure import Figure  # figures without pyplot: no backend, head
 
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
+from curbkit.io.artifacts import CurbClusters, FilteredCurbs
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.report.plots import plot_curb_map, plot_pr_tolerance, plot_segment_errors, plot_table2
 from curbkit.report.tables import table_markdown
-from curbkit.stages.clustering import CurbClusters
-from curbkit.stages.filtering import FilteredCurbs
 
 __all__ = ["write_report"]
 

@@ -6,10 +6,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from curbkit.algorithms.route import route_position
-from curbkit.classes import CLASSES, palette
+from curbkit.classes import CLASSES, curb_colors, palette
 from curbkit.io.drive import Drive, Frame
 from curbkit.io.records import EvaluationRow
 from curbkit.geometry.transforms import transform_points
+from curbkit.algorithms.association import fuse, project
+from curbkit.classes import CURB
+from matplotlib.collections import LineCollection
 
 __all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
            "plot_class_iou", "plot_predictions", "plot_curb_map", "plot_segment_errors", "plot_pr_tolerance",
@@ -92,8 +95,6 @@ def plot_association(frame: Frame, drive: Drive, semantics: dict, candidates=Non
     """The paper's Fig. 3 for one camera: the fisheye image, its curb pixels (red), every lidar
     point of the frame projected with the Kannala-Brandt model (coloured by range) and the
     curb candidates (blue)."""
-    from curbkit.algorithms.association import fuse, project
-    from curbkit.classes import CURB
 
     name = camera or next(iter(frame.images))
     im = frame.images[name]
@@ -181,8 +182,6 @@ def plot_clusters_map(points_utm: np.ndarray, labels: np.ndarray, curbs=None, or
                       title: str | None = None, max_points: int = 200_000, boundary: np.ndarray | None = None):
     """Points in a random colour per cluster (noise grey), over the ground-truth curbs in thin
     black when given, like the paper's Fig. 4; ``boundary`` points as magenta crosses."""
-    from curbkit.viz.rerun_log import curb_colors
-
     if ax is None:
         _, ax = plt.subplots(figsize=(10, 8))
     o = np.asarray(points_utm.mean(0) if origin_utm is None else origin_utm)
@@ -265,7 +264,6 @@ def plot_delaunay_steps(points_utm: np.ndarray, result, max_triangles: int = 600
     """The paper's Fig. 5 for one curb: the unfiltered cloud, the kept triangles, the Voronoi
     subgraph (circumcentres of kept simplices joined across shared faces) and the medial axis
     with the inliers.  Needs a 2D (``space="xy"``) Delaunay result."""
-    from matplotlib.collections import LineCollection
 
     d = result.diagnostics
     o = d["coords_origin"][:2]
@@ -316,10 +314,16 @@ def plot_filter_comparison(points_utm: np.ndarray, delaunay, ransac, gt_lines=()
     return ax
 
 
+def summarise(rows: list[dict], by: str, method: str, key: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of ``key`` per value of ``by`` for one method (over the other axes, optionally one shape)."""
+    sel = [r for r in rows if r["method"] == method and (shape is None or r["shape"] == shape)]
+    xs = np.array(sorted({r[by] for r in sel}))
+    ys = np.array([np.nanmean([r[key] for r in sel if r[by] == x]) for x in xs])
+    return xs, ys
+
+
 def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axis_error_m")):
     """Each method's mean precision / recall / axis error against noise or the outlier fraction."""
-    from curbkit.stages.robustness import summarise
-
     methods = sorted({r["method"] for r in rows})
     colors = {m: f"C{i}" for i, m in enumerate(methods)}
     fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 3.5))

@@ -26,6 +26,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from curbkit.io.drive import Drive
+import shutil
 
 __all__ = ["build_cache", "load_cache", "Augment", "class_frequencies"]
 
@@ -60,7 +61,6 @@ def build_cache(drive_dir: str | Path, cache_dir: str | Path, size: tuple[int, i
     (tmp / "meta.json").write_text(json.dumps({"drive": str(drive_dir), "size": [h, w], "count": k,
                                                "cameras": cams}))
     if out.exists():
-        import shutil
 
         shutil.rmtree(out)
     os.replace(tmp, out)

@@ -20,6 +20,9 @@ import torch.nn.functional as F
 from curbkit.io.drive import CameraImage
 from curbkit.algorithms.semantics import SemanticSource
 from curbkit.segmentation.train import _device, _to_tensor, load_model
+from tqdm.auto import tqdm
+from curbkit.classes import NUM_CLASSES
+from curbkit.segmentation.train import confusion, scores
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
 
@@ -68,10 +71,7 @@ class Segmenter(SemanticSource):
 def evaluate_on_drive(segmenter: Segmenter, drive, step: int = 1, progress: bool = True) -> dict:
     """Pixel accuracy, per-class accuracy and IoU, and mIoU over the classes present, at the
     cameras' full resolution, over every ``step``-th image of a drive with label images."""
-    from tqdm.auto import tqdm
 
-    from curbkit.classes import NUM_CLASSES
-    from curbkit.segmentation.train import confusion, scores
 
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     n = 0

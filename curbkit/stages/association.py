@@ -1,30 +1,10 @@
 """The association stage and its artifact: curb candidates in UTM with their provenance.
 
 ``run_associate(cfg, drive, out_dir)`` runs :func:`curbkit.algorithms.association.associate_frame` on every
-frame of a drive and writes ``out_dir/candidates.npz`` (format below) and
+frame of a drive and writes ``out_dir/candidates.npz`` (format: :class:`curbkit.io.artifacts.Candidates`) and
 ``out_dir/association.yaml`` (resolved config, drive, per-step counts).  Work is written in
 parts of ``cfg.chunk_frames`` frames under ``out_dir/parts/``; an interrupted run resumes at
 the first missing part, and a finished one is skipped unless ``overwrite``.
-
-``candidates.npz`` (numpy ``savez``, one row per candidate point):
-
-================  ===========  ===============================================================
-``points_utm``    (N, 3) f8    position in UTM (E, N, up), metres, float64
-``points_base``   (N, 3) f4    position in the base frame at the frame's camera time
-``frame``         (N,) i4      frame index (camera trigger)
-``stamp``         (N,) f8      camera time of that frame, s since ``t0_ns``
-``point_time``    (N,) f8      the lidar point's own firing time, s since ``t0_ns``
-``camera``        (N,) u1      index into ``meta.cameras``: the camera that saw it closest to a curb pixel
-``lidar``         (N,) u1      index into ``meta.lidars``
-``pixel_dist``    (N,) f4      distance to the nearest curb pixel in that camera (px)
-``uv``            (N, 2) f4    its pixel in that camera
-``range_m``       (N,) f4      its distance from that camera (m)
-``label``         (N,) u1      the lidar point's ground-truth class (built-in drives), 255 unknown
-``frames_*``      (F,) ...     per frame: ``index``, ``stamp``, ``points``, ``in_view``, ``occluded``,
-                               ``candidates``, ``dropped_time``, ``dropped_nonfinite``
-``meta``          str          JSON: format_version, cameras, lidars, epsg, local_origin_utm, t0_ns,
-                               drive, config
-================  ===========  ===============================================================
 """
 
 from __future__ import annotations
@@ -32,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -44,29 +24,21 @@ from curbkit.classes import CURB
 from curbkit.config import to_dict
 from curbkit.io.drive import Drive
 from curbkit.geometry.transforms import transform_points
-from curbkit.io.files import atomic_write_text, check_lengths, load_npz, save_npz
+from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
+from curbkit.io.files import atomic_write_text
 from curbkit.io.parts import ResumableParts
 from curbkit.paths import project_root
 from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.config import ConfigError
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 
-__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "association_summary", "event_counts", "AssociationConfig", "FORMAT_VERSION"]
+__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "association_summary", "event_counts", "AssociationConfig",
+           "association_key"]
 
 log = logging.getLogger(__name__)
-FORMAT_VERSION = 1
 #: bumped whenever the stage's results change (2: pose gaps, skip events, non-finite counts)
 ASSOCIATION_VERSION = 2
-POINT_FIELDS = {"points_utm": (np.float64, (3,)), "points_base": (np.float32, (3,)), "frame": (np.int32, ()),
-                "stamp": (np.float64, ()), "point_time": (np.float64, ()), "camera": (np.uint8, ()),
-                "lidar": (np.uint8, ()), "pixel_dist": (np.float32, ()), "uv": (np.float32, (2,)),
-                "range_m": (np.float32, ()), "label": (np.uint8, ())}
-FRAME_FIELDS = {"index": np.int32, "stamp": np.float64, "points": np.int64, "in_view": np.int64,
-                "occluded": np.int64, "candidates": np.int64, "dropped_time": np.int64, "dropped_nonfinite": np.int64}
 
-
-class CandidatesError(ValueError):
-    pass
 
 
 @dataclass(frozen=True)
@@ -90,49 +62,6 @@ class AssociationConfig:
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
     chunk_frames: int = 20  # frames per resumable part
-
-
-@dataclass
-class Candidates:
-    """Curb candidates of a drive (see the module docstring for the fields)."""
-
-    points: dict[str, np.ndarray]
-    frames: dict[str, np.ndarray]
-    meta: dict = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return len(self.points["points_utm"])
-
-    def __getattr__(self, name: str) -> np.ndarray:
-        if name in POINT_FIELDS:
-            return self.points[name]
-        raise AttributeError(name)
-
-    def select(self, mask: np.ndarray) -> "Candidates":
-        return Candidates({k: v[mask] for k, v in self.points.items()}, self.frames, self.meta)
-
-    @classmethod
-    def concatenate(cls, parts: list["Candidates"], meta: dict) -> "Candidates":
-        pts = {k: np.concatenate([p.points[k] for p in parts]) if parts else np.zeros((0, *s), d)
-               for k, (d, s) in POINT_FIELDS.items()}
-        frames = {k: np.concatenate([np.zeros(0, d), *(p.frames[k] for p in parts)]).astype(d)
-                  for k, d in FRAME_FIELDS.items()}
-        return cls(pts, frames, meta)
-
-    def save(self, path: str | Path) -> None:
-        save_npz(path, {**self.points, **{f"frames_{k}": v for k, v in self.frames.items()}}, self.meta)
-
-    @classmethod
-    def load(cls, path: str | Path) -> "Candidates":
-        pts, frames, meta = load_npz(path, POINT_FIELDS, [f"frames_{f}" for f in FRAME_FIELDS], CandidatesError,
-                                     "candidates file not found (run `python -m curbkit associate`)")
-        check_lengths(path, pts, "point fields", CandidatesError)
-        frames = {f: frames[f"frames_{f}"] for f in FRAME_FIELDS}
-        bad = [f for f, d in FRAME_FIELDS.items() if frames[f].dtype != d or len(frames[f]) != len(frames["index"])]
-        if bad:
-            raise CandidatesError(f"{path}: frame field(s) {bad}: expected {[str(np.dtype(FRAME_FIELDS[f])) for f in bad]} "
-                                  f"arrays of one length")
-        return cls(pts, frames, meta)
 
 
 
@@ -179,15 +108,15 @@ def _deduplicate(c: Candidates) -> Candidates:
     return c.select(keep)
 
 
-def _config_hash(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") -> str:
+def association_key(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") -> str:
+    """The stage key: the config, the stage's version and what it reads: the drive (its bag and
+    the config it was generated with), the segmenter checkpoint (``model``: a retrained model
+    invalidates the candidates) and a given semantic source's key."""
     model = ""
-    if cfg.semantics == "model" and _checkpoint(cfg).is_file():  # a retrained model invalidates the candidates
-        model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()
-    key = json.dumps({"config": to_dict(cfg), "drive": str(drive.bag_path.resolve()), "model": model,
-                      "format": FORMAT_VERSION, "version": ASSOCIATION_VERSION,
-                      "semantics": semantics_key,
-                      "drive_config": drive.manifest.get("config")}, sort_keys=True)
-    return hashlib.sha256(key.encode()).hexdigest()[:16]
+    if cfg.semantics == "model" and _checkpoint(cfg).is_file():
+        model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()[:16]
+    drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
+    return stage_key("associate", cfg, ASSOCIATION_VERSION, [drive_key, model, semantics_key])
 
 
 def _semantics_key(semantics) -> str:
@@ -208,15 +137,14 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, obs
     association and the candidates (a finished stage: the candidates only)."""
     out = Path(out_dir)
     result, summary = out / "candidates.npz", out / "association.yaml"
-    key = _config_hash(cfg, drive, _semantics_key(semantics)) + ("" if max_frames is None else f"-first{max_frames}")
-    if result.exists() and summary.exists() and not overwrite:
-        if yaml.safe_load(summary.read_text()).get("key") == key:
-            log.info("candidates %s already computed with this config; skipping", result)
-            observer.candidates(Candidates.load(result))
-            return result
+    key = association_key(cfg, drive, _semantics_key(semantics)) + ("" if max_frames is None else f"-first{max_frames}")
+    if result.exists() and summary.exists() and not overwrite and read_key(result) == key:
+        log.info("candidates %s already computed with this config; skipping", result)
+        observer.candidates(Candidates.load(result))
+        return result
     parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
     window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / next(iter(drive.rig.cameras.values())).rate_hz
-    meta = {"format_version": FORMAT_VERSION, "cameras": list(drive.rig.cameras), "lidars": list(drive.rig.lidars),
+    meta = {"key": key, "cameras": list(drive.rig.cameras), "lidars": list(drive.rig.lidars),
             "epsg": drive.epsg, "local_origin_utm": [float(x) for x in drive.local_origin_utm], "t0_ns": drive.t0_ns,
             "drive": str(drive.bag_path.parent), "config": to_dict(cfg), "sweep_window_s": window}
     step = _FrameStep(drive, semantics if semantics is not None else semantics_for(cfg), cfg, observer)
@@ -249,7 +177,7 @@ def _associate_parts(drive: Drive, cfg: AssociationConfig, parts: ResumableParts
         lo, hi = k_buf * chunk, (k_buf + 1) * chunk
         images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
                   for e in drive.skipped[skipped_before:] if lo <= e["frame"] < hi]
-        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "key": parts.key, "events": images + events}))
+        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": images + events}))
 
     for frame in drive.frames(start=first * chunk, stop=max_frames, with_labels=cfg.semantics != "model",
                               sweep_window_s=window):

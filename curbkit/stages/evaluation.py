@@ -3,8 +3,9 @@
 ``run_evaluation(combo, layout, truth)`` loads the combination's artifacts (the clusters, and
 the filtered curbs unless the filter is ``none``), scores them with
 :func:`evaluate_combination` (metric definitions: :mod:`curbkit.algorithms.evaluation`) and
-caches the row in ``evaluation/<semantics>-<method>-<filter>.json``, keyed by the artifact it
-scored, the ground truth and :data:`EVAL_VERSION`; a drive without an HD map gets a row of
+caches the row in ``evaluation/<semantics>-<method>-<filter>.json``, keyed
+(:func:`curbkit.io.artifacts.stage_key`) by the key of the artifact it scored, the ground truth
+and :data:`EVAL_VERSION`; a drive without an HD map gets a row of
 counts only.  :class:`GroundTruth` is what the rows are scored against: the HD-map curbs within
 ``reference_m`` of the driven trajectory (``reference_lines`` writes that part out, for anyone
 who recomputes the metrics).
@@ -31,12 +32,12 @@ from curbkit.algorithms.evaluation import (
     sample_polylines,
 )
 from curbkit.algorithms.ground_truth import curb_runs
+from curbkit.geometry.polyline import polyline_length
+from curbkit.io.artifacts import CurbClusters, FilteredCurbs, read_key, stage_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
-from curbkit.stages.clustering import CurbClusters
-from curbkit.stages.filtering import FilteredCurbs
 
 __all__ = ["EVAL_VERSION", "GroundTruth", "evaluate_combination", "run_evaluation", "curves_without_filter",
            "export_lines", "curve_length"]
@@ -93,7 +94,8 @@ class GroundTruth:
 
 
 def curve_length(curves: list[np.ndarray]) -> float:
-    return float(sum(np.linalg.norm(np.diff(c, axis=0), axis=1).sum() for c in curves if len(c) > 1))
+    """Total length of the polylines (m)."""
+    return float(sum(polyline_length(c) for c in curves if len(c) > 1))
 
 
 def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray], truth: GroundTruth,
@@ -148,11 +150,6 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
     return lines
 
 
-def _stamp(path: Path) -> str:
-    st = path.stat()
-    return f"{path.resolve()}:{st.st_mtime_ns}:{st.st_size}"
-
-
 def _cached(path: Path, key: str) -> dict | None:
     try:
         got = json.loads(path.read_text())
@@ -186,8 +183,9 @@ def run_evaluation(combo: Combination, layout: RunLayout, truth: GroundTruth,
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
     (``clusters``: the combination's clusters when the caller has them loaded already; a
     ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
-    key = hashlib.sha256(json.dumps([_stamp(layout.filtered(combo)), EVAL_VERSION, truth.reference_m,
-                                     truth.key]).encode()).hexdigest()[:16]
+    scored = layout.filtered(combo)
+    key = stage_key("evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION,
+                    [read_key(scored) or str(scored), truth.key])
     cache = layout.evaluation(combo)
     row = _cached(cache, key)
     if row is None:

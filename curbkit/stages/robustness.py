@@ -18,7 +18,7 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.filtering import FILTERS, FilterMethod, polyline_distance
 from curbkit.sim.shapes import curb_line, sample_curb
 
-__all__ = ["METHODS", "filter_robustness", "summarise"]
+__all__ = ["METHODS", "filter_robustness"]
 
 
 def _open3d_statistical(points):
@@ -78,11 +78,3 @@ def filter_robustness(shapes=("straight", "curve", "corner", "ring"), noises=(0.
                     row["axis_error_m"] = float((d1 + d2) / 2)
             rows.append(row)
     return rows
-
-
-def summarise(rows: list[dict], by: str, method: str, key: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of ``key`` per value of ``by`` for one method (over the other axes, optionally one shape)."""
-    sel = [r for r in rows if r["method"] == method and (shape is None or r["shape"] == shape)]
-    xs = np.array(sorted({r[by] for r in sel}))
-    ys = np.array([np.nanmean([r[key] for r in sel if r[by] == x]) for x in xs])
-    return xs, ys

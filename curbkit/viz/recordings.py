@@ -11,11 +11,9 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.algorithms.route import route_position
 from curbkit.io.drive import Drive
+from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
-from curbkit.stages.association import Candidates
-from curbkit.stages.clustering import CurbClusters
-from curbkit.stages.filtering import FilteredCurbs
 from curbkit.viz.rerun_log import (
     CANDIDATES,
     CLUSTERS,

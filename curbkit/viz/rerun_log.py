@@ -21,10 +21,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 from tqdm.auto import tqdm
 
-from curbkit.classes import CLASSES
+from curbkit.classes import CLASSES, curb_colors
 from curbkit.io.drive import CameraImage, Drive, LidarSweep
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.rig import Rig
+from curbkit.algorithms.association import project
 
 __all__ = [
     "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
@@ -170,7 +171,6 @@ def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result,
     semantics, the projected lidar points coloured by range (at most ``max_points_2d``, an
     even subsample) and the candidates; the candidates in 3D in the base frame (under
     ``world/ego``) and in the world."""
-    from curbkit.algorithms.association import project
 
     rec.set_time("frame", sequence=frame.index)
     rec.set_time("sensor_time", timestamp=drive.t0_ns * 1e-9 + frame.stamp)
@@ -197,15 +197,6 @@ def log_accumulated_candidates(rec: rr.RecordingStream, candidates) -> None:
                                                       radii=0.04), static=True)
 
 
-_PALETTE = (np.random.default_rng(7).uniform(0.25, 1.0, (256, 3)) * 255).astype(np.uint8)
-
-
-def curb_colors(ids: np.ndarray) -> np.ndarray:
-    """A stable random colour per curb id (grey for -1, noise)."""
-    ids = np.asarray(ids)
-    out = _PALETTE[np.mod(ids, len(_PALETTE))]
-    out[ids < 0] = (120, 120, 120)
-    return out
 
 
 def log_tracker_frame(rec: rr.RecordingStream, frame: int, tracker, roots: list[int], points_utm: np.ndarray,
