@@ -19,9 +19,8 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
 from common import write_result
+
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.segmentation.data import build_cache, load_cache
 from curbkit.segmentation.model import ModelConfig
@@ -42,19 +41,27 @@ def main() -> None:
     args = ap.parse_args()
     root = outputs_dir() / "segmentation" / "ablation"
     size = (320, 512)
-    test_img, test_lab, _ = load_cache(build_cache(resolve_drive(args.test), outputs_dir() / "segmentation" / "cache", size))
+    test_img, test_lab, _ = load_cache(
+        build_cache(resolve_drive(args.test), outputs_dir() / "segmentation" / "cache", size)
+    )
     result = {"iterations": args.iterations, "test_route": args.test, "image_size": size, "runs": {}}
     for name, over in RUNS.items():
-        cfg = TrainConfig(image_size=size, crop=(192, 256), iterations=args.iterations, eval_every=100,
-                          threads=args.threads, **over)
+        cfg = TrainConfig(
+            image_size=size, crop=(192, 256), iterations=args.iterations, eval_every=100, threads=args.threads, **over
+        )
         out = root / f"{args.iterations}" / name.replace(", ", "_").replace(" ", "-").replace("+", "-")
         ckpt = train(cfg, out)
         model, state = load_model(ckpt)
         s = _evaluate(model, test_img, test_lab, "cpu")
         hist = json.loads(state["history"])
-        result["runs"][name] = {"curb_iou": s["curb_iou"], "curb_accuracy": s["curb_accuracy"], "miou": s["miou"],
-                                "pixel_accuracy": s["pixel_accuracy"], "train_seconds": hist[-1]["time_s"],
-                                "val_curb_iou": [(h["step"], h["val"]["curb_iou"]) for h in hist if "val" in h]}
+        result["runs"][name] = {
+            "curb_iou": s["curb_iou"],
+            "curb_accuracy": s["curb_accuracy"],
+            "miou": s["miou"],
+            "pixel_accuracy": s["pixel_accuracy"],
+            "train_seconds": hist[-1]["time_s"],
+            "val_curb_iou": [(h["step"], h["val"]["curb_iou"]) for h in hist if "val" in h],
+        }
         print(name, {k: round(v, 4) for k, v in result["runs"][name].items() if isinstance(v, float)})
     write_result("segmenter_ablation", result)
     plot(result, outputs_dir() / "benchmarks" / "segmenter_ablation.png")

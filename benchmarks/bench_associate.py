@@ -23,19 +23,16 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
+from common import best_of, write_result
 
 from curbkit.algorithms.association import curb_distance, curb_distance_map, fuse, project, visible
-from curbkit.sim.config import load_drive_config
 from curbkit.io.drive import LidarSweep
 from curbkit.io.rig import BeamModel, default_rig
+from curbkit.sim.config import load_drive_config
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, make_scene, make_trajectory
 from curbkit.sim.world import build_world
 
-from common import best_of, write_result
-
 OS1_64 = BeamModel(name="OS1-64", vertical_angles_deg=tuple(np.linspace(-22.5, 22.5, 64)), columns=1024)
-
-
 
 
 def bench_projection(repeat: int) -> dict:
@@ -48,12 +45,17 @@ def bench_projection(repeat: int) -> dict:
         r = rng.uniform(0.5, 80.0, n)
         p = r[:, None] * np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
         ours = best_of(lambda: cam.project(p), repeat)
-        ref = best_of(lambda: cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.D),
-                      repeat)
+        ref = best_of(
+            lambda: cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.D), repeat
+        )
         uv, _ = cam.project(p, check_bounds=False)
         uv_cv = cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cam.K, cam.D)[0].reshape(-1, 2)
-        out[n] = {"curbkit_ms": ours * 1e3, "opencv_ms": ref * 1e3, "ratio": ref / ours,
-                  "max_diff_px": float(np.abs(uv - uv_cv).max())}
+        out[n] = {
+            "curbkit_ms": ours * 1e3,
+            "opencv_ms": ref * 1e3,
+            "ratio": ref / ours,
+            "max_diff_px": float(np.abs(uv - uv_cv).max()),
+        }
     return out
 
 
@@ -64,7 +66,7 @@ def bench_frame(repeat: int) -> dict:
     scene = make_scene(world)
     truth = make_trajectory(world, cfg.sensors)
     rig = default_rig()
-    rig = replace(rig, lidars={n: replace(l, beam=OS1_64) for n, l in rig.lidars.items()})
+    rig = replace(rig, lidars={n: replace(lid, beam=OS1_64) for n, lid in rig.lidars.items()})
     rng = np.random.default_rng(0)
     t = truth.end / 2
     sweeps = []
@@ -72,9 +74,11 @@ def bench_frame(repeat: int) -> dict:
         f = LidarSimulator(scene, world.face_class, lid, rig.vehicle).sweep(truth, t - 0.05, rng)
         pts = np.column_stack([f["x"], f["y"], f["z"]])
         sweeps.append(LidarSweep(name, t - 0.05, pts, t - 0.05 + f["t"] * 1e-9, label=f["label"]))
-    sem = {n: FisheyeRenderer(scene, world, c, rig.vehicle, replace(cfg.render, shadows=False)).render(truth.at(t), rng)[1]
-           for n, c in rig.cameras.items()}
-    T_bl = {n: l.T_base_sensor for n, l in rig.lidars.items()}
+    sem = {
+        n: FisheyeRenderer(scene, world, c, rig.vehicle, replace(cfg.render, shadows=False)).render(truth.at(t), rng)[1]
+        for n, c in rig.cameras.items()
+    }
+    T_bl = {n: lid.T_base_sensor for n, lid in rig.lidars.items()}
     names = list(rig.lidars)
     steps = {}
 
@@ -104,11 +108,26 @@ def bench_frame(repeat: int) -> dict:
         totals.append((time.perf_counter() - start, dict(steps)))
     total, per_step = min(totals, key=lambda x: x[0])
     cloud = fuse(sweeps, T_bl, names, truth, t)
-    ref = sum(best_of(lambda c=c: cv2.fisheye.projectPoints(
-        ((cloud.points - c.T_base_sensor[:3, 3]) @ c.T_base_sensor[:3, :3]).reshape(-1, 1, 3), np.zeros(3),
-        np.zeros(3), c.model.K, c.model.D), repeat) for c in rig.cameras.values())
-    return {"points": int(n_points), "frame_ms": total * 1e3, "steps_ms": {k: v * 1e3 for k, v in per_step.items()},
-            "opencv_projectPoints_both_cameras_ms": ref * 1e3, "frame_vs_opencv_projection": total / ref}
+    ref = sum(
+        best_of(
+            lambda c=c: cv2.fisheye.projectPoints(
+                ((cloud.points - c.T_base_sensor[:3, 3]) @ c.T_base_sensor[:3, :3]).reshape(-1, 1, 3),
+                np.zeros(3),
+                np.zeros(3),
+                c.model.K,
+                c.model.D,
+            ),
+            repeat,
+        )
+        for c in rig.cameras.values()
+    )
+    return {
+        "points": int(n_points),
+        "frame_ms": total * 1e3,
+        "steps_ms": {k: v * 1e3 for k, v in per_step.items()},
+        "opencv_projectPoints_both_cameras_ms": ref * 1e3,
+        "frame_vs_opencv_projection": total / ref,
+    }
 
 
 def main(argv=None) -> dict:
@@ -116,16 +135,20 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeat", type=int, default=7)
     args = ap.parse_args(argv)
     proj = bench_projection(args.repeat)
-    print("projection (best of %d)      curbkit     OpenCV   ratio   max |diff|" % args.repeat)
+    print(f"projection (best of {args.repeat})      curbkit     OpenCV   ratio   max |diff|")
     for n, r in proj.items():
-        print(f"  {n:>9,} points      {r['curbkit_ms']:7.1f} ms {r['opencv_ms']:7.1f} ms  {r['ratio']:5.2f}x   "
-              f"{r['max_diff_px']:.1e} px")
+        print(
+            f"  {n:>9,} points      {r['curbkit_ms']:7.1f} ms {r['opencv_ms']:7.1f} ms  {r['ratio']:5.2f}x   "
+            f"{r['max_diff_px']:.1e} px"
+        )
     fr = bench_frame(args.repeat)
     print(f"association of one frame, one core: {fr['points']:,} points (two 64-channel sweeps), two cameras")
     for k, v in fr["steps_ms"].items():
         print(f"  {k:<26} {v:6.1f} ms")
-    print(f"  {'total':<26} {fr['frame_ms']:6.1f} ms   (OpenCV projectPoints alone for both cameras: "
-          f"{fr['opencv_projectPoints_both_cameras_ms']:.1f} ms)")
+    print(
+        f"  {'total':<26} {fr['frame_ms']:6.1f} ms   (OpenCV projectPoints alone for both cameras: "
+        f"{fr['opencv_projectPoints_both_cameras_ms']:.1f} ms)"
+    )
     result = {"projection": {str(k): v for k, v in proj.items()}, "frame": fr}
     write_result("associate", result)
     return result

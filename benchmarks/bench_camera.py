@@ -59,18 +59,27 @@ def main(argv=None) -> dict:
     uv_cv, _ = cv2.fisheye.projectPoints(points_cv, zero, zero, K, D)
     figures = {"n": n, "repeat": args.repeat, "max_project_diff_px": float(np.abs(uv - uv_cv.reshape(-1, 2)).max())}
     timings = {
-        "project": (_best(lambda: cam.project(points), args.repeat),
-                    _best(lambda: cv2.fisheye.projectPoints(points_cv, zero, zero, K, D), args.repeat)),
-        "unproject": (_best(lambda: cam.unproject(pixels), args.repeat),
-                      _best(lambda: cv2.fisheye.undistortPoints(pixels_cv, K, D), args.repeat)),
+        "project": (
+            _best(lambda: cam.project(points), args.repeat),
+            _best(lambda: cv2.fisheye.projectPoints(points_cv, zero, zero, K, D), args.repeat),
+        ),
+        "unproject": (
+            _best(lambda: cam.unproject(pixels), args.repeat),
+            _best(lambda: cv2.fisheye.undistortPoints(pixels_cv, K, D), args.repeat),
+        ),
     }
     print(f"{n:,} points, best of {args.repeat}; ratio = curbkit / OpenCV throughput")
     print(f"{'operation':<10} {'curbkit pts/s':>15} {'OpenCV pts/s':>15} {'ratio':>7}   (OpenCV function)")
     names = {"project": "fisheye.projectPoints", "unproject": "fisheye.undistortPoints"}
     for op, (t_ours, t_cv) in timings.items():
         ours, theirs = n / t_ours, n / t_cv
-        figures[op] = {"curbkit_pts_per_s": ours, "opencv_pts_per_s": theirs, "ratio": ours / theirs,
-                       "curbkit_s": t_ours, "opencv_s": t_cv}
+        figures[op] = {
+            "curbkit_pts_per_s": ours,
+            "opencv_pts_per_s": theirs,
+            "ratio": ours / theirs,
+            "curbkit_s": t_ours,
+            "opencv_s": t_cv,
+        }
         print(f"{op:<10} {ours:>15,.0f} {theirs:>15,.0f} {ours / theirs:>7.2f}   ({names[op]})")
     print(f"max |project - projectPoints| = {figures['max_project_diff_px']:.2e} px")
     return figures

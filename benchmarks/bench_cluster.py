@@ -53,29 +53,50 @@ def main() -> None:
     vox = voxel_grid(pts, cfg.voxel_m)[0]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vox))
     res = {}
-    t_sk = best_of(lambda: res.__setitem__("sk", DBSCAN(eps=args.eps, min_samples=args.min_samples).fit_predict(vox)),
-                   args.repeat)
-    t_o3d = best_of(lambda: res.__setitem__("o3d", np.asarray(pcd.cluster_dbscan(args.eps, args.min_samples))),
-                    args.repeat)
+    t_sk = best_of(
+        lambda: res.__setitem__("sk", DBSCAN(eps=args.eps, min_samples=args.min_samples).fit_predict(vox)), args.repeat
+    )
+    t_o3d = best_of(
+        lambda: res.__setitem__("o3d", np.asarray(pcd.cluster_dbscan(args.eps, args.min_samples))), args.repeat
+    )
     ari = adjusted_rand_score(res["sk"], res["o3d"])
-    print(f"cloud: {len(cands):,} candidates -> {len(vox):,} points at {cfg.voxel_m} m; eps {args.eps} m, "
-          f"min {args.min_samples}")
+    print(
+        f"cloud: {len(cands):,} candidates -> {len(vox):,} points at {cfg.voxel_m} m; eps {args.eps} m, "
+        f"min {args.min_samples}"
+    )
     print(f"  sklearn DBSCAN       {t_sk * 1e3:8.1f} ms  ({res['sk'].max() + 1} clusters)")
-    print(f"  open3d cluster_dbscan {t_o3d * 1e3:7.1f} ms  ({res['o3d'].max() + 1} clusters)  "
-          f"sklearn/open3d time ratio {t_sk / t_o3d:.2f}, adjusted Rand index {ari:.4f}")
+    print(
+        f"  open3d cluster_dbscan {t_o3d * 1e3:7.1f} ms  ({res['o3d'].max() + 1} clusters)  "
+        f"sklearn/open3d time ratio {t_sk / t_o3d:.2f}, adjusted Rand index {ari:.4f}"
+    )
     t = time.perf_counter()
     labels, curbs, tr, times = track(cands.points_utm, cands.frame, cfg)
     stage = time.perf_counter() - t
-    print(f"tracker: {len(times)} frames, median {np.median(times) * 1e3:.1f} ms/frame, "
-          f"p95 {np.percentile(times, 95) * 1e3:.1f} ms; whole stage {stage:.1f} s "
-          f"({len(tr.clusters)} frame clusters -> {len(curbs)} curbs)")
-    write_result("cluster", {
-        "drive": args.drive, "candidates": int(len(cands)), "points_voxel_0.1m": int(len(vox)), "eps": args.eps,
-        "min_samples": args.min_samples, "sklearn_dbscan_s": t_sk, "open3d_dbscan_s": t_o3d,
-        "sklearn_over_open3d": t_sk / t_o3d, "adjusted_rand_index": ari,
-        "tracker_ms_per_frame_median": float(np.median(times) * 1e3),
-        "tracker_ms_per_frame_p95": float(np.percentile(times, 95) * 1e3), "tracker_stage_s": stage,
-        "frames": int(len(times)), "curbs": len(curbs), "tracker_config": to_dict(cfg)})
+    print(
+        f"tracker: {len(times)} frames, median {np.median(times) * 1e3:.1f} ms/frame, "
+        f"p95 {np.percentile(times, 95) * 1e3:.1f} ms; whole stage {stage:.1f} s "
+        f"({len(tr.clusters)} frame clusters -> {len(curbs)} curbs)"
+    )
+    write_result(
+        "cluster",
+        {
+            "drive": args.drive,
+            "candidates": int(len(cands)),
+            "points_voxel_0.1m": int(len(vox)),
+            "eps": args.eps,
+            "min_samples": args.min_samples,
+            "sklearn_dbscan_s": t_sk,
+            "open3d_dbscan_s": t_o3d,
+            "sklearn_over_open3d": t_sk / t_o3d,
+            "adjusted_rand_index": ari,
+            "tracker_ms_per_frame_median": float(np.median(times) * 1e3),
+            "tracker_ms_per_frame_p95": float(np.percentile(times, 95) * 1e3),
+            "tracker_stage_s": stage,
+            "frames": int(len(times)),
+            "curbs": len(curbs),
+            "tracker_config": to_dict(cfg),
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -18,15 +18,14 @@ import argparse
 import time
 
 import numpy as np
+from common import best_of, write_result
 from scipy.spatial import cKDTree
 
-from curbkit.io.drive import Drive
 from curbkit.algorithms.evaluation import assign_automatic, evaluate_points, sample_curbs
-from curbkit.stages.filtering import FilteredCurbs
 from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.io.drive import Drive
 from curbkit.paths import drive_dir, outputs_dir
-
-from common import best_of, write_result
+from curbkit.stages.filtering import FilteredCurbs
 
 
 def main(argv=None) -> dict:
@@ -49,15 +48,24 @@ def main(argv=None) -> dict:
     t = time.perf_counter()
     assign_automatic(groups, curbs)
     t_auto = time.perf_counter() - t
-    result = {"points": int(len(pts)), "curbs": len(groups), "map_samples_1cm": int(len(dense)),
-              "evaluate_points_s": t_eval, "exact_distances_s": t_exact, "brute_force_1cm_kdtree_s": t_brute,
-              "exact_vs_brute_ratio": t_exact / t_brute,
-              "max_abs_difference_m": float(np.abs(d_exact - d_brute).max()),
-              "assign_automatic_s": t_auto, "assign_automatic_ms_per_curb": 1e3 * t_auto / max(len(groups), 1)}
-    print(f"{len(pts):,} points, {len(groups)} curbs: evaluate_points {t_eval:.2f} s; exact distances {t_exact:.2f} s "
-          f"against a 1 cm brute-force KD-tree {t_brute:.2f} s (ratio {t_exact / t_brute:.2f}, max difference "
-          f"{result['max_abs_difference_m'] * 1e3:.1f} mm); assign_automatic {t_auto:.2f} s "
-          f"({result['assign_automatic_ms_per_curb']:.0f} ms per curb)")
+    result = {
+        "points": int(len(pts)),
+        "curbs": len(groups),
+        "map_samples_1cm": int(len(dense)),
+        "evaluate_points_s": t_eval,
+        "exact_distances_s": t_exact,
+        "brute_force_1cm_kdtree_s": t_brute,
+        "exact_vs_brute_ratio": t_exact / t_brute,
+        "max_abs_difference_m": float(np.abs(d_exact - d_brute).max()),
+        "assign_automatic_s": t_auto,
+        "assign_automatic_ms_per_curb": 1e3 * t_auto / max(len(groups), 1),
+    }
+    print(
+        f"{len(pts):,} points, {len(groups)} curbs: evaluate_points {t_eval:.2f} s; exact distances {t_exact:.2f} s "
+        f"against a 1 cm brute-force KD-tree {t_brute:.2f} s (ratio {t_exact / t_brute:.2f}, max difference "
+        f"{result['max_abs_difference_m'] * 1e3:.1f} mm); assign_automatic {t_auto:.2f} s "
+        f"({result['assign_automatic_ms_per_curb']:.0f} ms per curb)"
+    )
     write_result("evaluate", result)
     return result
 

@@ -21,14 +21,13 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from common import write_result
 
-from curbkit.sim.config import load_drive_config
 from curbkit.io.rig import default_rig
+from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
 from curbkit.sim.sensors import cast, make_scene, make_trajectory
 from curbkit.sim.world import build_world
-
-from common import write_result
 
 BUDGETS = {"ci": (60.0, 150e6), "default": (600.0, 4e9)}
 
@@ -74,24 +73,33 @@ def main(argv=None) -> dict:
             shutil.rmtree(tmp, ignore_errors=True)
     rig = default_rig(cfg.sensors.lidar_columns, cfg.sensors.camera_rate_hz)
     msgs = m["messages"]
-    lidar_rays = sum(msgs[n] * l.beam.columns * l.beam.channels for n, l in rig.lidars.items())
+    lidar_rays = sum(msgs[n] * lid.beam.columns * lid.beam.channels for n, lid in rig.lidars.items())
     cam_rays = sum(msgs[n] * int(c.model.pixel_rays()[1].sum()) for n, c in rig.cameras.items())
     rate = (lidar_rays + cam_rays) / wall
     budget_s, budget_b = BUDGETS[args.preset]
     result = {
-        "preset": args.preset, "seed": args.seed, "route_length_m": m["route_length_m"],
-        "duration_s": m["duration_s"], "wall_s": round(wall, 1), "size_mb": round(size / 1e6, 1),
-        "wall_vs_budget": round(wall / budget_s, 3), "size_vs_budget": round(size / budget_b, 3),
+        "preset": args.preset,
+        "seed": args.seed,
+        "route_length_m": m["route_length_m"],
+        "duration_s": m["duration_s"],
+        "wall_s": round(wall, 1),
+        "size_mb": round(size / 1e6, 1),
+        "wall_vs_budget": round(wall / budget_s, 3),
+        "size_vs_budget": round(size / budget_b, 3),
         "sim_seconds_per_wall_second": round(m["duration_s"] / wall, 3),
-        "rays_cast": lidar_rays + cam_rays, "generator_rays_per_s": round(rate),
-        "raw_cast_rays_per_s": round(ref), "efficiency_vs_raw_cast": round(rate / ref, 3),
+        "rays_cast": lidar_rays + cam_rays,
+        "generator_rays_per_s": round(rate),
+        "raw_cast_rays_per_s": round(ref),
+        "efficiency_vs_raw_cast": round(rate / ref, 3),
         "messages": msgs,
     }
     print(f"{args.preset}: {result['route_length_m']} m, {result['duration_s']} s of driving")
     print(f"  wall   {wall:7.1f} s   ({result['wall_vs_budget']:.2f} of the {budget_s:.0f} s budget)")
     print(f"  size   {size / 1e6:7.1f} MB  ({result['size_vs_budget']:.2f} of the {budget_b / 1e6:.0f} MB budget)")
-    print(f"  rays   {rate / 1e6:7.2f} M/s generator vs {ref / 1e6:.2f} M/s raw cast_rays "
-          f"(ratio {result['efficiency_vs_raw_cast']:.2f})")
+    print(
+        f"  rays   {rate / 1e6:7.2f} M/s generator vs {ref / 1e6:.2f} M/s raw cast_rays "
+        f"(ratio {result['efficiency_vs_raw_cast']:.2f})"
+    )
     write_result(f"generate_{args.preset}", result)
     return result
 

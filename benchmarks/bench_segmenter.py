@@ -14,14 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import best_of, write_result
 
 from curbkit.paths import project_root
 from curbkit.segmentation.infer import Segmenter
 from curbkit.segmentation.model import CurbSegNet
-
-from common import best_of, write_result
-
-
 
 
 def main(argv=None) -> dict:
@@ -40,10 +37,15 @@ def main(argv=None) -> dict:
             bare = best_of(lambda: model(x), args.repeat, warmup=True)
         full = best_of(lambda: seg.predict(images), args.repeat, warmup=True)
         key = f"{size[0]}x{size[1]}"
-        result[key] = {"images_per_s": args.batch / full, "forward_only_images_per_s": args.batch / bare,
-                       "predict_vs_forward": full / bare}
-        print(f"input {key}: {args.batch / full:5.2f} images/s end to end (to 640x1024 class images), "
-              f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f})")
+        result[key] = {
+            "images_per_s": args.batch / full,
+            "forward_only_images_per_s": args.batch / bare,
+            "predict_vs_forward": full / bare,
+        }
+        print(
+            f"input {key}: {args.batch / full:5.2f} images/s end to end (to 640x1024 class images), "
+            f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f})"
+        )
     write_result("segmenter", result)
     return result
 

@@ -54,9 +54,11 @@ def cmd_info(args) -> int:
         m = d.manifest
         print(f"drive      {args.drive}")
         if m:
-            print(f"preset     {m.get('preset')} seed {m.get('seed')}  route {m.get('route_length_m')} m  "
-                  f"{m.get('intersections')} intersections, {m.get('islands')} islands, "
-                  f"{m.get('parked_cars')} parked cars")
+            print(
+                f"preset     {m.get('preset')} seed {m.get('seed')}  route {m.get('route_length_m')} m  "
+                f"{m.get('intersections')} intersections, {m.get('islands')} islands, "
+                f"{m.get('parked_cars')} parked cars"
+            )
         print(f"poses      {len(d.poses)} over {d.poses.end - d.poses.start:.2f} s (EPSG:{d.epsg})")
         for name in [*d.rig.cameras, *d.rig.lidars]:
             print(f"{name:<10} {d.count(name):6d} messages on {d.rig.sensor(name).topic}")
@@ -89,8 +91,9 @@ def cmd_associate(args) -> int:
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
         with recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
-            path = run_associate(cfg, d, out, observer=_observer(rec), progress=not args.no_progress,
-                                 overwrite=args.overwrite)
+            path = run_associate(
+                cfg, d, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
+            )
     print(path)
     return 0
 
@@ -112,8 +115,9 @@ def cmd_cluster(args) -> int:
     cands = Path(args.candidates)
     out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
     with recording_sink(args) as rec:
-        path = run_cluster(cfg, cands, out, observer=_observer(rec), progress=not args.no_progress,
-                           overwrite=args.overwrite)
+        path = run_cluster(
+            cfg, cands, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
+        )
     print(path)
     return 0
 
@@ -125,8 +129,9 @@ def cmd_filter(args) -> int:
     curbs = Path(args.curbs)
     out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
     with recording_sink(args) as rec:
-        path = run_filter(cfg, curbs, out, observer=_observer(rec), progress=not args.no_progress,
-                          overwrite=args.overwrite)
+        path = run_filter(
+            cfg, curbs, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
+        )
     print(path)
     return 0
 
@@ -161,11 +166,15 @@ def cmd_run(args) -> int:
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     progress = not args.no_progress
-    config = PipelineConfig(semantics=(args.semantics,) if args.semantics else (),
-                            methods=(args.method,) if args.method else METHODS, filters=FILTERS,
-                            main=((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2]), jobs=args.jobs,
-                            association=_association_config(args),  # a bad config file stops the run here, named
-                            cluster=_cluster_config(args))
+    config = PipelineConfig(
+        semantics=(args.semantics,) if args.semantics else (),
+        methods=(args.method,) if args.method else METHODS,
+        filters=FILTERS,
+        main=((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2]),
+        jobs=args.jobs,
+        association=_association_config(args),  # a bad config file stops the run here, named
+        cluster=_cluster_config(args),
+    )
     t0 = time.perf_counter()
     if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
         Drive.open(drive_path).close()  # a missing or malformed drive stops the run here, named
@@ -183,10 +192,13 @@ def cmd_run(args) -> int:
 def _print_run(result, config) -> None:
     """The counts per semantic source and the main method's rows."""
     for sem, fr in result.metrics["summary"]["frames"].items():
-        print(f"{sem}: {fr['frames_read']} of {fr['frames_in_drive']} frames read, {fr['frames_skipped']} skipped, "
-              f"{fr['images_skipped']} images skipped, {fr['images_without_curb_pixels']} images without curb pixels, "
-              f"{fr['points_dropped_nonfinite']:,} non-finite points dropped ({fr['frames_with_nonfinite_points']} frames), "
-              f"{fr['candidates']:,} candidates")
+        print(
+            f"{sem}: {fr['frames_read']} of {fr['frames_in_drive']} frames read, {fr['frames_skipped']} skipped, "
+            f"{fr['images_skipped']} images skipped, {fr['images_without_curb_pixels']} images without curb pixels, "
+            f"{fr['points_dropped_nonfinite']:,} non-finite points dropped "
+            f"({fr['frames_with_nonfinite_points']} frames), "
+            f"{fr['candidates']:,} candidates"
+        )
         for reason in fr["skip_reasons"][:5]:
             print(f"  skipped: {reason}")
     for r in result.rows:
@@ -196,9 +208,11 @@ def _print_run(result, config) -> None:
         if not r.evaluated:
             print(f"{head}, {r.curve_length_m:.0f} m of curves (no HD map: not evaluated)")
             continue
-        print(f"{head}, Chamfer {r.chamfer_auto_mean_m2:.4f} m² (median {r.chamfer_auto_median_m2:.4f}), "
-              f"L2 {r.normalized_l2_m:.3f} m, precision@0.2 {r.points.at(0.2).precision:.3f}, "
-              f"completeness {r.points.completeness:.3f}, filter outcomes {r.filter_status or '-'}")
+        print(
+            f"{head}, Chamfer {r.chamfer_auto_mean_m2:.4f} m² (median {r.chamfer_auto_median_m2:.4f}), "
+            f"L2 {r.normalized_l2_m:.3f} m, precision@0.2 {r.points.at(0.2).precision:.3f}, "
+            f"completeness {r.points.completeness:.3f}, filter outcomes {r.filter_status or '-'}"
+        )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -209,7 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     def drive_config(sp):
         sp.add_argument("--preset", default="default", help="named preset: ci or default")
         sp.add_argument("--seed", type=int, default=None, help="random seed (route, sensors, noise)")
-        sp.add_argument("--config", default=None, help="YAML file of overrides, e.g. 'errors: {camera_time_offset_s: 0.01}'")
+        sp.add_argument(
+            "--config", default=None, help="YAML file of overrides, e.g. 'errors: {camera_time_offset_s: 0.01}'"
+        )
         sp.add_argument("--no-progress", action="store_true")
 
     g = sub.add_parser("generate", help="generate a built-in drive")
@@ -230,7 +246,11 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_visualize)
 
     def association_options(sp):
-        sp.add_argument("--semantics", default=None, help="model | oracle | degraded (run: default model, plus oracle when the drive has label images)")
+        sp.add_argument(
+            "--semantics",
+            default=None,
+            help="model | oracle | degraded (run: default model, plus oracle when the drive has label images)",
+        )
         sp.add_argument("--radius-px", type=float, default=None, help="association radius (default 3 px)")
         sp.add_argument("--association-config", default=None, help="YAML overrides of AssociationConfig")
 
@@ -259,8 +279,11 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("filter", help="outlier removal per curb: Delaunay (medial axis) or RANSAC")
     f.add_argument("curbs", help="a curbs.npz of the cluster stage")
     f.add_argument("--method", default=None, help="delaunay | ransac (default: the config's, delaunay)")
-    f.add_argument("--filter-config", default=None,
-                   help="YAML overrides of FilterConfig, e.g. 'method: ransac' and 'ransac: {residual_m: 0.1}'")
+    f.add_argument(
+        "--filter-config",
+        default=None,
+        help="YAML overrides of FilterConfig, e.g. 'method: ransac' and 'ransac: {residual_m: 0.1}'",
+    )
     f.add_argument("--out", default=None, help="output directory (default beside the curbs' directory)")
     add_recording_args(f)
     f.add_argument("--overwrite", action="store_true")
@@ -298,7 +321,18 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (ConfigError, DriveError, BagError, CalibrationError, CandidatesError, SegmenterError,
-            ClusteringError, CurbClustersError, FilterError, FilteredCurbsError, FileExistsError) as e:
+    except (
+        ConfigError,
+        DriveError,
+        BagError,
+        CalibrationError,
+        CandidatesError,
+        SegmenterError,
+        ClusteringError,
+        CurbClustersError,
+        FilterError,
+        FilteredCurbsError,
+        FileExistsError,
+    ) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

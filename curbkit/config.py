@@ -3,14 +3,15 @@
 Each concern keeps its config dataclass beside the code it configures (the simulator's in
 :mod:`curbkit.sim.config`, a stage's in its stage module, an algorithm's parameters in its
 algorithm module); :func:`apply_overrides` applies a nested dict or a YAML file of overrides.
-An unknown key anywhere is an error (with a suggestion), never ignored; the resolved config is written next to every output (``to_dict``).
+An unknown key anywhere is an error (with a suggestion), never ignored; the resolved config is
+written next to every output (``to_dict``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,8 +42,9 @@ def apply_overrides(cfg: Any, overrides: dict, where: str = "") -> Any:
         if key not in known:
             close = difflib.get_close_matches(str(key), list(known), n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise ConfigError(f"config: unknown key '{where.lstrip('.')}{'.' if where else ''}{key}'{hint}; "
-                              f"known: {sorted(known)}")
+            raise ConfigError(
+                f"config: unknown key '{where.lstrip('.')}{'.' if where else ''}{key}'{hint}; known: {sorted(known)}"
+            )
         current = getattr(cfg, key)
         if value is None and "None" in str(known[key].type):  # an optional field may be switched off
             changes[key] = None
@@ -89,4 +91,3 @@ def load_overrides(cfg: Any, path: str | Path) -> Any:
     except ConfigError as e:
         msg = str(e)
         raise ConfigError(msg if msg.startswith(str(path)) else f"{path}: {msg}") from None
-

@@ -115,15 +115,20 @@ class StageClock:
         return round(time.perf_counter() - self.t0, 1)
 
 
-def _branch(layout: RunLayout, sem: str, method: str, config: PipelineConfig, truth: GroundTruth,
-            worker: bool = False) -> dict:
+def _branch(
+    layout: RunLayout, sem: str, method: str, config: PipelineConfig, truth: GroundTruth, worker: bool = False
+) -> dict:
     """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
     if worker:
         logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
     clock = StageClock()
     with clock(f"cluster-{sem}-{method}"):
-        curbs_path = run_cluster(replace(config.cluster, method=method), layout.candidates(sem),
-                                 layout.cluster_dir(sem, method), progress=False)
+        curbs_path = run_cluster(
+            replace(config.cluster, method=method),
+            layout.candidates(sem),
+            layout.cluster_dir(sem, method),
+            progress=False,
+        )
     noise = (yaml.safe_load((curbs_path.parent / "clustering.yaml").read_text()) or {}).get("noise_points")
     rows = []
     for filt in config.filters:
@@ -136,8 +141,7 @@ def _branch(layout: RunLayout, sem: str, method: str, config: PipelineConfig, tr
     return {"sem": sem, "method": method, "rows": rows, "seconds": clock.seconds, "noise_points": noise}
 
 
-def _run_branches(layout: RunLayout, sems: tuple, config: PipelineConfig, truth: GroundTruth,
-                  progress: bool) -> dict:
+def _run_branches(layout: RunLayout, sems: tuple, config: PipelineConfig, truth: GroundTruth, progress: bool) -> dict:
     """Every branch, the longest (OPTICS) first so no lone branch runs last; in worker processes."""
     tasks = sorted(((s, m) for s in sems for m in config.methods), key=lambda t: t[1] != "optics")
     bar = tqdm(total=len(tasks), desc="cluster, filter, evaluate", unit="branch", disable=not progress)
@@ -154,37 +158,62 @@ def _run_branches(layout: RunLayout, sems: tuple, config: PipelineConfig, truth:
     return results
 
 
-def _summary(drive_dir, layout: RunLayout, sems, frames, rows: list[EvaluationRow], branches, exports,
-             seconds) -> dict:
+def _summary(drive_dir, layout: RunLayout, sems, frames, rows: list[EvaluationRow], branches, exports, seconds) -> dict:
     filtered = [r for r in rows if r.combination.filter != "none"]
-    return {"drive": str(drive_dir), "out": str(layout.root), "semantics": list(sems), "frames": frames,
-            "curbs": {r.combination.name: r.curbs_found for r in rows},
-            "filter_status": {r.combination.name: r.filter_status for r in filtered},
-            "noise_points": {f"{s}/{m}": b["noise_points"] for (s, m), b in branches.items()},
-            "exports": exports, "seconds_per_stage": seconds}
+    return {
+        "drive": str(drive_dir),
+        "out": str(layout.root),
+        "semantics": list(sems),
+        "frames": frames,
+        "curbs": {r.combination.name: r.curbs_found for r in rows},
+        "filter_status": {r.combination.name: r.filter_status for r in filtered},
+        "noise_points": {f"{s}/{m}": b["noise_points"] for (s, m), b in branches.items()},
+        "exports": exports,
+        "seconds_per_stage": seconds,
+    }
 
 
 def _metrics(config: PipelineConfig, truth: GroundTruth, drive_dir, rows: list[EvaluationRow], summary) -> dict:
     main = next(r for r in rows if r.combination == config.main_combination)
     evaluated = bool(truth.curbs)
-    best = max([r for r in rows if r.combination.filter != "none"] or rows,
-               key=lambda r: r.points.at(0.2).f1) if evaluated else None
-    best_keys = ("semantics", "clustering", "filter", "f1@0.2", "precision@0.2", "completeness", "chamfer_auto_m2",
-                 "normalized_l2_manual_m")
-    return {"main": main.to_json(per_segment=False),
-            "main_combination": dict(zip(("semantics", "clustering", "filter"), config.main)),
-            "evaluated": evaluated,
-            "best_by_f1@0.2": {k: best.metrics[k] for k in best_keys} if best else None,
-            "reference": {**truth.summary(), "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson"),
-                          "lines": "reference_curbs_utm.geojson"} if evaluated else None,
-            "combinations": [r.to_json() for r in rows], "summary": summary,
-            "definitions": "curbkit/algorithms/evaluation.py module docstring; curve_* = the same metrics of the "
-                           "exported curves"}
+    best = (
+        max([r for r in rows if r.combination.filter != "none"] or rows, key=lambda r: r.points.at(0.2).f1)
+        if evaluated
+        else None
+    )
+    best_keys = (
+        "semantics",
+        "clustering",
+        "filter",
+        "f1@0.2",
+        "precision@0.2",
+        "completeness",
+        "chamfer_auto_m2",
+        "normalized_l2_manual_m",
+    )
+    return {
+        "main": main.to_json(per_segment=False),
+        "main_combination": dict(zip(("semantics", "clustering", "filter"), config.main)),
+        "evaluated": evaluated,
+        "best_by_f1@0.2": {k: best.metrics[k] for k in best_keys} if best else None,
+        "reference": {
+            **truth.summary(),
+            "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson"),
+            "lines": "reference_curbs_utm.geojson",
+        }
+        if evaluated
+        else None,
+        "combinations": [r.to_json() for r in rows],
+        "summary": summary,
+        "definitions": "curbkit/algorithms/evaluation.py module docstring; curve_* = the same metrics of the "
+        "exported curves",
+    }
 
 
 def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg: int) -> dict:
-    exports = {k: str(v) for k, v in export_curbs(export_lines(layout, config.main_combination), epsg,
-                                                  layout.root).items()}
+    exports = {
+        k: str(v) for k, v in export_curbs(export_lines(layout, config.main_combination), epsg, layout.root).items()
+    }
     if truth.curbs:
         write_curbs_geojson(layout.reference, truth.reference_lines(), epsg)
         exports["reference"] = str(layout.reference)
@@ -194,12 +223,15 @@ def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg:
 def _check(config: PipelineConfig, sems: tuple) -> None:
     sem, method, filt = config.main
     if sem not in sems or method not in config.methods or filt not in config.filters:
-        raise ValueError(f"main combination {config.main} is not among semantics {sems} x methods "
-                         f"{tuple(config.methods)} x filters {tuple(config.filters)}")
+        raise ValueError(
+            f"main combination {config.main} is not among semantics {sems} x methods "
+            f"{tuple(config.methods)} x filters {tuple(config.filters)}"
+        )
 
 
-def run_pipeline(drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(),
-                 progress: bool = True) -> RunResult:
+def run_pipeline(
+    drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(), progress: bool = True
+) -> RunResult:
     """See the module docstring."""
     layout, clock = RunLayout(Path(out_dir)), StageClock()
     layout.root.mkdir(parents=True, exist_ok=True)
@@ -214,17 +246,23 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, config: PipelineCon
         epsg, n_frames = drive.epsg, len(drive)
         for sem in sems:
             with clock(f"associate-{sem}"):
-                run_associate(replace(config.association, semantics=sem), drive, layout.association_dir(sem),
-                              progress=progress)
+                run_associate(
+                    replace(config.association, semantics=sem), drive, layout.association_dir(sem), progress=progress
+                )
     frames = {sem: association_summary(layout.candidates(sem), n_frames) for sem in sems}
     branches = _run_branches(layout, sems, config, truth, progress)
     gt_runs = truth.summary()["runs"] if truth.curbs else 0
-    rows = [EvaluationRow.from_json({**row, "gt_runs": gt_runs}) for s in sems for m in config.methods
-            for row in branches[(s, m)]["rows"]]
+    rows = [
+        EvaluationRow.from_json({**row, "gt_runs": gt_runs})
+        for s in sems
+        for m in config.methods
+        for row in branches[(s, m)]["rows"]
+    ]
     for b in branches.values():
         clock.seconds.update(b["seconds"])
-    summary = _summary(drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg),
-                       clock.seconds)
+    summary = _summary(
+        drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg), clock.seconds
+    )
     result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary))
     write_tables(layout, rows, evaluated=result.evaluated)
     summary["seconds"] = clock.total()
@@ -236,8 +274,15 @@ def run_pipeline(drive_dir: str | Path, out_dir: str | Path, config: PipelineCon
         with clock("recording"), Drive.open(drive_dir) as drive:
             sem = config.main[0]  # the oracle's labels are read with the images
             source = semantics_for(replace(config.association, semantics=sem)) if sem != "oracle" else None
-            write_pipeline_recording(drive, layout, config.main_combination, rows if result.evaluated else None,
-                                     methods=config.methods, semantics=source, progress=progress)
+            write_pipeline_recording(
+                drive,
+                layout,
+                config.main_combination,
+                rows if result.evaluated else None,
+                methods=config.methods,
+                semantics=source,
+                progress=progress,
+            )
     summary["seconds"] = clock.total()
     atomic_write_json(layout.metrics, result.metrics)
     return result

@@ -13,8 +13,13 @@ REPO = Path(__file__).resolve().parents[1]
 
 # A drive small enough to generate twice in a test (no intersection, few sensor rays).
 TINY = {
-    "route": {"length_m": 30.0, "n_intersections": 0, "straight_length_m": [30.0, 30.0], "lead_in_m": 15.0,
-              "parking_fraction": 1.0},
+    "route": {
+        "length_m": 30.0,
+        "n_intersections": 0,
+        "straight_length_m": [30.0, 30.0],
+        "lead_in_m": 15.0,
+        "parking_fraction": 1.0,
+    },
     "sensors": {"lidar_columns": 128, "camera_rate_hz": 1.0, "speed_mps": 10.0},
     "render": {"shadows": False},
 }
@@ -22,8 +27,8 @@ TINY = {
 
 @pytest.fixture(scope="session")
 def ci_drive_dir() -> Path:
-    from curbkit.sim.config import load_drive_config
     from curbkit.paths import drive_dir
+    from curbkit.sim.config import load_drive_config
     from curbkit.sim.drive import generate_drive
 
     cfg = load_drive_config("ci")
@@ -55,8 +60,7 @@ def tiny_drive_dir(tmp_path_factory) -> Path:
 def ci_candidates(ci_drive) -> Path:
     """Oracle candidates of the ci drive, in ``outputs/ci-seed0/associate-oracle`` (where
     ``make run`` and the notebooks find them; computed once, reused while the config holds)."""
-    from curbkit.stages.association import run_associate
-    from curbkit.stages.association import AssociationConfig
     from curbkit.paths import outputs_dir
+    from curbkit.stages.association import AssociationConfig, run_associate
 
     return run_associate(AssociationConfig(), ci_drive, outputs_dir() / "ci-seed0" / "associate-oracle", progress=False)

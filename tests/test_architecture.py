@@ -69,6 +69,9 @@ def test_imports_are_at_module_top():
 
 
 def test_functions_are_short():
-    long = [f"{path}:{fn.lineno} {fn.name} ({fn.end_lineno - fn.lineno + 1} lines)" for path, fn in _functions()
-            if fn.end_lineno - fn.lineno + 1 > 60 and fn.name not in LONG_OK]
+    long = [
+        f"{path}:{fn.lineno} {fn.name} ({fn.end_lineno - fn.lineno + 1} lines)"
+        for path, fn in _functions()
+        if fn.end_lineno - fn.lineno + 1 > 60 and fn.name not in LONG_OK
+    ]
     assert len(long) <= MAX_LONG, "functions longer than 60 lines: " + ", ".join(long)

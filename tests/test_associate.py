@@ -3,16 +3,22 @@
 import numpy as np
 import pytest
 
-from curbkit.algorithms.association import (associate_frame, curb_distance, curb_distance_map, fuse, motion_correct, project,
-                               visible)
-from curbkit.stages.association import Candidates, run_associate
-from curbkit.classes import CLASS_ID, CURB
-from curbkit.stages.association import AssociationConfig
-from curbkit.io.drive import LidarSweep
-from curbkit.geometry.transforms import PoseStream, invert, make_T, rpy_to_matrix, transform_points
+from curbkit.algorithms.association import (
+    associate_frame,
+    curb_distance,
+    curb_distance_map,
+    fuse,
+    motion_correct,
+    project,
+    visible,
+)
 from curbkit.algorithms.ground_truth import CurbIndex, covered, curb_samples, visible_curb_samples
-from curbkit.io.rig import default_rig
 from curbkit.algorithms.semantics import DegradedOracle, Oracle
+from curbkit.classes import CLASS_ID, CURB
+from curbkit.geometry.transforms import PoseStream, invert, make_T, rpy_to_matrix, transform_points
+from curbkit.io.drive import LidarSweep
+from curbkit.io.rig import default_rig
+from curbkit.stages.association import AssociationConfig, Candidates, run_associate
 
 ROAD = CLASS_ID["road"]
 
@@ -137,16 +143,20 @@ def test_zbuffer_hides_points_behind_a_nearer_surface():
     occ = [[u, v] for u in range(500, 530, 3) for v in range(300, 330, 3)]
     behind = [[u, v] for u in range(501, 529) for v in range(301, 329)]
     beside = [[u, v] for u in range(600, 620) for v in range(300, 320)]
-    pts = np.concatenate([_points_at_pixels(cam, occ, [5.0] * len(occ)),
-                          _points_at_pixels(cam, behind, [15.0] * len(behind)),
-                          _points_at_pixels(cam, beside, [15.0] * len(beside))])
+    pts = np.concatenate(
+        [
+            _points_at_pixels(cam, occ, [5.0] * len(occ)),
+            _points_at_pixels(cam, behind, [15.0] * len(behind)),
+            _points_at_pixels(cam, beside, [15.0] * len(beside)),
+        ]
+    )
     uv, rng, ok = project(pts, cam.T_base_sensor, cam.model)
     vis = visible(uv, rng, ok, shape, window_px=2)
     n_occ, n_b = len(occ), len(behind)
     assert vis[:n_occ].all(), "the occluder is visible"
-    assert vis[n_occ:n_occ + n_b].mean() < 0.05, "what is behind it is not"
-    assert vis[n_occ + n_b:].all(), "the background beside it is"
-    assert visible(uv, rng, ok, shape, window_px=0)[n_occ:n_occ + n_b].mean() > 0.5, "no neighbourhood: leaks"
+    assert vis[n_occ : n_occ + n_b].mean() < 0.05, "what is behind it is not"
+    assert vis[n_occ + n_b :].all(), "the background beside it is"
+    assert visible(uv, rng, ok, shape, window_px=0)[n_occ : n_occ + n_b].mean() > 0.5, "no neighbourhood: leaks"
 
 
 def test_degraded_semantics_move_the_boundary_and_add_blobs(ci_drive):
@@ -237,7 +247,7 @@ def test_resume_after_interruption(ci_drive, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_associate(cfg, ci_drive, tmp_path, progress=False, max_frames=12, semantics=flaky)
     assert (tmp_path / "parts" / "part_00000.npz").exists()
-    calls["n"] = -10**9  # no more interruptions
+    calls["n"] = -(10**9)  # no more interruptions
     before = calls["n"]
     out = run_associate(cfg, ci_drive, tmp_path, progress=False, max_frames=12, semantics=flaky)
     assert calls["n"] - before == 2 * 8, "the first part was reused, parts 2 and 3 computed"

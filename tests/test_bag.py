@@ -120,8 +120,9 @@ def test_topics_counts_and_times(drive):
         assert bag.count("/gnss/odom") == 50
         assert bag.start_ns == min(truth["log_times"])
         assert bag.end_ns == max(truth["log_times"])
-        bag.require({LIDARS[0]: PC2, "/gnss/odom": ("geometry_msgs/msg/PoseStamped", ODOM),
-                     "/tf_static": "tf2_msgs/TFMessage"})
+        bag.require(
+            {LIDARS[0]: PC2, "/gnss/odom": ("geometry_msgs/msg/PoseStamped", ODOM), "/tf_static": "tf2_msgs/TFMessage"}
+        )
 
 
 def test_messages_in_log_time_order(drive):
@@ -254,16 +255,28 @@ def test_raw_image_encodings_with_step_padding(encoding):
     h, w = 5, 7
     rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
     alpha = rng.integers(0, 256, (h, w, 1), dtype=np.uint8)
-    pix = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "rgba8": np.concatenate([rgb, alpha], -1),
-           "bgra8": np.concatenate([rgb[..., ::-1], alpha], -1), "mono8": rgb[..., :1]}[encoding]
+    pix = {
+        "rgb8": rgb,
+        "bgr8": rgb[..., ::-1],
+        "rgba8": np.concatenate([rgb, alpha], -1),
+        "bgra8": np.concatenate([rgb[..., ::-1], alpha], -1),
+        "mono8": rgb[..., :1],
+    }[encoding]
     c = pix.shape[2]
     step = w * c + 3  # row padding
     buf = np.full((h, step), 0xAB, np.uint8)
     buf[:, : w * c] = pix.reshape(h, w * c)
     msg = TYPESTORE.types["sensor_msgs/msg/Image"](
         header=TYPESTORE.types["std_msgs/msg/Header"](
-            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="cam"),
-        height=h, width=w, encoding=encoding, is_bigendian=0, step=step, data=buf.reshape(-1))
+            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="cam"
+        ),
+        height=h,
+        width=w,
+        encoding=encoding,
+        is_bigendian=0,
+        step=step,
+        data=buf.reshape(-1),
+    )
     out = image_from_msg(msg)
     expected = rgb[..., 0] if encoding == "mono8" else rgb
     np.testing.assert_array_equal(out, expected)
@@ -272,8 +285,15 @@ def test_raw_image_encodings_with_step_padding(encoding):
 def test_raw_image_unknown_encoding():
     msg = TYPESTORE.types["sensor_msgs/msg/Image"](
         header=TYPESTORE.types["std_msgs/msg/Header"](
-            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
-        height=2, width=2, encoding="yuv422", is_bigendian=0, step=4, data=np.zeros(8, np.uint8))
+            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""
+        ),
+        height=2,
+        width=2,
+        encoding="yuv422",
+        is_bigendian=0,
+        step=4,
+        data=np.zeros(8, np.uint8),
+    )
     with pytest.raises(ValueError, match="yuv422"):
         image_from_msg(msg)
 
@@ -282,40 +302,66 @@ def _handmade_cloud(big_endian: bool):
     """height=2 cloud: shuffled offsets, per-point padding, row padding."""
     o = ">" if big_endian else "<"
     layout = {  # name: (offset, numpy type, PointField datatype)
-        "ring": (0, o + "u2", 4), "label": (2, "u1", 2), "intensity": (4, o + "f4", 7),
-        "z": (8, o + "f4", 7), "x": (16, o + "f4", 7), "y": (20, o + "f4", 7),
-        "t": (24, o + "u4", 6), "range": (32, o + "f8", 8), "flags": (40, "i1", 1),
-        "dz": (42, o + "i2", 3), "id": (44, o + "i4", 5),
+        "ring": (0, o + "u2", 4),
+        "label": (2, "u1", 2),
+        "intensity": (4, o + "f4", 7),
+        "z": (8, o + "f4", 7),
+        "x": (16, o + "f4", 7),
+        "y": (20, o + "f4", 7),
+        "t": (24, o + "u4", 6),
+        "range": (32, o + "f8", 8),
+        "flags": (40, "i1", 1),
+        "dz": (42, o + "i2", 3),
+        "id": (44, o + "i4", 5),
     }
     point_step, height, width = 52, 2, 6  # 4 bytes of padding per point
     row_step = point_step * width + 16  # 16 bytes of padding per row
-    dt = np.dtype({"names": list(layout), "formats": [v[1] for v in layout.values()],
-                   "offsets": [v[0] for v in layout.values()], "itemsize": point_step})
+    dt = np.dtype(
+        {
+            "names": list(layout),
+            "formats": [v[1] for v in layout.values()],
+            "offsets": [v[0] for v in layout.values()],
+            "itemsize": point_step,
+        }
+    )
     rng = np.random.default_rng(3)
     n = height * width
     values = {
-        "ring": np.arange(n, dtype=np.uint16) * 301, "label": np.arange(n, dtype=np.uint8) + 200,
-        "intensity": rng.random(n).astype(np.float32), "z": rng.normal(size=n).astype(np.float32),
-        "x": rng.normal(size=n).astype(np.float32), "y": rng.normal(size=n).astype(np.float32),
-        "t": np.arange(n, dtype=np.uint32) * 123_456_789, "range": rng.normal(size=n) * 1e5,
-        "flags": -np.arange(n, dtype=np.int8), "dz": -np.arange(n, dtype=np.int16) * 1000,
+        "ring": np.arange(n, dtype=np.uint16) * 301,
+        "label": np.arange(n, dtype=np.uint8) + 200,
+        "intensity": rng.random(n).astype(np.float32),
+        "z": rng.normal(size=n).astype(np.float32),
+        "x": rng.normal(size=n).astype(np.float32),
+        "y": rng.normal(size=n).astype(np.float32),
+        "t": np.arange(n, dtype=np.uint32) * 123_456_789,
+        "range": rng.normal(size=n) * 1e5,
+        "flags": -np.arange(n, dtype=np.int8),
+        "dz": -np.arange(n, dtype=np.int16) * 1000,
         "id": -np.arange(n, dtype=np.int32) * 100_000,
     }
     raw = np.full(row_step * height, 0xEE, np.uint8)  # garbage in every pad byte
     for r in range(height):
         rec = np.zeros(width, dt)
         for name, v in values.items():
-            rec[name] = v[r * width:(r + 1) * width]
-        raw[r * row_step: r * row_step + width * point_step] = rec.view(np.uint8)
+            rec[name] = v[r * width : (r + 1) * width]
+        raw[r * row_step : r * row_step + width * point_step] = rec.view(np.uint8)
     # PointField order is neither offset order nor the dict order above
     order = ["x", "y", "z", "intensity", "t", "ring", "label", "range", "flags", "dz", "id"]
     pf = TYPESTORE.types["sensor_msgs/msg/PointField"]
     fields = [pf(name=k, offset=layout[k][0], datatype=layout[k][2], count=1) for k in order]
     msg = TYPESTORE.types[PC2](
         header=TYPESTORE.types["std_msgs/msg/Header"](
-            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=3, nanosec=4), frame_id="l"),
-        height=height, width=width, fields=fields, is_bigendian=big_endian,
-        point_step=point_step, row_step=row_step, data=raw, is_dense=False)
+            stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=3, nanosec=4), frame_id="l"
+        ),
+        height=height,
+        width=width,
+        fields=fields,
+        is_bigendian=big_endian,
+        point_step=point_step,
+        row_step=row_step,
+        data=raw,
+        is_dense=False,
+    )
     return msg, values, order
 
 
@@ -414,7 +460,7 @@ def test_corrupt_chunk_raises_bag_error(tmp_path, compression):
     def mangle(data: bytes) -> bytes:
         data = bytearray(data)
         mid = len(data) // 3
-        data[mid: mid + 64] = rng.integers(0, 256, 64, np.uint8).tobytes()
+        data[mid : mid + 64] = rng.integers(0, 256, 64, np.uint8).tobytes()
         return bytes(data)
 
     bag = _copy_bag(src, tmp_path / "corrupt", mangle)

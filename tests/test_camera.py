@@ -129,8 +129,19 @@ def test_points_beyond_theta_max_are_invalid(cam, no_warnings):
 
 def test_degenerate_and_non_finite_input_is_invalid_without_warnings(no_warnings):
     nan, inf = np.nan, np.inf
-    bad = np.array([[0.0, 0.0, 0.0], [-0.0, 0.0, -0.0], [nan, 0.0, 1.0], [0.0, 0.0, nan], [inf, 0.0, 1.0],
-                    [0.0, -inf, 1.0], [0.0, 0.0, inf], [inf, inf, inf], [nan, nan, nan]])
+    bad = np.array(
+        [
+            [0.0, 0.0, 0.0],
+            [-0.0, 0.0, -0.0],
+            [nan, 0.0, 1.0],
+            [0.0, 0.0, nan],
+            [inf, 0.0, 1.0],
+            [0.0, -inf, 1.0],
+            [0.0, 0.0, inf],
+            [inf, inf, inf],
+            [nan, nan, nan],
+        ]
+    )
     for check_bounds in (True, False):
         uv, valid = CAM_A.project(bad, check_bounds=check_bounds)
         assert uv.shape == (len(bad), 2) and not valid.any()
@@ -186,8 +197,7 @@ def test_pixel_round_trip_inside_image(frac):
 
 
 @HYPO
-@given(st.lists(st.tuples(unit, angle, st.floats(1e-3, 1e4)), min_size=1, max_size=64),
-       st.sampled_from([CAM_A, CAM_B]))
+@given(st.lists(st.tuples(unit, angle, st.floats(1e-3, 1e4)), min_size=1, max_size=64), st.sampled_from([CAM_A, CAM_B]))
 def test_direction_round_trip_within_fov_including_behind(samples, cam):
     frac, phi, dist = np.array(samples).T
     theta = frac * INSIDE * cam.theta_max  # up to 95 degrees: z < 0 included
@@ -200,8 +210,10 @@ def test_direction_round_trip_within_fov_including_behind(samples, cam):
 
 
 @HYPO
-@given(st.tuples(*[st.floats(-0.2, 0.2) for _ in range(4)]).map(lambda k: (k[0], k[1] / 4, k[2] / 30, k[3] / 300)),
-       st.floats(60.0, 220.0))
+@given(
+    st.tuples(*[st.floats(-0.2, 0.2) for _ in range(4)]).map(lambda k: (k[0], k[1] / 4, k[2] / 30, k[3] / 300)),
+    st.floats(60.0, 220.0),
+)
 def test_round_trip_for_any_monotonic_coefficients(k, fov_deg):
     theta = np.linspace(0.0, np.radians(fov_deg / 2), 2000)
     slope = np.gradient(theta_d_k(k, theta), theta)
@@ -288,7 +300,9 @@ def test_from_kalibr_and_matrices():
     np.testing.assert_array_equal(cam.D, [[0.05], [-0.01], [0.002], [-0.0005]])
     assert cam.D.shape == (4, 1)
     assert cam.theta_max == pytest.approx(np.radians(95.0))
-    assert KannalaBrandt.from_kalibr([1, 2, 3, 4], [0, 0, 0, 0], [10, 20], fov_deg=120).theta_max == pytest.approx(np.pi / 3)
+    assert KannalaBrandt.from_kalibr([1, 2, 3, 4], [0, 0, 0, 0], [10, 20], fov_deg=120).theta_max == pytest.approx(
+        np.pi / 3
+    )
 
 
 def test_constructor_validation():

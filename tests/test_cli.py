@@ -54,9 +54,19 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     assert first < 180, f"the main job took {first:.0f} s on the ci drive (budget 180 s)"
     printed = capsys.readouterr().out
     assert "frames read" in printed and "model/dbscan/delaunay" in printed
-    for name in ("table2.md", "table2.json", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm",
-                 "report.md", "report/fig1_map.png", "report/segment_error.png", "report/pr_tolerance.png",
-                 "pipeline.rrd"):
+    for name in (
+        "table2.md",
+        "table2.json",
+        "metrics.json",
+        "curbs.geojson",
+        "curbs_utm.geojson",
+        "curbs.osm",
+        "report.md",
+        "report/fig1_map.png",
+        "report/segment_error.png",
+        "report/pr_tolerance.png",
+        "pipeline.rrd",
+    ):
         assert (tmp_path / name).is_file(), name
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert len(m["combinations"]) == 2 * 4 * 3  # model and oracle x four methods x three filters
@@ -66,11 +76,22 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     assert "report/fig1_map.png" in report and "| model | dbscan | delaunay |" in report
     _rrd_verify(tmp_path / "pipeline.rrd")
     paths = {ch.entity_path for ch in rrc.RrdReader(tmp_path / "pipeline.rrd").stream()}
-    for p in ("/world/hdmap/curbs", "/world/trajectory", "/world/curbs/candidates", "/world/curbs/clusters",
-              "/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/semantics",
-              "/world/curbs/clusters_final/optics", "/world/curbs/filtered/delaunay/curves",
-              "/world/curbs/filtered/ransac/points", "/world/evaluation/error", "/world/evaluation/detections",
-              "/evaluation/segment_error/delaunay", "/evaluation/precision/ransac", "/evaluation/recall/none"):
+    for p in (
+        "/world/hdmap/curbs",
+        "/world/trajectory",
+        "/world/curbs/candidates",
+        "/world/curbs/clusters",
+        "/world/ego/camera_fl/image/rgb",
+        "/world/ego/camera_fl/image/semantics",
+        "/world/curbs/clusters_final/optics",
+        "/world/curbs/filtered/delaunay/curves",
+        "/world/curbs/filtered/ransac/points",
+        "/world/evaluation/error",
+        "/world/evaluation/detections",
+        "/evaluation/segment_error/delaunay",
+        "/evaluation/precision/ransac",
+        "/evaluation/recall/none",
+    ):
         assert p in paths, p
     # the same drive given as --data: the finished stages are reused
     t = time.perf_counter()
@@ -88,17 +109,39 @@ def test_associate_verb(ci_drive_dir, tmp_path):
 
     out = tmp_path / "assoc"
     rrd = tmp_path / "assoc.rrd"
-    assert main(["associate", str(ci_drive_dir), "--semantics", "degraded", "--radius-px", "2", "--out", str(out),
-                 "--rrd", str(rrd), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "associate",
+                str(ci_drive_dir),
+                "--semantics",
+                "degraded",
+                "--radius-px",
+                "2",
+                "--out",
+                str(out),
+                "--rrd",
+                str(rrd),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     c = Candidates.load(out / "candidates.npz")
     assert len(c) > 1000 and c.meta["config"]["semantics"] == "degraded" and c.meta["config"]["radius_px"] == 2.0
     _rrd_verify(rrd)
     import rerun.chunk as rrc
 
     paths = {ch.entity_path for ch in rrc.RrdReader(rrd).stream()}
-    for p in ("/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/semantics", "/world/ego/camera_fl/image/lidar",
-              "/world/ego/camera_fr/image/candidates", "/world/ego/candidates", "/world/curbs/candidates",
-              "/world/curbs/candidates_accumulated"):
+    for p in (
+        "/world/ego/camera_fl/image/rgb",
+        "/world/ego/camera_fl/image/semantics",
+        "/world/ego/camera_fl/image/lidar",
+        "/world/ego/camera_fr/image/candidates",
+        "/world/ego/candidates",
+        "/world/curbs/candidates",
+        "/world/curbs/candidates_accumulated",
+    ):
         assert p in paths, p
     assert main(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)]) == 2
 
@@ -107,15 +150,34 @@ def test_cluster_verb(ci_candidates, tmp_path, capsys):
     from curbkit.stages.clustering import CurbClusters
 
     rrd = tmp_path / "cluster.rrd"
-    assert main(["cluster", str(ci_candidates), "--method", "birch", "--out", str(tmp_path / "cl"), "--rrd", str(rrd),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "cluster",
+                str(ci_candidates),
+                "--method",
+                "birch",
+                "--out",
+                str(tmp_path / "cl"),
+                "--rrd",
+                str(rrd),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     c = CurbClusters.load(tmp_path / "cl" / "curbs.npz")
     assert len(c) >= 5 and c.meta["config"]["method"] == "birch"
     _rrd_verify(rrd)
     import rerun.chunk as rrc
 
     paths = {ch.entity_path for ch in rrc.RrdReader(rrd).stream()}
-    for p in ("/world/curbs/clusters", "/world/curbs/clusters/boundary", "/world/curbs/clusters_final", "/events/merges"):
+    for p in (
+        "/world/curbs/clusters",
+        "/world/curbs/clusters/boundary",
+        "/world/curbs/clusters_final",
+        "/events/merges",
+    ):
         assert p in paths, p
     assert main(["cluster", str(ci_candidates), "--method", "kmeans", "--out", str(tmp_path / "x")]) == 2
     assert "expected one of" in capsys.readouterr().err
@@ -126,8 +188,22 @@ def test_filter_verb(ci_candidates, tmp_path, capsys):
 
     assert main(["cluster", str(ci_candidates), "--out", str(tmp_path / "cl"), "--no-progress"]) == 0
     rrd = tmp_path / "filter.rrd"
-    assert main(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "delaunay", "--out", str(tmp_path / "f"),
-                 "--rrd", str(rrd), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "filter",
+                str(tmp_path / "cl" / "curbs.npz"),
+                "--method",
+                "delaunay",
+                "--out",
+                str(tmp_path / "f"),
+                "--rrd",
+                str(rrd),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     f = FilteredCurbs.load(tmp_path / "f" / "filtered.npz")
     assert f.meta["method"] == "delaunay" and len(f) > 0
     _rrd_verify(rrd)

@@ -44,7 +44,7 @@ def test_methods_return_labels_of_the_right_length(method):
     assert lab.min() >= -1
     # the two lines are two clusters, each one label
     assert len(np.unique(lab[: len(a)][lab[: len(a)] >= 0])) == 1
-    assert len(np.unique(lab[len(a):][lab[len(a):] >= 0])) == 1
+    assert len(np.unique(lab[len(a) :][lab[len(a) :] >= 0])) == 1
     assert lab[0] != lab[-1] and (lab >= 0).mean() > 0.95
 
 
@@ -99,7 +99,7 @@ def test_island_is_its_own_closed_curb():
     clouds = [np.concatenate([road[i], ring]) + UTM for i in frames_along(s)]
     labels, curbs, _ = _track(clouds)
     assert len(curbs) == 2
-    ring_curb = np.bincount(labels[-len(ring):][labels[-len(ring):] >= 0]).argmax()
+    ring_curb = np.bincount(labels[-len(ring) :][labels[-len(ring) :] >= 0]).argmax()
     assert curbs[ring_curb].closed and not curbs[1 - ring_curb].closed
 
 

@@ -13,7 +13,9 @@ def test_presets_resolve():
 def test_overrides_apply_and_typos_fail():
     cfg = load_drive_config("ci", {"errors": {"camera_time_offset_s": 0.01}}, seed=3)
     assert cfg.errors.camera_time_offset_s == 0.01 and cfg.seed == 3
-    with pytest.raises(ConfigError, match=r"unknown key 'errors.camera_time_ofset_s'.*did you mean 'camera_time_offset_s'"):
+    with pytest.raises(
+        ConfigError, match=r"unknown key 'errors.camera_time_ofset_s'.*did you mean 'camera_time_offset_s'"
+    ):
         load_drive_config("ci", {"errors": {"camera_time_ofset_s": 0.01}})
     with pytest.raises(ConfigError, match="expects a number"):
         load_drive_config("ci", {"route": {"length_m": "long"}})

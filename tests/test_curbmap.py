@@ -13,13 +13,19 @@ EPSG = 32633
 
 def _lines():
     t = np.linspace(0, np.pi, 40)
-    open_ = CurbLine("c0", np.column_stack([650_000 + 30 * np.cos(t), 6_565_000 + 30 * np.sin(t), 30 + 0.01 * t]),
-                     {"lowered": False, "closed": False})
+    open_ = CurbLine(
+        "c0",
+        np.column_stack([650_000 + 30 * np.cos(t), 6_565_000 + 30 * np.sin(t), 30 + 0.01 * t]),
+        {"lowered": False, "closed": False},
+    )
     a = np.linspace(0, 2 * np.pi, 30)[:-1]
     ring = np.column_stack([650_050 + 6 * np.cos(a), 6_565_010 + 2 * np.sin(a), np.full(29, 30.2)])
     ring = CurbLine("c1", np.vstack([ring, ring[:1]]), {"lowered": False, "closed": True})
-    low = CurbLine("c2", np.array([[650_010.0, 6_565_040.0, 30.0], [650_014.0, 6_565_041.0, 30.0]]),
-                   {"lowered": True, "closed": False})
+    low = CurbLine(
+        "c2",
+        np.array([[650_010.0, 6_565_040.0, 30.0], [650_014.0, 6_565_041.0, 30.0]]),
+        {"lowered": True, "closed": False},
+    )
     return [open_, ring, low]
 
 

@@ -11,11 +11,11 @@ from rosbags.highlevel import AnyReader
 from scipy.spatial import cKDTree
 
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.sim.config import load_drive_config
-from curbkit.io.drive import Drive, DriveError
 from curbkit.geometry.transforms import transform_points
+from curbkit.io.drive import Drive, DriveError
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.rig import Rig
+from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
 
 
@@ -112,8 +112,11 @@ def test_hd_map_curbs_lie_on_the_lidar_returns_from_curbstones(ci_drive):
     road = []
     for sweep in d.sweeps("lidar_fl"):
         m = sweep.label == CLASS_ID["building"]
-        road.append(transform_points(d.poses.at(sweep.times[m]) @ d.rig.lidars["lidar_fl"].T_base_sensor,
-                                     sweep.points[m].astype(np.float64)))
+        road.append(
+            transform_points(
+                d.poses.at(sweep.times[m]) @ d.rig.lidars["lidar_fl"].T_base_sensor, sweep.points[m].astype(np.float64)
+            )
+        )
     far, _ = cKDTree(_dense(d.curbs)).query(np.concatenate(road)[::50])
     assert np.median(far) > 3.0
 
@@ -183,7 +186,14 @@ def test_missing_topic_and_wrong_image_size_are_named(tiny_drive_dir, tmp_path):
     rig["sensors"]["camera_fl"]["rostopic"] = "/camera_fl/image/compressed"
     rig["sensors"]["camera_fl"]["resolution"] = [1280, 800]
     (broken / "rig.yaml").write_text(yaml.safe_dump(rig))
-    with Drive.open(broken) as d, pytest.raises(DriveError, match=r"/camera_fl/image/compressed: image is 1024x640 but the rig's camera 'camera_fl' field 'resolution' says 1280x800"):
+    with (
+        Drive.open(broken) as d,
+        pytest.raises(
+            DriveError,
+            match=r"/camera_fl/image/compressed: image is 1024x640 but the rig's camera 'camera_fl' "
+            r"field 'resolution' says 1280x800",
+        ),
+    ):
         next(d.images("camera_fl"))
 
 
@@ -221,8 +231,7 @@ def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
     assert len(got) == len(ref)
     assert sum(len(a) - len(b) for a, b in zip(ref, got)) == 1
     # the association stage runs through it and counts the skip
-    from curbkit.stages.association import run_associate
-    from curbkit.stages.association import AssociationConfig
+    from curbkit.stages.association import AssociationConfig, run_associate
 
     with Drive.open(dst) as d:
         run_associate(AssociationConfig(), d, tmp_path / "assoc", progress=False)

@@ -30,15 +30,16 @@ def test_point_metrics_on_a_known_offset():
     m = evaluate_points(det, [gt])
     assert m["precision@0.1"] == 0 and m["precision@0.2"] == 1 and m["recall@0.2"] == 1
     assert m["lateral_median_m"] == pytest.approx(0.15) and m["normalized_l2_m"] == pytest.approx(0.15)
-    assert m["completeness"] == pytest.approx(1.0) and m["chamfer_m2"] == pytest.approx(2 * 0.15 ** 2, rel=1e-6)
+    assert m["completeness"] == pytest.approx(1.0) and m["chamfer_m2"] == pytest.approx(2 * 0.15**2, rel=1e-6)
     half = det[: len(det) // 2]
     assert evaluate_points(half, [gt])["completeness"] == pytest.approx(0.5, abs=0.03)
 
 
 def test_normalized_l2_per_segment_and_assignment_radius():
     a, b = _line(0.0, name="a"), _line(8.0, name="b")
-    det = np.vstack([sample_curbs([a])[0] + [0, 0.2, 0], sample_curbs([b])[0] + [0, -0.1, 0],
-                     UTM + [10.0, 4.0, 0.0]])  # one point 4 m from both: not assigned
+    det = np.vstack(
+        [sample_curbs([a])[0] + [0, 0.2, 0], sample_curbs([b])[0] + [0, -0.1, 0], UTM + [10.0, 4.0, 0.0]]
+    )  # one point 4 m from both: not assigned
     r = normalized_l2(det, [a, b], assign_m=1.0)
     assert r["per_segment"]["a"]["normalized_l2_m"] == pytest.approx(0.2)
     assert r["per_segment"]["b"]["normalized_l2_m"] == pytest.approx(0.1)
@@ -50,7 +51,7 @@ def test_automatic_association_picks_the_right_segment():
     clusters = [sample_curbs([b])[0][::3] + [0, 0.05, 0], sample_curbs([a])[0][::2]]
     got = assign_automatic(clusters, [a, b])
     assert [g for g, _ in got] == [1, 0]
-    assert got[1][1] == pytest.approx(0.5 * 0.1 ** 2, rel=1e-2)  # every other sample 0.1 m from the kept ones
+    assert got[1][1] == pytest.approx(0.5 * 0.1**2, rel=1e-2)  # every other sample 0.1 m from the kept ones
 
 
 def test_automatic_association_joins_touching_pieces_into_kerb_lines():
@@ -61,12 +62,12 @@ def test_automatic_association_joins_touching_pieces_into_kerb_lines():
     line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)]) + UTM
     a, b = CurbLine("a", line[:21]), CurbLine("b", line[20:], {"lowered": True})  # share the vertex at x = 10
     cluster = sample_curbs([CurbLine("all", line)], 0.1)[0] + [0, 0.1, 0]
-    (run, cd), = assign_automatic([cluster], [a, b])
+    ((run, cd),) = assign_automatic([cluster], [a, b])
     assert run == 0 and cd == pytest.approx(0.02, rel=0.05)
     far = CurbLine("c", line + [0, 30.0, 0])  # not touching: a line of its own
     assert assign_automatic([cluster + [0, 30.0, 0]], [a, b, far])[0][0] == 1
-    (g, cd), = assign_automatic([cluster[:50] + [0, 8.0, 0]], [a, b])
-    assert g == -1 and cd == pytest.approx(8.1 ** 2, rel=1e-3)
+    ((g, cd),) = assign_automatic([cluster[:50] + [0, 8.0, 0]], [a, b])
+    assert g == -1 and cd == pytest.approx(8.1**2, rel=1e-3)
     # a cluster along the first quarter is compared with that quarter, not the curb beyond its end;
     # a gap inside its extent counts
     part = cluster[:50]

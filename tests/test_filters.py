@@ -20,8 +20,9 @@ UTM = np.array([650_000.0, 6_565_000.0, 30.0])
 
 def _curb(kind, noise=0.05, outliers=0.2, seed=0, **kw):
     line = curb_line(kind, 40.0, radius=12.0)
-    pts, out, s = sample_curb(line, density=100, band_m=0.05, lateral_noise=noise, outlier_fraction=outliers,
-                              rng=seed, **kw)
+    pts, out, s = sample_curb(
+        line, density=100, band_m=0.05, lateral_noise=noise, outlier_fraction=outliers, rng=seed, **kw
+    )
     return pts + UTM, out, line + UTM
 
 

@@ -16,12 +16,23 @@ def test_roundtrip_keeps_utm_precision_and_properties(tmp_path):
 
 def test_crs_variants_and_bad_files(tmp_path):
     p = tmp_path / "m.geojson"
-    line = {"type": "Feature", "properties": {"id": "x"}, "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]}}
-    for crs, expected in ((None, None), ({"type": "name", "properties": {"name": "urn:ogc:def:crs:OGC:1.3:CRS84"}}, 4326)):
+    line = {
+        "type": "Feature",
+        "properties": {"id": "x"},
+        "geometry": {"type": "LineString", "coordinates": [[0, 0], [1, 1]]},
+    }
+    for crs, expected in (
+        (None, None),
+        ({"type": "name", "properties": {"name": "urn:ogc:def:crs:OGC:1.3:CRS84"}}, 4326),
+    ):
         p.write_text(json.dumps({"type": "FeatureCollection", "crs": crs, "features": [line]}))
         curbs, epsg = read_curbs_geojson(p)
         assert epsg == expected and curbs[0].points_utm.shape == (2, 3)
-    p.write_text(json.dumps({"type": "FeatureCollection", "features": [{**line, "geometry": {"type": "Point", "coordinates": [0, 0]}}]}))
+    p.write_text(
+        json.dumps(
+            {"type": "FeatureCollection", "features": [{**line, "geometry": {"type": "Point", "coordinates": [0, 0]}}]}
+        )
+    )
     with pytest.raises(HDMapError, match=r"features\[0\].geometry.type: expected 'LineString'"):
         read_curbs_geojson(p)
     p.write_text(json.dumps({"type": "FeatureCollection", "features": [line, line]}))

@@ -2,8 +2,6 @@
 
 import json
 
-import numpy as np
-
 from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive
 from curbkit.pipeline import PipelineConfig, run_pipeline
@@ -15,9 +13,14 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     for f in ci_candidates.parent.iterdir():  # reuse the session's candidates: same config, same key
         if f.is_file():
             (out / "associate-oracle" / f.name).write_bytes(f.read_bytes())
-    result = run_pipeline(ci_drive_dir, out, PipelineConfig(semantics=("oracle",), methods=("dbscan",),
-                                                            main=("oracle", "dbscan", "delaunay"), recording=False),
-                          progress=False)
+    result = run_pipeline(
+        ci_drive_dir,
+        out,
+        PipelineConfig(
+            semantics=("oracle",), methods=("dbscan",), main=("oracle", "dbscan", "delaunay"), recording=False
+        ),
+        progress=False,
+    )
     rows = {r.combination.filter: r for r in result.rows}
     assert set(rows) == {"none", "delaunay", "ransac"}
     for r in rows.values():

@@ -53,26 +53,50 @@ def test_rig_geometry_is_a_bus_with_front_corner_sensors():
 @pytest.mark.parametrize(
     "mutate, pattern",
     [
-        (lambda d: d["sensors"]["camera_fl"].update(intrinsic=d["sensors"]["camera_fl"].pop("intrinsics")),
-         r"rig\.yaml: sensor 'camera_fl': unknown field 'intrinsic' \(did you mean 'intrinsics'\?\)"),
-        (lambda d: d["sensors"]["camera_fr"].pop("distortion_coeffs"),
-         r"sensor 'camera_fr': missing field 'distortion_coeffs'"),
-        (lambda d: d["sensors"]["camera_fl"].update(intrinsics=[300, 300, 512]),
-         r"sensor 'camera_fl': field 'intrinsics': expected a list of 4"),
-        (lambda d: d["sensors"]["lidar_fl"].update(T_base_sensor=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
-         r"sensor 'lidar_fl': field 'T_base_sensor': expected a 4x4 matrix.*shape \(3, 3\)"),
-        (lambda d: d["sensors"]["lidar_fr"].update(T_base_sensor=[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]),
-         r"sensor 'lidar_fr': field 'T_base_sensor': expected a rotation.*det=-1"),
-        (lambda d: d["sensors"]["lidar_fr"].update(T_base_sensor=[[1.1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
-         r"sensor 'lidar_fr': field 'T_base_sensor': expected a rotation"),
-        (lambda d: d["sensors"]["camera_fl"].update(distortion_model="radtan"),
-         r"sensor 'camera_fl': field 'distortion_model': expected 'equidistant'"),
-        (lambda d: d["sensors"]["camera_fl"].update(resolution=[1024.5, 640]),
-         r"sensor 'camera_fl': field 'resolution'"),
-        (lambda d: d["sensors"]["lidar_fl"]["beam_model"].update(colums=1024),
-         r"sensor 'lidar_fl': unknown field 'beam_model.colums' \(did you mean 'beam_model.columns'\?\)"),
-        (lambda d: d["sensors"]["lidar_fl"]["beam_model"].update(max_range=0.5),
-         r"sensor 'lidar_fl': field 'beam_model.max_range'"),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(intrinsic=d["sensors"]["camera_fl"].pop("intrinsics")),
+            r"rig\.yaml: sensor 'camera_fl': unknown field 'intrinsic' \(did you mean 'intrinsics'\?\)",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fr"].pop("distortion_coeffs"),
+            r"sensor 'camera_fr': missing field 'distortion_coeffs'",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(intrinsics=[300, 300, 512]),
+            r"sensor 'camera_fl': field 'intrinsics': expected a list of 4",
+        ),
+        (
+            lambda d: d["sensors"]["lidar_fl"].update(T_base_sensor=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
+            r"sensor 'lidar_fl': field 'T_base_sensor': expected a 4x4 matrix.*shape \(3, 3\)",
+        ),
+        (
+            lambda d: d["sensors"]["lidar_fr"].update(
+                T_base_sensor=[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]
+            ),
+            r"sensor 'lidar_fr': field 'T_base_sensor': expected a rotation.*det=-1",
+        ),
+        (
+            lambda d: d["sensors"]["lidar_fr"].update(
+                T_base_sensor=[[1.1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+            ),
+            r"sensor 'lidar_fr': field 'T_base_sensor': expected a rotation",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(distortion_model="radtan"),
+            r"sensor 'camera_fl': field 'distortion_model': expected 'equidistant'",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(resolution=[1024.5, 640]),
+            r"sensor 'camera_fl': field 'resolution'",
+        ),
+        (
+            lambda d: d["sensors"]["lidar_fl"]["beam_model"].update(colums=1024),
+            r"sensor 'lidar_fl': unknown field 'beam_model.colums' \(did you mean 'beam_model.columns'\?\)",
+        ),
+        (
+            lambda d: d["sensors"]["lidar_fl"]["beam_model"].update(max_range=0.5),
+            r"sensor 'lidar_fl': field 'beam_model.max_range'",
+        ),
         (lambda d: d["sensors"]["gnss"].update(type="imu"), r"sensor 'gnss': field 'type'"),
         (lambda d: d.update(sensor=d.pop("sensors")), r"unknown field 'sensor' \(did you mean 'sensors'\?\)"),
     ],

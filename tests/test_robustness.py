@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from curbkit.cli import main
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.io.drive import Drive
+from curbkit.cli import main
 from curbkit.geometry.transforms import PoseStream, make_T
+from curbkit.io.drive import Drive
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
     dst = tmp_path_factory.mktemp("bad") / "drive"
     shutil.copytree(tiny_drive_dir, dst, ignore=shutil.ignore_patterns("bag"))
     with Drive.open(tiny_drive_dir) as d:
-        t0, poses = d.t0_ns, d.poses
+        t0 = d.t0_ns
         gnss_topic = d.rig.gnss.topic
         lidar_topic = next(iter(d.rig.lidars.values())).topic
         stamps = sorted(f.stamp for f in d.frames(with_labels=False))
@@ -48,7 +48,9 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
                     f = dict(pointcloud2_arrays(msg))
                     f["x"] = f["x"].copy()
                     f["x"][:500] = np.nan
-                    msg = pointcloud2_msg(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.header.frame_id, f)
+                    msg = pointcloud2_msg(
+                        msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.header.frame_id, f
+                    )
             w.write(topic, t, msg)
     assert counts["poses_dropped"] > 50
     cam = sorted(p.name for p in (dst / "labels").iterdir())[0]
@@ -76,9 +78,18 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
     from curbkit.pipeline import PipelineConfig, run_pipeline
 
     drive, cam = bad_drive
-    m = run_pipeline(drive, tmp_path / "out", PipelineConfig(semantics=("degraded", "oracle"), methods=("dbscan",),
-                                                             jobs=1, main=("oracle", "dbscan", "delaunay"),
-                                                             recording=False), progress=False).metrics
+    m = run_pipeline(
+        drive,
+        tmp_path / "out",
+        PipelineConfig(
+            semantics=("degraded", "oracle"),
+            methods=("dbscan",),
+            jobs=1,
+            main=("oracle", "dbscan", "delaunay"),
+            recording=False,
+        ),
+        progress=False,
+    ).metrics
     assert m["summary"]["frames"]["degraded"]["images_skipped"] == 1  # each pass over the drive counts its own
     fr = m["summary"]["frames"]["oracle"]
     assert fr["images_skipped"] == 1
@@ -95,21 +106,33 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
 
 
 def test_a_curb_with_three_points_is_kept_whole_and_counted():
-    from curbkit.stages.clustering import CurbClusters
-    from curbkit.stages.filtering import filter_curbs
-    from curbkit.stages.filtering import FilterConfig
     from curbkit.sim.shapes import curb_line, sample_curb
+    from curbkit.stages.clustering import CurbClusters
+    from curbkit.stages.filtering import FilterConfig, filter_curbs
 
     pts, _, _ = sample_curb(curb_line("straight", 20.0), density=50, rng=0)
     pts = np.vstack([pts, pts[:3] + [0.0, 30.0, 0.0]]) + [650_000.0, 6_565_000.0, 30.0]
     curb = np.r_[np.zeros(len(pts) - 3, np.int32), np.ones(3, np.int32)]
     n = len(pts)
-    points = {"points_utm": pts, "curb": curb, "candidate": np.arange(n), "frame": np.zeros(n, np.int32),
-              "stamp": np.zeros(n), "camera": np.zeros(n, np.uint8), "lidar": np.zeros(n, np.uint8),
-              "label": np.full(n, CURB, np.uint8)}
-    table = {"points": np.bincount(curb), "first_frame": np.zeros(2, np.int32), "last_frame": np.zeros(2, np.int32),
-             "closed": np.zeros(2, bool), "lowered": np.zeros(2, bool), "height_m": np.zeros(2, np.float32),
-             "length_m": np.zeros(2, np.float32)}
+    points = {
+        "points_utm": pts,
+        "curb": curb,
+        "candidate": np.arange(n),
+        "frame": np.zeros(n, np.int32),
+        "stamp": np.zeros(n),
+        "camera": np.zeros(n, np.uint8),
+        "lidar": np.zeros(n, np.uint8),
+        "label": np.full(n, CURB, np.uint8),
+    }
+    table = {
+        "points": np.bincount(curb),
+        "first_frame": np.zeros(2, np.int32),
+        "last_frame": np.zeros(2, np.int32),
+        "closed": np.zeros(2, bool),
+        "lowered": np.zeros(2, bool),
+        "height_m": np.zeros(2, np.float32),
+        "length_m": np.zeros(2, np.float32),
+    }
     clusters = CurbClusters(points, table, {"local_origin_utm": [650_000.0, 6_565_000.0, 0.0]})
     for method in ("delaunay", "ransac"):
         f, _ = filter_curbs(clusters, FilterConfig(method=method))
@@ -120,8 +143,21 @@ def test_a_curb_with_three_points_is_kept_whole_and_counted():
 def test_a_bad_config_or_missing_input_stops_the_run(ci_drive_dir, tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("radius_pix: 3\n")
-    assert main(["run", "--data", str(ci_drive_dir), "--association-config", str(bad), "--out",
-                 str(tmp_path / "o"), "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "run",
+                "--data",
+                str(ci_drive_dir),
+                "--association-config",
+                str(bad),
+                "--out",
+                str(tmp_path / "o"),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "radius_pix" in err and not (tmp_path / "o").exists()
     assert main(["run", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o"), "--no-progress"]) == 2
@@ -142,8 +178,25 @@ def test_a_drive_without_an_hd_map_is_mapped_not_scored(tiny_drive_dir, tmp_path
     manifest.write_text(yaml.safe_dump(doc))
     with Drive.open(drive) as d:
         assert not d.curbs
-    assert main(["run", "--data", str(drive), "--out", str(tmp_path / "out"), "--semantics", "oracle",
-                 "--method", "dbscan", "--no-progress", "--jobs", "1"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--data",
+                str(drive),
+                "--out",
+                str(tmp_path / "out"),
+                "--semantics",
+                "oracle",
+                "--method",
+                "dbscan",
+                "--no-progress",
+                "--jobs",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert "not evaluated" in capsys.readouterr().out
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["evaluated"] is False and m["main"]["curbs_found"] > 0

@@ -18,7 +18,11 @@ def test_backbone_matches_efficientnet_b0():
     assert [c.kernel_size[0] for c in dw] == [k for e, k, c, r, s in STAGES for _ in range(r)]
     feats = b.eval()(torch.zeros(1, 3, 64, 96))
     assert {s: tuple(f.shape[1:]) for s, f in feats.items()} == {
-        4: (24, 16, 24), 8: (40, 8, 12), 16: (112, 4, 6), 32: (1280, 2, 3)}
+        4: (24, 16, 24),
+        8: (40, 8, 12),
+        16: (112, 4, 6),
+        32: (1280, 2, 3),
+    }
 
 
 @pytest.mark.parametrize("skips", [True, False])

@@ -11,8 +11,17 @@ from curbkit.segmentation.infer import Segmenter
 from curbkit.segmentation.model import CurbSegNet, ModelConfig
 from curbkit.segmentation.train import TrainConfig, confusion, load_model, save_checkpoint, scores, train
 
-TINY = dict(train_drives=("ci-seed0",), val_drives=("ci-seed0",), image_size=(64, 128), crop=(64, 96), batch_size=2,
-            eval_every=1000, eval_images=4, checkpoint_every=2, model=ModelConfig(drop_path=0.0))
+TINY = dict(
+    train_drives=("ci-seed0",),
+    val_drives=("ci-seed0",),
+    image_size=(64, 128),
+    crop=(64, 96),
+    batch_size=2,
+    eval_every=1000,
+    eval_images=4,
+    checkpoint_every=2,
+    model=ModelConfig(drop_path=0.0),
+)
 
 
 def test_checkpoint_roundtrip_and_errors(tmp_path):
@@ -28,7 +37,10 @@ def test_checkpoint_roundtrip_and_errors(tmp_path):
     sd = m.state_dict()
     sd["classify.weight"] = torch.zeros(5, 32, 1, 1)
     torch.save({**torch.load(p, weights_only=True), "model": sd}, tmp_path / "bad.pt")
-    with pytest.raises(SegmenterError, match=r"bad.pt: tensor 'classify.weight': expected shape \(24, 32, 1, 1\), found \(5, 32, 1, 1\)"):
+    with pytest.raises(
+        SegmenterError,
+        match=r"bad.pt: tensor 'classify.weight': expected shape \(24, 32, 1, 1\), found \(5, 32, 1, 1\)",
+    ):
         load_model(tmp_path / "bad.pt")
     (tmp_path / "corrupt.pt").write_bytes(p.read_bytes()[:1000])
     with pytest.raises(SegmenterError, match="corrupt.pt: not a readable torch checkpoint"):

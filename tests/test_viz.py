@@ -9,10 +9,18 @@ def test_recording_holds_the_drive(ci_drive, tmp_path):
     reader = rrc.RrdReader(path)
     assert reader.recordings() and reader.blueprints(), "a recording store and the default blueprint"
     paths = {c.entity_path for c in reader.stream()}
-    expected = {"/world", "/world/ego", "/world/hdmap/curbs", "/world/trajectory", "/world/origin",
-                "/world/ego/lidar_fl/points", "/world/ego/lidar_fr/points",
-                "/world/ego/camera_fl/image/rgb", "/world/ego/camera_fl/image/labels",
-                "/world/ego/camera_fr/image/rgb"}
+    expected = {
+        "/world",
+        "/world/ego",
+        "/world/hdmap/curbs",
+        "/world/trajectory",
+        "/world/origin",
+        "/world/ego/lidar_fl/points",
+        "/world/ego/lidar_fr/points",
+        "/world/ego/camera_fl/image/rgb",
+        "/world/ego/camera_fl/image/labels",
+        "/world/ego/camera_fr/image/rgb",
+    }
     assert expected <= paths, expected - paths
     assert not (tmp_path / "d.rrd.partial").exists()
 
@@ -21,4 +29,3 @@ def test_entity_paths_follow_the_transform_tree():
     assert viz.sensor_path("lidar_fl").startswith(viz.EGO + "/")
     assert viz.image_path("camera_fl").startswith(viz.sensor_path("camera_fl"))
     assert viz.HDMAP_CURBS.startswith(viz.WORLD) and viz.CANDIDATES.startswith(viz.WORLD)
-

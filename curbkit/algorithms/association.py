@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from curbkit.geometry.camera import KannalaBrandt
 from curbkit.classes import CLASS_ID, CURB
+from curbkit.geometry.camera import KannalaBrandt
 from curbkit.geometry.transforms import PoseStream, invert
 
 EGO_VEHICLE = CLASS_ID["ego_vehicle"]
@@ -68,8 +68,9 @@ class FrameAssociation:
     stats: dict  # counts per step
 
 
-def motion_correct(points: np.ndarray, times: np.ndarray, T_base_lidar: np.ndarray, poses: PoseStream,
-                   t_ref: float) -> tuple[np.ndarray, np.ndarray, int, int]:
+def motion_correct(
+    points: np.ndarray, times: np.ndarray, T_base_lidar: np.ndarray, poses: PoseStream, t_ref: float
+) -> tuple[np.ndarray, np.ndarray, int, int]:
     """Points of one sweep (sensor frame, each at its own time) into the base frame at ``t_ref``.
 
     Returns ``(points_base (K, 3) float64, kept (N,) bool, dropped_time, dropped_nonfinite)``;
@@ -101,8 +102,9 @@ def motion_correct(points: np.ndarray, times: np.ndarray, T_base_lidar: np.ndarr
     return out, kept, dropped_time, dropped_nonfinite
 
 
-def fuse(sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[str], poses: PoseStream,
-         t_ref: float) -> FusedCloud:
+def fuse(
+    sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[str], poses: PoseStream, t_ref: float
+) -> FusedCloud:
     """Motion-correct and concatenate sweeps (``LidarSweep``) into one cloud at ``t_ref``."""
     pts, times, lid, labels = [], [], [], []
     d_time = d_nonfinite = 0
@@ -118,12 +120,20 @@ def fuse(sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[st
         d_nonfinite += dn
     if not sweeps:
         return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
-    return FusedCloud(np.concatenate(pts), np.concatenate(times), np.concatenate(lid),
-                      np.concatenate(labels) if have_labels else None, t_ref, d_time, d_nonfinite)
+    return FusedCloud(
+        np.concatenate(pts),
+        np.concatenate(times),
+        np.concatenate(lid),
+        np.concatenate(labels) if have_labels else None,
+        t_ref,
+        d_time,
+        d_nonfinite,
+    )
 
 
-def project(points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrandt
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project(
+    points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrandt
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Base-frame points into a camera: ``(uv (N, 2), range (N,), valid (N,))``.
 
     ``valid`` is False outside the field of view, behind the lens beyond it, and outside the image.
@@ -143,8 +153,15 @@ def pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarr
     return iu, iv
 
 
-def visible(uv: np.ndarray, rng: np.ndarray, valid: np.ndarray, shape: tuple[int, int], window_px: int = 2,
-            margin_m: float = 0.3, rel: float = 0.05) -> np.ndarray:
+def visible(
+    uv: np.ndarray,
+    rng: np.ndarray,
+    valid: np.ndarray,
+    shape: tuple[int, int],
+    window_px: int = 2,
+    margin_m: float = 0.3,
+    rel: float = 0.05,
+) -> np.ndarray:
     """Depth test against the projected cloud itself.
 
     The nearest range per pixel (a z-buffer) is spread over a ``(2 w + 1)^2`` neighbourhood
@@ -207,9 +224,17 @@ def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.nd
     return out
 
 
-def associate_frame(cloud: FusedCloud, cameras: dict, semantics: dict[str, np.ndarray], radius_px: float = 3.0,
-                    zbuffer: bool = True, window_px: int = 2, margin_m: float = 0.3, rel: float = 0.05,
-                    max_range_m: float | None = None) -> FrameAssociation:
+def associate_frame(
+    cloud: FusedCloud,
+    cameras: dict,
+    semantics: dict[str, np.ndarray],
+    radius_px: float = 3.0,
+    zbuffer: bool = True,
+    window_px: int = 2,
+    margin_m: float = 0.3,
+    rel: float = 0.05,
+    max_range_m: float | None = None,
+) -> FrameAssociation:
     """Curb candidates of one frame: points within ``radius_px`` of a curb pixel in any camera.
 
     ``cameras``: name -> ``CameraSensor`` (extrinsic and model); ``semantics``: name -> class
@@ -221,8 +246,11 @@ def associate_frame(cloud: FusedCloud, cameras: dict, semantics: dict[str, np.nd
     best_cam = np.zeros(len(cloud.points), np.uint8)
     best_uv = np.zeros((len(cloud.points), 2), np.float32)
     best_rng = np.zeros(len(cloud.points), np.float32)
-    stats = {"points": int(len(cloud.points)), "dropped_time": cloud.dropped_time,
-             "dropped_nonfinite": cloud.dropped_nonfinite}
+    stats = {
+        "points": int(len(cloud.points)),
+        "dropped_time": cloud.dropped_time,
+        "dropped_nonfinite": cloud.dropped_nonfinite,
+    }
     for ci, name in enumerate(names):
         if name not in semantics:
             continue

@@ -45,9 +45,27 @@ from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 2
 
-__all__ = ["ClusterConfig", "DbscanParams", "OpticsParams", "AgglomerativeParams", "BirchParams", "ClusterMethod",
-           "ALGORITHM_VERSION", "METHODS", "VOXEL_M", "MIN_POINTS", "cluster", "principal_path", "Path1D",
-           "boundary_points", "reaches", "split_by_height", "CurbTracker", "TrackedCurb", "ClusteringError"]
+__all__ = [
+    "ClusterConfig",
+    "DbscanParams",
+    "OpticsParams",
+    "AgglomerativeParams",
+    "BirchParams",
+    "ClusterMethod",
+    "ALGORITHM_VERSION",
+    "METHODS",
+    "VOXEL_M",
+    "MIN_POINTS",
+    "cluster",
+    "principal_path",
+    "Path1D",
+    "boundary_points",
+    "reaches",
+    "split_by_height",
+    "CurbTracker",
+    "TrackedCurb",
+    "ClusteringError",
+]
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +140,6 @@ class ClusterConfig:
         return _resolve(self.method, getattr(self, self.method, None))[1]
 
 
-
 # ----------------------------------------------------------------------------- single clouds
 def _dbscan(x, p: DbscanParams):
     """DBSCAN labels of the voxel centroids."""
@@ -135,8 +152,13 @@ def _optics(x, p: OpticsParams):
     """OPTICS labels of the voxel centroids."""
     from sklearn.cluster import OPTICS
 
-    return OPTICS(min_samples=p.min_samples, max_eps=p.max_eps, cluster_method=p.cluster_method,
-                  eps=p.eps if p.cluster_method == "dbscan" else None, xi=p.xi).fit_predict(x)
+    return OPTICS(
+        min_samples=p.min_samples,
+        max_eps=p.max_eps,
+        cluster_method=p.cluster_method,
+        eps=p.eps if p.cluster_method == "dbscan" else None,
+        xi=p.xi,
+    ).fit_predict(x)
 
 
 def _agglomerative(x, p: AgglomerativeParams):
@@ -145,8 +167,9 @@ def _agglomerative(x, p: AgglomerativeParams):
 
     if len(x) < 2:
         return np.zeros(len(x), int)
-    return AgglomerativeClustering(n_clusters=None, distance_threshold=p.distance_threshold,
-                                   linkage=p.linkage).fit_predict(x)
+    return AgglomerativeClustering(
+        n_clusters=None, distance_threshold=p.distance_threshold, linkage=p.linkage
+    ).fit_predict(x)
 
 
 def _birch(x, p: BirchParams):
@@ -158,8 +181,9 @@ def _birch(x, p: BirchParams):
     centers = sub.subcluster_centers_
     if len(centers) < 2:
         return np.zeros(len(x), int)
-    glob = AgglomerativeClustering(n_clusters=None, distance_threshold=p.distance_threshold,
-                                   linkage="single").fit_predict(centers)
+    glob = AgglomerativeClustering(
+        n_clusters=None, distance_threshold=p.distance_threshold, linkage="single"
+    ).fit_predict(centers)
     return glob[sub.predict(x)]
 
 
@@ -188,13 +212,15 @@ def _resolve(method: str, params) -> tuple[Callable[..., np.ndarray], object]:
     if params is None:
         return fn, cls()
     if not isinstance(params, cls):
-        raise ClusteringError(f"clustering method {method!r}: expected {cls.__name__} parameters, "
-                              f"got {type(params).__name__}")
+        raise ClusteringError(
+            f"clustering method {method!r}: expected {cls.__name__} parameters, got {type(params).__name__}"
+        )
     return fn, params
 
 
-def cluster(points: np.ndarray, method: str = "dbscan", params=None, voxel_m: float = VOXEL_M,
-            min_points: int = MIN_POINTS) -> np.ndarray:
+def cluster(
+    points: np.ndarray, method: str = "dbscan", params=None, voxel_m: float = VOXEL_M, min_points: int = MIN_POINTS
+) -> np.ndarray:
     """Cluster labels (int64, -1 = noise) of an (N, 2|3) cloud in metres.
 
     ``params``: the method's parameters (its dataclass of :data:`METHODS`; None = the defaults);
@@ -361,9 +387,17 @@ def _continues(a_ends, a_dirs, b_ends, b_dirs, gap_m: float, lateral_m: float) -
     return False
 
 
-def reaches(a_points: np.ndarray, a_boundary: np.ndarray, b_points: np.ndarray, b_boundary: np.ndarray,
-            merge_m: float, rule: str = "ends", a_tree: cKDTree | None = None, b_tree: cKDTree | None = None,
-            overlap_m: float = 0.5) -> bool:
+def reaches(
+    a_points: np.ndarray,
+    a_boundary: np.ndarray,
+    b_points: np.ndarray,
+    b_boundary: np.ndarray,
+    merge_m: float,
+    rule: str = "ends",
+    a_tree: cKDTree | None = None,
+    b_tree: cKDTree | None = None,
+    overlap_m: float = 0.5,
+) -> bool:
     """Whether two clusters belong to one curb by proximity (symmetric in a and b).
 
     ``ends``: a boundary point of either lies within ``merge_m`` of the other's points (so
@@ -387,9 +421,15 @@ def reaches(a_points: np.ndarray, a_boundary: np.ndarray, b_points: np.ndarray, 
 
 
 # ----------------------------------------------------------------------------- height split
-def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_side: int = 4,
-                   clip_m: float = 0.4, offsets_m: tuple[float, ...] = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3),
-                   face_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def height_profile(
+    points: np.ndarray,
+    path: Path1D,
+    window_m: float = 1.0,
+    min_side: int = 4,
+    clip_m: float = 0.4,
+    offsets_m: tuple[float, ...] = (-0.3, -0.2, -0.1, 0.0, 0.1, 0.2, 0.3),
+    face_m: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Step height across the curb at every path node: least squares ``z = a + b ds + c side``
     over the points within ``window_m`` along the path, ``side`` = left of a line parallel to the
     path at lateral offset ``delta`` (the curb face need not be where the path runs: each node
@@ -400,8 +440,9 @@ def height_profile(points: np.ndarray, path: Path1D, window_m: float = 1.0, min_
     m = len(path.nodes)
     z = points[:, 2]
     # coarse robust z reference per node: points far off it (cars, poles) are left out
-    zmed = np.array([np.median(z[rows]) if len(rows) else np.nan
-                     for rows in group_rows(node, m)])  # m is small: one node per 0.5 m
+    zmed = np.array(
+        [np.median(z[rows]) if len(rows) else np.nan for rows in group_rows(node, m)]
+    )  # m is small: one node per 0.5 m
     zmed = _fill_nan(zmed)
     idx = np.flatnonzero(np.abs(z - zmed[node]) <= clip_m)
     spacing = max(np.median(np.diff(path.s)) if m > 1 else 1.0, 1e-3)
@@ -450,9 +491,17 @@ def _fill_nan(x: np.ndarray) -> np.ndarray:
     return np.interp(i, i[ok], x[ok])
 
 
-def split_by_height(points: np.ndarray, low_m: float = 0.06, min_run_m: float = 2.0, filter_m: float = 2.0,
-                    baseline_m: float = 20.0, dip: float = 0.6, min_base_m: float = 0.04,
-                    path: Path1D | None = None, **path_kw) -> tuple[np.ndarray, list[dict]]:
+def split_by_height(
+    points: np.ndarray,
+    low_m: float = 0.06,
+    min_run_m: float = 2.0,
+    filter_m: float = 2.0,
+    baseline_m: float = 20.0,
+    dip: float = 0.6,
+    min_base_m: float = 0.04,
+    path: Path1D | None = None,
+    **path_kw,
+) -> tuple[np.ndarray, list[dict]]:
     """Split one curb into runs of high and lowered curb.
 
     Returns a run index per point and per run ``{"lowered", "height_m", "length_m"}``.  The step
@@ -488,7 +537,7 @@ def split_by_height(points: np.ndarray, low_m: float = 0.06, min_run_m: float = 
         k = int(np.argmin(lengths))
         if lengths[k] >= min_run_m:
             break
-        low[starts[k]:ends[k]] = ~low[starts[k]]
+        low[starts[k] : ends[k]] = ~low[starts[k]]
     run = np.concatenate([[0], np.cumsum(low[1:] != low[:-1])])
     if path.closed and run[-1] > 0 and low[0] == low[-1]:
         run[run == run[-1]] = 0  # a ring's first and last runs are one
@@ -496,8 +545,9 @@ def split_by_height(points: np.ndarray, low_m: float = 0.06, min_run_m: float = 
     runs = []
     for r in range(run.max() + 1):
         sel = run == r
-        runs.append({"lowered": bool(low[sel][0]), "height_m": float(np.median(h[sel])),
-                     "length_m": float(sel.sum() * spacing)})
+        runs.append(
+            {"lowered": bool(low[sel][0]), "height_m": float(np.median(h[sel])), "length_m": float(sel.sum() * spacing)}
+        )
     return run[node], runs
 
 
@@ -571,14 +621,18 @@ class CurbTracker:
             i = len(self.clusters)
             self.clusters.append(c)
             self._parent.append(i)
-            near = np.flatnonzero(np.all(lo_all[:, :2] <= c.hi[:2], 1) & np.all(hi_all[:, :2] >= c.lo[:2], 1)) \
-                if len(lo_all) else np.zeros(0, int)
+            near = (
+                np.flatnonzero(np.all(lo_all[:, :2] <= c.hi[:2], 1) & np.all(hi_all[:, :2] >= c.lo[:2], 1))
+                if len(lo_all)
+                else np.zeros(0, int)
+            )
             c.tree = cKDTree(vox)
             roots = set()
             for j in near:
                 o = self.clusters[j]
                 if reaches(vox, bnd, o.vox, o.boundary, cfg.merge_m, cfg.rule, c.tree, o.tree) or (
-                        cfg.gap_m > 0 and _continues(bnd, dirs, o.boundary, o.dirs, cfg.gap_m, cfg.lateral_m)):
+                    cfg.gap_m > 0 and _continues(bnd, dirs, o.boundary, o.dirs, cfg.gap_m, cfg.lateral_m)
+                ):
                     roots.add(self._find(j))
             for r in sorted(roots):
                 ri = self._find(i)
@@ -614,7 +668,16 @@ class CurbTracker:
                     continue
                 cid = len(curbs)
                 labels[sel] = cid
-                curbs.append(TrackedCurb(cid, sel, members, min(frames), max(frames),
-                                         closed=path.closed and len(runs) == 1, lowered=info["lowered"],
-                                         height_m=info["height_m"]))
+                curbs.append(
+                    TrackedCurb(
+                        cid,
+                        sel,
+                        members,
+                        min(frames),
+                        max(frames),
+                        closed=path.closed and len(runs) == 1,
+                        lowered=info["lowered"],
+                        height_m=info["height_m"],
+                    )
+                )
         return labels, curbs

@@ -8,8 +8,9 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   Each term is a mean over its set, so a constant 0.1 m offset gives 0.01 + 0.01 = 0.02 m^2.
 * **automatic association** (the paper's): each cluster goes to the ground-truth segment that
   minimises its Chamfer distance, the segment's term running over the part of it the cluster
-  stands for (between the cluster's first and last nearest samples, within 2 m of it).  The segments are the HD map's *kerb lines*
-  (:func:`curbkit.algorithms.ground_truth.curb_runs` with ``split_lowered=False``: lines that touch end to end,
+  stands for (between the cluster's first and last nearest samples, within 2 m of it).  The
+  segments are the HD map's *kerb lines* (:func:`curbkit.algorithms.ground_truth.curb_runs`
+  with ``split_lowered=False``: lines that touch end to end,
   dropped sections included): map suppliers cut curbs into pieces of bounded length (the
   built-in map every 120 m) and at driveways, pieces nothing in the geometry tells apart, and a
   cluster running along two such pieces would otherwise be charged the squared distance of
@@ -52,8 +53,18 @@ from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
 from curbkit.geometry.polyline import cumulative_length
 from curbkit.io.hdmap import CurbLine
 
-__all__ = ["sample_curbs", "sample_polylines", "chamfer", "nn_distances", "evaluate_points", "normalized_l2",
-           "assign_automatic", "reference_mask", "RANGE_BINS", "REFERENCE_M"]
+__all__ = [
+    "sample_curbs",
+    "sample_polylines",
+    "chamfer",
+    "nn_distances",
+    "evaluate_points",
+    "normalized_l2",
+    "assign_automatic",
+    "reference_mask",
+    "RANGE_BINS",
+    "REFERENCE_M",
+]
 
 RANGE_BINS = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0))
 REFERENCE_M = 12.0  # the association stage's range limit (AssociationConfig.max_range_m)
@@ -82,7 +93,9 @@ def sample_polylines(lines: list[np.ndarray], sample_m: float = 0.1) -> np.ndarr
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def reference_mask(samples: np.ndarray, trajectory: np.ndarray | None, reference_m: float | None = REFERENCE_M) -> np.ndarray:
+def reference_mask(
+    samples: np.ndarray, trajectory: np.ndarray | None, reference_m: float | None = REFERENCE_M
+) -> np.ndarray:
     """The ground-truth samples within ``reference_m`` of the trajectory in the ground plane
     (all when either is None)."""
     if trajectory is None or reference_m is None or len(samples) == 0:
@@ -118,13 +131,21 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
     for seg in np.unique(k[ok]):
         m = ok & (k == seg)
         per[curbs[seg].id] = {"points": int(m.sum()), "normalized_l2_m": float(np.sqrt(np.mean(d[m] ** 2)))}
-    return {"normalized_l2_m": float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan"),
-            "assigned": int(ok.sum()), "per_segment": per}
+    return {
+        "normalized_l2_m": float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else float("nan"),
+        "assigned": int(ok.sum()),
+        "per_segment": per,
+    }
 
 
-def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sample_m: float = 0.1,
-                     near_m: float = 5.0, window_m: float = 2.0,
-                     extent_points: list[np.ndarray] | None = None) -> list[tuple[int, float]]:
+def assign_automatic(
+    cluster_points: list[np.ndarray],
+    curbs: list[CurbLine],
+    sample_m: float = 0.1,
+    near_m: float = 5.0,
+    window_m: float = 2.0,
+    extent_points: list[np.ndarray] | None = None,
+) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
     ``near_m`` of the cluster are tried); returns (kerb-line index of
@@ -175,7 +196,7 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
             local = (d_t if extent_points is None else nn_distances(truth[within], ext)) <= window_m
             if not local.any():
                 continue
-            cd = float(np.mean(d_p ** 2) + np.mean(d_t[local] ** 2))
+            cd = float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
             if cd < best[1]:
                 best = (int(g), cd)
         if best[0] < 0:  # no curb near: a false detection, scored by its distance to the map
@@ -184,9 +205,17 @@ def assign_automatic(cluster_points: list[np.ndarray], curbs: list[CurbLine], sa
     return out
 
 
-def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: np.ndarray | None = None,
-                    reference_m: float | None = REFERENCE_M, tolerances=(0.1, 0.2, 0.3), sample_m: float = 0.1,
-                    assign_m: float = 1.0, cover_m: float = 0.3, pr_tolerances=None) -> dict:
+def evaluate_points(
+    detections: np.ndarray,
+    curbs: list[CurbLine],
+    trajectory: np.ndarray | None = None,
+    reference_m: float | None = REFERENCE_M,
+    tolerances=(0.1, 0.2, 0.3),
+    sample_m: float = 0.1,
+    assign_m: float = 1.0,
+    cover_m: float = 0.3,
+    pr_tolerances=None,
+) -> dict:
     """Every point-set metric of the module docstring for one detection set; with
     ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them.
 
@@ -199,9 +228,14 @@ def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: n
     keep = reference_mask(samples, trajectory, reference_m)
     samples, seg_of, w, d_gt = samples[keep], seg_of[keep], w[keep], d_all[keep]
     d_det, _ = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), None)
-    out.update({"detections": int(len(detections)), "truth_samples": int(len(samples)),
-                "truth_length_m": float(w.sum()),
-                "chamfer_m2": float(np.mean(d_det ** 2) + np.mean(d_gt ** 2)) if len(d_det) and len(d_gt) else float("inf")})
+    out.update(
+        {
+            "detections": int(len(detections)),
+            "truth_samples": int(len(samples)),
+            "truth_length_m": float(w.sum()),
+            "chamfer_m2": float(np.mean(d_det**2) + np.mean(d_gt**2)) if len(d_det) and len(d_gt) else float("inf"),
+        }
+    )
     for t in tolerances:
         p = float(np.mean(d_det <= t)) if len(d_det) else float("nan")
         r = float(np.mean(d_gt <= t)) if len(d_gt) else float("nan")
@@ -209,9 +243,11 @@ def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: n
         out[f"recall@{t:g}"] = r
         out[f"f1@{t:g}"] = float(2 * p * r / (p + r)) if (p + r) > 0 else 0.0
     if pr_tolerances is not None:
-        out["pr_curve"] = {"tolerance_m": [float(t) for t in pr_tolerances],
-                           "precision": [float(np.mean(d_det <= t)) if len(d_det) else float("nan") for t in pr_tolerances],
-                           "recall": [float(np.mean(d_gt <= t)) if len(d_gt) else float("nan") for t in pr_tolerances]}
+        out["pr_curve"] = {
+            "tolerance_m": [float(t) for t in pr_tolerances],
+            "precision": [float(np.mean(d_det <= t)) if len(d_det) else float("nan") for t in pr_tolerances],
+            "recall": [float(np.mean(d_gt <= t)) if len(d_gt) else float("nan") for t in pr_tolerances],
+        }
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
     lat = d_det[d_det <= assign_m]
@@ -223,5 +259,7 @@ def evaluate_points(detections: np.ndarray, curbs: list[CurbLine], trajectory: n
         rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])
         for lo, hi in RANGE_BINS:
             m = (rng >= lo) & (rng < hi)
-            out[f"recall@{cover_m:g}_range_{lo:g}-{hi:g}m"] = float(np.mean(d_gt[m] <= cover_m)) if m.any() else float("nan")
+            out[f"recall@{cover_m:g}_range_{lo:g}-{hi:g}m"] = (
+                float(np.mean(d_gt[m] <= cover_m)) if m.any() else float("nan")
+            )
     return out

@@ -40,8 +40,8 @@ curb (an island ring, found by :func:`curbkit.algorithms.clustering.principal_pa
 is a loop, the shortest path from a node to the node farthest from it and back the other way
 round.  Flat clouds (coplanar points) are triangulated in their plane (triangles and
 circumcircles), duplicates are merged, and fewer than ``d + 2`` distinct points give a
-result with ``status`` saying so and every point kept.  The shortest path cuts the inside of bends, so each axis vertex is
-then moved across the axis to the median of the points within ``center_m`` of it.  Above
+result with ``status`` saying so and every point kept.  The shortest path cuts the inside of
+bends, so each axis vertex is then moved across the axis to the median of the points within ``center_m`` of it.  Above
 ``max_points`` distinct points the
 axis comes from a random subset of that size (every point is still scored against it), so
 the cost grows about linearly.
@@ -49,8 +49,8 @@ the cost grows about linearly.
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
-within ``residual_m`` metres of the curve (an absolute threshold, as in the paper).  It cannot describe a curb that folds back on
-itself in that frame (an island ring, a U-turn): the notebook shows it.
+within ``residual_m`` metres of the curve (an absolute threshold, as in the paper).  It cannot
+describe a curb that folds back on itself in that frame (an island ring, a U-turn): the notebook shows it.
 
 Parameters are frozen dataclasses, :class:`DelaunayParams` and :class:`RansacParams` (every field
 named above; ``delaunay_filter(points, DelaunayParams(keep_m=0.2))``), None for the defaults;
@@ -86,8 +86,19 @@ from curbkit.io.hdmap import CurbLine
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 6
 
-__all__ = ["ALGORITHM_VERSION", "FilterResult", "DelaunayParams", "RansacParams", "FilterMethod", "delaunay_filter",
-           "ransac_filter", "circumspheres", "polyline_distance", "FILTERS", "FilterError"]
+__all__ = [
+    "ALGORITHM_VERSION",
+    "FilterResult",
+    "DelaunayParams",
+    "RansacParams",
+    "FilterMethod",
+    "delaunay_filter",
+    "ransac_filter",
+    "circumspheres",
+    "polyline_distance",
+    "FILTERS",
+    "FilterError",
+]
 
 
 class FilterError(ValueError):
@@ -151,7 +162,7 @@ def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     once: ``2 (p_i - p_0) . c = |p_i|^2 - |p_0|^2``, i = 1..d.  Degenerate simplices get radius inf."""
     p0 = vertices[:, :1, :]
     A = 2.0 * (vertices[:, 1:, :] - p0)
-    b = (vertices[:, 1:, :] ** 2).sum(-1) - (p0 ** 2).sum(-1)
+    b = (vertices[:, 1:, :] ** 2).sum(-1) - (p0**2).sum(-1)
     det = np.linalg.det(A)
     scale = np.abs(A).max(axis=(1, 2)) ** A.shape[1] + 1e-300
     ok = np.abs(det) > 1e-12 * scale
@@ -303,8 +314,9 @@ def _dims(space: str) -> slice:
     return slice(0, 2) if space == "xy" else slice(0, 3)
 
 
-def delaunay_filter(points: np.ndarray, params: DelaunayParams | None = None, *,
-                    closed: bool | None = None) -> FilterResult:
+def delaunay_filter(
+    points: np.ndarray, params: DelaunayParams | None = None, *, closed: bool | None = None
+) -> FilterResult:
     """Delaunay filtering of one curb cluster (see the module docstring); ``params`` None: the
     defaults.  ``closed``, the ring hint: None decides from the Voronoi subgraph (a second path
     round the other side, or ends that meet); True is a hint (a ring found by the clustering
@@ -318,22 +330,36 @@ def delaunay_filter(points: np.ndarray, params: DelaunayParams | None = None, *,
     inv = inv.ravel()
     axis_local, is_closed, status, diag = _medial_axis(uniq, closed, p)
     if axis_local is None:
-        return FilterResult(np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status=status,
-                            diagnostics=diag)
+        return FilterResult(
+            np.ones(n, bool), _pca_line(points) if n >= 2 else points.copy(), status=status, diagnostics=diag
+        )
     dims = _dims(p.space)
     d_uniq = polyline_distance(uniq[:, dims], axis_local[:, dims], closed=is_closed)
     keep_thr = p.keep_m if p.keep_m is not None else _robust_keep(d_uniq[inv], p.keep_mads, p.min_keep_m)
     pieces, d_uniq = _pieces(uniq, axis_local, d_uniq, keep_thr, p)
     inliers, status = _band_test(d_uniq[inv] <= keep_thr, p.min_inside, keep_thr, "axis")
-    diag.update({"keep_threshold": keep_thr, "distances": d_uniq[inv], "centre": centre,
-                 "coords_origin": centre + diag["coords_offset"],
-                 "pieces": [pc + centre for pc in pieces]})
-    return FilterResult(inliers, axis_local + centre, closed=bool(is_closed), diagnostics=diag,
-                        pieces=[pc + centre for pc in pieces[1:]], status=status)
+    diag.update(
+        {
+            "keep_threshold": keep_thr,
+            "distances": d_uniq[inv],
+            "centre": centre,
+            "coords_origin": centre + diag["coords_offset"],
+            "pieces": [pc + centre for pc in pieces],
+        }
+    )
+    return FilterResult(
+        inliers,
+        axis_local + centre,
+        closed=bool(is_closed),
+        diagnostics=diag,
+        pieces=[pc + centre for pc in pieces[1:]],
+        status=status,
+    )
 
 
-def _pieces(uniq: np.ndarray, axis: np.ndarray, d_uniq: np.ndarray, keep_thr: float,
-            p: DelaunayParams) -> tuple[list[np.ndarray], np.ndarray]:
+def _pieces(
+    uniq: np.ndarray, axis: np.ndarray, d_uniq: np.ndarray, keep_thr: float, p: DelaunayParams
+) -> tuple[list[np.ndarray], np.ndarray]:
     """The axis and further axes of the parts it does not reach (a branch at a junction, a far
     stretch the first triangulation left out), each a thin band; and each point's distance to them."""
     dims = _dims(p.space)
@@ -456,8 +482,13 @@ def _mesh(uniq: np.ndarray, p: DelaunayParams) -> _Mesh:
         raise _NoAxis(f"qhull failed: {str(e).splitlines()[0]}") from None
     cc, radii = circumspheres(coords[tri.simplices])
     finite = np.isfinite(radii)
-    thr = (p.radius_m if p.radius_m is not None else
-           p.radius_factor * float(np.median(radii[finite])) if finite.any() else 0.0)
+    thr = (
+        p.radius_m
+        if p.radius_m is not None
+        else p.radius_factor * float(np.median(radii[finite]))
+        if finite.any()
+        else 0.0
+    )
     keep = finite & (radii <= thr)
     kept = np.flatnonzero(keep)
     if len(kept) < 2:
@@ -521,9 +552,19 @@ def _axis_polyline(mesh: _Mesh, graph: _Graph, path: list[int], loop: bool, p: D
 def _diagnostics(mesh: _Mesh, graph: _Graph) -> dict:
     """What the notebook and the recording show of one medial axis."""
     origin = np.array([*mesh.sample[:, :2].mean(0), 0.0]) if mesh.space == "xy" else np.zeros(3)
-    return {"dim": mesh.dim, "simplices": mesh.simplices, "coords": mesh.coords, "radii": mesh.radii,
-            "radius_threshold": mesh.thr, "kept": mesh.kept, "circumcentres": mesh.cc, "edges": graph.edges,
-            "component_nodes": mesh.kept[graph.nodes], "plane": mesh.plane, "coords_offset": origin}
+    return {
+        "dim": mesh.dim,
+        "simplices": mesh.simplices,
+        "coords": mesh.coords,
+        "radii": mesh.radii,
+        "radius_threshold": mesh.thr,
+        "kept": mesh.kept,
+        "circumcentres": mesh.cc,
+        "edges": graph.edges,
+        "component_nodes": mesh.kept[graph.nodes],
+        "plane": mesh.plane,
+        "coords_offset": origin,
+    }
 
 
 # ----------------------------------------------------------------------------- RANSAC
@@ -553,8 +594,12 @@ def ransac_filter(points: np.ndarray, params: RansacParams | None = None) -> Fil
     zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
     axis = np.column_stack([xs[:, None] * u + curve(xs)[:, None] * v, np.polyval(zfit, xs)]) + centre
     inliers, status = _band_test(inliers, p.min_inside, thr, "curve")
-    return FilterResult(inliers, axis, status=status, diagnostics={"degree": deg, "residual_threshold": thr,
-                                                                  "residuals": res, "frame_u": u, "frame_v": v})
+    return FilterResult(
+        inliers,
+        axis,
+        status=status,
+        diagnostics={"degree": deg, "residual_threshold": thr, "residuals": res, "frame_u": u, "frame_v": v},
+    )
 
 
 def _powers(x: np.ndarray, deg: int, scale: float) -> np.ndarray:
@@ -572,13 +617,18 @@ def _ransac_fit(x: np.ndarray, y: np.ndarray, thr: float, p: RansacParams):
     sub = np.random.default_rng(p.seed).choice(n, p.fit_points, replace=False) if n > p.fit_points else np.arange(n)
     scale = max(float(np.abs(x).max()), 1e-9)  # powers of x / scale stay in [-1, 1]
     best = None
-    for deg in ([p.degree] if p.degree else range(1, p.max_degree + 1)):
+    for deg in [p.degree] if p.degree else range(1, p.max_degree + 1):
         if n < deg + 2:
             break
         F = _powers(x, deg, scale)
         try:
-            r = RANSACRegressor(LinearRegression(), residual_threshold=thr, random_state=p.seed,
-                                max_trials=p.max_trials, min_samples=deg + 1).fit(F[sub], y[sub])
+            r = RANSACRegressor(
+                LinearRegression(),
+                residual_threshold=thr,
+                random_state=p.seed,
+                max_trials=p.max_trials,
+                min_samples=deg + 1,
+            ).fit(F[sub], y[sub])
         except ValueError:  # no consensus set found for this degree
             continue
         res = np.abs(y - r.predict(F))
@@ -600,5 +650,7 @@ class FilterMethod(NamedTuple):
 
 
 #: name (a config's ``method`` string) -> (function, params class)
-FILTERS = {"delaunay": FilterMethod(delaunay_filter, DelaunayParams),
-           "ransac": FilterMethod(ransac_filter, RansacParams)}
+FILTERS = {
+    "delaunay": FilterMethod(delaunay_filter, DelaunayParams),
+    "ransac": FilterMethod(ransac_filter, RansacParams),
+}

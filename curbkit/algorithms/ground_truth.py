@@ -12,18 +12,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from curbkit.geometry.polyline import segment_lengths
-from curbkit.io.hdmap import CurbLine
-import cv2
 from curbkit.algorithms.association import pixels, project
 from curbkit.classes import CURB
+from curbkit.geometry.polyline import segment_lengths
 from curbkit.geometry.transforms import invert, transform_points
+from curbkit.io.hdmap import CurbLine
 
-__all__ = ["CurbIndex", "fraction_within", "curb_samples", "visible_curb_samples", "covered", "candidate_quality",
-           "curb_runs", "ground_truth_segments", "clustering_scores"]
+__all__ = [
+    "CurbIndex",
+    "fraction_within",
+    "curb_samples",
+    "visible_curb_samples",
+    "covered",
+    "candidate_quality",
+    "curb_runs",
+    "ground_truth_segments",
+    "clustering_scores",
+]
 
 
 @dataclass
@@ -64,7 +73,7 @@ class CurbIndex:
             unsure = unsure[dist2[:, -1] <= dist2[:, 0] + self.step / 2] if k2 < len(self._sample_seg) else unsure[:0]
         for i in unsure:  # rare: more candidate segments than 64 samples
             ball = self._tree.query_ball_point(points[i], dist[i, 0] + self.step / 2 + 1e-9)
-            di, ci = self._exact(points[i:i + 1], self._sample_seg[np.asarray(ball)][None])
+            di, ci = self._exact(points[i : i + 1], self._sample_seg[np.asarray(ball)][None])
             d[i], c[i] = di[0], ci[0]
         return d, c
 
@@ -92,12 +101,12 @@ def curb_samples(curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(pts), np.concatenate(w)
 
 
-def visible_curb_samples(drive, samples: np.ndarray, max_route_dist_m: float = 20.0, tol_px: int = 2,
-                         step: int = 1) -> np.ndarray:
+def visible_curb_samples(
+    drive, samples: np.ndarray, max_route_dist_m: float = 20.0, tol_px: int = 2, step: int = 1
+) -> np.ndarray:
     """Which curb samples a camera sees: within ``max_route_dist_m`` of the trajectory, and at
     some frame projected into a camera image onto (within ``tol_px`` of) a ground-truth curb
     pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
-
 
     traj = drive.poses.T_world_base[:, :3, 3]
     near = cKDTree(traj[:, :2]).query(samples[:, :2])[0] <= max_route_dist_m
@@ -126,8 +135,9 @@ def covered(samples: np.ndarray, points: np.ndarray, tol: float = 0.3) -> np.nda
     return cKDTree(points).query(samples, distance_upper_bound=tol)[0] <= tol
 
 
-def candidate_quality(points_utm: np.ndarray, curbs: list[CurbLine], visible: np.ndarray | None = None,
-                      tol: float = 0.3) -> dict:
+def candidate_quality(
+    points_utm: np.ndarray, curbs: list[CurbLine], visible: np.ndarray | None = None, tol: float = 0.3
+) -> dict:
     """Precision-like and coverage-like figures of curb candidates against the HD map.
 
     ``within``: fraction of the points within ``tol`` of a ground-truth curb.  ``coverage``:
@@ -137,9 +147,13 @@ def candidate_quality(points_utm: np.ndarray, curbs: list[CurbLine], visible: np
     samples, length = curb_samples(curbs)
     vis = np.ones(len(samples), bool) if visible is None else visible
     cov = covered(samples[vis], points_utm, tol)
-    return {"points": int(len(points_utm)), "within": fraction_within(d, tol),
-            "coverage": float((length[vis] * cov).sum() / max(length[vis].sum(), 1e-9)),
-            "visible_length_m": float(length[vis].sum()), "median_dist_m": float(np.median(d)) if len(d) else np.nan}
+    return {
+        "points": int(len(points_utm)),
+        "within": fraction_within(d, tol),
+        "coverage": float((length[vis] * cov).sum() / max(length[vis].sum(), 1e-9)),
+        "visible_length_m": float(length[vis].sum()),
+        "median_dist_m": float(np.median(d)) if len(d) else np.nan,
+    }
 
 
 def curb_runs(curbs: list[CurbLine], tol: float = 1e-3, split_lowered: bool = True) -> np.ndarray:
@@ -165,8 +179,9 @@ def curb_runs(curbs: list[CurbLine], tol: float = 1e-3, split_lowered: bool = Tr
     return np.unique([find(i) for i in range(len(curbs))], return_inverse=True)[1].ravel()
 
 
-def ground_truth_segments(points_utm: np.ndarray, curbs: list[CurbLine], tol: float = 0.5,
-                          runs: bool = False) -> np.ndarray:
+def ground_truth_segments(
+    points_utm: np.ndarray, curbs: list[CurbLine], tol: float = 0.5, runs: bool = False
+) -> np.ndarray:
     """Index of the nearest ground-truth curb segment of every point (of its run, :func:`curb_runs`,
     when ``runs``), -1 beyond ``tol`` metres."""
     d, k = CurbIndex(curbs).query(points_utm)
@@ -205,8 +220,13 @@ def clustering_scores(labels: np.ndarray, segment: np.ndarray, min_segment_point
         comp.append(best / len(lab))
         comp_w.append(len(lab))
     wavg = lambda v, w: float(np.average(v, weights=w)) if len(v) else float("nan")  # noqa: E731
-    return {"curbs_found": int(len(clusters)), "segments_observed": int(len(observed)),
-            "count_ratio": float(len(clusters) / max(len(observed), 1)),
-            "purity": float(np.mean(pur)) if pur else float("nan"), "purity_weighted": wavg(pur, pur_w),
-            "completeness": float(np.mean(comp)) if comp else float("nan"),
-            "completeness_weighted": wavg(comp, comp_w), "noise_fraction": float(np.mean(labels < 0))}
+    return {
+        "curbs_found": int(len(clusters)),
+        "segments_observed": int(len(observed)),
+        "count_ratio": float(len(clusters) / max(len(observed), 1)),
+        "purity": float(np.mean(pur)) if pur else float("nan"),
+        "purity_weighted": wavg(pur, pur_w),
+        "completeness": float(np.mean(comp)) if comp else float("nan"),
+        "completeness_weighted": wavg(comp, comp_w),
+        "noise_fraction": float(np.mean(labels < 0)),
+    }

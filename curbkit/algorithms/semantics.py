@@ -38,8 +38,10 @@ class Oracle(SemanticSource):
 
     def __call__(self, image: CameraImage) -> np.ndarray:
         if image.labels is None:
-            raise ValueError(f"semantics 'oracle': camera {image.sensor} image at {image.stamp:.3f} s has no label "
-                             "image (only built-in drives carry them; use semantics 'model' on real data)")
+            raise ValueError(
+                f"semantics 'oracle': camera {image.sensor} image at {image.stamp:.3f} s has no label "
+                "image (only built-in drives carry them; use semantics 'model' on real data)"
+            )
         return image.labels
 
 
@@ -70,4 +72,3 @@ class DegradedOracle(SemanticSource):
         labels[was_curb & (curb == 0)] = CLASS_ID["road"]  # eroded curb pixels become road
         labels[(curb == 1) & inside] = CURB
         return labels
-

@@ -36,8 +36,9 @@ _BLOCK = 32768  # points per block in project(): seven float64 rows of it fit in
 _TINY = np.finfo(np.float64).tiny
 
 
-def _polar_block(q: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray, theta: np.ndarray,
-                 t2: np.ndarray) -> float:
+def _polar_block(
+    q: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray, r: np.ndarray, theta: np.ndarray, t2: np.ndarray
+) -> float:
     """Copy the ``(3, n)`` coordinates ``q`` into ``x, y, z``, fill ``r`` and ``theta``; return the least ``r^2``."""
     np.copyto(x, q[0])
     np.copyto(y, q[1])
@@ -76,7 +77,9 @@ class KannalaBrandt:
         for name in ("fu", "fv", "cu", "cv", "fov_deg"):
             object.__setattr__(self, name, float(getattr(self, name)))
         if not (np.isfinite(self.fu) and np.isfinite(self.fv) and self.fu > 0 and self.fv > 0):
-            raise ValueError(f"KannalaBrandt: focal lengths must be finite and positive, got fu={self.fu}, fv={self.fv}")
+            raise ValueError(
+                f"KannalaBrandt: focal lengths must be finite and positive, got fu={self.fu}, fv={self.fv}"
+            )
         if not (np.isfinite(self.cu) and np.isfinite(self.cv)):
             raise ValueError(f"KannalaBrandt: principal point must be finite, got ({self.cu}, {self.cv})")
         k = tuple(float(c) for c in np.ravel(np.asarray(self.k, dtype=np.float64)))
@@ -117,11 +120,14 @@ class KannalaBrandt:
         return {key: val for key, val in self.__dict__.items() if key != "_pixel_rays"}  # do not pickle the cache
 
     @classmethod
-    def from_kalibr(cls, intrinsics, distortion_coeffs, resolution, fov_deg: float = 190.0) -> "KannalaBrandt":
-        """From a Kalibr camchain entry: ``intrinsics [fu, fv, cu, cv]``, ``distortion_coeffs [k1..k4]``, ``resolution [w, h]``."""
+    def from_kalibr(cls, intrinsics, distortion_coeffs, resolution, fov_deg: float = 190.0) -> KannalaBrandt:
+        """From a Kalibr camchain entry: ``intrinsics [fu, fv, cu, cv]``, ``distortion_coeffs
+        [k1..k4]``, ``resolution [w, h]``."""
         if len(intrinsics) != 4 or len(resolution) != 2:
-            raise ValueError(f"from_kalibr: need intrinsics [fu, fv, cu, cv] and resolution [w, h], "
-                             f"got {intrinsics!r}, {resolution!r}")
+            raise ValueError(
+                f"from_kalibr: need intrinsics [fu, fv, cu, cv] and resolution [w, h], "
+                f"got {intrinsics!r}, {resolution!r}"
+            )
         fu, fv, cu, cv = intrinsics
         return cls(fu, fv, cu, cv, tuple(distortion_coeffs), resolution[0], resolution[1], fov_deg)
 
@@ -192,8 +198,9 @@ class KannalaBrandt:
         np.maximum(r, _TINY, out=t2)  # r > 0 below _TINY only for coordinates under 1e-308 m
         a /= t2
 
-    def _pixel_block(self, x: np.ndarray, y: np.ndarray, a: np.ndarray, t2: np.ndarray, uv: np.ndarray,
-                     inside: np.ndarray | None) -> None:
+    def _pixel_block(
+        self, x: np.ndarray, y: np.ndarray, a: np.ndarray, t2: np.ndarray, uv: np.ndarray, inside: np.ndarray | None
+    ) -> None:
         """Pixels ``uv`` of one block of project() and, if given, its in-image mask ``inside``."""
         np.multiply(x, a, out=t2)
         t2 *= self.fu

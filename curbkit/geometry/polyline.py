@@ -14,8 +14,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
 
-__all__ = ["voxel_grid", "pca_frame", "segment_lengths", "cumulative_length", "polyline_length", "shortest_path",
-           "double_sweep"]
+__all__ = [
+    "voxel_grid",
+    "pca_frame",
+    "segment_lengths",
+    "cumulative_length",
+    "polyline_length",
+    "shortest_path",
+    "double_sweep",
+]
 
 
 def voxel_grid(points: np.ndarray, size: float, relative: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -32,8 +32,19 @@ from curbkit.config import to_dict
 from curbkit.geometry.arrays import group_rows
 from curbkit.io.files import save_npz
 
-__all__ = ["Artifact", "ArtifactError", "Table", "stage_key", "read_key", "Candidates",
-           "CandidatesError", "CurbClusters", "CurbClustersError", "FilteredCurbs", "FilteredCurbsError"]
+__all__ = [
+    "Artifact",
+    "ArtifactError",
+    "Table",
+    "stage_key",
+    "read_key",
+    "Candidates",
+    "CandidatesError",
+    "CurbClusters",
+    "CurbClustersError",
+    "FilteredCurbs",
+    "FilteredCurbsError",
+]
 
 
 class ArtifactError(ValueError):
@@ -55,7 +66,6 @@ def read_key(path: str | Path) -> str | None:
         return None
 
 
-
 @dataclass(frozen=True)
 class Table:
     """One table of an artifact: its fields' dtypes and trailing shapes (dtype ``"U"``: any string),
@@ -74,8 +84,9 @@ def _check(path, table: Table, arrays: dict, what: str, error: type[Exception]) 
         ok = a.dtype.kind == "U" if dtype == "U" else a.dtype == dtype
         if not ok or a.shape[1:] != tuple(shape):
             want = "strings" if dtype == "U" else np.dtype(dtype)
-            raise error(f"{path}: field '{table.prefix}{k}': expected {want} of shape (N, {shape}), "
-                        f"got {a.dtype} {a.shape}")
+            raise error(
+                f"{path}: field '{table.prefix}{k}': expected {want} of shape (N, {shape}), got {a.dtype} {a.shape}"
+            )
     n = {len(arrays[k]) for k in table.fields}
     if len(n) > 1:
         raise error(f"{path}: {what} have different lengths {sorted(n)}")
@@ -132,8 +143,10 @@ class Artifact:
     def select(self, mask: np.ndarray):
         """The artifact with the first table's rows ``mask`` (boolean or indices); other tables as they are."""
         first = next(iter(self.TABLES))
-        tables = {a: ({k: v[mask] for k, v in getattr(self, a).items()} if a == first else getattr(self, a))
-                  for a in self.TABLES}
+        tables = {
+            a: ({k: v[mask] for k, v in getattr(self, a).items()} if a == first else getattr(self, a))
+            for a in self.TABLES
+        }
         return type(self)(meta=self.meta, **tables)
 
     @classmethod
@@ -141,9 +154,12 @@ class Artifact:
         """Every table of ``parts`` end to end (ids are not renumbered)."""
         tables = {}
         for attr, table in cls.TABLES.items():
-            tables[attr] = {k: np.concatenate([np.zeros((0, *shape), _dtype(dtype)),
-                                               *(getattr(p, attr)[k] for p in parts)]).astype(_dtype(dtype))
-                            for k, (dtype, shape) in table.fields.items()}
+            tables[attr] = {
+                k: np.concatenate([np.zeros((0, *shape), _dtype(dtype)), *(getattr(p, attr)[k] for p in parts)]).astype(
+                    _dtype(dtype)
+                )
+                for k, (dtype, shape) in table.fields.items()
+            }
         return cls(meta=meta, **tables)
 
 
@@ -178,13 +194,34 @@ class Candidates(Artifact):
     """
 
     TABLES: ClassVar[dict[str, Table]] = {
-        "points": Table({"points_utm": (np.float64, (3,)), "points_base": (np.float32, (3,)),
-                         "frame": (np.int32, ()), "stamp": (np.float64, ()), "point_time": (np.float64, ()),
-                         "camera": (np.uint8, ()), "lidar": (np.uint8, ()), "pixel_dist": (np.float32, ()),
-                         "uv": (np.float32, (2,)), "range_m": (np.float32, ()), "label": (np.uint8, ())}),
-        "frames": Table({"index": (np.int32, ()), "stamp": (np.float64, ()), "points": (np.int64, ()),
-                         "in_view": (np.int64, ()), "occluded": (np.int64, ()), "candidates": (np.int64, ()),
-                         "dropped_time": (np.int64, ()), "dropped_nonfinite": (np.int64, ())}, "frames_"),
+        "points": Table(
+            {
+                "points_utm": (np.float64, (3,)),
+                "points_base": (np.float32, (3,)),
+                "frame": (np.int32, ()),
+                "stamp": (np.float64, ()),
+                "point_time": (np.float64, ()),
+                "camera": (np.uint8, ()),
+                "lidar": (np.uint8, ()),
+                "pixel_dist": (np.float32, ()),
+                "uv": (np.float32, (2,)),
+                "range_m": (np.float32, ()),
+                "label": (np.uint8, ()),
+            }
+        ),
+        "frames": Table(
+            {
+                "index": (np.int32, ()),
+                "stamp": (np.float64, ()),
+                "points": (np.int64, ()),
+                "in_view": (np.int64, ()),
+                "occluded": (np.int64, ()),
+                "candidates": (np.int64, ()),
+                "dropped_time": (np.int64, ()),
+                "dropped_nonfinite": (np.int64, ()),
+            },
+            "frames_",
+        ),
     }
     ERROR: ClassVar[type[Exception]] = CandidatesError
     HINT: ClassVar[str] = "candidates file not found (run `python -m curbkit associate`)"
@@ -227,12 +264,30 @@ class CurbClusters(Artifact):
     """
 
     TABLES: ClassVar[dict[str, Table]] = {
-        "points": Table({"points_utm": (np.float64, (3,)), "curb": (np.int32, ()), "candidate": (np.int64, ()),
-                         "frame": (np.int32, ()), "stamp": (np.float64, ()), "camera": (np.uint8, ()),
-                         "lidar": (np.uint8, ()), "label": (np.uint8, ())}),
-        "curbs": Table({"points": (np.int64, ()), "first_frame": (np.int32, ()), "last_frame": (np.int32, ()),
-                        "closed": (np.bool_, ()), "lowered": (np.bool_, ()), "height_m": (np.float32, ()),
-                        "length_m": (np.float32, ())}, "curbs_"),
+        "points": Table(
+            {
+                "points_utm": (np.float64, (3,)),
+                "curb": (np.int32, ()),
+                "candidate": (np.int64, ()),
+                "frame": (np.int32, ()),
+                "stamp": (np.float64, ()),
+                "camera": (np.uint8, ()),
+                "lidar": (np.uint8, ()),
+                "label": (np.uint8, ()),
+            }
+        ),
+        "curbs": Table(
+            {
+                "points": (np.int64, ()),
+                "first_frame": (np.int32, ()),
+                "last_frame": (np.int32, ()),
+                "closed": (np.bool_, ()),
+                "lowered": (np.bool_, ()),
+                "height_m": (np.float32, ()),
+                "length_m": (np.float32, ()),
+            },
+            "curbs_",
+        ),
     }
     ERROR: ClassVar[type[Exception]] = CurbClustersError
     HINT: ClassVar[str] = "curbs file not found (run `python -m curbkit cluster`)"
@@ -293,8 +348,16 @@ class FilteredCurbs(Artifact):
     TABLES: ClassVar[dict[str, Table]] = {
         "points": Table({"points_utm": (np.float64, (3,)), "curb": (np.int32, ()), "candidate": (np.int64, ())}),
         "axes": Table({"utm": (np.float64, (3,)), "curb": (np.int32, ()), "piece": (np.int32, ())}, "axis_"),
-        "curbs": Table({"points_in": (np.int64, ()), "points_kept": (np.int64, ()), "closed": (np.bool_, ()),
-                        "lowered": (np.bool_, ()), "status": ("U", ())}, "curbs_"),
+        "curbs": Table(
+            {
+                "points_in": (np.int64, ()),
+                "points_kept": (np.int64, ()),
+                "closed": (np.bool_, ()),
+                "lowered": (np.bool_, ()),
+                "status": ("U", ()),
+            },
+            "curbs_",
+        ),
     }
     FORMAT_VERSION: ClassVar[int] = 2
     ERROR: ClassVar[type[Exception]] = FilteredCurbsError

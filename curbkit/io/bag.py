@@ -45,9 +45,8 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
-
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import (
     Qos,
@@ -60,7 +59,7 @@ from rosbags.interfaces import (
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
-import cv2
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "TYPESTORE",
@@ -85,15 +84,28 @@ _T = TYPESTORE.types
 # sensor_msgs/PointField datatype -> numpy type code (byte order added later).
 _PF_TO_CODE = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _KIND_TO_PF = {
-    ("i", 1): 1, ("u", 1): 2, ("i", 2): 3, ("u", 2): 4,
-    ("i", 4): 5, ("u", 4): 6, ("f", 4): 7, ("f", 8): 8,
+    ("i", 1): 1,
+    ("u", 1): 2,
+    ("i", 2): 3,
+    ("u", 2): 4,
+    ("i", 4): 5,
+    ("u", 4): 6,
+    ("f", 4): 7,
+    ("f", 8): 8,
 }
 _IMAGE_CHANNELS = {"mono8": 1, "rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4}
 
 # Latched QoS, as ROS 2 tf2 publishes /tf_static (so `ros2 bag play` re-latches it).
 _TF_STATIC_QOS = Qos(
-    QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
-    QosTime(0, 0), QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False,
+    QosHistory.KEEP_LAST,
+    1,
+    QosReliability.RELIABLE,
+    QosDurability.TRANSIENT_LOCAL,
+    QosTime(0, 0),
+    QosTime(0, 0),
+    QosLiveliness.AUTOMATIC,
+    QosTime(0, 0),
+    False,
 )
 
 
@@ -132,9 +144,7 @@ def _quat(R: np.ndarray) -> np.ndarray:
 
 def _T_from(position: Any, orientation: Any) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(
-        [orientation.x, orientation.y, orientation.z, orientation.w]
-    ).as_matrix()
+    T[:3, :3] = Rotation.from_quat([orientation.x, orientation.y, orientation.z, orientation.w]).as_matrix()
     T[:3, 3] = (position.x, position.y, position.z)
     return T
 
@@ -190,14 +200,11 @@ def pointcloud2_msg(stamp_ns: int, frame_id: str, fields: Mapping[str, np.ndarra
         names.append(name)
         formats.append("<" + _PF_TO_CODE[datatype])
         offsets.append(offset)
-        pfields.append(
-            _T["sensor_msgs/msg/PointField"](name=str(name), offset=offset, datatype=datatype, count=1)
-        )
+        pfields.append(_T["sensor_msgs/msg/PointField"](name=str(name), offset=offset, datatype=datatype, count=1))
         cols.append(a)
         offset += a.dtype.itemsize
     step = offset
-    packed = np.empty(n, dtype=np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                                         "itemsize": step}))
+    packed = np.empty(n, dtype=np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": step}))
     for name, a in zip(names, cols):
         packed[name] = a
     return _T["sensor_msgs/msg/PointCloud2"](
@@ -237,9 +244,7 @@ def pointcloud2_arrays(msg: Any) -> dict[str, np.ndarray]:
         if f.name in names:
             raise ValueError(f"PointCloud2 field {f.name!r}: duplicate field name")
         if int(f.offset) + np.dtype(code).itemsize > step:
-            raise ValueError(
-                f"PointCloud2 field {f.name!r}: offset {f.offset} + size exceeds point_step {step}"
-            )
+            raise ValueError(f"PointCloud2 field {f.name!r}: offset {f.offset} + size exceeds point_step {step}")
         names.append(f.name)
         formats.append(order + code)
         offsets.append(int(f.offset))
@@ -345,8 +350,13 @@ def image_from_msg(msg: Any) -> np.ndarray:
     if h * w == 0:
         return np.zeros((h, w) if c == 1 else (h, w, 3), dtype=np.uint8)
     view = np.ndarray((h, w, c), dtype=np.uint8, buffer=data, strides=(step, c, 1))
-    sel = {"mono8": view[..., 0], "rgb8": view, "bgr8": view[..., ::-1],
-           "rgba8": view[..., :3], "bgra8": view[..., 2::-1]}[enc]
+    sel = {
+        "mono8": view[..., 0],
+        "rgb8": view,
+        "bgr8": view[..., ::-1],
+        "rgba8": view[..., :3],
+        "bgra8": view[..., 2::-1],
+    }[enc]
     return np.ascontiguousarray(sel)
 
 
@@ -372,9 +382,7 @@ def odometry_msg(
     x, y, z = (float(v) for v in T[:3, 3])
     pose = _T["geometry_msgs/msg/Pose"](
         position=_T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
-        orientation=_T["geometry_msgs/msg/Quaternion"](
-            x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
-        ),
+        orientation=_T["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
     )
     twist = _T["geometry_msgs/msg/Twist"](linear=_vec3(twist_linear), angular=_vec3(twist_angular))
     return _T["nav_msgs/msg/Odometry"](
@@ -446,15 +454,14 @@ class _Writer(Writer):
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _CrcMcapWriter}
 
 
-
 def _is_bag_dir(path: Path) -> bool:
     """True for a directory that holds only rosbag2 files (no subdirectories)."""
     entries = list(path.iterdir())
     if any(e.is_dir() or e.is_symlink() for e in entries):
         return False
     return (path / "metadata.yaml").exists() or all(
-        e.suffix in (".mcap", ".db3", ".zstd", ".tmp") or e.name.endswith(".db3-shm")
-        or e.name.endswith(".db3-wal") for e in entries
+        e.suffix in (".mcap", ".db3", ".zstd", ".tmp") or e.name.endswith(".db3-shm") or e.name.endswith(".db3-wal")
+        for e in entries
     )
 
 
@@ -468,8 +475,7 @@ class BagWriter:
     :class:`BagReader` refuses it.
     """
 
-    def __init__(self, path: str | Path, *, overwrite: bool = False,
-                 compression: str | None = "zstd") -> None:
+    def __init__(self, path: str | Path, *, overwrite: bool = False, compression: str | None = "zstd") -> None:
         """Create the bag directory ``path``.
 
         ``compression``: ``"zstd"`` (MCAP chunk compression) or None/"none".
@@ -510,9 +516,7 @@ class BagWriter:
         msgtype = _normalize_msgtype(msgtype)
         if (conn := self._conns.get(topic)) is not None:
             if conn.msgtype != msgtype:
-                raise BagError(
-                    f"{self.path}: topic {topic!r} already has type {conn.msgtype!r}, not {msgtype!r}"
-                )
+                raise BagError(f"{self.path}: topic {topic!r} already has type {conn.msgtype!r}, not {msgtype!r}")
             return
         if msgtype not in TYPESTORE.types:
             raise BagError(f"{self.path}: topic {topic!r}: unknown message type {msgtype!r}")
@@ -534,8 +538,7 @@ class BagWriter:
             t = operator.index(log_time_ns)
         except TypeError:
             raise BagError(
-                f"{self.path}: topic {topic!r}: log time must be integer nanoseconds, "
-                f"got {type(log_time_ns).__name__}"
+                f"{self.path}: topic {topic!r}: log time must be integer nanoseconds, got {type(log_time_ns).__name__}"
             ) from None
         if not 0 <= t < 2**63:
             raise BagError(f"{self.path}: topic {topic!r}: log time {t} ns outside [0, 2**63)")
@@ -552,15 +555,11 @@ class BagWriter:
                 self.add_connection(topic, msgtype)
                 conn = self._conns[topic]
             elif msgtype is not None and msgtype != conn.msgtype:
-                raise BagError(
-                    f"{self.path}: topic {topic!r} has type {conn.msgtype!r}, got a {msgtype!r} message"
-                )
+                raise BagError(f"{self.path}: topic {topic!r} has type {conn.msgtype!r}, got a {msgtype!r} message")
             try:
                 data = TYPESTORE.serialize_cdr(msg, conn.msgtype)
             except Exception as err:
-                raise BagError(
-                    f"{self.path}: topic {topic!r}: cannot serialize {conn.msgtype}: {err!r}"
-                ) from err
+                raise BagError(f"{self.path}: topic {topic!r}: cannot serialize {conn.msgtype}: {err!r}") from err
         try:
             self._writer.write(conn, t, data)
         except Exception as err:
@@ -643,9 +642,7 @@ class BagReader:
                     store = TYPESTORE  # bag embeds definitions for other types only
                 else:
                     continue  # unknown type: reported when the topic is read
-                self._deser[conn.msgtype] = (
-                    store.deserialize_cdr if self._reader.is2 else store.deserialize_ros1
-                )
+                self._deser[conn.msgtype] = store.deserialize_cdr if self._reader.is2 else store.deserialize_ros1
         except Exception as err:
             self._reader.close()
             raise BagError(f"{self.path}: cannot read bag index: {err}") from err
@@ -661,8 +658,7 @@ class BagReader:
     def _missing(self, topics: Iterable[str]) -> None:
         if missing := [t for t in topics if t not in self.topics]:
             raise BagError(
-                f"{self.path}: missing topic(s) {', '.join(map(repr, missing))}; "
-                f"available topics: {self._available()}"
+                f"{self.path}: missing topic(s) {', '.join(map(repr, missing))}; available topics: {self._available()}"
             )
 
     def require(self, topics: Mapping[str, str | tuple[str, ...]]) -> None:
@@ -681,9 +677,7 @@ class BagReader:
             exp = tuple(_normalize_msgtype(e) for e in exp)
             found = self.topics[topic][0]
             if found not in exp:
-                problems.append(
-                    f"topic {topic!r} has type {found!r}, expected {' or '.join(map(repr, exp))}"
-                )
+                problems.append(f"topic {topic!r} has type {found!r}, expected {' or '.join(map(repr, exp))}")
         if problems:
             raise BagError(f"{self.path}: {'; '.join(problems)}; available topics: {self._available()}")
 

@@ -17,13 +17,20 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+from pyproj import Transformer
 
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
-from pyproj import Transformer
 
-__all__ = ["to_wgs84", "from_wgs84", "write_geojson_wgs84", "write_lanelet2_osm", "read_lanelet2_osm",
-           "load_curbs", "export_curbs"]
+__all__ = [
+    "to_wgs84",
+    "from_wgs84",
+    "write_geojson_wgs84",
+    "write_lanelet2_osm",
+    "read_lanelet2_osm",
+    "load_curbs",
+    "export_curbs",
+]
 
 
 def _transformer(src: int, dst: int):
@@ -47,9 +54,16 @@ def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int) -> N
     feats = []
     for c in lines:
         ll = to_wgs84(c.points_utm, epsg)
-        feats.append({"type": "Feature", "properties": {"id": c.id, "type": "curb", **c.properties},
-                      "geometry": {"type": "LineString",
-                                   "coordinates": [[float(x), float(y), round(float(z), 6)] for x, y, z in ll]}})
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {"id": c.id, "type": "curb", **c.properties},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[float(x), float(y), round(float(z), 6)] for x, y, z in ll],
+                },
+            }
+        )
     atomic_write_text(path, json.dumps({"type": "FeatureCollection", "name": "curbs", "features": feats}))
 
 
@@ -66,8 +80,9 @@ def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> No
         ll = to_wgs84(pts, epsg)
         refs = []
         for lon, lat, z in ll:
-            n = ET.SubElement(root, "node", id=str(node_id), visible="true", version="1",
-                              lat=f"{lat:.11f}", lon=f"{lon:.11f}")
+            n = ET.SubElement(
+                root, "node", id=str(node_id), visible="true", version="1", lat=f"{lat:.11f}", lon=f"{lon:.11f}"
+            )
             ET.SubElement(n, "tag", k="ele", v=f"{z:.6f}")
             refs.append(node_id)
             node_id += 1
@@ -113,8 +128,13 @@ def read_lanelet2_osm(path: str | Path, epsg: int) -> list[CurbLine]:
             raise HDMapError(f"{path}: way {w.get('id')}: node(s) {missing[:3]} not in the file")
         ll = np.array([nodes[r] for r in refs], dtype=np.float64)
         closed = len(refs) > 2 and refs[0] == refs[-1]
-        lines.append(CurbLine(tags.get("curbkit:id", f"way_{w.get('id')}"), from_wgs84(ll, epsg),
-                              {"lowered": tags.get("subtype") == "low", "closed": closed}))
+        lines.append(
+            CurbLine(
+                tags.get("curbkit:id", f"way_{w.get('id')}"),
+                from_wgs84(ll, epsg),
+                {"lowered": tags.get("subtype") == "low", "closed": closed},
+            )
+        )
     return lines
 
 

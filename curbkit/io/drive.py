@@ -19,9 +19,9 @@ and for each lidar the sweep whose time span contains the trigger (else the near
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -43,8 +43,7 @@ LIDAR_TIMEOUT_S = 2.0  # frames() stops waiting for a silent lidar after this mu
 
 IMAGE_TYPES = ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image")
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
-POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
-              "geometry_msgs/msg/PoseWithCovarianceStamped")
+POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 
 
 class DriveError(RuntimeError):
@@ -101,16 +100,25 @@ def _point_times(fields: dict[str, np.ndarray], stamp_ns: int, t0_ns: int, topic
         return base + fields["time"].astype(np.float64)
     if "timestamp" in fields:  # absolute float64 seconds
         return fields["timestamp"].astype(np.float64) - t0_ns * 1e-9
-    raise DriveError(f"topic {topic}: PointCloud2 has no per-point time field "
-                     f"(expected one of 't' [ns offset], 'time' [s offset], 'timestamp' [s]); fields: {sorted(fields)}")
+    raise DriveError(
+        f"topic {topic}: PointCloud2 has no per-point time field "
+        f"(expected one of 't' [ns offset], 'time' [s offset], 'timestamp' [s]); fields: {sorted(fields)}"
+    )
 
 
 class Drive:
     """A recording: its rig, GNSS/INS poses, HD-map curbs (optional) and sensor messages."""
 
-    def __init__(self, bag: str | Path, rig: str | Path | Rig, hdmap: str | Path | None = None,
-                 labels_dir: str | Path | None = None, t0_ns: int | None = None,
-                 local_origin_utm: np.ndarray | None = None, manifest: dict | None = None):
+    def __init__(
+        self,
+        bag: str | Path,
+        rig: str | Path | Rig,
+        hdmap: str | Path | None = None,
+        labels_dir: str | Path | None = None,
+        t0_ns: int | None = None,
+        local_origin_utm: np.ndarray | None = None,
+        manifest: dict | None = None,
+    ):
         self.bag_path = Path(bag)
         self.skipped: list[dict] = []  # camera messages left out of frames (corrupt data), with the reason
         self.rig = rig if isinstance(rig, Rig) else Rig.load(rig)
@@ -126,7 +134,7 @@ class Drive:
         except BagError as e:
             raise DriveError(str(e)) from None
         expected = {c.topic: IMAGE_TYPES for c in self.rig.cameras.values()}
-        expected.update({l.topic: CLOUD_TYPE for l in self.rig.lidars.values()})
+        expected.update({lid.topic: CLOUD_TYPE for lid in self.rig.lidars.values()})
         expected[self.rig.gnss.topic] = POSE_TYPES
         try:
             self._reader.require(expected)
@@ -134,11 +142,14 @@ class Drive:
             raise DriveError(f"{e} (topics come from the rig's 'rostopic' fields)") from None
         self._topic_sensor = {s.topic: name for name, s in {**self.rig.cameras, **self.rig.lidars}.items()}
         self.poses, self.t0_ns = self._load_poses(t0_ns)
-        self.local_origin_utm = (np.asarray(local_origin_utm, dtype=np.float64) if local_origin_utm is not None
-                                 else np.round(self.poses.T_world_base[0, :3, 3], -2) * [1, 1, 0])
+        self.local_origin_utm = (
+            np.asarray(local_origin_utm, dtype=np.float64)
+            if local_origin_utm is not None
+            else np.round(self.poses.T_world_base[0, :3, 3], -2) * [1, 1, 0]
+        )
 
     @classmethod
-    def open(cls, path: str | Path) -> "Drive":
+    def open(cls, path: str | Path) -> Drive:
         """Open a drive directory in the built-in layout (see ``data/README.md``)."""
         path = Path(path)
         manifest_path = path / "drive.yaml"
@@ -151,9 +162,15 @@ class Drive:
             if key not in manifest:
                 raise DriveError(f"{manifest_path}: missing field '{key}'")
         hdmap = path / "hdmap_curbs.geojson"  # optional: a recording without a map is mapped, not scored
-        return cls(bag=path / "bag", rig=path / "rig.yaml", hdmap=hdmap if hdmap.is_file() else None,
-                   labels_dir=path / "labels", t0_ns=int(manifest["t0_ns"]),
-                   local_origin_utm=manifest["local_origin_utm"], manifest=manifest)
+        return cls(
+            bag=path / "bag",
+            rig=path / "rig.yaml",
+            hdmap=hdmap if hdmap.is_file() else None,
+            labels_dir=path / "labels",
+            t0_ns=int(manifest["t0_ns"]),
+            local_origin_utm=manifest["local_origin_utm"],
+            manifest=manifest,
+        )
 
     # ------------------------------------------------------------------ poses
     def _load_poses(self, t0_ns: int | None) -> tuple[PoseStream, int]:
@@ -162,8 +179,10 @@ class Drive:
         for _, _, msg in self._reader.messages([topic]):
             child = getattr(msg, "child_frame_id", None)
             if child is not None and child not in ("", self.rig.base_frame):
-                raise DriveError(f"{self.bag_path}: topic {topic}: child_frame_id is {child!r}, expected the rig's "
-                                 f"base frame {self.rig.base_frame!r}")
+                raise DriveError(
+                    f"{self.bag_path}: topic {topic}: child_frame_id is {child!r}, expected the rig's "
+                    f"base frame {self.rig.base_frame!r}"
+                )
             stamp, T = pose_from_odometry(msg)
             stamps.append(stamp)
             Ts.append(T)
@@ -195,11 +214,17 @@ class Drive:
         ok = np.isfinite(pts).all(1)
         sel = (lambda a: a[ok]) if not ok.all() else (lambda a: a)
         times = _point_times(f, stamp_ns, self.t0_ns, topic)
-        return LidarSweep(name, self.time(stamp_ns), sel(pts), sel(times), stamp_ns=stamp_ns,
-                          intensity=sel(f["intensity"]) if "intensity" in f else None,
-                          ring=sel(f["ring"]) if "ring" in f else None,
-                          label=sel(f["label"]) if "label" in f else None,
-                          dropped_nonfinite=int((~ok).sum()))
+        return LidarSweep(
+            name,
+            self.time(stamp_ns),
+            sel(pts),
+            sel(times),
+            stamp_ns=stamp_ns,
+            intensity=sel(f["intensity"]) if "intensity" in f else None,
+            ring=sel(f["ring"]) if "ring" in f else None,
+            label=sel(f["label"]) if "label" in f else None,
+            dropped_nonfinite=int((~ok).sum()),
+        )
 
     def _image(self, topic: str, msg, with_labels: bool) -> CameraImage:
         name = self._topic_sensor[topic]
@@ -209,8 +234,10 @@ class Drive:
             raise ImageDecodeError(f"{self.bag_path}: topic {topic}: {e}") from None
         model = self.rig.cameras[name].model
         if img.shape[:2] != (model.height, model.width):
-            raise DriveError(f"{self.bag_path}: topic {topic}: image is {img.shape[1]}x{img.shape[0]} but the rig's "
-                             f"camera '{name}' field 'resolution' says {model.width}x{model.height}")
+            raise DriveError(
+                f"{self.bag_path}: topic {topic}: image is {img.shape[1]}x{img.shape[0]} but the rig's "
+                f"camera '{name}' field 'resolution' says {model.width}x{model.height}"
+            )
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
         stamp_ns = header_stamp_ns(msg)
@@ -220,12 +247,14 @@ class Drive:
             if p.is_file():
                 labels = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
                 if labels is None or labels.shape != img.shape[:2]:
-                    raise DriveError(f"{p}: label image unreadable or of shape "
-                                     f"{None if labels is None else labels.shape}, expected {img.shape[:2]}")
+                    raise DriveError(
+                        f"{p}: label image unreadable or of shape "
+                        f"{None if labels is None else labels.shape}, expected {img.shape[:2]}"
+                    )
         return CameraImage(name, self.time(stamp_ns), stamp_ns, img, labels)
 
     def sweeps(self, sensor: str | None = None) -> Iterator[LidarSweep]:
-        topics = [l.topic for n, l in self.rig.lidars.items() if sensor in (None, n)]
+        topics = [lid.topic for n, lid in self.rig.lidars.items() if sensor in (None, n)]
         if not topics:
             raise DriveError(f"rig has no lidar {sensor!r}; lidars: {sorted(self.rig.lidars)}")
         for topic, _, msg in self._reader.messages(topics):
@@ -245,8 +274,15 @@ class Drive:
         """Number of camera frames (triggers of the first camera)."""
         return self.count(next(iter(self.rig.cameras)))
 
-    def frames(self, start: int = 0, stop: int | None = None, step: int = 1, with_labels: bool = True,
-               group_tol_s: float = 0.02, sweep_window_s: float = 0.0) -> Iterator[Frame]:
+    def frames(
+        self,
+        start: int = 0,
+        stop: int | None = None,
+        step: int = 1,
+        with_labels: bool = True,
+        group_tol_s: float = 0.02,
+        sweep_window_s: float = 0.0,
+    ) -> Iterator[Frame]:
         """Time-ordered frames ``start:stop:step`` in one pass over the bag.
 
         A frame closes when every camera has delivered its image or a later trigger has begun
@@ -257,9 +293,16 @@ class Drive:
         period uses every sweep exactly once, for the frame nearest in time.  The rules are
         those of :class:`curbkit.io.sync.FrameSync`; only the frames asked for are decoded.
         """
-        sync = FrameSync(list(self.rig.cameras), self._periods_ns(), group_tol_ns=int(round(group_tol_s * 1e9)),
-                         window_ns=int(round(sweep_window_s * 1e9)), timeout_ns=int(LIDAR_TIMEOUT_S * 1e9),
-                         start=start, stop=stop, step=step)
+        sync = FrameSync(
+            list(self.rig.cameras),
+            self._periods_ns(),
+            group_tol_ns=int(round(group_tol_s * 1e9)),
+            window_ns=int(round(sweep_window_s * 1e9)),
+            timeout_ns=int(LIDAR_TIMEOUT_S * 1e9),
+            start=start,
+            stop=stop,
+            step=step,
+        )
         topics = [c.topic for c in self.rig.cameras.values()] + [lidar.topic for lidar in self.rig.lidars.values()]
         for topic, _, msg in self._reader.messages(topics):
             sync.push(*self._event(sync, topic, msg, with_labels))
@@ -298,14 +341,18 @@ class Drive:
             log.warning("frame %d at %.3f s has no image from %s", out.index, t, list(out.missing))
         for n in out.nearest:
             period_ns = self._periods_ns()[n]
-            log.warning("frame %d: no %s sweep spans the trigger; using the nearest (%.3f s away)", out.index, n,
-                        abs(out.sweeps[n].stamp + period_ns * 5e-10 - t))
+            log.warning(
+                "frame %d: no %s sweep spans the trigger; using the nearest (%.3f s away)",
+                out.index,
+                n,
+                abs(out.sweeps[n].stamp + period_ns * 5e-10 - t),
+            )
         return Frame(out.index, t, out.images, out.sweeps, out.window)
 
     def close(self) -> None:
         self._reader.close()
 
-    def __enter__(self) -> "Drive":
+    def __enter__(self) -> Drive:
         return self
 
     def __exit__(self, *exc) -> None:

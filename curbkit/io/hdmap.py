@@ -53,11 +53,15 @@ def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> N
     for c in curbs:
         props = {"id": c.id, "type": "curb", **c.properties}
         coords = [[round(float(x), 6), round(float(y), 6), round(float(z), 6)] for x, y, z in c.points_utm]
-        features.append({"type": "Feature", "properties": props,
-                         "geometry": {"type": "LineString", "coordinates": coords}})
-    doc = {"type": "FeatureCollection", "name": "curbs",
-           "crs": {"type": "name", "properties": {"name": f"urn:ogc:def:crs:EPSG::{epsg}"}},
-           "features": features}
+        features.append(
+            {"type": "Feature", "properties": props, "geometry": {"type": "LineString", "coordinates": coords}}
+        )
+    doc = {
+        "type": "FeatureCollection",
+        "name": "curbs",
+        "crs": {"type": "name", "properties": {"name": f"urn:ogc:def:crs:EPSG::{epsg}"}},
+        "features": features,
+    }
     path = Path(path)
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(doc))
@@ -74,7 +78,8 @@ def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
     except json.JSONDecodeError as e:
         raise HDMapError(f"{path}: not valid JSON: {e}") from None
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
-        raise HDMapError(f"{path}: field 'type': expected 'FeatureCollection', got {doc.get('type') if isinstance(doc, dict) else doc!r}")
+        got = doc.get("type") if isinstance(doc, dict) else doc
+        raise HDMapError(f"{path}: field 'type': expected 'FeatureCollection', got {got!r}")
     epsg = None
     crs = ((doc.get("crs") or {}).get("properties") or {}).get("name", "")
     if "CRS84" in str(crs):  # OGC's name for WGS84 lon/lat
@@ -92,8 +97,10 @@ def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
             raise HDMapError(f"{path}: features[{i}].geometry.type: expected 'LineString', got {geom.get('type')!r}")
         coords = np.asarray(geom.get("coordinates", []), dtype=np.float64)
         if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 2:
-            raise HDMapError(f"{path}: features[{i}].geometry.coordinates: expected >= 2 positions [x, y, z], "
-                             f"got shape {coords.shape}")
+            raise HDMapError(
+                f"{path}: features[{i}].geometry.coordinates: expected >= 2 positions [x, y, z], "
+                f"got shape {coords.shape}"
+            )
         if coords.shape[1] == 2:
             coords = np.column_stack([coords, np.zeros(len(coords))])
         cid = str(props.pop("id", f"curb_{i:04d}"))

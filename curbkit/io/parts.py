@@ -11,8 +11,9 @@ has written its result.  Any artifact with ``.meta['key']`` and ``.save(path)`` 
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 __all__ = ["ResumableParts"]
 

@@ -52,12 +52,26 @@ class SetScores:
         raise KeyError(f"no scores at {tolerance_m} m; reported: {[t.tolerance_m for t in self.tolerances]}")
 
     @classmethod
-    def from_flat(cls, m: dict, prefix: str = "") -> "SetScores":
+    def from_flat(cls, m: dict, prefix: str = "") -> SetScores:
         nan = math.nan
-        tols = tuple(AtTolerance(t, m.get(f"{prefix}precision@{t:g}", nan), m.get(f"{prefix}recall@{t:g}", nan),
-                                 m.get(f"{prefix}f1@{t:g}", nan)) for t in TOLERANCES)
-        return cls(int(m[f"{prefix}detections"]), m[f"{prefix}chamfer_m2"], tols, m[f"{prefix}completeness"],
-                   m[f"{prefix}completeness_all"], m[f"{prefix}lateral_median_m"], m[f"{prefix}lateral_p95_m"])
+        tols = tuple(
+            AtTolerance(
+                t,
+                m.get(f"{prefix}precision@{t:g}", nan),
+                m.get(f"{prefix}recall@{t:g}", nan),
+                m.get(f"{prefix}f1@{t:g}", nan),
+            )
+            for t in TOLERANCES
+        )
+        return cls(
+            int(m[f"{prefix}detections"]),
+            m[f"{prefix}chamfer_m2"],
+            tols,
+            m[f"{prefix}completeness"],
+            m[f"{prefix}completeness_all"],
+            m[f"{prefix}lateral_median_m"],
+            m[f"{prefix}lateral_p95_m"],
+        )
 
 
 @dataclass(frozen=True)
@@ -105,23 +119,33 @@ class EvaluationRow:
         return self.points is not None
 
     @classmethod
-    def from_json(cls, row: dict) -> "EvaluationRow":
+    def from_json(cls, row: dict) -> EvaluationRow:
         """The record of a flat row as ``table2.json`` / ``metrics.json`` store it."""
         combo = Combination(row["semantics"], row["clustering"], row["filter"])
         scored = "chamfer_m2" in row
         pr = row.get("pr_curve") or {}
-        return cls(combo, int(row["curbs_found"]), int(row["detections"]), float(row["curve_length_m"]), dict(row),
-                   points=SetScores.from_flat(row) if scored else None,
-                   curves=SetScores.from_flat(row, "curve_") if scored else None,
-                   chamfer_auto_mean_m2=row.get("chamfer_auto_m2", math.nan),
-                   chamfer_auto_median_m2=row.get("chamfer_auto_median_m2", math.nan),
-                   normalized_l2_m=row.get("normalized_l2_manual_m", math.nan),
-                   curbs_far_from_the_map=int(row.get("curbs_far_from_the_map", 0)), gt_runs=int(row.get("gt_runs", 0)),
-                   filter_status=dict(row.get("filter_status", {})), per_segment=dict(row.get("per_segment", {})),
-                   pr_curve=tuple(AtTolerance(t, p, r) for t, p, r in
-                                  zip(pr.get("tolerance_m", []), pr.get("precision", []), pr.get("recall", []))))
+        return cls(
+            combo,
+            int(row["curbs_found"]),
+            int(row["detections"]),
+            float(row["curve_length_m"]),
+            dict(row),
+            points=SetScores.from_flat(row) if scored else None,
+            curves=SetScores.from_flat(row, "curve_") if scored else None,
+            chamfer_auto_mean_m2=row.get("chamfer_auto_m2", math.nan),
+            chamfer_auto_median_m2=row.get("chamfer_auto_median_m2", math.nan),
+            normalized_l2_m=row.get("normalized_l2_manual_m", math.nan),
+            curbs_far_from_the_map=int(row.get("curbs_far_from_the_map", 0)),
+            gt_runs=int(row.get("gt_runs", 0)),
+            filter_status=dict(row.get("filter_status", {})),
+            per_segment=dict(row.get("per_segment", {})),
+            pr_curve=tuple(
+                AtTolerance(t, p, r)
+                for t, p, r in zip(pr.get("tolerance_m", []), pr.get("precision", []), pr.get("recall", []))
+            ),
+        )
 
-    def with_gt_runs(self, runs: int) -> "EvaluationRow":
+    def with_gt_runs(self, runs: int) -> EvaluationRow:
         return EvaluationRow.from_json({**self.metrics, "gt_runs": int(runs)})
 
     def to_json(self, per_segment: bool = True, pr_curve: bool = True) -> dict:

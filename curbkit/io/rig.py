@@ -187,14 +187,17 @@ class Rig:
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
-        text = "# curbkit rig calibration (see data/README.md). T_base_sensor maps sensor-frame points to the base frame.\n"
+        text = (
+            "# curbkit rig calibration (see data/README.md). "
+            "T_base_sensor maps sensor-frame points to the base frame.\n"
+        )
         text += yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=None, width=120)
         tmp = path.with_suffix(path.suffix + ".tmp")
         tmp.write_text(text)
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> "Rig":
+    def load(cls, path: str | Path) -> Rig:
         path = Path(path)
         if not path.is_file():
             raise CalibrationError(f"{path}: rig file not found")
@@ -205,7 +208,7 @@ class Rig:
         return cls.from_dict(data, source=str(path))
 
     @classmethod
-    def from_dict(cls, data: Any, source: str = "<rig>") -> "Rig":
+    def from_dict(cls, data: Any, source: str = "<rig>") -> Rig:
         p = _Parser(source)
         top = p.mapping(data, "", "the rig file")
         p.keys(top, "", required={"sensors"}, optional={"base_frame", "vehicle"})
@@ -235,16 +238,29 @@ class Rig:
             raise CalibrationError(f"{source}: expected exactly one sensor of type gnss, found {len(gnss)}")
         if not cameras or not lidars:
             raise CalibrationError(f"{source}: a rig needs at least one camera and one lidar")
-        return cls(cameras=cameras, lidars=lidars, gnss=gnss[0], vehicle=vehicle,
-                   base_frame=str(top.get("base_frame", "base_link")))
+        return cls(
+            cameras=cameras,
+            lidars=lidars,
+            gnss=gnss[0],
+            vehicle=vehicle,
+            base_frame=str(top.get("base_frame", "base_link")),
+        )
 
 
 def _T_to_list(T: np.ndarray) -> list[list[float]]:
     return [[round(float(x), 12) for x in row] for row in np.asarray(T)]
 
 
-_CAMERA_KEYS = {"type", "rostopic", "camera_model", "distortion_model", "intrinsics", "distortion_coeffs",
-                "resolution", "T_base_sensor"}
+_CAMERA_KEYS = {
+    "type",
+    "rostopic",
+    "camera_model",
+    "distortion_model",
+    "intrinsics",
+    "distortion_coeffs",
+    "resolution",
+    "T_base_sensor",
+}
 _CAMERA_OPTIONAL = {"fov_deg", "rate_hz"}
 _LIDAR_KEYS = {"type", "rostopic", "T_base_sensor", "beam_model"}
 _BEAM_KEYS = {"vertical_angles_deg", "columns", "rate_hz", "min_range", "max_range"}
@@ -324,15 +340,23 @@ class _Parser:
         if not is_rotation(T[:3, :3], tol=1e-6):
             det = float(np.linalg.det(T[:3, :3]))
             err = float(np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max())
-            self.fail(sensor, fld, "a rotation in the upper-left 3x3 (orthonormal, det +1)",
-                      f"det={det:.6f}, max|R^T R - I|={err:.2e}")
+            self.fail(
+                sensor,
+                fld,
+                "a rotation in the upper-left 3x3 (orthonormal, det +1)",
+                f"det={det:.6f}, max|R^T R - I|={err:.2e}",
+            )
         return T
 
     def camera(self, name: str, d: dict) -> CameraSensor:
         self.keys(d, name, _CAMERA_KEYS, _CAMERA_OPTIONAL)
         if d["camera_model"] != "pinhole":
-            self.fail(name, "camera_model", "'pinhole' (Kalibr's name for the projection of equidistant fisheyes)",
-                      d["camera_model"])
+            self.fail(
+                name,
+                "camera_model",
+                "'pinhole' (Kalibr's name for the projection of equidistant fisheyes)",
+                d["camera_model"],
+            )
         if d["distortion_model"] != "equidistant":
             self.fail(name, "distortion_model", "'equidistant' (Kannala-Brandt)", d["distortion_model"])
         intr = self.floats(d["intrinsics"], name, "intrinsics", 4)
@@ -345,9 +369,13 @@ class _Parser:
             model = KannalaBrandt.from_kalibr(intr, dist, res, fov_deg=fov)
         except ValueError as e:
             raise CalibrationError(f"{self.source}: sensor '{name}': intrinsics/distortion_coeffs: {e}") from None
-        return CameraSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
-                            T_base_sensor=self.transform(d["T_base_sensor"], name), model=model,
-                            rate_hz=self.positive(d.get("rate_hz", 2.0), name, "rate_hz"))
+        return CameraSensor(
+            name=name,
+            topic=self.string(d["rostopic"], name, "rostopic"),
+            T_base_sensor=self.transform(d["T_base_sensor"], name),
+            model=model,
+            rate_hz=self.positive(d.get("rate_hz", 2.0), name, "rate_hz"),
+        )
 
     def lidar(self, name: str, d: dict) -> LidarSensor:
         self.keys(d, name, _LIDAR_KEYS, set())
@@ -371,14 +399,21 @@ class _Parser:
         )
         if beam.max_range <= beam.min_range:
             self.fail(name, "beam_model.max_range", f"more than min_range={beam.min_range}", beam.max_range)
-        return LidarSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
-                           T_base_sensor=self.transform(d["T_base_sensor"], name), beam=beam)
+        return LidarSensor(
+            name=name,
+            topic=self.string(d["rostopic"], name, "rostopic"),
+            T_base_sensor=self.transform(d["T_base_sensor"], name),
+            beam=beam,
+        )
 
     def gnss(self, name: str, d: dict) -> GnssSensor:
         self.keys(d, name, _GNSS_KEYS, _GNSS_OPTIONAL)
-        return GnssSensor(name=name, topic=self.string(d["rostopic"], name, "rostopic"),
-                          T_base_sensor=self.transform(d["T_base_sensor"], name),
-                          rate_hz=self.positive(d.get("rate_hz", 100.0), name, "rate_hz"))
+        return GnssSensor(
+            name=name,
+            topic=self.string(d["rostopic"], name, "rostopic"),
+            T_base_sensor=self.transform(d["T_base_sensor"], name),
+            rate_hz=self.positive(d.get("rate_hz", 100.0), name, "rate_hz"),
+        )
 
 
 # --------------------------------------------------------------------------- default rig
@@ -408,22 +443,32 @@ def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
     dips towards the curb beside the bus.  The fisheyes (190 degrees, 1024x640) sit on the
     front face (6 cm ahead of it) at 2.3 m and look 40 degrees outward and 25 degrees down.
     """
-    fisheye = dict(intrinsics=(310.0, 310.0, 511.5, 319.5), distortion_coeffs=(0.05, -0.01, 0.002, -0.0005),
-                   resolution=(1024, 640), fov_deg=190.0)
+    fisheye = dict(
+        intrinsics=(310.0, 310.0, 511.5, 319.5),
+        distortion_coeffs=(0.05, -0.01, 0.002, -0.0005),
+        resolution=(1024, 640),
+        fov_deg=190.0,
+    )
     cams = {}
     for name, side in (("camera_fl", 1.0), ("camera_fr", -1.0)):
         cams[name] = CameraSensor(
-            name=name, topic=f"/{name}/image/compressed",
+            name=name,
+            topic=f"/{name}/image/compressed",
             T_base_sensor=camera_extrinsic((8.76, side * 1.1, 2.3), yaw_deg=side * 40.0, pitch_down_deg=25.0),
-            model=KannalaBrandt.from_kalibr(**fisheye), rate_hz=camera_rate_hz)
+            model=KannalaBrandt.from_kalibr(**fisheye),
+            rate_hz=camera_rate_hz,
+        )
     beam = BeamModel(name="VLP-32C", vertical_angles_deg=VLP32C_VERTICAL_ANGLES_DEG, columns=lidar_columns)
     lidars = {}
     for name, side in (("lidar_fl", 1.0), ("lidar_fr", -1.0)):
         lidars[name] = LidarSensor(
-            name=name, topic=f"/{name}/points",
-            T_base_sensor=lidar_extrinsic((8.8, side * 1.35, 2.6), roll_deg=-side * 20.0, pitch_deg=5.0,
-                                          yaw_deg=side * 45.0),
-            beam=beam)
+            name=name,
+            topic=f"/{name}/points",
+            T_base_sensor=lidar_extrinsic(
+                (8.8, side * 1.35, 2.6), roll_deg=-side * 20.0, pitch_deg=5.0, yaw_deg=side * 45.0
+            ),
+            beam=beam,
+        )
     gnss = GnssSensor(name="gnss", topic="/gnss/odometry", T_base_sensor=make_T(t=(4.0, 0.0, 3.25)))
     return Rig(cameras=cams, lidars=lidars, gnss=gnss)
 
@@ -434,6 +479,7 @@ def perturb_extrinsics(rig: Rig, rot_std_deg: float, trans_std_m: float, rng: np
     The simulator renders with the perturbed ("true") rig and writes the nominal one to
     disk, which is what a miscalibration looks like to the pipeline.
     """
+
     def jitter(T: np.ndarray) -> np.ndarray:
         dR = Rotation.from_rotvec(np.radians(rot_std_deg) * rng.standard_normal(3)).as_matrix()
         return make_T(dR @ T[:3, :3], T[:3, 3] + trans_std_m * rng.standard_normal(3))

@@ -4,19 +4,29 @@ from __future__ import annotations
 
 import matplotlib.pyplot as plt
 import numpy as np
-
-from curbkit.algorithms.route import route_position
-from curbkit.classes import CLASSES, curb_colors, palette
-from curbkit.io.drive import Drive, Frame
-from curbkit.io.records import EvaluationRow
-from curbkit.geometry.transforms import transform_points
-from curbkit.algorithms.association import fuse, project
-from curbkit.classes import CURB
 from matplotlib.collections import LineCollection
 
-__all__ = ["plot_route", "plot_frame", "plot_sweeps_bev", "plot_association", "plot_candidates_map", "plot_sweep_table",
-           "plot_class_iou", "plot_predictions", "plot_curb_map", "plot_segment_errors", "plot_pr_tolerance",
-           "plot_table2"]
+from curbkit.algorithms.association import fuse, project
+from curbkit.algorithms.route import route_position
+from curbkit.classes import CLASSES, CURB, curb_colors, palette
+from curbkit.geometry.transforms import transform_points
+from curbkit.io.drive import Drive, Frame
+from curbkit.io.records import EvaluationRow
+
+__all__ = [
+    "plot_route",
+    "plot_frame",
+    "plot_sweeps_bev",
+    "plot_association",
+    "plot_candidates_map",
+    "plot_sweep_table",
+    "plot_class_iou",
+    "plot_predictions",
+    "plot_curb_map",
+    "plot_segment_errors",
+    "plot_pr_tolerance",
+    "plot_table2",
+]
 
 
 def plot_route(drive: Drive, ax=None, title: str | None = None):
@@ -90,8 +100,15 @@ def plot_sweeps_bev(frame: Frame, drive: Drive, extent: float = 30.0, ax=None):
     return ax
 
 
-def plot_association(frame: Frame, drive: Drive, semantics: dict, candidates=None, camera: str | None = None,
-                     ax=None, max_range_m: float = 40.0):
+def plot_association(
+    frame: Frame,
+    drive: Drive,
+    semantics: dict,
+    candidates=None,
+    camera: str | None = None,
+    ax=None,
+    max_range_m: float = 40.0,
+):
     """The paper's Fig. 3 for one camera: the fisheye image, its curb pixels (red), every lidar
     point of the frame projected with the Kannala-Brandt model (coloured by range) and the
     curb candidates (blue)."""
@@ -105,7 +122,7 @@ def plot_association(frame: Frame, drive: Drive, semantics: dict, candidates=Non
     curb = semantics[name] == CURB
     img[curb] = (0.4 * img[curb] + 0.6 * np.array([255, 0, 0])).astype(np.uint8)
     ax.imshow(img)
-    T_bl = {n: l.T_base_sensor for n, l in drive.rig.lidars.items()}
+    T_bl = {n: lid.T_base_sensor for n, lid in drive.rig.lidars.items()}
     cloud = fuse(frame.sweeps_in_window(), T_bl, list(drive.rig.lidars), drive.poses, frame.stamp)
     uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
     ok &= rng < max_range_m
@@ -178,8 +195,16 @@ def plot_predictions(images: list, predictions: np.ndarray, alpha: float = 0.5):
     return fig
 
 
-def plot_clusters_map(points_utm: np.ndarray, labels: np.ndarray, curbs=None, origin_utm=None, ax=None,
-                      title: str | None = None, max_points: int = 200_000, boundary: np.ndarray | None = None):
+def plot_clusters_map(
+    points_utm: np.ndarray,
+    labels: np.ndarray,
+    curbs=None,
+    origin_utm=None,
+    ax=None,
+    title: str | None = None,
+    max_points: int = 200_000,
+    boundary: np.ndarray | None = None,
+):
     """Points in a random colour per cluster (noise grey), over the ground-truth curbs in thin
     black when given, like the paper's Fig. 4; ``boundary`` points as magenta crosses."""
     if ax is None:
@@ -213,8 +238,9 @@ def plot_score_sweep(values, rows: list[dict], xlabel: str, ax=None, target_rati
     return ax
 
 
-def plot_height_profile(s: np.ndarray, step: np.ndarray, gt_lowered: np.ndarray | None = None, low_m: float = 0.05,
-                        ax=None):
+def plot_height_profile(
+    s: np.ndarray, step: np.ndarray, gt_lowered: np.ndarray | None = None, low_m: float = 0.05, ax=None
+):
     """The measured step height along a curb, the lowered threshold, and the ground truth's
     lowered sections shaded."""
     if ax is None:
@@ -222,8 +248,16 @@ def plot_height_profile(s: np.ndarray, step: np.ndarray, gt_lowered: np.ndarray 
     ax.plot(s, step * 100, lw=1, label="measured step (cm)")
     ax.axhline(low_m * 100, color="tab:red", ls="--", lw=1, label="lowered below")
     if gt_lowered is not None:
-        ax.fill_between(s, 0, 1, where=gt_lowered, color="tab:orange", alpha=0.3, transform=ax.get_xaxis_transform(),
-                        label="lowered in the HD map")
+        ax.fill_between(
+            s,
+            0,
+            1,
+            where=gt_lowered,
+            color="tab:orange",
+            alpha=0.3,
+            transform=ax.get_xaxis_transform(),
+            label="lowered in the HD map",
+        )
     ax.set_xlabel("arc length along the curb (m)")
     ax.set_ylabel("cm")
     ax.legend(fontsize=8, loc="upper right")
@@ -285,8 +319,9 @@ def plot_delaunay_steps(points_utm: np.ndarray, result, max_triangles: int = 600
     inl = result.inliers
     axes[3].scatter(p[~inl, 0], p[~inl, 1], s=2, c="tab:red", label=f"outliers ({(~inl).sum()})")
     axes[3].scatter(p[inl, 0], p[inl, 1], s=1, c="tab:green", label=f"inliers ({inl.sum()})")
-    axes[3].plot(*(np.vstack([ax_xy, ax_xy[:1]]) if result.closed else ax_xy).T, "-", color="gold", lw=2,
-                 label="medial axis")
+    axes[3].plot(
+        *(np.vstack([ax_xy, ax_xy[:1]]) if result.closed else ax_xy).T, "-", color="gold", lw=2, label="medial axis"
+    )
     axes[3].legend(fontsize=7, markerscale=4)
     axes[3].set_title(f"kept within {d['keep_threshold']:.2f} m of the axis")
     for a in axes:
@@ -303,8 +338,12 @@ def plot_filter_comparison(points_utm: np.ndarray, delaunay, ransac, gt_lines=()
     o = points_utm[:, :2].mean(0) if origin is None else np.asarray(origin)[:2]
     p = points_utm[:, :2] - o
     ax.scatter(p[:, 0], p[:, 1], s=1, c="0.8", label="unfiltered")
-    ax.scatter(p[ransac.inliers, 0], p[ransac.inliers, 1], s=2, c="tab:orange", label=f"RANSAC ({ransac.inliers.sum()})")
-    ax.scatter(p[delaunay.inliers, 0], p[delaunay.inliers, 1], s=1, c="tab:blue", label=f"Delaunay ({delaunay.inliers.sum()})")
+    ax.scatter(
+        p[ransac.inliers, 0], p[ransac.inliers, 1], s=2, c="tab:orange", label=f"RANSAC ({ransac.inliers.sum()})"
+    )
+    ax.scatter(
+        p[delaunay.inliers, 0], p[delaunay.inliers, 1], s=1, c="tab:blue", label=f"Delaunay ({delaunay.inliers.sum()})"
+    )
     for k, line in enumerate(gt_lines):
         q = line[:, :2] - o
         ax.plot(q[:, 0], q[:, 1], "-", color="tab:green", lw=1.5, label="ground truth" if k == 0 else None)
@@ -314,7 +353,9 @@ def plot_filter_comparison(points_utm: np.ndarray, delaunay, ransac, gt_lines=()
     return ax
 
 
-def summarise(rows: list[dict], by: str, method: str, key: str, shape: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def summarise(
+    rows: list[dict], by: str, method: str, key: str, shape: str | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean of ``key`` per value of ``by`` for one method (over the other axes, optionally one shape)."""
     sel = [r for r in rows if r["method"] == method and (shape is None or r["shape"] == shape)]
     xs = np.array(sorted({r[by] for r in sel}))
@@ -340,8 +381,16 @@ def plot_robustness(rows: list[dict], by: str, keys=("precision", "recall", "axi
     return fig
 
 
-def plot_curb_map(curbs, trajectory: np.ndarray, points_utm: np.ndarray | None = None, lines=(), ax=None,
-                  title: str = "", max_points: int = 150_000, origin=None):
+def plot_curb_map(
+    curbs,
+    trajectory: np.ndarray,
+    points_utm: np.ndarray | None = None,
+    lines=(),
+    ax=None,
+    title: str = "",
+    max_points: int = 150_000,
+    origin=None,
+):
     """The paper's Fig. 1: the route, the ground-truth curbs (green) and the detections (blue
     points, and the exported curves in dark blue when given), local metres."""
     if ax is None:
@@ -351,7 +400,15 @@ def plot_curb_map(curbs, trajectory: np.ndarray, points_utm: np.ndarray | None =
     ax.plot(t[:, 0], t[:, 1], "-", color="0.75", lw=4, zorder=0, label="route")
     for k, c in enumerate(curbs):
         p = c.points_utm - o
-        ax.plot(p[:, 0], p[:, 1], "-", color="tab:green", lw=1.6, zorder=1, label="ground truth (HD map)" if k == 0 else None)
+        ax.plot(
+            p[:, 0],
+            p[:, 1],
+            "-",
+            color="tab:green",
+            lw=1.6,
+            zorder=1,
+            label="ground truth (HD map)" if k == 0 else None,
+        )
     if points_utm is not None and len(points_utm):
         q = points_utm[:: max(1, len(points_utm) // max_points)] - o
         ax.scatter(q[:, 0], q[:, 1], s=0.3, color="tab:blue", zorder=2, label="detected curb points")
@@ -408,8 +465,13 @@ def plot_pr_tolerance(rows: list[EvaluationRow], ax=None, title: str = ""):
     return ax
 
 
-def plot_table2(rows: list[EvaluationRow], value=lambda r: r.chamfer_auto_median_m2, ax=None, title: str = "",
-                ylabel: str = "Chamfer, median over curbs (m²)"):
+def plot_table2(
+    rows: list[EvaluationRow],
+    value=lambda r: r.chamfer_auto_median_m2,
+    ax=None,
+    title: str = "",
+    ylabel: str = "Chamfer, median over curbs (m²)",
+):
     """One bar per clustering method x filter of a metric of Table II (``value(row)``), per semantics."""
     if ax is None:
         _, ax = plt.subplots(figsize=(10, 4))
@@ -422,8 +484,15 @@ def plot_table2(rows: list[EvaluationRow], value=lambda r: r.chamfer_auto_median
         for j, f in enumerate(filters):
             y = [by.get((sem, m, f), np.nan) for m in methods]
             x = np.arange(len(methods)) + (i * len(filters) + j) * width
-            ax.bar(x, y, width, label=f"{sem} / {f}", color=f"C{j}", alpha=1.0 if i == 0 else 0.5,
-                   hatch="" if i == 0 else "//")
+            ax.bar(
+                x,
+                y,
+                width,
+                label=f"{sem} / {f}",
+                color=f"C{j}",
+                alpha=1.0 if i == 0 else 0.5,
+                hatch="" if i == 0 else "//",
+            )
     ax.set_xticks(np.arange(len(methods)) + 0.4 - width / 2)
     ax.set_xticklabels(methods)
     ax.set_ylabel(ylabel)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +27,6 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from curbkit.io.drive import Drive
-import shutil
 
 __all__ = ["build_cache", "load_cache", "Augment", "class_frequencies"]
 
@@ -58,10 +58,8 @@ def build_cache(drive_dir: str | Path, cache_dir: str | Path, size: tuple[int, i
         labels.flush()
         del images, labels
     np.save(tmp / "cameras.npy", cam_idx[:k])
-    (tmp / "meta.json").write_text(json.dumps({"drive": str(drive_dir), "size": [h, w], "count": k,
-                                               "cameras": cams}))
+    (tmp / "meta.json").write_text(json.dumps({"drive": str(drive_dir), "size": [h, w], "count": k, "cameras": cams}))
     if out.exists():
-
         shutil.rmtree(out)
     os.replace(tmp, out)
     return out
@@ -95,7 +93,7 @@ class Augment:
             ch, cw = self.crop
             y = int(rng.integers(0, img.shape[0] - ch + 1))
             x = int(rng.integers(0, img.shape[1] - cw + 1))
-            img, label = img[y:y + ch, x:x + cw], label[y:y + ch, x:x + cw]
+            img, label = img[y : y + ch, x : x + cw], label[y : y + ch, x : x + cw]
         if self.flip and rng.random() < 0.5:
             img, label = img[:, ::-1], label[:, ::-1]
         j = self.jitter

@@ -16,13 +16,12 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
-
-from curbkit.io.drive import CameraImage
-from curbkit.algorithms.semantics import SemanticSource
-from curbkit.segmentation.train import _device, _to_tensor, load_model
 from tqdm.auto import tqdm
+
+from curbkit.algorithms.semantics import SemanticSource
 from curbkit.classes import NUM_CLASSES
-from curbkit.segmentation.train import confusion, scores
+from curbkit.io.drive import CameraImage
+from curbkit.segmentation.train import _device, _to_tensor, confusion, load_model, scores
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
 
@@ -40,8 +39,9 @@ class Segmenter(SemanticSource):
         self.batch_size = batch_size
 
     @classmethod
-    def load(cls, checkpoint: str | Path, input_size: tuple[int, int] | None = None, device=None,
-             batch_size: int = 4) -> "Segmenter":
+    def load(
+        cls, checkpoint: str | Path, input_size: tuple[int, int] | None = None, device=None, batch_size: int = 4
+    ) -> Segmenter:
         model, state = load_model(checkpoint)
         size = input_size or tuple(json.loads(state["train_config"])["image_size"])
         return cls(model, size, device, batch_size)
@@ -56,12 +56,12 @@ class Segmenter(SemanticSource):
         out = np.empty(images.shape[:3], np.uint8)
         with torch.inference_mode():
             for i in range(0, len(images), self.batch_size):
-                batch = images[i:i + self.batch_size]
+                batch = images[i : i + self.batch_size]
                 small = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in batch])
                 logits = self.model(_to_tensor(small, self.device))
                 if (h, w) != (H, W):
                     logits = F.interpolate(logits, size=(H, W), mode="bilinear", align_corners=False)
-                out[i:i + len(batch)] = logits.argmax(1).to(torch.uint8).cpu().numpy()
+                out[i : i + len(batch)] = logits.argmax(1).to(torch.uint8).cpu().numpy()
         return out
 
     def __call__(self, image: CameraImage) -> np.ndarray:
@@ -71,7 +71,6 @@ class Segmenter(SemanticSource):
 def evaluate_on_drive(segmenter: Segmenter, drive, step: int = 1, progress: bool = True) -> dict:
     """Pixel accuracy, per-class accuracy and IoU, and mIoU over the classes present, at the
     cameras' full resolution, over every ``step``-th image of a drive with label images."""
-
 
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     n = 0

@@ -61,16 +61,29 @@ class SqueezeExcite(nn.Module):
 class MBConv(nn.Module):
     """Mobile inverted bottleneck: expand 1x1 -> depthwise kxk -> SE -> project 1x1 (+ residual)."""
 
-    def __init__(self, c_in: int, c_out: int, expansion: int, kernel: int, stride: int, se_ratio: float = 0.25,
-                 drop_path: float = 0.0):
+    def __init__(
+        self,
+        c_in: int,
+        c_out: int,
+        expansion: int,
+        kernel: int,
+        stride: int,
+        se_ratio: float = 0.25,
+        drop_path: float = 0.0,
+    ):
         super().__init__()
         mid = c_in * expansion
         layers: list[nn.Module] = []
         if expansion != 1:
             layers += [nn.Conv2d(c_in, mid, 1, bias=False), _bn(mid), nn.SiLU()]
-        layers += [nn.Conv2d(mid, mid, kernel, stride, kernel // 2, groups=mid, bias=False), _bn(mid), nn.SiLU(),
-                   SqueezeExcite(mid, max(1, int(c_in * se_ratio))),
-                   nn.Conv2d(mid, c_out, 1, bias=False), _bn(c_out)]
+        layers += [
+            nn.Conv2d(mid, mid, kernel, stride, kernel // 2, groups=mid, bias=False),
+            _bn(mid),
+            nn.SiLU(),
+            SqueezeExcite(mid, max(1, int(c_in * se_ratio))),
+            nn.Conv2d(mid, c_out, 1, bias=False),
+            _bn(c_out),
+        ]
         self.block = nn.Sequential(*layers)
         self.residual = stride == 1 and c_in == c_out
         self.drop_path = drop_path
@@ -96,8 +109,11 @@ class EfficientNetB0Backbone(nn.Module):
         for expansion, kernel, c_out, repeats, stride in STAGES:
             blocks = []
             for i in range(repeats):
-                blocks.append(MBConv(c_in, c_out, expansion, kernel, stride if i == 0 else 1,
-                                     drop_path=drop_path * k / blocks_total))
+                blocks.append(
+                    MBConv(
+                        c_in, c_out, expansion, kernel, stride if i == 0 else 1, drop_path=drop_path * k / blocks_total
+                    )
+                )
                 c_in = c_out
                 k += 1
             stages.append(nn.Sequential(*blocks))

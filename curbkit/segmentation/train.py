@@ -37,8 +37,17 @@ from curbkit.segmentation import SegmenterError
 from curbkit.segmentation.data import Augment, build_cache, class_frequencies, load_cache
 from curbkit.segmentation.model import CurbSegNet, ModelConfig
 
-__all__ = ["TrainConfig", "SegmenterError", "train", "save_checkpoint", "load_model", "confusion", "scores",
-           "export", "CHECKPOINT_FORMAT"]
+__all__ = [
+    "TrainConfig",
+    "SegmenterError",
+    "train",
+    "save_checkpoint",
+    "load_model",
+    "confusion",
+    "scores",
+    "export",
+    "CHECKPOINT_FORMAT",
+]
 
 log = logging.getLogger(__name__)
 CHECKPOINT_FORMAT = "curbkit-segmenter-v1"
@@ -84,15 +93,20 @@ def scores(conf: np.ndarray) -> dict:
     present = gt > 0
     iou = np.where(present, tp / np.maximum(gt + pr - tp, 1), np.nan)
     acc = np.where(present, tp / np.maximum(gt, 1), np.nan)
-    return {"pixel_accuracy": float(tp.sum() / max(conf.sum(), 1)),
-            "miou": float(np.nanmean(iou[present])) if present.any() else float("nan"),
-            "curb_iou": float(iou[CURB]), "curb_accuracy": float(acc[CURB]),
-            "iou": {CLASSES[i].name: float(iou[i]) for i in np.flatnonzero(present)},
-            "accuracy": {CLASSES[i].name: float(acc[i]) for i in np.flatnonzero(present)}}
+    return {
+        "pixel_accuracy": float(tp.sum() / max(conf.sum(), 1)),
+        "miou": float(np.nanmean(iou[present])) if present.any() else float("nan"),
+        "curb_iou": float(iou[CURB]),
+        "curb_accuracy": float(acc[CURB]),
+        "iou": {CLASSES[i].name: float(iou[i]) for i in np.flatnonzero(present)},
+        "accuracy": {CLASSES[i].name: float(acc[i]) for i in np.flatnonzero(present)},
+    }
 
 
 def _to_tensor(images: np.ndarray, device) -> torch.Tensor:
-    x = torch.from_numpy(np.array(images, dtype=np.uint8)).to(device).permute(0, 3, 1, 2).float()  # a copy: caches are read-only
+    x = (
+        torch.from_numpy(np.array(images, dtype=np.uint8)).to(device).permute(0, 3, 1, 2).float()
+    )  # a copy: caches are read-only
     return (x - 128.0) / 64.0
 
 
@@ -108,10 +122,23 @@ def _loss(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | No
     return ce + cfg.curb_dice_weight * dice
 
 
-def save_checkpoint(path: Path, model: torch.nn.Module, cfg: TrainConfig, step: int, history: list,
-                    optimizer=None, extra: dict | None = None) -> None:
-    state = {"format": CHECKPOINT_FORMAT, "model": model.state_dict(), "model_config": to_dict(model.cfg),
-             "train_config": json.dumps(to_dict(cfg)), "step": step, "history": json.dumps(history)}
+def save_checkpoint(
+    path: Path,
+    model: torch.nn.Module,
+    cfg: TrainConfig,
+    step: int,
+    history: list,
+    optimizer=None,
+    extra: dict | None = None,
+) -> None:
+    state = {
+        "format": CHECKPOINT_FORMAT,
+        "model": model.state_dict(),
+        "model_config": to_dict(model.cfg),
+        "train_config": json.dumps(to_dict(cfg)),
+        "step": step,
+        "history": json.dumps(history),
+    }
     if optimizer is not None:
         state["optimizer"] = optimizer.state_dict()
     if extra:
@@ -149,7 +176,9 @@ def load_model(path: str | Path, device=None) -> tuple[CurbSegNet, dict]:
         if k not in found:
             raise SegmenterError(f"{path}: tensor '{k}' missing (expected shape {tuple(v.shape)})")
         if tuple(found[k].shape) != tuple(v.shape):
-            raise SegmenterError(f"{path}: tensor '{k}': expected shape {tuple(v.shape)}, found {tuple(found[k].shape)}")
+            raise SegmenterError(
+                f"{path}: tensor '{k}': expected shape {tuple(v.shape)}, found {tuple(found[k].shape)}"
+            )
     extra = sorted(set(found) - set(expected))
     if extra:
         raise SegmenterError(f"{path}: unexpected tensor(s) {extra[:3]}{'...' if len(extra) > 3 else ''}")
@@ -162,8 +191,8 @@ def _evaluate(model, images, labels, device, batch: int = 4) -> dict:
     conf = np.zeros((NUM_CLASSES, NUM_CLASSES), np.int64)
     with torch.inference_mode():
         for i in range(0, len(images), batch):
-            pred = model(_to_tensor(images[i:i + batch], device)).argmax(1).cpu().numpy()
-            for p, t in zip(pred, labels[i:i + batch]):
+            pred = model(_to_tensor(images[i : i + batch], device)).argmax(1).cpu().numpy()
+            for p, t in zip(pred, labels[i : i + batch]):
                 conf += confusion(p, np.asarray(t))
     model.train()
     return scores(conf)
@@ -210,8 +239,9 @@ def _lr_at(cfg: TrainConfig, k: int) -> float:
     return 0.5 * cfg.lr * (1 + math.cos(math.pi * (k - cfg.warmup) / max(1, cfg.iterations - cfg.warmup)))
 
 
-def _train_step(model, opt, cfg: TrainConfig, step: int, images, labels, aug: Augment,
-                weights: torch.Tensor | None, device) -> torch.Tensor:
+def _train_step(
+    model, opt, cfg: TrainConfig, step: int, images, labels, aug: Augment, weights: torch.Tensor | None, device
+) -> torch.Tensor:
     """One optimizer step on the batch of step ``step`` (drawn and seeded from ``cfg.seed`` and ``step``); its loss."""
     rng = np.random.default_rng([cfg.seed, step])
     torch.manual_seed(cfg.seed * 1_000_003 + step)
@@ -228,8 +258,9 @@ def _train_step(model, opt, cfg: TrainConfig, step: int, images, labels, aug: Au
     return loss
 
 
-def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True,
-          observer: StageObserver = NULL_OBSERVER) -> Path:
+def train(
+    cfg: TrainConfig, out_dir: str | Path, progress: bool = True, observer: StageObserver = NULL_OBSERVER
+) -> Path:
     """Train (or resume) into ``out_dir``; returns the checkpoint path.  ``observer`` sees every step."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -258,8 +289,13 @@ def train(cfg: TrainConfig, out_dir: str | Path, progress: bool = True,
         entry = {"step": step, "loss": float(loss.item()), "lr": _lr_at(cfg, step - 1), "time_s": time.time() - t0}
         if step % cfg.eval_every == 0 or step == cfg.iterations:
             entry["val"] = _evaluate(model, va_img[eval_idx], va_lab[eval_idx], device)
-            log.info("step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f", step, entry["loss"],
-                     entry["val"]["curb_iou"], entry["val"]["miou"])
+            log.info(
+                "step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f",
+                step,
+                entry["loss"],
+                entry["val"]["curb_iou"],
+                entry["val"]["miou"],
+            )
         history.append(entry)
         observer.training_step(entry)
         bar.update(1)
@@ -282,4 +318,3 @@ def export(checkpoint: str | Path, dest: str | Path, metrics: dict | None = None
         tmp.write_text(json.dumps(metrics, indent=2))
         os.replace(tmp, dest.with_suffix(".json"))
     return dest
-

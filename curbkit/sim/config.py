@@ -79,9 +79,17 @@ class DriveConfig:
 def _ci() -> DriveConfig:
     return DriveConfig(
         preset="ci",
-        route=RouteConfig(length_m=115.0, n_intersections=1, straight_length_m=(50.0, 60.0),
-                          curve_radius_m=(25.0, 35.0), multilane_fraction=0.0, parking_fraction=1.0,
-                          driveway_spacing_m=30.0, side_street_length_m=35.0, lead_in_m=20.0),
+        route=RouteConfig(
+            length_m=115.0,
+            n_intersections=1,
+            straight_length_m=(50.0, 60.0),
+            curve_radius_m=(25.0, 35.0),
+            multilane_fraction=0.0,
+            parking_fraction=1.0,
+            driveway_spacing_m=30.0,
+            side_street_length_m=35.0,
+            lead_in_m=20.0,
+        ),
         sensors=SensorConfig(speed_mps=10.0, lateral_accel_mps2=2.0),
     )
 
@@ -89,8 +97,9 @@ def _ci() -> DriveConfig:
 PRESETS: dict[str, DriveConfig] = {"default": DriveConfig(), "ci": _ci()}
 
 
-def load_drive_config(preset: str = "default", overrides: dict | str | Path | None = None,
-                      seed: int | None = None) -> DriveConfig:
+def load_drive_config(
+    preset: str = "default", overrides: dict | str | Path | None = None, seed: int | None = None
+) -> DriveConfig:
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
     cfg = PRESETS[preset]

@@ -30,13 +30,12 @@ from pyproj import Transformer
 from scipy.spatial.transform import Rotation
 from tqdm.auto import tqdm
 
-from curbkit.sim.config import DriveConfig
-
 from curbkit.config import to_dict
 from curbkit.geometry.transforms import make_T
 from curbkit.io.bag import BagWriter, compressed_image_msg, odometry_msg, pointcloud2_msg, tf_static_msg
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.io.rig import default_rig, perturb_extrinsics
+from curbkit.sim.config import DriveConfig
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
 from curbkit.sim.world import World, build_world
 
@@ -92,8 +91,9 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     epsg = utm_epsg(cfg.utm_zone)
 
     _write_ground_truth(work, world, truth, nominal, origin, T_utm_local, epsg)
-    counts = _write_bag(cfg, world, truth, T_gnss_local, T_utm_local, nominal, true_rig, work,
-                        rng_lidar, rng_cam, progress)
+    counts = _write_bag(
+        cfg, world, truth, T_gnss_local, T_utm_local, nominal, true_rig, work, rng_lidar, rng_cam, progress
+    )
 
     manifest = _manifest(cfg, world, truth, true_rig, origin, epsg, counts, t_wall)
     (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
@@ -111,33 +111,56 @@ def _drive_is_current(out: Path, cfg: DriveConfig, overwrite: bool) -> bool:
         if manifest_path.exists() and not overwrite:
             manifest = yaml.safe_load(manifest_path.read_text())
             if manifest.get("config") != to_dict(cfg):
-                raise FileExistsError(f"{out}: a drive generated with a different config is there; "
-                                      "pass overwrite=True (--overwrite) to replace it")
+                raise FileExistsError(
+                    f"{out}: a drive generated with a different config is there; "
+                    "pass overwrite=True (--overwrite) to replace it"
+                )
             if manifest.get("format_version") == DRIVE_FORMAT_VERSION:
                 log.info("drive %s already generated with this config; skipping", out)
                 return True
-            log.warning("drive %s was made by generator version %s; regenerating with version %s", out,
-                        manifest.get("format_version"), DRIVE_FORMAT_VERSION)
+            log.warning(
+                "drive %s was made by generator version %s; regenerating with version %s",
+                out,
+                manifest.get("format_version"),
+                DRIVE_FORMAT_VERSION,
+            )
             overwrite = True
         if not overwrite and any(out.iterdir()):
             raise FileExistsError(f"{out}: exists and is not a complete drive; pass overwrite=True to replace it")
     return False
 
 
-def _write_ground_truth(work: Path, world: World, truth, nominal, origin: np.ndarray, T_utm_local: np.ndarray,
-                        epsg: int) -> None:
+def _write_ground_truth(
+    work: Path, world: World, truth, nominal, origin: np.ndarray, T_utm_local: np.ndarray, epsg: int
+) -> None:
     """Write the nominal rig, the HD-map curbs (UTM) and the true trajectory into ``work``."""
     nominal.save(work / "rig.yaml")
-    curbs = [CurbLine(c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered,
-                                                  "closed": c.closed}) for c in world.curbs]
+    curbs = [
+        CurbLine(
+            c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered, "closed": c.closed}
+        )
+        for c in world.curbs
+    ]
     write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, epsg)
     (work / "ground_truth").mkdir()
-    np.savez_compressed(work / "ground_truth" / "trajectory.npz", times=truth.times,
-                        T_utm_base=T_utm_local @ truth.T_world_base, t0_ns=T0_NS)
+    np.savez_compressed(
+        work / "ground_truth" / "trajectory.npz",
+        times=truth.times,
+        T_utm_base=T_utm_local @ truth.T_world_base,
+        t0_ns=T0_NS,
+    )
 
 
-def _manifest(cfg: DriveConfig, world: World, truth, true_rig, origin: np.ndarray, epsg: int,
-              counts: dict[str, int], t_wall: float) -> dict:
+def _manifest(
+    cfg: DriveConfig,
+    world: World,
+    truth,
+    true_rig,
+    origin: np.ndarray,
+    epsg: int,
+    counts: dict[str, int],
+    t_wall: float,
+) -> dict:
     """The ``drive.yaml`` manifest: format, config, UTM frame, counts and the true extrinsics."""
     return {
         "format_version": DRIVE_FORMAT_VERSION,
@@ -156,17 +179,29 @@ def _manifest(cfg: DriveConfig, world: World, truth, true_rig, origin: np.ndarra
         "parked_cars": world.parked_cars,
         "mesh_triangles": int(len(world.faces)),
         "messages": counts,
-        "true_extrinsics": {name: np.round(s.T_base_sensor, 9).tolist()
-                            for name, s in {**true_rig.cameras, **true_rig.lidars}.items()},
+        "true_extrinsics": {
+            name: np.round(s.T_base_sensor, 9).tolist() for name, s in {**true_rig.cameras, **true_rig.lidars}.items()
+        },
         "generation_seconds": round(time.time() - t_wall, 1),
         "config": to_dict(cfg),
     }
 
 
-def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local, nominal, true_rig, work: Path,
-               rng_lidar, rng_cam, progress: bool) -> dict[str, int]:
+def _write_bag(
+    cfg: DriveConfig,
+    world: World,
+    truth,
+    T_gnss_local,
+    T_utm_local,
+    nominal,
+    true_rig,
+    work: Path,
+    rng_lidar,
+    rng_cam,
+    progress: bool,
+) -> dict[str, int]:
     scene = make_scene(world)
-    lidars = {n: LidarSimulator(scene, world.face_class, l, true_rig.vehicle) for n, l in true_rig.lidars.items()}
+    lidars = {n: LidarSimulator(scene, world.face_class, lid, true_rig.vehicle) for n, lid in true_rig.lidars.items()}
     cams = {n: FisheyeRenderer(scene, world, c, true_rig.vehicle, cfg.render) for n, c in true_rig.cameras.items()}
     for n in cams:
         (work / "labels" / n).mkdir(parents=True)
@@ -179,25 +214,49 @@ def _write_bag(cfg: DriveConfig, world: World, truth, T_gnss_local, T_utm_local,
     counts = {"poses": 0, **{n: 0 for n in lidars}, **{n: 0 for n in cams}}
     log_exposure = 0.0
     gnss = nominal.gnss
-    bar = tqdm(total=round(end, 1), unit="s", desc=f"drive {cfg.preset} seed {cfg.seed}", disable=not progress,
-               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]")
+    bar = tqdm(
+        total=round(end, 1),
+        unit="s",
+        desc=f"drive {cfg.preset} seed {cfg.seed}",
+        disable=not progress,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]",
+    )
     shown = 0.0
     with BagWriter(work / "bag", compression="zstd") as bag:
-        bag.write("/tf_static", T0_NS, tf_static_msg(
-            [(nominal.base_frame, name, s.T_base_sensor) for name, s in
-             {**nominal.cameras, **nominal.lidars, gnss.name: gnss}.items()], stamp_ns=T0_NS))
+        bag.write(
+            "/tf_static",
+            T0_NS,
+            tf_static_msg(
+                [
+                    (nominal.base_frame, name, s.T_base_sensor)
+                    for name, s in {**nominal.cameras, **nominal.lidars, gnss.name: gnss}.items()
+                ],
+                stamp_ns=T0_NS,
+            ),
+        )
         while events:
             t_log, _, kind, payload = heapq.heappop(events)
             if kind == "pose":
                 i = payload
-                bag.write(gnss.topic, _stamp(t_log), odometry_msg(
-                    _stamp(truth.times[i]), "utm", nominal.base_frame, T_utm_gnss[i],
-                    twist_linear=v_b[i], twist_angular=w_b[i], pose_cov=cov))
+                bag.write(
+                    gnss.topic,
+                    _stamp(t_log),
+                    odometry_msg(
+                        _stamp(truth.times[i]),
+                        "utm",
+                        nominal.base_frame,
+                        T_utm_gnss[i],
+                        twist_linear=v_b[i],
+                        twist_angular=w_b[i],
+                        pose_cov=cov,
+                    ),
+                )
                 counts["poses"] += 1
             elif kind == "cameras":
                 log_exposure = 0.8 * log_exposure + 0.08 * rng_cam.standard_normal()
-                _write_camera_frames(bag, cams, cfg, nominal, truth, work, payload, t_log,
-                                     float(np.exp(log_exposure)), rng_cam, counts)
+                _write_camera_frames(
+                    bag, cams, cfg, nominal, truth, work, payload, t_log, float(np.exp(log_exposure)), rng_cam, counts
+                )
             else:
                 t_start = payload
                 fields = lidars[kind].sweep(truth, t_start, rng_lidar)
@@ -235,20 +294,40 @@ def _sensor_events(truth, nominal) -> list[tuple[float, int, str, object]]:
 
 def _pose_covariance(g) -> np.ndarray:
     """The 6x6 pose covariance the odometry messages report, from the GNSS error config ``g``."""
-    return np.diag([g.gnss_pos_std_m**2, g.gnss_pos_std_m**2, (1.5 * g.gnss_pos_std_m) ** 2,
-                    np.radians(0.5 * g.gnss_rot_std_deg) ** 2, np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
-                    np.radians(g.gnss_rot_std_deg) ** 2])
+    return np.diag(
+        [
+            g.gnss_pos_std_m**2,
+            g.gnss_pos_std_m**2,
+            (1.5 * g.gnss_pos_std_m) ** 2,
+            np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
+            np.radians(0.5 * g.gnss_rot_std_deg) ** 2,
+            np.radians(g.gnss_rot_std_deg) ** 2,
+        ]
+    )
 
 
-def _write_camera_frames(bag: BagWriter, cams: dict, cfg: DriveConfig, nominal, truth, work: Path, t_cap: float,
-                         t_log: float, exposure: float, rng_cam, counts: dict[str, int]) -> None:
+def _write_camera_frames(
+    bag: BagWriter,
+    cams: dict,
+    cfg: DriveConfig,
+    nominal,
+    truth,
+    work: Path,
+    t_cap: float,
+    t_log: float,
+    exposure: float,
+    rng_cam,
+    counts: dict[str, int],
+) -> None:
     """Render every camera at capture time ``t_cap``: the JPEG into the bag, the label PNG into ``labels/``."""
     stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
     T_wb = truth.at(t_cap)
     for name, r in cams.items():
         rgb, labels = r.render(T_wb, rng_cam, exposure=exposure * 1.05)
-        bag.write(nominal.cameras[name].topic, _stamp(t_log),
-                  compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality))
-        cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels,
-                    [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        bag.write(
+            nominal.cameras[name].topic,
+            _stamp(t_log),
+            compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality),
+        )
+        cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
         counts[name] += 1

@@ -15,9 +15,9 @@ from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from curbkit.classes import CLASS_ID
-from curbkit.sim.config import ErrorConfig, RenderConfig, SensorConfig
 from curbkit.geometry.transforms import PoseStream, make_T
 from curbkit.io.rig import CameraSensor, LidarSensor, Vehicle
+from curbkit.sim.config import ErrorConfig, RenderConfig, SensorConfig
 from curbkit.sim.world import World
 
 __all__ = ["make_scene", "make_trajectory", "gnss_measurements", "LidarSimulator", "FisheyeRenderer"]
@@ -29,8 +29,9 @@ UNLABELED = CLASS_ID["unlabeled"]
 
 def make_scene(world: World) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(world.vertices.astype(np.float32)),
-                        o3d.core.Tensor(world.faces.astype(np.uint32)))
+    scene.add_triangles(
+        o3d.core.Tensor(world.vertices.astype(np.float32)), o3d.core.Tensor(world.faces.astype(np.uint32))
+    )
     return scene
 
 
@@ -126,16 +127,26 @@ class LidarSimulator:
         az = 2 * np.pi * np.arange(b.columns) / b.columns
         el = np.radians(np.asarray(b.vertical_angles_deg))
         ce = np.cos(el)
-        self.dirs = np.stack(np.broadcast_arrays(ce[None] * np.cos(az)[:, None], ce[None] * np.sin(az)[:, None],
-                                                 np.sin(el)[None]), -1)  # (C, ch, 3) lidar frame
+        self.dirs = np.stack(
+            np.broadcast_arrays(ce[None] * np.cos(az)[:, None], ce[None] * np.sin(az)[:, None], np.sin(el)[None]), -1
+        )  # (C, ch, 3) lidar frame
         T = self.lidar.T_base_sensor
         d_base = self.dirs.reshape(-1, 3) @ T[:3, :3].T
         o_base = np.broadcast_to(T[:3, 3], d_base.shape)
         self.self_hit = np.isfinite(ray_box(o_base, d_base, self.vehicle.box_min, self.vehicle.box_max))
         self.reflectivity = np.full(256, 0.25, dtype=np.float32)
-        for name, r in (("lane_marking", 0.8), ("crosswalk", 0.8), ("road", 0.12), ("curb", 0.3),
-                        ("sidewalk", 0.35), ("vegetation", 0.45), ("terrain", 0.4), ("traffic_sign", 0.95),
-                        ("car", 0.5), ("building", 0.3)):
+        for name, r in (
+            ("lane_marking", 0.8),
+            ("crosswalk", 0.8),
+            ("road", 0.12),
+            ("curb", 0.3),
+            ("sidewalk", 0.35),
+            ("vegetation", 0.45),
+            ("terrain", 0.4),
+            ("traffic_sign", 0.95),
+            ("car", 0.5),
+            ("building", 0.3),
+        ):
             self.reflectivity[CLASS_ID[name]] = r
 
     def sweep(self, truth: PoseStream, t_start: float, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -194,7 +205,11 @@ def _smooth_noise(p: np.ndarray, scale: float) -> np.ndarray:
     for dx in (0, 1):
         for dy in (0, 1):
             for dz in (0, 1):
-                w = (f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) * (f[:, 2] if dz else 1 - f[:, 2])
+                w = (
+                    (f[:, 0] if dx else 1 - f[:, 0])
+                    * (f[:, 1] if dy else 1 - f[:, 1])
+                    * (f[:, 2] if dz else 1 - f[:, 2])
+                )
                 out += (w * _hash(i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz)).astype(np.float32)
     return out
 
@@ -239,7 +254,9 @@ def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     k = sel("building")
     if len(k):
         u = p[k, 0] * -n[k, 1] + p[k, 1] * n[k, 0]
-        win = ((u / 2.8) % 1 > 0.3) & ((u / 2.8) % 1 < 0.75) & ((p[k, 2] / 3.0) % 1 > 0.35) & ((p[k, 2] / 3.0) % 1 < 0.8)
+        win = (
+            ((u / 2.8) % 1 > 0.3) & ((u / 2.8) % 1 < 0.75) & ((p[k, 2] / 3.0) % 1 > 0.35) & ((p[k, 2] / 3.0) % 1 < 0.8)
+        )
         win &= np.abs(n[k, 2]) < 0.5
         tex[k] *= (0.9 + 0.2 * _grain(p[k], 0.05))[:, None]
         tex[k[win]] = np.array([0.35, 0.4, 0.5], np.float32) / 0.6
@@ -277,8 +294,9 @@ class FisheyeRenderer:
         self.vignette = (1.0 - 0.3 * (theta / self.camera.model.theta_max) ** 3).astype(np.float32)[:, None]
         T = self.camera.T_base_sensor
         d_base = self.rays_cam @ T[:3, :3].T
-        self.t_ego = ray_box(np.broadcast_to(T[:3, 3], d_base.shape), d_base, self.vehicle.box_min,
-                             self.vehicle.box_max)
+        self.t_ego = ray_box(
+            np.broadcast_to(T[:3, 3], d_base.shape), d_base, self.vehicle.box_min, self.vehicle.box_max
+        )
 
     def render(self, T_world_base: np.ndarray, rng: np.random.Generator, exposure: float = 1.0):
         """RGB (H, W, 3) uint8 and labels (H, W) uint8 for the bus at ``T_world_base`` (local frame)."""
@@ -314,11 +332,15 @@ class FisheyeRenderer:
             color[h] = (albedo * shade) * fog + _HAZE * (1 - fog)
         e = np.flatnonzero(ego)
         if len(e):
-            color[e] = np.array([0.55, 0.07, 0.05], np.float32) * (0.7 + 0.3 * np.clip(-self.rays_cam[e, 1], 0, 1))[:, None]
+            color[e] = (
+                np.array([0.55, 0.07, 0.05], np.float32) * (0.7 + 0.3 * np.clip(-self.rays_cam[e, 1], 0, 1))[:, None]
+            )
         color *= self.vignette * np.float32(exposure)
         code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
         color = _GAMMA_LUT[code]
-        color += np.float32(self.cfg.noise_std) * rng.standard_normal(color.shape, dtype=np.float32) * (0.5 + color / 255.0)
+        color += (
+            np.float32(self.cfg.noise_std) * rng.standard_normal(color.shape, dtype=np.float32) * (0.5 + color / 255.0)
+        )
         rgb = np.zeros((cam.height * cam.width, 3), np.uint8)
         rgb[self.idx] = np.clip(color, 0, 255).astype(np.uint8)
         labels = np.full(cam.height * cam.width, UNLABELED, np.uint8)

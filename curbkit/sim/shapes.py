@@ -18,8 +18,14 @@ def arc_length(line: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))])
 
 
-def curb_line(kind: str = "straight", length: float = 40.0, radius: float = 15.0, step: float = 0.25,
-              origin=(0.0, 0.0, 0.0), heading: float = 0.0) -> np.ndarray:
+def curb_line(
+    kind: str = "straight",
+    length: float = 40.0,
+    radius: float = 15.0,
+    step: float = 0.25,
+    origin=(0.0, 0.0, 0.0),
+    heading: float = 0.0,
+) -> np.ndarray:
     """(M, 3) polyline: ``straight`` (``length``), ``curve`` (a quarter circle of ``radius``),
     ``corner`` (two legs of ``length / 2`` joined by a 90-degree arc of radius 3 m, as at a street
     corner), ``ring`` (a closed island outline, an ellipse with semi-axes ``radius`` and
@@ -49,10 +55,19 @@ def curb_line(kind: str = "straight", length: float = 40.0, radius: float = 15.0
     return np.column_stack([xy, np.zeros(len(xy))]) + np.asarray(origin, dtype=np.float64)
 
 
-def sample_curb(line: np.ndarray, density: float = 200.0, band_m: float = 0.3, height_m: float = 0.12,
-                lateral_noise: float = 0.02, z_noise: float = 0.01, outlier_fraction: float = 0.0,
-                outlier_spread_m: float = 1.5, lowered: list[tuple[float, float]] = (), lowered_m: float = 0.02,
-                rng: np.random.Generator | int | None = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_curb(
+    line: np.ndarray,
+    density: float = 200.0,
+    band_m: float = 0.3,
+    height_m: float = 0.12,
+    lateral_noise: float = 0.02,
+    z_noise: float = 0.01,
+    outlier_fraction: float = 0.0,
+    outlier_spread_m: float = 1.5,
+    lowered: list[tuple[float, float]] = (),
+    lowered_m: float = 0.02,
+    rng: np.random.Generator | int | None = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Candidates around a curb polyline: ``density`` points per metre, uniformly across
     ``±band_m`` of the curb line; z = line's z on the road side (right of the direction of the
     line) and ``height_m`` higher on the sidewalk side (``lowered_m`` inside the arc-length
@@ -91,8 +106,9 @@ def sample_curb(line: np.ndarray, density: float = 200.0, band_m: float = 0.3, h
     return pts, is_out, s
 
 
-def frames_along(s: np.ndarray, step_m: float = 4.0, behind_m: float = 3.0, ahead_m: float = 12.0,
-                 total: float | None = None) -> list[np.ndarray]:
+def frames_along(
+    s: np.ndarray, step_m: float = 4.0, behind_m: float = 3.0, ahead_m: float = 12.0, total: float | None = None
+) -> list[np.ndarray]:
     """Indices of the points a vehicle passing along the curb sees at each frame: arc length
     within ``[v - behind_m, v + ahead_m]`` of its position ``v``, which advances ``step_m``."""
     total = float(s.max()) if total is None else total

@@ -40,7 +40,7 @@ class Terrain:
     phase: np.ndarray  # (2,)
 
     @classmethod
-    def random(cls, amplitude: float, rng: np.random.Generator) -> "Terrain":
+    def random(cls, amplitude: float, rng: np.random.Generator) -> Terrain:
         ang = rng.uniform(0, np.pi, 2)
         lam = rng.uniform(350.0, 600.0, 2)
         k = (2 * np.pi / lam)[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
@@ -179,14 +179,17 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
         m = (s_arr >= s0) & (s_arr < s1)
         lanes[m] = nl
         # parking (and lanes) run on into the lead-in and, after a final straight, the lead-out
-        m_park = (s_arr >= (0.0 if i == 0 else s0)) & (s_arr < (np.inf if ends_straight and i == len(straights) - 1 else s1))
+        m_park = (s_arr >= (0.0 if i == 0 else s0)) & (
+            s_arr < (np.inf if ends_straight and i == len(straights) - 1 else s1)
+        )
         if i in chosen:
             sx = s0 + 0.62 * (s1 - s0)
             half_side = lw  # side streets: one lane each way
             angle = np.radians(rng.uniform(75, 105))
             arms = [(1, -1), (1,), (-1,)][rng.choice(3, p=[0.6, 0.2, 0.2])]
-            intersections.append({"s": sx, "angle": angle, "arms": tuple(int(a) for a in arms),
-                                  "half_width": half_side})
+            intersections.append(
+                {"s": sx, "angle": angle, "arms": tuple(int(a) for a in arms), "half_width": half_side}
+            )
             clear = half_side / max(np.sin(angle), 0.5) + cfg.corner_radius_m
             # zebra crossings just outside the corner arcs, splitter islands behind them
             for direction in (-1.0, 1.0):
@@ -213,11 +216,22 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
                         if flag and b - a > 6.0:
                             parking.append((a, b, side))
     plan = RoutePlan(
-        xy=xy, s=s_arr, heading=heading, curvature=kappa,
-        lanes=_smooth(lanes, 20.0), park_left=_smooth(park_l, 8.0), park_right=_smooth(park_r, 8.0),
-        island=island, island_offset=_smooth(maximum_filter1d(island, int(16.0 / DS)), 14.0), lane_width=lw, drive_start=cfg.lead_in_m - 5.0,
+        xy=xy,
+        s=s_arr,
+        heading=heading,
+        curvature=kappa,
+        lanes=_smooth(lanes, 20.0),
+        park_left=_smooth(park_l, 8.0),
+        park_right=_smooth(park_r, 8.0),
+        island=island,
+        island_offset=_smooth(maximum_filter1d(island, int(16.0 / DS)), 14.0),
+        lane_width=lw,
+        drive_start=cfg.lead_in_m - 5.0,
         drive_end=float(s_arr[-1]) - cfg.lead_in_m + 5.0,
-        intersections=intersections, islands=islands, crosswalks=sorted(crosswalks), parking_zones=parking,
+        intersections=intersections,
+        islands=islands,
+        crosswalks=sorted(crosswalks),
+        parking_zones=parking,
     )
     if len(intersections) < cfg.n_intersections or not _route_is_clear(plan, cfg):
         return None
@@ -369,11 +383,47 @@ def _prism(center, radius: float, z0: float, z1: float, sides: int = 8) -> np.nd
 
 def _icosphere(center, radius: float, rng: np.random.Generator) -> np.ndarray:
     t = (1 + 5**0.5) / 2
-    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t], [0, -1, -t],
-                  [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
-    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-                  [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-                  [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    v = np.array(
+        [
+            [-1, t, 0],
+            [1, t, 0],
+            [-1, -t, 0],
+            [1, -t, 0],
+            [0, -1, t],
+            [0, 1, t],
+            [0, -1, -t],
+            [0, 1, -t],
+            [t, 0, -1],
+            [t, 0, 1],
+            [-t, 0, -1],
+            [-t, 0, 1],
+        ],
+        float,
+    )
+    f = np.array(
+        [
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ]
+    )
     tri = v[f]
     m = (tri + np.roll(tri, -1, 1)) / 2  # edge midpoints: subdivide once -> 80 faces
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
@@ -403,8 +453,11 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
     _island_tops(islands, curbs, terrain, mesh)
     area = road_filled.buffer(150.0, quad_segs=4)
     ground = area.difference(walk_outer)
-    mesh.add(_drape(triangulate(ground, cell=20.0), lambda xy: terrain.height(xy) + GROUND_LEVEL),
-             CLASS_ID["terrain"], [0.22, 0.33, 0.13])
+    mesh.add(
+        _drape(triangulate(ground, cell=20.0), lambda xy: terrain.height(xy) + GROUND_LEVEL),
+        CLASS_ID["terrain"],
+        [0.22, 0.33, 0.13],
+    )
 
     _lane_markings(plan, terrain, mesh)
     keep_clear = walk_outer.buffer(0.5 + verge_w)
@@ -415,8 +468,18 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
     verts, faces, cls, alb = mesh.arrays()
     sun_az, sun_el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(25, 55))
     sun = np.array([np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)])
-    return World(plan=plan, terrain=terrain, road=road, curbs=curbs, vertices=verts, faces=faces,
-                 face_class=cls, face_albedo=alb, sun_dir=sun, parked_cars=n_cars)
+    return World(
+        plan=plan,
+        terrain=terrain,
+        road=road,
+        curbs=curbs,
+        vertices=verts,
+        faces=faces,
+        face_class=cls,
+        face_albedo=alb,
+        sun_dir=sun,
+        parked_cars=n_cars,
+    )
 
 
 def _filled_road(plan: RoutePlan, cfg: RouteConfig):
@@ -442,8 +505,11 @@ def _island_polygons(plan: RoutePlan) -> list[Polygon]:
         if m.sum() < 4:
             continue
         off = plan.island[m] - 0.3
-        poly = Polygon(np.concatenate([plan.xy[m] + plan.normal[m] * off[:, None],
-                                       (plan.xy[m] - plan.normal[m] * off[:, None])[::-1]]))
+        poly = Polygon(
+            np.concatenate(
+                [plan.xy[m] + plan.normal[m] * off[:, None], (plan.xy[m] - plan.normal[m] * off[:, None])[::-1]]
+            )
+        )
         islands.append(shapely.segmentize(poly.buffer(0.3, quad_segs=8), 0.5))
     return islands
 
@@ -456,8 +522,9 @@ def _carve_islands(road_filled, islands: list[Polygon]) -> Polygon:
     return shapely.segmentize(road, 0.5)
 
 
-def _road_and_sidewalk_surfaces(road: Polygon, road_filled, terrain: Terrain, curb_xy: np.ndarray,
-                                curb_h: np.ndarray, sidewalk_w: float, mesh: Mesh):
+def _road_and_sidewalk_surfaces(
+    road: Polygon, road_filled, terrain: Terrain, curb_xy: np.ndarray, curb_h: np.ndarray, sidewalk_w: float, mesh: Mesh
+):
     """Mesh the road surface and the sidewalks (sloping from curb top to ground level); the sidewalks' outline."""
     curb_tree = cKDTree(curb_xy)
 
@@ -483,12 +550,16 @@ def _island_tops(islands: list[Polygon], curbs: list[CurbSegment], terrain: Terr
             continue
         top = isl.buffer(-CURB_WIDTH)
         h_top = inside[0].height
-        mesh.add(_drape(triangulate(top), lambda xy, h=h_top: terrain.height(xy) + h),
-                 CLASS_ID["traffic_island"], [0.52, 0.47, 0.42])
+        mesh.add(
+            _drape(triangulate(top), lambda xy, h=h_top: terrain.height(xy) + h),
+            CLASS_ID["traffic_island"],
+            [0.52, 0.47, 0.42],
+        )
 
 
-def _curbs_and_mesh(road: Polygon, plan: RoutePlan, terrain: Terrain, cfg: RouteConfig,
-                    rng: np.random.Generator, mesh: Mesh):
+def _curbs_and_mesh(
+    road: Polygon, plan: RoutePlan, terrain: Terrain, cfg: RouteConfig, rng: np.random.Generator, mesh: Mesh
+):
     """Curb heights along every ring (lowered at driveways and zebra crossings), the curb
     mesh, and the HD-map segments (split where the curb is lowered, at most 120 m long)."""
     center_tree = cKDTree(plan.xy)
@@ -550,8 +621,9 @@ def _resample(points: np.ndarray, step: float = 0.5) -> np.ndarray:
     return np.column_stack([np.interp(q, s, points[:, k]) for k in range(3)])
 
 
-def _split_segments(top: np.ndarray, heights: np.ndarray, lowered: np.ndarray, kind: str,
-                    start_id: int) -> list[CurbSegment]:
+def _split_segments(
+    top: np.ndarray, heights: np.ndarray, lowered: np.ndarray, kind: str, start_id: int
+) -> list[CurbSegment]:
     n = len(top)
     change = np.flatnonzero(lowered != np.roll(lowered, 1))
     out = []
@@ -570,8 +642,16 @@ def _split_segments(top: np.ndarray, heights: np.ndarray, lowered: np.ndarray, k
                 p = np.concatenate([pieces[k - 1][-1:], p])
             if len(p) < 2:
                 continue
-            out.append(CurbSegment(id=f"curb_{start_id + len(out):04d}", points=p, height=round(height, 3),
-                                   lowered=low, kind=kind, closed=closed))
+            out.append(
+                CurbSegment(
+                    id=f"curb_{start_id + len(out):04d}",
+                    points=p,
+                    height=round(height, 3),
+                    lowered=low,
+                    kind=kind,
+                    closed=closed,
+                )
+            )
     return out
 
 
@@ -634,17 +714,32 @@ def _car(center, yaw: float, terrain: Terrain, paint, mesh: Mesh) -> None:
     c, s = np.cos(yaw), np.sin(yaw)
     fwd, lat = np.array([c, s]), np.array([-s, c])
     mesh.add(_box(center, (2.25, 0.9), yaw, z + 0.18, z + 0.95), CLASS_ID["car"], paint)
-    mesh.add(_box(np.asarray(center) - 0.3 * fwd, (1.3, 0.78), yaw, z + 0.95, z + 1.45), CLASS_ID["car"],
-             np.asarray(paint) * 0.35)  # glass-dark cabin
+    mesh.add(
+        _box(np.asarray(center) - 0.3 * fwd, (1.3, 0.78), yaw, z + 0.95, z + 1.45),
+        CLASS_ID["car"],
+        np.asarray(paint) * 0.35,
+    )  # glass-dark cabin
     for a in (-1.45, 1.45):
         for b in (-0.8, 0.8):
-            mesh.add(_box(np.asarray(center) + a * fwd + b * lat, (0.33, 0.1), yaw, z, z + 0.62),
-                     CLASS_ID["car"], [0.05, 0.05, 0.05])
+            mesh.add(
+                _box(np.asarray(center) + a * fwd + b * lat, (0.33, 0.1), yaw, z, z + 0.62),
+                CLASS_ID["car"],
+                [0.05, 0.05, 0.05],
+            )
 
 
 def _parked_cars(plan: RoutePlan, terrain: Terrain, mesh: Mesh, rng: np.random.Generator) -> int:
-    paints = np.array([[0.7, 0.7, 0.7], [0.05, 0.05, 0.06], [0.6, 0.05, 0.05], [0.1, 0.2, 0.5],
-                       [0.85, 0.85, 0.85], [0.3, 0.3, 0.32], [0.5, 0.45, 0.3]])
+    paints = np.array(
+        [
+            [0.7, 0.7, 0.7],
+            [0.05, 0.05, 0.06],
+            [0.6, 0.05, 0.05],
+            [0.1, 0.2, 0.5],
+            [0.85, 0.85, 0.85],
+            [0.3, 0.3, 0.32],
+            [0.5, 0.45, 0.3],
+        ]
+    )
     n = 0
     for s0, s1, side in plan.parking_zones:
         t = s0
@@ -661,8 +756,15 @@ def _parked_cars(plan: RoutePlan, terrain: Terrain, mesh: Mesh, rng: np.random.G
     return n
 
 
-def _street_furniture(plan: RoutePlan, terrain: Terrain, road_filled, sidewalk_w: float, verge_w: float,
-                      mesh: Mesh, rng: np.random.Generator) -> None:
+def _street_furniture(
+    plan: RoutePlan,
+    terrain: Terrain,
+    road_filled,
+    sidewalk_w: float,
+    verge_w: float,
+    mesh: Mesh,
+    rng: np.random.Generator,
+) -> None:
     """Street lights on the sidewalk, trees on the verge, signs at intersections, some fences."""
     walk = road_filled.buffer(CURB_WIDTH + 0.5, quad_segs=4).exterior
     verge = road_filled.buffer(CURB_WIDTH + sidewalk_w + verge_w / 2, quad_segs=4).exterior
@@ -681,26 +783,30 @@ def _street_furniture(plan: RoutePlan, terrain: Terrain, road_filled, sidewalk_w
             h = rng.uniform(2.0, 3.5)
             mesh.add(_prism(p, 0.15, z - 0.1, z + h + 0.5), CLASS_ID["vegetation"], [0.25, 0.18, 0.12])
             r = rng.uniform(1.4, 2.6)
-            mesh.add(_icosphere(np.r_[p, z + h + r * 0.8], r, rng), CLASS_ID["vegetation"],
-                     np.array([0.12, 0.27, 0.08]) * rng.uniform(0.8, 1.2))
+            mesh.add(
+                _icosphere(np.r_[p, z + h + r * 0.8], r, rng),
+                CLASS_ID["vegetation"],
+                np.array([0.12, 0.27, 0.08]) * rng.uniform(0.8, 1.2),
+            )
         else:  # a stretch of fence along the verge
             a = np.array([np.asarray(verge.interpolate(t + k).coords[0]) for k in np.arange(0, 8.01, 1.0)])
             za = terrain.height(a) + GROUND_LEVEL
-            mesh.add(_open_strip(np.column_stack([a, za]), np.column_stack([a, za + 1.2])), CLASS_ID["fence"],
-                     [0.35, 0.27, 0.18])
+            mesh.add(
+                _open_strip(np.column_stack([a, za]), np.column_stack([a, za + 1.2])),
+                CLASS_ID["fence"],
+                [0.35, 0.27, 0.18],
+            )
         t += rng.uniform(9, 18)
     for ix in plan.intersections:  # a sign at each corner approach
         i = plan.index(ix["s"] - ix["half_width"] - 4.0)
         p = plan.xy[i] + plan.normal[i] * -(plan.half_right[i] + CURB_WIDTH + 0.6)
         z = float(terrain.height(p[None])[0]) + GROUND_LEVEL
         mesh.add(_prism(p, 0.04, z, z + 2.6), CLASS_ID["pole"], pole_gray)
-        mesh.add(_box(p, (0.03, 0.35), plan.heading[i], z + 2.0, z + 2.7),
-                 CLASS_ID["traffic_sign"], [0.85, 0.75, 0.1])
+        mesh.add(_box(p, (0.03, 0.35), plan.heading[i], z + 2.0, z + 2.7), CLASS_ID["traffic_sign"], [0.85, 0.75, 0.1])
 
 
 def _buildings(plan: RoutePlan, terrain: Terrain, keep_clear, mesh: Mesh, rng: np.random.Generator) -> None:
-    facades = np.array([[0.65, 0.6, 0.52], [0.55, 0.3, 0.22], [0.75, 0.74, 0.7], [0.45, 0.45, 0.47],
-                        [0.7, 0.55, 0.4]])
+    facades = np.array([[0.65, 0.6, 0.52], [0.55, 0.3, 0.22], [0.75, 0.74, 0.7], [0.45, 0.45, 0.47], [0.7, 0.55, 0.4]])
     placed = []
     for side in (1.0, -1.0):
         t = rng.uniform(0, 10)
@@ -716,8 +822,11 @@ def _buildings(plan: RoutePlan, terrain: Terrain, keep_clear, mesh: Mesh, rng: n
             if not fp.intersects(keep_clear) and not any(fp.intersects(q) for q in placed[-6:]):
                 z = terrain.height(corners)
                 height = rng.uniform(6, 24)
-                mesh.add(_box(c, (front / 2, depth / 2), plan.heading[i], z.min() - 0.3, z.max() + height),
-                         CLASS_ID["building"], facades[rng.integers(len(facades))] * rng.uniform(0.85, 1.1))
+                mesh.add(
+                    _box(c, (front / 2, depth / 2), plan.heading[i], z.min() - 0.3, z.max() + height),
+                    CLASS_ID["building"],
+                    facades[rng.integers(len(facades))] * rng.uniform(0.85, 1.1),
+                )
                 placed.append(fp)
             t += front + rng.uniform(0.5, 8.0)
 

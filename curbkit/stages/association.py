@@ -20,25 +20,32 @@ import yaml
 from tqdm.auto import tqdm
 
 from curbkit.algorithms.association import associate_frame, fuse
+from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 from curbkit.classes import CURB
-from curbkit.config import to_dict
-from curbkit.io.drive import Drive
+from curbkit.config import ConfigError, to_dict
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
+from curbkit.io.drive import Drive
 from curbkit.io.files import atomic_write_text
 from curbkit.io.parts import ResumableParts
-from curbkit.paths import project_root
 from curbkit.observer import NULL_OBSERVER, StageObserver
-from curbkit.config import ConfigError
-from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
+from curbkit.paths import project_root
 
-__all__ = ["Candidates", "CandidatesError", "run_associate", "semantics_for", "make_semantics", "association_summary", "event_counts", "AssociationConfig",
-           "association_key"]
+__all__ = [
+    "Candidates",
+    "CandidatesError",
+    "run_associate",
+    "semantics_for",
+    "make_semantics",
+    "association_summary",
+    "event_counts",
+    "AssociationConfig",
+    "association_key",
+]
 
 log = logging.getLogger(__name__)
 #: bumped whenever the stage's results change (2: pose gaps, skip events, non-finite counts)
 ASSOCIATION_VERSION = 2
-
 
 
 @dataclass(frozen=True)
@@ -62,7 +69,6 @@ class AssociationConfig:
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
     chunk_frames: int = 20  # frames per resumable part
-
 
 
 def _model_source(checkpoint: str, **params) -> SemanticSource:
@@ -99,8 +105,13 @@ def _deduplicate(c: Candidates) -> Candidates:
     up to rounding; keep the row with the smallest pixel distance."""
     if len(c) == 0:
         return c
-    ident = np.column_stack([c.lidar.astype(np.int64), np.round(c.point_time * 1e9).astype(np.int64),
-                             np.round(c.points_utm[:, :2] * 1000).astype(np.int64)])
+    ident = np.column_stack(
+        [
+            c.lidar.astype(np.int64),
+            np.round(c.point_time * 1e9).astype(np.int64),
+            np.round(c.points_utm[:, :2] * 1000).astype(np.int64),
+        ]
+    )
     order = np.lexsort((c.pixel_dist, *ident.T[::-1]))
     ident = ident[order]
     first = np.concatenate([[True], np.any(ident[1:] != ident[:-1], axis=1)])
@@ -122,13 +133,22 @@ def association_key(cfg: AssociationConfig, drive: Drive, semantics_key: str = "
 def _semantics_key(semantics) -> str:
     if semantics is None:
         return ""
-    return getattr(semantics, "cache_key", None) or \
-        f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}"
+    return (
+        getattr(semantics, "cache_key", None)
+        or f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}"
+    )
 
 
-def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, observer: StageObserver = NULL_OBSERVER,
-                  progress: bool = True, overwrite: bool = False, max_frames: int | None = None,
-                  semantics=None) -> Path:
+def run_associate(
+    cfg: AssociationConfig,
+    drive: Drive,
+    out_dir: str | Path,
+    observer: StageObserver = NULL_OBSERVER,
+    progress: bool = True,
+    overwrite: bool = False,
+    max_frames: int | None = None,
+    semantics=None,
+) -> Path:
     """Curb candidates of every frame of ``drive`` -> ``out_dir/candidates.npz``.
 
     ``semantics`` overrides the source named by ``cfg.semantics`` (any callable
@@ -144,9 +164,17 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, obs
         return result
     parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
     window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / next(iter(drive.rig.cameras.values())).rate_hz
-    meta = {"key": key, "cameras": list(drive.rig.cameras), "lidars": list(drive.rig.lidars),
-            "epsg": drive.epsg, "local_origin_utm": [float(x) for x in drive.local_origin_utm], "t0_ns": drive.t0_ns,
-            "drive": str(drive.bag_path.parent), "config": to_dict(cfg), "sweep_window_s": window}
+    meta = {
+        "key": key,
+        "cameras": list(drive.rig.cameras),
+        "lidars": list(drive.rig.lidars),
+        "epsg": drive.epsg,
+        "local_origin_utm": [float(x) for x in drive.local_origin_utm],
+        "t0_ns": drive.t0_ns,
+        "drive": str(drive.bag_path.parent),
+        "config": to_dict(cfg),
+        "sweep_window_s": window,
+    }
     step = _FrameStep(drive, semantics if semantics is not None else semantics_for(cfg), cfg, observer)
     _associate_parts(drive, cfg, parts, meta, step, window, max_frames, progress)
     parts_done = parts.load_all()
@@ -159,15 +187,28 @@ def run_associate(cfg: AssociationConfig, drive: Drive, out_dir: str | Path, obs
     return result
 
 
-def _associate_parts(drive: Drive, cfg: AssociationConfig, parts: ResumableParts, meta: dict, step: "_FrameStep",
-                     window: float, max_frames: int | None, progress: bool) -> None:
+def _associate_parts(
+    drive: Drive,
+    cfg: AssociationConfig,
+    parts: ResumableParts,
+    meta: dict,
+    step: _FrameStep,
+    window: float,
+    max_frames: int | None,
+    progress: bool,
+) -> None:
     """Every frame from the first missing part on, written part by part (``cfg.chunk_frames``
     frames each); the drive is read to its end (its frame count is what ``frames()`` yields)."""
     chunk = max(1, cfg.chunk_frames)
     first = parts.first_missing()
     total = len(drive) if max_frames is None else min(max_frames, len(drive))
-    bar = tqdm(total=total, initial=min(first * chunk, total), desc=f"associate ({cfg.semantics})", unit="frame",
-               disable=not progress)
+    bar = tqdm(
+        total=total,
+        initial=min(first * chunk, total),
+        desc=f"associate ({cfg.semantics})",
+        unit="frame",
+        disable=not progress,
+    )
     skipped_before = len(drive.skipped)  # the drive may have been read before (another semantics)
     buf, k_buf, events = [], None, []
 
@@ -175,12 +216,16 @@ def _associate_parts(drive: Drive, cfg: AssociationConfig, parts: ResumableParts
         if k_buf is None or parts.done(k_buf):
             return
         lo, hi = k_buf * chunk, (k_buf + 1) * chunk
-        images = [{"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
-                  for e in drive.skipped[skipped_before:] if lo <= e["frame"] < hi]
+        images = [
+            {"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
+            for e in drive.skipped[skipped_before:]
+            if lo <= e["frame"] < hi
+        ]
         parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": images + events}))
 
-    for frame in drive.frames(start=first * chunk, stop=max_frames, with_labels=cfg.semantics != "model",
-                              sweep_window_s=window):
+    for frame in drive.frames(
+        start=first * chunk, stop=max_frames, with_labels=cfg.semantics != "model", sweep_window_s=window
+    ):
         if frame.index // chunk != k_buf:
             flush()
             buf, k_buf, events = [], frame.index // chunk, []
@@ -194,16 +239,25 @@ def _associate_parts(drive: Drive, cfg: AssociationConfig, parts: ResumableParts
 def _stats(cands: Candidates, key: str, cfg: AssociationConfig, drive: Drive) -> dict:
     """``association.yaml``: the key, counts per step, the events, the config."""
     fr, events = cands.frames, cands.meta["events"]
-    return {"key": key, "frames": int(len(fr["index"])), "candidates": int(len(cands)),
-            "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
-            "points": int(fr["points"].sum()), "in_view": int(fr["in_view"].sum()),
-            "occluded": int(fr["occluded"].sum()), "dropped_time": int(fr["dropped_time"].sum()),
-            "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
-            **event_counts(events),
-            "events": [f"frame {e['frame']}{' ' + e['camera'] if 'camera' in e else ''}: {e['kind']}: {e['reason']}"
-                       for e in events if e["kind"] != "no curb pixels"][:50],
-            "config": to_dict(cfg),
-            "drive": str(drive.bag_path.parent)}
+    return {
+        "key": key,
+        "frames": int(len(fr["index"])),
+        "candidates": int(len(cands)),
+        "candidates_per_frame_median": float(np.median(fr["candidates"])) if len(fr["index"]) else 0.0,
+        "points": int(fr["points"].sum()),
+        "in_view": int(fr["in_view"].sum()),
+        "occluded": int(fr["occluded"].sum()),
+        "dropped_time": int(fr["dropped_time"].sum()),
+        "dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+        **event_counts(events),
+        "events": [
+            f"frame {e['frame']}{' ' + e['camera'] if 'camera' in e else ''}: {e['kind']}: {e['reason']}"
+            for e in events
+            if e["kind"] != "no curb pixels"
+        ][:50],
+        "config": to_dict(cfg),
+        "drive": str(drive.bag_path.parent),
+    }
 
 
 def _decode_drops(frame, drive: Drive) -> int:
@@ -223,18 +277,26 @@ def association_summary(candidates_path: str | Path, frames_in_drive: int) -> di
     and skipped, images skipped or without curb pixels, points dropped, candidates, skip reasons."""
     c = Candidates.load(candidates_path)
     fr, events = c.frames, c.meta.get("events", [])
-    return {"frames_in_drive": frames_in_drive, "frames_read": int(len(fr["index"])), **event_counts(events),
-            "candidates": int(len(c)), "points_dropped_outside_poses": int(fr["dropped_time"].sum()),
-            "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
-            "frames_with_nonfinite_points": int((fr["dropped_nonfinite"] > 0).sum()),
-            "skip_reasons": sorted({e["reason"] for e in events if e["kind"] != "no curb pixels"})[:20]}
+    return {
+        "frames_in_drive": frames_in_drive,
+        "frames_read": int(len(fr["index"])),
+        **event_counts(events),
+        "candidates": int(len(c)),
+        "points_dropped_outside_poses": int(fr["dropped_time"].sum()),
+        "points_dropped_nonfinite": int(fr["dropped_nonfinite"].sum()),
+        "frames_with_nonfinite_points": int((fr["dropped_nonfinite"] > 0).sum()),
+        "skip_reasons": sorted({e["reason"] for e in events if e["kind"] != "no curb pixels"})[:20],
+    }
 
 
 def event_counts(events: list[dict]) -> dict:
     """The association's skipped frames, skipped images and images without curb pixels, counted."""
     n = lambda kind: sum(e["kind"] == kind for e in events)  # noqa: E731
-    return {"frames_skipped": n("frame skipped"), "images_skipped": n("image skipped"),
-            "images_without_curb_pixels": n("no curb pixels")}
+    return {
+        "frames_skipped": n("frame skipped"),
+        "images_skipped": n("image skipped"),
+        "images_without_curb_pixels": n("no curb pixels"),
+    }
 
 
 class _FrameStep:
@@ -253,21 +315,39 @@ class _FrameStep:
             log.warning("frame %d at %.3f s: %s; skipped", frame.index, frame.stamp, why)
             events.append({"frame": int(frame.index), "kind": "frame skipped", "reason": f"camera time {why}"})
             return
-        buf.append(_frame_candidates(frame, self.drive, self.semantics, self.cfg, self.T_base_lidar, self.lidars,
-                                     self.observer, events))
+        buf.append(
+            _frame_candidates(
+                frame, self.drive, self.semantics, self.cfg, self.T_base_lidar, self.lidars, self.observer, events
+            )
+        )
 
 
-def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids,
-                      observer: StageObserver, events: list) -> Candidates:
+def _frame_candidates(
+    frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, observer: StageObserver, events: list
+) -> Candidates:
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
     sem = {name: semantics(im) for name, im in frame.images.items()}
     for name, labels in sem.items():
         if not (labels == CURB).any():
-            events.append({"frame": int(frame.index), "camera": name, "kind": "no curb pixels",
-                           "reason": "the semantics mark no curb in this image"})
-    res = associate_frame(cloud, drive.rig.cameras, sem, radius_px=cfg.radius_px, zbuffer=cfg.zbuffer,
-                          window_px=cfg.zbuffer_window_px, margin_m=cfg.zbuffer_margin_m, rel=cfg.zbuffer_rel,
-                          max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None)
+            events.append(
+                {
+                    "frame": int(frame.index),
+                    "camera": name,
+                    "kind": "no curb pixels",
+                    "reason": "the semantics mark no curb in this image",
+                }
+            )
+    res = associate_frame(
+        cloud,
+        drive.rig.cameras,
+        sem,
+        radius_px=cfg.radius_px,
+        zbuffer=cfg.zbuffer,
+        window_px=cfg.zbuffer_window_px,
+        margin_m=cfg.zbuffer_margin_m,
+        rel=cfg.zbuffer_rel,
+        max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None,
+    )
     i = res.index
     T_utm_base = drive.poses.at(frame.stamp)
     n = len(i)
@@ -286,12 +366,15 @@ def _frame_candidates(frame, drive: Drive, semantics, cfg: AssociationConfig, T_
     }
     s = res.stats
     names = list(drive.rig.cameras)
-    frames = {"index": np.array([frame.index], np.int32), "stamp": np.array([frame.stamp]),
-              "points": np.array([s["points"]], np.int64),
-              "in_view": np.array([sum(s.get(f"{c}/in_view", 0) for c in names)], np.int64),
-              "occluded": np.array([sum(s.get(f"{c}/occluded", 0) for c in names)], np.int64),
-              "candidates": np.array([n], np.int64),
-              "dropped_time": np.array([s["dropped_time"]], np.int64),
-              "dropped_nonfinite": np.array([s["dropped_nonfinite"] + _decode_drops(frame, drive)], np.int64)}
+    frames = {
+        "index": np.array([frame.index], np.int32),
+        "stamp": np.array([frame.stamp]),
+        "points": np.array([s["points"]], np.int64),
+        "in_view": np.array([sum(s.get(f"{c}/in_view", 0) for c in names)], np.int64),
+        "occluded": np.array([sum(s.get(f"{c}/occluded", 0) for c in names)], np.int64),
+        "candidates": np.array([n], np.int64),
+        "dropped_time": np.array([s["dropped_time"]], np.int64),
+        "dropped_nonfinite": np.array([s["dropped_nonfinite"] + _decode_drops(frame, drive)], np.int64),
+    }
     observer.association_frame(frame, drive, cloud, res, sem, pts["points_utm"])
     return Candidates(pts, frames)

@@ -1,9 +1,10 @@
 """The clustering stage and its artifact: curbs found in the candidates, in UTM.
 
 ``run_cluster(cfg, candidates_path, out_dir)`` feeds the candidates of every frame, in frame
-order, to :class:`curbkit.algorithms.clustering.CurbTracker` and writes ``out_dir/curbs.npz`` (format:
-:class:`curbkit.io.artifacts.CurbClusters`) and ``out_dir/clustering.yaml`` (config, counts, merge events, timings).  A finished
-stage with the same config and candidates is skipped.
+order, to :class:`curbkit.algorithms.clustering.CurbTracker` and writes ``out_dir/curbs.npz``
+(format: :class:`curbkit.io.artifacts.CurbClusters`) and ``out_dir/clustering.yaml`` (config,
+counts, merge events, timings).  A finished stage with the same key
+(:func:`cluster_key`) is skipped.
 """
 
 from __future__ import annotations
@@ -36,8 +37,15 @@ def _frame_bounds(frame: np.ndarray, reverse: bool) -> tuple[np.ndarray, list[tu
     return order, bounds[::-1] if reverse else bounds
 
 
-def track(points_utm: np.ndarray, frame: np.ndarray, cfg: ClusterConfig = ClusterConfig(), reverse: bool = False,
-          progress: bool = False, observer: StageObserver = NULL_OBSERVER, origin_utm: np.ndarray | None = None):
+def track(
+    points_utm: np.ndarray,
+    frame: np.ndarray,
+    cfg: ClusterConfig = ClusterConfig(),
+    reverse: bool = False,
+    progress: bool = False,
+    observer: StageObserver = NULL_OBSERVER,
+    origin_utm: np.ndarray | None = None,
+):
     """Run the tracker over the frames of a candidate cloud; returns (labels per point, curbs,
     tracker, seconds spent in ``update`` per frame).  ``observer`` sees every frame's clusters."""
     points_utm = np.asarray(points_utm, dtype=np.float64)
@@ -63,30 +71,58 @@ def cluster_key(cfg: ClusterConfig, candidates_path: str | Path) -> str:
     return stage_key("cluster", cfg, ALGORITHM_VERSION, [read_key(candidates_path) or str(candidates_path)])
 
 
-def _clusters(cands: Candidates, labels: np.ndarray, curbs, origin: np.ndarray, cfg: ClusterConfig, key: str,
-              candidates_path: Path) -> CurbClusters:
+def _clusters(
+    cands: Candidates,
+    labels: np.ndarray,
+    curbs,
+    origin: np.ndarray,
+    cfg: ClusterConfig,
+    key: str,
+    candidates_path: Path,
+) -> CurbClusters:
     """The artifact of the tracker's result: the points in a curb, one row per curb."""
     keep = np.flatnonzero(labels >= 0)
-    pts = {"points_utm": cands.points_utm[keep], "curb": labels[keep].astype(np.int32),
-           "candidate": keep.astype(np.int64), "frame": cands.frame[keep].astype(np.int32),
-           "stamp": cands.stamp[keep], "camera": cands.camera[keep], "lidar": cands.lidar[keep],
-           "label": cands.label[keep]}
-    table = {"points": np.array([len(c.points) for c in curbs], np.int64),
-             "first_frame": np.array([c.first_frame for c in curbs], np.int32),
-             "last_frame": np.array([c.last_frame for c in curbs], np.int32),
-             "closed": np.array([c.closed for c in curbs], bool),
-             "lowered": np.array([c.lowered for c in curbs], bool),
-             "height_m": np.array([c.height_m for c in curbs], np.float32),
-             "length_m": np.array([principal_path(cands.points_utm[c.points]).length for c in curbs], np.float32)}
-    meta = {"key": key, "candidates": str(candidates_path), "epsg": cands.meta.get("epsg"),
-            "local_origin_utm": [float(x) for x in origin], "t0_ns": cands.meta.get("t0_ns"),
-            "cameras": cands.meta.get("cameras"), "lidars": cands.meta.get("lidars"), "config": to_dict(cfg),
-            "noise": int(len(labels) - len(keep))}
+    pts = {
+        "points_utm": cands.points_utm[keep],
+        "curb": labels[keep].astype(np.int32),
+        "candidate": keep.astype(np.int64),
+        "frame": cands.frame[keep].astype(np.int32),
+        "stamp": cands.stamp[keep],
+        "camera": cands.camera[keep],
+        "lidar": cands.lidar[keep],
+        "label": cands.label[keep],
+    }
+    table = {
+        "points": np.array([len(c.points) for c in curbs], np.int64),
+        "first_frame": np.array([c.first_frame for c in curbs], np.int32),
+        "last_frame": np.array([c.last_frame for c in curbs], np.int32),
+        "closed": np.array([c.closed for c in curbs], bool),
+        "lowered": np.array([c.lowered for c in curbs], bool),
+        "height_m": np.array([c.height_m for c in curbs], np.float32),
+        "length_m": np.array([principal_path(cands.points_utm[c.points]).length for c in curbs], np.float32),
+    }
+    meta = {
+        "key": key,
+        "candidates": str(candidates_path),
+        "epsg": cands.meta.get("epsg"),
+        "local_origin_utm": [float(x) for x in origin],
+        "t0_ns": cands.meta.get("t0_ns"),
+        "cameras": cands.meta.get("cameras"),
+        "lidars": cands.meta.get("lidars"),
+        "config": to_dict(cfg),
+        "noise": int(len(labels) - len(keep)),
+    }
     return CurbClusters(pts, table, meta)
 
 
-def run_cluster(cfg: ClusterConfig, candidates_path: str | Path, out_dir: str | Path,
-                observer: StageObserver = NULL_OBSERVER, progress: bool = True, overwrite: bool = False) -> Path:
+def run_cluster(
+    cfg: ClusterConfig,
+    candidates_path: str | Path,
+    out_dir: str | Path,
+    observer: StageObserver = NULL_OBSERVER,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Path:
     """Curbs of a candidates file -> ``out_dir/curbs.npz`` (skipped when already computed with
     this key; ``observer`` then sees the curbs only)."""
     candidates_path = Path(candidates_path)
@@ -101,18 +137,28 @@ def run_cluster(cfg: ClusterConfig, candidates_path: str | Path, out_dir: str | 
     cands = Candidates.load(candidates_path)
     origin = np.asarray(cands.meta.get("local_origin_utm", cands.points_utm.mean(0) if len(cands) else np.zeros(3)))
     t0 = time.perf_counter()
-    labels, curbs, tr, times = track(cands.points_utm, cands.frame, cfg, progress=progress, observer=observer,
-                                     origin_utm=origin)
+    labels, curbs, tr, times = track(
+        cands.points_utm, cands.frame, cfg, progress=progress, observer=observer, origin_utm=origin
+    )
     elapsed = time.perf_counter() - t0
     clusters = _clusters(cands, labels, curbs, origin, cfg, key, candidates_path)
     clusters.save(result)
     observer.curbs(clusters)
     table = clusters.curbs
-    stats = {"key": key, "candidates": int(len(cands)), "frames": int(len(np.unique(cands.frame))),
-             "frame_clusters": len(tr.clusters), "curbs": len(curbs), "closed": int(table["closed"].sum()),
-             "lowered": int(table["lowered"].sum()), "noise_points": clusters.meta["noise"],
-             "merge_events": len(tr.events), "seconds": round(elapsed, 2),
-             "ms_per_frame_median": round(float(np.median(times)) * 1e3, 2) if len(times) else 0.0,
-             "config": to_dict(cfg), "candidates_file": str(candidates_path)}
+    stats = {
+        "key": key,
+        "candidates": int(len(cands)),
+        "frames": int(len(np.unique(cands.frame))),
+        "frame_clusters": len(tr.clusters),
+        "curbs": len(curbs),
+        "closed": int(table["closed"].sum()),
+        "lowered": int(table["lowered"].sum()),
+        "noise_points": clusters.meta["noise"],
+        "merge_events": len(tr.events),
+        "seconds": round(elapsed, 2),
+        "ms_per_frame_median": round(float(np.median(times)) * 1e3, 2) if len(times) else 0.0,
+        "config": to_dict(cfg),
+        "candidates_file": str(candidates_path),
+    }
     atomic_write_text(summary, yaml.safe_dump(stats, sort_keys=False))
     return result

@@ -39,14 +39,31 @@ from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
 
-__all__ = ["EVAL_VERSION", "GroundTruth", "evaluate_combination", "run_evaluation", "curves_without_filter",
-           "export_lines", "curve_length"]
+__all__ = [
+    "EVAL_VERSION",
+    "GroundTruth",
+    "evaluate_combination",
+    "run_evaluation",
+    "curves_without_filter",
+    "export_lines",
+    "curve_length",
+]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
 EVAL_VERSION = 7
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
-CURVE_KEYS = ("detections", "chamfer_m2", "precision@0.1", "precision@0.2", "precision@0.3", "recall@0.2",
-              "completeness", "completeness_all", "lateral_median_m", "lateral_p95_m")
+CURVE_KEYS = (
+    "detections",
+    "chamfer_m2",
+    "precision@0.1",
+    "precision@0.2",
+    "precision@0.3",
+    "recall@0.2",
+    "completeness",
+    "completeness_all",
+    "lateral_median_m",
+    "lateral_p95_m",
+)
 
 
 @dataclass(frozen=True)
@@ -72,11 +89,16 @@ class GroundTruth:
         ref = reference_mask(samples, self.trajectory, self.reference_m)
         runs = curb_runs(self.curbs)
         per_seg = np.bincount(seg[ref], weights=w[ref], minlength=len(self.curbs))
-        return {"definition": f"HD-map curb length within {self.reference_m:g} m of the driven trajectory (ground plane)",
-                "range_m": self.reference_m, "length_m": round(float(w[ref].sum()), 1),
-                "map_length_m": round(float(w.sum()), 1), "segments": int((per_seg > 0).sum()),
-                "segments_total": len(self.curbs), "runs": int(len(np.unique(runs[per_seg > 0]))),
-                "segment_length_m": {c.id: round(float(x), 2) for c, x in zip(self.curbs, per_seg) if x > 0}}
+        return {
+            "definition": f"HD-map curb length within {self.reference_m:g} m of the driven trajectory (ground plane)",
+            "range_m": self.reference_m,
+            "length_m": round(float(w[ref].sum()), 1),
+            "map_length_m": round(float(w.sum()), 1),
+            "segments": int((per_seg > 0).sum()),
+            "segments_total": len(self.curbs),
+            "runs": int(len(np.unique(runs[per_seg > 0]))),
+            "segment_length_m": {c.id: round(float(x), 2) for c, x in zip(self.curbs, per_seg) if x > 0},
+        }
 
     def reference_lines(self) -> list[CurbLine]:
         """The parts of the HD-map curbs within ``reference_m`` of the trajectory, as lines."""
@@ -88,8 +110,13 @@ class GroundTruth:
             for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
                 if b - a >= 2:
                     whole = bool(inside.all() and c.properties.get("closed", False))
-                    out.append(CurbLine(f"{c.id}" + (f"_{k}" if k else ""), s[a:b],
-                                        {**c.properties, "closed": whole, "source": c.id}))
+                    out.append(
+                        CurbLine(
+                            f"{c.id}" + (f"_{k}" if k else ""),
+                            s[a:b],
+                            {**c.properties, "closed": whole, "source": c.id},
+                        )
+                    )
         return out
 
 
@@ -98,23 +125,36 @@ def curve_length(curves: list[np.ndarray]) -> float:
     return float(sum(polyline_length(c) for c in curves if len(c) > 1))
 
 
-def evaluate_combination(curb_points: list[np.ndarray], curves: list[np.ndarray], truth: GroundTruth,
-                         extent_points: list[np.ndarray] | None = None) -> dict:
+def evaluate_combination(
+    curb_points: list[np.ndarray],
+    curves: list[np.ndarray],
+    truth: GroundTruth,
+    extent_points: list[np.ndarray] | None = None,
+) -> dict:
     """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
     per curb (the detected points), ``curves`` (every polyline of the map they give), against
     ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for)."""
     curbs, trajectory, reference_m = truth.curbs, truth.trajectory, truth.reference_m
     pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
     kept = [i for i, p in enumerate(curb_points) if len(p)]
-    auto = assign_automatic([curb_points[i] for i in kept], curbs,
-                            extent_points=None if extent_points is None else [extent_points[i] for i in kept])
+    auto = assign_automatic(
+        [curb_points[i] for i in kept],
+        curbs,
+        extent_points=None if extent_points is None else [extent_points[i] for i in kept],
+    )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
     m = evaluate_points(pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES)
     l2 = normalized_l2(pts, curbs)
-    m.update({"curbs_found": len(kept), "curbs_far_from_the_map": int(sum(g < 0 for g, _ in auto)),
-              "chamfer_auto_m2": float(np.mean(cds)) if cds else float("nan"),
-              "chamfer_auto_median_m2": float(np.median(cds)) if cds else float("nan"),
-              "normalized_l2_manual_m": l2["normalized_l2_m"], "per_segment": l2["per_segment"]})
+    m.update(
+        {
+            "curbs_found": len(kept),
+            "curbs_far_from_the_map": int(sum(g < 0 for g, _ in auto)),
+            "chamfer_auto_m2": float(np.mean(cds)) if cds else float("nan"),
+            "chamfer_auto_median_m2": float(np.median(cds)) if cds else float("nan"),
+            "normalized_l2_manual_m": l2["normalized_l2_m"],
+            "per_segment": l2["per_segment"],
+        }
+    )
     c = evaluate_points(sample_polylines(curves), curbs, trajectory=trajectory, reference_m=reference_m)
     m.update({f"curve_{k}": c[k] for k in CURVE_KEYS})
     m["curve_length_m"] = curve_length(curves)
@@ -134,8 +174,11 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
     """The curves of a combination as exported lines: one per axis piece, with its properties."""
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     if combo.filter == "none":
-        return [CurbLine(f"curb_{i:04d}", c, {"curb": i, "piece": 0})
-                for i, c in enumerate(curves_without_filter(clusters)) if len(c) >= 2]
+        return [
+            CurbLine(f"curb_{i:04d}", c, {"curb": i, "piece": 0})
+            for i, c in enumerate(curves_without_filter(clusters))
+            if len(c) >= 2
+        ]
     filtered = FilteredCurbs.load(layout.filtered(combo))
     lines = []
     for i, pieces in enumerate(filtered.curves()):
@@ -143,10 +186,20 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
             if len(ax) < 2:
                 continue
             closed = bool(filtered.curbs["closed"][i]) and k == 0
-            lines.append(CurbLine(f"curb_{i:04d}" + (f"_{k}" if k else ""), ax,
-                                  {"curb": i, "piece": k, "lowered": bool(clusters.curbs["lowered"][i]),
-                                   "closed": closed, "points": int(filtered.curbs["points_kept"][i]),
-                                   "status": str(filtered.curbs["status"][i])}))
+            lines.append(
+                CurbLine(
+                    f"curb_{i:04d}" + (f"_{k}" if k else ""),
+                    ax,
+                    {
+                        "curb": i,
+                        "piece": k,
+                        "lowered": bool(clusters.curbs["lowered"][i]),
+                        "closed": closed,
+                        "points": int(filtered.curbs["points_kept"][i]),
+                        "status": str(filtered.curbs["status"][i]),
+                    },
+                )
+            )
     return lines
 
 
@@ -172,20 +225,30 @@ def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth:
     if truth.curbs:
         m = evaluate_combination(groups, curves, truth, extent_points=unfiltered)
     else:  # no HD map: the curbs are found, filtered and exported, not scored
-        m = {"detections": int(sum(len(g) for g in groups)), "curbs_found": int(sum(len(g) > 0 for g in groups)),
-             "curve_length_m": curve_length(curves)}
-    return {"semantics": combo.semantics, "clustering": combo.clustering, "filter": combo.filter, **m,
-            "filter_status": statuses}
+        m = {
+            "detections": int(sum(len(g) for g in groups)),
+            "curbs_found": int(sum(len(g) > 0 for g in groups)),
+            "curve_length_m": curve_length(curves),
+        }
+    return {
+        "semantics": combo.semantics,
+        "clustering": combo.clustering,
+        "filter": combo.filter,
+        **m,
+        "filter_status": statuses,
+    }
 
 
-def run_evaluation(combo: Combination, layout: RunLayout, truth: GroundTruth,
-                   clusters: CurbClusters | None = None) -> EvaluationRow:
+def run_evaluation(
+    combo: Combination, layout: RunLayout, truth: GroundTruth, clusters: CurbClusters | None = None
+) -> EvaluationRow:
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
     (``clusters``: the combination's clusters when the caller has them loaded already; a
     ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
     scored = layout.filtered(combo)
-    key = stage_key("evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION,
-                    [read_key(scored) or str(scored), truth.key])
+    key = stage_key(
+        "evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION, [read_key(scored) or str(scored), truth.key]
+    )
     cache = layout.evaluation(combo)
     row = _cached(cache, key)
     if row is None:

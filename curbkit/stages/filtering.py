@@ -47,8 +47,12 @@ def _cat(xs: list, shape: tuple, dtype) -> np.ndarray:
     return np.concatenate(xs).astype(dtype) if xs else np.zeros(shape, dtype)
 
 
-def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), progress: bool = False,
-                 observer: StageObserver = NULL_OBSERVER):
+def filter_curbs(
+    clusters: CurbClusters,
+    cfg: FilterConfig = FilterConfig(),
+    progress: bool = False,
+    observer: StageObserver = NULL_OBSERVER,
+):
     """Filter every curb; returns (FilteredCurbs without meta, per-curb FilterResults)."""
     params = cfg.method_params()
     fn = FILTERS[cfg.method].function
@@ -68,16 +72,24 @@ def filter_curbs(clusters: CurbClusters, cfg: FilterConfig = FilterConfig(), pro
             axis_id.append(np.full(len(line), i, np.int32))
             axis_piece.append(np.full(len(line), k, np.int32))
         observer.filtered_curb(i, p, r, cfg.method, origin)
-    points = {"points_utm": _cat(pts, (0, 3), np.float64), "curb": _cat(cid, (0,), np.int32),
-              "candidate": _cat(cand, (0,), np.int64)}
-    axis = {"utm": _cat(axes, (0, 3), np.float64), "curb": _cat(axis_id, (0,), np.int32),
-            "piece": _cat(axis_piece, (0,), np.int32)}
+    points = {
+        "points_utm": _cat(pts, (0, 3), np.float64),
+        "curb": _cat(cid, (0,), np.int32),
+        "candidate": _cat(cand, (0,), np.int64),
+    }
+    axis = {
+        "utm": _cat(axes, (0, 3), np.float64),
+        "curb": _cat(axis_id, (0,), np.int32),
+        "piece": _cat(axis_piece, (0,), np.int32),
+    }
     status = [r.status for r in results]
-    curbs = {"points_in": np.array([len(g) for g in clusters.groups()], np.int64),
-             "points_kept": np.array([int(r.inliers.sum()) for r in results], np.int64),
-             "closed": np.array([r.closed for r in results], bool),
-             "lowered": np.array([bool(x) for x in clusters.curbs["lowered"][: len(results)]], bool),
-             "status": np.array(status, dtype=str) if status else np.zeros(0, "U1")}
+    curbs = {
+        "points_in": np.array([len(g) for g in clusters.groups()], np.int64),
+        "points_kept": np.array([int(r.inliers.sum()) for r in results], np.int64),
+        "closed": np.array([r.closed for r in results], bool),
+        "lowered": np.array([bool(x) for x in clusters.curbs["lowered"][: len(results)]], bool),
+        "status": np.array(status, dtype=str) if status else np.zeros(0, "U1"),
+    }
     return FilteredCurbs(points, axis, curbs, {}), results
 
 
@@ -88,8 +100,14 @@ def filter_key(cfg: FilterConfig, curbs_path: str | Path) -> str:
     return stage_key("filter", params, ALGORITHM_VERSION, [read_key(curbs_path) or str(curbs_path)])
 
 
-def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, observer: StageObserver = NULL_OBSERVER,
-               progress: bool = True, overwrite: bool = False) -> Path:
+def run_filter(
+    cfg: FilterConfig,
+    curbs_path: str | Path,
+    out_dir: str | Path,
+    observer: StageObserver = NULL_OBSERVER,
+    progress: bool = True,
+    overwrite: bool = False,
+) -> Path:
     """Filtered curbs of a ``curbs.npz`` -> ``out_dir/filtered.npz`` (skipped when up to date)."""
     curbs_path = Path(curbs_path)
     out = Path(out_dir)
@@ -104,9 +122,15 @@ def run_filter(cfg: FilterConfig, curbs_path: str | Path, out_dir: str | Path, o
     clusters = CurbClusters.load(curbs_path)
     t = time.perf_counter()
     filtered, _ = filter_curbs(clusters, cfg, progress=progress, observer=observer)
-    filtered.meta = {"key": key, "method": cfg.method, "params": to_dict(cfg.method_params()), "config": to_dict(cfg),
-                     "curbs_file": str(curbs_path), "epsg": clusters.meta.get("epsg"),
-                     "local_origin_utm": clusters.meta.get("local_origin_utm"),
-                     "seconds": round(time.perf_counter() - t, 3)}
+    filtered.meta = {
+        "key": key,
+        "method": cfg.method,
+        "params": to_dict(cfg.method_params()),
+        "config": to_dict(cfg),
+        "curbs_file": str(curbs_path),
+        "epsg": clusters.meta.get("epsg"),
+        "local_origin_utm": clusters.meta.get("local_origin_utm"),
+        "seconds": round(time.perf_counter() - t, 3),
+    }
     filtered.save(result)
     return result

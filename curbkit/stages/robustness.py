@@ -43,6 +43,7 @@ def _open3d_radius(points, radius=0.15, nb_points=8):
 
 def _with_axis(method: FilterMethod):
     """A filter of FILTERS as a method here, with its default parameters: ``points -> (inliers, (axis, closed))``."""
+
     def run(points):
         r = method.function(points, method.params())
         return r.inliers, (r.axis, r.closed)
@@ -50,26 +51,42 @@ def _with_axis(method: FilterMethod):
     return run
 
 
-METHODS = {**{name: _with_axis(m) for name, m in FILTERS.items()},
-           "open3d_statistical": _open3d_statistical, "open3d_radius": _open3d_radius}
+METHODS = {
+    **{name: _with_axis(m) for name, m in FILTERS.items()},
+    "open3d_statistical": _open3d_statistical,
+    "open3d_radius": _open3d_radius,
+}
 
 
-def filter_robustness(shapes=("straight", "curve", "corner", "ring"), noises=(0.0, 0.025, 0.05, 0.075, 0.1),
-                      outliers=(0.0, 0.1, 0.2, 0.3, 0.4), methods=tuple(METHODS), density: float = 60.0,
-                      seed: int = 0, progress: bool = True) -> list[dict]:
+def filter_robustness(
+    shapes=("straight", "curve", "corner", "ring"),
+    noises=(0.0, 0.025, 0.05, 0.075, 0.1),
+    outliers=(0.0, 0.1, 0.2, 0.3, 0.4),
+    methods=tuple(METHODS),
+    density: float = 60.0,
+    seed: int = 0,
+    progress: bool = True,
+) -> list[dict]:
     """One row per shape, noise level, outlier fraction and method (see the module docstring)."""
     rows = []
     grid = [(s, n, o) for s in shapes for n in noises for o in outliers]
     for k, (shape, noise, frac) in enumerate(tqdm(grid, desc="filter robustness", disable=not progress)):
         line = curb_line(shape, 40.0, radius=12.0)
-        pts, out, _ = sample_curb(line, density=density, band_m=0.05, lateral_noise=noise, outlier_fraction=frac,
-                                  rng=seed + k)
+        pts, out, _ = sample_curb(
+            line, density=density, band_m=0.05, lateral_noise=noise, outlier_fraction=frac, rng=seed + k
+        )
         for m in methods:
             keep, axis = METHODS[m](pts)
             tp = (keep & ~out).sum()
-            row = {"shape": shape, "noise_m": noise, "outliers": frac, "method": m,
-                   "precision": float(tp / max(keep.sum(), 1)), "recall": float(tp / max((~out).sum(), 1)),
-                   "axis_error_m": float("nan")}
+            row = {
+                "shape": shape,
+                "noise_m": noise,
+                "outliers": frac,
+                "method": m,
+                "precision": float(tp / max(keep.sum(), 1)),
+                "recall": float(tp / max((~out).sum(), 1)),
+                "axis_error_m": float("nan"),
+            }
             if axis is not None:
                 ax, closed = axis
                 if len(ax) >= 2:

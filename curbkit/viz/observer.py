@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 import rerun as rr
@@ -31,8 +30,9 @@ class RerunObserver:
         self.image_every = max(1, int(image_every))
 
     def association_frame(self, frame, drive, cloud, result, semantics, candidates_utm) -> None:
-        log_association(self.rec, frame, drive, cloud, result, semantics, candidates_utm,
-                        images=frame.index % self.image_every == 0)
+        log_association(
+            self.rec, frame, drive, cloud, result, semantics, candidates_utm, images=frame.index % self.image_every == 0
+        )
 
     def candidates(self, candidates) -> None:
         log_accumulated_candidates(self.rec, candidates)
@@ -54,14 +54,21 @@ def add_recording_args(parser) -> None:
     """``--rrd FILE`` / ``--connect [URL]`` / ``--spawn``: where a verb's recording goes (none: no recording)."""
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--rrd", default=None, metavar="FILE", help="write a rerun recording of the stage to FILE")
-    g.add_argument("--connect", nargs="?", const="", default=None, metavar="URL",
-                   help="stream the recording to a running rerun viewer (default URL: rerun's local viewer)")
+    g.add_argument(
+        "--connect",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="URL",
+        help="stream the recording to a running rerun viewer (default URL: rerun's local viewer)",
+    )
     g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream the recording to it")
 
 
 @contextmanager
-def recording_sink(args, blueprint: rrb.Blueprint | None = None,
-                   application_id: str = "curbkit") -> Iterator[rr.RecordingStream | None]:
+def recording_sink(
+    args, blueprint: rrb.Blueprint | None = None, application_id: str = "curbkit"
+) -> Iterator[rr.RecordingStream | None]:
     """The recording that the verb's ``--rrd``/``--connect``/``--spawn`` asked for, or None.
     A file is written atomically (``FILE.partial``, renamed on success)."""
     if getattr(args, "rrd", None):

@@ -10,8 +10,8 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.algorithms.route import route_position
-from curbkit.io.drive import Drive
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
+from curbkit.io.drive import Drive
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.viz.rerun_log import (
@@ -33,8 +33,7 @@ from curbkit.viz.rerun_log import (
 __all__ = ["write_drive_recording", "write_pipeline_recording", "log_evaluation"]
 
 
-def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None,
-                          progress: bool = True) -> Path:
+def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None, progress: bool = True) -> Path:
     """The drive as a recording: rig, trajectory, HD map, and per frame the pose, both
     sweeps and all camera images with their labels."""
     origin = drive.local_origin_utm
@@ -55,8 +54,9 @@ def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None
     return Path(path)
 
 
-def log_evaluation(rec: rr.RecordingStream, rows: list[EvaluationRow], curbs, trajectory: np.ndarray,
-                   combo: Combination) -> None:
+def log_evaluation(
+    rec: rr.RecordingStream, rows: list[EvaluationRow], curbs, trajectory: np.ndarray, combo: Combination
+) -> None:
     """The evaluation as plots: per filter of the main semantics and method, the normalized L2 of every
     ground-truth segment against its position along the route (timeline ``route_m``) and precision
     and recall against the tolerance (timeline ``tolerance_cm``)."""
@@ -67,8 +67,10 @@ def log_evaluation(rec: rr.RecordingStream, rows: list[EvaluationRow], curbs, tr
         for seg in sorted(r.per_segment, key=lambda k: pos.get(k, 0.0)):
             if seg in pos:
                 rec.set_time("route_m", sequence=int(round(pos[seg])))
-                rec.log(f"evaluation/segment_error/{r.combination.filter}",
-                        rr.Scalars(r.per_segment[seg]["normalized_l2_m"]))
+                rec.log(
+                    f"evaluation/segment_error/{r.combination.filter}",
+                    rr.Scalars(r.per_segment[seg]["normalized_l2_m"]),
+                )
         for at in r.pr_curve:
             rec.set_time("tolerance_cm", sequence=int(round(at.tolerance_m * 100)))
             rec.log(f"evaluation/precision/{r.combination.filter}", rr.Scalars(at.precision))
@@ -94,11 +96,12 @@ def _log_frames(rec, drive: Drive, cands: Candidates, clusters: CurbClusters, pr
         rec.set_time("frame", sequence=int(f))
         rec.set_time("sensor_time", timestamp=t0 + stamps[f])
         log_pose(rec, drive.poses.at(stamps[f]), origin)
-        rows = order[bounds[f]:bounds[f + 1]] if f < n else np.zeros(0, int)
+        rows = order[bounds[f] : bounds[f + 1]] if f < n else np.zeros(0, int)
         log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=[(0, 90, 255)], radii=0.05)
-        crow = c_order[c_bounds[f]:c_bounds[f + 1]] if f < n else np.zeros(0, int)
-        log_points_world(rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]),
-                         radii=0.05)
+        crow = c_order[c_bounds[f] : c_bounds[f + 1]] if f < n else np.zeros(0, int)
+        log_points_world(
+            rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]), radii=0.05
+        )
 
 
 def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bool, image_every: int) -> None:
@@ -111,7 +114,7 @@ def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bo
         if frame.index not in stamps:
             continue
         rec.set_time("frame", sequence=frame.index)
-        rows = order[bounds[frame.index]:bounds[frame.index + 1]] if frame.index < n else order[:0]
+        rows = order[bounds[frame.index] : bounds[frame.index + 1]] if frame.index < n else order[:0]
         for name, im in frame.images.items():
             root = image_path(name)
             rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))
@@ -122,8 +125,9 @@ def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bo
             rec.log(f"{root}/candidates", rr.Points2D(cands.uv[mine], colors=[(0, 90, 255)], radii=2.5))
 
 
-def _log_results(rec, drive: Drive, layout: RunLayout, combo: Combination, clusters: CurbClusters,
-                 methods) -> np.ndarray:
+def _log_results(
+    rec, drive: Drive, layout: RunLayout, combo: Combination, clusters: CurbClusters, methods
+) -> np.ndarray:
     """Static results: every method's final curbs, the main method's filtered points and curves per
     filter, the main combination's points over the HD map and coloured by their error (returned)."""
     origin, sem, method = drive.local_origin_utm, combo.semantics, combo.clustering
@@ -131,8 +135,15 @@ def _log_results(rec, drive: Drive, layout: RunLayout, combo: Combination, clust
         p = layout.curbs(sem, m)
         if p.exists():
             cl = clusters if m == method else CurbClusters.load(p)
-            log_points_world(rec, f"{CLUSTERS}_final/{m}", cl.points_utm, origin, colors=curb_colors(cl.curb),
-                             radii=0.04, static=True)
+            log_points_world(
+                rec,
+                f"{CLUSTERS}_final/{m}",
+                cl.points_utm,
+                origin,
+                colors=curb_colors(cl.curb),
+                radii=0.04,
+                static=True,
+            )
     pts = clusters.points_utm  # the main combination's points
     for fname in ("delaunay", "ransac"):
         p = layout.filtered(Combination(sem, method, fname))
@@ -141,8 +152,15 @@ def _log_results(rec, drive: Drive, layout: RunLayout, combo: Combination, clust
         fc = FilteredCurbs.load(p)
         if fname == combo.filter:
             pts = fc.points_utm
-        log_points_world(rec, f"{FILTERED}/{fname}/points", fc.points_utm, origin, colors=curb_colors(fc.curb),
-                         radii=0.04, static=True)
+        log_points_world(
+            rec,
+            f"{FILTERED}/{fname}/points",
+            fc.points_utm,
+            origin,
+            colors=curb_colors(fc.curb),
+            radii=0.04,
+            static=True,
+        )
         strips = [c - origin for pieces in fc.curves() for c in pieces if len(c) >= 2]
         rec.log(f"{FILTERED}/{fname}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06), static=True)
     if drive.curbs and len(pts):
@@ -150,14 +168,23 @@ def _log_results(rec, drive: Drive, layout: RunLayout, combo: Combination, clust
         palette = np.array([[40, 200, 60], [240, 220, 0], [255, 140, 0], [230, 30, 30]], np.uint8)
         colors = palette[np.digitize(d, [0.1, 0.2, 0.3], right=True)]
         log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
-        log_points_world(rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04,
-                         static=True)
+        log_points_world(
+            rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04, static=True
+        )
     return pts
 
 
-def write_pipeline_recording(drive: Drive, layout: RunLayout, combo: Combination, rows: list[EvaluationRow] | None,
-                             methods=("dbscan",), semantics=None, image_every: int = 10, progress: bool = True,
-                             path: str | Path | None = None) -> Path:
+def write_pipeline_recording(
+    drive: Drive,
+    layout: RunLayout,
+    combo: Combination,
+    rows: list[EvaluationRow] | None,
+    methods=("dbscan",),
+    semantics=None,
+    image_every: int = 10,
+    progress: bool = True,
+    path: str | Path | None = None,
+) -> Path:
     """Every stage of the main job in one recording (``pipeline.rrd``), from the artifacts of the
     run (so it is complete however many stages a re-run reused):
 

@@ -11,28 +11,52 @@ Nothing here spawns a viewer: recordings are written to ``.rrd`` files.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 import matplotlib
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
-from tqdm.auto import tqdm
 
+from curbkit.algorithms.association import project
 from curbkit.classes import CLASSES, curb_colors
 from curbkit.io.drive import CameraImage, Drive, LidarSweep
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.rig import Rig
-from curbkit.algorithms.association import project
 
 __all__ = [
-    "WORLD", "EGO", "HDMAP_CURBS", "TRAJECTORY", "CANDIDATES", "CLUSTERS", "FILTERED", "AXIS",
-    "sensor_path", "image_path", "log_origin", "log_points_world", "depth_colors", "log_association",
-    "log_accumulated_candidates", "log_training_step", "curb_colors", "log_tracker_frame", "log_curbs", "log_filtered_curb",
-    "recording", "default_blueprint", "log_annotation_context", "log_rig", "log_pose", "log_trajectory",
-    "log_sweep", "log_camera_image", "log_hdmap_curbs", "log_drive_static", 
+    "WORLD",
+    "EGO",
+    "HDMAP_CURBS",
+    "TRAJECTORY",
+    "CANDIDATES",
+    "CLUSTERS",
+    "FILTERED",
+    "AXIS",
+    "sensor_path",
+    "image_path",
+    "log_origin",
+    "log_points_world",
+    "depth_colors",
+    "log_association",
+    "log_accumulated_candidates",
+    "log_training_step",
+    "curb_colors",
+    "log_tracker_frame",
+    "log_curbs",
+    "log_filtered_curb",
+    "recording",
+    "default_blueprint",
+    "log_annotation_context",
+    "log_rig",
+    "log_pose",
+    "log_trajectory",
+    "log_sweep",
+    "log_camera_image",
+    "log_hdmap_curbs",
+    "log_drive_static",
 ]
 
 WORLD = "world"
@@ -56,8 +80,9 @@ def image_path(camera: str) -> str:
 
 
 @contextmanager
-def recording(path: str | Path, application_id: str = "curbkit",
-              blueprint: rrb.Blueprint | None = None) -> Iterator[rr.RecordingStream]:
+def recording(
+    path: str | Path, application_id: str = "curbkit", blueprint: rrb.Blueprint | None = None
+) -> Iterator[rr.RecordingStream]:
     """A recording streamed to ``path`` (written atomically: to ``path.partial``, renamed on success)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -87,11 +112,15 @@ def default_blueprint(cameras: list[str]) -> rrb.Blueprint:
 def pipeline_blueprint(cameras: list[str]) -> rrb.Blueprint:
     """The main job's recording: the world, the cameras, and the evaluation plots."""
     views = [rrb.Spatial2DView(name=c, origin=image_path(c)) for c in cameras]
-    plots = rrb.Tabs(rrb.TimeSeriesView(name="error per segment along the route", origin="evaluation/segment_error"),
-                     rrb.TimeSeriesView(name="precision", origin="evaluation/precision"),
-                     rrb.TimeSeriesView(name="recall", origin="evaluation/recall"))
+    plots = rrb.Tabs(
+        rrb.TimeSeriesView(name="error per segment along the route", origin="evaluation/segment_error"),
+        rrb.TimeSeriesView(name="precision", origin="evaluation/precision"),
+        rrb.TimeSeriesView(name="recall", origin="evaluation/recall"),
+    )
     return rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(name="world", origin=WORLD), rrb.Vertical(*views, plots), column_shares=[3, 2]),
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="world", origin=WORLD), rrb.Vertical(*views, plots), column_shares=[3, 2]
+        ),
         collapse_panels=True,
     )
 
@@ -109,14 +138,21 @@ def log_rig(rec: rr.RecordingStream, rig: Rig) -> None:
         rec.log(sensor_path(name), rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
     v = rig.vehicle
     center = (v.box_min + v.box_max) / 2
-    rec.log(f"{EGO}/body", rr.Boxes3D(centers=[center], half_sizes=[(v.box_max - v.box_min) / 2],
-                                      colors=[(200, 30, 30)]), static=True)
+    rec.log(
+        f"{EGO}/body",
+        rr.Boxes3D(centers=[center], half_sizes=[(v.box_max - v.box_min) / 2], colors=[(200, 30, 30)]),
+        static=True,
+    )
 
 
 def log_origin(rec: rr.RecordingStream, origin_utm: np.ndarray, epsg: int | None) -> None:
-    rec.log(ORIGIN_DOC, rr.TextDocument(
-        f"3D positions are UTM minus the local origin E={origin_utm[0]:.3f} N={origin_utm[1]:.3f} "
-        f"(EPSG:{epsg})"), static=True)
+    rec.log(
+        ORIGIN_DOC,
+        rr.TextDocument(
+            f"3D positions are UTM minus the local origin E={origin_utm[0]:.3f} N={origin_utm[1]:.3f} (EPSG:{epsg})"
+        ),
+        static=True,
+    )
 
 
 def log_pose(rec: rr.RecordingStream, T_utm_base: np.ndarray, origin_utm: np.ndarray) -> None:
@@ -124,8 +160,11 @@ def log_pose(rec: rr.RecordingStream, T_utm_base: np.ndarray, origin_utm: np.nda
 
 
 def log_trajectory(rec: rr.RecordingStream, T_utm_base: np.ndarray, origin_utm: np.ndarray) -> None:
-    rec.log(TRAJECTORY, rr.LineStrips3D([T_utm_base[:, :3, 3] - origin_utm], colors=[(0, 200, 255)], radii=0.05),
-            static=True)
+    rec.log(
+        TRAJECTORY,
+        rr.LineStrips3D([T_utm_base[:, :3, 3] - origin_utm], colors=[(0, 200, 255)], radii=0.05),
+        static=True,
+    )
 
 
 def log_sweep(rec: rr.RecordingStream, sweep: LidarSweep) -> None:
@@ -150,12 +189,16 @@ def log_camera_image(rec: rr.RecordingStream, image: CameraImage, jpeg_quality: 
 def log_hdmap_curbs(rec: rr.RecordingStream, curbs: list[CurbLine], origin_utm: np.ndarray) -> None:
     strips = [c.points_utm - origin_utm for c in curbs]
     colors = [(250, 200, 0) if c.properties.get("lowered") else (0, 220, 60) for c in curbs]
-    rec.log(HDMAP_CURBS, rr.LineStrips3D(strips, colors=colors, radii=0.04, labels=[c.id for c in curbs],
-                                         show_labels=False), static=True)
+    rec.log(
+        HDMAP_CURBS,
+        rr.LineStrips3D(strips, colors=colors, radii=0.04, labels=[c.id for c in curbs], show_labels=False),
+        static=True,
+    )
 
 
-def log_points_world(rec: rr.RecordingStream, path: str, points_utm: np.ndarray, origin_utm: np.ndarray,
-                     static: bool = False, **kwargs) -> None:
+def log_points_world(
+    rec: rr.RecordingStream, path: str, points_utm: np.ndarray, origin_utm: np.ndarray, static: bool = False, **kwargs
+) -> None:
     rec.log(path, rr.Points3D(np.asarray(points_utm, dtype=np.float64) - origin_utm, **kwargs), static=static)
 
 
@@ -165,8 +208,17 @@ def depth_colors(rng: np.ndarray, near: float = 2.0, far: float = 40.0) -> np.nd
     return (matplotlib.colormaps["turbo_r"](t)[:, :3] * 255).astype(np.uint8)
 
 
-def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result, semantics: dict,
-                    candidates_utm: np.ndarray, images: bool = True, max_points_2d: int = 20000) -> None:
+def log_association(
+    rec: rr.RecordingStream,
+    frame,
+    drive: Drive,
+    cloud,
+    result,
+    semantics: dict,
+    candidates_utm: np.ndarray,
+    images: bool = True,
+    max_points_2d: int = 20000,
+) -> None:
     """One frame of the association stage: per camera (when ``images``) the image, its
     semantics, the projected lidar points coloured by range (at most ``max_points_2d``, an
     even subsample) and the candidates; the candidates in 3D in the base frame (under
@@ -193,14 +245,22 @@ def log_association(rec: rr.RecordingStream, frame, drive: Drive, cloud, result,
 
 def log_accumulated_candidates(rec: rr.RecordingStream, candidates) -> None:
     origin = np.asarray(candidates.meta["local_origin_utm"])
-    rec.log(f"{CANDIDATES}_accumulated", rr.Points3D(candidates.points_utm - origin, colors=[(0, 90, 255)],
-                                                      radii=0.04), static=True)
+    rec.log(
+        f"{CANDIDATES}_accumulated",
+        rr.Points3D(candidates.points_utm - origin, colors=[(0, 90, 255)], radii=0.04),
+        static=True,
+    )
 
 
-
-
-def log_tracker_frame(rec: rr.RecordingStream, frame: int, tracker, roots: list[int], points_utm: np.ndarray,
-                      origin_utm: np.ndarray, events: list[dict]) -> None:
+def log_tracker_frame(
+    rec: rr.RecordingStream,
+    frame: int,
+    tracker,
+    roots: list[int],
+    points_utm: np.ndarray,
+    origin_utm: np.ndarray,
+    events: list[dict],
+) -> None:
     """One frame of the curb tracker: the frame's clusters coloured by the curb they joined,
     their boundary points, and merge events as text on the timeline."""
     rec.set_time("frame", sequence=frame)
@@ -209,11 +269,12 @@ def log_tracker_frame(rec: rr.RecordingStream, frame: int, tracker, roots: list[
         return
     curb = np.where(lab >= 0, np.asarray(roots + [-1])[np.where(lab >= 0, lab, len(roots))], -1)
     log_points_world(rec, CLUSTERS, points_utm, origin_utm, colors=curb_colors(curb), radii=0.05)
-    new = tracker.clusters[len(tracker.clusters) - len(roots):]
+    new = tracker.clusters[len(tracker.clusters) - len(roots) :]
     bnd = [c.boundary for c in new if len(c.boundary)]
     if bnd:
-        log_points_world(rec, f"{CLUSTERS}/boundary", np.concatenate(bnd), origin_utm, colors=[(255, 0, 255)],
-                         radii=0.25)
+        log_points_world(
+            rec, f"{CLUSTERS}/boundary", np.concatenate(bnd), origin_utm, colors=[(255, 0, 255)], radii=0.25
+        )
     for e in events:
         rec.log("events/merges", rr.TextLog(f"frame {frame}: {e['kind']} of curbs {e['curbs']}", level="INFO"))
 
@@ -221,12 +282,20 @@ def log_tracker_frame(rec: rr.RecordingStream, frame: int, tracker, roots: list[
 def log_curbs(rec: rr.RecordingStream, clusters) -> None:
     """The final curbs of the clustering stage, one stable colour per curb (static)."""
     origin = np.asarray(clusters.meta["local_origin_utm"])
-    log_points_world(rec, f"{CLUSTERS}_final", clusters.points_utm, origin, colors=curb_colors(clusters.curb),
-                     radii=0.05)
+    log_points_world(
+        rec, f"{CLUSTERS}_final", clusters.points_utm, origin, colors=curb_colors(clusters.curb), radii=0.05
+    )
 
 
-def log_filtered_curb(rec: rr.RecordingStream, curb: int, points_utm: np.ndarray, result, method: str,
-                      origin_utm: np.ndarray, max_edges: int = 20000) -> None:
+def log_filtered_curb(
+    rec: rr.RecordingStream,
+    curb: int,
+    points_utm: np.ndarray,
+    result,
+    method: str,
+    origin_utm: np.ndarray,
+    max_edges: int = 20000,
+) -> None:
     """One curb through a filter: its unfiltered points, inliers (green) and outliers (red),
     the axis (the medial axis or the fitted curve), and for Delaunay filtering the kept
     simplices' edges (subsampled to ``max_edges``) and the Voronoi subgraph (static)."""
