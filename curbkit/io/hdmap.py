@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from curbkit.geometry.polyline import polyline_length
+
 __all__ = ["HDMapError", "CurbLine", "write_curbs_geojson", "read_curbs_geojson", "utm_epsg"]
 
 
@@ -45,7 +47,7 @@ class CurbLine:
 
     @property
     def length(self) -> float:
-        return float(np.linalg.norm(np.diff(self.points_utm[:, :2], axis=0), axis=1).sum())
+        return polyline_length(self.points_utm[:, :2])
 
 
 def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> None:

@@ -145,8 +145,6 @@ class EvaluationRow:
             ),
         )
 
-    def with_gt_runs(self, runs: int) -> EvaluationRow:
-        return EvaluationRow.from_json({**self.metrics, "gt_runs": int(runs)})
 
     def to_json(self, per_segment: bool = True, pr_curve: bool = True) -> dict:
         """The flat row (``metrics.json``'s ``combinations``; ``table2.json`` leaves out the

@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from curbkit.geometry.polyline import cumulative_length
+
 __all__ = ["curb_line", "sample_curb", "frames_along", "arc_length"]
 
 
 def arc_length(line: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))])
+    """Arc length in the ground plane at every vertex, 0 at the first."""
+    return cumulative_length(line[:, :2])
 
 
 def curb_line(
