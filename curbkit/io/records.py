@@ -145,7 +145,6 @@ class EvaluationRow:
             ),
         )
 
-
     def to_json(self, per_segment: bool = True, pr_curve: bool = True) -> dict:
         """The flat row (``metrics.json``'s ``combinations``; ``table2.json`` leaves out the
         per-segment errors and the precision/recall curve)."""
