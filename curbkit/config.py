@@ -46,6 +46,8 @@ def apply_overrides(cfg: Any, overrides: dict, where: str = "") -> Any:
                 f"config: unknown key '{where.lstrip('.')}{'.' if where else ''}{key}'{hint}; known: {sorted(known)}"
             )
         current = getattr(cfg, key)
+        if current is None and value is not None:  # an optional field switched on: type from its annotation
+            current = _example(str(known[key].type))
         if value is None and "None" in str(known[key].type):  # an optional field may be switched off
             changes[key] = None
         elif is_dataclass(current):
@@ -53,6 +55,13 @@ def apply_overrides(cfg: Any, overrides: dict, where: str = "") -> Any:
         else:
             changes[key] = _coerce(current, value, f"{where.lstrip('.')}{'.' if where else ''}{key}")
     return dataclasses.replace(cfg, **changes)
+
+
+def _example(annotation: str) -> Any:
+    """A value of the type an optional field's annotation names (``float | None`` -> 0.0), for
+    checking what YAML gives it; None (anything goes) for other annotations."""
+    kinds = [t.strip() for t in annotation.split("|") if t.strip() != "None"]
+    return {"bool": False, "float": 0.0, "int": 0, "str": ""}.get(kinds[0]) if len(kinds) == 1 else None
 
 
 def _coerce(current: Any, value: Any, name: str) -> Any:

@@ -24,18 +24,19 @@ processes: cluster -> filter -> evaluate) -> export -> tables -> report -> recor
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-import yaml
 from joblib import Parallel, delayed
 from tqdm.auto import tqdm
 
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
+from curbkit.io.artifacts import CurbClusters, read_meta
 from curbkit.io.curbmap import export_curbs
 from curbkit.io.drive import Drive
 from curbkit.io.files import atomic_write_json
@@ -129,7 +130,8 @@ def _branch(
             layout.cluster_dir(sem, method),
             progress=False,
         )
-    noise = (yaml.safe_load((curbs_path.parent / "clustering.yaml").read_text()) or {}).get("noise_points")
+    noise = (read_meta(curbs_path) or {}).get("noise")
+    clusters = functools.cache(lambda: CurbClusters.load(curbs_path))  # loaded once, by the first evaluation that runs
     rows = []
     for filt in config.filters:
         combo = Combination(sem, method, filt)
@@ -137,7 +139,7 @@ def _branch(
             if filt != "none":
                 run_filter(replace(config.filter, method=filt), curbs_path, layout.filter_dir(combo), progress=False)
         with clock(f"evaluate-{combo.slug}"):
-            rows.append(run_evaluation(combo, layout, truth).to_json())
+            rows.append(run_evaluation(combo, layout, truth, clusters=clusters).to_json())
     return {"sem": sem, "method": method, "rows": rows, "seconds": clock.seconds, "noise_points": noise}
 
 

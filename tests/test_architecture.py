@@ -15,8 +15,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "curbkit"
-#: imported inside functions on purpose: heavy (torch) or optional at run time
-LAZY_OK = ("torch", "curbkit.segmentation", "sklearn", "open3d")
+#: imported inside functions on purpose: heavy and needed by few verbs (torch and the segmenter
+#: modules that import it, scikit-learn, Open3D)
+LAZY_OK = ("torch", "sklearn", "open3d", "curbkit.segmentation.infer", "curbkit.segmentation.train")
 #: argument-parser builders are long lists of options, not logic
 LONG_OK = {"build_parser"}
 MAX_LONG = 3

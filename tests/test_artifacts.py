@@ -17,6 +17,7 @@ from curbkit.io.artifacts import (
     FilteredCurbsError,
     read_key,
     stage_key,
+    upstream_key,
 )
 from curbkit.io.files import save_npz
 from curbkit.stages.clustering import run_cluster
@@ -81,11 +82,12 @@ def test_stage_keys_rerun_exactly_what_depends_on_a_change(ci_candidates, tmp_pa
     curbs = run_cluster(ClusterConfig(), cands, tmp_path / "cl", progress=False)
     filtered = run_filter(FilterConfig(method="ransac"), curbs, tmp_path / "f", progress=False)
     k_curbs, k_filtered = read_key(curbs), read_key(filtered)
-    # another filter's parameters do not touch this filter's result
+    stamp = filtered.stat().st_mtime_ns
+    # another filter's parameters do not touch this filter's result: the file is not rewritten
     run_filter(
         FilterConfig(method="ransac", delaunay=DelaunayParams(keep_m=0.3)), curbs, tmp_path / "f", progress=False
     )
-    assert read_key(filtered) == k_filtered
+    assert read_key(filtered) == k_filtered and filtered.stat().st_mtime_ns == stamp
     # the candidates change upstream (another key): clustering and filtering both run again
     c = Candidates.load(cands)
     c.meta["key"] = "changed upstream"
@@ -94,3 +96,17 @@ def test_stage_keys_rerun_exactly_what_depends_on_a_change(ci_candidates, tmp_pa
     assert read_key(curbs) != k_curbs
     run_filter(FilterConfig(method="ransac"), curbs, tmp_path / "f", progress=False)
     assert read_key(filtered) != k_filtered
+
+
+def test_a_damaged_or_keyless_upstream_file_is_never_mistaken_for_another(tmp_path):
+    (tmp_path / "empty.npz").write_bytes(b"")
+    (tmp_path / "cut.npz").write_bytes(b"PK\x03\x04 truncated")
+    assert read_key(tmp_path / "empty.npz") is None and read_key(tmp_path / "cut.npz") is None
+    assert read_key(tmp_path / "missing.npz") is None
+    f = _filtered()
+    f.meta = {}  # written without a key (by hand, or by an older curbkit): keyed by its content
+    f.save(tmp_path / "keyless.npz")
+    first = upstream_key(tmp_path / "keyless.npz")
+    f.points["candidate"] = f.points["candidate"][::-1].copy()
+    f.save(tmp_path / "keyless.npz")
+    assert upstream_key(tmp_path / "keyless.npz") != first and first.startswith("sha256:")

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -57,13 +58,32 @@ def stage_key(stage: str, config, version: int, upstream: list[str] | tuple = ()
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def read_key(path: str | Path) -> str | None:
-    """The ``meta["key"]`` of an artifact file without loading its arrays (None when unreadable)."""
+def read_meta(path: str | Path) -> dict | None:
+    """The ``meta`` of an artifact file without loading its arrays (None when missing or damaged)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            return json.loads(str(z["meta"])).get("key")
-    except (OSError, KeyError, ValueError):
+            return json.loads(str(z["meta"]))
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
         return None
+
+
+def read_key(path: str | Path) -> str | None:
+    """The ``meta["key"]`` of an artifact file (None when missing, damaged or without a key)."""
+    meta = read_meta(path)
+    return meta.get("key") if isinstance(meta, dict) else None
+
+
+def upstream_key(path: str | Path) -> str:
+    """What a downstream stage keys on: the artifact's own key, or, for a file without one (written
+    by hand or by an older curbkit), a digest of its bytes."""
+    key = read_key(path)
+    if key:
+        return key
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 22), b""):
+            h.update(block)
+    return "sha256:" + h.hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -100,6 +120,7 @@ class Artifact:
     TABLES: ClassVar[dict[str, Table]] = {}
     FORMAT_VERSION: ClassVar[int] = 1
     ERROR: ClassVar[type[Exception]] = ArtifactError
+    FILENAME: ClassVar[str] = "artifact.npz"  # the name a stage gives the file in its directory
     HINT: ClassVar[str] = "artifact not found"
     meta: dict
 
@@ -224,6 +245,7 @@ class Candidates(Artifact):
         ),
     }
     ERROR: ClassVar[type[Exception]] = CandidatesError
+    FILENAME: ClassVar[str] = "candidates.npz"
     HINT: ClassVar[str] = "candidates file not found (run `python -m curbkit associate`)"
 
     def __init__(self, points: dict, frames: dict, meta: dict | None = None):
@@ -290,6 +312,7 @@ class CurbClusters(Artifact):
         ),
     }
     ERROR: ClassVar[type[Exception]] = CurbClustersError
+    FILENAME: ClassVar[str] = "curbs.npz"
     HINT: ClassVar[str] = "curbs file not found (run `python -m curbkit cluster`)"
 
     def __init__(self, points: dict, curbs: dict, meta: dict | None = None):
@@ -361,6 +384,7 @@ class FilteredCurbs(Artifact):
     }
     FORMAT_VERSION: ClassVar[int] = 2
     ERROR: ClassVar[type[Exception]] = FilteredCurbsError
+    FILENAME: ClassVar[str] = "filtered.npz"
     HINT: ClassVar[str] = "filtered curbs file not found (run `python -m curbkit filter`)"
 
     def __init__(self, points: dict, axes: dict, curbs: dict, meta: dict | None = None):

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.io.records import Combination
 
 __all__ = ["RunLayout"]
@@ -34,13 +35,13 @@ class RunLayout:
         return self.root / f"associate-{semantics}"
 
     def candidates(self, semantics: str) -> Path:
-        return self.association_dir(semantics) / "candidates.npz"
+        return self.association_dir(semantics) / Candidates.FILENAME
 
     def cluster_dir(self, semantics: str, method: str) -> Path:
         return self.root / f"cluster-{semantics}-{method}"
 
     def curbs(self, semantics: str, method: str) -> Path:
-        return self.cluster_dir(semantics, method) / "curbs.npz"
+        return self.cluster_dir(semantics, method) / CurbClusters.FILENAME
 
     def filter_dir(self, combo: Combination) -> Path:
         return self.root / f"cluster-{combo.slug}"
@@ -49,7 +50,7 @@ class RunLayout:
         """The filtered curbs of a combination; for filter ``none``, the clusters themselves."""
         if combo.filter == "none":
             return self.curbs(combo.semantics, combo.clustering)
-        return self.filter_dir(combo) / "filtered.npz"
+        return self.filter_dir(combo) / FilteredCurbs.FILENAME
 
     def evaluation(self, combo: Combination) -> Path:
         return self.root / "evaluation" / f"{combo.slug}.json"

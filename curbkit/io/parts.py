@@ -4,8 +4,8 @@ interruption and resumes at the first part that is missing (or was written with 
 ``parts = ResumableParts(directory, key, load)``; ``parts.done(k)`` says whether part ``k`` is on
 disk with this ``key`` (a damaged part counts as missing), ``parts.first_missing()`` where work
 resumes, ``parts.write(k, artifact)`` saves one (the artifact's ``save(path)``, which is atomic),
-``parts.load_all(n)`` the parts 0..n-1 that exist, ``parts.clear()`` removes them once the stage
-has written its result.  Any artifact with ``.meta['key']`` and ``.save(path)`` works.
+``parts.load_all()`` every part seen or written so far, ``parts.clear()`` removes them once the stage
+has written its result.  Any artifact of :mod:`curbkit.io.artifacts` (``.meta['key']``, ``.save(path)``) works.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from curbkit.io.artifacts import read_key
 
 __all__ = ["ResumableParts"]
 
@@ -37,13 +39,8 @@ class ResumableParts:
         return self._done[k]
 
     def _valid(self, k: int) -> bool:
-        p = self.path(k)
-        if not p.exists():
-            return False
-        try:
-            return self._load(p).meta.get("key") == self.key
-        except Exception:  # a damaged part is simply recomputed
-            return False
+        """On disk with this key (a damaged part reads as no key, and is recomputed)."""
+        return read_key(self.path(k)) == self.key
 
     def first_missing(self) -> int:
         k = 0

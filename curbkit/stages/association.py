@@ -127,16 +127,18 @@ def association_key(cfg: AssociationConfig, drive: Drive, semantics_key: str = "
     if cfg.semantics == "model" and _checkpoint(cfg).is_file():
         model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()[:16]
     drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
-    return stage_key("associate", cfg, ASSOCIATION_VERSION, [drive_key, model, semantics_key])
+    return stage_key(
+        "associate", cfg, (ASSOCIATION_VERSION, Candidates.FORMAT_VERSION), [drive_key, model, semantics_key]
+    )
 
 
 def _semantics_key(semantics) -> str:
+    """A given semantic source's key: its ``cache_key``, else its module and qualified name (a
+    function's own, an instance's class's)."""
     if semantics is None:
         return ""
-    return (
-        getattr(semantics, "cache_key", None)
-        or f"{type(semantics).__module__}.{getattr(semantics, '__qualname__', type(semantics).__qualname__)}"
-    )
+    named = semantics if hasattr(semantics, "__qualname__") else type(semantics)
+    return getattr(semantics, "cache_key", None) or f"{named.__module__}.{named.__qualname__}"
 
 
 def run_associate(
@@ -160,7 +162,7 @@ def run_associate(
     key = association_key(cfg, drive, _semantics_key(semantics)) + ("" if max_frames is None else f"-first{max_frames}")
     if result.exists() and summary.exists() and not overwrite and read_key(result) == key:
         log.info("candidates %s already computed with this config; skipping", result)
-        observer.candidates(Candidates.load(result))
+        observer.candidates(result)
         return result
     parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
     window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / next(iter(drive.rig.cameras.values())).rate_hz
@@ -181,7 +183,7 @@ def run_associate(
     meta["events"] = [e for p in parts_done for e in p.meta.get("events", [])]
     cands = _deduplicate(Candidates.concatenate(parts_done, meta))
     cands.save(result)
-    observer.candidates(cands)
+    observer.candidates(result)
     atomic_write_text(summary, yaml.safe_dump(_stats(cands, key, cfg, drive), sort_keys=False))
     parts.clear()
     return result

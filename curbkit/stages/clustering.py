@@ -17,9 +17,10 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.clustering import ALGORITHM_VERSION, ClusterConfig, CurbTracker, principal_path
+from curbkit.algorithms.clustering import ALGORITHM_VERSION, METHODS, ClusterConfig, CurbTracker, principal_path
 from curbkit.config import to_dict
-from curbkit.io.artifacts import Candidates, CurbClusters, CurbClustersError, read_key, stage_key
+from curbkit.geometry.arrays import group_rows
+from curbkit.io.artifacts import Candidates, CurbClusters, CurbClustersError, read_key, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
 from curbkit.observer import NULL_OBSERVER, StageObserver
 
@@ -28,13 +29,10 @@ __all__ = ["CurbClusters", "CurbClustersError", "run_cluster", "track", "cluster
 log = logging.getLogger(__name__)
 
 
-def _frame_bounds(frame: np.ndarray, reverse: bool) -> tuple[np.ndarray, list[tuple[int, int]]]:
-    """Rows in frame order and each frame's (start, end) in that order."""
-    order = np.argsort(frame, kind="stable")
-    fr = frame[order]
-    starts = np.flatnonzero(np.concatenate([[True], fr[1:] != fr[:-1]])) if len(fr) else np.zeros(0, int)
-    bounds = list(zip(starts, np.append(starts[1:], len(fr))))
-    return order, bounds[::-1] if reverse else bounds
+def _frame_rows(frame: np.ndarray, reverse: bool) -> list[np.ndarray]:
+    """Each frame's rows (in row order), frame after frame (last first with ``reverse``)."""
+    groups = [g for g in group_rows(frame, int(frame.max()) + 1) if len(g)] if len(frame) else []
+    return groups[::-1] if reverse else groups
 
 
 def track(
@@ -51,11 +49,10 @@ def track(
     points_utm = np.asarray(points_utm, dtype=np.float64)
     frame = np.asarray(frame)
     tr = CurbTracker(cfg)
-    order, bounds = _frame_bounds(frame, reverse)
+    groups = _frame_rows(frame, reverse)
     times = []
     origin = np.zeros(3) if origin_utm is None else np.asarray(origin_utm, dtype=np.float64)
-    for a, b in tqdm(bounds, desc=f"cluster ({cfg.method})", unit="frame", disable=not progress):
-        rows = order[a:b]
+    for rows in tqdm(groups, desc=f"cluster ({cfg.method})", unit="frame", disable=not progress):
         f = int(frame[rows[0]])
         t = time.perf_counter()
         n_events = len(tr.events)
@@ -67,8 +64,12 @@ def track(
 
 
 def cluster_key(cfg: ClusterConfig, candidates_path: str | Path) -> str:
-    """The stage key: the config, the tracker's version and the candidates' own key."""
-    return stage_key("cluster", cfg, ALGORITHM_VERSION, [read_key(candidates_path) or str(candidates_path)])
+    """The stage key: the config (of the chosen method only: the other methods' parameters do not
+    change the result), the tracker's and the artifact's versions and the candidates' own key."""
+    config = {k: v for k, v in to_dict(cfg).items() if k not in METHODS or k == cfg.method}
+    return stage_key(
+        "cluster", config, (ALGORITHM_VERSION, CurbClusters.FORMAT_VERSION), [upstream_key(candidates_path)]
+    )
 
 
 def _clusters(
@@ -132,7 +133,7 @@ def run_cluster(
     key = cluster_key(cfg, candidates_path)
     if result.exists() and summary.exists() and not overwrite and read_key(result) == key:
         log.info("curbs %s already computed with this config; skipping", result)
-        observer.curbs(CurbClusters.load(result))
+        observer.curbs(result)
         return result
     cands = Candidates.load(candidates_path)
     origin = np.asarray(cands.meta.get("local_origin_utm", cands.points_utm.mean(0) if len(cands) else np.zeros(3)))
@@ -143,7 +144,7 @@ def run_cluster(
     elapsed = time.perf_counter() - t0
     clusters = _clusters(cands, labels, curbs, origin, cfg, key, candidates_path)
     clusters.save(result)
-    observer.curbs(clusters)
+    observer.curbs(result)
     table = clusters.curbs
     stats = {
         "key": key,

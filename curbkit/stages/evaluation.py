@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -33,7 +34,7 @@ from curbkit.algorithms.evaluation import (
 )
 from curbkit.algorithms.ground_truth import curb_runs
 from curbkit.geometry.polyline import polyline_length
-from curbkit.io.artifacts import CurbClusters, FilteredCurbs, read_key, stage_key
+from curbkit.io.artifacts import CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
@@ -240,19 +241,20 @@ def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth:
 
 
 def run_evaluation(
-    combo: Combination, layout: RunLayout, truth: GroundTruth, clusters: CurbClusters | None = None
+    combo: Combination,
+    layout: RunLayout,
+    truth: GroundTruth,
+    clusters: Callable[[], CurbClusters] | None = None,
 ) -> EvaluationRow:
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
-    (``clusters``: the combination's clusters when the caller has them loaded already; a
-    ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
+    (``clusters``: a loader of the combination's clusters that the caller shares between its
+    evaluations; a ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
     scored = layout.filtered(combo)
-    key = stage_key(
-        "evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION, [read_key(scored) or str(scored), truth.key]
-    )
+    key = stage_key("evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION, [upstream_key(scored), truth.key])
     cache = layout.evaluation(combo)
     row = _cached(cache, key)
     if row is None:
-        clusters = clusters or CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
-        row = _score(combo, clusters, layout, truth)
+        loaded = clusters() if clusters else CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
+        row = _score(combo, loaded, layout, truth)
         atomic_write_text(cache, json.dumps({"key": key, "row": row}))
     return EvaluationRow.from_json(row)

@@ -19,7 +19,7 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.filtering import ALGORITHM_VERSION, FILTERS, DelaunayParams, FilterError, RansacParams
 from curbkit.config import to_dict
-from curbkit.io.artifacts import CurbClusters, FilteredCurbs, FilteredCurbsError, read_key, stage_key
+from curbkit.io.artifacts import CurbClusters, FilteredCurbs, FilteredCurbsError, read_key, stage_key, upstream_key
 from curbkit.observer import NULL_OBSERVER, StageObserver
 
 __all__ = ["FilterConfig", "FilteredCurbs", "FilteredCurbsError", "run_filter", "filter_curbs", "filter_key"]
@@ -97,7 +97,7 @@ def filter_key(cfg: FilterConfig, curbs_path: str | Path) -> str:
     """The stage key: the chosen filter and its parameters (the other filters' do not change the
     result), the filters' version and the curbs' own key."""
     params = {"method": cfg.method, "params": to_dict(cfg.method_params())}
-    return stage_key("filter", params, ALGORITHM_VERSION, [read_key(curbs_path) or str(curbs_path)])
+    return stage_key("filter", params, (ALGORITHM_VERSION, FilteredCurbs.FORMAT_VERSION), [upstream_key(curbs_path)])
 
 
 def run_filter(
@@ -118,6 +118,7 @@ def run_filter(
     key = filter_key(cfg, curbs_path)
     if result.exists() and not overwrite and read_key(result) == key:
         log.info("filtered curbs %s already computed; skipping", result)
+        observer.filtered(result)
         return result
     clusters = CurbClusters.load(curbs_path)
     t = time.perf_counter()
@@ -133,4 +134,5 @@ def run_filter(
         "seconds": round(time.perf_counter() - t, 3),
     }
     filtered.save(result)
+    observer.filtered(result)
     return result

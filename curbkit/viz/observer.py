@@ -9,10 +9,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.viz.rerun_log import (
     log_accumulated_candidates,
     log_association,
     log_curbs,
+    log_filtered,
     log_filtered_curb,
     log_tracker_frame,
     log_training_step,
@@ -34,17 +36,21 @@ class RerunObserver:
             self.rec, frame, drive, cloud, result, semantics, candidates_utm, images=frame.index % self.image_every == 0
         )
 
-    def candidates(self, candidates) -> None:
-        log_accumulated_candidates(self.rec, candidates)
+    def candidates(self, path) -> None:
+        log_accumulated_candidates(self.rec, Candidates.load(path))
 
     def tracker_frame(self, frame, tracker, roots, points_utm, origin_utm, events) -> None:
         log_tracker_frame(self.rec, frame, tracker, roots, points_utm, np.asarray(origin_utm), events)
 
-    def curbs(self, clusters) -> None:
-        log_curbs(self.rec, clusters)
+    def curbs(self, path) -> None:
+        log_curbs(self.rec, CurbClusters.load(path))
 
     def filtered_curb(self, curb, points_utm, result, method, origin_utm) -> None:
         log_filtered_curb(self.rec, curb, points_utm, result, method, np.asarray(origin_utm))
+
+    def filtered(self, path) -> None:
+        fc = FilteredCurbs.load(path)
+        log_filtered(self.rec, fc, fc.meta.get("method", "filter"), np.asarray(fc.meta["local_origin_utm"]))
 
     def training_step(self, entry) -> None:
         log_training_step(self.rec, entry)

@@ -17,12 +17,12 @@ from curbkit.io.records import Combination, EvaluationRow
 from curbkit.viz.rerun_log import (
     CANDIDATES,
     CLUSTERS,
-    FILTERED,
     curb_colors,
     default_blueprint,
     image_path,
     log_camera_image,
     log_drive_static,
+    log_filtered,
     log_points_world,
     log_pose,
     log_sweep,
@@ -152,17 +152,7 @@ def _log_results(
         fc = FilteredCurbs.load(p)
         if fname == combo.filter:
             pts = fc.points_utm
-        log_points_world(
-            rec,
-            f"{FILTERED}/{fname}/points",
-            fc.points_utm,
-            origin,
-            colors=curb_colors(fc.curb),
-            radii=0.04,
-            static=True,
-        )
-        strips = [c - origin for pieces in fc.curves() for c in pieces if len(c) >= 2]
-        rec.log(f"{FILTERED}/{fname}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06), static=True)
+        log_filtered(rec, fc, fname, origin)
     if drive.curbs and len(pts):
         d, _ = CurbIndex(drive.curbs).query(pts)
         palette = np.array([[40, 200, 60], [240, 220, 0], [255, 140, 0], [230, 30, 30]], np.uint8)

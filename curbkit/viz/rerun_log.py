@@ -46,6 +46,7 @@ __all__ = [
     "curb_colors",
     "log_tracker_frame",
     "log_curbs",
+    "log_filtered",
     "log_filtered_curb",
     "recording",
     "default_blueprint",
@@ -285,6 +286,21 @@ def log_curbs(rec: rr.RecordingStream, clusters) -> None:
     log_points_world(
         rec, f"{CLUSTERS}_final", clusters.points_utm, origin, colors=curb_colors(clusters.curb), radii=0.05
     )
+
+
+def log_filtered(rec: rr.RecordingStream, filtered, name: str, origin_utm: np.ndarray, static: bool = True) -> None:
+    """A filter's result: every curb's kept points in its colour and the curves (the axes)."""
+    log_points_world(
+        rec,
+        f"{FILTERED}/{name}/points",
+        filtered.points_utm,
+        origin_utm,
+        colors=curb_colors(filtered.curb),
+        radii=0.04,
+        static=static,
+    )
+    strips = [c - origin_utm for pieces in filtered.curves() for c in pieces if len(c) >= 2]
+    rec.log(f"{FILTERED}/{name}/curves", rr.LineStrips3D(strips, colors=[(255, 200, 0)], radii=0.06), static=static)
 
 
 def log_filtered_curb(
