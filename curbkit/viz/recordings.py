@@ -10,6 +10,7 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.algorithms.route import route_position
+from curbkit.geometry.arrays import group_rows
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.io.drive import Drive
 from curbkit.io.layout import RunLayout
@@ -78,27 +79,19 @@ def log_evaluation(
     rec.reset_time()
 
 
-def _frame_rows(frame_of_row: np.ndarray, n_frames: int) -> tuple[np.ndarray, np.ndarray]:
-    """Rows sorted by frame and each frame's bounds in that order: rows of frame f are
-    ``order[bounds[f]:bounds[f + 1]]``."""
-    order = np.argsort(frame_of_row, kind="stable")
-    return order, np.searchsorted(frame_of_row[order], np.arange(n_frames + 1))
-
-
 def _log_frames(rec, drive: Drive, cands: Candidates, clusters: CurbClusters, progress: bool) -> None:
     """Per frame: the pose, the candidates, the clusters coloured by the curb they joined."""
     origin, t0 = drive.local_origin_utm, drive.t0_ns * 1e-9
     n = int(cands.frame.max(initial=-1)) + 1
-    order, bounds = _frame_rows(cands.frame, n)
-    c_order, c_bounds = _frame_rows(clusters.points["frame"], n)
+    rows_of, cluster_rows_of = group_rows(cands.frame, n), group_rows(clusters.points["frame"], n)
     stamps = dict(zip(cands.frames["index"].tolist(), cands.frames["stamp"].tolist()))
     for f in tqdm(sorted(stamps), desc="pipeline.rrd", unit="frame", disable=not progress):
         rec.set_time("frame", sequence=int(f))
         rec.set_time("sensor_time", timestamp=t0 + stamps[f])
         log_pose(rec, drive.poses.at(stamps[f]), origin)
-        rows = order[bounds[f] : bounds[f + 1]] if f < n else np.zeros(0, int)
+        rows = rows_of[f] if f < n else np.zeros(0, int)
         log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=[(0, 90, 255)], radii=0.05)
-        crow = c_order[c_bounds[f] : c_bounds[f + 1]] if f < n else np.zeros(0, int)
+        crow = cluster_rows_of[f] if f < n else np.zeros(0, int)
         log_points_world(
             rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]), radii=0.05
         )
@@ -108,13 +101,13 @@ def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bo
     """Every ``image_every``-th frame: the camera images, their semantics, the candidates' pixels."""
     cams = list(drive.rig.cameras)
     n = int(cands.frame.max(initial=-1)) + 1
-    order, bounds = _frame_rows(cands.frame, n)
+    rows_of = group_rows(cands.frame, n)
     stamps = set(cands.frames["index"].tolist())
     for frame in drive.frames(step=image_every, with_labels=with_labels):
         if frame.index not in stamps:
             continue
         rec.set_time("frame", sequence=frame.index)
-        rows = order[bounds[frame.index] : bounds[frame.index + 1]] if frame.index < n else order[:0]
+        rows = rows_of[frame.index] if frame.index < n else np.zeros(0, int)
         for name, im in frame.images.items():
             root = image_path(name)
             rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))
