@@ -1,0 +1,87 @@
+"""The lidar curb detector on constructed streets (known curbs, 16 to 128 beams) and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from curbkit.lidar import LidarCurbParams, detect_curb_points, detect_curbs, rings_from_elevation
+from curbkit.sim.scans import street_scan
+
+HALF = 4.0  # the constructed street's curbs stand at y = +-4 m
+
+
+def _scores(pts, rings, on_curb, mask, within_m=20.0):
+    """Precision (detections within 0.2 m of a curb's top edge line, ground plane) and the share of
+    (ring, side) curb crossings within ``within_m`` that got a detection."""
+    d_edge = np.abs(np.abs(pts[:, 1]) - HALF)
+    side = np.sign(pts[:, 1]).astype(int)
+    truth = on_curb & (np.hypot(pts[:, 0], pts[:, 1]) < within_m)
+    crossed = set(zip(rings[truth], side[truth]))
+    found = set(zip(rings[truth & mask], side[truth & mask]))
+    precision = float(np.mean(d_edge[mask] <= 0.2)) if mask.any() else 0.0
+    return precision, len(found & crossed) / max(len(crossed), 1)
+
+
+@pytest.mark.parametrize("channels, min_crossings", [(16, 0.6), (32, 0.8), (64, 0.9), (128, 0.95)])
+def test_curbs_are_found_on_sparse_and_dense_lidars(channels, min_crossings):
+    precisions, recalls = [], []
+    for seed, (crown, slope, curb, height) in enumerate(
+        ((0.0025, 0.02, 0.12, 1.9), (0.0015, 0.01, 0.08, 2.1), (0.0035, 0.03, 0.18, 2.3))
+    ):
+        pts, rings, on_curb = street_scan(
+            channels=channels,
+            columns=1024 if channels < 128 else 2048,
+            seed=seed,
+            crown=crown,
+            sidewalk_slope=slope,
+            curb_m=curb,
+            height_m=height,
+        )
+        p, r = _scores(pts, rings, on_curb, detect_curb_points(pts, rings))
+        precisions.append(p)
+        recalls.append(r)
+    assert min(precisions) >= 0.75 and np.mean(precisions) >= 0.9, precisions  # worst: an 18 cm curb, sensor 2.3 m high
+    assert np.mean(recalls) >= min_crossings, recalls
+
+
+def test_cars_walls_and_the_road_itself_are_not_curb():
+    pts, rings, _ = street_scan(channels=64)
+    mask = detect_curb_points(pts, rings)
+    ay = np.abs(pts[:, 1])
+    assert not mask[ay > 8.0].any(), "the walls' feet are not curbs"
+    on_cars = (ay > 2.0) & (ay < 3.7) & (pts[:, 2] > -1.8)  # the parked cars' sides and fronts
+    assert mask[on_cars].mean() < 0.01
+    assert mask[ay < 3.0].sum() < 0.01 * mask.sum(), "the open road holds no detections"
+    flat, flat_rings, _ = street_scan(channels=64, curb_m=0.0)  # the same street without the step
+    assert detect_curb_points(flat, flat_rings).sum() < 0.05 * mask.sum()
+
+
+def test_rings_from_elevation_match_the_sensor_rings():
+    pts, rings, _ = street_scan(channels=32)
+    derived = rings_from_elevation(pts)
+    assert len(np.unique(derived)) == 32
+    # the same ring partition, numbered from the lowest laser up
+    pairs = np.unique(np.c_[rings, derived], axis=0)
+    assert len(pairs) == 32
+    assert np.array_equal(detect_curb_points(pts, rings), detect_curb_points(pts))
+
+
+def test_bad_input_gets_a_status_not_a_crash():
+    assert detect_curbs(np.zeros((0, 3))).status == "empty sweep"
+    assert detect_curbs(np.full((200, 3), np.nan)).status == "too few finite points in range"
+    sky = np.random.default_rng(0).normal(size=(500, 3)) * 30 + [0, 0, 40]
+    assert detect_curbs(sky).status == "no ground found"
+    pts, rings, _ = street_scan(channels=32)
+    holes = pts.copy()
+    holes[::7] = np.nan
+    r = detect_curbs(holes, rings)
+    assert r.status == "ok" and r.counts["nonfinite"] == len(pts[::7]) and not r.mask[::7].any()
+    assert r.mask.sum() > 0.6 * detect_curb_points(pts, rings).sum()
+    with pytest.raises(ValueError, match=r"points must be \(N, 3\)"):
+        detect_curbs(np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="rings must be"):
+        detect_curbs(pts, rings[:-1])
+    with pytest.raises(TypeError, match="unknown parameter"):
+        detect_curbs(pts, rings, window=1.0)
+    assert LidarCurbParams().min_step_m < LidarCurbParams().max_step_m
