@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.classes import CLASS_ID
+from curbkit.cli import main
+from curbkit.io.artifacts import Candidates
 from curbkit.lidar import LidarCurbParams, detect_curb_points, detect_curbs, rings_from_elevation
 from curbkit.sim.scans import street_scan
+from curbkit.stages.association import AssociationConfig, run_associate
 
 HALF = 4.0  # the constructed street's curbs stand at y = +-4 m
 
@@ -85,3 +92,37 @@ def test_bad_input_gets_a_status_not_a_crash():
     with pytest.raises(TypeError, match="unknown parameter"):
         detect_curbs(pts, rings, window=1.0)
     assert LidarCurbParams().min_step_m < LidarCurbParams().max_step_m
+
+
+def test_lidar_semantics_in_the_association_stage(ci_drive, tmp_path):
+    """``semantics: lidar``: candidates from the detector, no camera, most of them on the map's curbs."""
+    c = Candidates.load(run_associate(AssociationConfig(semantics="lidar"), ci_drive, tmp_path, progress=False))
+    assert len(c) > 5000 and (c.camera == 255).all() and np.isnan(c.pixel_dist).all()
+    assert (c.range_m <= AssociationConfig().max_range_m + 1e-3).all()
+    dist, _ = CurbIndex(ci_drive.curbs).query(c.points_utm)
+    assert np.mean(dist <= 0.3) > 0.65  # measured 0.78 (0.73 within 0.2 m); the issue's target is 0.9
+    assert np.mean(c.label == CLASS_ID["curb"]) > 0.6
+
+
+def test_the_main_job_runs_on_lidar_semantics(ci_drive_dir, tmp_path):
+    assert (
+        main(
+            [
+                "run",
+                "--data",
+                str(ci_drive_dir),
+                "--semantics",
+                "lidar",
+                "--method",
+                "dbscan",
+                "--out",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    for name in ("table2.md", "metrics.json", "curbs.geojson", "curbs_utm.geojson", "curbs.osm", "pipeline.rrd"):
+        assert (tmp_path / name).is_file(), name
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["main_combination"]["semantics"] == "lidar" and m["main"]["curbs_found"] > 5

@@ -23,6 +23,7 @@ import numpy as np
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.geometry.camera import KannalaBrandt
 from curbkit.geometry.transforms import PoseStream, invert
+from curbkit.lidar import LidarCurbParams, detect_curbs
 
 EGO_VEHICLE = CLASS_ID["ego_vehicle"]
 UNLABELED = CLASS_ID["unlabeled"]
@@ -53,6 +54,9 @@ class FusedCloud:
     t_ref: float
     dropped_time: int  # points whose time lies outside the pose stream
     dropped_nonfinite: int  # NaN / inf coordinates or times
+    ring: np.ndarray | None = None  # (N,) laser index per point, when every sweep reports it
+    sweep: np.ndarray | None = None  # (N,) int32 which of the fused sweeps each point came from
+    sweep_origin: np.ndarray | None = None  # (S, 3) each sweep's sensor position (mid-sweep), base frame at t_ref
 
 
 @dataclass(frozen=True)
@@ -105,30 +109,64 @@ def motion_correct(
 def fuse(
     sweeps: list, T_base_lidar: dict[str, np.ndarray], lidar_names: list[str], poses: PoseStream, t_ref: float
 ) -> FusedCloud:
-    """Motion-correct and concatenate sweeps (``LidarSweep``) into one cloud at ``t_ref``."""
-    pts, times, lid, labels = [], [], [], []
+    """Motion-correct and concatenate sweeps (``LidarSweep``) into one cloud at ``t_ref``, with each
+    point's ring and sweep and each sweep's sensor position (for the lidar curb detector)."""
+    if not sweeps:
+        return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
+    pts, times, lid, labels, rings, which, origins = [], [], [], [], [], [], []
     d_time = d_nonfinite = 0
     have_labels = all(s.label is not None for s in sweeps)
-    for s in sweeps:
+    have_rings = all(s.ring is not None for s in sweeps)
+    T_ref_inv = invert(poses.at(t_ref))
+    for k, s in enumerate(sweeps):
         p, kept, dt, dn = motion_correct(s.points, s.times, T_base_lidar[s.sensor], poses, t_ref)
         pts.append(p)
         times.append(s.times[kept])
         lid.append(np.full(len(p), lidar_names.index(s.sensor), np.uint8))
+        which.append(np.full(len(p), k, np.int32))
         if have_labels:
             labels.append(s.label[kept])
+        if have_rings:
+            rings.append(s.ring[kept])
+        t_mid = float(np.median(s.times[kept])) if kept.any() else t_ref
+        t_mid = t_mid if poses.covers(t_mid) else t_ref
+        origins.append((T_ref_inv @ poses.at(t_mid) @ T_base_lidar[s.sensor])[:3, 3])
         d_time += dt
         d_nonfinite += dn
-    if not sweeps:
-        return FusedCloud(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.uint8), None, t_ref, 0, 0)
+    cat = np.concatenate
     return FusedCloud(
-        np.concatenate(pts),
-        np.concatenate(times),
-        np.concatenate(lid),
-        np.concatenate(labels) if have_labels else None,
+        cat(pts),
+        cat(times),
+        cat(lid),
+        cat(labels) if have_labels else None,
         t_ref,
         d_time,
         d_nonfinite,
+        cat(rings) if have_rings else None,
+        cat(which),
+        np.array(origins),
     )
+
+
+def lidar_curbs(
+    cloud: FusedCloud, max_range_m: float | None = None, params: LidarCurbParams | None = None
+) -> np.ndarray:
+    """Indices into ``cloud`` of the points the lidar curb detector (:mod:`curbkit.lidar`) marks, each
+    sweep detected on its own (its rings, its sensor position); within ``max_range_m`` of the sensor."""
+    if not len(cloud.points) or cloud.sweep is None:
+        return np.zeros(0, np.int64)
+    out = []
+    for k in range(len(cloud.sweep_origin)):
+        rows = np.flatnonzero(cloud.sweep == k)
+        if len(rows) < 10:
+            continue
+        rings = cloud.ring[rows] if cloud.ring is not None else None
+        found = rows[detect_curbs(cloud.points[rows], rings, origin=cloud.sweep_origin[k], params=params).mask]
+        if max_range_m is not None:
+            d = np.linalg.norm(cloud.points[found, :2] - cloud.sweep_origin[k][:2], axis=1)
+            found = found[d <= max_range_m]
+        out.append(found)
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
 def project(

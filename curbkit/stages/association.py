@@ -19,7 +19,7 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.association import associate_frame, fuse
+from curbkit.algorithms.association import FrameAssociation, FusedCloud, associate_frame, fuse, lidar_curbs
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 from curbkit.classes import CURB
 from curbkit.config import ConfigError, to_dict
@@ -28,6 +28,7 @@ from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_ke
 from curbkit.io.drive import Drive
 from curbkit.io.files import atomic_write_text
 from curbkit.io.parts import ResumableParts
+from curbkit.lidar import LidarCurbParams
 from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import project_root
 
@@ -56,7 +57,7 @@ class AssociationConfig:
     sweeps of one camera period around each trigger (each sweep serves its two nearest
     frames, motion-corrected to each) fill in what a single sweep's rings miss."""
 
-    semantics: str = "oracle"  # oracle | degraded | model
+    semantics: str = "oracle"  # oracle | degraded | model | lidar (the lidar curb detector, no camera)
     model_checkpoint: str = "data/models/segmenter.pt"  # semantics 'model'; relative to the project root
     radius_px: float = 3.0
     max_range_m: float = 12.0  # from the camera; 0 disables the limit
@@ -69,6 +70,7 @@ class AssociationConfig:
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
     chunk_frames: int = 20  # frames per resumable part
+    lidar: LidarCurbParams = LidarCurbParams()  # semantics 'lidar': the detector's parameters
 
 
 def _model_source(checkpoint: str, **params) -> SemanticSource:
@@ -92,6 +94,9 @@ def _checkpoint(cfg: AssociationConfig) -> Path:
 
 
 def semantics_for(cfg: AssociationConfig):
+    """The semantic source ``cfg.semantics`` names; None for ``lidar`` (no camera semantics)."""
+    if cfg.semantics == "lidar":
+        return None
     if cfg.semantics == "degraded":
         return make_semantics("degraded", k_px=cfg.degraded_k_px, fp_blobs=cfg.degraded_fp_blobs, seed=cfg.seed)
     if cfg.semantics == "model":
@@ -226,7 +231,7 @@ def _associate_parts(
         parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": images + events}))
 
     for frame in drive.frames(
-        start=first * chunk, stop=max_frames, with_labels=cfg.semantics != "model", sweep_window_s=window
+        start=first * chunk, stop=max_frames, with_labels=cfg.semantics in ("oracle", "degraded"), sweep_window_s=window
     ):
         if frame.index // chunk != k_buf:
             flush()
@@ -328,7 +333,42 @@ def _frame_candidates(
     frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, observer: StageObserver, events: list
 ) -> Candidates:
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
-    sem = {name: semantics(im) for name, im in frame.images.items()}
+    if cfg.semantics == "lidar":
+        res, sem = _lidar_association(cloud, cfg), {}
+    else:
+        sem = {name: semantics(im) for name, im in frame.images.items()}
+        res = _camera_association(cloud, drive, sem, cfg, frame, events)
+    return _frame_artifact(frame, drive, cloud, res, sem, observer)
+
+
+def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssociation:
+    """Semantics ``lidar``: the candidates are the lidar curb detector's points (no camera; the
+    camera fields hold 255 / NaN, ``range_m`` is the distance from the sweep's sensor)."""
+    max_range = cfg.max_range_m if cfg.max_range_m > 0 else None
+    index = lidar_curbs(cloud, max_range, cfg.lidar)
+    n = len(index)
+    rng = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1) if n else []
+    stats = {
+        "points": int(len(cloud.points)),
+        "dropped_time": cloud.dropped_time,
+        "dropped_nonfinite": cloud.dropped_nonfinite,
+        "candidates": n,
+    }
+    return FrameAssociation(
+        cloud,
+        index,
+        np.full(n, 255, np.uint8),
+        np.full(n, np.nan, np.float32),
+        np.full((n, 2), np.nan, np.float32),
+        np.asarray(rng, np.float32),
+        stats,
+    )
+
+
+def _camera_association(
+    cloud, drive: Drive, sem: dict, cfg: AssociationConfig, frame, events: list
+) -> FrameAssociation:
+    """Semantics from the cameras: lidar points within ``radius_px`` of a curb pixel."""
     for name, labels in sem.items():
         if not (labels == CURB).any():
             events.append(
@@ -339,7 +379,7 @@ def _frame_candidates(
                     "reason": "the semantics mark no curb in this image",
                 }
             )
-    res = associate_frame(
+    return associate_frame(
         cloud,
         drive.rig.cameras,
         sem,
@@ -350,6 +390,12 @@ def _frame_candidates(
         rel=cfg.zbuffer_rel,
         max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None,
     )
+
+
+def _frame_artifact(
+    frame, drive: Drive, cloud: FusedCloud, res: FrameAssociation, sem: dict, observer: StageObserver
+) -> Candidates:
+    """One frame's candidates and counts as an artifact part."""
     i = res.index
     T_utm_base = drive.poses.at(frame.stamp)
     n = len(i)

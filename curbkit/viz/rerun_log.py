@@ -229,7 +229,7 @@ def log_association(
     rec.set_time("sensor_time", timestamp=drive.t0_ns * 1e-9 + frame.stamp)
     log_pose(rec, drive.poses.at(frame.stamp), drive.local_origin_utm)
     for ci, (name, cam) in enumerate(drive.rig.cameras.items() if images else ()):
-        if name not in frame.images:
+        if name not in frame.images or name not in semantics:
             continue
         root = image_path(name)
         rec.log(f"{root}/rgb", rr.Image(frame.images[name].image).compress(jpeg_quality=85))
