@@ -138,3 +138,19 @@ def test_beam_noise_must_be_a_non_negative_number(tmp_path):
     d["sensors"]["lidar_fl"]["beam_model"]["range_noise_std"] = "3cm"
     with pytest.raises(CalibrationError, match=r"sensor 'lidar_fl': field 'beam_model.range_noise_std'"):
         Rig.load(write(tmp_path, d))
+
+
+def test_lidar_models_of_the_built_in_rig():
+    from curbkit.io.rig import LIDAR_MODELS, CalibrationError, lidar_beam
+    from curbkit.sim.config import load_drive_config
+
+    beams = {m: lidar_beam(m) for m in LIDAR_MODELS}
+    assert [b.channels for b in beams.values()] == [32, 64, 128]
+    assert beams["HDL-64E"].vertical_angles_deg[0] == 2.0 and beams["HDL-64E"].vertical_angles_deg[-1] == -24.33
+    assert np.allclose(np.diff(beams["OS1-128"].vertical_angles_deg), 45.0 / 127, atol=1e-3)
+    assert default_rig().lidars["lidar_fl"].beam == lidar_beam("VLP-32C")  # the default rig as before
+    rig = default_rig(lidar_model="OS1-128")
+    assert all(lid.beam.channels == 128 for lid in rig.lidars.values())
+    with pytest.raises(CalibrationError, match="lidar model 'VLP-16'"):
+        lidar_beam("VLP-16")
+    assert load_drive_config("ci", {"sensors": {"lidar_model": "HDL-64E"}}).sensors.lidar_model == "HDL-64E"

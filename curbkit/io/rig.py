@@ -51,6 +51,15 @@ VLP32C_VERTICAL_ANGLES_DEG: tuple[float, ...] = (
 )  # fmt: skip
 
 
+# Velodyne HDL-64E (S2/S3): two blocks of 32 lasers, the upper from +2.0 to -8.33 degrees (about
+# 1/3 degree apart), the lower from -8.83 to -24.33 degrees (1/2 degree apart), per its manual.
+HDL64E_VERTICAL_ANGLES_DEG: tuple[float, ...] = tuple(
+    round(float(a), 3) for a in (*np.linspace(2.0, -8.33, 32), *np.linspace(-8.83, -24.33, 32))
+)
+# Ouster OS1-128 (uniform beam spacing): 128 beams over the 45 degree vertical field of view.
+OS1_128_VERTICAL_ANGLES_DEG: tuple[float, ...] = tuple(round(float(a), 4) for a in np.linspace(-22.5, 22.5, 128))
+
+
 @dataclass(frozen=True)
 class BeamModel:
     """A spinning lidar: one column of lasers fired ``columns`` times per revolution."""
@@ -430,11 +439,31 @@ def camera_extrinsic(position, yaw_deg: float, pitch_down_deg: float, roll_deg: 
     return make_T(R, position)
 
 
+#: name -> (vertical angles, range noise 1 sigma (m), max range (m)) of the built-in rig's lidars
+LIDAR_MODELS: dict[str, tuple[tuple[float, ...], float, float]] = {
+    "VLP-32C": (VLP32C_VERTICAL_ANGLES_DEG, 0.03, 100.0),
+    "HDL-64E": (HDL64E_VERTICAL_ANGLES_DEG, 0.02, 120.0),
+    "OS1-128": (OS1_128_VERTICAL_ANGLES_DEG, 0.02, 120.0),
+}
+
+
+def lidar_beam(model: str = "VLP-32C", columns: int = 1024) -> BeamModel:
+    """A spinning lidar of the built-in rig by name (:data:`LIDAR_MODELS`): its real vertical angles,
+    ``columns`` firings per turn, its range noise (1 sigma, from the data sheets: VLP-32C 3 cm,
+    HDL-64E 2 cm, OS1-128 2 cm)."""
+    if model not in LIDAR_MODELS:
+        raise CalibrationError(f"lidar model {model!r}: expected one of {sorted(LIDAR_MODELS)}")
+    angles, noise, max_range = LIDAR_MODELS[model]
+    return BeamModel(
+        name=model, vertical_angles_deg=angles, columns=columns, range_noise_std=noise, max_range=max_range
+    )
+
+
 def lidar_extrinsic(position, roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
     return make_T(rpy_to_matrix(*np.radians([roll_deg, pitch_deg, yaw_deg])), position)
 
 
-def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
+def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0, lidar_model: str = "VLP-32C") -> Rig:
     """A 12 m bus with two front-corner lidars (VLP-32C, tilted outward) and two front fisheyes.
 
     The rear axle (base origin, on the ground) is 3.3 m ahead of the rear end, so the front
@@ -458,7 +487,7 @@ def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0) -> Rig:
             model=KannalaBrandt.from_kalibr(**fisheye),
             rate_hz=camera_rate_hz,
         )
-    beam = BeamModel(name="VLP-32C", vertical_angles_deg=VLP32C_VERTICAL_ANGLES_DEG, columns=lidar_columns)
+    beam = lidar_beam(lidar_model, lidar_columns)
     lidars = {}
     for name, side in (("lidar_fl", 1.0), ("lidar_fr", -1.0)):
         lidars[name] = LidarSensor(
