@@ -92,6 +92,7 @@ class LidarCurbs:
     rings: np.ndarray  # (N,) int32: the ring of each point (-1: none)
     status: str = "ok"
     counts: dict = field(default_factory=dict)
+    step_m: np.ndarray | None = None  # (N,) float32: the ring-wise height step at each point (NaN: no feature)
 
 
 def _params(params: LidarCurbParams | None, overrides: dict) -> LidarCurbParams:
@@ -318,8 +319,10 @@ def _detect(idx, q, h, ring, n, p: LidarCurbParams, counts: dict) -> LidarCurbs:
     score[o] = np.where(cand, np.clip(step / p.max_step_m, 0, 1) * np.clip(1 - rough / p.max_rough_m, 0, 1), 0)
     height = np.full(n, np.nan, np.float32)
     height[o] = hh
+    steps = np.full(n, np.nan, np.float32)
+    steps[o] = np.where(band & (step > 0), step, np.nan)
     counts.update({"ground_band": int(band.sum()), "step_candidates": int(cand.sum()), "curb": int(mask.sum())})
-    return LidarCurbs(mask, score, height, ring, "ok", counts)
+    return LidarCurbs(mask, score, height, ring, "ok", counts, steps)
 
 
 def detect_curb_points(points: np.ndarray, rings: np.ndarray | None = None, **params) -> np.ndarray:

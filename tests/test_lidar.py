@@ -126,3 +126,17 @@ def test_the_main_job_runs_on_lidar_semantics(ci_drive_dir, tmp_path):
         assert (tmp_path / name).is_file(), name
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["main_combination"]["semantics"] == "lidar" and m["main"]["curbs_found"] > 5
+
+
+def test_fused_semantics_drop_what_the_lidar_sees_flat(ci_drive, tmp_path):
+    """``fused``: the shipped segmenter's candidates, less those the lidar sees on a flat surface, plus
+    lidar curb points in the camera's curb corridor: more precise than ``model``, about as many."""
+    index = CurbIndex(ci_drive.curbs)
+    got = {}
+    for sem in ("model", "fused"):
+        c = Candidates.load(
+            run_associate(AssociationConfig(semantics=sem), ci_drive, tmp_path / sem, progress=False, max_frames=12)
+        )
+        got[sem] = (len(c), float(np.mean(index.query(c.points_utm)[0] <= 0.2)))
+    assert got["fused"][1] > got["model"][1], got
+    assert got["fused"][0] > 0.7 * got["model"][0], got

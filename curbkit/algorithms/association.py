@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.geometry.camera import KannalaBrandt
@@ -150,23 +151,28 @@ def fuse(
 
 def lidar_curbs(
     cloud: FusedCloud, max_range_m: float | None = None, params: LidarCurbParams | None = None
-) -> np.ndarray:
-    """Indices into ``cloud`` of the points the lidar curb detector (:mod:`curbkit.lidar`) marks, each
-    sweep detected on its own (its rings, its sensor position); within ``max_range_m`` of the sensor."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lidar curb detector (:mod:`curbkit.lidar`) on every sweep of ``cloud`` on its own (its
+    rings, its sensor position): (indices of the points it marks within ``max_range_m`` of the
+    sensor, the ring-wise height step of every point of ``cloud``, NaN where it has none)."""
+    steps = np.full(len(cloud.points), np.nan, np.float32)
     if not len(cloud.points) or cloud.sweep is None:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), steps
     out = []
     for k in range(len(cloud.sweep_origin)):
         rows = np.flatnonzero(cloud.sweep == k)
         if len(rows) < 10:
             continue
         rings = cloud.ring[rows] if cloud.ring is not None else None
-        found = rows[detect_curbs(cloud.points[rows], rings, origin=cloud.sweep_origin[k], params=params).mask]
+        res = detect_curbs(cloud.points[rows], rings, origin=cloud.sweep_origin[k], params=params)
+        if res.step_m is not None:
+            steps[rows] = res.step_m
+        found = rows[res.mask]
         if max_range_m is not None:
             d = np.linalg.norm(cloud.points[found, :2] - cloud.sweep_origin[k][:2], axis=1)
             found = found[d <= max_range_m]
         out.append(found)
-    return np.concatenate(out) if out else np.zeros(0, np.int64)
+    return (np.concatenate(out) if out else np.zeros(0, np.int64)), steps
 
 
 def project(
@@ -312,3 +318,42 @@ def associate_frame(
     index = np.flatnonzero(best <= radius_px)
     stats["candidates"] = int(len(index))
     return FrameAssociation(cloud, index, best_cam[index], best[index], best_uv[index], best_rng[index], stats)
+
+
+def fuse_camera_lidar(
+    camera: FrameAssociation,
+    lidar_index: np.ndarray,
+    step_m: np.ndarray,
+    radius_px: float,
+    confirm_m: float,
+    flat_m: float,
+) -> FrameAssociation:
+    """Semantics ``fused``: the camera's candidates in a wide corridor (``camera`` associated with a
+    radius larger than ``radius_px``) that the lidar detector marks, and those within ``radius_px``
+    of a curb pixel unless the lidar saw a flat surface there (a ring-wise step under ``flat_m`` at the
+    point and no lidar curb detection within ``confirm_m``: a curb-coloured stripe or shadow on the
+    road).  Where the lidar saw nothing (occluded, out of its field) the camera's word stands."""
+    cloud = camera.cloud
+    marked = np.isin(camera.index, lidar_index)
+    near = np.zeros(len(camera.index), bool)
+    core = camera.pixel_dist <= radius_px
+    if len(lidar_index) and core.any():
+        d, _ = cKDTree(cloud.points[lidar_index]).query(cloud.points[camera.index[core]])
+        near[core] = d <= confirm_m
+    flat = step_m[camera.index] < flat_m  # NaN (no lidar feature there) is not flat
+    keep = marked | (core & (near | ~flat))
+    stats = {
+        **camera.stats,
+        "candidates": int(keep.sum()),
+        "lidar/marked": int(marked.sum()),
+        "lidar/flat_dropped": int((core & flat & ~near & ~marked).sum()),
+    }
+    return FrameAssociation(
+        cloud,
+        camera.index[keep],
+        camera.camera[keep],
+        camera.pixel_dist[keep],
+        camera.uv[keep],
+        camera.range_m[keep],
+        stats,
+    )

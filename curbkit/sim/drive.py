@@ -30,7 +30,7 @@ from pyproj import Transformer
 from scipy.spatial.transform import Rotation
 from tqdm.auto import tqdm
 
-from curbkit.config import to_dict
+from curbkit.config import ConfigError, apply_overrides, to_dict
 from curbkit.geometry.transforms import make_T
 from curbkit.io.bag import BagWriter, compressed_image_msg, odometry_msg, pointcloud2_msg, tf_static_msg
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
@@ -104,13 +104,22 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     return out
 
 
+def _recorded_config(recorded) -> dict | None:
+    """A drive's recorded config with the fields it predates at their defaults (a field added later
+    defaults to what older drives did, so they stay current); None when it does not parse."""
+    try:
+        return to_dict(apply_overrides(DriveConfig(), recorded)) if isinstance(recorded, dict) else None
+    except ConfigError:
+        return None
+
+
 def _drive_is_current(out: Path, cfg: DriveConfig, overwrite: bool) -> bool:
     """Whether ``out`` already holds this drive at this format version; raise if it may not be replaced."""
     manifest_path = out / "drive.yaml"
     if out.exists():
         if manifest_path.exists() and not overwrite:
             manifest = yaml.safe_load(manifest_path.read_text())
-            if manifest.get("config") != to_dict(cfg):
+            if _recorded_config(manifest.get("config")) != to_dict(cfg):
                 raise FileExistsError(
                     f"{out}: a drive generated with a different config is there; "
                     "pass overwrite=True (--overwrite) to replace it"

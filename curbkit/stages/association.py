@@ -12,14 +12,21 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.association import FrameAssociation, FusedCloud, associate_frame, fuse, lidar_curbs
+from curbkit.algorithms.association import (
+    FrameAssociation,
+    FusedCloud,
+    associate_frame,
+    fuse,
+    fuse_camera_lidar,
+    lidar_curbs,
+)
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
 from curbkit.classes import CURB
 from curbkit.config import ConfigError, to_dict
@@ -57,7 +64,7 @@ class AssociationConfig:
     sweeps of one camera period around each trigger (each sweep serves its two nearest
     frames, motion-corrected to each) fill in what a single sweep's rings miss."""
 
-    semantics: str = "oracle"  # oracle | degraded | model | lidar (the lidar curb detector, no camera)
+    semantics: str = "oracle"  # oracle | degraded | model | lidar (the lidar curb detector, no camera) | fused
     model_checkpoint: str = "data/models/segmenter.pt"  # semantics 'model'; relative to the project root
     radius_px: float = 3.0
     max_range_m: float = 12.0  # from the camera; 0 disables the limit
@@ -70,7 +77,10 @@ class AssociationConfig:
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
     chunk_frames: int = 20  # frames per resumable part
-    lidar: LidarCurbParams = LidarCurbParams()  # semantics 'lidar': the detector's parameters
+    lidar: LidarCurbParams = LidarCurbParams()  # semantics 'lidar' and 'fused': the detector's parameters
+    fused_corridor_px: float = 10.0  # semantics 'fused': lidar curb points within this of a model curb pixel, ...
+    fused_confirm_m: float = 0.3  # ... and model candidates (within radius_px) unless the lidar saw a flat surface:
+    fused_flat_m: float = 0.02  # a ring-wise step under this and no lidar curb point within fused_confirm_m
 
 
 def _model_source(checkpoint: str, **params) -> SemanticSource:
@@ -99,7 +109,7 @@ def semantics_for(cfg: AssociationConfig):
         return None
     if cfg.semantics == "degraded":
         return make_semantics("degraded", k_px=cfg.degraded_k_px, fp_blobs=cfg.degraded_fp_blobs, seed=cfg.seed)
-    if cfg.semantics == "model":
+    if cfg.semantics in ("model", "fused"):  # fused: the shipped segmenter's curbs, checked by the lidar
         return make_semantics("model", checkpoint=_checkpoint(cfg))
     return make_semantics(cfg.semantics)
 
@@ -129,7 +139,7 @@ def association_key(cfg: AssociationConfig, drive: Drive, semantics_key: str = "
     the config it was generated with), the segmenter checkpoint (``model``: a retrained model
     invalidates the candidates) and a given semantic source's key."""
     model = ""
-    if cfg.semantics == "model" and _checkpoint(cfg).is_file():
+    if cfg.semantics in ("model", "fused") and _checkpoint(cfg).is_file():
         model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()[:16]
     drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
     return stage_key(
@@ -335,6 +345,11 @@ def _frame_candidates(
     cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
     if cfg.semantics == "lidar":
         res, sem = _lidar_association(cloud, cfg), {}
+    elif cfg.semantics == "fused":
+        sem = {name: semantics(im) for name, im in frame.images.items()}
+        wide = _camera_association(cloud, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
+        found, steps = lidar_curbs(cloud, cfg.max_range_m if cfg.max_range_m > 0 else None, cfg.lidar)
+        res = fuse_camera_lidar(wide, found, steps, cfg.radius_px, cfg.fused_confirm_m, cfg.fused_flat_m)
     else:
         sem = {name: semantics(im) for name, im in frame.images.items()}
         res = _camera_association(cloud, drive, sem, cfg, frame, events)
@@ -345,7 +360,7 @@ def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssoci
     """Semantics ``lidar``: the candidates are the lidar curb detector's points (no camera; the
     camera fields hold 255 / NaN, ``range_m`` is the distance from the sweep's sensor)."""
     max_range = cfg.max_range_m if cfg.max_range_m > 0 else None
-    index = lidar_curbs(cloud, max_range, cfg.lidar)
+    index, _ = lidar_curbs(cloud, max_range, cfg.lidar)
     n = len(index)
     rng = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1) if n else []
     stats = {
