@@ -249,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--semantics",
             default=None,
-            help="model | oracle | degraded | lidar | fused (run: default model, plus oracle when the drive has label images)",
+            help="model | oracle | degraded | lidar (the lidar curb detector) | fused (model checked by the lidar); "
+            "run: default model, plus oracle when the drive has label images",
         )
         sp.add_argument("--radius-px", type=float, default=None, help="association radius (default 3 px)")
         sp.add_argument("--association-config", default=None, help="YAML overrides of AssociationConfig")
