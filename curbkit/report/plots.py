@@ -499,3 +499,23 @@ def plot_table2(
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(title or ylabel)
     return ax
+
+
+def plot_lidar_curbs(points: np.ndarray, result, ax=None, extent: float = 25.0, title: str = ""):
+    """Bird's-eye view of one sweep and the lidar curb detector's result: returns grey by height
+    above the estimated ground, detections red, step candidates that were not kept orange."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 8))
+    h = np.nan_to_num(result.height_m, nan=1.0)
+    ax.scatter(points[:, 0], points[:, 1], s=0.3, c=np.clip(h, -0.2, 0.6), cmap="Greys", vmin=-0.3, vmax=0.8)
+    cand = (result.score > 0) & ~result.mask
+    ax.scatter(points[cand, 0], points[cand, 1], s=2, c="tab:orange", label="step, not kept")
+    ax.scatter(points[result.mask, 0], points[result.mask, 1], s=3, c="tab:red", label="curb")
+    ax.set_xlim(-extent, extent)
+    ax.set_ylim(-extent, extent)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(fontsize=7, markerscale=4)
+    ax.set_title(title or f"{int(result.mask.sum()):,} curb returns of {len(points):,} ({result.status})")
+    return ax
