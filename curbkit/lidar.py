@@ -186,8 +186,8 @@ def _features(s: np.ndarray, z: np.ndarray, high: np.ndarray, p: LidarCurbParams
     sums = (_cumulative(z), _cumulative(z * z))
     ml, rl = _side(sums, lo_out, lo_in)
     mr, rr = _side(sums, hi_in, hi_out)
-    low = _cumulative(high)
-    low = low[hi_out] == low[lo_out]
+    c_high = _cumulative(high)
+    low = c_high[hi_out] == c_high[lo_out]
     ok = (lo_in - lo_out >= p.min_side_points) & (hi_out - hi_in >= p.min_side_points)
     return np.where(ok, np.abs(mr - ml), 0.0), (ml + mr) / 2, np.maximum(rl, rr), low
 

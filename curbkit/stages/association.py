@@ -82,6 +82,11 @@ class AssociationConfig:
     fused_confirm_m: float = 0.3  # ... and model candidates (within radius_px) unless the lidar saw a flat surface:
     fused_flat_m: float = 0.02  # a ring-wise step under this and no lidar curb point within fused_confirm_m
 
+    @property
+    def range_limit_m(self) -> float | None:
+        """The association's range limit, None when switched off (``max_range_m`` 0)."""
+        return self.max_range_m if self.max_range_m > 0 else None
+
 
 def _model_source(checkpoint: str, **params) -> SemanticSource:
     from curbkit.segmentation.infer import Segmenter  # torch is imported only when a model is asked for
@@ -348,7 +353,7 @@ def _frame_candidates(
     elif cfg.semantics == "fused":
         sem = {name: semantics(im) for name, im in frame.images.items()}
         wide = _camera_association(cloud, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
-        found, steps = lidar_curbs(cloud, cfg.max_range_m if cfg.max_range_m > 0 else None, cfg.lidar)
+        found, steps = lidar_curbs(cloud, cfg.range_limit_m, cfg.lidar)
         res = fuse_camera_lidar(wide, found, steps, cfg.radius_px, cfg.fused_confirm_m, cfg.fused_flat_m)
     else:
         sem = {name: semantics(im) for name, im in frame.images.items()}
@@ -359,8 +364,7 @@ def _frame_candidates(
 def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssociation:
     """Semantics ``lidar``: the candidates are the lidar curb detector's points (no camera; the
     camera fields hold 255 / NaN, ``range_m`` is the distance from the sweep's sensor)."""
-    max_range = cfg.max_range_m if cfg.max_range_m > 0 else None
-    index, _ = lidar_curbs(cloud, max_range, cfg.lidar)
+    index, _ = lidar_curbs(cloud, cfg.range_limit_m, cfg.lidar)
     n = len(index)
     rng = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1) if n else []
     stats = {
@@ -403,7 +407,7 @@ def _camera_association(
         window_px=cfg.zbuffer_window_px,
         margin_m=cfg.zbuffer_margin_m,
         rel=cfg.zbuffer_rel,
-        max_range_m=cfg.max_range_m if cfg.max_range_m > 0 else None,
+        max_range_m=cfg.range_limit_m,
     )
 
 
