@@ -38,17 +38,24 @@ curb literature; every threshold is a field of :class:`LidarCurbParams`):
    constructed streets this lifts precision from 0.93-0.97 to 0.97-1.00 for 16-128 beams at the
    same crossing recall (128 beams: 0.99 -> 0.95); on the ci drive from 0.66 to 0.73.
 
+**Speed**: the per-point passes are compiled with numba (``cache=True``: compiled once per machine,
+about 11 s, then loaded in 0.5 s): the ground grid and ring order are counting passes (no sort), the
+ring windows four pointers that only move forward over prefix sums, the high-return test and the
+continuity test grids.  One 64-beam sweep of 96,740 points takes 8-9 ms on one core, 0.11x the plain
+height-range baseline's time and 0.25x the NumPy version this replaced, with identical detections
+(``benchmarks/bench_lidar.py``).
+
 Bad input never raises deep inside: an empty sweep, non-finite points, a sweep with no ground or no
 ring structure give an all-False mask with ``status`` saying why.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
-from scipy.ndimage import binary_dilation, median_filter, minimum_filter1d
-from scipy.spatial import cKDTree
+from numba import njit
 
 __all__ = ["LidarCurbParams", "LidarCurbs", "detect_curbs", "detect_curb_points", "rings_from_elevation"]
 
@@ -104,129 +111,300 @@ def _params(params: LidarCurbParams | None, overrides: dict) -> LidarCurbParams:
 
 
 def rings_from_elevation(points: np.ndarray, origin=(0.0, 0.0, 0.0), gap_deg: float = 0.12) -> np.ndarray:
-    """Ring index per point from its elevation angle seen from ``origin``: elevations sorted, a new
-    ring wherever consecutive distinct elevations are more than ``gap_deg`` apart."""
-    q = np.asarray(points, dtype=np.float64) - np.asarray(origin, dtype=np.float64)
-    el = np.degrees(np.arctan2(q[:, 2], np.hypot(q[:, 0], q[:, 1])))
-    order = np.argsort(el, kind="stable")
-    starts = np.concatenate([[False], np.diff(el[order]) > gap_deg])
-    rings = np.empty(len(q), np.int32)
-    rings[order] = np.cumsum(starts)
+    """Ring index per point from its elevation angle seen from ``origin``: a new ring wherever
+    consecutive occupied elevations (in bins of 0.005 degrees: a counting pass, no sort) lie more
+    than ``gap_deg`` apart; -1 for non-finite points."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    use, r, _, _ = _polar(pts, np.asarray(origin, dtype=np.float64), 0.0, np.inf)
+    return _elevation_rings(pts, use, np.asarray(origin, dtype=np.float64), r, gap_deg)
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def _atan2(y, x):  # pragma: no cover - compiled
+    """atan2 to 4e-8 rad (a minimax polynomial on [0, 1], octants by symmetry): 4x libm's."""
+    ax, ay = abs(x), abs(y)
+    hi, lo = max(ax, ay), min(ax, ay)
+    if hi == 0.0:
+        return 0.0
+    t = lo / hi
+    t2 = t * t
+    a = -0.0040540580
+    for c in (0.0218612288, -0.0559098861, 0.0964200441, -0.1390853351, 0.1994653599, -0.3332985605, 0.9999993329):
+        a = a * t2 + c
+    a *= t
+    if ay > ax:
+        a = math.pi / 2 - a
+    if x < 0:
+        a = math.pi - a
+    return -a if y < 0 else a
+
+
+@njit(cache=True, nogil=True)
+def _polar(pts, origin, min_r, max_r):  # pragma: no cover - compiled
+    """Per point: in range (finite, ``min_r`` <= range <= ``max_r``), ground-plane range and azimuth
+    about ``origin``; and the number of non-finite points."""
+    n = len(pts)
+    use = np.zeros(n, np.bool_)
+    r = np.full(n, np.nan)
+    az = np.full(n, np.nan)
+    nonfinite = 0
+    for i in range(n):
+        x, y, z = pts[i, 0] - origin[0], pts[i, 1] - origin[1], pts[i, 2] - origin[2]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            nonfinite += 1
+            continue
+        r[i] = math.sqrt(x * x + y * y)
+        az[i] = _atan2(y, x)
+        use[i] = min_r <= r[i] <= max_r
+    return use, r, az, nonfinite
+
+
+@njit(cache=True, nogil=True)
+def _elevation_rings(pts, use, origin, r, gap_deg):  # pragma: no cover - compiled
+    res = 0.005
+    n_bins = int(180.0 / res) + 2
+    b = np.full(len(pts), -1, np.int64)
+    occupied = np.zeros(n_bins, np.bool_)
+    for i in range(len(pts)):
+        if use[i]:
+            b[i] = int((math.degrees(_atan2(pts[i, 2] - origin[2], r[i])) + 90.0) / res)
+            occupied[b[i]] = True
+    ring_of_bin = np.full(n_bins, -1, np.int64)
+    ring, last = -1, -(10**9)
+    for k in range(n_bins):
+        if occupied[k]:
+            if ring < 0 or (k - last) * res > gap_deg:
+                ring += 1
+            ring_of_bin[k] = ring
+            last = k
+    rings = np.full(len(pts), -1, np.int32)
+    for i in range(len(pts)):
+        if b[i] >= 0:
+            rings[i] = ring_of_bin[b[i]]
     return rings
 
 
-def _ground(xy: np.ndarray, z: np.ndarray, r: np.ndarray, p: LidarCurbParams) -> np.ndarray:
-    """Ground height under every point (NaN where its sector has no ground), from the polar grid."""
+def _ground(az: np.ndarray, r: np.ndarray, z: np.ndarray, p: LidarCurbParams) -> np.ndarray:
+    """Ground height under every point (NaN where its cell has no ground), from the polar grid
+    (``az`` azimuth in radians, ``r`` range in the ground plane; NaN: not in range)."""
     n_sec = max(1, int(round(360.0 / p.sector_deg)))
     n_bin = max(1, int(np.ceil(p.max_range_m / p.bin_m)))
-    sec = ((np.degrees(np.arctan2(xy[:, 1], xy[:, 0])) + 180.0) / (360.0 / n_sec)).astype(np.int64) % n_sec
-    rbin = np.minimum((r / p.bin_m).astype(np.int64), n_bin - 1)
-    cell = sec * n_bin + rbin
-    order = _sort_small_ints(cell)
-    sorted_cell = cell[order]
-    start = np.flatnonzero(np.concatenate([[True], sorted_cell[1:] != sorted_cell[:-1]]))
-    grid = np.full(n_sec * n_bin, np.inf)
-    grid[sorted_cell[start]] = np.minimum.reduceat(z[order], start)  # the lowest return of each cell
-    near = z - grid[cell] <= p.ground_tol_m  # a cell is ground where a few returns lie on its lowest level
-    grid[np.bincount(cell[near], minlength=n_sec * n_bin) < p.ground_points] = np.inf
-    grid = grid.reshape(n_sec, n_bin)
+    cell, grid = _cell_ground(az, r, z, n_sec, n_bin, p.bin_m, p.ground_tol_m, p.ground_points)
     window = max(1, int(round(p.ground_window_m / p.bin_m)))
-    grid = minimum_filter1d(grid, 2 * window + 1, axis=1, mode="nearest")  # cars' roofs are not ground
-    grid = np.where(np.isfinite(grid), grid, np.nan)
-    smooth = median_filter(
-        np.nan_to_num(grid, nan=np.nanmedian(grid) if np.isfinite(grid).any() else 0.0), size=(3, 1), mode="wrap"
-    )
-    grid = np.where(np.isfinite(grid), np.minimum(grid, smooth + 0.05), np.nan)
-    return grid.reshape(-1)[cell]
+    return np.append(_smooth_ground(grid.reshape(n_sec, n_bin), window), np.nan)[cell]  # cell -1: the NaN
 
 
-def _sort_small_ints(keys: np.ndarray) -> np.ndarray:
-    """Stable argsort of non-negative integer keys; radix passes of 16 bits (numpy sorts 16-bit
-    integers by radix), O(N) where a comparison sort is O(N log N)."""
-    keys = np.asarray(keys, dtype=np.int64)
-    order = np.argsort((keys & 0xFFFF).astype(np.uint16), kind="stable")
-    shift = 16
-    while (keys >> shift).any():
-        order = order[np.argsort(((keys[order] >> shift) & 0xFFFF).astype(np.uint16), kind="stable")]
-        shift += 16
-    return order
-
-
-def _ring_order(rings: np.ndarray, az: np.ndarray) -> np.ndarray:
-    """Points sorted by ring, then azimuth (in 2^16 bins of the turn)."""
-    azbin = ((az + np.pi) * (65535 / (2 * np.pi))).astype(np.int64)
-    return _sort_small_ints(rings.astype(np.int64) * 65536 + azbin)
-
-
-def _cumulative(values: np.ndarray) -> np.ndarray:
-    """Prefix sums with a leading 0: the sum of ``values[a:b]`` is ``c[b] - c[a]``."""
-    c = np.empty(len(values) + 1)
-    c[0] = 0.0
-    np.cumsum(values, out=c[1:])
-    return c
-
-
-def _side(sums: tuple, a: np.ndarray, b: np.ndarray):
-    """Per window side ``[a, b)``: mean z and its standard deviation, from prefix sums of z, z^2."""
-    cz, czz = (c[b] - c[a] for c in sums)
-    n = np.maximum(b - a, 1)
-    mz = cz / n
-    return mz, np.sqrt(np.maximum(czz / n - mz**2, 0.0))
-
-
-def _features(s: np.ndarray, z: np.ndarray, high: np.ndarray, p: LidarCurbParams):
-    """Per point (in ring order; ``s`` arc length made increasing across rings): the step between
-    the two sides of its window (arc length ``gap_m``..``window_m`` before and after it: a ring
-    that meets a curb at a grazing angle runs down the face over most of a metre, so the face
-    itself is left out), the sides' larger roughness, and whether the window stays low."""
-    lo_out = np.searchsorted(s, s - p.window_m, side="left")
-    lo_in = np.searchsorted(s, s - p.gap_m, side="right")
-    hi_in = np.searchsorted(s, s + p.gap_m, side="left")
-    hi_out = np.searchsorted(s, s + p.window_m, side="right")
-    sums = (_cumulative(z), _cumulative(z * z))
-    ml, rl = _side(sums, lo_out, lo_in)
-    mr, rr = _side(sums, hi_in, hi_out)
-    c_high = _cumulative(high)
-    low = c_high[hi_out] == c_high[lo_out]
-    ok = (lo_in - lo_out >= p.min_side_points) & (hi_out - hi_in >= p.min_side_points)
-    return np.where(ok, np.abs(mr - ml), 0.0), (ml + mr) / 2, np.maximum(rl, rr), low
-
-
-def _localise(cand: np.ndarray, off: np.ndarray, s: np.ndarray, ring: np.ndarray, p: LidarCurbParams) -> np.ndarray:
-    """In every run of consecutive candidates along a ring, the points within ``keep_m`` of the
-    run's point on the face: the one nearest mid-height between the two sides (``off``: its height
-    off mid-height, relative to the step); a run without a point within ``face_tol`` of mid-height
-    never climbed the step (a ring running beside a curb on the road) and is dropped."""
-    if not cand.any():
-        return np.zeros_like(cand)
-    prev = np.concatenate([[False], cand[:-1]])
-    new_ring = np.concatenate([[True], ring[1:] != ring[:-1]])
-    ids = (np.cumsum(cand & (~prev | new_ring)) - 1)[cand]
-    order = np.lexsort((off[cand], ids))
-    first = order[np.concatenate([[True], ids[order][1:] != ids[order][:-1]])]
-    best_s, best_off = np.empty(ids.max() + 1), np.empty(ids.max() + 1)
-    best_s[ids[first]], best_off[ids[first]] = s[cand][first], off[cand][first]
-    out = np.zeros_like(cand)
-    out[cand] = (np.abs(s[cand] - best_s[ids]) <= p.keep_m) & (best_off[ids] <= p.face_tol)
+@njit(cache=True, nogil=True)
+def _smooth_ground(grid, window):  # pragma: no cover - compiled
+    """The cells' ground: per sector the running minimum over ``window`` bins either side (a parked
+    car's roof never becomes ground), then at most 5 cm above the median of the sector and its two
+    neighbours (empty cells counted at the median of all); NaN where a cell has no ground."""
+    n_sec, n_bin = grid.shape
+    low = np.full((n_sec, n_bin), np.nan)
+    for i in range(n_sec):
+        for b in range(n_bin):
+            m = np.inf
+            for k in range(max(b - window, 0), min(b + window + 1, n_bin)):
+                m = min(m, grid[i, k])
+            if m < np.inf:
+                low[i, b] = m
+    finite = low.ravel()[np.isfinite(low.ravel())]
+    fill = np.median(finite) if len(finite) else 0.0
+    out = np.full((n_sec * n_bin), np.nan)
+    for i in range(n_sec):
+        for b in range(n_bin):
+            if not np.isfinite(low[i, b]):
+                continue
+            a, c, e = low[(i - 1) % n_sec, b], low[i, b], low[(i + 1) % n_sec, b]
+            a, e = (a if np.isfinite(a) else fill), (e if np.isfinite(e) else fill)
+            med = max(min(a, c), min(max(a, c), e))
+            out[i * n_bin + b] = min(c, med + 0.05)
     return out
 
 
-def _beside_high(xy: np.ndarray, xy_high: np.ndarray, cell_m: float) -> np.ndarray:
-    """Points with a high return (a wall, a car, a pole) in their ``cell_m`` grid cell or one next to
-    it, in the ground plane: the foot of a vertical surface is a step along the ring too, but other
-    rings hit the same place higher up."""
-    if not len(xy_high) or not len(xy):
-        return np.zeros(len(xy), bool)
-    lo = xy_high.min(0) - cell_m
-    shape = ((xy_high.max(0) - lo) / cell_m).astype(np.int64) + 3
-    grid = np.zeros(shape, bool)
-    ij = ((xy_high - lo) / cell_m).astype(np.int64)
-    grid[ij[:, 0], ij[:, 1]] = True
-    grid = binary_dilation(grid, np.ones((3, 3), bool))
-    ij = np.floor((xy - lo) / cell_m).astype(np.int64)
-    inside = (ij >= 0).all(1) & (ij < shape).all(1)
-    out = np.zeros(len(xy), bool)
-    out[inside] = grid[ij[inside, 0], ij[inside, 1]]
+@njit(cache=True, nogil=True)
+def _cell_ground(az, r, z, n_sec, n_bin, bin_m, tol, min_points):  # pragma: no cover - compiled
+    """Each point's cell (-1: not in range) and per cell the lowest return, where at least
+    ``min_points`` returns lie within ``tol`` of it (else +inf: the cell has no ground)."""
+    n = len(z)
+    cell = np.full(n, -1, np.int64)
+    grid = np.full(n_sec * n_bin, np.inf)
+    for i in range(n):
+        if math.isfinite(r[i]):
+            sec = int((math.degrees(az[i]) + 180.0) / (360.0 / n_sec)) % n_sec
+            cell[i] = sec * n_bin + min(int(r[i] / bin_m), n_bin - 1)
+            grid[cell[i]] = min(grid[cell[i]], z[i])
+    count = np.zeros(n_sec * n_bin, np.int64)
+    for i in range(n):
+        if cell[i] >= 0 and z[i] - grid[cell[i]] <= tol:
+            count[cell[i]] += 1
+    for k in range(n_sec * n_bin):
+        if count[k] < min_points:
+            grid[k] = np.inf
+    return cell, grid
+
+
+def _ring_order(rings: np.ndarray, az: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """The points ``idx`` sorted by ring, then azimuth (in 2^16 bins of the turn); stable."""
+    ring = rings[idx].astype(np.int64)
+    ring -= ring.min()
+    if ring.max() > 1 << 20:  # sparse laser ids: numbered densely first
+        ring = np.unique(ring, return_inverse=True)[1].astype(np.int64)
+    return _counting_order(ring, az, idx)
+
+
+@njit(cache=True, nogil=True)
+def _counting_order(ring, az, idx):  # pragma: no cover - compiled
+    """``idx`` in stable order by (``ring``, azimuth bin): two counting sorts, O(N + keys) where a
+    comparison sort is O(N log N)."""
+    azbin = np.empty(len(idx), np.int64)
+    for i in range(len(idx)):
+        azbin[i] = int((az[idx[i]] + np.pi) * (65535 / (2 * np.pi)))
+    order = _counting_pass(ring, _counting_pass(azbin, np.arange(len(idx))))
+    return idx[order]
+
+
+@njit(cache=True, nogil=True)
+def _counting_pass(keys, src):  # pragma: no cover - compiled
+    """``src`` reordered stably by ``keys[src]``."""
+    start = np.zeros(keys.max() + 2, np.int64)
+    for i in range(len(keys)):
+        start[keys[i] + 1] += 1
+    for k in range(1, len(start)):
+        start[k] += start[k - 1]
+    dst = np.empty(len(src), np.int64)
+    for j in src:
+        dst[start[keys[j]]] = j
+        start[keys[j]] += 1
+    return dst
+
+
+@njit(cache=True, nogil=True)
+def _ring_features(pts, origin, o, h, ring, p):  # pragma: no cover - compiled
+    """Per point in ring order (``o``): the arc length ``s`` (increasing across rings, which a 1 km
+    jump keeps apart), then over the window's two sides (arc length ``gap_m``..``window_m`` before
+    and after the point, found with four pointers that only move forward) the step between the
+    sides' mean heights, their mid-height and the larger side's z standard deviation; and whether
+    the point is a step candidate: in the height band, a step of ``min_step_m``..``max_step_m``,
+    smooth sides, no high return (``h`` above ``max_above_m``) in the window.  ``p``: the
+    parameters as a tuple (see :func:`_kernel_params`)."""
+    window, gap, min_side, band_lo, band_hi, min_step, max_step, max_rough = p
+    n = len(o)
+    x, y, z, hh, rg = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64)
+    for i in range(n):  # gathered once: the passes below read memory in order
+        k = o[i]
+        x[i], y[i], z[i], hh[i], rg[i] = pts[k, 0], pts[k, 1], pts[k, 2] - origin[2], h[k], ring[k]
+    s = np.empty(n)
+    cz = np.zeros(n + 1)
+    czz = np.zeros(n + 1)
+    ch = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        if i == 0:
+            s[i] = 0.0
+        else:
+            ds = math.sqrt((x[i] - x[i - 1]) ** 2 + (y[i] - y[i - 1]) ** 2)
+            s[i] = s[i - 1] + (ds if rg[i] == rg[i - 1] else 1e3)
+        cz[i + 1] = cz[i] + z[i]
+        czz[i + 1] = czz[i] + z[i] * z[i]
+        ch[i + 1] = ch[i] + (hh[i] > band_hi)
+    step = np.zeros(n)
+    steps = np.full(len(pts), np.nan, np.float32)  # per input point: the step where in the band
+    mid = np.full(n, np.nan)
+    rough = np.full(n, np.nan)
+    cand = np.zeros(n, np.bool_)
+    a = b = c = d = 0
+    for i in range(n):
+        while s[a] < s[i] - window:
+            a += 1
+        while b < n and s[b] <= s[i] - gap:
+            b += 1
+        while c < n and s[c] < s[i] + gap:
+            c += 1
+        while d < n and s[d] <= s[i] + window:
+            d += 1
+        if b - a < min_side or d - c < min_side:
+            continue
+        nl, nr = b - a, d - c
+        ml, mr = (cz[b] - cz[a]) / nl, (cz[d] - cz[c]) / nr
+        step[i] = abs(mr - ml)
+        if band_lo <= hh[i] <= band_hi and step[i] > 0:
+            steps[o[i]] = step[i]
+        if not (band_lo <= hh[i] <= band_hi and min_step <= step[i] <= max_step and ch[d] == ch[a]):
+            continue
+        mid[i] = (ml + mr) / 2
+        rough[i] = max(
+            math.sqrt(max((czz[b] - czz[a]) / nl - ml * ml, 0.0)), math.sqrt(max((czz[d] - czz[c]) / nr - mr * mr, 0.0))
+        )
+        cand[i] = rough[i] <= max_rough
+    return s, step, mid, rough, cand, steps
+
+
+def _kernel_params(p: LidarCurbParams) -> tuple:
+    return (
+        p.window_m,
+        p.gap_m,
+        p.min_side_points,
+        -p.max_below_m,
+        p.max_above_m,
+        p.min_step_m,
+        p.max_step_m,
+        p.max_rough_m,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _localise(pos, off, s, ring, keep_m, face_tol):  # pragma: no cover - compiled
+    """Of the candidates (``pos``: their places in ring order, ``off``: their height off
+    mid-height relative to the step, ``s`` arc length), in every run of consecutive candidates along
+    a ring the points within ``keep_m`` of the run's point on the face: the one nearest mid-height
+    between the two sides; a run without a point within ``face_tol`` of mid-height never climbed
+    the step (a ring running beside a curb on the road) and is dropped."""
+    n = len(pos)
+    out = np.zeros(n, np.bool_)
+    start = 0
+    while start < n:
+        end = start + 1
+        while end < n and pos[end] == pos[end - 1] + 1 and ring[end] == ring[end - 1]:
+            end += 1
+        best = start
+        for k in range(start + 1, end):
+            if off[k] < off[best]:
+                best = k
+        if off[best] <= face_tol:
+            for k in range(start, end):
+                out[k] = abs(s[k] - s[best]) <= keep_m
+        start = end
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _beside_high(pts, cand, h, high_m, cell_m):  # pragma: no cover - compiled
+    """Of the points ``cand``, those with a high return (``h`` above ``high_m``: a wall, a car, a pole)
+    in their ``cell_m`` grid cell or one next to it, in the ground plane: the foot of a vertical
+    surface is a step along the ring too, but other rings hit the same place higher up."""
+    out = np.zeros(len(cand), np.bool_)
+    lo_x = lo_y = np.inf
+    hi_x = hi_y = -np.inf
+    for k in range(len(pts)):
+        if h[k] > high_m:
+            lo_x, hi_x = min(lo_x, pts[k, 0]), max(hi_x, pts[k, 0])
+            lo_y, hi_y = min(lo_y, pts[k, 1]), max(hi_y, pts[k, 1])
+    if not len(cand) or lo_x > hi_x:
+        return out
+    lo_x, lo_y = lo_x - cell_m, lo_y - cell_m
+    nx, ny = int((hi_x - lo_x) / cell_m) + 3, int((hi_y - lo_y) / cell_m) + 3
+    grid = np.zeros((nx, ny), np.bool_)
+    for k in range(len(pts)):  # every high return marks its cell and the eight around it
+        if h[k] > high_m:
+            i, j = int((pts[k, 0] - lo_x) / cell_m), int((pts[k, 1] - lo_y) / cell_m)
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    grid[i + di, j + dj] = True
+    for m in range(len(cand)):
+        k = cand[m]
+        i, j = math.floor((pts[k, 0] - lo_x) / cell_m), math.floor((pts[k, 1] - lo_y) / cell_m)
+        if 0 <= i < nx and 0 <= j < ny:
+            out[m] = grid[i, j]
     return out
 
 
@@ -242,14 +420,39 @@ def _first_edge(xy: np.ndarray, sector_deg: float, behind_m: float) -> np.ndarra
     return r <= nearest[sec] + behind_m
 
 
-def _continuity(xy: np.ndarray, ring: np.ndarray, p: LidarCurbParams) -> np.ndarray:
-    """Points with at least ``min_neighbors`` others of another ring within ``link_m``."""
-    if len(xy) < 2:
-        return np.zeros(len(xy), bool)
-    pairs = cKDTree(xy).query_pairs(p.link_m, output_type="ndarray")
-    pairs = pairs[ring[pairs[:, 0]] != ring[pairs[:, 1]]]
-    n = np.bincount(pairs.ravel(), minlength=len(xy))
-    return n >= p.min_neighbors
+@njit(cache=True, nogil=True)
+def _continuity(xy, ring, link_m, min_neighbors):  # pragma: no cover - compiled
+    """Points with at least ``min_neighbors`` others of another ring within ``link_m``: a grid of
+    ``link_m`` cells, each point against the 3 x 3 cells around its own."""
+    n = len(xy)
+    out = np.zeros(n, np.bool_)
+    if n < 2:
+        return out
+    lo_x, lo_y = xy[:, 0].min(), xy[:, 1].min()
+    nx = int((xy[:, 0].max() - lo_x) / link_m) + 1
+    ny = int((xy[:, 1].max() - lo_y) / link_m) + 1
+    cx = ((xy[:, 0] - lo_x) / link_m).astype(np.int64)
+    cy = ((xy[:, 1] - lo_y) / link_m).astype(np.int64)
+    members = _counting_pass(cx * ny + cy, np.arange(n))
+    start = np.zeros(nx * ny + 1, np.int64)
+    for k in range(n):
+        start[cx[k] * ny + cy[k] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    r2 = link_m * link_m
+    for k in range(n):
+        found = 0
+        for i in range(max(cx[k] - 1, 0), min(cx[k] + 2, nx)):
+            for j in range(max(cy[k] - 1, 0), min(cy[k] + 2, ny)):
+                for m in members[start[i * ny + j] : start[i * ny + j + 1]]:
+                    if ring[m] != ring[k] and (xy[m, 0] - xy[k, 0]) ** 2 + (xy[m, 1] - xy[k, 1]) ** 2 <= r2:
+                        found += 1
+                if found >= min_neighbors:
+                    break
+            if found >= min_neighbors:
+                break
+        out[k] = found >= min_neighbors
+    return out
 
 
 def _empty(n: int, rings: np.ndarray, status: str, counts: dict | None = None) -> LidarCurbs:
@@ -268,61 +471,51 @@ def detect_curbs(
     """The detector (module docstring) on one sweep or a few merged; ``overrides``: fields of
     :class:`LidarCurbParams`."""
     p = _params(params, overrides)
-    pts = np.asarray(points, dtype=np.float64)
+    pts = np.ascontiguousarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ValueError(f"detect_curbs: points must be (N, 3), got shape {pts.shape}")
     n = len(pts)
-    ring = np.full(n, -1, np.int32)
-    finite = np.isfinite(pts).all(axis=1)
-    q = pts - np.asarray(origin, dtype=np.float64)
-    r = np.hypot(q[:, 0], q[:, 1])
-    use = finite & (r >= p.min_range_m) & (r <= p.max_range_m)
+    origin = np.asarray(origin, dtype=np.float64).reshape(3)
+    use, r, az, nonfinite = _polar(pts, origin, p.min_range_m, p.max_range_m)
     if rings is not None:
         rings = np.asarray(rings)
         if rings.shape != (n,):
             raise ValueError(f"detect_curbs: rings must be ({n},), got shape {rings.shape}")
-        ring[use] = rings[use].astype(np.int32)
-    elif use.any():
-        ring[use] = rings_from_elevation(pts[use], origin, p.ring_gap_deg)
-    counts = {"points": n, "nonfinite": int((~finite).sum()), "in_range": int(use.sum())}
-    if use.sum() < 10:
-        return _empty(n, ring, "empty sweep" if n == 0 else "too few finite points in range", counts)
+        ring = np.where(use, rings, -1).astype(np.int32)
+    else:
+        ring = _elevation_rings(pts, use, origin, r, p.ring_gap_deg)
     idx = np.flatnonzero(use)
-    ground = _ground(q[idx, :2], q[idx, 2], r[idx], p)
-    h = q[idx, 2] - ground
-    if not np.isfinite(ground).any():
+    counts = {"points": n, "nonfinite": nonfinite, "in_range": len(idx)}
+    if len(idx) < 10:
+        return _empty(n, ring, "empty sweep" if n == 0 else "too few finite points in range", counts)
+    r[~use] = np.nan
+    h = pts[:, 2] - origin[2] - _ground(az, r, pts[:, 2] - origin[2], p)
+    if not np.isfinite(h).any():
         return _empty(n, ring, "no ground found", counts)
-    return _detect(idx, q, h, ring, n, p, counts)
+    return _detect(pts, origin, idx, az, h, ring, p, counts)
 
 
-def _detect(idx, q, h, ring, n, p: LidarCurbParams, counts: dict) -> LidarCurbs:
-    """Steps 2-4 on the points ``idx`` in range, with their height above ground ``h``."""
-    az = np.arctan2(q[idx, 1], q[idx, 0])
-    order = _ring_order(ring[idx], az)
-    o = idx[order]
-    rg, z, hh = ring[o], q[o, 2], h[order]
-    seg = np.hypot(np.diff(q[o, 0]), np.diff(q[o, 1]))
-    seg[rg[1:] != rg[:-1]] = 1e3  # windows never reach across rings
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    band = np.isfinite(hh) & (hh >= -p.max_below_m) & (hh <= p.max_above_m)
-    step, mid, rough, low = _features(s, z, np.isfinite(hh) & (hh > p.max_above_m), p)
-    cand = band & low & (step >= p.min_step_m) & (step <= p.max_step_m) & (rough <= p.max_rough_m)
-    high = np.isfinite(hh) & (hh > p.max_above_m)
-    cand[cand] = ~_beside_high(q[o[cand], :2], q[o[high], :2], p.high_cell_m)
-    off = (z - mid) / np.maximum(step, 1e-6)  # on the face: near 0; the top level: +0.5; the road: -0.5
-    kept = _localise(cand, np.abs(off), s, rg, p) & (off <= p.face_tol)  # the top level behind the edge is no curb
-    kept[kept] = _continuity(q[o[kept], :2], rg[kept], p)
-    kept[kept] = _first_edge(q[o[kept], :2], p.edge_sector_deg, p.behind_m)
+def _detect(pts, origin, idx, az, h, ring, p: LidarCurbParams, counts: dict) -> LidarCurbs:
+    """Steps 2-5 on the points ``idx`` in range, with every point's azimuth ``az`` and height above
+    ground ``h`` (NaN: none)."""
+    n = len(pts)
+    o = _ring_order(ring, az, idx)
+    s, step, mid, rough, cand, steps = _ring_features(pts, origin, o, h, ring, _kernel_params(p))
+    pos = np.flatnonzero(cand)
+    pos = pos[~_beside_high(pts, o[pos], h, p.max_above_m, p.high_cell_m)]
+    off = (pts[o[pos], 2] - origin[2] - mid[pos]) / np.maximum(step[pos], 1e-6)  # face ~0, top +0.5, road -0.5
+    on_face = _localise(pos, np.abs(off), s[pos], ring[o[pos]], p.keep_m, p.face_tol)
+    kept = pos[on_face & (off <= p.face_tol)]  # the top level behind the edge is no curb
+    xy = pts[o[kept], :2] - origin[:2]
+    near = _continuity(xy, ring[o[kept]], p.link_m, p.min_neighbors)
+    kept = kept[near][_first_edge(xy[near], p.edge_sector_deg, p.behind_m)]
     mask = np.zeros(n, bool)
     mask[o[kept]] = True
     score = np.zeros(n, np.float32)
-    score[o] = np.where(cand, np.clip(step / p.max_step_m, 0, 1) * np.clip(1 - rough / p.max_rough_m, 0, 1), 0)
-    height = np.full(n, np.nan, np.float32)
-    height[o] = hh
-    steps = np.full(n, np.nan, np.float32)
-    steps[o] = np.where(band & (step > 0), step, np.nan)
-    counts.update({"ground_band": int(band.sum()), "step_candidates": int(cand.sum()), "curb": int(mask.sum())})
-    return LidarCurbs(mask, score, height, ring, "ok", counts, steps)
+    score[o[pos]] = np.clip(step[pos] / p.max_step_m, 0, 1) * np.clip(1 - rough[pos] / p.max_rough_m, 0, 1)
+    band = np.count_nonzero((h >= -p.max_below_m) & (h <= p.max_above_m))
+    counts.update({"ground_band": band, "step_candidates": len(pos), "curb": int(mask.sum())})
+    return LidarCurbs(mask, score, h.astype(np.float32), ring, "ok", counts, steps)
 
 
 def detect_curb_points(points: np.ndarray, rings: np.ndarray | None = None, **params) -> np.ndarray:
