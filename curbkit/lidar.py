@@ -42,7 +42,7 @@ curb literature; every threshold is a field of :class:`LidarCurbParams`):
 about 11 s, then loaded in 0.5 s): the ground grid and ring order are counting passes (no sort), the
 ring windows four pointers that only move forward over prefix sums, the high-return test and the
 continuity test grids.  One 64-beam sweep of 96,740 points takes 8-9 ms on one core, 0.11x the plain
-height-range baseline's time and 0.25x the NumPy version this replaced, with identical detections
+height-range baseline's time and 0.18x the NumPy version this replaced (47 ms), with identical detections
 (``benchmarks/bench_lidar.py``).
 
 Bad input never raises deep inside: an empty sweep, non-finite points, a sweep with no ground or no
