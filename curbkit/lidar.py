@@ -57,6 +57,8 @@ from dataclasses import asdict, dataclass, field, fields
 import numpy as np
 from numba import njit
 
+from curbkit.geometry.arrays import counting_order
+
 __all__ = ["LidarCurbParams", "LidarCurbs", "detect_curbs", "detect_curb_points", "rings_from_elevation"]
 
 
@@ -260,23 +262,8 @@ def _counting_order(ring, az, idx):  # pragma: no cover - compiled
     azbin = np.empty(len(idx), np.int64)
     for i in range(len(idx)):
         azbin[i] = int((az[idx[i]] + np.pi) * (65535 / (2 * np.pi)))
-    order = _counting_pass(ring, _counting_pass(azbin, np.arange(len(idx))))
+    order = counting_order(ring, counting_order(azbin, np.arange(len(idx))))
     return idx[order]
-
-
-@njit(cache=True, nogil=True)
-def _counting_pass(keys, src):  # pragma: no cover - compiled
-    """``src`` reordered stably by ``keys[src]``."""
-    start = np.zeros(keys.max() + 2, np.int64)
-    for i in range(len(keys)):
-        start[keys[i] + 1] += 1
-    for k in range(1, len(start)):
-        start[k] += start[k - 1]
-    dst = np.empty(len(src), np.int64)
-    for j in src:
-        dst[start[keys[j]]] = j
-        start[keys[j]] += 1
-    return dst
 
 
 @njit(cache=True, nogil=True)
@@ -433,7 +420,7 @@ def _continuity(xy, ring, link_m, min_neighbors):  # pragma: no cover - compiled
     ny = int((xy[:, 1].max() - lo_y) / link_m) + 1
     cx = ((xy[:, 0] - lo_x) / link_m).astype(np.int64)
     cy = ((xy[:, 1] - lo_y) / link_m).astype(np.int64)
-    members = _counting_pass(cx * ny + cy, np.arange(n))
+    members = counting_order(cx * ny + cy, np.arange(n))
     start = np.zeros(nx * ny + 1, np.int64)
     for k in range(n):
         start[cx[k] * ny + cy[k] + 1] += 1

@@ -1,10 +1,12 @@
 """The main job: association, clustering, filtering, evaluation, export and report, end to end.
 
-``run_pipeline(drive_dir, out_dir, PipelineConfig())`` runs, for each semantic source (the
-shipped segmenter ``model``, and the ``oracle`` when the drive has label images), the
-association stage, every clustering method's tracker and every filter (``none``, ``delaunay``,
-``ransac``), evaluates every combination against the drive's HD map, and writes the run's
-outputs where :class:`curbkit.io.layout.RunLayout` puts them:
+``run_pipeline(drive_dir, out_dir, PipelineConfig())`` runs, for each semantic source
+(:func:`default_semantics`: the shipped segmenter ``model``, the lidar curb detector ``lidar``, the
+segmenter checked by the lidar ``fused``, and the ``oracle`` when the drive has label images;
+``lidar`` alone on a drive without cameras), the association stage, every clustering method's
+tracker and every filter (``none``, ``delaunay``, ``ransac``), evaluates every combination against
+the drive's HD map, and writes the run's outputs where :class:`curbkit.io.layout.RunLayout` puts
+them:
 
 * ``table2.md`` / ``table2.json``: the paper's Table II and the stronger metrics per combination;
 * ``metrics.json``: every metric of every combination, the main and the best combination, the
@@ -14,7 +16,8 @@ outputs where :class:`curbkit.io.layout.RunLayout` puts them:
   main combination (``model`` semantics, DBSCAN, Delaunay filtering), one line per axis piece;
 * ``reference_curbs_utm.geojson``: the ground truth the metrics count, in the HD map's format;
 * ``report.md`` with the table and the key plots as PNG beside it (``report/``);
-* ``pipeline.rrd``: one rerun recording of every stage, written from the artifacts;
+* ``pipeline.rrd``: one rerun recording of every stage (every semantic source's candidates),
+  written from the artifacts;
 * the stages' own artifacts, each reused when finished, so a re-run (or an interrupted one)
   resumes.
 
@@ -51,7 +54,7 @@ from curbkit.stages.evaluation import GroundTruth, export_lines, run_evaluation
 from curbkit.stages.filtering import FilterConfig, run_filter
 from curbkit.viz.recordings import write_pipeline_recording
 
-__all__ = ["PipelineConfig", "RunResult", "run_pipeline", "MAIN", "METHODS", "FILTERS"]
+__all__ = ["PipelineConfig", "RunResult", "run_pipeline", "default_semantics", "MAIN", "METHODS", "FILTERS"]
 
 log = logging.getLogger(__name__)
 MAIN = ("model", "dbscan", "delaunay")
@@ -61,8 +64,9 @@ FILTERS = ("none", "delaunay", "ransac")
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """What the main job runs.  ``semantics`` empty: ``model``, plus ``oracle`` when the drive
-    has label images; ``main``: (semantics, clustering, filter) of the exported curves;
+    """What the main job runs.  ``semantics`` empty: :func:`default_semantics`; ``main``:
+    (semantics, clustering, filter) of the exported curves (with ``semantics`` empty and a drive
+    that lacks the main semantics, e.g. no cameras: the first default one);
     ``association`` / ``cluster`` / ``filter``: base configs whose ``semantics`` / ``method``
     each branch replaces."""
 
@@ -231,6 +235,16 @@ def _check(config: PipelineConfig, sems: tuple) -> None:
         )
 
 
+def default_semantics(drive: Drive) -> tuple[str, ...]:
+    """The semantic sources the main job compares: the shipped segmenter (``model``), the lidar
+    curb detector (``lidar``), the segmenter checked by the lidar (``fused``) and, when the drive
+    has label images, the ``oracle``; a drive without cameras: ``lidar`` alone."""
+    if not drive.rig.cameras:
+        return ("lidar",)
+    has_labels = drive.labels_dir is not None and drive.labels_dir.is_dir()
+    return ("model", "oracle", "lidar", "fused") if has_labels else ("model", "lidar", "fused")
+
+
 def run_pipeline(
     drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(), progress: bool = True
 ) -> RunResult:
@@ -238,8 +252,9 @@ def run_pipeline(
     layout, clock = RunLayout(Path(out_dir)), StageClock()
     layout.root.mkdir(parents=True, exist_ok=True)
     with Drive.open(drive_dir) as drive:
-        has_labels = drive.labels_dir is not None and drive.labels_dir.is_dir()
-        sems = tuple(config.semantics) or (("model", "oracle") if has_labels else ("model",))
+        sems = tuple(config.semantics) or default_semantics(drive)
+        if not config.semantics and config.main[0] not in sems:
+            config = replace(config, main=(sems[0], *config.main[1:]))
         _check(config, sems)
         if not drive.curbs:
             log.warning("%s has no HD map: curbs are found, filtered and exported, not evaluated", drive_dir)
@@ -283,6 +298,7 @@ def run_pipeline(
                 rows if result.evaluated else None,
                 methods=config.methods,
                 semantics=source,
+                sources=sems,
                 progress=progress,
             )
     summary["seconds"] = clock.total()

@@ -253,3 +253,26 @@ def test_resume_after_interruption(ci_drive, tmp_path):
     assert calls["n"] - before == 2 * 8, "the first part was reused, parts 2 and 3 computed"
     full = run_associate(cfg, ci_drive, tmp_path / "fresh", progress=False, max_frames=12)
     np.testing.assert_array_equal(Candidates.load(out).points_utm, Candidates.load(full).points_utm)
+
+
+def test_remembered_semantics_segment_each_image_once():
+    """The model and fused passes and the recording share one segmentation per image: the second
+    call returns the same labels from memory, a different image is segmented anew."""
+    from curbkit.algorithms.semantics import Remembered
+    from curbkit.io.drive import CameraImage
+
+    calls = []
+
+    def source(im):
+        calls.append(im.stamp)
+        return (im.image[..., 0] > 128).astype(np.uint8) * 3
+
+    rng = np.random.default_rng(0)
+    a = CameraImage("cam", 0.0, 0, rng.integers(0, 255, (64, 80, 3), dtype=np.uint8))
+    b = CameraImage("cam", 0.5, 500_000_000, rng.integers(0, 255, (64, 80, 3), dtype=np.uint8))
+    memo = Remembered(source, max_images=1)
+    first = memo(a)
+    assert np.array_equal(memo(a), first) and calls == [0.0]
+    assert np.array_equal(memo(b), source(b)) and memo.misses == 2 and memo.hits == 1
+    memo(a)  # only the most recent image is kept: a was evicted
+    assert memo.misses == 3

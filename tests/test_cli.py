@@ -69,7 +69,8 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     ):
         assert (tmp_path / name).is_file(), name
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert len(m["combinations"]) == 2 * 4 * 3  # model and oracle x four methods x three filters
+    assert len(m["combinations"]) == 4 * 4 * 3  # model, oracle, lidar, fused x four methods x three filters
+    assert "| lidar | dbscan | delaunay |" in (tmp_path / "table2.md").read_text()
     assert (m["main_combination"]["semantics"], m["main"]["filter"]) == ("model", "delaunay")
     assert m["summary"]["frames"]["model"]["frames_read"] > 0
     report = (tmp_path / "report.md").read_text()
@@ -80,6 +81,8 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
         "/world/hdmap/curbs",
         "/world/trajectory",
         "/world/curbs/candidates",
+        "/world/curbs/candidates_by_source/lidar",
+        "/world/curbs/candidates_by_source/fused",
         "/world/curbs/clusters",
         "/world/ego/camera_fl/image/rgb",
         "/world/ego/camera_fl/image/semantics",

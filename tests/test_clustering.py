@@ -206,3 +206,27 @@ def test_curbs_file_errors(tmp_path):
     np.savez(tmp_path / "bad.npz", points_utm=np.zeros((2, 3)))
     with pytest.raises(CurbClustersError, match="missing field"):
         CurbClusters.load(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("min_samples, max_eps, method", [(5, 1.0, "dbscan"), (5, np.inf, "xi"), (10, 0.5, "dbscan")])
+def test_compiled_optics_matches_scikit_learn(min_samples, max_eps, method):
+    """The compiled OPTICS gives scikit-learn's ordering, reachability, core distances,
+    predecessors and labels, on blobs, clutter and a thin curb-like band (3-D voxel centroids)."""
+    from sklearn.cluster import OPTICS
+
+    from curbkit.algorithms.optics import optics_labels, optics_ordering
+
+    rng = np.random.default_rng(min_samples)
+    s = rng.uniform(0, 20, 400)
+    band = np.c_[s, 0.05 * rng.normal(size=400) + 0.02 * s, 0.1 * rng.normal(size=400)]
+    blobs = np.r_[rng.normal(size=(200, 3)) * 0.3 + [5, 4, 0], rng.normal(size=(150, 3)) * 0.4 + [12, -3, 0]]
+    x = np.r_[band, blobs, rng.uniform(-5, 25, (80, 3))]
+    eps = 0.4 if method == "dbscan" else None
+    ref = OPTICS(min_samples=min_samples, max_eps=max_eps, cluster_method=method, eps=eps).fit(x)
+    ordering, reach, core, pred = optics_ordering(x, min_samples, max_eps)
+    assert np.array_equal(ordering, ref.ordering_)
+    assert np.allclose(reach, ref.reachability_, equal_nan=True) and np.allclose(core, ref.core_distances_)
+    assert np.array_equal(pred, ref.predecessor_)
+    assert np.array_equal(optics_labels(x, min_samples, max_eps, method, eps), ref.labels_)
+    assert len(np.unique(ref.labels_)) > 2  # the case has clusters to find
+    assert optics_labels(np.zeros((0, 3)), min_samples, max_eps).shape == (0,)

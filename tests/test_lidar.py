@@ -140,3 +140,41 @@ def test_fused_semantics_drop_what_the_lidar_sees_flat(ci_drive, tmp_path):
         got[sem] = (len(c), float(np.mean(index.query(c.points_utm)[0] <= 0.2)))
     assert got["fused"][1] > got["model"][1], got
     assert got["fused"][0] > 0.7 * got["model"][0], got
+
+
+def test_a_drive_without_cameras_is_mapped_with_the_lidar(tiny_drive_dir, tmp_path, capsys):
+    """A rig with no camera at all: the first lidar clocks the frames, the main job picks the
+    ``lidar`` semantics on its own and writes every output, Table II scored on the HD map."""
+    import shutil
+
+    import yaml
+
+    from curbkit.io.bag import BagReader, BagWriter
+    from curbkit.io.drive import Drive
+
+    drive = tmp_path / "drive"
+    shutil.copytree(tiny_drive_dir, drive, ignore=shutil.ignore_patterns("bag", "labels"))
+    rig = yaml.safe_load((drive / "rig.yaml").read_text())
+    cameras = {n: s["rostopic"] for n, s in rig["sensors"].items() if s["type"] == "camera"}
+    rig["sensors"] = {n: s for n, s in rig["sensors"].items() if n not in cameras}
+    (drive / "rig.yaml").write_text(yaml.safe_dump(rig))
+    with BagReader(tiny_drive_dir / "bag") as r, BagWriter(drive / "bag") as w:
+        for topic, (msgtype, _) in r.topics.items():
+            if topic not in cameras.values():
+                w.add_connection(topic, msgtype)
+        for topic, t, msg in r.messages(None):
+            if topic not in cameras.values():
+                w.write(topic, t, msg)
+    with Drive.open(drive) as d:
+        assert not d.rig.cameras and len(d) > 0
+        frames = list(d.frames(sweep_window_s=d.frame_period_s))
+        assert len(frames) == len(d) and all(not f.images and f.window for f in frames)
+    out = tmp_path / "out"
+    assert main(["run", "--data", str(drive), "--out", str(out), "--method", "dbscan", "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["main_combination"]["semantics"] == "lidar"
+    assert {c["semantics"] for c in m["combinations"]} == {"lidar"}
+    assert m["summary"]["frames"]["lidar"]["candidates"] > 0
+    for name in ("table2.md", "curbs.geojson", "report.md", "pipeline.rrd"):
+        assert (out / name).is_file(), name
+    assert "| lidar | dbscan | delaunay |" in (out / "table2.md").read_text()

@@ -260,3 +260,23 @@ def test_images_group_when_less_than_the_tolerance_apart():
         sync.push("cam_b", T0 + gap, "b")
         sync.finish()
         assert [(f.missing, f.stamp_ns - T0) for f in sync.drain()] == expected
+
+
+def test_without_cameras_the_first_lidar_clocks_the_frames():
+    """A rig with no camera: every sweep of the first lidar triggers a frame at its mid-time,
+    with the covering sweeps of both lidars, the window around it and no images."""
+    sync = make_sync(cameras=(), window_ns=P)
+    events = [e for e in rig_events(6) if not e[0].startswith("cam")]
+    out = []
+    for sensor, stamp, payload in events:
+        index = sync.push(sensor, stamp, payload)
+        assert (index is None) == (sensor != "lidar_a")
+        out += list(sync.drain())
+    sync.finish()
+    out += list(sync.drain())
+    a_stamps = [s for n, s, _ in events if n == "lidar_a"]
+    assert [f.stamp_ns for f in out] == [s + P // 2 for s in a_stamps]
+    for f, s in zip(out, a_stamps):
+        assert f.images == {} and f.missing == ()
+        assert f.sweeps["lidar_a"] == ("lidar_a", s)  # the clock's own sweep spans its mid-time
+        assert ("lidar_a", s) in f.window

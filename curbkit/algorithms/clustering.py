@@ -39,6 +39,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from curbkit.algorithms.optics import optics_labels
 from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
@@ -89,7 +90,7 @@ class DbscanParams:
 
 @dataclass(frozen=True)
 class OpticsParams:
-    """``sklearn.cluster.OPTICS`` on the voxel centroids."""
+    """OPTICS on the voxel centroids (``sklearn.cluster.OPTICS``'s parameters and results, compiled)."""
 
     min_samples: int = 5  # neighbours of a core point (count)
     max_eps: float = 1.0  # the largest neighbourhood searched (m)
@@ -149,16 +150,11 @@ def _dbscan(x, p: DbscanParams):
 
 
 def _optics(x, p: OpticsParams):
-    """OPTICS labels of the voxel centroids."""
-    from sklearn.cluster import OPTICS
-
-    return OPTICS(
-        min_samples=p.min_samples,
-        max_eps=p.max_eps,
-        cluster_method=p.cluster_method,
-        eps=p.eps if p.cluster_method == "dbscan" else None,
-        xi=p.xi,
-    ).fit_predict(x)
+    """OPTICS labels of the voxel centroids: :mod:`curbkit.algorithms.optics`, scikit-learn's
+    ordering and cluster extraction compiled (O(N log N) where ``sklearn.cluster.OPTICS`` is O(N^2))."""
+    return optics_labels(
+        x, p.min_samples, p.max_eps, p.cluster_method, p.eps if p.cluster_method == "dbscan" else None, p.xi
+    )
 
 
 def _agglomerative(x, p: AgglomerativeParams):

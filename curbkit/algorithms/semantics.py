@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -20,7 +22,7 @@ import numpy as np
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.io.drive import CameraImage
 
-__all__ = ["SemanticSource", "Oracle", "DegradedOracle"]
+__all__ = ["SemanticSource", "Oracle", "DegradedOracle", "Remembered"]
 
 
 class SemanticSource:
@@ -71,4 +73,36 @@ class DegradedOracle(SemanticSource):
         was_curb = labels == CURB
         labels[was_curb & (curb == 0)] = CLASS_ID["road"]  # eroded curb pixels become road
         labels[(curb == 1) & inside] = CURB
+        return labels
+
+
+class Remembered(SemanticSource):
+    """A semantic source that remembers what it computed: label images kept PNG-compressed in memory
+    (about 20 KB each), keyed by a digest of the image's pixels, the ``max_images`` most recent.
+    The shipped segmenter's curbs then serve the ``model`` and ``fused`` passes and the recording
+    from one inference per image."""
+
+    def __init__(self, source: SemanticSource, max_images: int = 4096):
+        self.source, self.max_images = source, max_images
+        self.name = getattr(source, "name", type(source).__name__)
+        self._memo: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self.hits = self.misses = 0
+
+    @property
+    def cache_key(self) -> str | None:
+        return getattr(self.source, "cache_key", None)
+
+    def __call__(self, image: CameraImage) -> np.ndarray:
+        key = hashlib.blake2b(np.ascontiguousarray(image.image).data, digest_size=16).digest()
+        if key in self._memo:
+            self._memo.move_to_end(key)
+            self.hits += 1
+            return cv2.imdecode(self._memo[key], cv2.IMREAD_UNCHANGED)
+        labels = self.source(image)
+        self.misses += 1
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(labels, np.uint8))
+        if ok:
+            self._memo[key] = png
+            if len(self._memo) > self.max_images:
+                self._memo.popitem(last=False)
         return labels

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-__all__ = ["group_rows"]
+__all__ = ["group_rows", "counting_order", "csr_neighbours"]
 
 
 def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
@@ -13,3 +14,40 @@ def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
     order = np.argsort(ids, kind="stable")
     bounds = np.searchsorted(ids[order], np.arange(n + 1))
     return [order[bounds[i] : bounds[i + 1]] for i in range(n)]
+
+
+@njit(cache=True, nogil=True)
+def counting_order(keys, src):  # pragma: no cover - compiled
+    """``src`` (row indices) reordered stably by ``keys[src]`` (small non-negative integers): one
+    counting sort, O(N + max key) where a comparison sort is O(N log N)."""
+    start = np.zeros(keys.max() + 2 if len(keys) else 1, np.int64)
+    for i in range(len(keys)):
+        start[keys[i] + 1] += 1
+    for k in range(1, len(start)):
+        start[k] += start[k - 1]
+    dst = np.empty(len(src), np.int64)
+    for j in src:
+        dst[start[keys[j]]] = j
+        start[keys[j]] += 1
+    return dst
+
+
+@njit(cache=True, nogil=True)
+def csr_neighbours(pairs, n):  # pragma: no cover - compiled
+    """(start, neighbours) of an undirected graph given as (M, 2) index pairs over ``n`` nodes:
+    node ``i``'s neighbours are ``neighbours[start[i]:start[i + 1]]`` (each pair counted both ways)."""
+    start = np.zeros(n + 1, np.int64)
+    for m in range(len(pairs)):
+        start[pairs[m, 0] + 1] += 1
+        start[pairs[m, 1] + 1] += 1
+    for k in range(n):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    nbr = np.empty(2 * len(pairs), np.int64)
+    for m in range(len(pairs)):
+        a, b = pairs[m, 0], pairs[m, 1]
+        nbr[fill[a]] = b
+        fill[a] += 1
+        nbr[fill[b]] = a
+        fill[b] += 1
+    return start, nbr

@@ -271,8 +271,15 @@ class Drive:
         return self._reader.count(self.rig.sensor(sensor).topic)
 
     def __len__(self) -> int:
-        """Number of camera frames (triggers of the first camera)."""
-        return self.count(next(iter(self.rig.cameras)))
+        """Number of frames: triggers of the first camera (a rig without cameras: sweeps of the first lidar)."""
+        return self.count(next(iter(self.rig.cameras or self.rig.lidars)))
+
+    @property
+    def frame_period_s(self) -> float:
+        """Time between frames: the first camera's period (no cameras: the first lidar's)."""
+        if self.rig.cameras:
+            return 1.0 / next(iter(self.rig.cameras.values())).rate_hz
+        return next(iter(self.rig.lidars.values())).beam.period
 
     def frames(
         self,

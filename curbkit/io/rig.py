@@ -245,8 +245,8 @@ class Rig:
                 )
         if len(gnss) != 1:
             raise CalibrationError(f"{source}: expected exactly one sensor of type gnss, found {len(gnss)}")
-        if not cameras or not lidars:
-            raise CalibrationError(f"{source}: a rig needs at least one camera and one lidar")
+        if not lidars:  # a rig without cameras maps with the lidar curb detector (semantics 'lidar')
+            raise CalibrationError(f"{source}: a rig needs at least one lidar")
         return cls(
             cameras=cameras,
             lidars=lidars,

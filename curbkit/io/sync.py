@@ -8,6 +8,9 @@ images and sweeps); an image payload of ``None`` is a placeholder that only carr
 
 The rules:
 
+* **No cameras.**  A rig without cameras is clocked by its first lidar: each of its sweeps is a
+  trigger at the sweep's mid-time (``stamp + period // 2``), grouped like an image; the frames
+  then carry no images.
 * **Grouping.**  An image joins the first pending group that has no image of its camera yet
   and whose stamp (the integer mean of its image stamps) is less than ``group_tol_ns`` away;
   else it opens a new group.  Groups get frame indices 0, 1, 2, ... in the order they open,
@@ -81,6 +84,7 @@ class FrameSync:
             raise ValueError(f"frames: need start >= 0 and step >= 1, got start={start}, step={step}")
         self.cameras = tuple(cameras)
         self.periods_ns = dict(lidar_periods_ns)
+        self.clock = None if self.cameras else next(iter(self.periods_ns), None)  # no cameras: the first lidar
         self.group_tol_ns, self.window_ns, self.timeout_ns = int(group_tol_ns), int(window_ns), int(timeout_ns)
         self.start, self.stop, self.step = start, stop, step
         self.finished = False  # frame stop - 1 has closed: nothing more will come out
@@ -106,8 +110,10 @@ class FrameSync:
         stamp_ns = int(stamp_ns)
         if sensor in self.periods_ns:
             self._recent[sensor].append((stamp_ns, payload))
-            return None
-        if sensor not in self.cameras:
+            if sensor != self.clock:
+                return None
+            stamp_ns, payload = stamp_ns + self.periods_ns[sensor] // 2, None  # the sweep's mid-time triggers
+        elif sensor not in self.cameras:
             raise ValueError(f"unknown sensor {sensor!r}; cameras {list(self.cameras)}, lidars {list(self.periods_ns)}")
         self._last_image_ns = max(self._last_image_ns, stamp_ns)
         group = self._match(sensor, stamp_ns)
@@ -115,7 +121,8 @@ class FrameSync:
             group = _Group(self._index + len(self._pending))
             self._pending.append(group)
         group.stamps[sensor] = stamp_ns
-        group.payloads[sensor] = payload
+        if sensor != self.clock:
+            group.payloads[sensor] = payload
         return group.index
 
     def finish(self) -> None:
@@ -148,7 +155,7 @@ class FrameSync:
     def _ready(self, group: _Group) -> bool:
         if self._ended:
             return True
-        if len(group.stamps) < len(self.cameras) and group is self._pending[-1]:
+        if len(group.stamps) < max(len(self.cameras), 1) and group is self._pending[-1]:
             return False  # its other images may still come
         t_end = max(group.stamps.values()) + self.window_ns
         if all(sw and sw[-1][0] > t_end for sw in self._recent.values()):
@@ -169,7 +176,7 @@ class FrameSync:
                     nearest.append(n)
         window = self._window(t) if self.window_ns > 0 else ()
         images = {n: p for n, p in group.payloads.items() if p is not None}
-        missing = tuple(sorted(set(self.cameras) - set(group.stamps)))
+        missing = tuple(sorted(set(self.cameras) - set(group.stamps)))  # a lidar clock is never missing
         return SyncedFrame(group.index, t, images, sweeps, window, missing, tuple(nearest))
 
     def _cover(self, lidar: str, t: int) -> tuple[Any, bool] | None:

@@ -432,6 +432,8 @@ def plot_segment_errors(per_filter: dict, curbs, trajectory: np.ndarray, ax=None
     markers = {"none": "o", "delaunay": "s", "ransac": "^"}
     for name, per in per_filter.items():
         ids = [k for k in per if k in pos]
+        if not ids:  # no segment of the map scored with this filter
+            continue
         x = np.array([pos[k] for k in ids])
         y = np.array([per[k]["normalized_l2_m"] for k in ids])
         o = np.argsort(x)

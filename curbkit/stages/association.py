@@ -9,6 +9,7 @@ the first missing part, and a finished one is skipped unless ``overwrite``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -27,7 +28,7 @@ from curbkit.algorithms.association import (
     fuse_camera_lidar,
     lidar_curbs,
 )
-from curbkit.algorithms.semantics import DegradedOracle, Oracle, SemanticSource
+from curbkit.algorithms.semantics import DegradedOracle, Oracle, Remembered, SemanticSource
 from curbkit.classes import CURB
 from curbkit.config import ConfigError, to_dict
 from curbkit.geometry.transforms import transform_points
@@ -115,8 +116,17 @@ def semantics_for(cfg: AssociationConfig):
     if cfg.semantics == "degraded":
         return make_semantics("degraded", k_px=cfg.degraded_k_px, fp_blobs=cfg.degraded_fp_blobs, seed=cfg.seed)
     if cfg.semantics in ("model", "fused"):  # fused: the shipped segmenter's curbs, checked by the lidar
-        return make_semantics("model", checkpoint=_checkpoint(cfg))
+        path = _checkpoint(cfg)
+        return _shared_model(str(path), path.stat().st_mtime_ns if path.is_file() else 0)
     return make_semantics(cfg.semantics)
+
+
+@functools.lru_cache(maxsize=2)
+def _shared_model(checkpoint: str, mtime_ns: int) -> SemanticSource:
+    """The segmenter of ``checkpoint`` (as of ``mtime_ns``), loaded once per process and
+    remembering its label images: the ``model`` and ``fused`` passes and the recording of one run
+    segment every image once."""
+    return Remembered(make_semantics("model", checkpoint=checkpoint))
 
 
 def _deduplicate(c: Candidates) -> Candidates:
@@ -185,7 +195,7 @@ def run_associate(
         observer.candidates(result)
         return result
     parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
-    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else 1.0 / next(iter(drive.rig.cameras.values())).rate_hz
+    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else drive.frame_period_s
     meta = {
         "key": key,
         "cameras": list(drive.rig.cameras),
@@ -285,7 +295,7 @@ def _stats(cands: Candidates, key: str, cfg: AssociationConfig, drive: Drive) ->
 def _decode_drops(frame, drive: Drive) -> int:
     """Non-finite points the reader left out of this frame's sweeps, each sweep counted once: by
     the frame nearest its middle (a window sweep serves two frames)."""
-    half = 0.5 / next(iter(drive.rig.cameras.values())).rate_hz
+    half = 0.5 * drive.frame_period_s
     n = 0
     for s in frame.sweeps_in_window():
         mid = s.stamp + 0.5 * drive.rig.lidars[s.sensor].beam.period

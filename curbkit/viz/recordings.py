@@ -79,11 +79,19 @@ def log_evaluation(
     rec.reset_time()
 
 
-def _log_frames(rec, drive: Drive, cands: Candidates, clusters: CurbClusters, progress: bool) -> None:
-    """Per frame: the pose, the candidates, the clusters coloured by the curb they joined."""
+#: colours of the semantic sources' candidates (``world/curbs/candidates_by_source/<source>``)
+SOURCE_COLORS = {"model": (0, 90, 255), "oracle": (40, 200, 60), "lidar": (255, 140, 0), "fused": (200, 0, 200)}
+
+
+def _log_frames(
+    rec, drive: Drive, cands: Candidates, clusters: CurbClusters, progress: bool, sources: dict | None = None
+) -> None:
+    """Per frame: the pose, the candidates, the clusters coloured by the curb they joined, and
+    every semantic source's candidates (``sources``: name -> Candidates)."""
     origin, t0 = drive.local_origin_utm, drive.t0_ns * 1e-9
     n = int(cands.frame.max(initial=-1)) + 1
     rows_of, cluster_rows_of = group_rows(cands.frame, n), group_rows(clusters.points["frame"], n)
+    by_source = {k: (c, group_rows(c.frame, n)) for k, c in (sources or {}).items()}
     stamps = dict(zip(cands.frames["index"].tolist(), cands.frames["stamp"].tolist()))
     for f in tqdm(sorted(stamps), desc="pipeline.rrd", unit="frame", disable=not progress):
         rec.set_time("frame", sequence=int(f))
@@ -95,6 +103,10 @@ def _log_frames(rec, drive: Drive, cands: Candidates, clusters: CurbClusters, pr
         log_points_world(
             rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]), radii=0.05
         )
+        for name, (c, rows_of_c) in by_source.items():
+            r = rows_of_c[f] if f < n else np.zeros(0, int)
+            color = SOURCE_COLORS.get(name, (128, 128, 128))
+            log_points_world(rec, f"{CANDIDATES}_by_source/{name}", c.points_utm[r], origin, colors=[color], radii=0.04)
 
 
 def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bool, image_every: int) -> None:
@@ -164,6 +176,7 @@ def write_pipeline_recording(
     rows: list[EvaluationRow] | None,
     methods=("dbscan",),
     semantics=None,
+    sources=(),
     image_every: int = 10,
     progress: bool = True,
     path: str | Path | None = None,
@@ -173,9 +186,10 @@ def write_pipeline_recording(
 
     * static: rig, trajectory, HD-map curbs (green);
     * per frame (timeline ``frame``): the pose, the main semantics' candidates, the main method's
-      clusters coloured by the curb they joined; every ``image_every``-th frame the camera images
-      with the semantics (``semantics``, a semantic source run again on them; None: the drive's
-      label images) and the candidates' pixels;
+      clusters coloured by the curb they joined, the candidates of every semantic source in
+      ``sources`` (``world/curbs/candidates_by_source/<source>``, colours :data:`SOURCE_COLORS`);
+      every ``image_every``-th frame the camera images with the semantics (``semantics``, a semantic
+      source run again on them; None: the drive's label images) and the candidates' pixels;
     * static results: every method's final curbs, the main method's filtered points (inliers)
       and curves per filter, the main combination's points in blue over the green HD map (the
       paper's Fig. 1) and coloured by their distance to the ground truth (green within 0.1 m,
@@ -188,8 +202,10 @@ def write_pipeline_recording(
     path = Path(path) if path else layout.recording
     with recording(path, "curbkit", pipeline_blueprint(list(drive.rig.cameras))) as rec:
         log_drive_static(rec, drive)
-        _log_frames(rec, drive, cands, clusters, progress)
-        _log_images(rec, drive, cands, semantics, combo.semantics == "oracle", image_every)
+        others = {k: Candidates.load(layout.candidates(k)) for k in sources if layout.candidates(k).exists()}
+        _log_frames(rec, drive, cands, clusters, progress, others)
+        if drive.rig.cameras:
+            _log_images(rec, drive, cands, semantics, combo.semantics == "oracle", image_every)
         rec.reset_time()
         pts = _log_results(rec, drive, layout, combo, clusters, methods)
         if drive.curbs and len(pts) and rows:
