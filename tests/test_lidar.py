@@ -178,3 +178,25 @@ def test_a_drive_without_cameras_is_mapped_with_the_lidar(tiny_drive_dir, tmp_pa
     for name in ("table2.md", "curbs.geojson", "report.md", "pipeline.rrd"):
         assert (out / name).is_file(), name
     assert "| lidar | dbscan | delaunay |" in (out / "table2.md").read_text()
+
+
+def test_range_scores_per_bin():
+    """Precision by the points' range, recall of the map's curb length by distance from the route."""
+    from curbkit.algorithms.ground_truth import range_scores
+    from curbkit.io.hdmap import CurbLine
+
+    x = np.arange(0.0, 100.5, 0.5)
+    near = CurbLine("near", np.c_[x, np.full_like(x, 4.0), np.zeros_like(x)])  # 4 m beside the route
+    far = CurbLine("far", np.c_[x, np.full_like(x, -15.0), np.zeros_like(x)])  # 15 m beside it
+    route = np.c_[x, np.zeros_like(x)]
+    on_near = np.c_[x[:100], np.full(100, 4.05), np.zeros(100)]  # the first half of the near curb, 5 cm off
+    clutter = np.c_[x[:50], np.full(50, 9.0), np.zeros(50)]  # 9 m out: no curb there
+    pts = np.r_[on_near, clutter]
+    rng = np.r_[np.full(100, 4.0), np.full(50, 9.0)]
+    b = {
+        (r["lo_m"], r["hi_m"]): r for r in range_scores(pts, rng, [near, far], route, bins=((0, 5), (5, 10), (10, 20)))
+    }
+    assert b[(0, 5)]["precision"] == 1.0 and b[(5, 10)]["precision"] == 0.0
+    assert b[(0, 5)]["recall"] == pytest.approx(0.5, abs=0.01) and b[(10, 20)]["recall"] == 0.0
+    assert np.isnan(b[(10, 20)]["precision"]) and np.isnan(b[(5, 10)]["recall"])
+    assert b[(0, 20)]["precision"] == pytest.approx(100 / 150) and b[(0, 20)]["recall"] == pytest.approx(0.25, abs=0.01)

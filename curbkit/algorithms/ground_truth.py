@@ -29,6 +29,8 @@ __all__ = [
     "visible_curb_samples",
     "covered",
     "candidate_quality",
+    "RANGE_BINS_M",
+    "range_scores",
     "curb_runs",
     "ground_truth_segments",
     "clustering_scores",
@@ -154,6 +156,50 @@ def candidate_quality(
         "visible_length_m": float(length[vis].sum()),
         "median_dist_m": float(np.median(d)) if len(d) else np.nan,
     }
+
+
+#: range bins (m) of :func:`range_scores`
+RANGE_BINS_M = ((0.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 40.0))
+
+
+def range_scores(
+    points_utm: np.ndarray,
+    point_range_m: np.ndarray,
+    curbs: list[CurbLine],
+    trajectory: np.ndarray,
+    tol: float = 0.2,
+    bins=RANGE_BINS_M,
+) -> list[dict]:
+    """Precision and recall of curb points against the HD map, per range bin.
+
+    Precision in a bin: of the points whose range from their sensor (``point_range_m``) lies in
+    it, the share within ``tol`` of a map curb.  Recall in a bin: of the map's curb length whose
+    distance from the ``trajectory`` (the vehicle's path, (T, 2|3)) lies in it, the share with a
+    point within ``tol``.  One dict per bin (``lo_m``, ``hi_m``, ``points``, ``precision``,
+    ``curb_length_m``, ``recall``; NaN where a bin is empty); a last one for everything up to the
+    largest bin's end."""
+    points_utm = np.asarray(points_utm, dtype=np.float64).reshape(-1, 3)
+    point_range_m = np.asarray(point_range_m, dtype=np.float64)
+    d = CurbIndex(curbs).query(points_utm)[0] if len(points_utm) else np.zeros(0)
+    samples, length = curb_samples(curbs)
+    traj = np.asarray(trajectory, dtype=np.float64)[:, :2]
+    route_d = cKDTree(traj).query(samples[:, :2])[0]
+    hit = covered(samples, points_utm, tol)
+    out = []
+    for lo, hi in (*bins, (bins[0][0], bins[-1][1])):
+        pm = (point_range_m >= lo) & (point_range_m < hi)
+        cm = (route_d >= lo) & (route_d < hi)
+        out.append(
+            {
+                "lo_m": float(lo),
+                "hi_m": float(hi),
+                "points": int(pm.sum()),
+                "precision": fraction_within(d[pm], tol),
+                "curb_length_m": float(length[cm].sum()),
+                "recall": float((length[cm] * hit[cm]).sum() / length[cm].sum()) if cm.any() else float("nan"),
+            }
+        )
+    return out
 
 
 def curb_runs(curbs: list[CurbLine], tol: float = 1e-3, split_lowered: bool = True) -> np.ndarray:

@@ -26,6 +26,9 @@ __all__ = [
     "plot_segment_errors",
     "plot_pr_tolerance",
     "plot_table2",
+    "plot_lidar_curbs",
+    "plot_lidar_features",
+    "plot_range_scores",
 ]
 
 
@@ -442,7 +445,8 @@ def plot_segment_errors(per_filter: dict, curbs, trajectory: np.ndarray, ax=None
     ax.set_ylabel("normalized L2 per segment (m)")
     ax.set_yscale("log")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     ax.set_title(title)
     return ax
 
@@ -521,3 +525,49 @@ def plot_lidar_curbs(points: np.ndarray, result, ax=None, extent: float = 25.0, 
     ax.legend(fontsize=7, markerscale=4)
     ax.set_title(title or f"{int(result.mask.sum()):,} curb returns of {len(points):,} ({result.status})")
     return ax
+
+
+def plot_lidar_features(points: np.ndarray, result, axs=None, extent: float = 25.0):
+    """One sweep's ground and curb features in a bird's-eye view: the height above the estimated
+    ground (left; grey where a cell has no ground) and the ring-wise height step (right; where a
+    point is in the height band and has one), each with the detections outlined."""
+    if axs is None:
+        _, axs = plt.subplots(1, 2, figsize=(15, 7))
+    h, step = result.height_m, result.step_m if result.step_m is not None else np.full(len(points), np.nan)
+    panels = ((h, "height above ground (m)", -0.1, 0.5, "viridis"), (step, "ring-wise step (m)", 0.0, 0.3, "magma_r"))
+    for ax, (v, label, lo, hi, cmap) in zip(axs, panels):
+        ok = np.isfinite(v)
+        ax.scatter(points[~ok, 0], points[~ok, 1], s=0.2, c="0.85")
+        sc = ax.scatter(points[ok, 0], points[ok, 1], s=0.4, c=np.clip(v[ok], lo, hi), cmap=cmap, vmin=lo, vmax=hi)
+        ax.scatter(points[result.mask, 0], points[result.mask, 1], s=6, facecolors="none", edgecolors="red", lw=0.5)
+        plt.colorbar(sc, ax=ax, shrink=0.7, label=label)
+        ax.set_xlim(-extent, extent)
+        ax.set_ylim(-extent, extent)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(label + ", detections circled")
+    return axs
+
+
+def plot_range_scores(scores: dict, axs=None, title: str = ""):
+    """Precision (by the points' range from their sensor) and recall (of the map's curb length, by
+    distance from the route) per range bin, one line per source (``scores``: name ->
+    :func:`curbkit.algorithms.ground_truth.range_scores`; its last, all-range entry left out)."""
+    if axs is None:
+        _, axs = plt.subplots(1, 2, figsize=(12, 4))
+    for name, bins in scores.items():
+        b = bins[:-1]
+        x = [0.5 * (r["lo_m"] + r["hi_m"]) for r in b]
+        axs[0].plot(x, [r["precision"] for r in b], "o-", label=name)
+        axs[1].plot(x, [r["recall"] for r in b], "o-", label=name)
+    for ax, what in zip(
+        axs, ("precision (points by range from the sensor)", "recall (curb by distance from the route)")
+    ):
+        ax.set_xlabel("range (m), bin centres")
+        ax.set_ylabel(what.split(" ")[0])
+        ax.set_ylim(0, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(f"{title} {what}".strip())
+    return axs

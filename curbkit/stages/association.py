@@ -79,6 +79,7 @@ class AssociationConfig:
     seed: int = 0
     chunk_frames: int = 20  # frames per resumable part
     lidar: LidarCurbParams = LidarCurbParams()  # semantics 'lidar' and 'fused': the detector's parameters
+    lidar_range_m: float = 20.0  # semantics 'lidar': detections up to this far from the sensor (0: no limit)
     fused_corridor_px: float = 10.0  # semantics 'fused': lidar curb points within this of a model curb pixel, ...
     fused_confirm_m: float = 0.3  # ... and model candidates (within radius_px) unless the lidar saw a flat surface:
     fused_flat_m: float = 0.02  # a ring-wise step under this and no lidar curb point within fused_confirm_m
@@ -374,7 +375,7 @@ def _frame_candidates(
 def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssociation:
     """Semantics ``lidar``: the candidates are the lidar curb detector's points (no camera; the
     camera fields hold 255 / NaN, ``range_m`` is the distance from the sweep's sensor)."""
-    index, _ = lidar_curbs(cloud, cfg.range_limit_m, cfg.lidar)
+    index, _ = lidar_curbs(cloud, cfg.lidar_range_m if cfg.lidar_range_m > 0 else None, cfg.lidar)
     n = len(index)
     rng = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1) if n else []
     stats = {
