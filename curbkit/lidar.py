@@ -18,14 +18,23 @@ curb literature; every threshold is a field of :class:`LidarCurbParams`):
    returns with ``h`` in ``[-max_below_m, max_above_m]`` can be curb.
 2. **Ring features**: within each ring, in azimuth order, the returns ``gap_m``..``window_m`` (arc
    length, ground plane) before and after a point: the step between the sides' mean heights, the
-   sides' roughness (standard deviation of z) and the window's top above ground.  A curb
-   point has a step of ``min_step_m``..``max_step_m``, smooth sides (``max_rough_m``: grass and
-   bushes are rough) and nothing higher than ``max_above_m`` in its window nor, in the ground plane,
+   sides' roughness (standard deviation of z), their slopes (least-squares lines of z along the
+   ring) and the window's top above ground.  A curb point has a step of ``min_step_m``..
+   ``max_step_m`` between the means and at least ``min_step_m`` between the two sides' lines
+   extrapolated to the point, smooth sides (``max_rough_m``: grass and bushes are rough), level
+   sides (``max_side_slope``: a driveway ramp or a curb cut's flare rises 10-15 cm over a metre or
+   two, which the means read as a step but the lines, meeting at the point, do not), and nothing
+   higher than ``max_above_m`` in its window nor, in the ground plane,
    within a ``high_cell_m`` grid cell of it (the foot of a wall, a car or a pole is a step along the
    ring too, but other rings hit the same place higher up).
    The sides leave out the middle because a ring that meets a curb at a grazing angle runs down its
    face over most of a metre (measured on the constructed street: with sides touching the point,
-   those crossings read a 4 cm step and were lost).
+   those crossings read a 4 cm step and were lost).  The slope and extrapolated-step tests were
+   chosen on the constructed streets (a 10 % ramp without a curb: 985 -> 18 detections at 128
+   beams; precision 0.96-1.00 -> 0.99-1.00 at the same crossing recall) and the ci drive
+   (precision@0.2 0.737 -> 0.787); on the default drive (held out) they take precision@0.2 from
+   0.890 to 0.937 (the false positives were blobs behind lowered curbs, where the sidewalk ramps
+   down) at recall 0.714 -> 0.684 of the map's curb length within 20 m of the route.
 3. **Edge localisation**: a run of consecutive step points along a ring is one crossing of an
    edge; only the points within ``keep_m`` of the run's point on the face (nearest mid-height
    between the two sides) are kept, and a run that never reaches mid-height (a ring running beside
@@ -79,6 +88,7 @@ class LidarCurbParams:
     min_step_m: float = 0.05  # a curb's height step: at least ...
     max_step_m: float = 0.30  # ... at most
     max_rough_m: float = 0.03  # each side's z standard deviation at most (grass, bushes, clutter are rough)
+    max_side_slope: float = 0.15  # each side's slope dz/ds along the ring at most (ramps, driveway flares slope)
     keep_m: float = 0.15  # edge localisation: keep points within this of the run's point on the face ...
     face_tol: float = 0.3  # ... which lies within this (x the step) of mid-height between the two sides
     high_cell_m: float = 0.25  # no high return (> max_above_m) in the same or a neighbouring cell of this size
@@ -275,24 +285,31 @@ def _ring_features(pts, origin, o, h, ring, p):  # pragma: no cover - compiled
     the point is a step candidate: in the height band, a step of ``min_step_m``..``max_step_m``,
     smooth sides, no high return (``h`` above ``max_above_m``) in the window.  ``p``: the
     parameters as a tuple (see :func:`_kernel_params`)."""
-    window, gap, min_side, band_lo, band_hi, min_step, max_step, max_rough = p
+    window, gap, min_side, band_lo, band_hi, min_step, max_step, max_rough, max_slope = p
     n = len(o)
     x, y, z, hh, rg = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64)
     for i in range(n):  # gathered once: the passes below read memory in order
         k = o[i]
         x[i], y[i], z[i], hh[i], rg[i] = pts[k, 0], pts[k, 1], pts[k, 2] - origin[2], h[k], ring[k]
     s = np.empty(n)
-    cz = np.zeros(n + 1)
-    czz = np.zeros(n + 1)
+    # prefix sums of z, z^2, the high returns, and (for the sides' slopes) of the arc length from the
+    # ring's start sl, sl^2 and sl * z (small numbers: no cancellation)
+    cz, czz, cs, css, csz = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
     ch = np.zeros(n + 1, np.int64)
+    sl = 0.0
     for i in range(n):
-        if i == 0:
-            s[i] = 0.0
+        if i == 0 or rg[i] != rg[i - 1]:
+            s[i] = 0.0 if i == 0 else s[i - 1] + 1e3
+            sl = 0.0
         else:
             ds = math.sqrt((x[i] - x[i - 1]) ** 2 + (y[i] - y[i - 1]) ** 2)
-            s[i] = s[i - 1] + (ds if rg[i] == rg[i - 1] else 1e3)
+            s[i] = s[i - 1] + ds
+            sl += ds
         cz[i + 1] = cz[i] + z[i]
         czz[i + 1] = czz[i] + z[i] * z[i]
+        cs[i + 1] = cs[i] + sl
+        css[i + 1] = css[i] + sl * sl
+        csz[i + 1] = csz[i] + sl * z[i]
         ch[i + 1] = ch[i] + (hh[i] > band_hi)
     step = np.zeros(n)
     steps = np.full(len(pts), np.nan, np.float32)  # per input point: the step where in the band
@@ -322,8 +339,20 @@ def _ring_features(pts, origin, o, h, ring, p):  # pragma: no cover - compiled
         rough[i] = max(
             math.sqrt(max((czz[b] - czz[a]) / nl - ml * ml, 0.0)), math.sqrt(max((czz[d] - czz[c]) / nr - mr * mr, 0.0))
         )
-        cand[i] = rough[i] <= max_rough
+        bl = _slope(cs[b] - cs[a], css[b] - css[a], cz[b] - cz[a], csz[b] - csz[a], nl)
+        br = _slope(cs[d] - cs[c], css[d] - css[c], cz[d] - cz[c], csz[d] - csz[c], nr)
+        si = cs[i + 1] - cs[i]  # this point's arc length from its ring's start
+        # the step at the point: the two sides' lines extrapolated to it (a ramp's sides meet there)
+        at = abs((mr + br * (si - (cs[d] - cs[c]) / nr)) - (ml + bl * (si - (cs[b] - cs[a]) / nl)))
+        cand[i] = rough[i] <= max_rough and max(abs(bl), abs(br)) <= max_slope and at >= min_step
     return s, step, mid, rough, cand, steps
+
+
+@njit(cache=True, nogil=True)
+def _slope(sum_s, sum_ss, sum_z, sum_sz, n):  # pragma: no cover - compiled
+    """Least-squares slope dz/ds of one window side from its sums (0 where its points coincide)."""
+    var = sum_ss / n - (sum_s / n) ** 2
+    return (sum_sz / n - sum_s * sum_z / n**2) / var if var > 1e-9 else 0.0
 
 
 def _kernel_params(p: LidarCurbParams) -> tuple:
@@ -336,6 +365,7 @@ def _kernel_params(p: LidarCurbParams) -> tuple:
         p.min_step_m,
         p.max_step_m,
         p.max_rough_m,
+        p.max_side_slope,
     )
 
 

@@ -64,6 +64,18 @@ def test_cars_walls_and_the_road_itself_are_not_curb():
     assert detect_curb_points(flat, flat_rings).sum() < 0.05 * mask.sum()
 
 
+def test_a_ramp_is_not_a_curb():
+    """A 10 % ramp up from the road's edge (a driveway, a curb cut's flare) has no step: the window's
+    side means differ by centimetres, but the sides' lines meet at the point."""
+    for channels in (16, 64, 128):
+        curb, rings_c, _ = street_scan(channels=channels, columns=1024 if channels < 128 else 2048)
+        ramp, rings_r, _ = street_scan(
+            channels=channels, columns=1024 if channels < 128 else 2048, curb_m=0.0, sidewalk_slope=0.10
+        )
+        n_curb, n_ramp = detect_curb_points(curb, rings_c).sum(), detect_curb_points(ramp, rings_r).sum()
+        assert n_ramp < 0.1 * n_curb, (channels, n_ramp, n_curb)
+
+
 def test_rings_from_elevation_match_the_sensor_rings():
     pts, rings, _ = street_scan(channels=32)
     derived = rings_from_elevation(pts)
@@ -98,7 +110,7 @@ def test_lidar_semantics_in_the_association_stage(ci_drive, tmp_path):
     """``semantics: lidar``: candidates from the detector, no camera, most of them on the map's curbs."""
     c = Candidates.load(run_associate(AssociationConfig(semantics="lidar"), ci_drive, tmp_path, progress=False))
     assert len(c) > 5000 and (c.camera == 255).all() and np.isnan(c.pixel_dist).all()
-    assert (c.range_m <= AssociationConfig().max_range_m + 1e-3).all()
+    assert (c.range_m <= AssociationConfig().lidar_range_m + 1e-3).all()
     dist, _ = CurbIndex(ci_drive.curbs).query(c.points_utm)
     assert np.mean(dist <= 0.3) > 0.65  # measured 0.78 (0.73 within 0.2 m); the issue's target is 0.9
     assert np.mean(c.label == CLASS_ID["curb"]) > 0.6
