@@ -201,3 +201,18 @@ def test_a_drive_without_an_hd_map_is_mapped_not_scored(tiny_drive_dir, tmp_path
     m = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m["evaluated"] is False and m["main"]["curbs_found"] > 0
     assert (tmp_path / "out" / "curbs.geojson").is_file() and not (tmp_path / "out" / "table2.md").exists()
+
+
+def test_delaunay_holds_on_real_like_candidates():
+    """Single sweeps, every return in a 2 m band round the curb (20-50 % curb): with its defaults
+    the Delaunay filter beats no filter, Open3D's statistical outlier removal and RANSAC on F1 by
+    more than 0.05 and RANSAC on axis error, and never empties a curb."""
+    from curbkit.stages.robustness import real_like_robustness, summarise_real_like
+
+    rows = real_like_robustness(channels=(16, 64), bends=(None, 30.0), progress=False)
+    assert all(0.2 <= r["curb_share"] <= 0.5 for r in rows)
+    s = {r["method"]: r for r in summarise_real_like(rows)}
+    best_other = max(s[m]["f1"] for m in ("none", "open3d_statistical", "ransac"))
+    assert s["delaunay"]["f1"] >= best_other + 0.05, s
+    assert s["delaunay"]["emptied"] == 0
+    assert s["delaunay"]["axis_error_m"] < s["ransac"]["axis_error_m"]

@@ -66,7 +66,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
@@ -84,7 +84,7 @@ from curbkit.geometry.polyline import (
 from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 6
+ALGORITHM_VERSION = 7
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -126,7 +126,14 @@ class DelaunayParams:
     piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
     piece_min_m: float = 3.0  # a further piece spans at least this
     piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
-    min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected
+    min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
+    min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
+    extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off)
+    step_search_m: float = 1.0  # step line: each axis vertex moves to the height step within this across (0: off)
+    step_along_m: float = 0.75  # ... over the points within this along the axis
+    min_step_m: float = 0.04  # ... a step of at least this (m) ...
+    min_step_fit: float = 0.5  # ... that explains this share of the heights' variance
+    step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
 
 
 @dataclass(frozen=True)
@@ -294,6 +301,107 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
     return axis
 
 
+def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayParams) -> tuple[np.ndarray, float]:
+    """Move every axis vertex across the axis to the curb's face: among the points within
+    ``step_along_m`` along and ``step_search_m`` across the axis there (and at most ``step_top_m``
+    above the lowest tenth of them: no car bodies), the lateral split that best fits the heights
+    with two levels (least squares, one pass of prefix sums), where the two levels differ by at
+    least ``min_step_m`` and explain at least ``min_step_fit`` of the heights' variance.  Vertices
+    without such a step take their shift from their neighbours'; shifts are median-smoothed along
+    the axis.  Returns the axis and the share of its vertices with points around them where a step
+    was found."""
+    if len(axis) < 3 or len(points) < 10:
+        return axis, 0.0
+    t = np.gradient(axis[:, :2], axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    nrm = np.column_stack([-t[:, 1], t[:, 0]])
+    shift = np.full(len(axis), np.nan)
+    tried = np.zeros(len(axis), bool)
+    radius = float(np.hypot(p.step_search_m, p.step_along_m))
+    for i, idx in enumerate(cKDTree(points[:, :2]).query_ball_point(axis[:, :2], radius)):
+        if len(idx) < 10:
+            continue
+        d = points[idx, :2] - axis[i, :2]
+        lat, z = d @ nrm[i], points[idx, 2]
+        sel = (np.abs(d @ t[i]) <= p.step_along_m) & (np.abs(lat) <= p.step_search_m)
+        sel &= z - np.quantile(z[sel], 0.1) <= p.step_top_m if sel.sum() >= 10 else sel
+        if sel.sum() >= 10:
+            tried[i] = True
+            shift[i] = _step_split(lat[sel], z[sel], p.min_step_m, p.min_step_fit)
+    found = np.isfinite(shift)
+    if not found.any():
+        return axis, 0.0
+    k = np.arange(len(axis))
+    shift = np.interp(k, k[found], shift[found], period=len(axis) if closed else None)
+    w = max(3, int(round(2 * p.step_along_m / max(np.median(segment_lengths(axis[:, :2])), 1e-3))) | 1)
+    shift = median_filter(shift, size=w, mode="wrap" if closed else "nearest")
+    out = axis.copy()
+    out[:, :2] += nrm * shift[:, None]
+    return out, float(found.sum() / max(tried.sum(), 1))
+
+
+def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarray:
+    """The axis carried on beyond both ends over the points ahead of it: from each end, the points up
+    to ``extend_m`` ahead along the end's direction and within ``step_search_m`` of its line
+    (less those ``step_top_m`` above the lowest tenth: car bodies) give the next vertex (where
+    their heights step, as :func:`_to_step` finds it, else their median position across the
+    line; at their farthest reach along it), until no point lies ahead.  A lidar's far rings
+    cross a curb metres apart, too sparse for the triangulation's radius threshold, but each
+    crossing still marks where the curb runs."""
+    if len(axis) < 2:
+        return axis
+    reach_m, corridor_m, top_m = p.extend_m, p.step_search_m, p.step_top_m
+    min_step, min_fit = p.min_step_m, p.min_step_fit
+    xy, z = points[:, :2], points[:, 2]
+    ends = []
+    for line in (axis[::-1], axis):  # grow the start (reversed), then the end
+        grown = []
+        tail = line[:, :2]
+        for _ in range(200):
+            k = np.searchsorted(cumulative_length(tail[::-1]), 2.0)  # the last ~2 m give the direction
+            tip, back = tail[-1], tail[-1 - min(max(k, 1), len(tail) - 1)]
+            t = tip - back
+            if np.linalg.norm(t) < 1e-6:
+                break
+            t /= np.linalg.norm(t)
+            rel = xy - tip
+            a, lat = rel @ t, rel @ np.array([-t[1], t[0]])
+            ahead = (a > 0.05) & (a <= reach_m) & (np.abs(lat) <= corridor_m)
+            if ahead.sum() < 3:
+                break
+            ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
+            across = _step_split(lat[ahead], z[ahead], min_step, min_fit) if ahead.sum() >= 10 else np.nan
+            across = float(np.median(lat[ahead])) if not np.isfinite(across) else across
+            step = float(a[ahead].max())
+            nxt = tip + t * step + np.array([-t[1], t[0]]) * across
+            grown.append([*nxt, float(np.median(z[ahead]))])
+            tail = np.vstack([tail, nxt])
+        ends.append(np.asarray(grown).reshape(-1, 3))
+    return np.vstack([ends[0][::-1], axis, ends[1]])
+
+
+def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float) -> float:
+    """The lateral position of the best two-level split of the heights ``z`` over ``lat`` (NaN
+    where the levels differ by less than ``min_step`` or explain less than ``min_fit`` of the
+    variance); at least 3 points on either side."""
+    o = np.argsort(lat)
+    lat, z = lat[o], z[o]
+    n = len(z)
+    c1, c2 = np.cumsum(z), np.cumsum(z * z)
+    k = np.arange(3, n - 2)  # the split before point k: [0, k) and [k, n)
+    if not len(k):
+        return float("nan")
+    sl, sr = c1[k - 1], c1[-1] - c1[k - 1]
+    sse = (c2[-1] - sl**2 / k - sr**2 / (n - k)) - 0.0
+    best = int(np.argmin(sse))
+    kb = k[best]
+    var = c2[-1] - c1[-1] ** 2 / n
+    step = sr[best] / (n - kb) - sl[best] / kb
+    if abs(step) < min_step or var <= 0 or 1 - sse[best] / var < min_fit:
+        return float("nan")
+    return float(0.5 * (lat[kb - 1] + lat[kb]))
+
+
 def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15) -> bool:
     """A path whose ends come back near each other (a ring seen with a gap)."""
     gap = float(np.linalg.norm(path_xy[0] - path_xy[-1]))
@@ -338,6 +446,9 @@ def delaunay_filter(
     keep_thr = p.keep_m if p.keep_m is not None else _robust_keep(d_uniq[inv], p.keep_mads, p.min_keep_m)
     pieces, d_uniq = _pieces(uniq, axis_local, d_uniq, keep_thr, p)
     inliers, status = _band_test(d_uniq[inv] <= keep_thr, p.min_inside, keep_thr, "axis")
+    if not inliers.any() and diag.get("step_share", 0.0) >= p.min_step_share:  # a curb line in a wide band
+        inliers = d_uniq[inv] <= keep_thr
+        status = f"wide band: kept the {inliers.mean():.0%} within {keep_thr:g} m of the step line"
     diag.update(
         {
             "keep_threshold": keep_thr,
@@ -447,7 +558,13 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     axis = _axis_polyline(mesh, graph, path, loop, p)
     if p.center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
         axis = _center(axis, uniq, p.center_m, loop)
-    return axis, loop, "ok", _diagnostics(mesh, graph)
+    if not loop and p.extend_m > 0:  # sparse far stretches the radius threshold left out
+        axis = _extend(axis, uniq, p)
+    diag = _diagnostics(mesh, graph)
+    diag["step_share"] = 0.0
+    if p.step_search_m > 0:  # then to the curb's face, where the height steps
+        axis, diag["step_share"] = _to_step(axis, uniq, loop, p)
+    return axis, loop, "ok", diag
 
 
 def _plane(uniq: np.ndarray, space: str) -> tuple[int, np.ndarray]:

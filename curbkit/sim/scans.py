@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["street_scan"]
+__all__ = ["street_scan", "curb_band_candidates"]
 
 
 def _planes(o, d, half, curb, crown, slope, wall):
@@ -96,3 +96,55 @@ def street_scan(
     edge_z = curb_m - crown * half_width_m**2 - height_m  # the curb's top edge, sensor at the origin
     on_curb = (np.abs(np.abs(pts[:, 1]) - half_width_m) <= curb_band_m) & (np.abs(pts[:, 2] - edge_z) <= 0.2)
     return pts, ring[ok], on_curb
+
+
+def curb_band_candidates(
+    channels: int = 32,
+    columns: int = 1024,
+    band_m: float = 1.0,
+    below_m: float = 0.2,
+    above_m: float = 0.5,
+    truth_m: float = 0.25,
+    max_range_m: float = 30.0,
+    bend_radius_m: float | None = None,
+    seed: int = 0,
+    **street,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Real-like curb candidates from one constructed sweep, as a user without a curb detector has
+    them: every return within ``band_m`` of a curb's top edge (ground plane) and between
+    ``below_m`` under and ``above_m`` over the road at the curb, within ``max_range_m`` of the
+    sensor; the true curb points are those within ``truth_m`` of the edge.  ``street``: the
+    keywords of :func:`street_scan` (crown, sidewalk slope, curb height, parked cars, ...);
+    ``bend_radius_m`` bends the straight street into an arc of that radius (a curved curb).
+
+    One ``(points (N, 3), on_curb (N,), edge (M, 3))`` per curb (the two sides of the street),
+    ``edge`` the curb's top edge as a polyline; points in the sensor-centred, z-up frame."""
+    pts, _, _ = street_scan(channels=channels, columns=columns, seed=seed, **street)
+    half = street.get("half_width_m", 4.0)
+    height = street.get("height_m", 2.0)
+    edge_z = street.get("curb_m", 0.12) - street.get("crown", 0.0025) * half**2 - height
+    road_z = -street.get("crown", 0.0025) * half**2 - height  # the road at the curb
+    x = np.linspace(-max_range_m, max_range_m, int(2 * max_range_m / 0.5) + 1)
+    out = []
+    for side in (1.0, -1.0):
+        lateral = side * pts[:, 1] - half  # + behind the curb (sidewalk), - in front (road)
+        keep = (
+            (np.abs(lateral) <= band_m)
+            & (pts[:, 2] >= road_z - below_m)
+            & (pts[:, 2] <= road_z + above_m)
+            & (np.hypot(pts[:, 0], pts[:, 1]) <= max_range_m)
+        )
+        p = pts[keep]
+        on = np.abs(lateral[keep]) <= truth_m
+        edge = np.c_[x, np.full_like(x, side * half), np.full_like(x, edge_z)]
+        if bend_radius_m:
+            p, edge = _bend(p, bend_radius_m), _bend(edge, bend_radius_m)
+        out.append((p, on, edge))
+    return out
+
+
+def _bend(p: np.ndarray, radius: float) -> np.ndarray:
+    """The street bent into an arc: x along it becomes the angle x / radius around (0, radius), y
+    the distance inward from the arc, z unchanged (lengths along y = 0 kept)."""
+    a, r = p[:, 0] / radius, radius - p[:, 1]
+    return np.c_[r * np.sin(a), radius - r * np.cos(a), p[:, 2]]

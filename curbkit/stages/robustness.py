@@ -13,12 +13,14 @@ between the axis and the true curb line, metres).  Open3D's ``remove_statistical
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from curbkit.algorithms.filtering import FILTERS, FilterMethod, polyline_distance
+from curbkit.sim.scans import curb_band_candidates
 from curbkit.sim.shapes import curb_line, sample_curb
 
-__all__ = ["METHODS", "filter_robustness"]
+__all__ = ["METHODS", "filter_robustness", "REAL_LIKE_STREETS", "real_like_robustness", "summarise_real_like"]
 
 
 def _open3d_statistical(points):
@@ -42,11 +44,12 @@ def _open3d_radius(points, radius=0.15, nb_points=8):
 
 
 def _with_axis(method: FilterMethod):
-    """A filter of FILTERS as a method here, with its default parameters: ``points -> (inliers, (axis, closed))``."""
+    """A filter of FILTERS as a method here, with its default parameters: ``points -> (inliers,
+    (axis, closed, further axes))``."""
 
     def run(points):
         r = method.function(points, method.params())
-        return r.inliers, (r.axis, r.closed)
+        return r.inliers, (r.axis, r.closed, r.pieces)
 
     return run
 
@@ -88,10 +91,102 @@ def filter_robustness(
                 "axis_error_m": float("nan"),
             }
             if axis is not None:
-                ax, closed = axis
+                ax, closed, _ = axis
                 if len(ax) >= 2:
                     d1 = polyline_distance(ax[:, :2], line[:, :2]).mean()  # lateral: the axis runs at mid-height
                     d2 = polyline_distance(line[:, :2], ax[:, :2], closed=closed).mean()
                     row["axis_error_m"] = float((d1 + d2) / 2)
             rows.append(row)
     return rows
+
+
+#: the streets of :func:`real_like_robustness`: (crown, sidewalk slope, curb height, sensor height)
+REAL_LIKE_STREETS = ((0.0025, 0.02, 0.12, 1.9), (0.0015, 0.01, 0.08, 2.1), (0.0035, 0.03, 0.18, 2.3))
+
+
+def real_like_robustness(
+    channels=(16, 32, 64, 128),
+    bends=(None, 30.0, 80.0),
+    streets=REAL_LIKE_STREETS,
+    methods=("none", "open3d_statistical", "ransac", "delaunay"),
+    seed: int = 0,
+    progress: bool = True,
+) -> list[dict]:
+    """The filters on real-like candidates (:func:`curbkit.sim.scans.curb_band_candidates`: single
+    constructed sweeps, every return within 1 m of a curb's edge and -0.2..+0.5 m of the road,
+    20-50 % of them curb; crowned roads, sloping sidewalks, parked cars; straight and bent
+    streets; 16 to 128 beams).  One row per curb and method: precision and recall of the kept
+    points against the true curb (within 0.25 m of the edge), F1, whether the filter emptied the
+    curb, and the axis error (mean of both directed mean xy distances between the axis and the
+    edge, where the filter gives an axis)."""
+    rows = []
+    grid = [(c, b, k) for c in channels for b in bends for k in range(len(streets))]
+    for c, bend, k in tqdm(grid, desc="real-like candidates", disable=not progress):
+        crown, slope, curb, height = streets[k]
+        curbs = curb_band_candidates(
+            channels=c,
+            columns=1024 if c < 128 else 2048,
+            bend_radius_m=bend,
+            seed=seed + k,
+            crown=crown,
+            sidewalk_slope=slope,
+            curb_m=curb,
+            height_m=height,
+        )
+        for side, (pts, on, edge) in enumerate(curbs):
+            for m in methods:
+                keep, axis = (np.ones(len(pts), bool), None) if m == "none" else METHODS[m](pts)
+                tp = int((keep & on).sum())
+                precision, recall = tp / max(int(keep.sum()), 1), tp / max(int(on.sum()), 1)
+                row = {
+                    "channels": c,
+                    "bend_m": bend or 0.0,
+                    "street": k,
+                    "side": side,
+                    "method": m,
+                    "points": len(pts),
+                    "curb_share": float(on.mean()),
+                    "precision": float(precision),
+                    "recall": float(recall),
+                    "f1": float(2 * precision * recall / max(precision + recall, 1e-12)),
+                    "emptied": bool(not keep.any()),
+                    "axis_error_m": float("nan"),
+                }
+                if axis is not None and len(axis[0]) >= 2:
+                    axes = [a[:, :2] for a in (axis[0], *axis[2]) if len(a) >= 2]
+                    d = (
+                        np.mean(np.concatenate([polyline_distance(a, edge[:, :2]) for a in axes]))
+                        + _edge_to_axes(edge[:, :2], axes, pts)
+                    ) / 2
+                    row["axis_error_m"] = float(d)
+                rows.append(row)
+    return rows
+
+
+def _edge_to_axes(edge: np.ndarray, axes: list[np.ndarray], pts: np.ndarray) -> float:
+    """Mean distance from the part of the edge the candidates cover (within 1 m of one) to the
+    nearest of the axes."""
+    near = cKDTree(pts[:, :2]).query(edge)[0] <= 1.0
+    if not near.any():
+        return float("nan")
+    return float(np.min([polyline_distance(edge[near], a) for a in axes], axis=0).mean())
+
+
+def summarise_real_like(rows: list[dict]) -> list[dict]:
+    """Per method: mean precision, recall, F1 and axis error over the curbs, and curbs emptied."""
+    out = []
+    for m in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == m]
+        axis = [r["axis_error_m"] for r in mine if np.isfinite(r["axis_error_m"])]
+        out.append(
+            {
+                "method": m,
+                "curbs": len(mine),
+                "precision": float(np.mean([r["precision"] for r in mine])),
+                "recall": float(np.mean([r["recall"] for r in mine])),
+                "f1": float(np.mean([r["f1"] for r in mine])),
+                "emptied": int(sum(r["emptied"] for r in mine)),
+                "axis_error_m": float(np.mean(axis)) if axis else float("nan"),
+            }
+        )
+    return out
