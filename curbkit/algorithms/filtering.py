@@ -46,6 +46,28 @@ bends, so each axis vertex is then moved across the axis to the median of the po
 axis comes from a random subset of that size (every point is still scored against it), so
 the cost grows about linearly.
 
+**Step line** (since v7).  On the built-in drive the candidates are accumulated, dense and
+already on the curb; a real user's are often every return in a band round the curb (road in
+front, sidewalk behind, car bodies), where the medial axis runs down the band's middle and a
+0.15 m band round it holds a quarter of the points, so the band test emptied every such curb
+(real 2x32-beam data: 5 of 17 emptied, F1 0.398 against 0.498 for no filter).  Three changes,
+one parameter set: (1) every axis vertex moves across the axis to where the heights step (the
+curb's face: the best two-level least-squares split of the heights of the points within
+``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high and explaining
+``min_step_fit`` of the variance, car bodies above ``step_top_m`` left out), which also puts the
+curve on the curb's top edge instead of the band's middle; (2) an open axis is carried on over
+the points ahead of its ends (``extend_m``): a lidar's far rings cross a curb metres apart, too
+sparse for the radius threshold; (3) a cluster that fails the band test but has a step along at
+least ``min_step_share`` of its axis is a curb line in a wide band: the band round the step line is
+kept, with a status, not emptied (blobs at lowered crossings have no step and are still rejected).
+On the real-like study (``curbkit.stages.robustness.real_like_robustness``: single constructed
+sweeps of 16-128 beams, straight and bent streets, 2 m bands, 29-39 % curb; 72 curbs;
+``benchmarks/bench_real_like.py``) precision / recall / F1, curbs emptied, axis error: no filter
+0.330 / 1.000 / 0.495; Open3D statistical 0.331 / 0.985 / 0.494; RANSAC 0.698 / 0.528 / 0.600, 0,
+1.62 m; Delaunay before 0 / 0 / 0, all 72 emptied; after 0.839 / 0.708 / 0.764, 0 emptied, 1.39 m.
+RANSAC's curve is now clipped to its inliers' lateral span (a degree-5 polynomial swung 133 m out
+over a gap on real data).
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -709,7 +731,9 @@ def ransac_filter(points: np.ndarray, params: RansacParams | None = None) -> Fil
     inliers = res <= thr
     xs = np.linspace(x[inliers].min(), x[inliers].max(), p.samples)
     zfit = np.polyfit(x[inliers], q[inliers, 2], 1) if inliers.sum() >= 2 else np.array([0.0, 0.0])
-    axis = np.column_stack([xs[:, None] * u + curve(xs)[:, None] * v, np.polyval(zfit, xs)]) + centre
+    # the curve stays within the inliers' span: a high degree swings far out over gaps between them
+    ys = np.clip(curve(xs), y[inliers].min() - thr, y[inliers].max() + thr)
+    axis = np.column_stack([xs[:, None] * u + ys[:, None] * v, np.polyval(zfit, xs)]) + centre
     inliers, status = _band_test(inliers, p.min_inside, thr, "curve")
     return FilterResult(
         inliers,
