@@ -53,8 +53,9 @@ front, sidewalk behind, car bodies), where the medial axis runs down the band's 
 (real 2x32-beam data: 5 of 17 emptied, F1 0.398 against 0.498 for no filter).  Three changes,
 one parameter set: (1) every axis vertex moves across the axis to where the heights step (the
 curb's face: the best two-level least-squares split of the heights of the points within
-``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high and explaining
-``min_step_fit`` of the variance, car bodies above ``step_top_m`` left out), which also puts the
+``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high, explaining
+``min_step_fit`` of the variance, each level at least 0.3 m wide (a band of face points alone, as
+the lidar detector gives, has no ground to split), car bodies above ``step_top_m`` left out), which also puts the
 curve on the curb's top edge instead of the band's middle; (2) an open axis is carried on over
 the points ahead of its ends (``extend_m``): a lidar's far rings cross a curb metres apart, too
 sparse for the radius threshold; (3) a cluster that fails the band test but has a step along at
@@ -64,7 +65,7 @@ On the real-like study (``curbkit.stages.robustness.real_like_robustness``: sing
 sweeps of 16-128 beams, straight and bent streets, 2 m bands, 29-39 % curb; 72 curbs;
 ``benchmarks/bench_real_like.py``) precision / recall / F1, curbs emptied, axis error: no filter
 0.330 / 1.000 / 0.495; Open3D statistical 0.331 / 0.985 / 0.494; RANSAC 0.698 / 0.528 / 0.600, 0,
-1.62 m; Delaunay before 0 / 0 / 0, all 72 emptied; after 0.839 / 0.708 / 0.764, 0 emptied, 1.39 m.
+1.62 m; Delaunay before 0 / 0 / 0, all 72 emptied; after 0.768 / 0.660 / 0.704, 0 emptied, 1.42 m.
 RANSAC's curve is now clipped to its inliers' lateral span (a degree-5 polynomial swung 133 m out
 over a gap on real data).
 
@@ -106,7 +107,7 @@ from curbkit.geometry.polyline import (
 from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 7
+ALGORITHM_VERSION = 9
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -402,10 +403,12 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     return np.vstack([ends[0][::-1], axis, ends[1]])
 
 
-def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float) -> float:
+def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float, min_side_m: float = 0.3) -> float:
     """The lateral position of the best two-level split of the heights ``z`` over ``lat`` (NaN
-    where the levels differ by less than ``min_step`` or explain less than ``min_fit`` of the
-    variance); at least 3 points on either side."""
+    where the levels differ by less than ``min_step``, explain less than ``min_fit`` of the
+    variance, or either level spans less than ``min_side_m`` across: points on the face alone,
+    a lidar detector's candidates, have no ground on either side to split); at least 3 points on
+    either side."""
     o = np.argsort(lat)
     lat, z = lat[o], z[o]
     n = len(z)
@@ -420,6 +423,8 @@ def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float)
     var = c2[-1] - c1[-1] ** 2 / n
     step = sr[best] / (n - kb) - sl[best] / kb
     if abs(step) < min_step or var <= 0 or 1 - sse[best] / var < min_fit:
+        return float("nan")
+    if lat[kb - 1] - lat[0] < min_side_m or lat[-1] - lat[kb] < min_side_m:
         return float("nan")
     return float(0.5 * (lat[kb - 1] + lat[kb]))
 
