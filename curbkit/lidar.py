@@ -287,30 +287,10 @@ def _ring_features(pts, origin, o, h, ring, p):  # pragma: no cover - compiled
     parameters as a tuple (see :func:`_kernel_params`)."""
     window, gap, min_side, band_lo, band_hi, min_step, max_step, max_rough, max_slope = p
     n = len(o)
-    x, y, z, hh, rg = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n, np.int64)
-    for i in range(n):  # gathered once: the passes below read memory in order
-        k = o[i]
-        x[i], y[i], z[i], hh[i], rg[i] = pts[k, 0], pts[k, 1], pts[k, 2] - origin[2], h[k], ring[k]
-    s = np.empty(n)
-    # prefix sums of z, z^2, the high returns, and (for the sides' slopes) of the arc length from the
-    # ring's start sl, sl^2 and sl * z (small numbers: no cancellation)
-    cz, czz, cs, css, csz = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
-    ch = np.zeros(n + 1, np.int64)
-    sl = 0.0
+    hh = np.empty(n)
     for i in range(n):
-        if i == 0 or rg[i] != rg[i - 1]:
-            s[i] = 0.0 if i == 0 else s[i - 1] + 1e3
-            sl = 0.0
-        else:
-            ds = math.sqrt((x[i] - x[i - 1]) ** 2 + (y[i] - y[i - 1]) ** 2)
-            s[i] = s[i - 1] + ds
-            sl += ds
-        cz[i + 1] = cz[i] + z[i]
-        czz[i + 1] = czz[i] + z[i] * z[i]
-        cs[i + 1] = cs[i] + sl
-        css[i + 1] = css[i] + sl * sl
-        csz[i + 1] = csz[i] + sl * z[i]
-        ch[i + 1] = ch[i] + (hh[i] > band_hi)
+        hh[i] = h[o[i]]
+    s, cz, czz, cs, css, csz, ch = _ring_sums(pts, origin, o, ring, hh > band_hi)
     step = np.zeros(n)
     steps = np.full(len(pts), np.nan, np.float32)  # per input point: the step where in the band
     mid = np.full(n, np.nan)
@@ -346,6 +326,36 @@ def _ring_features(pts, origin, o, h, ring, p):  # pragma: no cover - compiled
         at = abs((mr + br * (si - (cs[d] - cs[c]) / nr)) - (ml + bl * (si - (cs[b] - cs[a]) / nl)))
         cand[i] = rough[i] <= max_rough and max(abs(bl), abs(br)) <= max_slope and at >= min_step
     return s, step, mid, rough, cand, steps
+
+
+@njit(cache=True, nogil=True)
+def _ring_sums(pts, origin, o, ring, high):  # pragma: no cover - compiled
+    """In ring order (``o``): the arc length ``s`` (a 1 km jump between rings) and prefix sums of
+    z, z^2, the ``high`` returns and, for the sides' slopes, of the arc length from the ring's
+    start sl, sl^2 and sl * z (small numbers: no cancellation)."""
+    n = len(o)
+    s = np.empty(n)
+    cz, czz, cs, css, csz = np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1), np.zeros(n + 1)
+    ch = np.zeros(n + 1, np.int64)
+    sl = 0.0
+    for i in range(n):
+        k = o[i]
+        z = pts[k, 2] - origin[2]
+        if i == 0 or ring[k] != ring[o[i - 1]]:
+            s[i] = 0.0 if i == 0 else s[i - 1] + 1e3
+            sl = 0.0
+        else:
+            j = o[i - 1]
+            ds = math.sqrt((pts[k, 0] - pts[j, 0]) ** 2 + (pts[k, 1] - pts[j, 1]) ** 2)
+            s[i] = s[i - 1] + ds
+            sl += ds
+        cz[i + 1] = cz[i] + z
+        czz[i + 1] = czz[i] + z * z
+        cs[i + 1] = cs[i] + sl
+        css[i + 1] = css[i] + sl * sl
+        csz[i + 1] = csz[i] + sl * z
+        ch[i + 1] = ch[i] + high[i]
+    return s, cz, czz, cs, css, csz, ch
 
 
 @njit(cache=True, nogil=True)
