@@ -54,7 +54,7 @@ front, sidewalk behind, car bodies), where the medial axis runs down the band's 
 one parameter set: (1) every axis vertex moves across the axis to where the heights step (the
 curb's face: the best two-level least-squares split of the heights of the points within
 ``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high, explaining
-``min_step_fit`` of the variance, each level at least 0.3 m wide (a band of face points alone, as
+``min_step_fit`` of the variance, each level at least ``step_side_m`` (0.3 m) wide (a band of face points alone, as
 the lidar detector gives, has no ground to split), car bodies above ``step_top_m`` left out), which also puts the
 curve on the curb's top edge instead of the band's middle; (2) an open axis is carried on over
 the points ahead of its ends (``extend_m``): a lidar's far rings cross a curb metres apart, too
@@ -156,6 +156,7 @@ class DelaunayParams:
     step_along_m: float = 0.75  # ... over the points within this along the axis
     min_step_m: float = 0.04  # ... a step of at least this (m) ...
     min_step_fit: float = 0.5  # ... that explains this share of the heights' variance
+    step_side_m: float = 0.3  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
 
 
@@ -347,10 +348,12 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
         d = points[idx, :2] - axis[i, :2]
         lat, z = d @ nrm[i], points[idx, 2]
         sel = (np.abs(d @ t[i]) <= p.step_along_m) & (np.abs(lat) <= p.step_search_m)
-        sel &= z - np.quantile(z[sel], 0.1) <= p.step_top_m if sel.sum() >= 10 else sel
+        if sel.sum() < 10:
+            continue
+        sel &= z - np.quantile(z[sel], 0.1) <= p.step_top_m  # no car bodies
         if sel.sum() >= 10:
             tried[i] = True
-            shift[i] = _step_split(lat[sel], z[sel], p.min_step_m, p.min_step_fit)
+            shift[i] = _step_split(lat[sel], z[sel], p.min_step_m, p.min_step_fit, p.step_side_m)
     found = np.isfinite(shift)
     if not found.any():
         return axis, 0.0
@@ -393,7 +396,9 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             if ahead.sum() < 3:
                 break
             ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
-            across = _step_split(lat[ahead], z[ahead], min_step, min_fit) if ahead.sum() >= 10 else np.nan
+            across = (
+                _step_split(lat[ahead], z[ahead], min_step, min_fit, p.step_side_m) if ahead.sum() >= 10 else np.nan
+            )
             across = float(np.median(lat[ahead])) if not np.isfinite(across) else across
             step = float(a[ahead].max())
             nxt = tip + t * step + np.array([-t[1], t[0]]) * across
@@ -403,7 +408,7 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     return np.vstack([ends[0][::-1], axis, ends[1]])
 
 
-def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float, min_side_m: float = 0.3) -> float:
+def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float, min_side_m: float) -> float:
     """The lateral position of the best two-level split of the heights ``z`` over ``lat`` (NaN
     where the levels differ by less than ``min_step``, explain less than ``min_fit`` of the
     variance, or either level spans less than ``min_side_m`` across: points on the face alone,
@@ -417,7 +422,7 @@ def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float,
     if not len(k):
         return float("nan")
     sl, sr = c1[k - 1], c1[-1] - c1[k - 1]
-    sse = (c2[-1] - sl**2 / k - sr**2 / (n - k)) - 0.0
+    sse = c2[-1] - sl**2 / k - sr**2 / (n - k)
     best = int(np.argmin(sse))
     kb = k[best]
     var = c2[-1] - c1[-1] ** 2 / n
