@@ -107,7 +107,7 @@ from curbkit.geometry.polyline import (
 from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 9
+ALGORITHM_VERSION = 10
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -142,6 +142,7 @@ class DelaunayParams:
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
+    mesh_voxel_m: float = 0.2  # triangulate one centroid per cell of at most this size and the band's spread across (0: every point)
     max_points: int = 30000  # above this many distinct points the axis comes from a random subset (count)
     center_m: float = 1.0  # axis vertices move to the median of the points within this (0: not moved)
     min_corridor_m: float = 1.0  # ... and at least this wide
@@ -156,8 +157,9 @@ class DelaunayParams:
     step_along_m: float = 0.75  # ... over the points within this along the axis
     min_step_m: float = 0.04  # ... a step of at least this (m) ...
     min_step_fit: float = 0.5  # ... that explains this share of the heights' variance
-    step_side_m: float = 0.3  # ... with each level at least this wide across (face points alone are no step)
+    step_side_m: float = 0.2  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
+    top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
 
 
 @dataclass(frozen=True)
@@ -326,21 +328,23 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
 
 
 def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayParams) -> tuple[np.ndarray, float]:
-    """Move every axis vertex across the axis to the curb's face: among the points within
-    ``step_along_m`` along and ``step_search_m`` across the axis there (and at most ``step_top_m``
-    above the lowest tenth of them: no car bodies), the lateral split that best fits the heights
-    with two levels (least squares, one pass of prefix sums), where the two levels differ by at
-    least ``min_step_m`` and explain at least ``min_step_fit`` of the heights' variance.  Vertices
-    without such a step take their shift from their neighbours'; shifts are median-smoothed along
-    the axis.  Returns the axis and the share of its vertices with points around them where a step
-    was found."""
+    """Move every axis vertex across the axis to the curb's face and lift it to the curb's top:
+    among the points within ``step_along_m`` along and ``step_search_m`` across the axis there (and
+    at most ``step_top_m`` above the lowest tenth of them: no car bodies), the lateral split that
+    best fits the heights with two levels (least squares, one pass of prefix sums), where the two
+    levels differ by at least ``min_step_m`` and explain at least ``min_step_fit`` of the heights'
+    variance.  Vertices without a step take their shift from their neighbours'; shifts are
+    median-smoothed along the axis.  Then each vertex's height is that of the curb's top
+    (:func:`_top_height`: the HD map records the top edge; the triangulation's heights mix road,
+    face and top).  Returns the axis and the share of its vertices with points around them where
+    a step was found."""
     if len(axis) < 3 or len(points) < 10:
         return axis, 0.0
     t = np.gradient(axis[:, :2], axis=0)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
     nrm = np.column_stack([-t[:, 1], t[:, 0]])
     shift = np.full(len(axis), np.nan)
-    tried = np.zeros(len(axis), bool)
+    windows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     radius = float(np.hypot(p.step_search_m, p.step_along_m))
     for i, idx in enumerate(cKDTree(points[:, :2]).query_ball_point(axis[:, :2], radius)):
         if len(idx) < 10:
@@ -352,18 +356,38 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
             continue
         sel &= z - np.quantile(z[sel], 0.1) <= p.step_top_m  # no car bodies
         if sel.sum() >= 10:
-            tried[i] = True
+            windows[i] = lat[sel], z[sel]
             shift[i] = _step_split(lat[sel], z[sel], p.min_step_m, p.min_step_fit, p.step_side_m)
-    found = np.isfinite(shift)
-    if not found.any():
+    if not windows:
         return axis, 0.0
+    found = np.isfinite(shift)
     k = np.arange(len(axis))
-    shift = np.interp(k, k[found], shift[found], period=len(axis) if closed else None)
+    mode = "wrap" if closed else "nearest"
     w = max(3, int(round(2 * p.step_along_m / max(np.median(segment_lengths(axis[:, :2])), 1e-3))) | 1)
-    shift = median_filter(shift, size=w, mode="wrap" if closed else "nearest")
+    if found.any():
+        shift = np.interp(k, k[found], shift[found], period=len(axis) if closed else None)
+        shift = median_filter(shift, size=w, mode=mode)
+    else:
+        shift = np.zeros(len(axis))
     out = axis.copy()
     out[:, :2] += nrm * shift[:, None]
-    return out, float(found.sum() / max(tried.sum(), 1))
+    top = np.full(len(axis), np.nan)
+    for i, (lat, z) in windows.items():
+        top[i] = _top_height(lat - shift[i], z, p.top_gap_m)
+    have = np.isfinite(top)
+    out[:, 2] = median_filter(np.interp(k, k[have], top[have], period=len(axis) if closed else None), w, mode=mode)
+    return out, float(found.sum() / len(windows))
+
+
+def _top_height(lat: np.ndarray, z: np.ndarray, gap_m: float) -> float:
+    """The height of a curb's top at a line across it (``lat`` the points' offsets from the line):
+    the higher of the median heights of the points more than ``gap_m`` before and behind it (the
+    top and sidewalk on one side, the road on the other; the face between left out), the median
+    height where one side has fewer than 5 points."""
+    before, behind = z[lat < -gap_m], z[lat > gap_m]
+    if len(before) < 5 or len(behind) < 5:
+        return float(np.median(z))
+    return float(max(np.median(before), np.median(behind)))
 
 
 def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarray:
@@ -617,6 +641,10 @@ def _plane(uniq: np.ndarray, space: str) -> tuple[int, np.ndarray]:
 def _mesh(uniq: np.ndarray, p: DelaunayParams) -> _Mesh:
     """Triangulate the points (a random subset above ``max_points``; the axis comes from it, every
     point is still scored against it) and keep the simplices under the radius threshold."""
+    cell_m = min(p.mesh_voxel_m, _spread_across(uniq[:, :2])) if p.mesh_voxel_m > 0 else 0.0
+    if cell_m > 0:  # one point per cell: the radius threshold no longer follows the density
+        _, cell, counts = voxel_grid(_principal_coords(uniq[:, _dims(p.space)]), cell_m)
+        uniq = np.column_stack([np.bincount(cell, weights=uniq[:, k]) / counts for k in range(3)])
     dim, plane = _plane(uniq, p.space)
     sample = uniq
     if len(uniq) > p.max_points:
@@ -643,6 +671,28 @@ def _mesh(uniq: np.ndarray, p: DelaunayParams) -> _Mesh:
     if len(kept) < 2:
         raise _NoAxis("no simplices under the radius threshold", {"radii": radii, "radius_threshold": thr})
     return _Mesh(p.space, dim, plane, sample, coords, tri.simplices, tri.neighbors, cc, radii, thr, keep, kept)
+
+
+def _principal_coords(points: np.ndarray) -> np.ndarray:
+    """The points in their principal axes, each axis signed by the skew of the coordinates along it
+    (so a grid over them moves and turns with the cloud)."""
+    c, _, vt = pca_frame(points)
+    q = (points - c) @ vt.T
+    return q * np.where(np.sum(q**3, axis=0) < 0, -1.0, 1.0)
+
+
+def _spread_across(xy: np.ndarray, radius: float = 0.5, sample: int = 1000) -> float:
+    """The band's spread across itself: the median, over up to ``sample`` of the points, of the
+    minor standard deviation of the points within ``radius`` of each (local PCA, in the ground
+    plane).  About a third of a uniform band's width; a thin band's noise."""
+    pick = xy if len(xy) <= sample else xy[np.random.default_rng(0).choice(len(xy), sample, replace=False)]
+    tree = cKDTree(pick)
+    minor = []
+    for idx in tree.query_ball_point(pick, radius):
+        if len(idx) >= 8:
+            q = pick[idx] - pick[idx].mean(0)
+            minor.append(np.linalg.eigvalsh(q.T @ q / len(idx))[0])
+    return float(np.sqrt(max(np.median(minor), 0.0))) if minor else 0.0
 
 
 def _voronoi_graph(mesh: _Mesh, bridge_share: float) -> _Graph:
