@@ -5,7 +5,9 @@ per seed the drive (generated once, cached in ``data/drives/<preset>-seed<seed>`
 with one semantic source and one clustering method (no recording), into
 ``outputs/<preset>-seed<seed>-main``; then per filter the mean and spread (min / max) over the seeds
 of the main metrics: mean and median automatic Chamfer, normalized L2, precision@0.2, completeness,
-the curves' precision@0.2, lateral median and p95.  Results in ``outputs/benchmarks/bench_seeds.json``.
+the curves' precision@0.2, lateral median and p95; and per seed the issue's targets met or not
+(:func:`seed_checks`).  Every stage is cached, so a second run over the same seeds only scores.
+Results in ``outputs/benchmarks/bench_seeds.json`` and ``bench_seeds.png``.
 """
 
 from __future__ import annotations
@@ -13,11 +15,15 @@ from __future__ import annotations
 import argparse
 import time
 
+import matplotlib
 import numpy as np
 from common import write_result
 
+matplotlib.use("Agg")
+
 from curbkit.paths import drive_dir, outputs_dir
 from curbkit.pipeline import PipelineConfig, run_pipeline
+from curbkit.report.plots import plot_seed_spread
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
 
@@ -64,7 +70,33 @@ def main() -> None:
         }
         cells = [f"{k} {v.mean():.3f} [{v.min():.3f}, {v.max():.3f}]" for k, v in vals.items()]
         print(f"  {filt:9s} " + "  ".join(cells))
-    write_result("bench_seeds", {"preset": args.preset, "seeds": args.seeds, "per_seed": per_seed, "summary": summary})
+    axes = plot_seed_spread(per_seed)
+    axes[0].figure.suptitle(f"{args.preset} preset, seeds {args.seeds}: {args.semantics} / {args.method}", fontsize=10)
+    axes[0].figure.savefig(outputs_dir() / "benchmarks" / "bench_seeds.png", dpi=110, bbox_inches="tight")
+    checks = {s: seed_checks(per_seed[s]) for s in per_seed}
+    print("\nthe issue's targets per seed (main combination):")
+    for s, c in checks.items():
+        print(f"  seed {s}: " + "  ".join(f"{k} {'yes' if v else 'NO'}" for k, v in c.items()))
+    write_result(
+        "bench_seeds",
+        {"preset": args.preset, "seeds": args.seeds, "per_seed": per_seed, "summary": summary, "checks": checks},
+    )
+
+
+def seed_checks(rows: dict) -> dict:
+    """The targets on one seed: completeness >= 0.85 and precision@0.2 >= 0.92 with Delaunay,
+    Delaunay under RANSAC on normalized L2 and on the mean and the median Chamfer, the curves'
+    lateral median <= 5 cm and p95 <= 15 cm."""
+    d, r = rows["delaunay"], rows["ransac"]
+    return {
+        "completeness>=0.85": d["completeness"] >= 0.85,
+        "precision>=0.92": d["precision@0.2"] >= 0.92,
+        "L2<ransac": d["normalized_l2_m"] < r["normalized_l2_m"],
+        "chamfer_mean<ransac": d["chamfer_mean_m2"] < r["chamfer_mean_m2"],
+        "chamfer_median<ransac": d["chamfer_median_m2"] < r["chamfer_median_m2"],
+        "curve_median<=0.05": d["curve_lateral_median_m"] <= 0.05,
+        "curve_p95<=0.15": d["curve_lateral_p95_m"] <= 0.15,
+    }
 
 
 if __name__ == "__main__":

@@ -167,3 +167,35 @@ def test_filter_config_on_the_command_line(ci_candidates, tmp_path, capsys):
     yml.write_text("ransac: {residual: 0.1}\n")
     assert main(["filter", str(curbs), "--filter-config", str(yml), "--out", str(tmp_path / "x")]) == 2
     assert "unknown key 'ransac.residual' (did you mean 'residual_m'?)" in capsys.readouterr().err
+
+
+def _sparse_bend(seed, share=0.1):
+    """A quarter circle sampled densely (150 points per metre, 0.6 m band) except its middle
+    third, where ``share`` of the points are left (a far stretch the cameras saw less often)."""
+    line = curb_line("curve", 40.0, radius=12.0)
+    pts, _, s = sample_curb(line, density=150, band_m=0.3, lateral_noise=0.03, rng=seed)
+    mid = (s > s.max() / 3) & (s < 2 * s.max() / 3)
+    keep = ~mid | (np.random.default_rng(seed + 100).random(len(s)) < share)
+    return pts[keep] + UTM, line + UTM
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_axis_follows_a_sparse_stretch_of_a_dense_curb(seed):
+    """The mesh over one centroid per cell: a sparse stretch's simplices are no longer over a
+    radius threshold set by the dense rest, so the axis follows the bend instead of its chord
+    (the cause of the 98.7 m^2 Chamfer outliers on an unseen default-drive seed)."""
+    pts, line = _sparse_bend(seed)
+    d = polyline_distance(line[:, :2], delaunay_filter(pts).axis[:, :2])
+    assert np.percentile(d, 95) < 0.1
+    d_old = polyline_distance(line[:, :2], delaunay_filter(pts, DelaunayParams(mesh_voxel_m=0.0)).axis[:, :2])
+    assert np.percentile(d_old, 95) > 0.12  # every distinct point triangulated: the chord
+
+
+def test_the_curve_runs_at_the_curb_top():
+    """The HD map records the curb's top edge: the axis heights are the sidewalk side's level, not
+    the mean of road and top (0.06 m lower)."""
+    line = curb_line("straight", 30.0)
+    pts, _, _ = sample_curb(line, density=200, band_m=0.4, height_m=0.12, z_noise=0.02, rng=1)
+    axis = delaunay_filter(pts + UTM).axis
+    assert abs(np.median(axis[:, 2] - UTM[2]) - 0.12) < 0.015
+    assert np.percentile(np.abs(axis[:, 2] - UTM[2] - 0.12), 90) < 0.03

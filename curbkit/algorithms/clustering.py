@@ -4,10 +4,11 @@ Single clouds: ``cluster(points, method="dbscan", params=None) -> labels`` (int,
 with the scikit-learn backends of :data:`METHODS` (``dbscan``, ``optics``, ``agglomerative``,
 ``birch``), each with its frozen parameter dataclass (:class:`DbscanParams`, :class:`OpticsParams`,
 :class:`AgglomerativeParams`, :class:`BirchParams`; None = the defaults).  Every parameter is in
-metres; the defaults are tuned on the built-in drive (notebook 03).  Clouds are voxel-downsampled
-to ``voxel_m`` first (the candidates of one frame are far denser than a curb's geometry needs),
-clustered on the voxel centroids, and the labels are spread back to every point; clusters of
-fewer than ``min_points`` voxels become noise.  :class:`ClusterConfig` holds ``method``,
+metres; each method's defaults are its pick of one search on a training drive (default preset,
+seed 1, ``model`` candidates; :mod:`curbkit.stages.tuning`, ``benchmarks/search_clustering.py``).
+Clouds are voxel-downsampled to ``voxel_m`` first (the candidates of one frame are far denser than a
+curb's geometry needs), clustered on the voxel centroids, and the labels are spread back to every
+point; clusters of fewer than ``min_points`` voxels become noise.  :class:`ClusterConfig` holds ``method``,
 ``voxel_m``, ``min_points``, one field per method with its parameters, and the tracker's fields.
 
 The tracker (:class:`CurbTracker`) clusters each frame's candidates in UTM and joins a new
@@ -82,15 +83,17 @@ MIN_POINTS = 8
 
 @dataclass(frozen=True)
 class DbscanParams:
-    """``sklearn.cluster.DBSCAN`` on the voxel centroids."""
+    """``sklearn.cluster.DBSCAN`` on the voxel centroids (defaults: the clustering search's pick,
+    :mod:`curbkit.stages.tuning`)."""
 
-    eps: float = 1.0  # neighbourhood radius (m)
-    min_samples: int = 5  # neighbours of a core point (count)
+    eps: float = 1.5  # neighbourhood radius (m)
+    min_samples: int = 10  # neighbours of a core point (count)
 
 
 @dataclass(frozen=True)
 class OpticsParams:
-    """OPTICS on the voxel centroids (``sklearn.cluster.OPTICS``'s parameters and results, compiled)."""
+    """OPTICS on the voxel centroids (``sklearn.cluster.OPTICS``'s parameters and results, compiled;
+    defaults: the clustering search's pick: its xi extraction cut curbs where their density changes)."""
 
     min_samples: int = 5  # neighbours of a core point (count)
     max_eps: float = 1.0  # the largest neighbourhood searched (m)
@@ -101,18 +104,20 @@ class OpticsParams:
 
 @dataclass(frozen=True)
 class AgglomerativeParams:
-    """``sklearn.cluster.AgglomerativeClustering`` with a distance threshold (no cluster count)."""
+    """``sklearn.cluster.AgglomerativeClustering`` with a distance threshold (no cluster count;
+    defaults: the clustering search's pick)."""
 
-    distance_threshold: float = 1.0  # clusters further apart than this stay apart (m)
+    distance_threshold: float = 1.5  # clusters further apart than this stay apart (m; ward: the merge cost)
     linkage: str = "single"  # single | complete | average | ward
 
 
 @dataclass(frozen=True)
 class BirchParams:
-    """``sklearn.cluster.Birch`` subclusters joined by single linkage."""
+    """``sklearn.cluster.Birch`` subclusters joined by single linkage (defaults: the clustering
+    search's pick)."""
 
-    threshold: float = 0.25  # subcluster radius of the CF tree (m)
-    distance_threshold: float = 1.0  # subclusters within this join (m)
+    threshold: float = 0.1  # subcluster radius of the CF tree (m)
+    distance_threshold: float = 1.5  # subclusters within this join (m)
 
 
 @dataclass(frozen=True)
@@ -190,7 +195,7 @@ class ClusterMethod(NamedTuple):
     params: type
 
 
-#: name (a config's ``method`` string) -> (function, params class); defaults tuned on the built-in drive
+#: name (a config's ``method`` string) -> (function, params class); defaults from the clustering search
 METHODS = {
     "dbscan": ClusterMethod(_dbscan, DbscanParams),
     "optics": ClusterMethod(_optics, OpticsParams),

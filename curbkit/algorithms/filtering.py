@@ -54,7 +54,7 @@ front, sidewalk behind, car bodies), where the medial axis runs down the band's 
 one parameter set: (1) every axis vertex moves across the axis to where the heights step (the
 curb's face: the best two-level least-squares split of the heights of the points within
 ``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high, explaining
-``min_step_fit`` of the variance, each level at least ``step_side_m`` (0.3 m) wide (a band of face points alone, as
+``min_step_fit`` of the variance, each level at least ``step_side_m`` (0.2 m) wide (a band of face points alone, as
 the lidar detector gives, has no ground to split), car bodies above ``step_top_m`` left out), which also puts the
 curve on the curb's top edge instead of the band's middle; (2) an open axis is carried on over
 the points ahead of its ends (``extend_m``): a lidar's far rings cross a curb metres apart, too
@@ -68,6 +68,24 @@ sweeps of 16-128 beams, straight and bent streets, 2 m bands, 29-39 % curb; 72 c
 1.62 m; Delaunay before 0 / 0 / 0, all 72 emptied; after 0.768 / 0.660 / 0.704, 0 emptied, 1.42 m.
 RANSAC's curve is now clipped to its inliers' lateral span (a degree-5 polynomial swung 133 m out
 over a gap on real data).
+
+**Density and height** (since v10).  The radius threshold is relative to the median
+circumradius, so in a cluster that is dense over most of its length (a curb seen in many frames)
+a stretch seen in few frames triangulates into simplices over the threshold; the Voronoi
+subgraph breaks there and the bridge between its pieces is a straight chord across the bend.  The
+chord kept a third of the cluster off the map: on an unseen default-drive seed those clusters
+gave automatic Chamfer distances of 31-97 m^2 (mean 2.25 m^2 against a median of 0.029).  The
+mesh is now built over one centroid per cell of ``mesh_voxel_m`` (0.2 m), in the cloud's principal
+axes, and never wider than the band's spread across itself (:func:`_spread_across`: a thin band,
+a lidar detector's face points, keeps its width in cells); every point is still scored against
+the axis.  The curve's heights were the triangulation's (the mean of road, face and top, 5 cm
+under the top edge the HD map records); they are now the curb top's (:func:`_top_height`).  With
+``step_side_m`` 0.2 (was 0.3), model semantics + DBSCAN, seeds 0 / 1 (the training seeds):
+Chamfer mean 0.189 / 2.25 -> 0.263 / 0.339 m^2, completeness 0.876 / 0.849 -> 0.905 / 0.909,
+curves' precision@0.2 0.905 / 0.887 -> 0.961 / 0.957, curves' error median 0.088 / 0.088 ->
+0.050 / 0.054 m, p95 0.280 / 0.261 -> 0.155 / 0.158 m.  Real-like study: 0.787 / 0.648 / 0.709,
+0 emptied, axis error 1.36 m.  Lidar-only candidates lose completeness (0.521 -> 0.395, curves'
+precision 0.736 -> 0.824): their clusters are thin chains that any cell coarsens.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -142,13 +160,17 @@ class DelaunayParams:
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
-    mesh_voxel_m: float = 0.2  # triangulate one centroid per cell of at most this size and the band's spread across (0: every point)
+    mesh_voxel_m: float = (
+        0.2  # triangulate one centroid per cell of at most this size and the band's spread across (0: every point)
+    )
     max_points: int = 30000  # above this many distinct points the axis comes from a random subset (count)
     center_m: float = 1.0  # axis vertices move to the median of the points within this (0: not moved)
     min_corridor_m: float = 1.0  # ... and at least this wide
     max_pieces: int = 4  # axes per cluster at most (count)
     piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
     piece_min_m: float = 3.0  # a further piece spans at least this
+    support_m: float = 0.5  # the curve's ends are trimmed to where at least min_support kept points lie within this
+    min_support: int = 10  # ... (count; support_m 0: not trimmed)
     piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
     min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
     min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
@@ -505,6 +527,13 @@ def delaunay_filter(
     if not inliers.any() and diag.get("step_share", 0.0) >= p.min_step_share:  # a curb line in a wide band
         inliers = d_uniq[inv] <= keep_thr
         status = f"wide band: kept the {inliers.mean():.0%} within {keep_thr:g} m of the step line"
+    if inliers.any() and p.support_m > 0:  # the curve ends where the kept points do
+        held = uniq[np.unique(inv[inliers]), :2]
+        trimmed = [_trim_ends(pc, held, p.support_m, p.min_support) for pc in pieces]
+        pieces = [trimmed[0] if is_closed or len(trimmed[0]) >= 2 else pieces[0]] + [
+            t for t in trimmed[1:] if len(t) >= 2
+        ]
+        axis_local = pieces[0] if not is_closed else axis_local
     diag.update(
         {
             "keep_threshold": keep_thr,
@@ -522,6 +551,14 @@ def delaunay_filter(
         pieces=[pc + centre for pc in pieces[1:]],
         status=status,
     )
+
+
+def _trim_ends(line: np.ndarray, held_xy: np.ndarray, radius: float, min_count: int) -> np.ndarray:
+    """The polyline less the vertices at either end with fewer than ``min_count`` of the kept
+    points within ``radius`` (an axis carried on over sparse points the band did not keep)."""
+    counts = np.array([len(i) for i in cKDTree(held_xy).query_ball_point(line[:, :2], radius)])
+    ok = np.flatnonzero(counts >= min_count)
+    return line[ok[0] : ok[-1] + 1] if len(ok) else line[:0]
 
 
 def _pieces(

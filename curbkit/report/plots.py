@@ -571,3 +571,52 @@ def plot_range_scores(scores: dict, axs=None, title: str = ""):
         ax.legend(fontsize=8)
         ax.set_title(f"{title} {what}".strip())
     return axs
+
+
+def plot_clustering_search(rows: list[dict], chosen: dict[str, dict] | None = None, ax=None):
+    """The clustering search (:func:`curbkit.stages.tuning.search_clustering`): each parameter set's
+    mean completeness of the ground-truth runs against the mean purity of its curbs, one colour per
+    method, the marker size its count agreement; the chosen set of each method ringed."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7, 5))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for k, m in enumerate(methods):
+        mine = [r for r in rows if r["method"] == m]
+        agree = np.array([min(r["count_ratio"], 1 / r["count_ratio"]) if r["count_ratio"] > 0 else 0 for r in mine])
+        ax.scatter(
+            [r["purity"] for r in mine],
+            [r["completeness"] for r in mine],
+            s=20 + 120 * agree,
+            color=f"C{k}",
+            alpha=0.7,
+            label=m,
+        )
+        if chosen and m in chosen:
+            ax.scatter(chosen[m]["purity"], chosen[m]["completeness"], s=260, facecolors="none", edgecolors=f"C{k}")
+    ax.set_xlabel("mean purity of the curbs")
+    ax.set_ylabel("mean completeness of the ground-truth runs")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, title="size: count agreement", title_fontsize=8)
+    return ax
+
+
+def plot_seed_spread(per_seed: dict, metrics: list[str] | None = None, axes=None):
+    """Table II's main rows across drives of several seeds (``benchmarks/bench_seeds.py``'s
+    ``per_seed``: seed -> filter -> metric -> value): one panel per metric, one column of dots per
+    filter (one dot per seed), the mean as a bar; Chamfer on a log scale."""
+    seeds = list(per_seed)
+    filters = list(next(iter(per_seed.values())))
+    metrics = metrics or list(next(iter(next(iter(per_seed.values())).values())))
+    if axes is None:
+        _, axes = plt.subplots(1, len(metrics), figsize=(2.6 * len(metrics), 3.2))
+    for ax, m in zip(np.atleast_1d(axes), metrics):
+        for k, f in enumerate(filters):
+            v = np.array([per_seed[s][f][m] for s in seeds], float)
+            ax.bar(k, v.mean(), color=f"C{k}", alpha=0.35)
+            ax.scatter(np.full(len(v), k) + np.linspace(-0.15, 0.15, len(v)), v, color=f"C{k}", s=14, zorder=3)
+        ax.set_xticks(range(len(filters)), filters, rotation=30, fontsize=8)
+        ax.set_title(m, fontsize=9)
+        if m.startswith("chamfer"):
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3, axis="y")
+    return axes

@@ -16,11 +16,18 @@ import numpy as np
 from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.filtering import FILTERS, FilterMethod, polyline_distance
+from curbkit.algorithms.filtering import FILTERS, DelaunayParams, FilterMethod, polyline_distance
 from curbkit.sim.scans import curb_band_candidates
 from curbkit.sim.shapes import curb_line, sample_curb
 
-__all__ = ["METHODS", "filter_robustness", "REAL_LIKE_STREETS", "real_like_robustness", "summarise_real_like"]
+__all__ = [
+    "METHODS",
+    "DELAUNAY_BEFORE",
+    "filter_robustness",
+    "REAL_LIKE_STREETS",
+    "real_like_robustness",
+    "summarise_real_like",
+]
 
 
 def _open3d_statistical(points):
@@ -43,19 +50,24 @@ def _open3d_radius(points, radius=0.15, nb_points=8):
     return keep, None
 
 
-def _with_axis(method: FilterMethod):
-    """A filter of FILTERS as a method here, with its default parameters: ``points -> (inliers,
-    (axis, closed, further axes))``."""
+def _with_axis(method: FilterMethod, params=None):
+    """A filter of FILTERS as a method here, with its default parameters (or ``params``): ``points ->
+    (inliers, (axis, closed, further axes))``."""
 
     def run(points):
-        r = method.function(points, method.params())
+        r = method.function(points, params if params is not None else method.params())
         return r.inliers, (r.axis, r.closed, r.pieces)
 
     return run
 
 
+#: the Delaunay filter as it was before issue 14 (v6): no step line, no extension over sparse ends
+#: (so no wide-band fallback), every distinct point triangulated, the curve's ends not trimmed
+DELAUNAY_BEFORE = DelaunayParams(step_search_m=0.0, extend_m=0.0, mesh_voxel_m=0.0, support_m=0.0)
+
 METHODS = {
     **{name: _with_axis(m) for name, m in FILTERS.items()},
+    "delaunay_before": _with_axis(FILTERS["delaunay"], DELAUNAY_BEFORE),
     "open3d_statistical": _open3d_statistical,
     "open3d_radius": _open3d_radius,
 }
@@ -65,7 +77,7 @@ def filter_robustness(
     shapes=("straight", "curve", "corner", "ring"),
     noises=(0.0, 0.025, 0.05, 0.075, 0.1),
     outliers=(0.0, 0.1, 0.2, 0.3, 0.4),
-    methods=tuple(METHODS),
+    methods=("delaunay", "ransac", "open3d_statistical", "open3d_radius"),
     density: float = 60.0,
     seed: int = 0,
     progress: bool = True,
@@ -108,7 +120,7 @@ def real_like_robustness(
     channels=(16, 32, 64, 128),
     bends=(None, 30.0, 80.0),
     streets=REAL_LIKE_STREETS,
-    methods=("none", "open3d_statistical", "ransac", "delaunay"),
+    methods=("none", "open3d_statistical", "ransac", "delaunay_before", "delaunay"),
     seed: int = 0,
     progress: bool = True,
 ) -> list[dict]:
