@@ -169,8 +169,6 @@ class DelaunayParams:
     max_pieces: int = 4  # axes per cluster at most (count)
     piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
     piece_min_m: float = 3.0  # a further piece spans at least this
-    support_m: float = 0.5  # the curve's ends are trimmed to where at least min_support kept points lie within this
-    min_support: int = 10  # ... (count; support_m 0: not trimmed)
     piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
     min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
     min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
@@ -527,13 +525,6 @@ def delaunay_filter(
     if not inliers.any() and diag.get("step_share", 0.0) >= p.min_step_share:  # a curb line in a wide band
         inliers = d_uniq[inv] <= keep_thr
         status = f"wide band: kept the {inliers.mean():.0%} within {keep_thr:g} m of the step line"
-    if inliers.any() and p.support_m > 0:  # the curve ends where the kept points do
-        held = uniq[np.unique(inv[inliers]), :2]
-        trimmed = [_trim_ends(pc, held, p.support_m, p.min_support) for pc in pieces]
-        pieces = [trimmed[0] if is_closed or len(trimmed[0]) >= 2 else pieces[0]] + [
-            t for t in trimmed[1:] if len(t) >= 2
-        ]
-        axis_local = pieces[0] if not is_closed else axis_local
     diag.update(
         {
             "keep_threshold": keep_thr,
@@ -551,14 +542,6 @@ def delaunay_filter(
         pieces=[pc + centre for pc in pieces[1:]],
         status=status,
     )
-
-
-def _trim_ends(line: np.ndarray, held_xy: np.ndarray, radius: float, min_count: int) -> np.ndarray:
-    """The polyline less the vertices at either end with fewer than ``min_count`` of the kept
-    points within ``radius`` (an axis carried on over sparse points the band did not keep)."""
-    counts = np.array([len(i) for i in cKDTree(held_xy).query_ball_point(line[:, :2], radius)])
-    ok = np.flatnonzero(counts >= min_count)
-    return line[ok[0] : ok[-1] + 1] if len(ok) else line[:0]
 
 
 def _pieces(

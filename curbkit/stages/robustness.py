@@ -62,8 +62,8 @@ def _with_axis(method: FilterMethod, params=None):
 
 
 #: the Delaunay filter as it was before issue 14 (v6): no step line, no extension over sparse ends
-#: (so no wide-band fallback), every distinct point triangulated, the curve's ends not trimmed
-DELAUNAY_BEFORE = DelaunayParams(step_search_m=0.0, extend_m=0.0, mesh_voxel_m=0.0, support_m=0.0)
+#: (so no wide-band fallback), every distinct point triangulated
+DELAUNAY_BEFORE = DelaunayParams(step_search_m=0.0, extend_m=0.0, mesh_voxel_m=0.0)
 
 METHODS = {
     **{name: _with_axis(m) for name, m in FILTERS.items()},
