@@ -80,7 +80,7 @@ axes, and never wider than the band's spread across itself (:func:`_spread_acros
 a lidar detector's face points, keeps its width in cells); every point is still scored against
 the axis.  The curve's heights were the triangulation's (the mean of road, face and top, 5 cm
 under the top edge the HD map records); they are now the curb top's (:func:`_top_height`).  With
-``step_side_m`` 0.2 (was 0.3), model semantics + DBSCAN, seeds 0 / 1 (the training seeds):
+``step_side_m`` 0.2 (was 0.3), model semantics + DBSCAN (eps 1 m), seeds 0 / 1 (the training seeds):
 Chamfer mean 0.189 / 2.25 -> 0.263 / 0.339 m^2, completeness 0.876 / 0.849 -> 0.905 / 0.909,
 curves' precision@0.2 0.905 / 0.887 -> 0.961 / 0.957, curves' error median 0.088 / 0.088 ->
 0.050 / 0.054 m, p95 0.280 / 0.261 -> 0.155 / 0.158 m.  Real-like study: 0.787 / 0.648 / 0.709,
