@@ -33,6 +33,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from curbkit.algorithms.clustering import ALGORITHM_VERSION, ClusterConfig
@@ -207,8 +208,6 @@ def where_methods_differ(
     where the methods part: all runs, the far runs (candidates' median distance from the route over
     ``far_m``: sparse, seen in few frames), the island rings, and clutter (the share of clustered
     points within 0.5 m of a curb; the candidates further from every curb that each method labels noise)."""
-    from scipy.spatial import cKDTree
-
     seg = ground_truth_segments(points_utm, curbs, runs=True)
     runs = curb_runs(curbs)
     island = {int(runs[i]) for i, c in enumerate(curbs) if c.properties.get("kind") == "island"}
