@@ -160,9 +160,7 @@ class DelaunayParams:
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
-    mesh_voxel_m: float = (
-        0.2  # triangulate one centroid per cell of at most this size and the band's spread across (0: every point)
-    )
+    mesh_voxel_m: float = 0.2  # one centroid per cell this size at most, and the band's spread (0: every point)
     max_points: int = 30000  # above this many distinct points the axis comes from a random subset (count)
     center_m: float = 1.0  # axis vertices move to the median of the points within this (0: not moved)
     min_corridor_m: float = 1.0  # ... and at least this wide

@@ -6,7 +6,7 @@ from curbkit.io.files import atomic_write_json, atomic_write_text
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import EvaluationRow
 
-__all__ = ["table_markdown", "write_tables", "rows_markdown"]
+__all__ = ["table_markdown", "write_tables"]
 
 HEADER = (
     "| semantics | clustering | filter | Chamfer (auto, mean over curbs, m²) | Chamfer (median) | detected points | "
@@ -28,17 +28,6 @@ def table_markdown(rows: list[EvaluationRow]) -> str:
             f"{p.lateral_median_m:.3f} | {k.at(0.2).precision:.3f} | {k.completeness:.3f} | "
             f"{k.lateral_median_m:.3f} / {k.lateral_p95_m:.3f} | {r.curbs_found} / {r.gt_runs} |"
         )
-    return "\n".join(lines)
-
-
-def rows_markdown(rows: list[dict], columns: list[str], digits: int = 3) -> str:
-    """Plain rows (dicts) as a markdown table of ``columns``; floats to ``digits`` decimals."""
-
-    def cell(v) -> str:
-        return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
-
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(cell(r.get(c, "")) for c in columns) + " |" for r in rows]
     return "\n".join(lines)
 
 

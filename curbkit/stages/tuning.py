@@ -40,6 +40,7 @@ from curbkit.algorithms.clustering import ALGORITHM_VERSION, ClusterConfig
 from curbkit.algorithms.evaluation import evaluate_points
 from curbkit.algorithms.ground_truth import clustering_scores, curb_runs, ground_truth_segments
 from curbkit.config import to_dict
+from curbkit.geometry.arrays import group_rows
 from curbkit.io.artifacts import Candidates, stage_key, upstream_key
 from curbkit.io.files import atomic_write_json
 from curbkit.io.hdmap import CurbLine
@@ -144,14 +145,14 @@ def search_clustering(
         if key in done:
             rows.append(done[key])
             continue
-        labels, found, tracker, times = track(cands.points_utm, cands.frame, cfg)
+        labels, _, tracker, times = track(cands.points_utm, cands.frame, cfg)
         s = clustering_scores(labels, seg)
         pts = cands.points_utm[labels >= 0]
         m = evaluate_points(pts, curbs, reference_m=None)
         row = {
             "key": key,
             "method": method,
-            "params": {**to_dict(getattr(cfg, method))},
+            "params": to_dict(getattr(cfg, method)),
             "overrides": overrides,
             **{k: s[k] for k in ("curbs_found", "segments_observed", "count_ratio", "purity", "completeness")},
             "noise_fraction": s["noise_fraction"],
@@ -171,11 +172,10 @@ def frame_fragmentation(labels_by_frame: dict, frame: np.ndarray, seg: np.ndarra
     """The mean number of one frame's clusters over a ground-truth run's points in that frame (1:
     each curb whole in every frame), over the (frame, run) pairs with at least ``min_points``
     clustered points."""
-    order = np.argsort(frame, kind="stable")
-    bounds = np.searchsorted(frame[order], [*labels_by_frame])
+    frame_rows = group_rows(frame, int(frame.max()) + 1) if len(frame) else []
     counts = []
-    for lab, start in zip(labels_by_frame.values(), bounds):
-        rows = order[start : start + len(lab)]
+    for f, lab in labels_by_frame.items():
+        rows = frame_rows[f]  # the frame's rows in row order, as the tracker saw them
         ok = lab >= 0
         g, k = seg[rows][ok], lab[ok]
         inside = g >= 0
