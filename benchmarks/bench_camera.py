@@ -1,4 +1,4 @@
-"""Throughput of curbkit.geometry.camera.KannalaBrandt against cv2.fisheye, on the same points in one process.
+"""Throughput of curbkit.camera.KannalaBrandt against cv2.fisheye, on the same points in one process.
 
     python benchmarks/bench_camera.py [--n 1000000] [--repeat 5]
 
@@ -19,10 +19,10 @@ import cv2
 import numpy as np
 
 try:
-    from curbkit.geometry.camera import KannalaBrandt
+    from curbkit.camera import KannalaBrandt
 except ImportError:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from curbkit.geometry.camera import KannalaBrandt
+    from curbkit.camera import KannalaBrandt
 
 CAMERA = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640)
 

@@ -1,4 +1,4 @@
-"""Tests for curbkit.geometry.camera.KannalaBrandt against OpenCV's cv2.fisheye and the model's own formula."""
+"""Tests for curbkit.camera.KannalaBrandt against OpenCV's cv2.fisheye and the model's own formula."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from curbkit.geometry.camera import KannalaBrandt
+from curbkit.camera import KannalaBrandt, from_kalibr
 
 # A 1024x640 190-degree rig camera and a second one with other coefficients and fu != fv.
-CAM_A = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640)
-CAM_B = KannalaBrandt(305.2, 308.9, 515.3, 322.8, (-0.02, 0.003, -0.0004, 0.00002), 1024, 640)
+CAM_A = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640, 190.0)
+CAM_B = KannalaBrandt(305.2, 308.9, 515.3, 322.8, (-0.02, 0.003, -0.0004, 0.00002), 1024, 640, 190.0)
 CAMS = pytest.mark.parametrize("cam", [CAM_A, CAM_B], ids=["A", "B"])
 HYPO = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 
@@ -109,7 +109,7 @@ def test_95_degrees_off_axis_behind_the_camera(no_warnings):
     assert np.all(np.isfinite(uv)) and valid[0]  # inside the 1024x640 image, towards the lower right corner
     assert np.hypot(du, dv) == pytest.approx(CAM_A.fu * theta_d(CAM_A, theta), abs=1e-9)
     assert np.arctan2(dv, du) == pytest.approx(phi, abs=1e-12)  # same side as the point, not mirrored
-    narrow = dataclasses.replace(CAM_A, fov_deg=180.0)
+    narrow = dataclasses.replace(CAM_A, lens_fov_deg=180.0)
     for check_bounds in (True, False):
         assert not narrow.project(p[None], check_bounds=check_bounds)[1][0]
         assert CAM_A.project(p[None], check_bounds=check_bounds)[1][0]
@@ -218,7 +218,7 @@ def test_round_trip_for_any_monotonic_coefficients(k, fov_deg):
     theta = np.linspace(0.0, np.radians(fov_deg / 2), 2000)
     slope = np.gradient(theta_d_k(k, theta), theta)
     assume(slope.min() > 1e-3)  # well conditioned (the inverse's error grows like 1 / slope)
-    cam = KannalaBrandt(300.0, 300.0, 500.0, 300.0, k, 1000, 600, fov_deg)
+    cam = KannalaBrandt(300.0, 300.0, 500.0, 300.0, k, 1000, 600, lens_fov_deg=fov_deg)
     pts = random_directions(np.random.default_rng(3), 500, 0.0, cam.theta_max * INSIDE)
     uv, valid = cam.project(pts, check_bounds=False)
     rays, valid_back = cam.unproject(uv)
@@ -293,28 +293,33 @@ def test_pixel_rays():
 
 
 def test_from_kalibr_and_matrices():
-    cam = KannalaBrandt.from_kalibr([310.0, 310.0, 511.5, 319.5], [0.05, -0.01, 0.002, -0.0005], [1024, 640])
+    entry = {"camera_model": "pinhole", "distortion_model": "equidistant", "intrinsics": [310.0, 310.0, 511.5, 319.5]}
+    entry |= {"distortion_coeffs": [0.05, -0.01, 0.002, -0.0005], "resolution": [1024, 640]}
+    cam = from_kalibr(entry, lens_fov_deg=190.0)
     assert cam == CAM_A and hash(cam) == hash(CAM_A)
     assert cam.K.dtype == np.float64 and cam.D.dtype == np.float64
     np.testing.assert_array_equal(cam.K, [[310.0, 0.0, 511.5], [0.0, 310.0, 319.5], [0.0, 0.0, 1.0]])
     np.testing.assert_array_equal(cam.D, [[0.05], [-0.01], [0.002], [-0.0005]])
     assert cam.D.shape == (4, 1)
     assert cam.theta_max == pytest.approx(np.radians(95.0))
-    assert KannalaBrandt.from_kalibr([1, 2, 3, 4], [0, 0, 0, 0], [10, 20], fov_deg=120).theta_max == pytest.approx(
-        np.pi / 3
-    )
+    assert cam.kalibr() == entry
+    small = {**entry, "intrinsics": [1, 2, 3, 4], "distortion_coeffs": [0, 0, 0, 0], "resolution": [10, 20]}
+    assert from_kalibr(small, lens_fov_deg=120).theta_max == pytest.approx(np.pi / 3)
+    assert from_kalibr(small).theta_max == pytest.approx(np.pi)  # theta_d = theta never turns back
 
 
 def test_constructor_validation():
     args = dict(fu=310.0, fv=310.0, cu=511.5, cv=319.5, k=(0.0, 0.0, 0.0, -0.05), width=1024, height=640)
     with pytest.raises(ValueError, match=r"k=\(0\.0, 0\.0, 0\.0, -0\.05\).*non-monotonic"):
-        KannalaBrandt(**args)  # theta_d turns over before 95 degrees ...
-    KannalaBrandt(**args, fov_deg=120.0)  # ... but not before 60
+        KannalaBrandt(**args, lens_fov_deg=190.0)  # theta_d turns over before 95 degrees ...
+    KannalaBrandt(**args, lens_fov_deg=120.0)  # ... but not before 60
+    turn = (1 / (9 * 0.05)) ** (1 / 8)  # 1 - 0.45 theta^8 = 0: without a lens angle, the valid region ends there
+    assert KannalaBrandt(**args).theta_max == pytest.approx(turn, rel=1e-6)
     with pytest.raises(ValueError, match="non-monotonic"):
-        KannalaBrandt(**{**args, "k": (-0.2, 0.0, 0.0, 0.0)})
-    for fov in (0.0, -10.0, 360.0, 400.0, np.nan):
-        with pytest.raises(ValueError, match="fov_deg"):
-            KannalaBrandt(**{**args, "k": (0, 0, 0, 0)}, fov_deg=fov)
+        KannalaBrandt(**{**args, "k": (-0.2, 0.0, 0.0, 0.0)}, lens_fov_deg=190.0)
+    for fov in (0.0, -10.0, 400.0, np.nan):
+        with pytest.raises(ValueError, match="lens_fov_deg"):
+            KannalaBrandt(**{**args, "k": (0, 0, 0, 0)}, lens_fov_deg=fov)
     for k in ((0.1, 0.0, 0.0), (0.1, 0.0, 0.0, 0.0, 0.0), (), (0.0, np.nan, 0.0, 0.0)):
         with pytest.raises(ValueError, match="4 finite distortion coefficients"):
             KannalaBrandt(**{**args, "k": k})

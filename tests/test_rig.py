@@ -59,11 +59,11 @@ def test_rig_geometry_is_a_bus_with_front_corner_sensors():
         ),
         (
             lambda d: d["sensors"]["camera_fr"].pop("distortion_coeffs"),
-            r"sensor 'camera_fr': missing field 'distortion_coeffs'",
+            r"sensor 'camera_fr': field 'distortion_coeffs': equidistant needs 4 coefficients, got 0",
         ),
         (
             lambda d: d["sensors"]["camera_fl"].update(intrinsics=[300, 300, 512]),
-            r"sensor 'camera_fl': field 'intrinsics': expected a list of 4",
+            r"sensor 'camera_fl': field 'intrinsics': pinhole needs 4 values \(fu, fv, cu, cv\), got 3",
         ),
         (
             lambda d: d["sensors"]["lidar_fl"].update(T_base_sensor=[[1, 0, 0], [0, 1, 0], [0, 0, 1]]),
@@ -82,8 +82,21 @@ def test_rig_geometry_is_a_bus_with_front_corner_sensors():
             r"sensor 'lidar_fr': field 'T_base_sensor': expected a rotation",
         ),
         (
-            lambda d: d["sensors"]["camera_fl"].update(distortion_model="radtan"),
-            r"sensor 'camera_fl': field 'distortion_model': expected 'equidistant'",
+            lambda d: d["sensors"]["camera_fl"].update(distortion_model="fisheye"),
+            r"sensor 'camera_fl': field 'distortion_model': camera_model 'pinhole' takes one of "
+            r"\['equi', 'equidistant', 'none', 'radtan'\], got 'fisheye'",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(camera_model="kb4"),
+            r"sensor 'camera_fl': field 'camera_model': expected one of \['ds', 'eucm', 'omni', 'pinhole'\]",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(distortion_model="radtan", distortion_coeffs=[0.1, 0.0]),
+            r"sensor 'camera_fl': field 'distortion_coeffs': radtan needs 4 or 5 coefficients, got 2",
+        ),
+        (
+            lambda d: d["sensors"]["camera_fl"].update(camera_model="ds", distortion_model="none", intrinsics=[1, 2]),
+            r"sensor 'camera_fl': field 'intrinsics': ds needs 6 values \(xi, alpha, fu, fv, cu, cv\), got 2",
         ),
         (
             lambda d: d["sensors"]["camera_fl"].update(resolution=[1024.5, 640]),

@@ -4,7 +4,7 @@ Pure functions over numpy arrays, one per step:
 
 1. :func:`motion_correct` - each point, with its own time, into the base frame at the camera
    time: ``p_B(t_cam) = T_world_base(t_cam)^-1 T_world_base(t_pt) T_base_lidar p_L``.
-2. :func:`project` - into a fisheye camera with :class:`~curbkit.geometry.camera.KannalaBrandt`.
+2. :func:`project` - into a fisheye camera with :class:`~curbkit.camera.KannalaBrandt`.
 3. :func:`visible` - a z-buffer over small pixel neighbourhoods: a point behind a nearer
    projected point (a parked car, seen by the lidar from metres away) cannot take the pixel's class.
 4. :func:`curb_distance` - pixel distance of each projection to the nearest curb pixel, from
@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from curbkit.classes import CLASS_ID, CURB
-from curbkit.geometry.camera import KannalaBrandt
+from curbkit.camera import CameraModel
 from curbkit.geometry.transforms import PoseStream, invert
 from curbkit.lidar import LidarCurbParams, detect_curbs
 
@@ -176,7 +176,7 @@ def lidar_curbs(
 
 
 def project(
-    points_base: np.ndarray, T_base_cam: np.ndarray, model: KannalaBrandt
+    points_base: np.ndarray, T_base_cam: np.ndarray, model: CameraModel
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Base-frame points into a camera: ``(uv (N, 2), range (N,), valid (N,))``.
 

@@ -1,10 +1,12 @@
 """The sensor rig: sensors, their extrinsics ``T_base_sensor`` and intrinsics, and its YAML file.
 
-The calibration file has one entry per sensor under ``sensors:``.  Cameras follow Kalibr's
-camchain style (``camera_model: pinhole``, ``distortion_model: equidistant`` = Kannala-Brandt,
-``intrinsics: [fu, fv, cu, cv]``, ``distortion_coeffs: [k1, k2, k3, k4]``,
-``resolution: [w, h]``), with the extrinsic given as ``T_base_sensor`` (maps points in
-the sensor frame to the base frame) instead of Kalibr's ``T_cam_imu``.  Lidars carry their
+The calibration file has one entry per sensor under ``sensors:``.  Cameras are Kalibr camchain
+entries (``camera_model``, ``distortion_model``, ``intrinsics``, ``distortion_coeffs``,
+``resolution``: every model of :mod:`curbkit.camera`, e.g. ``pinhole``/``equidistant`` =
+Kannala-Brandt, ``pinhole``/``radtan``, ``omni``/``radtan``, ``ds``, ``eucm``), with the
+extrinsic given as ``T_base_sensor`` (maps points in the sensor frame to the base frame)
+instead of Kalibr's ``T_cam_imu``, and an optional ``fov_deg`` that caps a Kannala-Brandt
+lens' field of view.  Lidars carry their
 beam model.  Loading is strict: an unknown key (a typo), a missing key, a wrong shape or a
 matrix that is not a rigid transform raises :class:`CalibrationError` naming the file, the
 sensor and the field.  See ``data/README.md`` for the full schema.
@@ -21,7 +23,16 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from curbkit.geometry.camera import KannalaBrandt
+from curbkit.camera import (
+    CameraModel,
+    CameraModelError,
+    DoubleSphere,
+    ExtendedUnified,
+    KannalaBrandt,
+    Mei,
+    PinholeRadtan,
+    from_kalibr,
+)
 from curbkit.geometry.transforms import is_rotation, make_T, rpy_to_matrix
 
 __all__ = [
@@ -34,6 +45,8 @@ __all__ = [
     "Rig",
     "VLP32C_VERTICAL_ANGLES_DEG",
     "default_rig",
+    "camera_preset",
+    "CAMERA_PRESETS",
     "perturb_extrinsics",
 ]
 
@@ -87,7 +100,7 @@ class CameraSensor:
     name: str
     topic: str
     T_base_sensor: np.ndarray
-    model: KannalaBrandt
+    model: CameraModel
     rate_hz: float = 2.0
 
 
@@ -150,16 +163,12 @@ class Rig:
     def to_dict(self) -> dict[str, Any]:
         sensors: dict[str, Any] = {}
         for cam in self.cameras.values():
-            m = cam.model
+            lens = getattr(cam.model, "lens_fov_deg", None)
             sensors[cam.name] = {
                 "type": "camera",
                 "rostopic": cam.topic,
-                "camera_model": "pinhole",
-                "distortion_model": "equidistant",
-                "intrinsics": [m.fu, m.fv, m.cu, m.cv],
-                "distortion_coeffs": list(m.k),
-                "resolution": [m.width, m.height],
-                "fov_deg": m.fov_deg,
+                **cam.model.kalibr(),
+                **({"fov_deg": lens} if lens is not None else {}),
                 "rate_hz": cam.rate_hz,
                 "T_base_sensor": _T_to_list(cam.T_base_sensor),
             }
@@ -264,13 +273,11 @@ _CAMERA_KEYS = {
     "type",
     "rostopic",
     "camera_model",
-    "distortion_model",
     "intrinsics",
-    "distortion_coeffs",
     "resolution",
     "T_base_sensor",
 }
-_CAMERA_OPTIONAL = {"fov_deg", "rate_hz"}
+_CAMERA_OPTIONAL = {"distortion_model", "distortion_coeffs", "fov_deg", "rate_hz"}
 _LIDAR_KEYS = {"type", "rostopic", "T_base_sensor", "beam_model"}
 _BEAM_KEYS = {"vertical_angles_deg", "columns", "rate_hz", "min_range", "max_range"}
 _BEAM_OPTIONAL = {"name", "range_noise_std", "dropout_prob"}
@@ -359,25 +366,11 @@ class _Parser:
 
     def camera(self, name: str, d: dict) -> CameraSensor:
         self.keys(d, name, _CAMERA_KEYS, _CAMERA_OPTIONAL)
-        if d["camera_model"] != "pinhole":
-            self.fail(
-                name,
-                "camera_model",
-                "'pinhole' (Kalibr's name for the projection of equidistant fisheyes)",
-                d["camera_model"],
-            )
-        if d["distortion_model"] != "equidistant":
-            self.fail(name, "distortion_model", "'equidistant' (Kannala-Brandt)", d["distortion_model"])
-        intr = self.floats(d["intrinsics"], name, "intrinsics", 4)
-        dist = self.floats(d["distortion_coeffs"], name, "distortion_coeffs", 4)
-        res = d["resolution"]
-        if not (isinstance(res, list) and len(res) == 2 and all(isinstance(x, int) and x > 0 for x in res)):
-            self.fail(name, "resolution", "[width, height] as two positive integers", res)
-        fov = self.positive(d.get("fov_deg", 190.0), name, "fov_deg")
+        fov = self.positive(d["fov_deg"], name, "fov_deg") if "fov_deg" in d else None
         try:
-            model = KannalaBrandt.from_kalibr(intr, dist, res, fov_deg=fov)
-        except ValueError as e:
-            raise CalibrationError(f"{self.source}: sensor '{name}': intrinsics/distortion_coeffs: {e}") from None
+            model = from_kalibr(d, where=f"{self.source}: sensor '{name}'", lens_fov_deg=fov)
+        except CameraModelError as e:
+            raise CalibrationError(str(e)) from None
         return CameraSensor(
             name=name,
             topic=self.string(d["rostopic"], name, "rostopic"),
@@ -463,7 +456,51 @@ def lidar_extrinsic(position, roll_deg: float, pitch_deg: float, yaw_deg: float)
     return make_T(rpy_to_matrix(*np.radians([roll_deg, pitch_deg, yaw_deg])), position)
 
 
-def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0, lidar_model: str = "VLP-32C") -> Rig:
+def _focal_for(model_of_f, theta: float, radius_px: float) -> float:
+    """The focal length at which ``model_of_f(f)`` images the angle ``theta`` at ``radius_px`` from the centre."""
+    ray = np.array([[np.sin(theta), 0.0, np.cos(theta)]])
+    unit = model_of_f(1.0)
+    uv, _ = unit.project(ray, check_bounds=False)
+    return float(radius_px / (uv[0, 0] - unit.cu))
+
+
+def camera_preset(name: str = "pinhole-equi", width: int = 1024, height: int = 640) -> CameraModel:
+    """A lens of the built-in rig by Kalibr name (:data:`CAMERA_PRESETS`), all with the image centre at
+    the principal point. The fisheyes (``pinhole-equi``, ``omni-radtan``, ``ds``, ``eucm``) image 95
+    degrees off axis at 0.83 of the half width (the 190-degree circle of the built-in lens); the
+    ``pinhole-radtan`` lens sees 120 degrees across the width, with mild barrel distortion."""
+    cu, cv = (width - 1) / 2.0, (height - 1) / 2.0
+    rim, wide = np.radians(95.0), 0.83 * width / 2.0
+    if name == "pinhole-equi":
+        k = (0.05, -0.01, 0.002, -0.0005)
+        f = 310.0 * width / 1024.0
+        return KannalaBrandt(f, f, cu, cv, k, width, height, 190.0)
+    if name == "pinhole-radtan":
+        f = (width / 2.0) / np.tan(np.radians(60.0)) * 1.08  # the barrel distortion pulls the edge in by ~8 %
+        return PinholeRadtan(f, f, cu, cv, (-0.12, 0.02, 0.0005, -0.0003), width, height)
+    if name == "omni-radtan":
+        d = (-0.05, 0.008, 0.0003, -0.0002)
+        f = _focal_for(lambda f: Mei(1.1, f, f, cu, cv, d, width, height), rim, wide)
+        return Mei(1.1, f, f, cu, cv, d, width, height)
+    if name == "ds":
+        f = _focal_for(lambda f: DoubleSphere(-0.2, 0.6, f, f, cu, cv, width, height), rim, wide)
+        return DoubleSphere(-0.2, 0.6, f, f, cu, cv, width, height)
+    if name == "eucm":
+        f = _focal_for(lambda f: ExtendedUnified(0.62, 1.05, f, f, cu, cv, width, height), rim, wide)
+        return ExtendedUnified(0.62, 1.05, f, f, cu, cv, width, height)
+    raise CalibrationError(f"camera model {name!r}: expected one of {list(CAMERA_PRESETS)}")
+
+
+#: the built-in rig's lenses by Kalibr name (:func:`camera_preset`)
+CAMERA_PRESETS: tuple[str, ...] = ("pinhole-equi", "pinhole-radtan", "omni-radtan", "ds", "eucm")
+
+
+def default_rig(
+    lidar_columns: int = 1024,
+    camera_rate_hz: float = 2.0,
+    lidar_model: str = "VLP-32C",
+    camera_model: str = "pinhole-equi",
+) -> Rig:
     """A 12 m bus with two front-corner lidars (VLP-32C, tilted outward) and two front fisheyes.
 
     The rear axle (base origin, on the ground) is 3.3 m ahead of the rear end, so the front
@@ -471,20 +508,16 @@ def default_rig(lidar_columns: int = 1024, camera_rate_hz: float = 2.0, lidar_mo
     y = +-1.35 m, 2.6 m high, just outside the body, rolled 20 degrees outward so their scan
     dips towards the curb beside the bus.  The fisheyes (190 degrees, 1024x640) sit on the
     front face (6 cm ahead of it) at 2.3 m and look 40 degrees outward and 25 degrees down.
+    ``camera_model`` swaps the lens for another model of :func:`camera_preset`.
     """
-    fisheye = dict(
-        intrinsics=(310.0, 310.0, 511.5, 319.5),
-        distortion_coeffs=(0.05, -0.01, 0.002, -0.0005),
-        resolution=(1024, 640),
-        fov_deg=190.0,
-    )
+    lens = camera_preset(camera_model)
     cams = {}
     for name, side in (("camera_fl", 1.0), ("camera_fr", -1.0)):
         cams[name] = CameraSensor(
             name=name,
             topic=f"/{name}/image/compressed",
             T_base_sensor=camera_extrinsic((8.76, side * 1.1, 2.3), yaw_deg=side * 40.0, pitch_down_deg=25.0),
-            model=KannalaBrandt.from_kalibr(**fisheye),
+            model=lens,
             rate_hz=camera_rate_hz,
         )
     beam = lidar_beam(lidar_model, lidar_columns)

@@ -44,6 +44,7 @@ class SensorConfig:
     speed_mps: float = 8.3  # cruise speed (30 km/h)
     lateral_accel_mps2: float = 1.5  # slows the bus down in curves
     lidar_model: str = "VLP-32C"  # VLP-32C | HDL-64E | OS1-128 (curbkit.io.rig.LIDAR_MODELS: real vertical angles)
+    camera_model: str = "pinhole-equi"  # any of curbkit.io.rig.CAMERA_PRESETS (Kalibr names)
 
 
 @dataclass(frozen=True)

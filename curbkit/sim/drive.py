@@ -81,7 +81,9 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     seeds = np.random.SeedSequence(cfg.seed).spawn(5)
     rng_world, rng_err, rng_gnss, rng_lidar, rng_cam = (np.random.default_rng(s) for s in seeds)
     world = build_world(cfg.route, rng_world)
-    nominal = default_rig(cfg.sensors.lidar_columns, cfg.sensors.camera_rate_hz, cfg.sensors.lidar_model)
+    nominal = default_rig(
+        cfg.sensors.lidar_columns, cfg.sensors.camera_rate_hz, cfg.sensors.lidar_model, cfg.sensors.camera_model
+    )
     true_rig = perturb_extrinsics(nominal, cfg.errors.extrinsic_rot_deg, cfg.errors.extrinsic_trans_m, rng_err)
     truth = make_trajectory(world, cfg.sensors, rate_hz=nominal.gnss.rate_hz)
     T_gnss_local = gnss_measurements(truth, cfg.errors, rng_gnss)

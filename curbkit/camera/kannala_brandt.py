@@ -1,4 +1,4 @@
-"""Kannala-Brandt (equidistant) fisheye camera model for ~190 degree lenses.
+"""Kannala-Brandt (equidistant) fisheye camera model: Kalibr's ``pinhole-equi``, OpenCV's ``cv2.fisheye``.
 
 The model of Kannala & Brandt, "A Generic Camera Model and Calibration Method for
 Conventional, Wide-Angle, and Fish-Eye Lenses", IEEE TPAMI 28(8), 2006, in the
@@ -20,6 +20,13 @@ in ``[0, pi]``; for ``z > 0`` both agree.  Likewise ``cv2.fisheye.undistortPoint
 ``theta_d`` to ``pi / 2`` and returns ``tan(theta)``-scaled points, so it is wrong for pixels
 beyond ``theta_d = pi / 2``; :meth:`KannalaBrandt.unproject` returns unit rays instead.
 
+**Valid region** (from the calibration, not an assumed angle): ``theta`` up to where
+``theta_d(theta)`` stops increasing (``d theta_d / d theta = 1 + 3 k1 theta^2 + ... + 9 k4 theta^8``
+reaches zero; beyond it the image folds back and a pixel no longer fixes a ray), at most 180
+degrees, and at most half of ``lens_fov_deg`` where the lens is known to see less (a mask, a
+housing). OpenCV's own fisheye test calibration (1280x800) turns back near 95 degrees: its
+``theta_max`` is that turning point.
+
 Pixel convention (OpenCV's): integer coordinates are pixel centres, so the image covers
 ``u in [-0.5, width - 0.5)`` and ``v in [-0.5, height - 0.5)``.
 """
@@ -29,6 +36,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from curbkit.camera.base import CameraModel, CameraModelError, first_root
 
 __all__ = ["KannalaBrandt"]
 
@@ -56,12 +65,13 @@ def _polar_block(
 
 
 @dataclass(frozen=True)
-class KannalaBrandt:
+class KannalaBrandt(CameraModel):
     """Kannala-Brandt fisheye camera; intrinsics and ``k1..k4`` as Kalibr/OpenCV give them.
 
-    ``fov_deg`` is the full field-of-view angle: rays with ``theta > fov_deg / 2`` are
-    outside the lens.  ``theta_d(theta)`` must be strictly increasing on
-    ``[0, theta_max]`` so that the model can be inverted there.
+    ``lens_fov_deg`` (optional) is the lens' full field-of-view angle: rays with
+    ``theta > lens_fov_deg / 2`` are outside it, and ``theta_d(theta)`` must be strictly
+    increasing up to there. Without it the valid region ends where ``theta_d`` turns back
+    (module docstring); ``theta_max`` is the resulting limit either way.
     """
 
     fu: float
@@ -71,43 +81,45 @@ class KannalaBrandt:
     k: tuple[float, float, float, float]
     width: int
     height: int
-    fov_deg: float = 190.0
+    lens_fov_deg: float | None = None
+
+    camera_model = "pinhole"
+    distortion_model = "equidistant"
 
     def __post_init__(self) -> None:
-        for name in ("fu", "fv", "cu", "cv", "fov_deg"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if not (np.isfinite(self.fu) and np.isfinite(self.fv) and self.fu > 0 and self.fv > 0):
-            raise ValueError(
-                f"KannalaBrandt: focal lengths must be finite and positive, got fu={self.fu}, fv={self.fv}"
-            )
-        if not (np.isfinite(self.cu) and np.isfinite(self.cv)):
-            raise ValueError(f"KannalaBrandt: principal point must be finite, got ({self.cu}, {self.cv})")
-        k = tuple(float(c) for c in np.ravel(np.asarray(self.k, dtype=np.float64)))
+        self._check_pinhole()
+        try:
+            k = tuple(float(c) for c in np.ravel(np.asarray(self.k, dtype=np.float64)))
+        except (TypeError, ValueError):
+            k = ()
         if len(k) != 4 or not all(np.isfinite(k)):
-            raise ValueError(f"KannalaBrandt: need 4 finite distortion coefficients k1..k4, got {self.k!r}")
+            raise CameraModelError(f"KannalaBrandt: need 4 finite distortion coefficients k1..k4, got {self.k!r}")
         object.__setattr__(self, "k", k)
-        if int(self.width) != self.width or int(self.height) != self.height or self.width <= 0 or self.height <= 0:
-            raise ValueError(f"KannalaBrandt: image size must be positive integers, got {self.width}x{self.height}")
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
-        if not 0.0 < self.fov_deg < 360.0:
-            raise ValueError(f"KannalaBrandt: fov_deg must be in (0, 360), got {self.fov_deg}")
+        # where theta_d turns back: the first root of its derivative, a polynomial in theta^2, on (0, pi^2]
+        turn = first_root(np.array([1.0, 3 * k[0], 5 * k[1], 7 * k[2], 9 * k[3]]), np.pi**2)
+        theta_max = min(np.pi, np.sqrt(turn) * (1.0 - 1e-7))
+        if self.lens_fov_deg is not None:
+            object.__setattr__(self, "lens_fov_deg", float(self.lens_fov_deg))
+            if not 0.0 < self.lens_fov_deg <= 360.0:
+                raise CameraModelError(f"KannalaBrandt: lens_fov_deg must be in (0, 360], got {self.lens_fov_deg}")
+            theta_max = min(np.pi, np.deg2rad(self.lens_fov_deg) / 2.0)
+        object.__setattr__(self, "theta_max", float(theta_max))
         # d theta_d / d theta = p(theta^2) must stay positive on [0, theta_max]. In t = theta^2 / theta_max^2,
         # sample it densely and at every root of it and of its derivative (found from the coefficients that
         # matter on [0, 1]: a negligible leading one would make the roots overflow).
         with np.errstate(over="ignore"):
             c = np.array([1.0, 3 * k[0], 5 * k[1], 7 * k[2], 9 * k[3]]) * self.theta_max ** (2.0 * np.arange(5))
         if not np.isfinite(c).all():
-            raise ValueError(f"KannalaBrandt: distortion coefficients k={k} overflow theta_d")
+            raise CameraModelError(f"KannalaBrandt: distortion coefficients k={k} overflow theta_d")
         q = np.polynomial.Polynomial(c)
         q_main = np.polynomial.Polynomial(np.polynomial.polyutils.trimcoef(c, 1e-12 * np.abs(c).max()))
         t = np.concatenate([np.linspace(0.0, 1.0, 4097), np.real(q_main.roots()), np.real(q_main.deriv().roots())])
         slope = q(np.clip(t, 0.0, 1.0))
         min_slope = float(np.min(slope))
         if not min_slope > 0:
-            raise ValueError(
+            raise CameraModelError(
                 f"KannalaBrandt: distortion coefficients k={k} make theta_d(theta) non-monotonic on "
-                f"[0, {self.fov_deg / 2:g} deg]; the model cannot be inverted over the field of view"
+                f"[0, {np.degrees(self.theta_max):g} deg]; the model cannot be inverted over the lens' field of view"
             )
         # theta at evenly spaced theta_d (initial guess for Newton) and the step below which Newton has converged
         theta_fine = np.linspace(0.0, self.theta_max, 16385)
@@ -116,35 +128,19 @@ class KannalaBrandt:
         object.__setattr__(self, "_inverse_table", (float(td_fine[-1]), theta_tab[:-1], np.diff(theta_tab)))
         object.__setattr__(self, "_newton_tol", 16 * np.finfo(np.float64).eps * max(1.0, self.theta_max) / min_slope)
 
-    def __getstate__(self) -> dict:
-        return {key: val for key, val in self.__dict__.items() if key != "_pixel_rays"}  # do not pickle the cache
-
-    @classmethod
-    def from_kalibr(cls, intrinsics, distortion_coeffs, resolution, fov_deg: float = 190.0) -> KannalaBrandt:
-        """From a Kalibr camchain entry: ``intrinsics [fu, fv, cu, cv]``, ``distortion_coeffs
-        [k1..k4]``, ``resolution [w, h]``."""
-        if len(intrinsics) != 4 or len(resolution) != 2:
-            raise ValueError(
-                f"from_kalibr: need intrinsics [fu, fv, cu, cv] and resolution [w, h], "
-                f"got {intrinsics!r}, {resolution!r}"
-            )
-        fu, fv, cu, cv = intrinsics
-        return cls(fu, fv, cu, cv, tuple(distortion_coeffs), resolution[0], resolution[1], fov_deg)
-
-    @property
-    def K(self) -> np.ndarray:
-        """3x3 camera matrix (float64)."""
-        return np.array([[self.fu, 0.0, self.cu], [0.0, self.fv, self.cv], [0.0, 0.0, 1.0]])
+    def kalibr(self) -> dict:
+        return {
+            "camera_model": "pinhole",
+            "distortion_model": "equidistant",
+            "intrinsics": [self.fu, self.fv, self.cu, self.cv],
+            "distortion_coeffs": list(self.k),
+            "resolution": [self.width, self.height],
+        }
 
     @property
     def D(self) -> np.ndarray:
         """Distortion coefficients as the ``(4, 1)`` float64 array ``cv2.fisheye`` expects."""
         return np.array(self.k, dtype=np.float64).reshape(4, 1)
-
-    @property
-    def theta_max(self) -> float:
-        """Largest angle from the optical axis inside the field of view (radians)."""
-        return float(np.deg2rad(self.fov_deg)) / 2.0
 
     def _theta_d(self, theta: np.ndarray) -> np.ndarray:
         k1, k2, k3, k4 = self.k
@@ -265,21 +261,3 @@ class KannalaBrandt:
         np.cos(theta, out=rays[:, 2])
         rays[~valid] = np.nan
         return rays, valid
-
-    def pixel_rays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rays ``(height, width, 3)`` and valid mask ``(height, width)`` for every pixel centre.
-
-        Rays outside the image circle are NaN (valid False).  Computed once per camera and
-        cached; the arrays are shared and read-only.
-        """
-        cached = self.__dict__.get("_pixel_rays")
-        if cached is None:
-            v, u = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
-            rays, valid = self.unproject(np.stack([u.ravel(), v.ravel()], axis=1))
-            rays = rays.reshape(self.height, self.width, 3)
-            valid = valid.reshape(self.height, self.width)
-            rays.flags.writeable = False
-            valid.flags.writeable = False
-            cached = (rays, valid)
-            object.__setattr__(self, "_pixel_rays", cached)
-        return cached
