@@ -1,11 +1,16 @@
-"""Throughput of curbkit.camera.KannalaBrandt against cv2.fisheye, on the same points in one process.
+"""Throughput of the curbkit.camera models against OpenCV, on the same points in one process.
 
     python benchmarks/bench_camera.py [--n 1000000] [--repeat 5]
 
-Times ``project`` against ``cv2.fisheye.projectPoints`` (rvec = tvec = 0) and ``unproject`` against
-``cv2.fisheye.undistortPoints`` (its default criteria: 10 Newton iterations), best of ``--repeat``.
+Kannala-Brandt: ``project`` against ``cv2.fisheye.projectPoints`` (rvec = tvec = 0) and ``unproject``
+against ``cv2.fisheye.undistortPoints`` (its default criteria: 10 iterations), best of ``--repeat``.
 Points are directions up to 89 degrees off axis (where OpenCV's ``atan(r / z)`` is right) at
 0.5-80 m; pixels are uniform over the image.  ``ratio`` is curbkit's throughput over OpenCV's.
+
+Then every lens of the built-in rig (``curbkit.io.rig.CAMERA_PRESETS``) on its own valid pixels and
+their rays: ``pinhole-radtan`` against ``cv2.projectPoints`` / ``cv2.undistortPoints`` (5
+fixed-point iterations by default), the others (no OpenCV model) against the Kannala-Brandt
+model's throughput on the same number of points.
 """
 
 from __future__ import annotations
@@ -23,8 +28,9 @@ try:
 except ImportError:  # run from a checkout without installing
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from curbkit.camera import KannalaBrandt
+from curbkit.io.rig import CAMERA_PRESETS, camera_preset
 
-CAMERA = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640)
+CAMERA = KannalaBrandt(310.0, 310.0, 511.5, 319.5, (0.05, -0.01, 0.002, -0.0005), 1024, 640, 190.0)
 
 
 def _best(fn, repeat: int) -> float:
@@ -82,7 +88,42 @@ def main(argv=None) -> dict:
         }
         print(f"{op:<10} {ours:>15,.0f} {theirs:>15,.0f} {ours / theirs:>7.2f}   ({names[op]})")
     print(f"max |project - projectPoints| = {figures['max_project_diff_px']:.2e} px")
+    figures["models"] = _models(n, args.repeat, rng)
     return figures
+
+
+def _models(n: int, repeat: int, rng) -> dict:
+    """Each preset lens on its own valid pixels and rays (see the module docstring)."""
+    print(f"\n{'model':<15} {'project pts/s':>14} {'unproject pts/s':>16}  reference (ratio project, unproject)")
+    out = {}
+    for name in CAMERA_PRESETS:
+        model = camera_preset(name)
+        rays, ok = model.pixel_rays()
+        v, u = np.nonzero(ok)
+        pick = rng.integers(0, len(u), n)
+        pixels = np.stack([u[pick], v[pick]], 1) + rng.uniform(-0.5, 0.5, (n, 2))
+        points = rays[v[pick], u[pick]] * rng.uniform(0.5, 80.0, (n, 1))
+        t_p = _best(lambda: model.project(points), repeat)
+        t_u = _best(lambda: model.unproject(pixels), repeat)
+        if name == "pinhole-radtan":
+            zero = np.zeros(3)
+            ref = "cv2.projectPoints / cv2.undistortPoints"
+            r_p = _best(lambda: cv2.projectPoints(points.reshape(-1, 1, 3), zero, zero, model.K, model.D), repeat)
+            r_u = _best(lambda: cv2.undistortPoints(pixels.reshape(-1, 1, 2), model.K, model.D), repeat)
+        else:
+            ref = "Kannala-Brandt (curbkit)"
+            kb = camera_preset("pinhole-equi")
+            r_p = _best(lambda: kb.project(points), repeat)
+            r_u = _best(lambda: kb.unproject(pixels), repeat)
+        out[name] = {
+            "project_pts_per_s": n / t_p,
+            "unproject_pts_per_s": n / t_u,
+            "reference": ref,
+            "project_ratio": r_p / t_p,
+            "unproject_ratio": r_u / t_u,
+        }
+        print(f"{name:<15} {n / t_p:>14,.0f} {n / t_u:>16,.0f}  {ref} ({r_p / t_p:.2f}, {r_u / t_u:.2f})")
+    return out
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
 from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
-job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter).
+job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter),
+``kalibr`` (a Kalibr camchain into a rig file).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from curbkit.algorithms.filtering import FilterError
 from curbkit.config import ConfigError, apply_overrides, load_overrides
 from curbkit.io.bag import BagError
 from curbkit.io.drive import Drive, DriveError
-from curbkit.io.rig import CalibrationError
+from curbkit.io.kalibr import rig_from_camchain
+from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
 from curbkit.paths import drive_dir, outputs_dir
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
@@ -189,6 +191,25 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_kalibr(args) -> int:
+    """A Kalibr camchain's cameras into a rig file (curbkit.io.kalibr)."""
+    names = {}
+    for item in args.names or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key or not value:
+            raise CalibrationError(f"--names {item!r}: expected CAMCHAIN_NAME=RIG_CAMERA, e.g. cam0=camera_fl")
+        names[key] = value
+    rig = rig_from_camchain(args.camchain, Rig.load(args.rig), names=names, imu_is_base=args.imu_is_base)
+    rig.save(args.out)
+    for cam in rig.cameras.values():
+        print(
+            f"{cam.name}: {cam.model.kalibr_name} {cam.model.width}x{cam.model.height}, "
+            f"fov {cam.model.fov_deg:.1f} deg, topic {cam.topic}"
+        )
+    print(f"rig -> {args.out}")
+    return 0
+
+
 def _print_run(result, config) -> None:
     """The counts per semantic source and the main method's rows."""
     for sem, fr in result.metrics["summary"]["frames"].items():
@@ -304,6 +325,16 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None, help="also write the JSON here")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_evaluate_segmenter)
+
+    k = sub.add_parser("kalibr", help="import a Kalibr camchain YAML (any camera model) into a rig file")
+    k.add_argument("camchain", help="Kalibr's camchain.yaml or camchain-imucam.yaml")
+    k.add_argument("--rig", default="data/rig.yaml", help="the rig whose cameras it replaces or extends")
+    k.add_argument("--out", required=True, help="the new rig file")
+    k.add_argument(
+        "--names", nargs="*", default=None, help="CAMCHAIN=RIG pairs (cam0=camera_fl) where rostopics differ"
+    )
+    k.add_argument("--imu-is-base", action="store_true", help="the IMU frame is the base frame (uses T_cam_imu)")
+    k.set_defaults(func=cmd_kalibr)
 
     r = sub.add_parser("run", help="the main job on the built-in drive (or --data DIR)")
     drive_config(r)

@@ -32,7 +32,9 @@ def entry(cam, dist, intr, coeffs=(), res=(1280, 800)):
 ENTRIES = {
     "pinhole-radtan": entry("pinhole", "radtan", (700.0, 702.0, 640.3, 399.1), (-0.28, 0.07, 0.0011, -0.0007)),
     "pinhole-radtan-k3": entry("pinhole", "radtan", (700.0, 702.0, 640.3, 399.1), (-0.3, 0.1, 0.001, -0.0007, -0.01)),
-    "pinhole-equi": entry("pinhole", "equidistant", (558.478, 560.507, 620.459, 381.939), (-0.0015, -0.0033, 0.006, -0.0037)),
+    "pinhole-equi": entry(
+        "pinhole", "equidistant", (558.478, 560.507, 620.459, 381.939), (-0.0015, -0.0033, 0.006, -0.0037)
+    ),
     "omni-radtan": entry("omni", "radtan", (1.2, 1000.0, 1001.0, 640.0, 400.0), (-0.2, 0.05, 0.0008, -0.0004)),
     "omni-none": entry("omni", "none", (0.8, 500.0, 500.0, 640.0, 400.0)),
     "ds": entry("ds", "none", (-0.27, 0.57, 350.0, 351.0, 640.5, 399.2)),

@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
-from curbkit.classes import CLASS_ID, CURB
 from curbkit.camera import CameraModel
+from curbkit.classes import CLASS_ID, CURB
 from curbkit.geometry.transforms import PoseStream, invert
 from curbkit.lidar import LidarCurbParams, detect_curbs
 

@@ -4,7 +4,7 @@
 |---|---|---|---|
 | ``pinhole-radtan`` (OpenCV's standard) | :class:`PinholeRadtan` | ``[fu, fv, cu, cv]`` | Newton on the distortion |
 | ``pinhole-none`` | :class:`PinholeRadtan` (zero coefficients) | ``[fu, fv, cu, cv]`` | closed form |
-| ``pinhole-equi`` / ``pinhole-equidistant`` (``cv2.fisheye``) | :class:`KannalaBrandt` | ``[fu, fv, cu, cv]`` | Newton on ``theta_d`` |
+| ``pinhole-equi(distant)`` (``cv2.fisheye``) | :class:`KannalaBrandt` | ``[fu, fv, cu, cv]`` | Newton on ``theta_d`` |
 | ``omni-radtan`` (Mei), ``omni-none`` | :class:`Mei` | ``[xi, fu, fv, cu, cv]`` | Newton, then closed-form lift |
 | ``ds`` (double sphere) | :class:`DoubleSphere` | ``[xi, alpha, fu, fv, cu, cv]`` | closed form |
 | ``eucm`` (extended unified) | :class:`ExtendedUnified` | ``[alpha, beta, fu, fv, cu, cv]`` | closed form |
@@ -84,8 +84,7 @@ def from_kalibr(entry: dict[str, Any], where: str = "camera entry", lens_fov_deg
     intr = _numbers(entry, "intrinsics", where)
     if len(intr) != n_intr:
         raise CameraModelError(
-            f"{where}: field 'intrinsics': {cam} needs {n_intr} values "
-            f"({_INTRINSICS[cam]}), got {len(intr)}: {intr}"
+            f"{where}: field 'intrinsics': {cam} needs {n_intr} values ({_INTRINSICS[cam]}), got {len(intr)}: {intr}"
         )
     coeffs = _numbers(entry, "distortion_coeffs", where)
     if len(coeffs) not in n_dist:
@@ -99,7 +98,9 @@ def from_kalibr(entry: dict[str, Any], where: str = "camera entry", lens_fov_deg
         and len(res) == 2
         and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in res)
     ):
-        raise CameraModelError(f"{where}: field 'resolution': expected [width, height] as two positive integers, got {res!r}")
+        raise CameraModelError(
+            f"{where}: field 'resolution': expected [width, height] as two positive integers, got {res!r}"
+        )
     w, h = res
     try:
         if cam == "pinhole" and dist in ("equidistant", "equi"):

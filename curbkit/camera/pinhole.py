@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from curbkit.camera.radtan import distort, radial_limit, undistort
 from curbkit.camera.base import CameraModel
+from curbkit.camera.radtan import distort, radial_limit, undistort
 
 __all__ = ["PinholeRadtan"]
 

@@ -36,8 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from curbkit.camera.radtan import distort, radial_limit, undistort
 from curbkit.camera.base import CameraModel, CameraModelError
+from curbkit.camera.radtan import distort, radial_limit, undistort
 
 __all__ = ["Mei", "ExtendedUnified", "DoubleSphere"]
 
@@ -100,6 +100,7 @@ class Mei(CameraModel):
         object.__setattr__(self, "d", self._coefficients("Mei", "distortion_coeffs", self.d, (4, 5)))
         m_max = radial_limit(self.d, 1.5 * _reach(self))
         w = self.xi if self.xi <= 1 else 1.0 / self.xi
+
         # |m| = sin(theta) / (cos(theta) + xi) grows with theta up to the rim acos(-w) (to infinity for
         # xi <= 1): the valid region ends at the rim or where |m| reaches the distortion's fold
         def m_of(t: float) -> float:

@@ -291,7 +291,9 @@ class FisheyeRenderer:
         self.idx = np.flatnonzero(valid.ravel())
         self.rays_cam = rays.reshape(-1, 3)[self.idx].astype(np.float32)
         theta = np.arccos(np.clip(self.rays_cam[:, 2], -1, 1))
-        self.vignette = (1.0 - 0.3 * (theta / min(self.camera.model.theta_max, np.pi / 2 + 0.2)) ** 3).astype(np.float32)[:, None]
+        self.vignette = (1.0 - 0.3 * (theta / min(self.camera.model.theta_max, np.pi / 2 + 0.2)) ** 3).astype(
+            np.float32
+        )[:, None]
         T = self.camera.T_base_sensor
         d_base = self.rays_cam @ T[:3, :3].T
         self.t_ego = ray_box(
