@@ -21,6 +21,7 @@ from curbkit.algorithms.filtering import FilterError
 from curbkit.config import ConfigError, apply_overrides, load_overrides
 from curbkit.io.bag import BagError
 from curbkit.io.drive import Drive, DriveError
+from curbkit.io.hdmap import HDMapError
 from curbkit.io.kalibr import rig_from_camchain
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
@@ -176,6 +177,7 @@ def cmd_run(args) -> int:
         jobs=args.jobs,
         association=_association_config(args),  # a bad config file stops the run here, named
         cluster=_cluster_config(args),
+        hdmap=Path(args.map) if args.map else None,
     )
     t0 = time.perf_counter()
     if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
@@ -343,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
     cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes for the clustering/filtering branches")
+    r.add_argument(
+        "--map",
+        default=None,
+        help="your own HD map as ground truth: GeoJSON (LineString [Z], WGS84 or a named UTM CRS) or "
+        "Lanelet2 .osm (curbstone / road_border ways); checked for a shift first",
+    )
     r.set_defaults(func=cmd_run)
     return p
 
@@ -364,6 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         CurbClustersError,
         FilterError,
         FilteredCurbsError,
+        HDMapError,
         FileExistsError,
     ) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)

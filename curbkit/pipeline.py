@@ -41,16 +41,17 @@ from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
 from curbkit.io.artifacts import CurbClusters, read_meta
 from curbkit.io.curbmap import export_curbs
-from curbkit.io.drive import Drive
+from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import atomic_write_json
 from curbkit.io.hdmap import write_curbs_geojson
 from curbkit.io.layout import RunLayout
+from curbkit.io.maps import read_map
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.report.markdown import write_report
 from curbkit.report.tables import write_tables
 from curbkit.stages.association import AssociationConfig, association_summary, run_associate, semantics_for
 from curbkit.stages.clustering import run_cluster
-from curbkit.stages.evaluation import GroundTruth, export_lines, run_evaluation
+from curbkit.stages.evaluation import GroundTruth, check_map_alignment, export_lines, run_evaluation
 from curbkit.stages.filtering import FilterConfig, run_filter
 from curbkit.viz.recordings import write_pipeline_recording
 
@@ -80,6 +81,7 @@ class PipelineConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     report: bool = True
     recording: bool = True
+    hdmap: Path | None = None  # a user's map (GeoJSON / Lanelet2, curbkit.io.maps) instead of the drive's
 
     @property
     def main_combination(self) -> Combination:
@@ -179,7 +181,9 @@ def _summary(drive_dir, layout: RunLayout, sems, frames, rows: list[EvaluationRo
     }
 
 
-def _metrics(config: PipelineConfig, truth: GroundTruth, drive_dir, rows: list[EvaluationRow], summary) -> dict:
+def _metrics(
+    config: PipelineConfig, truth: GroundTruth, drive_dir, rows: list[EvaluationRow], summary, alignment
+) -> dict:
     main = next(r for r in rows if r.combination == config.main_combination)
     evaluated = bool(truth.curbs)
     best = (
@@ -204,11 +208,12 @@ def _metrics(config: PipelineConfig, truth: GroundTruth, drive_dir, rows: list[E
         "best_by_f1@0.2": {k: best.metrics[k] for k in best_keys} if best else None,
         "reference": {
             **truth.summary(),
-            "hdmap": str(Path(drive_dir) / "hdmap_curbs.geojson"),
+            "hdmap": str(config.hdmap or Path(drive_dir) / "hdmap_curbs.geojson"),
             "lines": "reference_curbs_utm.geojson",
         }
         if evaluated
         else None,
+        "map_alignment": alignment.to_json() if alignment is not None else None,
         "combinations": [r.to_json() for r in rows],
         "summary": summary,
         "definitions": "curbkit/algorithms/evaluation.py module docstring; curve_* = the same metrics of the "
@@ -245,6 +250,21 @@ def default_semantics(drive: Drive) -> tuple[str, ...]:
     return ("model", "oracle", "lidar", "fused") if has_labels else ("model", "lidar", "fused")
 
 
+def _ground_truth(drive: Drive, drive_dir, config: PipelineConfig) -> GroundTruth:
+    """The drive's HD map, or the user's (``config.hdmap``, in the drive's CRS, clipped to the drive)."""
+    trajectory = drive.poses.T_world_base[:, :3, 3].copy()
+    curbs = drive.curbs
+    if config.hdmap is not None:
+        if drive.epsg is None:
+            raise DriveError(f"{drive_dir}: drive.yaml has no field 'epsg' (the drive's UTM CRS): --map needs it")
+        curbs = read_map(config.hdmap, drive.epsg, trajectory)
+        log.info("HD map: %d curbs from %s", len(curbs), config.hdmap)
+    if not curbs:
+        log.warning("%s has no HD map: curbs are found, filtered and exported, not evaluated", drive_dir)
+    reference_m = config.association.max_range_m if config.association.max_range_m > 0 else REFERENCE_M
+    return GroundTruth(curbs, trajectory, reference_m)
+
+
 def run_pipeline(
     drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(), progress: bool = True
 ) -> RunResult:
@@ -256,10 +276,7 @@ def run_pipeline(
         if not config.semantics and config.main[0] not in sems:
             config = replace(config, main=(sems[0], *config.main[1:]))
         _check(config, sems)
-        if not drive.curbs:
-            log.warning("%s has no HD map: curbs are found, filtered and exported, not evaluated", drive_dir)
-        reference_m = config.association.max_range_m if config.association.max_range_m > 0 else REFERENCE_M
-        truth = GroundTruth(drive.curbs, drive.poses.T_world_base[:, :3, 3].copy(), reference_m)
+        truth = _ground_truth(drive, drive_dir, config)
         epsg, n_frames = drive.epsg, len(drive)
         for sem in sems:
             with clock(f"associate-{sem}"):
@@ -267,6 +284,9 @@ def run_pipeline(
                     replace(config.association, semantics=sem), drive, layout.association_dir(sem), progress=progress
                 )
     frames = {sem: association_summary(layout.candidates(sem), n_frames) for sem in sems}
+    alignment = check_map_alignment(layout.candidates(config.main[0]), truth) if truth.curbs else None
+    if alignment is not None:
+        (log.warning if alignment.shifted else log.info)("%s", alignment.message)
     branches = _run_branches(layout, sems, config, truth, progress)
     gt_runs = truth.summary()["runs"] if truth.curbs else 0
     rows = [
@@ -280,7 +300,7 @@ def run_pipeline(
     summary = _summary(
         drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg), clock.seconds
     )
-    result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary))
+    result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary, alignment))
     write_tables(layout, rows, evaluated=result.evaluated)
     summary["seconds"] = clock.total()
     if config.report and result.evaluated:

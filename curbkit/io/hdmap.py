@@ -70,8 +70,11 @@ def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> N
     os.replace(tmp, path)
 
 
-def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
-    """Curbs and the EPSG code of their CRS (None when the file names none)."""
+def read_curbs_geojson(path: str | Path, missing_z: float = 0.0) -> tuple[list[CurbLine], int | None]:
+    """Curbs and the EPSG code of their CRS (None when the file names none).
+
+    ``LineString`` and ``MultiLineString`` features (each part a curb), 2-D positions given the
+    height ``missing_z``."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -95,19 +98,27 @@ def read_curbs_geojson(path: str | Path) -> tuple[list[CurbLine], int | None]:
     for i, f in enumerate(doc.get("features", [])):
         geom = (f or {}).get("geometry") or {}
         props = dict((f or {}).get("properties") or {})
-        if geom.get("type") != "LineString":
-            raise HDMapError(f"{path}: features[{i}].geometry.type: expected 'LineString', got {geom.get('type')!r}")
-        coords = np.asarray(geom.get("coordinates", []), dtype=np.float64)
-        if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 2:
+        kind = geom.get("type")
+        if kind not in ("LineString", "MultiLineString"):
             raise HDMapError(
-                f"{path}: features[{i}].geometry.coordinates: expected >= 2 positions [x, y, z], "
-                f"got shape {coords.shape}"
+                f"{path}: features[{i}].geometry.type: expected 'LineString' or 'MultiLineString', got {kind!r}"
             )
-        if coords.shape[1] == 2:
-            coords = np.column_stack([coords, np.zeros(len(coords))])
+        parts = geom.get("coordinates", []) if kind == "MultiLineString" else [geom.get("coordinates", [])]
         cid = str(props.pop("id", f"curb_{i:04d}"))
         props.pop("type", None)
-        curbs.append(CurbLine(cid, coords, props))
+        for j, part in enumerate(parts):
+            try:
+                coords = np.asarray(part, dtype=np.float64)
+            except (TypeError, ValueError):
+                coords = np.zeros((0, 0))
+            if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 2:
+                raise HDMapError(
+                    f"{path}: features[{i}].geometry.coordinates: expected >= 2 positions [x, y(, z)], "
+                    f"got shape {coords.shape}"
+                )
+            if coords.shape[1] == 2:
+                coords = np.column_stack([coords, np.full(len(coords), missing_z)])
+            curbs.append(CurbLine(cid + (f"_{j}" if len(parts) > 1 else ""), coords, dict(props)))
     ids = [c.id for c in curbs]
     if len(set(ids)) != len(ids):
         raise HDMapError(f"{path}: properties.id: expected unique ids, found duplicates")

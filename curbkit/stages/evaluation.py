@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from curbkit.algorithms.alignment import MapAlignment, map_alignment
 from curbkit.algorithms.clustering import principal_path
 from curbkit.algorithms.evaluation import (
     REFERENCE_M,
@@ -34,7 +35,7 @@ from curbkit.algorithms.evaluation import (
 )
 from curbkit.algorithms.ground_truth import curb_runs
 from curbkit.geometry.polyline import polyline_length
-from curbkit.io.artifacts import CurbClusters, FilteredCurbs, stage_key, upstream_key
+from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
@@ -48,6 +49,7 @@ __all__ = [
     "curves_without_filter",
     "export_lines",
     "curve_length",
+    "check_map_alignment",
 ]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
@@ -119,6 +121,16 @@ class GroundTruth:
                         )
                     )
         return out
+
+
+def check_map_alignment(candidates_path, truth: GroundTruth) -> MapAlignment:
+    """Does the HD map sit where the curb candidates are? :func:`curbkit.algorithms.alignment.map_alignment`
+    of the candidates within the reference range against the map's reference samples."""
+    points = Candidates.load(candidates_path).points_utm
+    samples, _, _ = sample_curbs(truth.curbs, 0.1)
+    ref = samples[reference_mask(samples, truth.trajectory, truth.reference_m)]
+    near = reference_mask(points, truth.trajectory, truth.reference_m)
+    return map_alignment(points[near, :2], ref[:, :2] if len(ref) else samples[:, :2])
 
 
 def curve_length(curves: list[np.ndarray]) -> float:

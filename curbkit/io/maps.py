@@ -1,0 +1,134 @@
+"""A user's own HD map as ground truth (``python -m curbkit run --map FILE``): GeoJSON or Lanelet2.
+
+- **GeoJSON** (``.geojson`` / ``.json``): a ``FeatureCollection`` of ``LineString`` (or
+  ``MultiLineString``) features, 2-D or with z, in the CRS the collection names
+  (``crs.properties.name``: an EPSG urn such as ``urn:ogc:def:crs:EPSG::32633``, or
+  ``urn:ogc:def:crs:OGC:1.3:CRS84``); a file without ``crs`` is WGS84 lon/lat, as RFC 7946 says
+  (checked: its coordinates must look like degrees). Every feature is a curb.
+- **Lanelet2 OSM** (``.osm``): the ways tagged ``type=curbstone`` or ``type=road_border``, their
+  nodes' ``lat``/``lon`` (WGS84) and ``ele`` (height, when present).
+
+Lines are transformed into the drive's UTM CRS (pyproj), cut to within ``clip_m`` of the driven
+trajectory (the map's extent clipped to the drive), and lines without height get the height of
+the nearest trajectory pose's ground (the base frame's origin is on the ground), marked
+``z_from: trajectory``. Errors name the file and the field (an unknown CRS, a geometry that is
+not a line, a file without curbs near the drive).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+from pyproj import CRS, Transformer
+from pyproj.exceptions import CRSError
+from scipy.spatial import cKDTree
+
+from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson
+
+__all__ = ["read_map", "LANELET2_CURB_TYPES"]
+
+#: Lanelet2 way ``type`` tags that are curbs
+LANELET2_CURB_TYPES = ("curbstone", "road_border")
+
+
+def _crs(path: Path, epsg: int, field: str) -> CRS:
+    try:
+        return CRS.from_epsg(int(epsg))
+    except (CRSError, ValueError):
+        raise HDMapError(
+            f"{path}: field '{field}': EPSG:{epsg} is not a coordinate reference system pyproj knows"
+        ) from None
+
+
+def _read_geojson(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
+    curbs, epsg = read_curbs_geojson(path, missing_z=np.nan)
+    lines = [
+        (c.id, c.points_utm, {**c.properties, "has_z": bool(np.isfinite(c.points_utm[:, 2]).all())}) for c in curbs
+    ]
+    if epsg is None:  # RFC 7946: WGS84 lon/lat
+        xy = np.vstack([p[:, :2] for _, p, _ in lines]) if lines else np.zeros((0, 2))
+        if len(xy) and not ((np.abs(xy[:, 0]) <= 180).all() and (np.abs(xy[:, 1]) <= 90).all()):
+            raise HDMapError(
+                f"{path}: field 'crs': missing, and the coordinates are not WGS84 degrees "
+                f"(x up to {np.abs(xy[:, 0]).max():.0f}): name the CRS, e.g. "
+                '"crs": {"type": "name", "properties": {"name": "urn:ogc:def:crs:EPSG::32633"}}'
+            )
+        epsg = 4326
+    return lines, epsg
+
+
+def _read_lanelet2(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise HDMapError(f"{path}: not valid OSM XML: {e}") from None
+    nodes = {}
+    for n in root.iter("node"):
+        try:
+            tags = {t.get("k"): t.get("v") for t in n.iter("tag")}
+            ele = float(tags["ele"]) if "ele" in tags else np.nan
+            nodes[n.get("id")] = (float(n.get("lon")), float(n.get("lat")), ele)
+        except (TypeError, ValueError):
+            raise HDMapError(f"{path}: node {n.get('id')}: fields 'lat'/'lon'/'ele': expected numbers") from None
+    lines = []
+    for w in root.iter("way"):
+        tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
+        if tags.get("type") not in LANELET2_CURB_TYPES:
+            continue
+        refs = [nd.get("ref") for nd in w.iter("nd")]
+        missing = [r for r in refs if r not in nodes]
+        if missing:
+            raise HDMapError(f"{path}: way {w.get('id')}: field 'nd ref': node {missing[0]} is not in the file")
+        pts = np.array([nodes[r] for r in refs], dtype=np.float64)
+        if len(pts) < 2:
+            continue
+        has_z = bool(np.isfinite(pts[:, 2]).all())
+        lines.append(
+            (f"way_{w.get('id')}", pts, {"lanelet2_type": tags["type"], "subtype": tags.get("subtype"), "has_z": has_z})
+        )
+    if not lines:
+        raise HDMapError(
+            f"{path}: no way with tag type={' or type='.join(LANELET2_CURB_TYPES)} (a Lanelet2 map's curbs)"
+        )
+    return lines, 4326
+
+
+def read_map(path: str | Path, epsg: int, trajectory_utm: np.ndarray, clip_m: float = 60.0) -> list[CurbLine]:
+    """The curbs of a user's map file in the drive's CRS ``epsg``, clipped to ``clip_m`` of the trajectory."""
+    path = Path(path)
+    if not path.is_file():
+        raise HDMapError(f"{path}: map file not found")
+    if path.suffix.lower() == ".osm":
+        lines, src = _read_lanelet2(path)
+    elif path.suffix.lower() in (".geojson", ".json"):
+        lines, src = _read_geojson(path)
+    else:
+        raise HDMapError(f"{path}: unknown map format {path.suffix!r}: expected .geojson, .json or .osm (Lanelet2)")
+    src_crs, dst_crs = _crs(path, src, "crs"), _crs(path, epsg, "epsg (the drive's)")
+    to_utm = Transformer.from_crs(src_crs, dst_crs, always_xy=True)
+    traj = np.asarray(trajectory_utm, dtype=np.float64)
+    tree = cKDTree(traj[:, :2])
+    out = []
+    for cid, pts, props in lines:
+        x, y = to_utm.transform(pts[:, 0], pts[:, 1])
+        xyz = np.column_stack([x, y, pts[:, 2]])
+        if not np.isfinite(xyz[:, :2]).all():
+            raise HDMapError(f"{path}: curb {cid}: coordinates do not transform from EPSG:{src} to EPSG:{epsg}")
+        has_z = props.pop("has_z", True) and np.isfinite(xyz[:, 2]).all()
+        dist, nearest = tree.query(xyz[:, :2])
+        if not has_z:
+            xyz[:, 2] = traj[nearest, 2]
+            props["z_from"] = "trajectory"
+        near = dist <= clip_m
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], near.astype(int), [0]])))
+        for k, (a, b) in enumerate(zip(edges[::2], edges[1::2])):
+            if b - a >= 2:
+                out.append(CurbLine(cid + (f"_{k}" if k else ""), xyz[a:b], {**props, "source_file": path.name}))
+    if not out:
+        raise HDMapError(
+            f"{path}: none of its {len(lines)} curbs comes within {clip_m:g} m of the drive "
+            f"(is it the map of this place, in EPSG:{src}?)"
+        )
+    return out
