@@ -167,3 +167,20 @@ def test_lidar_models_of_the_built_in_rig():
     with pytest.raises(CalibrationError, match="lidar model 'VLP-16'"):
         lidar_beam("VLP-16")
     assert load_drive_config("ci", {"sensors": {"lidar_model": "HDL-64E"}}).sensors.lidar_model == "HDL-64E"
+
+
+def test_a_real_lidar_needs_no_beam_model(tmp_path):
+    d = default_rig().to_dict()
+    lid = d["sensors"]["lidar_fl"]
+    lid.pop("beam_model")
+    lid["rate_hz"] = 20.0
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(d))
+    rig = Rig.load(tmp_path / "rig.yaml")
+    assert rig.lidars["lidar_fl"].beam is None and rig.lidars["lidar_fl"].period == pytest.approx(0.05)
+    assert rig.lidars["lidar_fr"].period == pytest.approx(0.1)  # from its beam model
+    rig.save(tmp_path / "again.yaml")
+    assert Rig.load(tmp_path / "again.yaml").lidars["lidar_fl"].rate_hz == 20.0
+    lid["beam_model"] = default_rig().to_dict()["sensors"]["lidar_fr"]["beam_model"]
+    (tmp_path / "both.yaml").write_text(yaml.safe_dump(d))
+    with pytest.raises(CalibrationError, match=r"sensor 'lidar_fl': field 'rate_hz': expected no top-level rate_hz"):
+        Rig.load(tmp_path / "both.yaml")

@@ -279,7 +279,7 @@ class Drive:
         """Time between frames: the first camera's period (no cameras: the first lidar's)."""
         if self.rig.cameras:
             return 1.0 / next(iter(self.rig.cameras.values())).rate_hz
-        return next(iter(self.rig.lidars.values())).beam.period
+        return next(iter(self.rig.lidars.values())).period
 
     def frames(
         self,
@@ -322,7 +322,7 @@ class Drive:
             yield self._frame(out)
 
     def _periods_ns(self) -> dict[str, int]:
-        return {n: int(round(lidar.beam.period * 1e9)) for n, lidar in self.rig.lidars.items()}
+        return {n: int(round(lidar.period * 1e9)) for n, lidar in self.rig.lidars.items()}
 
     def _event(self, sync: FrameSync, topic: str, msg, with_labels: bool) -> tuple[str, int, object]:
         """``(sensor, stamp_ns, payload)`` of one message; images decoded only for a wanted frame."""

@@ -106,10 +106,19 @@ class CameraSensor:
 
 @dataclass(frozen=True)
 class LidarSensor:
+    """A lidar; ``beam`` (its laser angles, for the simulator and for reference) is optional for a
+    real recording, whose sweeps carry their rings: then ``rate_hz`` gives the revolution rate."""
+
     name: str
     topic: str
     T_base_sensor: np.ndarray
-    beam: BeamModel
+    beam: BeamModel | None = None
+    rate_hz: float = 10.0
+
+    @property
+    def period(self) -> float:
+        """Seconds per revolution."""
+        return self.beam.period if self.beam is not None else 1.0 / self.rate_hz
 
 
 @dataclass(frozen=True)
@@ -178,7 +187,11 @@ class Rig:
                 "type": "lidar",
                 "rostopic": lid.topic,
                 "T_base_sensor": _T_to_list(lid.T_base_sensor),
-                "beam_model": {
+            }
+            if b is None:
+                sensors[lid.name]["rate_hz"] = lid.rate_hz
+            else:
+                sensors[lid.name]["beam_model"] = {
                     "name": b.name,
                     "vertical_angles_deg": list(b.vertical_angles_deg),
                     "columns": b.columns,
@@ -187,8 +200,7 @@ class Rig:
                     "max_range": b.max_range,
                     "range_noise_std": b.range_noise_std,
                     "dropout_prob": b.dropout_prob,
-                },
-            }
+                }
         g = self.gnss
         sensors[g.name] = {
             "type": "gnss",
@@ -278,7 +290,8 @@ _CAMERA_KEYS = {
     "T_base_sensor",
 }
 _CAMERA_OPTIONAL = {"distortion_model", "distortion_coeffs", "fov_deg", "rate_hz"}
-_LIDAR_KEYS = {"type", "rostopic", "T_base_sensor", "beam_model"}
+_LIDAR_KEYS = {"type", "rostopic", "T_base_sensor"}
+_LIDAR_OPTIONAL = {"beam_model", "rate_hz"}
 _BEAM_KEYS = {"vertical_angles_deg", "columns", "rate_hz", "min_range", "max_range"}
 _BEAM_OPTIONAL = {"name", "range_noise_std", "dropout_prob"}
 _GNSS_KEYS = {"type", "rostopic", "T_base_sensor"}
@@ -380,7 +393,15 @@ class _Parser:
         )
 
     def lidar(self, name: str, d: dict) -> LidarSensor:
-        self.keys(d, name, _LIDAR_KEYS, set())
+        self.keys(d, name, _LIDAR_KEYS, _LIDAR_OPTIONAL)
+        common = dict(name=name, topic=self.string(d["rostopic"], name, "rostopic"))
+        common["T_base_sensor"] = self.transform(d["T_base_sensor"], name)
+        if "beam_model" not in d:  # a real lidar: its sweeps carry the rings; only the rate is needed
+            return LidarSensor(**common, rate_hz=self.positive(d.get("rate_hz", 10.0), name, "rate_hz"))
+        if "rate_hz" in d:
+            self.fail(
+                name, "rate_hz", "no top-level rate_hz beside beam_model (beam_model.rate_hz is the rate)", d["rate_hz"]
+            )
         b = self.mapping(d["beam_model"], name, "beam_model")
         self.keys(b, name, _BEAM_KEYS, _BEAM_OPTIONAL, where="beam_model")
         angles = self.floats(b["vertical_angles_deg"], name, "beam_model.vertical_angles_deg")
@@ -401,12 +422,7 @@ class _Parser:
         )
         if beam.max_range <= beam.min_range:
             self.fail(name, "beam_model.max_range", f"more than min_range={beam.min_range}", beam.max_range)
-        return LidarSensor(
-            name=name,
-            topic=self.string(d["rostopic"], name, "rostopic"),
-            T_base_sensor=self.transform(d["T_base_sensor"], name),
-            beam=beam,
-        )
+        return LidarSensor(**common, beam=beam, rate_hz=beam.rate_hz)
 
     def gnss(self, name: str, d: dict) -> GnssSensor:
         self.keys(d, name, _GNSS_KEYS, _GNSS_OPTIONAL)
@@ -530,6 +546,7 @@ def default_rig(
                 (8.8, side * 1.35, 2.6), roll_deg=-side * 20.0, pitch_deg=5.0, yaw_deg=side * 45.0
             ),
             beam=beam,
+            rate_hz=beam.rate_hz,
         )
     gnss = GnssSensor(name="gnss", topic="/gnss/odometry", T_base_sensor=make_T(t=(4.0, 0.0, 3.25)))
     return Rig(cameras=cams, lidars=lidars, gnss=gnss)

@@ -288,7 +288,7 @@ def _sensor_events(truth, nominal) -> list[tuple[float, int, str, object]]:
     for i, t in enumerate(truth.times):
         events.append((t, 0, "pose", i))
     for k, (name, lid) in enumerate(nominal.lidars.items()):
-        period = lid.beam.period
+        period = lid.period
         phase = 0.5 * period * k  # the lidars are phase-locked half a turn apart
         t = phase
         while t + period <= end:

@@ -299,7 +299,7 @@ def _decode_drops(frame, drive: Drive) -> int:
     half = 0.5 * drive.frame_period_s
     n = 0
     for s in frame.sweeps_in_window():
-        mid = s.stamp + 0.5 * drive.rig.lidars[s.sensor].beam.period
+        mid = s.stamp + 0.5 * drive.rig.lidars[s.sensor].period
         if -half <= mid - frame.stamp < half:
             n += int(getattr(s, "dropped_nonfinite", 0))
     return n
