@@ -4,7 +4,7 @@ Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visuali
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
 from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
 job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter),
-``kalibr`` (a Kalibr camchain into a rig file).
+``kalibr`` (a Kalibr camchain into a rig file), ``import`` (a real ROS 2 bag into a drive directory).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from curbkit.io.bag import BagError
 from curbkit.io.drive import Drive, DriveError
 from curbkit.io.hdmap import HDMapError
 from curbkit.io.kalibr import rig_from_camchain
+from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
 from curbkit.paths import drive_dir, outputs_dir
@@ -168,6 +169,8 @@ def cmd_run(args) -> int:
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
+    if args.data and _is_bag(drive_path):
+        drive_path = _bag_drive(args, out_dir)
     progress = not args.no_progress
     config = PipelineConfig(
         semantics=(args.semantics,) if args.semantics else (),
@@ -191,6 +194,29 @@ def cmd_run(args) -> int:
     names = [p.name for p in result.layout.deliverables if p.exists()]
     print(f"{time.perf_counter() - t0:.0f} s; outputs in {out_dir}: {', '.join(names)}")
     return 0
+
+
+def cmd_import(args) -> int:
+    """A real ROS 2 bag into a drive directory (curbkit.io.recording)."""
+    out = import_bag(args.bag, args.rig, args.out, hdmap=args.map, epsg=args.epsg, imu_topic=args.imu_topic)
+    with Drive.open(out) as d:
+        print(
+            f"drive -> {out}: {len(d.rig.cameras)} cameras, {len(d.rig.lidars)} lidars, "
+            f"{d.poses.times[-1] - d.poses.times[0]:.1f} s of poses in EPSG:{d.epsg}, "
+            f"{len(d.curbs)} map curbs; run it with: python -m curbkit run --data {out}"
+        )
+    return 0
+
+
+def _bag_drive(args, out_dir: Path) -> Path:
+    """``run --data BAG --rig RIG``: the bag imported into ``<out>/drive`` first."""
+    if not args.rig:
+        raise DriveError(f"{args.data}: a ROS 2 bag needs its rig: --rig RIG.yaml (or import it first)")
+    return import_bag(args.data, args.rig, out_dir / "drive", epsg=args.epsg, imu_topic=args.imu_topic)
+
+
+def _is_bag(path: Path) -> bool:
+    return path.suffix in (".mcap", ".db3") or (path.is_dir() and (path / "metadata.yaml").is_file())
 
 
 def cmd_kalibr(args) -> int:
@@ -328,6 +354,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_evaluate_segmenter)
 
+    def recording_options(sp):
+        sp.add_argument("--epsg", type=int, default=None, help="the UTM CRS of Odometry poses (e.g. 32633)")
+        sp.add_argument("--imu-topic", default=None, help="orientation for NavSatFix poses (sensor_msgs/Imu)")
+
+    im = sub.add_parser("import", help="a real ROS 2 bag into a drive directory (topics, extrinsics, poses, CRS)")
+    im.add_argument("bag", help="rosbag2 directory, .mcap or .db3")
+    im.add_argument("--rig", required=True, help="the rig YAML (missing topics and extrinsics are found in the bag)")
+    im.add_argument("--map", default=None, help="HD map (GeoJSON or Lanelet2 .osm) to score against")
+    im.add_argument("--out", required=True, help="the drive directory to write")
+    recording_options(im)
+    im.set_defaults(func=cmd_import)
+
     k = sub.add_parser("kalibr", help="import a Kalibr camchain YAML (any camera model) into a rig file")
     k.add_argument("camchain", help="Kalibr's camchain.yaml or camchain-imucam.yaml")
     k.add_argument("--rig", default="data/rig.yaml", help="the rig whose cameras it replaces or extends")
@@ -340,7 +378,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="the main job on the built-in drive (or --data DIR)")
     drive_config(r)
-    r.add_argument("--data", default=None, help="a drive directory to run on instead of generating the preset's")
+    r.add_argument(
+        "--data",
+        default=None,
+        help="a drive directory, or a ROS 2 bag (with --rig), to run on instead of generating the preset's",
+    )
+    r.add_argument("--rig", default=None, help="the rig of a bag given as --data")
+    recording_options(r)
     association_options(r)
     cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")

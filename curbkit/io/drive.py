@@ -118,8 +118,10 @@ class Drive:
         t0_ns: int | None = None,
         local_origin_utm: np.ndarray | None = None,
         manifest: dict | None = None,
+        poses: tuple[np.ndarray, np.ndarray] | None = None,
     ):
         self.bag_path = Path(bag)
+        self._given_poses = poses  # (stamps ns, T_utm_base): converted from NavSatFix + IMU at import
         self.skipped: list[dict] = []  # camera messages left out of frames (corrupt data), with the reason
         self.rig = rig if isinstance(rig, Rig) else Rig.load(rig)
         self.labels_dir = Path(labels_dir) if labels_dir else None
@@ -135,7 +137,8 @@ class Drive:
             raise DriveError(str(e)) from None
         expected = {c.topic: IMAGE_TYPES for c in self.rig.cameras.values()}
         expected.update({lid.topic: CLOUD_TYPE for lid in self.rig.lidars.values()})
-        expected[self.rig.gnss.topic] = POSE_TYPES
+        if poses is None:
+            expected[self.rig.gnss.topic] = POSE_TYPES
         try:
             self._reader.require(expected)
         except BagError as e:
@@ -162,19 +165,27 @@ class Drive:
             if key not in manifest:
                 raise DriveError(f"{manifest_path}: missing field '{key}'")
         hdmap = path / "hdmap_curbs.geojson"  # optional: a recording without a map is mapped, not scored
+        poses = None
+        if "poses" in manifest:  # an imported recording whose poses were converted (curbkit.io.recording)
+            poses_path = path / manifest["poses"]
+            try:
+                with np.load(poses_path) as z:
+                    poses = (z["stamps_ns"].astype(np.int64), z["T_utm_base"].astype(np.float64))
+            except (OSError, KeyError, ValueError) as e:
+                raise DriveError(f"{poses_path}: field 'poses' of drive.yaml: cannot read the poses: {e}") from None
         return cls(
-            bag=path / "bag",
+            bag=path / manifest.get("bag", "bag"),  # an imported recording names its bag where it lies
             rig=path / "rig.yaml",
             hdmap=hdmap if hdmap.is_file() else None,
             labels_dir=path / "labels",
             t0_ns=int(manifest["t0_ns"]),
             local_origin_utm=manifest["local_origin_utm"],
             manifest=manifest,
+            poses=poses,
         )
 
     # ------------------------------------------------------------------ poses
-    def _load_poses(self, t0_ns: int | None) -> tuple[PoseStream, int]:
-        topic = self.rig.gnss.topic
+    def _odometry(self, topic: str) -> tuple[list[int], list[np.ndarray]]:
         stamps, Ts = [], []
         for _, _, msg in self._reader.messages([topic]):
             child = getattr(msg, "child_frame_id", None)
@@ -186,6 +197,14 @@ class Drive:
             stamp, T = pose_from_odometry(msg)
             stamps.append(stamp)
             Ts.append(T)
+        return stamps, Ts
+
+    def _load_poses(self, t0_ns: int | None) -> tuple[PoseStream, int]:
+        if self._given_poses is not None:
+            (stamps, Ts), topic = self._given_poses, "the converted poses"
+        else:
+            topic = self.rig.gnss.topic
+            stamps, Ts = self._odometry(topic)
         if len(stamps) < 2:
             raise DriveError(f"{self.bag_path}: topic {topic}: needs at least 2 poses, found {len(stamps)}")
         stamps = np.asarray(stamps, dtype=np.int64)
