@@ -19,6 +19,7 @@ from pathlib import Path
 from curbkit.algorithms.clustering import ClusterConfig, ClusteringError
 from curbkit.algorithms.filtering import FilterError
 from curbkit.config import ConfigError, apply_overrides, load_overrides
+from curbkit.io.av2 import AV2Error, import_av2, is_av2_log
 from curbkit.io.bag import BagError
 from curbkit.io.drive import Drive, DriveError
 from curbkit.io.hdmap import HDMapError
@@ -169,8 +170,17 @@ def cmd_run(args) -> int:
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
-    if args.data and _is_bag(drive_path):
+    fmt = _data_format(drive_path, args.format) if args.data else "drive"
+    if fmt == "bag":
         drive_path = _bag_drive(args, out_dir)
+    elif fmt == "av2":  # lidar semantics alone: a lidar-only drive, every sweep a frame
+        lidar_only = args.semantics == "lidar"
+        drive_path = import_av2(
+            drive_path,
+            out_dir / ("drive-lidar" if lidar_only else "drive"),
+            not args.no_progress,
+            cameras=not lidar_only,
+        )
     progress = not args.no_progress
     config = PipelineConfig(
         semantics=(args.semantics,) if args.semantics else (),
@@ -197,8 +207,13 @@ def cmd_run(args) -> int:
 
 
 def cmd_import(args) -> int:
-    """A real ROS 2 bag into a drive directory (curbkit.io.recording)."""
-    out = import_bag(args.bag, args.rig, args.out, hdmap=args.map, epsg=args.epsg, imu_topic=args.imu_topic)
+    """A real ROS 2 bag (curbkit.io.recording) or an Argoverse 2 log (curbkit.io.av2) into a drive directory."""
+    if _data_format(Path(args.bag), args.format) == "av2":
+        out = import_av2(args.bag, args.out, progress=not args.no_progress)
+    else:
+        if not args.rig:
+            raise DriveError(f"{args.bag}: a ROS 2 bag needs its rig: --rig RIG.yaml")
+        out = import_bag(args.bag, args.rig, args.out, hdmap=args.map, epsg=args.epsg, imu_topic=args.imu_topic)
     with Drive.open(out) as d:
         print(
             f"drive -> {out}: {len(d.rig.cameras)} cameras, {len(d.rig.lidars)} lidars, "
@@ -217,6 +232,26 @@ def _bag_drive(args, out_dir: Path) -> Path:
 
 def _is_bag(path: Path) -> bool:
     return path.suffix in (".mcap", ".db3") or (path.is_dir() and (path / "metadata.yaml").is_file())
+
+
+#: what ``--data`` may be: a drive directory, a ROS 2 bag (with ``--rig``), an Argoverse 2 sensor log
+DATA_FORMATS = ("drive", "bag", "av2")
+
+
+def _data_format(path: Path, given: str | None) -> str:
+    """``--format``, or what the path looks like (DATA_FORMATS)."""
+    if given:
+        return given
+    if (path / "drive.yaml").is_file():
+        return "drive"
+    if is_av2_log(path):
+        return "av2"
+    if _is_bag(path):
+        return "bag"
+    raise DriveError(
+        f"{path}: not a drive directory (no drive.yaml), an Argoverse 2 log (city_SE3_egovehicle.feather and "
+        "sensors/lidar/) or a ROS 2 bag (metadata.yaml, .mcap, .db3); name it with --format drive|bag|av2"
+    )
 
 
 def cmd_kalibr(args) -> int:
@@ -355,14 +390,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate_segmenter)
 
     def recording_options(sp):
+        sp.add_argument("--format", choices=DATA_FORMATS, default=None, help="what --data is (default: detected)")
         sp.add_argument("--epsg", type=int, default=None, help="the UTM CRS of Odometry poses (e.g. 32633)")
         sp.add_argument("--imu-topic", default=None, help="orientation for NavSatFix poses (sensor_msgs/Imu)")
 
-    im = sub.add_parser("import", help="a real ROS 2 bag into a drive directory (topics, extrinsics, poses, CRS)")
-    im.add_argument("bag", help="rosbag2 directory, .mcap or .db3")
-    im.add_argument("--rig", required=True, help="the rig YAML (missing topics and extrinsics are found in the bag)")
+    im = sub.add_parser(
+        "import", help="a real ROS 2 bag or an Argoverse 2 log into a drive directory (topics, extrinsics, poses, CRS)"
+    )
+    im.add_argument("bag", help="rosbag2 directory, .mcap or .db3; or an Argoverse 2 sensor log directory")
+    im.add_argument("--rig", default=None, help="a bag's rig YAML (missing topics and extrinsics are found in the bag)")
     im.add_argument("--map", default=None, help="HD map (GeoJSON or Lanelet2 .osm) to score against")
     im.add_argument("--out", required=True, help="the drive directory to write")
+    im.add_argument("--no-progress", action="store_true")
     recording_options(im)
     im.set_defaults(func=cmd_import)
 
@@ -417,6 +456,7 @@ def main(argv: list[str] | None = None) -> int:
         FilterError,
         FilteredCurbsError,
         HDMapError,
+        AV2Error,
         FileExistsError,
     ) as e:
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)

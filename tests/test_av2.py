@@ -21,6 +21,7 @@ from pyproj import Transformer
 from scipy.spatial.transform import Rotation
 
 from curbkit.camera import PinholeRadtan
+from curbkit.cli import main
 from curbkit.io.artifacts import Candidates
 from curbkit.io.av2 import AV2Error, import_av2, is_av2_log
 from curbkit.io.drive import Drive
@@ -192,7 +193,10 @@ def test_the_drive_opens_with_utm_poses_and_the_log_timing(av2_log, imported):
     np.testing.assert_allclose(drive.local_origin_utm, [*np.round(T[0, :2, 3], -2), 0.0])
     assert drive.manifest["dropped"]["sweeps_outside_poses"] == 1
     lidar = drive.rig.lidars["lidar"]
-    assert np.array_equal(lidar.T_base_sensor, np.eye(4)) and lidar.rate_hz == pytest.approx(10.0)
+    # the lidar frame: the ego axes at the upper lidar (ranges and ring azimuths as the lasers see them)
+    np.testing.assert_array_equal(lidar.T_base_sensor[:3, :3], np.eye(3))
+    np.testing.assert_allclose(lidar.T_base_sensor[:3, 3], LIDAR_AT)
+    assert lidar.rate_hz == pytest.approx(10.0)
     assert drive.rig.gnss.topic == "/gnss/odometry" and drive.rig.gnss.rate_hz == pytest.approx(20.0)
 
 
@@ -206,7 +210,7 @@ def test_sweeps_keep_the_points_rings_and_stamps(av2_log, imported):
             av2_log / "sensors" / "lidar" / f"{s.stamp_ns}.feather", "x", "y", "z", "laser_number", "intensity"
         )
         assert len(s) == len(src) > 10000
-        np.testing.assert_array_equal(s.points, src[:, :3].astype(np.float32))
+        np.testing.assert_allclose(s.points, src[:, :3] - LIDAR_AT, atol=1e-5)  # ego frame -> lidar frame
         np.testing.assert_array_equal(s.ring, src[:, 3])
         assert s.ring.max() == 63
         np.testing.assert_array_equal(s.times, s.stamp)  # compensated to the stamp: t = 0 for every point
@@ -245,8 +249,9 @@ def test_the_map_is_the_drivable_area_boundary_in_utm(imported):
         np.testing.assert_allclose(c.points_utm[:, 2], GROUND_Z)
         # the raster has the sidewalk 15 cm up: the long edges are curbs, the ends lie on open road
         assert (on_short if c.properties["lowered"] else on_long[1:-1]).all()
-    assert sum(c.length for c in curbs if not c.properties["lowered"]) == pytest.approx(2 * (S1 - S0), abs=1.0)
-    assert sum(c.length for c in curbs if c.properties["lowered"]) == pytest.approx(4 * HALF, abs=1.0)
+    # a segment is lowered when both its ends are: the first 0.5 m past each corner stays a curb
+    assert sum(c.length for c in curbs if not c.properties["lowered"]) == pytest.approx(2 * (S1 - S0) + 2.0, abs=0.01)
+    assert sum(c.length for c in curbs if c.properties["lowered"]) == pytest.approx(4 * HALF - 2.0, abs=0.01)
 
 
 def test_reimport_skips_and_other_options_reimport(av2_log, imported, tmp_path):
@@ -256,7 +261,7 @@ def test_reimport_skips_and_other_options_reimport(av2_log, imported, tmp_path):
     out = shutil.copytree(imported, tmp_path / "copy")
     import_av2(av2_log, out, progress=False, max_sweeps=2)
     drive = Drive.open(out)
-    assert drive.count("lidar") == 2 and drive.manifest["source"]["options"] == {"max_sweeps": 2}
+    assert drive.count("lidar") == 2 and drive.manifest["source"]["options"] == {"max_sweeps": 2, "cameras": True}
     assert not out.with_name("copy.partial").exists()
     other = tmp_path / "other"
     other.mkdir()
@@ -310,7 +315,7 @@ def test_bad_logs_name_the_file_and_the_field(log_copy, tmp_path, break_log, mat
     break_log(log_copy)
     with pytest.raises(AV2Error, match=match):
         import_av2(log_copy, tmp_path / "drive", progress=False)
-    assert not (tmp_path / "drive").exists()
+    assert not (tmp_path / "drive").exists() and not (tmp_path / "drive.partial").exists()
 
 
 def test_lidar_semantics_find_the_curb_steps(imported, tmp_path):
@@ -322,3 +327,19 @@ def test_lidar_semantics_find_the_curb_steps(imported, tmp_path):
     lateral = rel @ T0_utm[:2, 1]  # the base frame's y axis: left of the (straight) path
     assert np.mean(np.abs(np.abs(lateral) - HALF) < 0.3) > 0.8
     assert (lateral > 0).any() and (lateral < 0).any()
+
+
+def test_run_on_the_log_as_published(av2_log, tmp_path):
+    """``python -m curbkit run --data LOGDIR --semantics lidar --out OUT``: the layout is detected, the
+    log imported, and the exported curbs lie along the drivable-area edges."""
+    out = tmp_path / "out"
+    args = ["run", "--data", str(av2_log), "--semantics", "lidar", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    curbs, epsg = read_curbs_geojson(out / "curbs_utm.geojson")
+    assert epsg == 32617 and curbs
+    n = np.array([-np.sin(YAW), np.cos(YAW)])
+    pts = np.vstack([c.points_utm[:, :2] for c in curbs]) - _city_origin() - START
+    assert np.median(np.abs(np.abs(pts @ n) - HALF)) < 0.15
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["evaluated"] and metrics["map_alignment"] is not None
+    assert main(["run", "--data", str(av2_log), "--format", "bag", "--out", str(tmp_path / "x")]) == 2

@@ -10,6 +10,30 @@ import yaml
 
 from curbkit.cli import main
 
+#: cv2.fisheye.projectPoints throughput (1M points, best of 5) on the machine where the main job's
+#: budget was set (README "Projection and semantic association": 8.1 M points/s, the job 195 s)
+REFERENCE_PTS_PER_S = 8.1e6
+
+
+def machine_factor() -> float:
+    """How much slower this machine is than the budget's (at least 1): the same OpenCV reference,
+    measured now, so a budget means the same on a slower machine ("ratios against a reference")."""
+    import time
+
+    import cv2
+
+    rng, n = np.random.default_rng(0), 1_000_000  # the points of benchmarks/bench_camera.py
+    theta, phi = np.arccos(rng.uniform(np.cos(np.radians(89.0)), 1.0, n)), rng.uniform(-np.pi, np.pi, n)
+    pts = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], axis=1)
+    pts = (pts * rng.uniform(0.5, 80.0, (n, 1))).reshape(-1, 1, 3)
+    K, D, zero = np.array([[310.0, 0, 511.5], [0, 310.0, 319.5], [0, 0, 1]]), np.zeros(4), np.zeros(3)
+    best = np.inf
+    for _ in range(5):
+        t = time.perf_counter()
+        cv2.fisheye.projectPoints(pts, zero, zero, K, D)
+        best = min(best, time.perf_counter() - t)
+    return max(1.0, REFERENCE_PTS_PER_S * best / len(pts))
+
 
 def _rrd_verify(path: Path) -> None:
     rerun = Path(sys.executable).with_name("rerun")
@@ -55,13 +79,14 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
 
     # the numba kernels compile once per machine (about 15 s, then cached): not part of the job's time
     detect_curbs(*street_scan(channels=16)[:2])
+    budget = 240.0 * machine_factor()
     optics_ordering(np.random.default_rng(0).normal(size=(50, 3)), 5, 1.0)
     t = time.perf_counter()
     assert main(["run", "--preset", "ci", "--out", str(tmp_path), "--no-progress"]) == 0
     first = time.perf_counter() - t
     # four semantic sources x four methods x three filters (48 combinations, twice the two sources'
     # 24 that had 180 s); measured 195 s on this 2-core machine, the speed issue owns the cut
-    assert first < 240, f"the main job took {first:.0f} s on the ci drive (budget 240 s)"
+    assert first < budget, f"the main job took {first:.0f} s on the ci drive (budget {budget:.0f} s = 240 s x machine)"
     printed = capsys.readouterr().out
     assert "frames read" in printed and "model/dbscan/delaunay" in printed
     for name in (

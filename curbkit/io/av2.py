@@ -53,9 +53,10 @@ Mapping choices
   Its origin is **not** on the road: the published extrinsics put the lidars ~1.6 m above it and
   the AV2 docs do not say where it is (Argoverse's convention is the rear-axle centre); so heights in
   the base frame are not heights above the road.  The rig's vehicle box is curbkit's default.
-* One lidar ``lidar`` with ``T_base_sensor`` = identity (its points are in the egovehicle frame),
-  fields x y z float32, intensity float32, ``t`` uint32 (all zero, see above), ``ring`` uint16 =
-  ``laser_number``; rate from the sweep stamps.
+* One lidar ``lidar`` whose frame is the egovehicle frame moved to the upper lidar (``up_lidar``'s
+  position, axes unturned: the sweep's points minus that position), so ranges and ring azimuths
+  are seen from the lasers; fields x y z float32, intensity float32, ``t`` uint32 (all zero, see
+  above), ``ring`` uint16 = ``laser_number``; rate from the sweep stamps.
 * Poses: every ``city_SE3_egovehicle`` row, in UTM, as ``nav_msgs/Odometry`` (``frame_id: utm``,
   child = the base frame) on ``/gnss/odometry``; the GNSS entry has ``T_base_sensor`` = identity.
   ``t0_ns`` = the first pose stamp; ``local_origin_utm`` = the first UTM position rounded to 100 m
@@ -316,12 +317,23 @@ def _cameras(log_dir: Path, T_ego: dict[str, np.ndarray]) -> tuple[dict, dict, d
     return cams, images, distortion
 
 
-def _rig(cams: dict[str, CameraSensor], lidar_hz: float, pose_hz: float) -> Rig:
-    """The drive's rig: the ring cameras, one ego-frame lidar and the pose source, all in the ego frame."""
+def _lidar_frame(T_ego: dict[str, np.ndarray]) -> np.ndarray:
+    """``T_base_lidar`` of the merged sweep: axes parallel to the ego frame, origin at the upper lidar
+    (``up_lidar``, else the mean of the lidars calibrated, else the ego origin), so that the curb
+    detector's ranges and ring azimuths are seen from where the lasers are, not from the rear axle."""
+    lidars = [T[:3, 3] for n, T in T_ego.items() if n.endswith("lidar")]
+    t = T_ego["up_lidar"][:3, 3] if "up_lidar" in T_ego else np.mean(lidars, axis=0) if lidars else np.zeros(3)
+    T = np.eye(4)
+    T[:3, 3] = t
+    return T
+
+
+def _rig(cams: dict[str, CameraSensor], lidar_hz: float, pose_hz: float, T_base_lidar: np.ndarray) -> Rig:
+    """The drive's rig: the ring cameras, the merged lidar (:func:`_lidar_frame`) and the pose source."""
     eye = np.eye(4)
     return Rig(
         cameras=cams,
-        lidars={LIDAR_NAME: LidarSensor(LIDAR_NAME, LIDAR_TOPIC, eye, rate_hz=lidar_hz)},
+        lidars={LIDAR_NAME: LidarSensor(LIDAR_NAME, LIDAR_TOPIC, T_base_lidar, rate_hz=lidar_hz)},
         gnss=GnssSensor(GNSS_NAME, GNSS_TOPIC, eye, rate_hz=pose_hz),
         base_frame=BASE_FRAME,
     )
@@ -430,10 +442,11 @@ def _map_curbs(log_dir: Path, origin_en: np.ndarray) -> list[CurbLine]:
 # --------------------------------------------------------------------------- bag
 
 
-def _sweep_msg(path: Path, stamp_ns: int):
-    """The ``PointCloud2`` of one AV2 sweep (ego frame, compensated to the stamp: ``t`` = 0) and its size."""
+def _sweep_msg(path: Path, stamp_ns: int, lidar_origin: np.ndarray):
+    """The ``PointCloud2`` of one AV2 sweep (compensated to the stamp: ``t`` = 0), moved from the ego
+    frame into the lidar frame (:func:`_lidar_frame`: ``p - lidar_origin``), and its size."""
     table = _read_table(path, LIDAR_COLUMNS)
-    xyz = _numeric(path, table, ("x", "y", "z"), np.float32)
+    xyz = (_numeric(path, table, ("x", "y", "z"), np.float64) - lidar_origin).astype(np.float32)
     rings = table["laser_number"]
     if rings.dtype.kind not in "iu" or (len(rings) and (rings.min() < 0 or rings.max() > 65535)):
         raise AV2Error(f"{path}: column 'laser_number': expected integer laser ids 0..63 (two 32-beam lidars)")
@@ -501,7 +514,7 @@ def _write_bag(work: Path, rig: Rig, poses, sweeps, images: dict, progress: bool
                 bag.write(rig.gnss.topic, stamp, msg)
                 counts["poses"] += 1
             elif kind == "lidar":
-                msg, n = _sweep_msg(payload, stamp)
+                msg, n = _sweep_msg(payload, stamp, rig.lidars[LIDAR_NAME].T_base_sensor[:3, 3])
                 bag.write(LIDAR_TOPIC, stamp, msg)
                 counts[LIDAR_NAME] += 1
                 counts["points"] += n
@@ -514,12 +527,12 @@ def _write_bag(work: Path, rig: Rig, poses, sweeps, images: dict, progress: bool
 # --------------------------------------------------------------------------- import
 
 
-def _source(log_dir: Path, max_sweeps: int | None) -> dict:
+def _source(log_dir: Path, max_sweeps: int | None, cameras: bool) -> dict:
     """What identifies an import: the log's resolved path, its id, the options and the importer version."""
     return {
         "log_dir": str(log_dir.resolve()),
         "log_id": log_dir.resolve().name,
-        "options": {"max_sweeps": max_sweeps},
+        "options": {"max_sweeps": max_sweeps, "cameras": cameras},
         "importer_version": AV2_FORMAT_VERSION,
     }
 
@@ -580,27 +593,36 @@ def _manifest(source, city, origin_en, epsg, poses, counts, dropped, distortion)
     }
 
 
-def import_av2(log_dir: str | Path, out_dir: str | Path, progress: bool = True, max_sweeps: int | None = None) -> Path:
+def import_av2(
+    log_dir: str | Path,
+    out_dir: str | Path,
+    progress: bool = True,
+    max_sweeps: int | None = None,
+    cameras: bool = True,
+) -> Path:
     """Import the AV2 sensor log ``log_dir`` into the drive directory ``out_dir`` (returned).
 
     Written under ``<out_dir>.partial`` and renamed when complete; a complete import of the same log
-    with the same options is left as it is.  ``max_sweeps`` keeps the first sweeps (within the poses)."""
+    with the same options is left as it is.  ``max_sweeps`` keeps the first sweeps (within the poses).
+    ``cameras=False`` leaves the images out: a lidar-only drive, whose frames are the sweeps (with
+    cameras, frames follow the 20 Hz ring cameras and each sweep serves the frame nearest in time)."""
     log_dir, out = Path(log_dir), Path(out_dir)
     if max_sweeps is not None and max_sweeps < 1:
         raise AV2Error(f"max_sweeps: expected a positive number or None, got {max_sweeps}")
     if not (log_dir / POSE_FILE).is_file():
         raise AV2Error(f"{log_dir / POSE_FILE}: file not found; an AV2 log has it, with columns {list(POSE_COLUMNS)}")
-    source = _source(log_dir, max_sweeps)
+    source = _source(log_dir, max_sweeps, cameras)
     if _is_current(out, source):
         return out
     city = av2_city(log_dir)
     origin_en, epsg = city_origin_utm(city)
     poses = _poses(log_dir, origin_en)
     sweeps, sweeps_outside = _select_sweeps(log_dir, poses[0], max_sweeps)
-    cams, images, distortion = _cameras(log_dir, _extrinsics(log_dir))
+    T_ego = _extrinsics(log_dir)
+    cams, images, distortion = _cameras(log_dir, T_ego) if cameras else ({}, {}, {})
     cams, images, dropped = _images_inside(cams, images, poses[0])
     dropped = {"sweeps_outside_poses": sweeps_outside, **dropped}
-    rig = _rig(cams, _rate_hz(sweeps[0], DEFAULT_LIDAR_HZ), _rate_hz(poses[0], 100.0))
+    rig = _rig(cams, _rate_hz(sweeps[0], DEFAULT_LIDAR_HZ), _rate_hz(poses[0], 100.0), _lidar_frame(T_ego))
     curbs = _map_curbs(log_dir, origin_en)
 
     work = out.with_name(out.name + ".partial")
@@ -609,7 +631,11 @@ def import_av2(log_dir: str | Path, out_dir: str | Path, progress: bool = True, 
     work.mkdir(parents=True)
     rig.save(work / "rig.yaml")
     write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, epsg)
-    counts = _write_bag(work, rig, poses, sweeps, images, progress)
+    try:
+        counts = _write_bag(work, rig, poses, sweeps, images, progress)
+    except AV2Error:  # a bad sweep found while writing: no half import is left behind
+        shutil.rmtree(work)
+        raise
     manifest = _manifest(source, city, origin_en, epsg, poses, counts, dropped, distortion)
     (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
     if out.exists():

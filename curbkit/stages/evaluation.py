@@ -123,13 +123,20 @@ class GroundTruth:
         return out
 
 
+#: candidates the map-alignment fit uses at most (evenly spaced through the file)
+ALIGNMENT_POINTS = 20_000
+
+
 def check_map_alignment(candidates_path, truth: GroundTruth) -> MapAlignment:
     """Does the HD map sit where the curb candidates are? :func:`curbkit.algorithms.alignment.map_alignment`
-    of the candidates within the reference range against the map's reference samples."""
+    of the candidates within the reference range (at most :data:`ALIGNMENT_POINTS`) against the map's
+    reference samples."""
     points = Candidates.load(candidates_path).points_utm
     samples, _, _ = sample_curbs(truth.curbs, 0.1)
     ref = samples[reference_mask(samples, truth.trajectory, truth.reference_m)]
-    near = reference_mask(points, truth.trajectory, truth.reference_m)
+    near = np.flatnonzero(reference_mask(points, truth.trajectory, truth.reference_m))
+    if len(near) > ALIGNMENT_POINTS:  # a fixed, even subsample: the fit needs thousands, not millions
+        near = near[np.linspace(0, len(near) - 1, ALIGNMENT_POINTS).astype(np.int64)]
     return map_alignment(points[near, :2], ref[:, :2] if len(ref) else samples[:, :2])
 
 
