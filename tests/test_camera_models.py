@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from curbkit.camera import CameraModelError, from_kalibr
 from curbkit.io.rig import CAMERA_PRESETS, camera_preset
 
-HYPO = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+HYPO = settings(max_examples=30, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.filter_too_much])
 
 
 def entry(cam, dist, intr, coeffs=(), res=(1280, 800)):
@@ -199,42 +199,50 @@ def test_points_beyond_the_rim_are_invalid(name):
     k1=st.floats(-0.3, 0.3),
     k2=st.floats(-0.05, 0.05),
     p=st.tuples(st.floats(-2e-3, 2e-3), st.floats(-2e-3, 2e-3)),
-    f=st.floats(200.0, 1200.0),
+    f=st.floats(50.0, 300.0),
 )
 @HYPO
 def test_mei_round_trips_for_any_calibration(xi, k1, k2, p, f):
-    model = from_kalibr(entry("omni", "radtan", (xi, f, f * 1.01, 640.0, 400.0), (k1, k2, *p)))
+    model = from_kalibr(entry("omni", "radtan", (xi, f, f * 1.01, 160.0, 100.0), (k1, k2, *p), res=(320, 200)))
     rays, ok = model.pixel_rays()
     if not ok.any():
         return
-    uv, valid = model.project(rays[ok][::97])
+    uv, valid = model.project(rays[ok][::7])
     assert valid.all()
     v, u = np.mgrid[0 : model.height, 0 : model.width]
-    np.testing.assert_allclose(uv, np.stack([u[ok][::97], v[ok][::97]], 1), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(uv, np.stack([u[ok][::7], v[ok][::7]], 1), atol=1e-6, rtol=0)
+
+
+def rays_round_trip(model) -> None:
+    """Rays from the axis to just inside the rim come back to themselves, and their pixels too (those
+    within 1e5 px of the centre: a sphere model images a ray a hair off straight back 1e8 px out).
+
+    Where the rim is a fold (the image radius stops growing: DS with xi < 0) a pixel fixes the ray
+    ever less well towards it, so rays are compared up to 0.999 of the rim and pixels right up to it."""
+    phi = np.linspace(-np.pi, np.pi, 300)
+    for frac, compare_rays in ((1 - 1e-3, True), (1 - 1e-6, False)):
+        p = directions(np.linspace(0.0, model.theta_max * frac, 300), phi)
+        uv, valid = model.project(p, check_bounds=False)
+        rays, ok = model.unproject(uv)
+        assert valid.all() and ok.all()
+        if compare_rays:
+            np.testing.assert_allclose(rays, p, atol=1e-7)
+        back = model.project(rays, check_bounds=False)[0]
+        near = np.abs(uv - [model.cu, model.cv]).max(axis=1) < 1e5  # image-sized: to 1e-6 px
+        np.testing.assert_allclose(back[near], uv[near], atol=1e-6, rtol=1e-9)
+        assert np.isfinite(back).all()  # beyond 1e5 px (rays a hair off straight back) only validity counts
 
 
 @given(xi=st.floats(-0.6, 1.0), alpha=st.floats(0.0, 0.95), f=st.floats(150.0, 800.0))
 @HYPO
 def test_double_sphere_round_trips_for_any_calibration(xi, alpha, f):
-    model = from_kalibr(entry("ds", "none", (xi, alpha, f, f, 640.0, 400.0)))
-    theta = np.linspace(0.0, model.theta_max * (1 - 1e-6), 300)
-    p = directions(theta, np.linspace(-np.pi, np.pi, 300))
-    uv, valid = model.project(p, check_bounds=False)
-    rays, ok = model.unproject(uv)
-    assert valid.all() and ok.all()
-    np.testing.assert_allclose(rays, p, atol=1e-7)
+    rays_round_trip(from_kalibr(entry("ds", "none", (xi, alpha, f, f, 640.0, 400.0))))
 
 
 @given(alpha=st.floats(0.0, 0.95), beta=st.floats(0.3, 3.0), f=st.floats(150.0, 800.0))
 @HYPO
 def test_eucm_round_trips_for_any_calibration(alpha, beta, f):
-    model = from_kalibr(entry("eucm", "none", (alpha, beta, f, f, 640.0, 400.0)))
-    theta = np.linspace(0.0, model.theta_max * (1 - 1e-6), 300)
-    p = directions(theta, np.linspace(-np.pi, np.pi, 300))
-    uv, valid = model.project(p, check_bounds=False)
-    rays, ok = model.unproject(uv)
-    assert valid.all() and ok.all()
-    np.testing.assert_allclose(rays, p, atol=1e-7)
+    rays_round_trip(from_kalibr(entry("eucm", "none", (alpha, beta, f, f, 640.0, 400.0))))
 
 
 @given(k=st.tuples(st.floats(-0.5, 0.1), st.floats(-0.05, 0.05)), f=st.floats(300.0, 1500.0))

@@ -53,7 +53,7 @@ def _rim(radius, limit: float) -> float:
     """The valid region's rim: ``limit`` (the published condition) unless the image radius
     ``radius(theta)`` stops increasing (or its denominator vanishes) before it, as it does for the
     double sphere with ``xi < 0`` and a small ``alpha``; then that angle, bisected to 1e-12 rad."""
-    theta = np.linspace(0.0, limit, 20001)[:-1]
+    theta = np.append(np.linspace(0.0, limit, 20001)[:-1], limit * (1.0 - 1e-12))  # and right at the rim
     with np.errstate(invalid="ignore", divide="ignore"):
         m = radius(theta)
         bad = np.flatnonzero(~(np.isfinite(m[1:]) & (np.diff(m) > 0)))
@@ -256,7 +256,7 @@ class DoubleSphere(CameraModel):
         k = (mz * xi + np.sqrt(np.maximum(disc2, 0.0))) / (mz * mz + r2)
         rays = np.stack([k * a, k * b, k * mz - xi], axis=1)
         rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        ok &= (rays[:, 2] > -self.w2 - 1e-12) & (rays[:, 2] >= np.cos(self.theta_max) - 1e-12)
+        ok &= (rays[:, 2] > -self.w2 - 1e-9) & (rays[:, 2] >= np.cos(self.theta_max) - 1e-9)  # rounding at the rim
         return rays, ok
 
     def kalibr(self) -> dict:

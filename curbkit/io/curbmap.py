@@ -101,8 +101,11 @@ def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> No
     atomic_write_text(path, ET.tostring(root, encoding="unicode", xml_declaration=True))
 
 
-def read_lanelet2_osm(path: str | Path, epsg: int) -> list[CurbLine]:
-    """``type=curbstone`` ways of an OSM file as curbs in UTM zone ``epsg``."""
+def read_lanelet2_osm(
+    path: str | Path, epsg: int, types: tuple[str, ...] = ("curbstone",), missing_ele: float = 0.0
+) -> list[CurbLine]:
+    """The ways of an OSM file whose ``type`` tag is one of ``types`` as curbs in UTM zone ``epsg``
+    (nodes' ``lat``/``lon``, heights from their ``ele`` tag, ``missing_ele`` where it has none)."""
     path = Path(path)
     try:
         root = ET.parse(path).getroot()
@@ -113,28 +116,27 @@ def read_lanelet2_osm(path: str | Path, epsg: int) -> list[CurbLine]:
     nodes = {}
     for n in root.iter("node"):
         try:
-            ele = next((float(t.get("v")) for t in n.iter("tag") if t.get("k") == "ele"), 0.0)
+            ele = next((float(t.get("v")) for t in n.iter("tag") if t.get("k") == "ele"), missing_ele)
             nodes[n.get("id")] = (float(n.get("lon")), float(n.get("lat")), ele)
         except (TypeError, ValueError):
             raise HDMapError(f"{path}: node {n.get('id')!r}: expected numeric 'lat', 'lon' and tag 'ele'") from None
     lines = []
     for w in root.iter("way"):
         tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
-        if tags.get("type") != "curbstone":
+        if tags.get("type") not in types:
             continue
         refs = [nd.get("ref") for nd in w.iter("nd")]
         missing = [r for r in refs if r not in nodes]
         if missing:
             raise HDMapError(f"{path}: way {w.get('id')}: node(s) {missing[:3]} not in the file")
+        if len(refs) < 2:
+            continue
         ll = np.array([nodes[r] for r in refs], dtype=np.float64)
         closed = len(refs) > 2 and refs[0] == refs[-1]
-        lines.append(
-            CurbLine(
-                tags.get("curbkit:id", f"way_{w.get('id')}"),
-                from_wgs84(ll, epsg),
-                {"lowered": tags.get("subtype") == "low", "closed": closed},
-            )
-        )
+        props = {"lowered": tags.get("subtype") == "low", "closed": closed}
+        if types != ("curbstone",):
+            props["lanelet2_type"] = tags["type"]
+        lines.append(CurbLine(tags.get("curbkit:id", f"way_{w.get('id')}"), from_wgs84(ll, epsg), props))
     return lines
 
 

@@ -17,7 +17,6 @@ not a line, a file without curbs near the drive).
 
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +24,7 @@ from pyproj import CRS, Transformer
 from pyproj.exceptions import CRSError
 from scipy.spatial import cKDTree
 
+from curbkit.io.curbmap import read_lanelet2_osm
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson
 
 __all__ = ["read_map", "LANELET2_CURB_TYPES"]
@@ -44,9 +44,7 @@ def _crs(path: Path, epsg: int, field: str) -> CRS:
 
 def _read_geojson(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
     curbs, epsg = read_curbs_geojson(path, missing_z=np.nan)
-    lines = [
-        (c.id, c.points_utm, {**c.properties, "has_z": bool(np.isfinite(c.points_utm[:, 2]).all())}) for c in curbs
-    ]
+    lines = [(c.id, c.points_utm, dict(c.properties)) for c in curbs]
     if epsg is None:  # RFC 7946: WGS84 lon/lat
         xy = np.vstack([p[:, :2] for _, p, _ in lines]) if lines else np.zeros((0, 2))
         if len(xy) and not ((np.abs(xy[:, 0]) <= 180).all() and (np.abs(xy[:, 1]) <= 90).all()):
@@ -59,49 +57,18 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
     return lines, epsg
 
 
-def _read_lanelet2(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as e:
-        raise HDMapError(f"{path}: not valid OSM XML: {e}") from None
-    nodes = {}
-    for n in root.iter("node"):
-        try:
-            tags = {t.get("k"): t.get("v") for t in n.iter("tag")}
-            ele = float(tags["ele"]) if "ele" in tags else np.nan
-            nodes[n.get("id")] = (float(n.get("lon")), float(n.get("lat")), ele)
-        except (TypeError, ValueError):
-            raise HDMapError(f"{path}: node {n.get('id')}: fields 'lat'/'lon'/'ele': expected numbers") from None
-    lines = []
-    for w in root.iter("way"):
-        tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
-        if tags.get("type") not in LANELET2_CURB_TYPES:
-            continue
-        refs = [nd.get("ref") for nd in w.iter("nd")]
-        missing = [r for r in refs if r not in nodes]
-        if missing:
-            raise HDMapError(f"{path}: way {w.get('id')}: field 'nd ref': node {missing[0]} is not in the file")
-        pts = np.array([nodes[r] for r in refs], dtype=np.float64)
-        if len(pts) < 2:
-            continue
-        has_z = bool(np.isfinite(pts[:, 2]).all())
-        lines.append(
-            (f"way_{w.get('id')}", pts, {"lanelet2_type": tags["type"], "subtype": tags.get("subtype"), "has_z": has_z})
-        )
-    if not lines:
-        raise HDMapError(
-            f"{path}: no way with tag type={' or type='.join(LANELET2_CURB_TYPES)} (a Lanelet2 map's curbs)"
-        )
-    return lines, 4326
-
-
 def read_map(path: str | Path, epsg: int, trajectory_utm: np.ndarray, clip_m: float = 60.0) -> list[CurbLine]:
     """The curbs of a user's map file in the drive's CRS ``epsg``, clipped to ``clip_m`` of the trajectory."""
     path = Path(path)
     if not path.is_file():
         raise HDMapError(f"{path}: map file not found")
-    if path.suffix.lower() == ".osm":
-        lines, src = _read_lanelet2(path)
+    if path.suffix.lower() == ".osm":  # read straight into the drive's CRS
+        osm = read_lanelet2_osm(path, epsg, LANELET2_CURB_TYPES, missing_ele=np.nan)
+        if not osm:
+            raise HDMapError(
+                f"{path}: no way with tag type={' or type='.join(LANELET2_CURB_TYPES)} (a Lanelet2 map's curbs)"
+            )
+        lines, src = [(c.id, c.points_utm, dict(c.properties)) for c in osm], epsg
     elif path.suffix.lower() in (".geojson", ".json"):
         lines, src = _read_geojson(path)
     else:
@@ -116,7 +83,7 @@ def read_map(path: str | Path, epsg: int, trajectory_utm: np.ndarray, clip_m: fl
         xyz = np.column_stack([x, y, pts[:, 2]])
         if not np.isfinite(xyz[:, :2]).all():
             raise HDMapError(f"{path}: curb {cid}: coordinates do not transform from EPSG:{src} to EPSG:{epsg}")
-        has_z = props.pop("has_z", True) and np.isfinite(xyz[:, 2]).all()
+        has_z = bool(np.isfinite(xyz[:, 2]).all())  # 2-D positions were read with NaN heights
         dist, nearest = tree.query(xyz[:, :2])
         if not has_z:
             xyz[:, 2] = traj[nearest, 2]

@@ -216,6 +216,37 @@ def _check_utm_odometry(reader: BagReader, rig: Rig, epsg: int | None) -> tuple[
     return np.asarray(pos), epsg
 
 
+def _rig_dict(rig_path: Path) -> dict:
+    """The rig file as a plain mapping (to be completed from the bag before it is parsed)."""
+    if not rig_path.is_file():
+        raise CalibrationError(f"{rig_path}: rig file not found")
+    try:
+        data = yaml.safe_load(rig_path.read_text())
+    except yaml.YAMLError as e:
+        raise CalibrationError(f"{rig_path}: not valid YAML: {e}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("sensors"), dict):
+        raise CalibrationError(f"{rig_path}: field 'sensors': expected a mapping of sensors")
+    return data
+
+
+def _write_drive(out: Path, rig: Rig, manifest: dict, poses, curbs) -> Path:
+    """The drive directory, written to ``<out>.partial`` and renamed when complete."""
+    work = out.with_name(out.name + ".partial")
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    rig.save(work / "rig.yaml")
+    if poses is not None:
+        np.savez(work / "poses_utm.npz", stamps_ns=poses[0], T_utm_base=poses[1])
+        manifest["poses"] = "poses_utm.npz"
+    if curbs:
+        write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, int(manifest["epsg"]))
+    (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
+    if out.exists():
+        shutil.rmtree(out)
+    work.rename(out)
+    return out
+
+
 def import_bag(
     bag: str | Path,
     rig_path: str | Path,
@@ -226,14 +257,7 @@ def import_bag(
 ) -> Path:
     """The drive directory ``out_dir`` for a real recording (module docstring); returns it."""
     bag, rig_path, out = Path(bag).resolve(), Path(rig_path), Path(out_dir)
-    if not rig_path.is_file():
-        raise CalibrationError(f"{rig_path}: rig file not found")
-    try:
-        data = yaml.safe_load(rig_path.read_text())
-    except yaml.YAMLError as e:
-        raise CalibrationError(f"{rig_path}: not valid YAML: {e}") from None
-    if not isinstance(data, dict) or not isinstance(data.get("sensors"), dict):
-        raise CalibrationError(f"{rig_path}: field 'sensors': expected a mapping of sensors")
+    data = _rig_dict(rig_path)
     if epsg is not None:
         try:
             CRS.from_epsg(int(epsg))
@@ -257,10 +281,6 @@ def import_bag(
         first_ns = int(stamps[0]) if stamps is not None else reader.start_ns
     curbs = read_map(hdmap, epsg, positions) if hdmap else None  # a bad map stops here, before any writing
     origin = np.round(positions[0], -2) * [1, 1, 0]
-    work = out.with_name(out.name + ".partial")
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
-    rig.save(work / "rig.yaml")
     manifest = {
         "format_version": IMPORT_VERSION,
         "source": "ros2 bag (python -m curbkit import)",
@@ -269,13 +289,4 @@ def import_bag(
         "t0_ns": first_ns,
         "local_origin_utm": [float(x) for x in origin],
     }
-    if T is not None:
-        np.savez(work / "poses_utm.npz", stamps_ns=stamps, T_utm_base=T)
-        manifest["poses"] = "poses_utm.npz"
-    if curbs:
-        write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, int(epsg))
-    (work / "drive.yaml").write_text(yaml.safe_dump(manifest, sort_keys=False))
-    if out.exists():
-        shutil.rmtree(out)
-    work.rename(out)
-    return out
+    return _write_drive(out, rig, manifest, (stamps, T) if T is not None else None, curbs)
