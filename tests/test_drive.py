@@ -1,6 +1,7 @@
 """The generated drive on disk and its reader (uses the session's ci drive)."""
 
 import hashlib
+import json
 import shutil
 from pathlib import Path
 
@@ -195,6 +196,16 @@ def test_missing_topic_and_wrong_image_size_are_named(tiny_drive_dir, tmp_path):
         ),
     ):
         next(d.images("camera_fl"))
+
+
+def test_the_drive_crs_is_never_overridden_by_its_map(tiny_drive_dir, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_drive_dir, broken)
+    doc = json.loads((broken / "hdmap_curbs.geojson").read_text())
+    doc["crs"]["properties"]["name"] = "urn:ogc:def:crs:OGC:1.3:CRS84"  # a WGS84 label on UTM numbers
+    (broken / "hdmap_curbs.geojson").write_text(json.dumps(doc))
+    with pytest.raises(DriveError, match=r"the map is in EPSG:4326 but the drive .* is in EPSG:32633"):
+        Drive.open(broken)
 
 
 def test_not_a_drive(tmp_path):

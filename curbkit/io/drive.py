@@ -130,7 +130,12 @@ class Drive:
         self.epsg: int | None = self.manifest.get("epsg")
         if hdmap is not None:
             self.curbs, epsg = read_curbs_geojson(hdmap)
-            self.epsg = epsg or self.epsg
+            if self.epsg is not None and epsg is not None and epsg != self.epsg:  # never overridden by the map
+                raise DriveError(
+                    f"{hdmap}: field 'crs': the map is in EPSG:{epsg} but the drive (drive.yaml 'epsg') is in "
+                    f"EPSG:{self.epsg}; reproject the map, or give it to run as --map (which reprojects)"
+                )
+            self.epsg = self.epsg if self.epsg is not None else epsg
         try:
             self._reader = BagReader(self.bag_path)
         except BagError as e:
