@@ -16,25 +16,22 @@ import sys
 import time
 from pathlib import Path
 
-from curbkit.algorithms.clustering import ClusterConfig, ClusteringError
-from curbkit.algorithms.filtering import FilterError
-from curbkit.config import ConfigError, apply_overrides, load_overrides
-from curbkit.io.av2 import AV2Error, import_av2, is_av2_log
-from curbkit.io.bag import BagError
+from curbkit.algorithms.clustering import ClusterConfig
+from curbkit.config import apply_overrides, load_overrides
+from curbkit.errors import CurbkitError
+from curbkit.io.av2 import import_av2, is_av2_log
 from curbkit.io.drive import Drive, DriveError
-from curbkit.io.hdmap import HDMapError
 from curbkit.io.kalibr import rig_from_camchain
 from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
 from curbkit.paths import drive_dir, outputs_dir
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
-from curbkit.segmentation import SegmenterError
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
-from curbkit.stages.association import AssociationConfig, CandidatesError, run_associate
-from curbkit.stages.clustering import CurbClustersError, run_cluster
-from curbkit.stages.filtering import FilterConfig, FilteredCurbsError, run_filter
+from curbkit.stages.association import AssociationConfig, run_associate
+from curbkit.stages.clustering import run_cluster
+from curbkit.stages.filtering import FilterConfig, run_filter
 from curbkit.viz.observer import RerunObserver, add_recording_args, recording_sink
 from curbkit.viz.recordings import write_drive_recording
 from curbkit.viz.rerun_log import default_blueprint
@@ -444,20 +441,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (
-        ConfigError,
-        DriveError,
-        BagError,
-        CalibrationError,
-        CandidatesError,
-        SegmenterError,
-        ClusteringError,
-        CurbClustersError,
-        FilterError,
-        FilteredCurbsError,
-        HDMapError,
-        AV2Error,
-        FileExistsError,
-    ) as e:
+    except (CurbkitError, FileExistsError) as e:  # a user's problem: the message, no traceback (-v: both)
+        if args.verbose:
+            raise
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
         return 2

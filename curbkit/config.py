@@ -17,10 +17,12 @@ from typing import Any
 
 import yaml
 
+from curbkit.errors import CurbkitError
+
 __all__ = ["ConfigError", "to_dict", "apply_overrides", "read_overrides", "load_overrides"]
 
 
-class ConfigError(ValueError):
+class ConfigError(CurbkitError, ValueError):
     pass
 
 

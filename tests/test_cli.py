@@ -247,3 +247,30 @@ def test_filter_verb(ci_candidates, tmp_path, capsys):
     _rrd_verify(rrd)
     assert main(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "kalman", "--out", str(tmp_path / "x")]) == 2
     assert "expected one of" in capsys.readouterr().err
+
+
+def test_every_user_facing_error_is_a_curbkit_error(tmp_path, capsys):
+    from curbkit.algorithms.clustering import ClusteringError
+    from curbkit.algorithms.filtering import FilterError
+    from curbkit.camera import CameraModelError
+    from curbkit.config import ConfigError
+    from curbkit.errors import CurbkitError
+    from curbkit.io.artifacts import ArtifactError, CandidatesError
+    from curbkit.io.av2 import AV2Error
+    from curbkit.io.bag import BagError
+    from curbkit.io.drive import DriveError
+    from curbkit.io.hdmap import HDMapError
+    from curbkit.io.rig import CalibrationError
+    from curbkit.segmentation import SegmenterError
+
+    for cls in (ClusteringError, FilterError, CameraModelError, ConfigError, ArtifactError, CandidatesError):
+        assert issubclass(cls, CurbkitError)
+    for cls in (AV2Error, BagError, DriveError, HDMapError, CalibrationError, SegmenterError):
+        assert issubclass(cls, CurbkitError)
+    assert issubclass(ConfigError, ValueError) and issubclass(DriveError, RuntimeError)  # older bases kept
+    (tmp_path / "map.shp").write_text("")
+    drive = tmp_path / "d"
+    drive.mkdir()
+    (drive / "drive.yaml").write_text("t0_ns: 0\n")
+    assert main(["run", "--data", str(drive), "--map", str(tmp_path / "map.shp"), "--out", str(tmp_path / "o")]) == 2
+    assert "curbkit run: error:" in capsys.readouterr().err

@@ -41,6 +41,7 @@ from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from curbkit.algorithms.optics import optics_labels
+from curbkit.errors import CurbkitError
 from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
@@ -72,7 +73,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-class ClusteringError(ValueError):
+class ClusteringError(CurbkitError, ValueError):
     pass
 
 

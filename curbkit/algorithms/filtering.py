@@ -113,6 +113,7 @@ from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
@@ -142,7 +143,7 @@ __all__ = [
 ]
 
 
-class FilterError(ValueError):
+class FilterError(CurbkitError, ValueError):
     pass
 
 

@@ -29,10 +29,12 @@ from typing import ClassVar
 
 import numpy as np
 
+from curbkit.errors import CurbkitError
+
 __all__ = ["CameraModel", "CameraModelError"]
 
 
-class CameraModelError(ValueError):
+class CameraModelError(CurbkitError, ValueError):
     """Camera parameters that cannot describe a camera; the message names the parameter."""
 
 

@@ -30,6 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from curbkit.config import to_dict
+from curbkit.errors import CurbkitError
 from curbkit.geometry.arrays import group_rows
 from curbkit.io.files import save_npz
 
@@ -48,7 +49,7 @@ __all__ = [
 ]
 
 
-class ArtifactError(ValueError):
+class ArtifactError(CurbkitError, ValueError):
     """A stage artifact that cannot be used; names the file and the field."""
 
 

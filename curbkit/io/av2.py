@@ -87,6 +87,7 @@ from scipy.spatial.transform import Rotation
 from tqdm.auto import tqdm
 
 from curbkit.camera import PinholeRadtan
+from curbkit.errors import CurbkitError
 from curbkit.io.bag import TYPESTORE, BagWriter, odometry_msg, pointcloud2_msg, tf_static_msg
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.io.rig import CameraSensor, GnssSensor, LidarSensor, Rig
@@ -130,7 +131,7 @@ MAP_SPACING_M = 0.5  # HD-map sampling (data/README.md)
 LOWERED_STEP_M, LOWERED_PROBE_M = 0.05, 0.5  # no ground step this high between +-probe across the edge
 
 
-class AV2Error(ValueError):
+class AV2Error(CurbkitError, ValueError):
     """An AV2 log that cannot be imported; the message names the file, the field and what was expected."""
 
 

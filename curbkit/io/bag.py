@@ -61,6 +61,8 @@ from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
+from curbkit.errors import CurbkitError
+
 __all__ = [
     "TYPESTORE",
     "BagError",
@@ -109,7 +111,7 @@ _TF_STATIC_QOS = Qos(
 )
 
 
-class BagError(RuntimeError):
+class BagError(CurbkitError, RuntimeError):
     """A bag cannot be read or written; the message names the bag path and the problem."""
 
 

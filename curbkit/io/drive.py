@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 import yaml
 
+from curbkit.errors import CurbkitError
 from curbkit.geometry.transforms import PoseStream
 from curbkit.io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
 from curbkit.io.hdmap import CurbLine, read_curbs_geojson
@@ -46,7 +47,7 @@ CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped")
 
 
-class DriveError(RuntimeError):
+class DriveError(CurbkitError, RuntimeError):
     """A drive that cannot be read as asked; the message names the file, topic or field."""
 
 

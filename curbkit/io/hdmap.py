@@ -18,12 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import polyline_length
 
 __all__ = ["HDMapError", "CurbLine", "write_curbs_geojson", "read_curbs_geojson", "utm_epsg"]
 
 
-class HDMapError(ValueError):
+class HDMapError(CurbkitError, ValueError):
     pass
 
 

@@ -33,6 +33,7 @@ from curbkit.camera import (
     PinholeRadtan,
     from_kalibr,
 )
+from curbkit.errors import CurbkitError
 from curbkit.geometry.transforms import is_rotation, make_T, rpy_to_matrix
 
 __all__ = [
@@ -51,7 +52,7 @@ __all__ = [
 ]
 
 
-class CalibrationError(ValueError):
+class CalibrationError(CurbkitError, ValueError):
     """A rig file that cannot be used; the message names file, sensor and field."""
 
 
