@@ -19,11 +19,27 @@ import yaml
 
 from curbkit.errors import CurbkitError
 
-__all__ = ["ConfigError", "to_dict", "apply_overrides", "read_overrides", "load_overrides"]
+__all__ = ["ConfigError", "to_dict", "apply_overrides", "read_overrides", "load_overrides", "check_ranges"]
 
 
 class ConfigError(CurbkitError, ValueError):
     pass
+
+
+def check_ranges(cfg: Any, **rules: str) -> None:
+    """Range-check fields of a config where it is built (``__post_init__``), so a bad value stops the
+    run at start-up with the field named, never minutes later or as a silently empty result. Each
+    rule is ``field="> 0"``, ``">= 0"``, ``"in [0, 1]"`` or ``"one of a|b|c"``."""
+    name = type(cfg).__name__
+    for key, rule in rules.items():
+        v = getattr(cfg, key)
+        if rule.startswith("one of "):
+            ok = v in rule[len("one of ") :].split("|")
+        else:
+            num = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v  # not NaN
+            ok = num and {"> 0": lambda x: x > 0, ">= 0": lambda x: x >= 0, "in [0, 1]": lambda x: 0 <= x <= 1}[rule](v)
+        if not ok:
+            raise ConfigError(f"config: {name}.{key}: expected {rule}, got {v!r}")
 
 
 def to_dict(cfg: Any) -> Any:

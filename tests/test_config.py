@@ -60,3 +60,25 @@ def test_clustering_and_filter_configs_take_nested_overrides(tmp_path):
         load_overrides(FilterConfig(), p)
     with pytest.raises(FilterError, match="expected one of"):
         FilterConfig(method="kalman").method_params()
+
+
+def test_config_values_are_range_checked_where_they_are_built():
+    import dataclasses
+
+    from curbkit.algorithms.clustering import ClusterConfig
+    from curbkit.config import ConfigError
+    from curbkit.stages.association import AssociationConfig
+
+    for cls, key, bad in (
+        (AssociationConfig, "radius_px", -3.0),
+        (AssociationConfig, "radius_px", float("nan")),
+        (AssociationConfig, "max_range_m", -12.0),
+        (AssociationConfig, "semantics", "modle"),
+        (AssociationConfig, "chunk_frames", 0),
+        (ClusterConfig, "merge_m", -2.0),
+        (ClusterConfig, "rule", "center"),
+        (ClusterConfig, "min_curb_points", 0),
+    ):
+        with pytest.raises(ConfigError, match=rf"config: {cls.__name__}\.{key}: expected"):
+            dataclasses.replace(cls(), **{key: bad})
+    assert AssociationConfig(max_range_m=0.0).range_limit_m is None  # 0 still switches the limit off

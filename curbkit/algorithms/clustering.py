@@ -41,6 +41,7 @@ from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from curbkit.algorithms.optics import optics_labels
+from curbkit.config import check_ranges
 from curbkit.errors import CurbkitError
 from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
@@ -141,6 +142,19 @@ class ClusterConfig:
     split_height: bool = True  # split curbs into runs of high and lowered curb
     low_m: float = 0.06  # step height below which (and below 0.6x the curb around it) a curb is lowered
     min_curb_points: int = 60  # smaller curbs are noise
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            voxel_m=">= 0",
+            min_points="> 0",
+            merge_m=">= 0",
+            gap_m=">= 0",
+            lateral_m=">= 0",
+            rule="one of ends|paper",
+            low_m=">= 0",
+            min_curb_points="> 0",
+        )
 
     def method_params(self):
         """The parameters of the chosen method (ClusteringError for an unknown method)."""

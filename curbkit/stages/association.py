@@ -30,7 +30,7 @@ from curbkit.algorithms.association import (
 )
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, Remembered, SemanticSource
 from curbkit.classes import CURB
-from curbkit.config import ConfigError, to_dict
+from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
 from curbkit.io.drive import Drive
@@ -83,6 +83,23 @@ class AssociationConfig:
     fused_corridor_px: float = 10.0  # semantics 'fused': lidar curb points within this of a model curb pixel, ...
     fused_confirm_m: float = 0.3  # ... and model candidates (within radius_px) unless the lidar saw a flat surface:
     fused_flat_m: float = 0.02  # a ring-wise step under this and no lidar curb point within fused_confirm_m
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            semantics="one of oracle|degraded|model|lidar|fused",
+            radius_px="> 0",
+            max_range_m=">= 0",
+            zbuffer_window_px=">= 0",
+            zbuffer_margin_m=">= 0",
+            zbuffer_rel=">= 0",
+            degraded_fp_blobs=">= 0",
+            chunk_frames="> 0",
+            lidar_range_m=">= 0",
+            fused_corridor_px=">= 0",
+            fused_confirm_m=">= 0",
+            fused_flat_m=">= 0",
+        )
 
     @property
     def range_limit_m(self) -> float | None:
