@@ -113,7 +113,8 @@ def test_project_matches_the_published_equations(name):
         uv, valid = model.project(p, check_bounds=False)
         assert valid.all(), name
         ref = np.array([reference_project(e, q) for q in p])
-        np.testing.assert_allclose(uv, ref, atol=1e-6, rtol=0)
+        # at a rim where the image runs off to infinity (no fold) the pixels are 1e30 out: relative there
+        np.testing.assert_allclose(uv, ref, atol=1e-6, rtol=1e-9)
 
 
 @pytest.mark.parametrize("name", ["pinhole-radtan", "pinhole-radtan-k3"])
@@ -249,7 +250,7 @@ def test_eucm_round_trips_for_any_calibration(alpha, beta, f):
 @HYPO
 def test_pinhole_radtan_valid_region_stops_at_the_fold(k, f):
     model = from_kalibr(entry("pinhole", "radtan", (f, f, 640.0, 400.0), (*k, 0.0, 0.0)))
-    r = np.linspace(0.0, np.tan(model.theta_max), 2000)
+    r = np.linspace(0.0, min(np.tan(model.theta_max), 100.0), 2000)  # a lens that never folds: to 89.4 deg
     g = r * (1 + k[0] * r**2 + k[1] * r**4)
     assert (np.diff(g) > 0).all()  # one-to-one up to the limit
     uv, valid = model.project(np.stack([r, np.zeros_like(r), np.ones_like(r)], 1), check_bounds=False)
@@ -310,6 +311,6 @@ def test_bad_entries_name_the_field(change, pattern):
     with pytest.raises(CameraModelError, match=r"cam0: .*" + pattern):
         from_kalibr(e, where="camchain.yaml: cam0")
     with pytest.raises(CameraModelError, match="alpha must be in"):
-        from_kalibr(entry("ds", "none", (0.1, 1.2, 300.0, 300.0, 640.0, 400.0)))
+        from_kalibr(entry("ds", "none", (0.1, 1.2, 300.0, 300.0, 640.0, 400.0)))  # alpha > 1
     with pytest.raises(CameraModelError, match="missing field 'intrinsics'"):
         from_kalibr({"camera_model": "eucm", "resolution": [640, 480]})

@@ -24,7 +24,7 @@ beyond ``theta_d = pi / 2``; :meth:`KannalaBrandt.unproject` returns unit rays i
 ``theta_d(theta)`` stops increasing (``d theta_d / d theta = 1 + 3 k1 theta^2 + ... + 9 k4 theta^8``
 reaches zero; beyond it the image folds back and a pixel no longer fixes a ray), at most 180
 degrees, and at most half of ``lens_fov_deg`` where the lens is known to see less (a mask, a
-housing). OpenCV's own fisheye test calibration (1280x800) turns back near 95 degrees: its
+housing). OpenCV's own fisheye test calibration (1280x800) turns back at 93.28 degrees: its
 ``theta_max`` is that turning point.
 
 Pixel convention (OpenCV's): integer coordinates are pixel centres, so the image covers

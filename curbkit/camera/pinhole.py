@@ -4,7 +4,8 @@ A point ``(x, y, z)``, ``z > 0``, projects to ``u = fu x_d + cu, v = fv y_d + cv
 the :mod:`curbkit.camera.radtan` distortion of ``(x / z, y / z)``. It agrees with
 ``cv2.projectPoints`` (distortion ``(k1, k2, p1, p2[, k3])``). Valid: ``z > 0`` and the undistorted
 radius inside the fold of the distortion (:func:`curbkit.camera.radtan.radial_limit`), so
-``theta_max = atan(r_max)`` comes from the coefficients and the image, not from an assumed angle.
+``theta_max = atan(r_max)`` comes from the coefficients, not from an assumed angle (90 degrees
+when the distortion never folds).
 Unproject: Newton's method on the distortion (see :mod:`curbkit.camera.radtan`).
 """
 
@@ -38,10 +39,7 @@ class PinholeRadtan(CameraModel):
     def __post_init__(self) -> None:
         self._check_pinhole()
         object.__setattr__(self, "d", self._coefficients("PinholeRadtan", "distortion_coeffs", self.d, (4, 5)))
-        corners = np.array([[-0.5, -0.5], [self.width - 0.5, -0.5], [-0.5, self.height - 0.5]])
-        corners = np.vstack([corners, [self.width - 0.5, self.height - 0.5]])
-        reach = np.hypot((corners[:, 0] - self.cu) / self.fu, (corners[:, 1] - self.cv) / self.fv).max()
-        r_max = radial_limit(self.d, 1.5 * reach)
+        r_max = radial_limit(self.d)  # inf: the distortion never folds, every z > 0 is valid
         object.__setattr__(self, "r_max", r_max)
         object.__setattr__(self, "theta_max", float(np.arctan(r_max)))
 

@@ -12,12 +12,13 @@ Kalibr writes four coefficients (``k3 = 0``); OpenCV and Argoverse 2 may use ``k
 profile ``g(r) = r radial(r)`` stops increasing (``g'(r) = 1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6 = 0``)
 or the Jacobian determinant of the full map (tangential terms included) reaches zero on some
 azimuth. Beyond the fold, far points map back into the image: :func:`radial_limit` finds the
-fold from the coefficients, and caps it at the radius whose image lies well outside the frame
-(``reach``), so nothing outside the frame can fold back in.
+fold from the coefficients (bisected to 1e-12); a distortion that never folds is valid for
+every ``z > 0``, as Kalibr and OpenCV take it.
 
 **Inverse** (:func:`undistort`): no closed form. Newton's method on the 2-D map with its
 analytic Jacobian, from the radial-only inverse read off a table of ``g`` (so it starts on the
-unfolded branch); run to ``1e-15`` relative, 30 iterations at most (3-6 in practice). Pixels whose
+unfolded branch); run to rounding (relative to the undistorted point), 60 iterations at most
+(3-6 in practice). Pixels whose
 iteration does not converge inside the valid radius are invalid.
 """
 
@@ -55,20 +56,30 @@ def _jacobian(x: np.ndarray, y: np.ndarray, d: tuple[float, ...]):
     return jxx, jxy, jyx, jyy
 
 
-def radial_limit(d: tuple[float, ...], reach: float) -> float:
-    """The largest undistorted radius up to which :func:`distort` is one-to-one, at most the radius
-    whose distorted image first exceeds ``reach`` (normalised units; ``inf`` never happens)."""
-    k1, k2, p1, p2, k3 = padded(d)
-    r = np.linspace(0.0, 1.0, 4097) ** 2 * 50.0  # up to 88.9 degrees off axis, dense near the axis
-    g = r * (1.0 + r * r * (k1 + r * r * (k2 + r * r * k3)))
+def _folds(d: tuple[float, ...], r: np.ndarray) -> np.ndarray:
+    """Whether the map has folded at undistorted radius ``r``: the radial profile's slope
+    ``1 + 3 k1 r^2 + 5 k2 r^4 + 7 k3 r^6`` or the Jacobian determinant on some azimuth is <= 0."""
+    k1, k2, _, _, k3 = padded(d)
+    r = np.atleast_1d(np.asarray(r, dtype=np.float64))
+    r2 = r * r
+    slope = 1.0 + r2 * (3.0 * k1 + r2 * (5.0 * k2 + r2 * 7.0 * k3))
     phi = np.linspace(0.0, 2.0 * np.pi, 64, endpoint=False)
-    x, y = r[:, None] * np.cos(phi), r[:, None] * np.sin(phi)
-    jxx, jxy, jyx, jyy = _jacobian(x, y, d)
-    fold = ((jxx * jyy - jxy * jyx).min(axis=1) <= 0) | (np.gradient(g, r) <= 0)
-    folded = np.flatnonzero(fold)
-    out = np.flatnonzero(g > reach)
-    stop = min(folded[0] if len(folded) else len(r), out[0] if len(out) else len(r))
-    return float(r[max(stop - 1, 1)])
+    jxx, jxy, jyx, jyy = _jacobian(r[:, None] * np.cos(phi), r[:, None] * np.sin(phi), d)
+    return (slope <= 0) | ((jxx * jyy - jxy * jyx).min(axis=1) <= 0)
+
+
+def radial_limit(d: tuple[float, ...]) -> float:
+    """The undistorted radius at which :func:`distort` first folds (stops being one-to-one), ``inf``
+    when it never does (searched to 1e4, 89.994 degrees off axis; bisected to 1e-12 relative)."""
+    r = np.concatenate([[0.0], np.geomspace(1e-3, 1e4, 8001)])
+    bad = np.flatnonzero(_folds(d, r))
+    if not len(bad):
+        return float("inf")
+    lo, hi = float(r[bad[0] - 1]), float(r[bad[0]])
+    while hi - lo > 1e-12 * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if _folds(d, mid)[0] else (mid, hi)
+    return lo
 
 
 def undistort(
@@ -76,14 +87,14 @@ def undistort(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Undistorted ``x, y`` and a converged-inside-``r_max`` mask for distorted ``xd, yd``."""
     k1, k2, _, _, k3 = padded(d)
-    r_tab = np.linspace(0.0, r_max, 2049)
-    g_tab = r_tab * (1.0 + r_tab**2 * (k1 + r_tab**2 * (k2 + r_tab**2 * k3)))
     rd = np.hypot(xd, yd)
+    # the radial-only inverse as the start, read off a table of g up to the fold (or far enough out)
+    r_hi = min(r_max, 4.0 * float(rd.max(initial=0.0)) + 1.0)
+    r_tab = np.concatenate([[0.0], np.geomspace(min(1e-6, r_hi), r_hi, 4096)])  # fine near the axis and far out
+    g_tab = r_tab * (1.0 + r_tab**2 * (k1 + r_tab**2 * (k2 + r_tab**2 * k3)))
     scale = np.divide(np.interp(rd, g_tab, r_tab), rd, out=np.ones_like(rd), where=rd > 0)
     x, y = xd * scale, yd * scale
-    tol = 1e-15 * np.maximum(1.0, rd)
-    done = np.zeros(len(xd), dtype=bool)
-    for _ in range(30):
+    for _ in range(60):
         fx, fy = distort(x, y, d)
         fx -= xd
         fy -= yd
@@ -93,9 +104,8 @@ def undistort(
         dy = (jxx * fy - jyx * fx) / det
         x -= dx
         y -= dy
-        done = np.abs(dx) + np.abs(dy) <= tol
-        if done.all():
-            break
+        if (np.abs(dx) + np.abs(dy) <= 1e-14 * np.maximum(1.0, np.abs(x) + np.abs(y))).all():
+            break  # converged to rounding, relative to the undistorted point
     fx, fy = distort(x, y, d)
     ok = (np.abs(fx - xd) + np.abs(fy - yd) <= 1e-12 * np.maximum(1.0, rd)) & (x * x + y * y <= r_max * r_max)
     return x, y, ok

@@ -42,13 +42,6 @@ from curbkit.camera.radtan import distort, radial_limit, undistort
 __all__ = ["Mei", "ExtendedUnified", "DoubleSphere"]
 
 
-def _reach(model: CameraModel) -> float:
-    """The farthest image corner in normalised coordinates."""
-    u = np.array([-0.5, model.width - 0.5])
-    v = np.array([-0.5, model.height - 0.5])
-    return float(np.hypot((u[:, None] - model.cu) / model.fu, (v[None, :] - model.cv) / model.fv).max())
-
-
 def _rim(radius, limit: float) -> float:
     """The valid region's rim: ``limit`` (the published condition) unless the image radius
     ``radius(theta)`` stops increasing (or its denominator vanishes) before it, as it does for the
@@ -98,7 +91,7 @@ class Mei(CameraModel):
         if not (np.isfinite(self.xi) and self.xi >= 0):
             raise CameraModelError(f"Mei: xi must be finite and >= 0, got {self.xi}")
         object.__setattr__(self, "d", self._coefficients("Mei", "distortion_coeffs", self.d, (4, 5)))
-        m_max = radial_limit(self.d, 1.5 * _reach(self))
+        m_max = radial_limit(self.d)  # inf: the distortion never folds
         w = self.xi if self.xi <= 1 else 1.0 / self.xi
 
         # |m| = sin(theta) / (cos(theta) + xi) grows with theta up to the rim acos(-w) (to infinity for
@@ -107,7 +100,7 @@ class Mei(CameraModel):
             return float(np.sin(t) / (np.cos(t) + self.xi))
 
         lo, hi = 0.0, float(np.arccos(-w))
-        if self.xi <= 1 or m_of(hi) > m_max:
+        if np.isfinite(m_max) and (self.xi <= 1 or m_of(hi) > m_max):
             for _ in range(100):
                 mid = 0.5 * (lo + hi)
                 lo, hi = (mid, hi) if m_of(mid) <= m_max else (lo, mid)
@@ -145,14 +138,14 @@ class Mei(CameraModel):
 
 def _alpha_ok(name: str, alpha: float) -> float:
     alpha = float(alpha)
-    if not (np.isfinite(alpha) and 0.0 <= alpha < 1.0):
-        raise CameraModelError(f"{name}: alpha must be in [0, 1), got {alpha}")
+    if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
+        raise CameraModelError(f"{name}: alpha must be in [0, 1], got {alpha}")
     return alpha
 
 
 @dataclass(frozen=True)
 class ExtendedUnified(CameraModel):
-    """The extended unified camera model (EUCM), ``alpha`` in [0, 1), ``beta`` > 0."""
+    """The extended unified camera model (EUCM), ``alpha`` in [0, 1], ``beta`` > 0."""
 
     alpha: float
     beta: float
@@ -205,7 +198,7 @@ class ExtendedUnified(CameraModel):
 
 @dataclass(frozen=True)
 class DoubleSphere(CameraModel):
-    """The double sphere model, ``xi`` (the second sphere's offset) and ``alpha`` in [0, 1)."""
+    """The double sphere model, ``xi`` (the second sphere's offset) and ``alpha`` in [0, 1]."""
 
     xi: float
     alpha: float
