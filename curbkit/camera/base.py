@@ -25,6 +25,7 @@ Pixel convention (OpenCV's): integer coordinates are pixel centres; the image co
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import ClassVar
 
 import numpy as np
@@ -38,7 +39,7 @@ class CameraModelError(CurbkitError, ValueError):
     """Camera parameters that cannot describe a camera; the message names the parameter."""
 
 
-class CameraModel:
+class CameraModel(ABC):
     """Base of the camera models (see the module docstring for the interface)."""
 
     #: Kalibr's ``camera_model`` and ``distortion_model`` names
@@ -87,17 +88,19 @@ class CameraModel:
     # ------------------------------------------------------------------ the model's part
     theta_max: float  # set by each model: largest angle from the optical axis in its valid region
 
+    # The two hooks below back the base class's project / unproject; a model with its own faster
+    # project / unproject (KannalaBrandt's blocked kernels) overrides those instead.
     def _project_normalised(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(N, 3)`` points -> normalised coordinates ``a, b`` ``(N,)`` and the model-valid mask."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} overrides neither project nor _project_normalised")
 
     def _unproject_normalised(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Normalised coordinates -> unit rays ``(N, 3)`` and a valid mask (finite inputs only)."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} overrides neither unproject nor _unproject_normalised")
 
+    @abstractmethod
     def kalibr(self) -> dict:
         """The Kalibr camchain entry of this camera."""
-        raise NotImplementedError
 
     # ------------------------------------------------------------------ the public interface
     @property

@@ -9,8 +9,20 @@ import os
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 __all__ = ["atomic_write_text", "atomic_write_json", "save_npz"]
+
+
+def read_yaml(path: Path, error: type[Exception], what: str):
+    """The YAML document at ``path``; ``error`` names the file for a missing file (``what`` says which)
+    or invalid YAML."""
+    if not path.is_file():
+        raise error(f"{path}: {what} not found")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise error(f"{path}: not valid YAML: {e}") from None
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

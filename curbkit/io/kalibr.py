@@ -22,10 +22,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from curbkit.camera import CameraModelError, from_kalibr
 from curbkit.geometry.transforms import invert, is_rotation
+from curbkit.io.files import read_yaml
 from curbkit.io.rig import CalibrationError, CameraSensor, Rig
 
 __all__ = ["read_camchain", "rig_from_camchain"]
@@ -46,12 +46,7 @@ def _transform(path: Path, cam: str, key: str, value) -> np.ndarray:
 def read_camchain(path: str | Path) -> dict[str, dict]:
     """``{cam name: {"model", "topic", "T_cn_cnm1" or None, "T_cam_imu" or None}}`` in chain order."""
     path = Path(path)
-    if not path.is_file():
-        raise CalibrationError(f"{path}: camchain file not found")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise CalibrationError(f"{path}: not valid YAML: {e}") from None
+    data = read_yaml(path, CalibrationError, "camchain file")
     if not isinstance(data, dict) or not data:
         raise CalibrationError(f"{path}: expected a mapping of cameras cam0, cam1, ..., got {type(data).__name__}")
     cams: dict[str, dict] = {}

@@ -41,6 +41,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from curbkit.geometry.transforms import invert
 from curbkit.io.bag import BagError, BagReader, header_stamp_ns, pose_from_odometry, transforms_from_tf
 from curbkit.io.drive import CLOUD_TYPE, IMAGE_TYPES, DriveError
+from curbkit.io.files import read_yaml
 from curbkit.io.hdmap import utm_epsg, write_curbs_geojson
 from curbkit.io.maps import read_map
 from curbkit.io.rig import CalibrationError, Rig
@@ -218,12 +219,7 @@ def _check_utm_odometry(reader: BagReader, rig: Rig, epsg: int | None) -> tuple[
 
 def _rig_dict(rig_path: Path) -> dict:
     """The rig file as a plain mapping (to be completed from the bag before it is parsed)."""
-    if not rig_path.is_file():
-        raise CalibrationError(f"{rig_path}: rig file not found")
-    try:
-        data = yaml.safe_load(rig_path.read_text())
-    except yaml.YAMLError as e:
-        raise CalibrationError(f"{rig_path}: not valid YAML: {e}") from None
+    data = read_yaml(rig_path, CalibrationError, "rig file")
     if not isinstance(data, dict) or not isinstance(data.get("sensors"), dict):
         raise CalibrationError(f"{rig_path}: field 'sensors': expected a mapping of sensors")
     return data

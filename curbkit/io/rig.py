@@ -35,6 +35,7 @@ from curbkit.camera import (
 )
 from curbkit.errors import CurbkitError
 from curbkit.geometry.transforms import is_rotation, make_T, rpy_to_matrix
+from curbkit.io.files import read_yaml
 
 __all__ = [
     "CalibrationError",
@@ -230,13 +231,7 @@ class Rig:
     @classmethod
     def load(cls, path: str | Path) -> Rig:
         path = Path(path)
-        if not path.is_file():
-            raise CalibrationError(f"{path}: rig file not found")
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise CalibrationError(f"{path}: not valid YAML: {e}") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_yaml(path, CalibrationError, "rig file"), source=str(path))
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "<rig>") -> Rig:
