@@ -21,6 +21,7 @@ from curbkit.config import apply_overrides, load_overrides
 from curbkit.errors import CurbkitError
 from curbkit.io.av2 import import_av2, is_av2_log
 from curbkit.io.drive import Drive, DriveError
+from curbkit.io.files import OutputLock
 from curbkit.io.kalibr import rig_from_camchain
 from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
@@ -92,7 +93,7 @@ def cmd_associate(args) -> int:
     cfg = _association_config(args)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
-        with recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
+        with OutputLock(out), recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
             path = run_associate(
                 cfg, d, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
             )
@@ -116,7 +117,7 @@ def cmd_cluster(args) -> int:
     cfg = _cluster_config(args)
     cands = Path(args.candidates)
     out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
-    with recording_sink(args) as rec:
+    with OutputLock(out), recording_sink(args) as rec:
         path = run_cluster(
             cfg, cands, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
         )
@@ -130,7 +131,7 @@ def cmd_filter(args) -> int:
     cfg.method_params()  # an unknown method stops here, named
     curbs = Path(args.curbs)
     out = Path(args.out) if args.out else curbs.parent.parent / f"{curbs.parent.name}-{cfg.method}"
-    with recording_sink(args) as rec:
+    with OutputLock(out), recording_sink(args) as rec:
         path = run_filter(
             cfg, curbs, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
         )
@@ -276,6 +277,8 @@ def _print_run(result, config) -> None:
         print(
             f"{sem}: {fr['frames_read']} of {fr['frames_in_drive']} frames read, {fr['frames_skipped']} skipped, "
             f"{fr['images_skipped']} images skipped, {fr['images_without_curb_pixels']} images without curb pixels, "
+            f"{fr['images_dropped_stamp']} images and {fr['sweeps_dropped']} sweeps dropped and "
+            f"{fr['sweeps_reordered']} sweeps reordered for their stamps, "
             f"{fr['points_dropped_nonfinite']:,} non-finite points dropped "
             f"({fr['frames_with_nonfinite_points']} frames), "
             f"{fr['candidates']:,} candidates"
@@ -445,4 +448,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.verbose:
             raise
         print(f"curbkit {args.verb}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a file the user named or gave us to write: which file and why, not a traceback
+        if args.verbose or e.filename is None:
+            raise
+        print(f"curbkit {args.verb}: error: {e.filename}: {e.strerror}", file=sys.stderr)
         return 2

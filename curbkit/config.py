@@ -19,7 +19,7 @@ import yaml
 
 from curbkit.errors import CurbkitError
 
-__all__ = ["ConfigError", "to_dict", "apply_overrides", "read_overrides", "load_overrides", "check_ranges"]
+__all__ = ["ConfigError", "to_dict", "apply_overrides", "read_overrides", "load_overrides", "check_ranges", "read_yaml"]
 
 
 class ConfigError(CurbkitError, ValueError):
@@ -102,13 +102,51 @@ def _coerce(current: Any, value: Any, name: str) -> Any:
     return value
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that rejects a key given twice in one mapping."""
+
+
+def _strict_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False):
+    loader.flatten_mapping(node)
+    seen: dict = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            first = seen.setdefault(key, key_node.start_mark.line + 1)
+        except TypeError:  # an unhashable key: let the base constructor report it
+            continue
+        if first != key_node.start_mark.line + 1:
+            raise yaml.constructor.ConstructorError(
+                None,
+                None,
+                f"key '{key}' is given twice (line {first} and line {key_node.start_mark.line + 1}); keep one",
+                key_node.start_mark,
+            )
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _strict_mapping)
+
+
+def read_yaml(path: str | Path, error: type[Exception], what: str):
+    """The YAML document at ``path`` (strict: no duplicate keys); ``error`` names the file for a
+    missing or unreadable file (``what`` says which) or invalid YAML."""
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} not found")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{path}: cannot read the {what}: {e}") from None
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise error(f"{path}: not valid YAML: {e}") from None
+
+
 def read_overrides(path: str | Path) -> dict:
     """A YAML file of config overrides (empty file: none)."""
-    path = Path(path)
-    try:
-        return yaml.safe_load(path.read_text()) or {}
-    except (OSError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: cannot read config overrides: {e}") from None
+    return read_yaml(Path(path), ConfigError, "config overrides file") or {}
 
 
 def load_overrides(cfg: Any, path: str | Path) -> Any:

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import functools
 import logging
+import os
+import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
@@ -39,17 +41,24 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
+from curbkit.config import ConfigError, check_ranges
 from curbkit.io.artifacts import CurbClusters, read_meta
 from curbkit.io.curbmap import export_curbs
 from curbkit.io.drive import Drive, DriveError
-from curbkit.io.files import atomic_write_json
+from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import write_curbs_geojson
 from curbkit.io.layout import RunLayout
 from curbkit.io.maps import read_map
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.report.markdown import write_report
 from curbkit.report.tables import write_tables
-from curbkit.stages.association import AssociationConfig, association_summary, run_associate, semantics_for
+from curbkit.stages.association import (
+    SEMANTICS,
+    AssociationConfig,
+    association_summary,
+    run_associate,
+    semantics_for,
+)
 from curbkit.stages.clustering import run_cluster
 from curbkit.stages.evaluation import GroundTruth, check_map_alignment, export_lines, run_evaluation
 from curbkit.stages.filtering import FilterConfig, run_filter
@@ -82,6 +91,20 @@ class PipelineConfig:
     report: bool = True
     recording: bool = True
     hdmap: Path | None = None  # a user's map (GeoJSON / Lanelet2, curbkit.io.maps) instead of the drive's
+
+    def __post_init__(self) -> None:
+        """Names and counts checked where the config is built, before any stage runs."""
+        for name, allowed in (("semantics", SEMANTICS), ("methods", METHODS), ("filters", FILTERS)):
+            for v in getattr(self, name):
+                if v not in allowed:
+                    raise ConfigError(
+                        f"config: PipelineConfig.{name}: expected names from {sorted(allowed)}, got {v!r}"
+                    )
+        if len(self.main) != 3:
+            raise ConfigError(
+                f"config: PipelineConfig.main: expected (semantics, clustering, filter), got {self.main!r}"
+            )
+        check_ranges(self, jobs="> 0")
 
     @property
     def main_combination(self) -> Combination:
@@ -122,12 +145,44 @@ class StageClock:
         return round(time.perf_counter() - self.t0, 1)
 
 
+def _exit_with(parent_pid: int) -> None:
+    """In a worker process: a daemon thread that ends the process as soon as the main job's process
+    ``parent_pid`` is gone (after a SIGKILL nobody stops joblib's workers, which would go on writing
+    artifacts for minutes); started once per worker."""
+    global _WATCHING
+    if _WATCHING:
+        return
+    _WATCHING, ppid = True, os.getppid()
+
+    def watch() -> None:
+        while True:
+            try:
+                os.kill(parent_pid, 0)
+            except ProcessLookupError:
+                os._exit(70)
+            if os.getppid() != ppid:  # re-parented: the process that started this one has died
+                os._exit(70)
+            time.sleep(0.25)
+
+    threading.Thread(target=watch, name="curbkit-exit-with-parent", daemon=True).start()
+
+
+_WATCHING = False
+
+
 def _branch(
-    layout: RunLayout, sem: str, method: str, config: PipelineConfig, truth: GroundTruth, worker: bool = False
+    layout: RunLayout,
+    sem: str,
+    method: str,
+    config: PipelineConfig,
+    truth: GroundTruth,
+    worker: bool = False,
+    parent_pid: int | None = None,
 ) -> dict:
     """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
     if worker:
         logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
+        _exit_with(parent_pid or os.getppid())
     clock = StageClock()
     with clock(f"cluster-{sem}-{method}"):
         curbs_path = run_cluster(
@@ -156,7 +211,7 @@ def _run_branches(layout: RunLayout, sems: tuple, config: PipelineConfig, truth:
     results = {}
     if config.jobs > 1 and len(tasks) > 1:
         par = Parallel(n_jobs=min(config.jobs, len(tasks)), return_as="generator_unordered")
-        done = par(delayed(_branch)(layout, s, m, config, truth, worker=True) for s, m in tasks)
+        done = par(delayed(_branch)(layout, s, m, config, truth, True, os.getpid()) for s, m in tasks)
     else:
         done = (_branch(layout, s, m, config, truth) for s, m in tasks)
     for res in done:
@@ -234,7 +289,7 @@ def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg:
 def _check(config: PipelineConfig, sems: tuple) -> None:
     sem, method, filt = config.main
     if sem not in sems or method not in config.methods or filt not in config.filters:
-        raise ValueError(
+        raise ConfigError(
             f"main combination {config.main} is not among semantics {sems} x methods "
             f"{tuple(config.methods)} x filters {tuple(config.filters)}"
         )
@@ -268,9 +323,13 @@ def _ground_truth(drive: Drive, drive_dir, config: PipelineConfig) -> GroundTrut
 def run_pipeline(
     drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(), progress: bool = True
 ) -> RunResult:
-    """See the module docstring."""
+    """See the module docstring.  One run at a time per ``out_dir`` (:class:`curbkit.io.files.OutputLock`)."""
+    with OutputLock(out_dir, "the main job"):
+        return _run(drive_dir, out_dir, config, progress)
+
+
+def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResult:
     layout, clock = RunLayout(Path(out_dir)), StageClock()
-    layout.root.mkdir(parents=True, exist_ok=True)
     with Drive.open(drive_dir) as drive:
         sems = tuple(config.semantics) or default_semantics(drive)
         if not config.semantics and config.main[0] not in sems:

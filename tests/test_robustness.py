@@ -18,7 +18,8 @@ from curbkit.io.drive import Drive
 @pytest.fixture(scope="module")
 def bad_drive(tiny_drive_dir, tmp_path_factory):
     """The tiny drive with one broken JPEG, one lidar sweep with NaN points, 1.2 s of poses
-    missing, and one camera's label images without curb pixels."""
+    missing, one camera's label images without curb pixels, two sweeps whose header stamps are
+    swapped (the later stamp first) and one sweep written twice."""
     from curbkit.io.bag import BagReader, BagWriter, pointcloud2_arrays, pointcloud2_msg
 
     dst = tmp_path_factory.mktemp("bad") / "drive"
@@ -31,6 +32,10 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
     mid = stamps[len(stamps) // 2]  # a camera frame inside the gap
     gap = (t0 + int((mid - 0.6) * 1e9), t0 + int((mid + 0.6) * 1e9))
     counts = {"images": 0, "sweeps": 0, "poses_dropped": 0}
+    stamp_ns = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
+    with BagReader(tiny_drive_dir / "bag") as r:
+        lidar_stamps = [stamp_ns(m) for topic, _, m in r.messages([lidar_topic])]
+    swap = {lidar_stamps[6]: lidar_stamps[7], lidar_stamps[7]: lidar_stamps[6]}
     with BagReader(tiny_drive_dir / "bag") as r, BagWriter(dst / "bag") as w:
         for topic, (msgtype, _) in r.topics.items():
             w.add_connection(topic, msgtype)
@@ -48,9 +53,11 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
                     f = dict(pointcloud2_arrays(msg))
                     f["x"] = f["x"].copy()
                     f["x"][:500] = np.nan
-                    msg = pointcloud2_msg(
-                        msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.header.frame_id, f
-                    )
+                    msg = pointcloud2_msg(stamp_ns(msg), msg.header.frame_id, f)
+                if stamp_ns(msg) in swap:
+                    msg = pointcloud2_msg(swap[stamp_ns(msg)], msg.header.frame_id, dict(pointcloud2_arrays(msg)))
+                if counts["sweeps"] == 10:
+                    w.write(topic, t, msg)  # the same sweep twice
             w.write(topic, t, msg)
     assert counts["poses_dropped"] > 50
     cam = sorted(p.name for p in (dst / "labels").iterdir())[0]
@@ -98,9 +105,11 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
     assert fr["points_dropped_nonfinite"] == 500 and fr["frames_with_nonfinite_points"] == 1  # each sweep once
     assert fr["images_without_curb_pixels"] >= fr["frames_read"] - 1  # every image of that camera (one was corrupt)
     assert fr["frames_read"] + fr["frames_skipped"] == fr["frames_in_drive"]
+    assert fr["sweeps_reordered"] == 1 and fr["sweeps_dropped"] == 1 and fr["images_dropped_stamp"] == 0
+    assert any("repeated" in r for r in fr["skip_reasons"]) and any("before the previous" in r for r in fr["skip_reasons"])
     assert fr["candidates"] > 0 and m["main"]["curbs_found"] > 0  # and the run went on to the end
     report = (tmp_path / "out" / "report.md").read_text()
-    assert "gap" in report and "cannot decode" in report
+    assert "gap" in report and "cannot decode" in report and "sweeps reordered" in report
     saved = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert saved["summary"]["frames"]["oracle"] == fr
 

@@ -243,13 +243,16 @@ def test_covering_sweep_is_the_last_spanning_one_else_the_nearest_by_mid_time():
         sync.push(sensor, stamp, (sensor, stamp))
     sync.finish()
     (f,) = sync.drain()
-    # lidar_b's period is odd and mid = stamp + period // 2: both exactly 200 ms away, the first pushed wins;
+    # lidar_b's period is odd and mid = stamp + period // 2: both exactly 200 ms away; the sweeps are kept in
+    # time order (the late one put first, and counted), the earlier wins;
     # lidar_c: [t - P, t) does not hold t, and its mid (t - 50 ms) is nearer than t + 120 ms
     assert f.sweeps == {
         "lidar_a": ("lidar_a", t - 10 * MS),
-        "lidar_b": ("lidar_b", t + 150 * MS),
+        "lidar_b": ("lidar_b", t - 250 * MS),
         "lidar_c": ("lidar_c", t - P),
     }
+    assert [(e["sensor"], e["kind"]) for e in sync.events] == [("lidar_b", "sweep reordered")]
+    assert "400.0 ms before the previous one" in sync.events[0]["reason"]
     assert f.nearest == ("lidar_b", "lidar_c")
 
 

@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -39,6 +41,7 @@ __all__ = [
     "ArtifactError",
     "Table",
     "stage_key",
+    "intact",
     "read_key",
     "Candidates",
     "CandidatesError",
@@ -47,6 +50,9 @@ __all__ = [
     "FilteredCurbs",
     "FilteredCurbsError",
 ]
+
+
+log = logging.getLogger(__name__)
 
 
 class ArtifactError(CurbkitError, ValueError):
@@ -59,18 +65,37 @@ def stage_key(stage: str, config, version: int, upstream: list[str] | tuple = ()
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def read_meta(path: str | Path) -> dict | None:
-    """The ``meta`` of an artifact file without loading its arrays (None when missing or damaged)."""
+_DAMAGED = (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error)
+
+
+def intact(path: str | Path) -> bool:
+    """Whether the artifact file is whole: a readable zip whose every member matches its CRC32 (a
+    truncated, overwritten or bit-flipped file is not; reading it costs one pass over its bytes)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            return z.testzip() is None
+    except _DAMAGED:
+        return False
+
+
+def read_meta(path: str | Path, verify: bool = False) -> dict | None:
+    """The ``meta`` of an artifact file without loading its arrays (None when missing or damaged;
+    ``verify``: also None when any array fails its checksum, :func:`intact`)."""
+    if verify and not intact(path):
+        if Path(path).exists():
+            log.warning("%s is damaged (truncated or corrupt): it is recomputed", path)
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
             return json.loads(str(z["meta"]))
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):
+    except _DAMAGED:
         return None
 
 
 def read_key(path: str | Path) -> str | None:
-    """The ``meta["key"]`` of an artifact file (None when missing, damaged or without a key)."""
-    meta = read_meta(path)
+    """The ``meta["key"]`` of an intact artifact file: what a stage compares with its own key before
+    it reuses a cached result (None when missing, damaged or without a key, so it is recomputed)."""
+    meta = read_meta(path, verify=True)
     return meta.get("key") if isinstance(meta, dict) else None
 
 
@@ -146,15 +171,22 @@ class Artifact:
         path = Path(path)
         if not path.is_file():
             raise cls.ERROR(f"{path}: {cls.HINT}")
-        with np.load(path, allow_pickle=False) as z:
-            if "meta" not in z.files:
-                raise cls.ERROR(f"{path}: missing field(s) ['meta']")
-            tables = {}
-            for attr, table in cls.TABLES.items():
-                got = {k: z[table.prefix + k] for k in table.fields if table.prefix + k in z.files}
-                _check(path, table, got, f"{table.prefix or attr} fields", cls.ERROR)
-                tables[attr] = got
-            meta = json.loads(str(z["meta"]))
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "meta" not in z.files:
+                    raise cls.ERROR(f"{path}: missing field(s) ['meta']")
+                tables = {}
+                for attr, table in cls.TABLES.items():
+                    got = {k: z[table.prefix + k] for k in table.fields if table.prefix + k in z.files}
+                    _check(path, table, got, f"{table.prefix or attr} fields", cls.ERROR)
+                    tables[attr] = got
+                meta = json.loads(str(z["meta"]))
+        except ArtifactError:
+            raise
+        except _DAMAGED as e:
+            raise cls.ERROR(
+                f"{path}: damaged or truncated ({type(e).__name__}: {e}); re-run the stage that writes it"
+            ) from None
         out = cls(meta=meta, **tables)
         out.check_ids(path)
         return out

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
+from curbkit.config import read_yaml
 from curbkit.errors import CurbkitError
 from curbkit.geometry.transforms import PoseStream
 from curbkit.io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
@@ -107,6 +107,22 @@ def _point_times(fields: dict[str, np.ndarray], stamp_ns: int, t0_ns: int, topic
     )
 
 
+MAX_SWEEP_PERIODS = 3.0  # a sweep whose points span more than this many lidar periods is not one sweep
+
+
+def _implausible_duration(sweep: LidarSweep, period_s: float) -> str | None:
+    """Why a sweep's per-point times cannot be one sweep's (a span over ``MAX_SWEEP_PERIODS``
+    periods, or points more than 1.5 periods before the sweep's stamp), else None."""
+    if len(sweep.times) == 0:
+        return None
+    lo, hi = float(sweep.times.min()), float(sweep.times.max())
+    if hi - lo > MAX_SWEEP_PERIODS * period_s:
+        return f"its points span {hi - lo:.3f} s, more than {MAX_SWEEP_PERIODS:g} lidar periods ({period_s:.3f} s each)"
+    if lo < sweep.stamp - 1.5 * period_s:  # a stamp at the sweep's end puts points up to a period before it
+        return f"points {sweep.stamp - lo:.3f} s before the sweep's stamp (more than 1.5 lidar periods)"
+    return None
+
+
 class Drive:
     """A recording: its rig, GNSS/INS poses, HD-map curbs (optional) and sensor messages."""
 
@@ -123,7 +139,9 @@ class Drive:
     ):
         self.bag_path = Path(bag)
         self._given_poses = poses  # (stamps ns, T_utm_base): converted from NavSatFix + IMU at import
-        self.skipped: list[dict] = []  # camera messages left out of frames (corrupt data), with the reason
+        # messages left out of frames or reordered, with the reason: undecodable images, stamps out of
+        # order or repeated (curbkit.io.sync), sweeps whose point times are implausible
+        self.skipped: list[dict] = []
         self.rig = rig if isinstance(rig, Rig) else Rig.load(rig)
         self.labels_dir = Path(labels_dir) if labels_dir else None
         self.manifest = manifest or {}
@@ -166,7 +184,9 @@ class Drive:
             partial = path.with_name(path.name + ".partial")
             hint = f" ({partial} exists: generation was interrupted; re-run it)" if partial.exists() else ""
             raise DriveError(f"{path}: not a drive directory: {manifest_path.name} is missing{hint}")
-        manifest = yaml.safe_load(manifest_path.read_text())
+        manifest = read_yaml(manifest_path, DriveError, "drive manifest")
+        if not isinstance(manifest, dict):
+            raise DriveError(f"{manifest_path}: expected a mapping of fields, got {type(manifest).__name__}")
         for key in ("t0_ns", "local_origin_utm"):
             if key not in manifest:
                 raise DriveError(f"{manifest_path}: missing field '{key}'")
@@ -337,7 +357,10 @@ class Drive:
         )
         topics = [c.topic for c in self.rig.cameras.values()] + [lidar.topic for lidar in self.rig.lidars.values()]
         for topic, _, msg in self._reader.messages(topics):
-            sync.push(*self._event(sync, topic, msg, with_labels))
+            event = self._event(sync, topic, msg, with_labels)
+            if event is not None:
+                sync.push(*event)
+            self._take_events(sync)
             for out in sync.drain():
                 yield self._frame(out)
             if sync.finished:
@@ -346,14 +369,30 @@ class Drive:
         for out in sync.drain():
             yield self._frame(out)
 
+    def _take_events(self, sync: FrameSync) -> None:
+        """The synchronizer's dropped and reordered messages into :attr:`skipped`, logged."""
+        for e in sync.events:
+            self.skipped.append(e)
+            log.warning("frame %d: %s %s at %d ns: %s", e["frame"], e["sensor"], e["kind"], e["stamp_ns"], e["reason"])
+        sync.events.clear()
+
     def _periods_ns(self) -> dict[str, int]:
         return {n: int(round(lidar.period * 1e9)) for n, lidar in self.rig.lidars.items()}
 
-    def _event(self, sync: FrameSync, topic: str, msg, with_labels: bool) -> tuple[str, int, object]:
-        """``(sensor, stamp_ns, payload)`` of one message; images decoded only for a wanted frame."""
+    def _event(self, sync: FrameSync, topic: str, msg, with_labels: bool) -> tuple[str, int, object] | None:
+        """``(sensor, stamp_ns, payload)`` of one message; images decoded only for a wanted frame;
+        None for a sweep whose point times are implausible (recorded in :attr:`skipped`)."""
         name = self._topic_sensor[topic]
         if name in self.rig.lidars:
             sweep = self._sweep(topic, msg)
+            why = _implausible_duration(sweep, self.rig.lidars[name].period)
+            if why:
+                self.skipped.append(
+                    {"frame": sync.frame_of(name, sweep.stamp_ns), "sensor": name, "stamp_ns": sweep.stamp_ns}
+                    | {"kind": "sweep dropped", "reason": why}
+                )
+                log.warning("%s sweep at %d ns dropped: %s", name, sweep.stamp_ns, why)
+                return None
             return name, sweep.stamp_ns, sweep
         ns = header_stamp_ns(msg)
         index = sync.frame_of(name, ns)
@@ -362,7 +401,9 @@ class Drive:
         try:
             return name, ns, self._image(topic, msg, with_labels)
         except ImageDecodeError as e:  # skipped and counted; the frame goes on without it
-            self.skipped.append({"frame": index, "sensor": name, "stamp_ns": ns, "reason": str(e)})
+            self.skipped.append(
+                {"frame": index, "sensor": name, "stamp_ns": ns, "kind": "image skipped", "reason": str(e)}
+            )
             log.warning("frame %d: %s; image skipped", index, e)
             return name, ns, None
 

@@ -286,6 +286,12 @@ _CAMERA_KEYS = {
     "T_base_sensor",
 }
 _CAMERA_OPTIONAL = {"distortion_model", "distortion_coeffs", "fov_deg", "rate_hz"}
+# Plausibility limits of a rig (RigReader.plausible_camera, .mounted): generous, to catch unit and
+# copy-paste mistakes, not to judge a calibration.
+FOCAL_PER_WIDTH = (0.05, 50.0)  # focal lengths in pixels, as multiples of the image width
+MIN_FOV_DEG = 1.0  # the smallest field of view a camera may have in its image
+MAX_MOUNT_M = 20.0  # how far a sensor may sit from the base frame origin
+
 _LIDAR_KEYS = {"type", "rostopic", "T_base_sensor"}
 _LIDAR_OPTIONAL = {"beam_model", "rate_hz"}
 _BEAM_KEYS = {"vertical_angles_deg", "columns", "rate_hz", "min_range", "max_range"}
@@ -373,6 +379,38 @@ class _Parser:
             )
         return T
 
+    def plausible_camera(self, name: str, m) -> None:
+        """A calibration that parses but cannot be a real camera's: the principal point outside the
+        image, focal lengths far from the resolution's (``FOCAL_PER_WIDTH``) or from each other, or
+        no valid ray in the image (``MIN_FOV_DEG``)."""
+        if not (0 <= m.cu <= m.width and 0 <= m.cv <= m.height):
+            self.fail(name, "intrinsics", f"a principal point inside the {m.width}x{m.height} image", (m.cu, m.cv))
+        lo, hi = FOCAL_PER_WIDTH
+        if not (lo * m.width <= m.fu <= hi * m.width and lo * m.height <= m.fv <= hi * m.width):
+            self.fail(
+                name,
+                "intrinsics",
+                f"focal lengths between {lo:g} and {hi:g} times the image width {m.width} px",
+                (m.fu, m.fv),
+            )
+        if not 0.5 <= m.fu / m.fv <= 2.0:
+            self.fail(name, "intrinsics", "fu / fv between 0.5 and 2 (pixels about square)", (m.fu, m.fv))
+        fov = m.fov_deg
+        if not np.isfinite(fov) or fov < MIN_FOV_DEG:
+            self.fail(
+                name, "intrinsics", f"a model whose valid field of view in the image is >= {MIN_FOV_DEG} deg", fov
+            )
+
+    def mounted(self, T: np.ndarray, name: str) -> np.ndarray:
+        """``T`` if the sensor sits within ``MAX_MOUNT_M`` of the base frame's origin (else a rig in
+        millimetres, or a world pose pasted as an extrinsic)."""
+        d = float(np.linalg.norm(T[:3, 3]))
+        if d > MAX_MOUNT_M:
+            self.fail(
+                name, "T_base_sensor", f"a sensor within {MAX_MOUNT_M:g} m of the base frame (metres)", f"{d:.1f} m"
+            )
+        return T
+
     def camera(self, name: str, d: dict) -> CameraSensor:
         self.keys(d, name, _CAMERA_KEYS, _CAMERA_OPTIONAL)
         fov = self.positive(d["fov_deg"], name, "fov_deg") if "fov_deg" in d else None
@@ -380,10 +418,11 @@ class _Parser:
             model = from_kalibr(d, where=f"{self.source}: sensor '{name}'", lens_fov_deg=fov)
         except CameraModelError as e:
             raise CalibrationError(str(e)) from None
+        self.plausible_camera(name, model)
         return CameraSensor(
             name=name,
             topic=self.string(d["rostopic"], name, "rostopic"),
-            T_base_sensor=self.transform(d["T_base_sensor"], name),
+            T_base_sensor=self.mounted(self.transform(d["T_base_sensor"], name), name),
             model=model,
             rate_hz=self.positive(d.get("rate_hz", 2.0), name, "rate_hz"),
         )
@@ -391,7 +430,7 @@ class _Parser:
     def lidar(self, name: str, d: dict) -> LidarSensor:
         self.keys(d, name, _LIDAR_KEYS, _LIDAR_OPTIONAL)
         common = dict(name=name, topic=self.string(d["rostopic"], name, "rostopic"))
-        common["T_base_sensor"] = self.transform(d["T_base_sensor"], name)
+        common["T_base_sensor"] = self.mounted(self.transform(d["T_base_sensor"], name), name)
         if "beam_model" not in d:  # a real lidar: its sweeps carry the rings; only the rate is needed
             return LidarSensor(**common, rate_hz=self.positive(d.get("rate_hz", 10.0), name, "rate_hz"))
         if "rate_hz" in d:
@@ -425,7 +464,7 @@ class _Parser:
         return GnssSensor(
             name=name,
             topic=self.string(d["rostopic"], name, "rostopic"),
-            T_base_sensor=self.transform(d["T_base_sensor"], name),
+            T_base_sensor=self.mounted(self.transform(d["T_base_sensor"], name), name),
             rate_hz=self.positive(d.get("rate_hz", 100.0), name, "rate_hz"),
         )
 

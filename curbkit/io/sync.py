@@ -29,6 +29,13 @@ The rules:
 * **Pruning.**  After the ready frames are drained, each lidar drops its oldest sweeps while it
   has more than one and the oldest ends before ``horizon - window_ns - 2 * period``; the horizon
   is the oldest image stamp still pending (none pending: the newest image seen).
+* **Stamps out of order.**  A camera image whose stamp that camera already sent is dropped (a
+  late one is grouped as above).  A sweep whose stamp equals one
+  already seen of its lidar is dropped, one that is earlier than its lidar's newest is put in
+  time order among the kept sweeps.  Each is
+  recorded in :attr:`FrameSync.events` (``sensor``, ``stamp_ns``, ``kind`` ``"image dropped"``,
+  ``"sweep dropped"`` or ``"sweep reordered"``, ``reason``, ``frame``: the oldest frame still
+  open), for the caller to count.
 * **Selection.**  Only frames ``start:stop:step`` come out; the stream is :attr:`FrameSync.finished`
   once frame ``stop - 1`` has closed.
 """
@@ -93,6 +100,9 @@ class FrameSync:
         self._index = 0  # frames closed so far = index of the oldest pending group
         self._ended = False
         self._last_image_ns = 0
+        self._newest: dict[str, int] = {}  # lidar -> its newest sweep stamp so far
+        self._image_stamps: dict[str, list[int]] = {}  # camera -> its latest image stamps
+        self.events: list[dict] = []  # stamps out of order or repeated (module docstring)
 
     # ------------------------------------------------------------------ input
     def wants(self, index: int) -> bool:
@@ -109,12 +119,15 @@ class FrameSync:
         """Feed one event; for an image, returns the index of the frame it joined."""
         stamp_ns = int(stamp_ns)
         if sensor in self.periods_ns:
-            self._recent[sensor].append((stamp_ns, payload))
+            if not self._keep_sweep(sensor, stamp_ns, payload):
+                return None
             if sensor != self.clock:
                 return None
             stamp_ns, payload = stamp_ns + self.periods_ns[sensor] // 2, None  # the sweep's mid-time triggers
         elif sensor not in self.cameras:
             raise ValueError(f"unknown sensor {sensor!r}; cameras {list(self.cameras)}, lidars {list(self.periods_ns)}")
+        elif not self._image_usable(sensor, stamp_ns):
+            return None
         self._last_image_ns = max(self._last_image_ns, stamp_ns)
         group = self._match(sensor, stamp_ns)
         if group is None:
@@ -124,6 +137,51 @@ class FrameSync:
         if sensor != self.clock:
             group.payloads[sensor] = payload
         return group.index
+
+    def _event(self, sensor: str, stamp_ns: int, kind: str, reason: str) -> None:
+        self.events.append(
+            {"frame": self._index, "sensor": sensor, "stamp_ns": stamp_ns, "kind": kind, "reason": reason}
+        )
+
+    def _in_order(self, sensor: str, stamp_ns: int, kind: str) -> bool:
+        """Whether ``stamp_ns`` is later than ``sensor``'s newest stamp (else recorded as ``kind``)."""
+        newest = self._newest.get(sensor)
+        if newest is None or stamp_ns > newest:
+            self._newest[sensor] = stamp_ns
+            return True
+        if stamp_ns == newest:
+            self._event(sensor, stamp_ns, kind, "header stamp repeated (duplicate message)")
+        else:
+            self._event(
+                sensor, stamp_ns, kind, f"header stamp {(newest - stamp_ns) * 1e-6:.1f} ms before the previous one"
+            )
+        return False
+
+    def _image_usable(self, sensor: str, stamp_ns: int) -> bool:
+        """False (recorded) for an image whose stamp its camera already sent (a late image with a new
+        stamp is kept: it joins its pending frame, or opens one of its own)."""
+        seen = self._image_stamps.setdefault(sensor, [])
+        if stamp_ns in seen:
+            self._event(sensor, stamp_ns, "image dropped", "header stamp repeated (duplicate message)")
+            return False
+        seen.append(stamp_ns)
+        del seen[:-64]
+        return True
+
+    def _keep_sweep(self, sensor: str, stamp_ns: int, payload: Any) -> bool:
+        """Add a sweep to its lidar's kept sweeps in time order; False for a repeated stamp."""
+        sw = self._recent[sensor]
+        if self._in_order(sensor, stamp_ns, "sweep dropped"):
+            sw.append((stamp_ns, payload))
+            return True
+        dropped = self.events.pop()  # _in_order recorded it as dropped: decide here
+        if dropped["reason"].startswith("header stamp repeated") or any(s == stamp_ns for s, _ in sw):
+            self.events.append({**dropped, "reason": "header stamp repeated (duplicate message)"})
+            return False
+        k = next((i for i, (s, _) in enumerate(sw) if s > stamp_ns), len(sw))
+        sw.insert(k, (stamp_ns, payload))
+        self.events.append({**dropped, "kind": "sweep reordered"})
+        return False  # in time order among the kept sweeps; a clock lidar's late sweep triggers no frame
 
     def finish(self) -> None:
         """The stream has ended: every pending frame closes with what it has."""

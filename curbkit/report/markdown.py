@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.figure import Figure  # figures without pyplot: no backend, headless or in a notebook alike
 
 from curbkit.io.artifacts import CurbClusters, FilteredCurbs
-from curbkit.io.files import atomic_write_text
+from curbkit.io.files import atomic_path, atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
@@ -20,9 +20,8 @@ __all__ = ["write_report"]
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".partial.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    tmp.replace(path)
+    with atomic_path(path, ".png") as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
 
 
 def _fmt(x, spec=".3f") -> str:
@@ -93,13 +92,16 @@ def _counts_md(s: dict) -> list[str]:
         "## Counts",
         "",
         "| semantics | frames in drive | frames read | frames skipped | images skipped | images without curb pixels | "
+        "images / sweeps dropped (stamps) | sweeps reordered | "
         "points dropped (non-finite) | frames with non-finite points | points dropped (outside poses) | candidates |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, fr in s["frames"].items():
         lines.append(
             f"| {name} | {fr['frames_in_drive']} | {fr['frames_read']} | {fr['frames_skipped']} | "
-            f"{fr['images_skipped']} | {fr['images_without_curb_pixels']} | {fr['points_dropped_nonfinite']:,} | "
+            f"{fr['images_skipped']} | {fr['images_without_curb_pixels']} | "
+            f"{fr.get('images_dropped_stamp', 0)} / {fr.get('sweeps_dropped', 0)} | {fr.get('sweeps_reordered', 0)} | "
+            f"{fr['points_dropped_nonfinite']:,} | "
             f"{fr['frames_with_nonfinite_points']} | {fr['points_dropped_outside_poses']:,} | {fr['candidates']:,} |"
         )
     reasons = sorted({r for fr in s["frames"].values() for r in fr["skip_reasons"]})

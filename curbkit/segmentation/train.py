@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +30,7 @@ from tqdm.auto import tqdm
 
 from curbkit.classes import CLASSES, CURB, NUM_CLASSES
 from curbkit.config import apply_overrides, to_dict
+from curbkit.io.files import atomic_path, atomic_write_text
 from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.segmentation import SegmenterError
@@ -135,6 +135,7 @@ def save_checkpoint(
         "format": CHECKPOINT_FORMAT,
         "model": model.state_dict(),
         "model_config": to_dict(model.cfg),
+        "classes": [c.name for c in CLASSES],
         "train_config": json.dumps(to_dict(cfg)),
         "step": step,
         "history": json.dumps(history),
@@ -143,9 +144,8 @@ def save_checkpoint(
         state["optimizer"] = optimizer.state_dict()
     if extra:
         state.update(extra)
-    tmp = path.with_name(path.name + ".partial")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def _read(path: Path) -> dict:
@@ -161,6 +161,24 @@ def _read(path: Path) -> dict:
     return state
 
 
+def _check_classes(path: Path, state: dict, mcfg: ModelConfig) -> None:
+    """The checkpoint's classes are curbkit's (:mod:`curbkit.classes`): their number, and their names
+    where the checkpoint records them (older checkpoints record only the number)."""
+    names = [c.name for c in CLASSES]
+    try:
+        size = json.loads(state.get("train_config", "{}")).get("image_size")
+    except (TypeError, ValueError):
+        size = None
+    what = f"a {mcfg.num_classes}-class segmenter (CurbSegNet, EfficientNet-B0 encoder, trained at {size} H x W)"
+    if mcfg.num_classes != NUM_CLASSES:
+        raise SegmenterError(
+            f"{path}: field 'model_config.num_classes': expected {NUM_CLASSES} classes {names}, got {what}"
+        )
+    found = state.get("classes")
+    if found is not None and list(found) != names:
+        raise SegmenterError(f"{path}: field 'classes': expected {names} (curbkit.classes), got {list(found)}")
+
+
 def load_model(path: str | Path, device=None) -> tuple[CurbSegNet, dict]:
     """The network of a checkpoint (``torch.load(..., weights_only=True)``), checked tensor by tensor."""
     path = Path(path)
@@ -169,6 +187,7 @@ def load_model(path: str | Path, device=None) -> tuple[CurbSegNet, dict]:
         mcfg = apply_overrides(ModelConfig(), state["model_config"])
     except Exception as e:
         raise SegmenterError(f"{path}: field 'model_config': {e}") from None
+    _check_classes(path, state, mcfg)
     model = CurbSegNet(mcfg)
     expected = model.state_dict()
     found = state["model"]
@@ -314,7 +333,5 @@ def export(checkpoint: str | Path, dest: str | Path, metrics: dict | None = None
     cfg = apply_overrides(TrainConfig(), json.loads(state["train_config"]))
     save_checkpoint(dest, model, cfg, int(state["step"]), json.loads(state["history"]))
     if metrics is not None:
-        tmp = dest.with_suffix(".json.partial")
-        tmp.write_text(json.dumps(metrics, indent=2))
-        os.replace(tmp, dest.with_suffix(".json"))
+        atomic_write_text(dest.with_suffix(".json"), json.dumps(metrics, indent=2))
     return dest

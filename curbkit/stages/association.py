@@ -40,7 +40,10 @@ from curbkit.lidar import LidarCurbParams
 from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import project_root
 
+SEMANTICS = ("oracle", "degraded", "model", "lidar", "fused")  # every semantic source of the association
+
 __all__ = [
+    "SEMANTICS",
     "Candidates",
     "CandidatesError",
     "run_associate",
@@ -87,7 +90,7 @@ class AssociationConfig:
     def __post_init__(self) -> None:
         check_ranges(
             self,
-            semantics="one of oracle|degraded|model|lidar|fused",
+            semantics="one of " + "|".join(SEMANTICS),
             radius_px="> 0",
             max_range_m=">= 0",
             zbuffer_window_px=">= 0",
@@ -259,19 +262,24 @@ def _associate_parts(
         unit="frame",
         disable=not progress,
     )
-    skipped_before = len(drive.skipped)  # the drive may have been read before (another semantics)
+    seen = [len(drive.skipped)]  # the drive may have been read before (another semantics)
     buf, k_buf, events = [], None, []
 
     def flush() -> None:
-        if k_buf is None or parts.done(k_buf):
+        # the messages the drive left out since the last part (each counted once: a resumed run
+        # skips those of frames before its first part)
+        if k_buf is None:
             return
-        lo, hi = k_buf * chunk, (k_buf + 1) * chunk
-        images = [
-            {"frame": e["frame"], "camera": e["sensor"], "kind": "image skipped", "reason": e["reason"]}
-            for e in drive.skipped[skipped_before:]
-            if lo <= e["frame"] < hi
+        new, seen[0] = drive.skipped[seen[0] :], len(drive.skipped)
+        if parts.done(k_buf):
+            return
+        messages = [
+            {"frame": e["frame"], "camera": e["sensor"], "kind": e["kind"], "reason": e["reason"]}
+            | ({"stamp_ns": e["stamp_ns"]} if "stamp_ns" in e else {})
+            for e in new
+            if e["frame"] >= first * chunk
         ]
-        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": images + events}))
+        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": messages + events}))
 
     for frame in drive.frames(
         start=first * chunk, stop=max_frames, with_labels=cfg.semantics in ("oracle", "degraded"), sweep_window_s=window
@@ -346,6 +354,9 @@ def event_counts(events: list[dict]) -> dict:
         "frames_skipped": n("frame skipped"),
         "images_skipped": n("image skipped"),
         "images_without_curb_pixels": n("no curb pixels"),
+        "images_dropped_stamp": n("image dropped"),  # a camera stamp repeated or earlier than the previous
+        "sweeps_dropped": n("sweep dropped"),  # a lidar stamp repeated, or implausible point times
+        "sweeps_reordered": n("sweep reordered"),  # a lidar stamp earlier than the previous: put in order
     }
 
 

@@ -76,7 +76,7 @@ def recording_sink(
     args, blueprint: rrb.Blueprint | None = None, application_id: str = "curbkit"
 ) -> Iterator[rr.RecordingStream | None]:
     """The recording that the verb's ``--rrd``/``--connect``/``--spawn`` asked for, or None.
-    A file is written atomically (``FILE.partial``, renamed on success)."""
+    A file is written atomically (a partial file, renamed on success)."""
     if getattr(args, "rrd", None):
         with recording(args.rrd, application_id, blueprint) as rec:
             yield rec

@@ -23,6 +23,7 @@ import rerun.blueprint as rrb
 from curbkit.algorithms.association import project
 from curbkit.classes import CLASSES, curb_colors
 from curbkit.io.drive import CameraImage, Drive, LidarSweep
+from curbkit.io.files import atomic_path
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.rig import Rig
 
@@ -84,18 +85,16 @@ def image_path(camera: str) -> str:
 def recording(
     path: str | Path, application_id: str = "curbkit", blueprint: rrb.Blueprint | None = None
 ) -> Iterator[rr.RecordingStream]:
-    """A recording streamed to ``path`` (written atomically: to ``path.partial``, renamed on success)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    rec = rr.RecordingStream(application_id)
-    rec.save(tmp, default_blueprint=blueprint)
-    try:
-        yield rec
-        rec.flush()
-    finally:
-        rec.disconnect()
-    tmp.replace(path)
+    """A recording streamed to ``path`` (written atomically: to a partial file unique to the process,
+    renamed on success, removed on failure)."""
+    with atomic_path(path, ".rrd") as tmp:
+        rec = rr.RecordingStream(application_id)
+        rec.save(tmp, default_blueprint=blueprint)
+        try:
+            yield rec
+            rec.flush()
+        finally:
+            rec.disconnect()
 
 
 def default_blueprint(cameras: list[str]) -> rrb.Blueprint:
