@@ -168,6 +168,22 @@ def cmd_run(args) -> int:
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
+    with OutputLock(out_dir, "the main job"):  # from the import on: one run per output directory
+        return _run_main(args, cfg, drive_path, out_dir)
+
+
+def _run_main(args, cfg, drive_path: Path, out_dir: Path) -> int:
+    config = PipelineConfig(
+        semantics=(args.semantics,) if args.semantics else (),
+        methods=(args.method,) if args.method else METHODS,
+        filters=FILTERS,
+        main=((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2]),
+        jobs=args.jobs,
+        association=_association_config(args),  # a bad config file stops the run here, named
+        cluster=_cluster_config(args),
+        hdmap=Path(args.map) if args.map else None,
+    )
+    progress = not args.no_progress
     fmt = _data_format(drive_path, args.format) if args.data else "drive"
     if fmt == "bag":
         drive_path = _bag_drive(args, out_dir)
@@ -179,17 +195,6 @@ def cmd_run(args) -> int:
             not args.no_progress,
             cameras=not lidar_only,
         )
-    progress = not args.no_progress
-    config = PipelineConfig(
-        semantics=(args.semantics,) if args.semantics else (),
-        methods=(args.method,) if args.method else METHODS,
-        filters=FILTERS,
-        main=((args.semantics or MAIN[0]), (args.method or MAIN[1]), MAIN[2]),
-        jobs=args.jobs,
-        association=_association_config(args),  # a bad config file stops the run here, named
-        cluster=_cluster_config(args),
-        hdmap=Path(args.map) if args.map else None,
-    )
     t0 = time.perf_counter()
     if args.data:  # a drive on disk (a converted recording or a generated drive): nothing to generate
         Drive.open(drive_path).close()  # a missing or malformed drive stops the run here, named

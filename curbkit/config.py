@@ -29,15 +29,26 @@ class ConfigError(CurbkitError, ValueError):
 def check_ranges(cfg: Any, **rules: str) -> None:
     """Range-check fields of a config where it is built (``__post_init__``), so a bad value stops the
     run at start-up with the field named, never minutes later or as a silently empty result. Each
-    rule is ``field="> 0"``, ``">= 0"``, ``"in [0, 1]"`` or ``"one of a|b|c"``."""
+    rule is ``field="> 0"``, ``">= 0"``, ``"> 1"``, ``"in [0, 1]"``, ``"in (0, 1)"`` or ``"one of a|b|c"``;
+    ``" or None"`` after a rule also allows None."""
     name = type(cfg).__name__
+    tests = {
+        "> 0": lambda x: x > 0,
+        ">= 0": lambda x: x >= 0,
+        "> 1": lambda x: x > 1,
+        "in [0, 1]": lambda x: 0 <= x <= 1,
+        "in (0, 1)": lambda x: 0 < x < 1,
+    }
     for key, rule in rules.items():
         v = getattr(cfg, key)
-        if rule.startswith("one of "):
-            ok = v in rule[len("one of ") :].split("|")
+        base = rule.removesuffix(" or None")
+        if v is None and base != rule:
+            continue
+        if base.startswith("one of "):
+            ok = v in base[len("one of ") :].split("|")
         else:
-            num = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v  # not NaN
-            ok = num and {"> 0": lambda x: x > 0, ">= 0": lambda x: x >= 0, "in [0, 1]": lambda x: 0 <= x <= 1}[rule](v)
+            num = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
+            ok = num and tests[base](v)
         if not ok:
             raise ConfigError(f"config: {name}.{key}: expected {rule}, got {v!r}")
 

@@ -106,7 +106,8 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
     assert fr["images_without_curb_pixels"] >= fr["frames_read"] - 1  # every image of that camera (one was corrupt)
     assert fr["frames_read"] + fr["frames_skipped"] == fr["frames_in_drive"]
     assert fr["sweeps_reordered"] == 1 and fr["sweeps_dropped"] == 1 and fr["images_dropped_stamp"] == 0
-    assert any("repeated" in r for r in fr["skip_reasons"]) and any("before the previous" in r for r in fr["skip_reasons"])
+    reasons = fr["skip_reasons"]
+    assert any("repeated" in r for r in reasons) and any("before the previous" in r for r in reasons)
     assert fr["candidates"] > 0 and m["main"]["curbs_found"] > 0  # and the run went on to the end
     report = (tmp_path / "out" / "report.md").read_text()
     assert "gap" in report and "cannot decode" in report and "sweeps reordered" in report

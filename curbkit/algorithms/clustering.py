@@ -91,6 +91,9 @@ class DbscanParams:
     eps: float = 1.5  # neighbourhood radius (m)
     min_samples: int = 10  # neighbours of a core point (count)
 
+    def __post_init__(self) -> None:
+        check_ranges(self, eps="> 0", min_samples="> 0")
+
 
 @dataclass(frozen=True)
 class OpticsParams:
@@ -103,6 +106,11 @@ class OpticsParams:
     cluster_method: str = "dbscan"  # dbscan | xi
     xi: float = 0.05  # cluster_method xi: the steepness of a cluster boundary
 
+    def __post_init__(self) -> None:
+        check_ranges(
+            self, min_samples="> 1", max_eps="> 0", eps="> 0", cluster_method="one of dbscan|xi", xi="in (0, 1)"
+        )
+
 
 @dataclass(frozen=True)
 class AgglomerativeParams:
@@ -112,6 +120,9 @@ class AgglomerativeParams:
     distance_threshold: float = 1.5  # clusters further apart than this stay apart (m; ward: the merge cost)
     linkage: str = "single"  # single | complete | average | ward
 
+    def __post_init__(self) -> None:
+        check_ranges(self, distance_threshold="> 0", linkage="one of single|complete|average|ward")
+
 
 @dataclass(frozen=True)
 class BirchParams:
@@ -120,6 +131,9 @@ class BirchParams:
 
     threshold: float = 0.1  # subcluster radius of the CF tree (m)
     distance_threshold: float = 1.5  # subclusters within this join (m)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, threshold="> 0", distance_threshold="> 0")
 
 
 @dataclass(frozen=True)

@@ -113,6 +113,7 @@ from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.config import ConfigError, check_ranges
 from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import (
     cumulative_length,
@@ -180,6 +181,34 @@ class DelaunayParams:
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
 
+    def __post_init__(self) -> None:
+        nonneg = ("center_m", "extend_m", "step_search_m", "mesh_voxel_m", "top_gap_m", "min_step_m", "piece_gap_m")
+        check_ranges(
+            self,
+            radius_factor="> 0",
+            radius_m="> 0 or None",
+            keep_mads="> 0",
+            min_keep_m=">= 0",
+            keep_m="> 0 or None",
+            space="one of xy|xyz",
+            bridge_share="in [0, 1]",
+            corridor_factor="> 0",
+            smooth="> 0",
+            axis_step_m="> 0",
+            max_points="> 0",
+            min_corridor_m=">= 0",
+            max_pieces="> 0",
+            piece_min_m=">= 0",
+            piece_min_inside="in [0, 1]",
+            min_inside="in [0, 1]",
+            min_step_share="in [0, 1]",
+            step_along_m="> 0",
+            min_step_fit="in [0, 1]",
+            step_side_m=">= 0",
+            step_top_m="> 0",
+            **dict.fromkeys(nonneg, ">= 0"),
+        )
+
 
 @dataclass(frozen=True)
 class RansacParams:
@@ -193,6 +222,21 @@ class RansacParams:
     max_trials: int = 100  # RANSAC iterations per degree
     fit_points: int = 1500  # the consensus search runs on at most this many points (all are scored)
     min_inside: float = 0.0  # band test (0: off, the paper's RANSAC): fewer inliers than this share reject the cluster
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            max_degree="> 0",
+            residual_m="> 0",
+            samples="> 1",
+            max_trials="> 0",
+            fit_points="> 1",
+            min_inside="in [0, 1]",
+        )
+        if self.degree is not None and not (isinstance(self.degree, int) and 1 <= self.degree <= self.max_degree):
+            raise ConfigError(
+                f"config: RansacParams.degree: expected None or 1..max_degree={self.max_degree}, got {self.degree!r}"
+            )
 
 
 @dataclass
