@@ -168,11 +168,7 @@ def cmd_run(args) -> int:
     cfg = _config(args)
     drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
-    with OutputLock(out_dir, "the main job"):  # from the import on: one run per output directory
-        return _run_main(args, cfg, drive_path, out_dir)
-
-
-def _run_main(args, cfg, drive_path: Path, out_dir: Path) -> int:
+    fmt = _data_format(drive_path, args.format) if args.data else "drive"  # a missing --data stops here
     config = PipelineConfig(
         semantics=(args.semantics,) if args.semantics else (),
         methods=(args.method,) if args.method else METHODS,
@@ -182,9 +178,13 @@ def _run_main(args, cfg, drive_path: Path, out_dir: Path) -> int:
         association=_association_config(args),  # a bad config file stops the run here, named
         cluster=_cluster_config(args),
         hdmap=Path(args.map) if args.map else None,
-    )
+    )  # every name and value checked before anything is written
+    with OutputLock(out_dir, "the main job"):  # from the import on: one run per output directory
+        return _run_main(args, cfg, config, fmt, drive_path, out_dir)
+
+
+def _run_main(args, cfg, config: PipelineConfig, fmt: str, drive_path: Path, out_dir: Path) -> int:
     progress = not args.no_progress
-    fmt = _data_format(drive_path, args.format) if args.data else "drive"
     if fmt == "bag":
         drive_path = _bag_drive(args, out_dir)
     elif fmt == "av2":  # lidar semantics alone: a lidar-only drive, every sweep a frame

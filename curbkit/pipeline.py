@@ -48,7 +48,7 @@ from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import write_curbs_geojson
 from curbkit.io.layout import RunLayout
-from curbkit.io.maps import read_map
+from curbkit.io.maps import check_near_drive, read_map
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.report.markdown import write_report
 from curbkit.report.tables import write_tables
@@ -309,7 +309,9 @@ def _ground_truth(drive: Drive, drive_dir, config: PipelineConfig) -> GroundTrut
     """The drive's HD map, or the user's (``config.hdmap``, in the drive's CRS, clipped to the drive)."""
     trajectory = drive.poses.T_world_base[:, :3, 3].copy()
     curbs = drive.curbs
-    if config.hdmap is not None:
+    if config.hdmap is None:  # the drive's own map: of this place? (a user's is clipped to the drive, and checked)
+        check_near_drive(curbs, trajectory, f"{drive_dir}/hdmap_curbs.geojson")
+    else:
         if drive.epsg is None:
             raise DriveError(f"{drive_dir}: drive.yaml has no field 'epsg' (the drive's UTM CRS): --map needs it")
         curbs = read_map(config.hdmap, drive.epsg, trajectory)

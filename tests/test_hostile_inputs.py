@@ -6,6 +6,7 @@ of order or repeated) are in ``test_robustness.py``."""
 from __future__ import annotations
 
 import errno
+import json
 import os
 import signal
 import subprocess
@@ -317,3 +318,33 @@ def test_cli_turns_a_bad_checkpoint_into_a_message(tmp_path, capsys, ci_drive_di
     rc = main(["evaluate-segmenter", str(ci_drive_dir), "--checkpoint", str(bad), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "model.pt: not a readable torch checkpoint" in err
+
+
+# --------------------------------------------------------------------------- maps
+
+
+def test_a_map_in_degrees_labelled_utm_is_named(ci_drive_dir, tmp_path):
+    from curbkit.io.hdmap import HDMapError, read_curbs_geojson
+
+    doc = json.loads((ci_drive_dir / "hdmap_curbs.geojson").read_text())
+    for f in doc["features"]:
+        f["geometry"]["coordinates"] = [[18.0 + x * 1e-6, 59.0 + y * 1e-6] for x, y, *_ in f["geometry"]["coordinates"]]
+    bad = tmp_path / "degrees.geojson"
+    bad.write_text(json.dumps(doc))  # still says EPSG:32633
+    with pytest.raises(
+        HDMapError, match=r"degrees.geojson: field 'crs': .*look like degrees\) do not lie in EPSG:32633"
+    ):
+        read_curbs_geojson(bad)
+
+
+def test_a_map_of_another_place_is_named_with_both_extents(ci_drive):
+    from curbkit.io.hdmap import CurbLine, HDMapError
+    from curbkit.io.maps import check_near_drive
+
+    trajectory = ci_drive.poses.T_world_base[:, :3, 3]
+    check_near_drive(ci_drive.curbs, trajectory, "hdmap_curbs.geojson")  # its own map is near
+    far = [CurbLine(c.id, c.points_utm + [5000.0, 0.0, 0.0], c.properties) for c in ci_drive.curbs]
+    with pytest.raises(
+        HDMapError, match=r"hdmap_curbs.geojson: none of its \d+ curbs comes within 500 m .* trajectory x"
+    ):
+        check_near_drive(far, trajectory, "hdmap_curbs.geojson")

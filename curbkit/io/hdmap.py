@@ -17,6 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pyproj import CRS, Transformer
+from pyproj.exceptions import CRSError
 
 from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import polyline_length
@@ -123,4 +125,37 @@ def read_curbs_geojson(path: str | Path, missing_z: float = 0.0) -> tuple[list[C
     ids = [c.id for c in curbs]
     if len(set(ids)) != len(ids):
         raise HDMapError(f"{path}: properties.id: expected unique ids, found duplicates")
+    if epsg is not None and curbs:
+        _check_in_crs(path, np.vstack([c.points_utm[:, :2] for c in curbs]), epsg)
     return curbs, epsg
+
+
+def _check_in_crs(path: Path, xy: np.ndarray, epsg: int) -> None:
+    """The coordinates fit the CRS the file names: inside its area of use (pyproj's, 2 degrees of
+    margin; UTM eastings within 100..900 km); degrees labelled with a projected CRS, or a map of
+    another zone, are an error."""
+    try:
+        crs = CRS.from_epsg(epsg)
+    except CRSError:
+        raise HDMapError(
+            f"{path}: field 'crs': EPSG:{epsg} is not a coordinate reference system pyproj knows"
+        ) from None
+    area = crs.area_of_use
+    if area is None:
+        return
+    if crs.is_geographic:
+        lon, lat = xy[:, 0], xy[:, 1]
+    else:
+        lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(xy[:, 0], xy[:, 1])
+    m = 2.0
+    inside = (lon >= area.west - m) & (lon <= area.east + m) & (lat >= area.south - m) & (lat <= area.north + m)
+    degrees = bool((np.abs(xy[:, 0]) <= 180).all() and (np.abs(xy[:, 1]) <= 90).all())
+    if 32601 <= epsg <= 32660 or 32701 <= epsg <= 32760:  # UTM eastings lie within 100 km .. 900 km
+        inside &= (xy[:, 0] >= 100_000) & (xy[:, 0] <= 900_000)
+    if not np.isfinite(lon).all() or not inside.all() or (degrees and crs.is_projected):
+        looks = " (they look like degrees)" if degrees else ""
+        raise HDMapError(
+            f"{path}: field 'crs': the coordinates (x {xy[:, 0].min():.6g}..{xy[:, 0].max():.6g}, "
+            f"y {xy[:, 1].min():.6g}..{xy[:, 1].max():.6g}){looks} do not lie in EPSG:{epsg} "
+            f"({area.name}); name the CRS the coordinates are in"
+        )

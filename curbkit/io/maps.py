@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 from curbkit.io.curbmap import read_lanelet2_osm
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson
 
-__all__ = ["read_map", "LANELET2_CURB_TYPES"]
+__all__ = ["read_map", "check_near_drive", "LANELET2_CURB_TYPES"]
 
 #: Lanelet2 way ``type`` tags that are curbs
 LANELET2_CURB_TYPES = ("curbstone", "road_border")
@@ -55,6 +55,25 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, np.ndarray, dict]], int]:
             )
         epsg = 4326
     return lines, epsg
+
+
+def check_near_drive(curbs: list[CurbLine], trajectory_utm: np.ndarray, where: str, within_m: float = 500.0) -> None:
+    """An error naming the map and the drive when no curb of ``curbs`` comes within ``within_m`` of
+    the trajectory: a map of another place, zone or CRS would score every curb as missed."""
+    if not curbs:
+        return
+    traj = np.asarray(trajectory_utm, dtype=np.float64)[:, :2]
+    pts = np.vstack([c.points_utm[:, :2] for c in curbs])
+    dist = cKDTree(traj).query(pts)[0]
+    if not (dist <= within_m).any():
+        raise HDMapError(
+            f"{where}: none of its {len(curbs)} curbs comes within {within_m:g} m of the drive's trajectory "
+            f"(map {_extent(pts)}; trajectory {_extent(traj)})"
+        )
+
+
+def _extent(xy: np.ndarray) -> str:
+    return f"x {xy[:, 0].min():.0f}..{xy[:, 0].max():.0f}, y {xy[:, 1].min():.0f}..{xy[:, 1].max():.0f}"
 
 
 def read_map(path: str | Path, epsg: int, trajectory_utm: np.ndarray, clip_m: float = 60.0) -> list[CurbLine]:
