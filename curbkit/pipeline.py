@@ -338,7 +338,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
             config = replace(config, main=(sems[0], *config.main[1:]))
         _check(config, sems)
         truth = _ground_truth(drive, drive_dir, config)
-        epsg, n_frames = drive.epsg, len(drive)
+        epsg, n_frames, pose_checks = drive.epsg, len(drive), drive.pose_checks
         for sem in sems:
             with clock(f"associate-{sem}"):
                 run_associate(
@@ -361,6 +361,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     summary = _summary(
         drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg), clock.seconds
     )
+    summary["poses"] = pose_checks  # out of order (sorted), duplicates and jumps (dropped), counted
     result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary, alignment))
     write_tables(layout, rows, evaluated=result.evaluated)
     summary["seconds"] = clock.total()

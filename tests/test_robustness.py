@@ -19,7 +19,8 @@ from curbkit.io.drive import Drive
 def bad_drive(tiny_drive_dir, tmp_path_factory):
     """The tiny drive with one broken JPEG, one lidar sweep with NaN points, 1.2 s of poses
     missing, one camera's label images without curb pixels, two sweeps whose header stamps are
-    swapped (the later stamp first) and one sweep written twice."""
+    swapped (the later stamp first), one sweep written twice, one pose 300 m off (a jump) and one
+    pose written twice."""
     from curbkit.io.bag import BagReader, BagWriter, pointcloud2_arrays, pointcloud2_msg
 
     dst = tmp_path_factory.mktemp("bad") / "drive"
@@ -31,7 +32,7 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
         stamps = sorted(f.stamp for f in d.frames(with_labels=False))
     mid = stamps[len(stamps) // 2]  # a camera frame inside the gap
     gap = (t0 + int((mid - 0.6) * 1e9), t0 + int((mid + 0.6) * 1e9))
-    counts = {"images": 0, "sweeps": 0, "poses_dropped": 0}
+    counts = {"images": 0, "sweeps": 0, "poses_dropped": 0, "poses": 0}
     stamp_ns = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
     with BagReader(tiny_drive_dir / "bag") as r:
         lidar_stamps = [stamp_ns(m) for topic, _, m in r.messages([lidar_topic])]
@@ -43,6 +44,12 @@ def bad_drive(tiny_drive_dir, tmp_path_factory):
             if topic == gnss_topic and gap[0] <= t <= gap[1]:
                 counts["poses_dropped"] += 1
                 continue
+            if topic == gnss_topic:
+                counts["poses"] += 1
+                if counts["poses"] == 40:
+                    msg.pose.pose.position.x += 300.0  # a jump of the GNSS/INS solution
+                if counts["poses"] == 60:
+                    w.write(topic, t, msg)  # the same pose twice
             if hasattr(msg, "format") and hasattr(msg, "data") and topic.endswith("compressed"):
                 counts["images"] += 1
                 if counts["images"] == 2:
@@ -105,6 +112,7 @@ def test_the_run_goes_on_and_counts_every_case(bad_drive, tmp_path):
     assert fr["points_dropped_nonfinite"] == 500 and fr["frames_with_nonfinite_points"] == 1  # each sweep once
     assert fr["images_without_curb_pixels"] >= fr["frames_read"] - 1  # every image of that camera (one was corrupt)
     assert fr["frames_read"] + fr["frames_skipped"] == fr["frames_in_drive"]
+    assert m["summary"]["poses"]["jumps_dropped"] == 1 and m["summary"]["poses"]["duplicates_dropped"] == 1
     assert fr["sweeps_reordered"] == 1 and fr["sweeps_dropped"] == 1 and fr["images_dropped_stamp"] == 0
     reasons = fr["skip_reasons"]
     assert any("repeated" in r for r in reasons) and any("before the previous" in r for r in reasons)

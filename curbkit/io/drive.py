@@ -107,6 +107,24 @@ def _point_times(fields: dict[str, np.ndarray], stamp_ns: int, t0_ns: int, topic
     )
 
 
+MAX_SPEED_MPS = 80.0  # a pose implying more than this from both its neighbours is a jump (dropped)
+
+
+def _pose_jumps(stamps_ns: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+    """Poses that jump: reached from the previous pose and left to the next one faster than
+    ``MAX_SPEED_MPS`` while the two neighbours agree with each other (a lone outlier of the
+    GNSS/INS solution, not a gap in it)."""
+    n = len(stamps_ns)
+    out = np.zeros(n, bool)
+    if n < 3:
+        return out
+    dt = np.diff(stamps_ns) * 1e-9
+    v = np.linalg.norm(np.diff(xyz, axis=0), axis=1) / dt
+    across = np.linalg.norm(xyz[2:] - xyz[:-2], axis=1) / (dt[1:] + dt[:-1])
+    out[1:-1] = (v[:-1] > MAX_SPEED_MPS) & (v[1:] > MAX_SPEED_MPS) & (across <= MAX_SPEED_MPS)
+    return out
+
+
 MAX_SWEEP_PERIODS = 3.0  # a sweep whose points span more than this many lidar periods is not one sweep
 
 
@@ -237,9 +255,19 @@ class Drive:
         order = np.argsort(stamps, kind="stable")
         stamps, Ts = stamps[order], np.asarray(Ts)[order]
         keep = np.concatenate([[True], np.diff(stamps) > 0])
+        jumps = _pose_jumps(stamps[keep], Ts[keep, :3, 3])
+        self.pose_checks = {
+            "poses": len(stamps),
+            "out_of_order": int((np.diff(order) < 0).sum()),  # sorted by stamp
+            "duplicates_dropped": int((~keep).sum()),
+            "jumps_dropped": int(jumps.sum()),
+        }
+        if any(v for k, v in self.pose_checks.items() if k != "poses"):
+            log.warning("%s: poses %s", topic, self.pose_checks)
+        stamps, Ts = stamps[keep][~jumps], Ts[keep][~jumps]
         t0 = int(stamps[0]) if t0_ns is None else int(t0_ns)
         gap = max(MAX_POSE_GAP_S, 5.0 / self.rig.gnss.rate_hz)  # five missed messages, at least 0.5 s
-        return PoseStream((stamps[keep] - t0) * 1e-9, Ts[keep], max_gap_s=gap), t0
+        return PoseStream((stamps - t0) * 1e-9, Ts, max_gap_s=gap), t0
 
     def time(self, stamp_ns: int) -> float:
         return (int(stamp_ns) - self.t0_ns) / 1e9

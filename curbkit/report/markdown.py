@@ -105,6 +105,13 @@ def _counts_md(s: dict) -> list[str]:
             f"{fr['frames_with_nonfinite_points']} | {fr['points_dropped_outside_poses']:,} | {fr['candidates']:,} |"
         )
     reasons = sorted({r for fr in s["frames"].values() for r in fr["skip_reasons"]})
+    poses = s.get("poses") or {}
+    if poses:
+        lines += [
+            "",
+            f"Poses: {poses['poses']} read, {poses['out_of_order']} out of order (sorted), "
+            f"{poses['duplicates_dropped']} duplicate stamps and {poses['jumps_dropped']} jumps dropped.",
+        ]
     return lines + (["", "Skip reasons: " + "; ".join(reasons[:10])] if reasons else [])
 
 
