@@ -5,7 +5,7 @@ per seed the drive (generated once, cached in ``data/drives/<preset>-seed<seed>`
 with one semantic source and one clustering method (no recording), into
 ``outputs/<preset>-seed<seed>-main``; then per filter the mean and spread (min / max) over the seeds
 of the main metrics: mean and median automatic Chamfer, normalized L2, precision@0.2, completeness,
-the curves' precision@0.2, lateral median and p95; and per seed the issue's targets met or not
+the curves' precision@0.2, lateral (ground-plane) median and p95, height median and p95; and per seed the issue's targets met or not
 (:func:`seed_checks`).  Every stage is cached, so a second run over the same seeds only scores.
 Results in ``outputs/benchmarks/bench_seeds.json`` and ``bench_seeds.png``.
 """
@@ -36,6 +36,8 @@ METRICS = {
     "curve_precision@0.2": lambda r: r.curves.at(0.2).precision,
     "curve_lateral_median_m": lambda r: r.curves.lateral_median_m,
     "curve_lateral_p95_m": lambda r: r.curves.lateral_p95_m,
+    "curve_height_median_m": lambda r: r.curves.height_median_m,
+    "curve_height_p95_m": lambda r: r.curves.height_p95_m,
 }
 
 
@@ -86,7 +88,8 @@ def main() -> None:
 def seed_checks(rows: dict) -> dict:
     """The targets on one seed: completeness >= 0.85 and precision@0.2 >= 0.92 with Delaunay,
     Delaunay under RANSAC on normalized L2 and on the mean and the median Chamfer, the curves'
-    lateral median <= 5 cm and p95 <= 15 cm."""
+    lateral median <= 5 cm and p95 <= 15 cm (in the ground plane; the height error is reported
+    beside it)."""
     d, r = rows["delaunay"], rows["ransac"]
     return {
         "completeness>=0.85": d["completeness"] >= 0.85,

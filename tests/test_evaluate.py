@@ -35,6 +35,20 @@ def test_point_metrics_on_a_known_offset():
     assert evaluate_points(half, [gt])["completeness"] == pytest.approx(0.5, abs=0.03)
 
 
+def test_lateral_height_and_distance_are_reported_apart():
+    """3 cm across and 4 cm up: lateral 0.03 (ground plane), height 0.04, distance 0.05 (3-D); on a
+    sloping curb the height is taken against the curb's height at the nearest point."""
+    gt = _line()
+    gt = CurbLine(gt.id, gt.points_utm + np.outer(gt.points_utm[:, 0] - gt.points_utm[0, 0], [0, 0, 0.02]), {})
+    samples, _, _ = sample_curbs([gt], 0.1)
+    m = evaluate_points(samples + [0.0, 0.03, 0.04], [gt])
+    assert m["lateral_median_m"] == pytest.approx(0.03, abs=1e-6) and m["lateral_p95_m"] == pytest.approx(
+        0.03, abs=1e-6
+    )
+    assert m["height_median_m"] == pytest.approx(0.04, abs=1e-6) and m["height_p95_m"] == pytest.approx(0.04, abs=1e-6)
+    assert m["distance_median_m"] == pytest.approx(0.05, abs=2e-4)
+
+
 def test_normalized_l2_per_segment_and_assignment_radius():
     a, b = _line(0.0, name="a"), _line(8.0, name="b")
     det = np.vstack(

@@ -31,8 +31,14 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   t of a ground-truth curb, the fraction of ground-truth samples within t of a detection.
 * **completeness**: the fraction of the reference ground-truth curb *length* within 0.3 m of a
   detection; **correctness**: the fraction of detections within 0.3 m.
-* **lateral error**: the distances of detections assigned to a curb (within ``assign_m``):
-  mean, median, 95th percentile.
+* **lateral error**: the ground-plane distances of detections assigned to a curb (within
+  ``assign_m``) to it: mean, median, 95th percentile; **height error**: how far above or below
+  the curb's nearest point (in the ground plane) they lie, median and p95; **distance**: the 3-D
+  distance, median and p95 (lateral and height together: what ``lateral_*`` measured before
+  evaluation version 8).  Height and lateral error are reported apart because they have different causes: the
+  curb's top edge is found across the band from the lidar's step, its height from the top's
+  points, and both inherit the GNSS/INS pose error (the built-in drive's is RTK-like: 2 cm
+  horizontal, 3 cm vertical, correlated over tens of seconds, so it shifts whole curbs).
 * **recall per range bin**: ground-truth samples binned by their distance to the nearest vehicle
   position (0-5, 5-10, 10-20 m), recall@0.3 m per bin.
 * **curbs found** against the ground truth's segment count.
@@ -91,6 +97,32 @@ def sample_polylines(lines: list[np.ndarray], sample_m: float = 0.1) -> np.ndarr
     out = [sample_curbs([CurbLine("", np.asarray(p, dtype=np.float64), {})], sample_m)[0] for p in lines if len(p) >= 2]
     out += [np.asarray(p, dtype=np.float64).reshape(-1, 3) for p in lines if len(p) == 1]
     return np.concatenate(out) if out else np.zeros((0, 3))
+
+
+def _stats(x: np.ndarray, name: str, mean: bool = False) -> dict:
+    nan = float("nan")
+    out = {f"{name}_median_m": float(np.median(x)) if len(x) else nan}
+    out[f"{name}_p95_m"] = float(np.percentile(x, 95)) if len(x) else nan
+    if mean:
+        out[f"{name}_mean_m"] = float(x.mean()) if len(x) else nan
+    return out
+
+
+def _position_errors(detections: np.ndarray, curbs: list[CurbLine], d3: np.ndarray, assign_m: float) -> dict:
+    """Where the detections assigned to a curb (within ``assign_m``) lie off it: across it in the
+    ground plane (``lateral``), above or below its nearest point there (``height``, absolute),
+    and both together (``distance``, 3-D)."""
+    if len(detections) == 0:
+        lat = dz = d3
+    else:
+        lat, _, foot_z = CurbIndex(curbs, ground_plane=True).nearest(detections)
+        dz = np.abs(np.asarray(detections, dtype=np.float64)[:, 2] - foot_z)
+    near = lat <= assign_m
+    return {
+        **_stats(lat[near], "lateral", mean=True),
+        **_stats(dz[near], "height"),
+        **_stats(d3[d3 <= assign_m], "distance"),
+    }
 
 
 def reference_mask(
@@ -250,10 +282,7 @@ def evaluate_points(
         }
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
-    lat = d_det[d_det <= assign_m]
-    out["lateral_mean_m"] = float(lat.mean()) if len(lat) else float("nan")
-    out["lateral_median_m"] = float(np.median(lat)) if len(lat) else float("nan")
-    out["lateral_p95_m"] = float(np.percentile(lat, 95)) if len(lat) else float("nan")
+    out.update(_position_errors(detections, curbs, d_det, assign_m))
     out.update({k: v for k, v in normalized_l2(detections, curbs, assign_m).items() if k != "per_segment"})
     if trajectory is not None and len(samples):
         rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])

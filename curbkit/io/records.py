@@ -42,8 +42,10 @@ class SetScores:
     tolerances: tuple[AtTolerance, ...]
     completeness: float  # reference curb length within 0.3 m of a detection
     completeness_all: float  # the same over the whole HD map
-    lateral_median_m: float
+    lateral_median_m: float  # ground plane
     lateral_p95_m: float
+    height_median_m: float = math.nan  # |height - the curb's height at the nearest point|
+    height_p95_m: float = math.nan
 
     def at(self, tolerance_m: float) -> AtTolerance:
         for t in self.tolerances:
@@ -71,6 +73,8 @@ class SetScores:
             m[f"{prefix}completeness_all"],
             m[f"{prefix}lateral_median_m"],
             m[f"{prefix}lateral_p95_m"],
+            m.get(f"{prefix}height_median_m", nan),
+            m.get(f"{prefix}height_p95_m", nan),
         )
 
 

@@ -138,8 +138,12 @@ def _main_md(metrics: dict, combo: Combination) -> list[str]:
         ("precision@0.2", "precision@0.2"),
         ("completeness", "completeness"),
         ("completeness (whole map)", "completeness_all"),
-        ("lateral median (m)", "lateral_median_m"),
+        ("lateral median (m, ground plane)", "lateral_median_m"),
         ("lateral p95 (m)", "lateral_p95_m"),
+        ("height median (m)", "height_median_m"),
+        ("height p95 (m)", "height_p95_m"),
+        ("3-D distance median (m)", "distance_median_m"),
+        ("3-D distance p95 (m)", "distance_p95_m"),
         ("Chamfer, whole set (m²)", "chamfer_m2"),
     ):
         lines.append(f"| {label} | {_fmt(m[k])} | {_fmt(m['curve_' + k])} |")

@@ -11,13 +11,14 @@ __all__ = ["table_markdown", "write_tables"]
 HEADER = (
     "| semantics | clustering | filter | Chamfer (auto, mean over curbs, m²) | Chamfer (median) | detected points | "
     "normalized L2 (manual, m) | precision@0.2 | recall@0.2 | F1@0.2 | completeness | lateral median (m) | "
-    "curve precision@0.2 | curve completeness | curve lateral median / p95 (m) | curbs / GT runs |"
+    "curve precision@0.2 | curve completeness | curve lateral median / p95 (m) | curve height median / p95 (m) | "
+    "curbs / GT runs |"
 )
 
 
 def table_markdown(rows: list[EvaluationRow]) -> str:
     """Table II: the paper's columns (Chamfer, detected points, normalized L2) and the stronger metrics."""
-    lines = [HEADER, "|" + "---|" * 16]
+    lines = [HEADER, "|" + "---|" * 17]
     for r in rows:
         c, p, k = r.combination, r.points, r.curves
         at = p.at(0.2)
@@ -26,7 +27,8 @@ def table_markdown(rows: list[EvaluationRow]) -> str:
             f"{r.chamfer_auto_median_m2:.4f} | {r.detections:,} | {r.normalized_l2_m:.3f} | "
             f"{at.precision:.3f} | {at.recall:.3f} | {at.f1:.3f} | {p.completeness:.3f} | "
             f"{p.lateral_median_m:.3f} | {k.at(0.2).precision:.3f} | {k.completeness:.3f} | "
-            f"{k.lateral_median_m:.3f} / {k.lateral_p95_m:.3f} | {r.curbs_found} / {r.gt_runs} |"
+            f"{k.lateral_median_m:.3f} / {k.lateral_p95_m:.3f} | {k.height_median_m:.3f} / {k.height_p95_m:.3f} | "
+            f"{r.curbs_found} / {r.gt_runs} |"
         )
     return "\n".join(lines)
 

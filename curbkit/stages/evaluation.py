@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 7
+EVAL_VERSION = 8
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 CURVE_KEYS = (
     "detections",
@@ -66,6 +66,10 @@ CURVE_KEYS = (
     "completeness_all",
     "lateral_median_m",
     "lateral_p95_m",
+    "height_median_m",
+    "height_p95_m",
+    "distance_median_m",
+    "distance_p95_m",
 )
 
 
