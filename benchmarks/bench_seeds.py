@@ -74,6 +74,7 @@ def main() -> None:
         print(f"  {filt:9s} " + "  ".join(cells))
     axes = plot_seed_spread(per_seed)
     axes[0].figure.suptitle(f"{args.preset} preset, seeds {args.seeds}: {args.semantics} / {args.method}", fontsize=10)
+    (outputs_dir() / "benchmarks").mkdir(parents=True, exist_ok=True)
     axes[0].figure.savefig(outputs_dir() / "benchmarks" / "bench_seeds.png", dpi=110, bbox_inches="tight")
     checks = {s: seed_checks(per_seed[s]) for s in per_seed}
     print("\nthe issue's targets per seed (main combination):")
