@@ -187,8 +187,10 @@ def test_the_axis_follows_a_sparse_stretch_of_a_dense_curb(seed):
     pts, line = _sparse_bend(seed)
     d = polyline_distance(line[:, :2], delaunay_filter(pts).axis[:, :2])
     assert np.percentile(d, 95) < 0.1
-    d_old = polyline_distance(line[:, :2], delaunay_filter(pts, DelaunayParams(mesh_voxel_m=0.0)).axis[:, :2])
-    assert np.percentile(d_old, 95) > 0.12  # every distinct point triangulated: the chord
+    # every distinct point triangulated: the chord (the step line off: the mesh's effect alone)
+    old = DelaunayParams(mesh_voxel_m=0.0, step_search_m=0.0)
+    d_old = polyline_distance(line[:, :2], delaunay_filter(pts, old).axis[:, :2])
+    assert np.percentile(d_old, 95) > 0.12
 
 
 def test_the_curve_runs_at_the_curb_top():

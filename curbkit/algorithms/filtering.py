@@ -176,8 +176,8 @@ class DelaunayParams:
     step_search_m: float = 1.0  # step line: each axis vertex moves to the height step within this across (0: off)
     step_along_m: float = 0.75  # ... over the points within this along the axis
     min_step_m: float = 0.04  # ... a step of at least this (m) ...
-    min_step_fit: float = 0.5  # ... that explains this share of the heights' variance
-    step_side_m: float = 0.2  # ... with each level at least this wide across (face points alone are no step)
+    min_step_fit: float = 0.4  # ... that explains this share of the heights' variance
+    step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
 
