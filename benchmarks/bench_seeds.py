@@ -5,9 +5,9 @@ per seed the drive (generated once, cached in ``data/drives/<preset>-seed<seed>`
 with one semantic source and one clustering method (no recording), into
 ``outputs/<preset>-seed<seed>-main``; then per filter the mean and spread (min / max) over the seeds
 of the main metrics: mean and median automatic Chamfer, normalized L2, precision@0.2, completeness,
-the curves' precision@0.2, lateral (ground-plane) median and p95, height median and p95; and per seed the issue's targets met or not
-(:func:`seed_checks`).  Every stage is cached, so a second run over the same seeds only scores.
-Results in ``outputs/benchmarks/bench_seeds.json`` and ``bench_seeds.png``.
+the curves' precision@0.2, lateral (ground-plane) median and p95, height median and p95; and per
+seed the issue's targets met or not (:func:`seed_checks`).  Every stage is cached, so a second run
+over the same seeds only scores.  Results in ``outputs/benchmarks/bench_seeds.json`` and ``bench_seeds.png``.
 """
 
 from __future__ import annotations
