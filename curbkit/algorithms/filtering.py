@@ -54,7 +54,7 @@ front, sidewalk behind, car bodies), where the medial axis runs down the band's 
 one parameter set: (1) every axis vertex moves across the axis to where the heights step (the
 curb's face: the best two-level least-squares split of the heights of the points within
 ``step_along_m`` along and ``step_search_m`` across, at least ``min_step_m`` high, explaining
-``min_step_fit`` of the variance, each level at least ``step_side_m`` (0.2 m) wide (a band of face points alone, as
+``min_step_fit`` of the variance, each level at least ``step_side_m`` wide (a band of face points alone, as
 the lidar detector gives, has no ground to split), car bodies above ``step_top_m`` left out), which also puts the
 curve on the curb's top edge instead of the band's middle; (2) an open axis is carried on over
 the points ahead of its ends (``extend_m``): a lidar's far rings cross a curb metres apart, too
@@ -86,6 +86,21 @@ curves' precision@0.2 0.905 / 0.887 -> 0.961 / 0.957, curves' error median 0.088
 0.050 / 0.054 m, p95 0.280 / 0.261 -> 0.155 / 0.158 m.  Real-like study: 0.787 / 0.648 / 0.709,
 0 emptied, axis error 1.36 m.  Lidar-only candidates lose completeness (0.521 -> 0.395, curves'
 precision 0.736 -> 0.824): their clusters are thin chains that any cell coarsens.
+
+**A narrow road side** (since filter version 11).  On seed 4 the curves lay whole curbs 10-50 cm
+behind the top edge, on the sidewalk: there the shipped segmenter's candidates hold the curb's top
+and the sidewalk but only 0.1-0.2 m of road in front of the face, so no split had two levels
+0.2 m wide explaining half the variance (the sidewalk's slope spreads the top level), no step was
+found, and the axis stayed in the band's middle.  ``step_side_m`` 0.2 -> 0.05 and ``min_step_fit``
+0.5 -> 0.4 accept that split.  Chosen on seed 0 (a training seed; {0.05, 0.5} and {0.05, 0.4} are
+equal there within 2 mm), checked on seeds 4 and 5 (seed 5 generated for the check, never looked at
+before), model semantics + DBSCAN, points' precision@0.2 / completeness, curves' lateral median /
+p95 (ground plane): seed 0 0.925 / 0.906, 0.035 / 0.133 -> 0.928 / 0.906, 0.034 / 0.118;
+seed 4 0.865 / 0.941, 0.052 / 0.201 -> 0.903 / 0.945, 0.041 / 0.143; seed 5 0.920 / 0.851,
+0.039 / 0.264 -> 0.931 / 0.859, 0.033 / 0.251.  Real-like study: 0.787 / 0.648 / 0.709 ->
+0.834 / 0.687 / 0.752, 0 emptied, axis error 1.36 -> 1.34 m.  On the ci drive the lidar source gains
+completeness (0.385 -> 0.486) and loses curve accuracy (lateral median 0.072 -> 0.083 m), the fused
+source gains completeness (0.650 -> 0.767) at a lower point precision (0.936 -> 0.877).
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -127,7 +142,7 @@ from curbkit.geometry.polyline import (
 from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 10
+ALGORITHM_VERSION = 11
 
 __all__ = [
     "ALGORITHM_VERSION",
