@@ -182,7 +182,8 @@ def _branch(
     """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
     if worker:
         logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
-        _exit_with(parent_pid or os.getppid())
+        if parent_pid is not None and parent_pid != os.getpid():  # a worker process, not a thread of the job
+            _exit_with(parent_pid)
     clock = StageClock()
     with clock(f"cluster-{sem}-{method}"):
         curbs_path = run_cluster(

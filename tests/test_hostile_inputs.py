@@ -206,6 +206,23 @@ def test_a_second_run_on_one_out_is_refused_with_the_holders_pid(ci_drive_dir, t
             pass
     with OutputLock(out):  # released
         pass
+    a, b = OutputLock(out), OutputLock(out)
+    a.__enter__()
+    b.__enter__()
+    a.__exit__(None, None, None)  # left in the other order: the last one out releases
+    b.__exit__(None, None, None)
+    probe = subprocess.run(
+        [sys.executable, "-c", f"from curbkit.io.files import OutputLock\nwith OutputLock({str(out)!r}): pass"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
+    assert probe.returncode == 0, probe.stderr[-500:]
+    import pickle
+
+    e = pickle.loads(pickle.dumps(OutputError("x: in use", errno.EBUSY)))  # as joblib returns a worker's
+    assert str(e) == "x: in use" and e.errno == errno.EBUSY
 
 
 def test_workers_exit_when_the_main_process_is_killed(tmp_path):

@@ -130,14 +130,16 @@ MAX_SWEEP_PERIODS = 3.0  # a sweep whose points span more than this many lidar p
 
 def _implausible_duration(sweep: LidarSweep, period_s: float) -> str | None:
     """Why a sweep's per-point times cannot be one sweep's (a span over ``MAX_SWEEP_PERIODS``
-    periods, or points more than 1.5 periods before the sweep's stamp), else None."""
+    periods, or points more than that before the sweep's stamp: a rig's rate may be a guess), else None."""
     if len(sweep.times) == 0:
         return None
     lo, hi = float(sweep.times.min()), float(sweep.times.max())
     if hi - lo > MAX_SWEEP_PERIODS * period_s:
         return f"its points span {hi - lo:.3f} s, more than {MAX_SWEEP_PERIODS:g} lidar periods ({period_s:.3f} s each)"
-    if lo < sweep.stamp - 1.5 * period_s:  # a stamp at the sweep's end puts points up to a period before it
-        return f"points {sweep.stamp - lo:.3f} s before the sweep's stamp (more than 1.5 lidar periods)"
+    if lo < sweep.stamp - MAX_SWEEP_PERIODS * period_s:  # a stamp at the sweep's end: points a period before it
+        return (
+            f"points {sweep.stamp - lo:.3f} s before the sweep's stamp (more than {MAX_SWEEP_PERIODS:g} lidar periods)"
+        )
     return None
 
 

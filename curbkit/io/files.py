@@ -52,6 +52,9 @@ class OutputError(CurbkitError, OSError):
         super().__init__(message)
         self.errno = code
 
+    def __reduce__(self):  # pickled back from a worker process with its code
+        return type(self), (str(self), self.errno)
+
 
 def partial_path(path: str | Path, suffix: str = "") -> Path:
     """A temporary name beside ``path``, unique to this process and call (hidden, ``.partial``; plus
@@ -83,13 +86,15 @@ def writing(path: str | Path, what: str):
 @contextmanager
 def atomic_path(path: str | Path, suffix: str = ""):
     """``with atomic_path(path) as tmp:`` write ``tmp``; on success it is renamed onto ``path``, on
-    failure removed; OS errors are :class:`OutputError` naming ``path``."""
+    failure removed; OS errors of the directory and the rename are :class:`OutputError` naming
+    ``path`` (wrap the writing itself in :func:`writing` where its errors are the output's)."""
     path = Path(path)
     tmp = partial_path(path, suffix)
     try:
-        with writing(path, path.name):
+        with writing(path.parent, "the output directory"):
             path.parent.mkdir(parents=True, exist_ok=True)
-            yield tmp
+        yield tmp  # the caller's own errors stay its own (a recording wraps a whole stage)
+        with writing(path, path.name):
             os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -97,7 +102,7 @@ def atomic_path(path: str | Path, suffix: str = ""):
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` via a partial file and a rename (parents created)."""
-    with atomic_path(Path(path)) as tmp:
+    with atomic_path(Path(path)) as tmp, writing(path, Path(path).name):
         tmp.write_text(text)
 
 
@@ -108,7 +113,7 @@ def atomic_write_json(path: str | Path, obj) -> None:
 
 def save_npz(path: str | Path, arrays: dict[str, np.ndarray], meta: dict) -> None:
     """``arrays`` and ``meta`` (as JSON) in one uncompressed ``.npz``, written atomically."""
-    with atomic_path(Path(path), ".npz") as tmp:
+    with atomic_path(Path(path), ".npz") as tmp, writing(path, Path(path).name):
         np.savez(tmp, meta=np.array(json.dumps(meta)), **arrays)
 
 
@@ -118,16 +123,15 @@ class OutputLock:
     stage inside the main job locks the same directory again)."""
 
     FILENAME = ".curbkit.lock"
-    _held: dict[Path, int] = {}
+    _held: dict[Path, list[int]] = {}  # directory -> [nesting count, the lock file's descriptor]
 
     def __init__(self, root: str | Path, what: str = "curbkit") -> None:
         self.root = Path(root).resolve()
         self.what = what
-        self._fd: int | None = None
 
     def __enter__(self) -> OutputLock:
-        if self._held.get(self.root, 0):
-            self._held[self.root] += 1
+        if self.root in self._held:
+            self._held[self.root][0] += 1
             return self
         path = self.root / self.FILENAME
         with writing(self.root, "the output lock"):
@@ -143,15 +147,19 @@ class OutputLock:
                 f"or choose another --out",
                 errno.EBUSY,
             ) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        self._fd = fd
-        self._held[self.root] = 1
+        try:
+            with writing(path, "the output lock"):
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except BaseException:
+            os.close(fd)
+            raise
+        self._held[self.root] = [1, fd]
         return self
 
     def __exit__(self, *exc) -> None:
-        self._held[self.root] -= 1
-        if self._held[self.root] == 0 and self._fd is not None:
+        held = self._held[self.root]
+        held[0] -= 1
+        if held[0] == 0:  # whichever instance leaves last releases it
             del self._held[self.root]
-            os.close(self._fd)  # closing releases the flock; the file stays (its PID is stale, harmless)
-            self._fd = None
+            os.close(held[1])  # closing releases the flock; the file stays (its PID is stale, harmless)

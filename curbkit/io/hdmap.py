@@ -131,9 +131,10 @@ def read_curbs_geojson(path: str | Path, missing_z: float = 0.0) -> tuple[list[C
 
 
 def _check_in_crs(path: Path, xy: np.ndarray, epsg: int) -> None:
-    """The coordinates fit the CRS the file names: inside its area of use (pyproj's, 2 degrees of
-    margin; UTM eastings within 100..900 km); degrees labelled with a projected CRS, or a map of
-    another zone, are an error."""
+    """The coordinates fit the CRS the file names: most of them (half at least: a country-wide map
+    may reach past a zone) inside its area of use (pyproj's, 2 degrees of margin, longitudes
+    wrapped at the antimeridian); degrees under a projected CRS, or a map of another zone, are an
+    error."""
     try:
         crs = CRS.from_epsg(epsg)
     except CRSError:
@@ -148,11 +149,11 @@ def _check_in_crs(path: Path, xy: np.ndarray, epsg: int) -> None:
     else:
         lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(xy[:, 0], xy[:, 1])
     m = 2.0
-    inside = (lon >= area.west - m) & (lon <= area.east + m) & (lat >= area.south - m) & (lat <= area.north + m)
+    span = area.east - area.west if area.east >= area.west else area.east - area.west + 360  # across 180 deg
+    west, width = area.west - m, min(span + 2 * m, 360.0)
+    inside = ((lon - west) % 360 <= width) & (lat >= area.south - m) & (lat <= area.north + m)
     degrees = bool((np.abs(xy[:, 0]) <= 180).all() and (np.abs(xy[:, 1]) <= 90).all())
-    if 32601 <= epsg <= 32660 or 32701 <= epsg <= 32760:  # UTM eastings lie within 100 km .. 900 km
-        inside &= (xy[:, 0] >= 100_000) & (xy[:, 0] <= 900_000)
-    if not np.isfinite(lon).all() or not inside.all() or (degrees and crs.is_projected):
+    if not np.isfinite(lon).all() or inside.mean() < 0.5 or (degrees and crs.is_projected):
         looks = " (they look like degrees)" if degrees else ""
         raise HDMapError(
             f"{path}: field 'crs': the coordinates (x {xy[:, 0].min():.6g}..{xy[:, 0].max():.6g}, "

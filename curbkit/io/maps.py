@@ -63,13 +63,20 @@ def check_near_drive(curbs: list[CurbLine], trajectory_utm: np.ndarray, where: s
     if not curbs:
         return
     traj = np.asarray(trajectory_utm, dtype=np.float64)[:, :2]
-    pts = np.vstack([c.points_utm[:, :2] for c in curbs])
+    pts = np.vstack([_densified(c.points_utm[:, :2], within_m / 4) for c in curbs])  # sparse vertices too
     dist = cKDTree(traj).query(pts)[0]
     if not (dist <= within_m).any():
         raise HDMapError(
             f"{where}: none of its {len(curbs)} curbs comes within {within_m:g} m of the drive's trajectory "
             f"(map {_extent(pts)}; trajectory {_extent(traj)})"
         )
+
+
+def _densified(xy: np.ndarray, step_m: float) -> np.ndarray:
+    """``xy`` with points at most ``step_m`` apart along it."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    t = np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step_m)) + 1))
+    return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])
 
 
 def _extent(xy: np.ndarray) -> str:

@@ -263,21 +263,25 @@ def _associate_parts(
         disable=not progress,
     )
     seen = [len(drive.skipped)]  # the drive may have been read before (another semantics)
+    later: list[dict] = []  # messages of frames after the part being written, kept for their part
     buf, k_buf, events = [], None, []
 
-    def flush() -> None:
-        # the messages the drive left out since the last part (each counted once: a resumed run
-        # skips those of frames before its first part)
+    def flush(last: bool = False) -> None:
+        # the messages the drive left out, each in the part of its frame (so each is counted once,
+        # also when a run resumes: those of frames before its first part are not its own)
         if k_buf is None:
             return
-        new, seen[0] = drive.skipped[seen[0] :], len(drive.skipped)
+        later.extend(e for e in drive.skipped[seen[0] :] if e["frame"] >= first * chunk)
+        seen[0] = len(drive.skipped)
+        hi = (k_buf + 1) * chunk
+        mine = [e for e in later if last or e["frame"] < hi]
+        later[:] = [e for e in later if not (last or e["frame"] < hi)]
         if parts.done(k_buf):
             return
         messages = [
             {"frame": e["frame"], "camera": e["sensor"], "kind": e["kind"], "reason": e["reason"]}
             | ({"stamp_ns": e["stamp_ns"]} if "stamp_ns" in e else {})
-            for e in new
-            if e["frame"] >= first * chunk
+            for e in mine
         ]
         parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": messages + events}))
 
@@ -290,7 +294,7 @@ def _associate_parts(
         if not parts.done(k_buf):
             step(frame, buf, events)
         bar.update(1)
-    flush()
+    flush(last=True)
     bar.close()
 
 
