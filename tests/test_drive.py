@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.drive import Drive, DriveError
-from curbkit.io.hdmap import read_curbs_geojson
+from curbkit.io.hdmap import HDMapError, read_curbs_geojson
 from curbkit.io.rig import Rig
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
@@ -203,6 +203,16 @@ def test_the_drive_crs_is_never_overridden_by_its_map(tiny_drive_dir, tmp_path):
     shutil.copytree(tiny_drive_dir, broken)
     doc = json.loads((broken / "hdmap_curbs.geojson").read_text())
     doc["crs"]["properties"]["name"] = "urn:ogc:def:crs:OGC:1.3:CRS84"  # a WGS84 label on UTM numbers
+    (broken / "hdmap_curbs.geojson").write_text(json.dumps(doc))
+    with pytest.raises(HDMapError, match=r"field 'crs': the coordinates .* do not lie in EPSG:4326"):
+        Drive.open(broken)
+    from pyproj import Transformer
+
+    to_wgs84 = Transformer.from_crs(32633, 4326, always_xy=True)
+    for f in doc["features"]:  # true WGS84 degrees: a map in another CRS than the drive's
+        f["geometry"]["coordinates"] = [
+            [*to_wgs84.transform(x, y), *rest] for x, y, *rest in f["geometry"]["coordinates"]
+        ]
     (broken / "hdmap_curbs.geojson").write_text(json.dumps(doc))
     with pytest.raises(DriveError, match=r"the map is in EPSG:4326 but the drive .* is in EPSG:32633"):
         Drive.open(broken)
