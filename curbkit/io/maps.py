@@ -24,6 +24,7 @@ from pyproj import CRS, Transformer
 from pyproj.exceptions import CRSError
 from scipy.spatial import cKDTree
 
+from curbkit.geometry.polyline import cumulative_length
 from curbkit.io.curbmap import read_lanelet2_osm
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson
 
@@ -74,7 +75,7 @@ def check_near_drive(curbs: list[CurbLine], trajectory_utm: np.ndarray, where: s
 
 def _densified(xy: np.ndarray, step_m: float) -> np.ndarray:
     """``xy`` with points at most ``step_m`` apart along it."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    s = cumulative_length(xy)
     t = np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step_m)) + 1))
     return np.column_stack([np.interp(t, s, xy[:, 0]), np.interp(t, s, xy[:, 1])])
 

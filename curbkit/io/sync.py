@@ -143,20 +143,6 @@ class FrameSync:
             {"frame": self._index, "sensor": sensor, "stamp_ns": stamp_ns, "kind": kind, "reason": reason}
         )
 
-    def _in_order(self, sensor: str, stamp_ns: int, kind: str) -> bool:
-        """Whether ``stamp_ns`` is later than ``sensor``'s newest stamp (else recorded as ``kind``)."""
-        newest = self._newest.get(sensor)
-        if newest is None or stamp_ns > newest:
-            self._newest[sensor] = stamp_ns
-            return True
-        if stamp_ns == newest:
-            self._event(sensor, stamp_ns, kind, "header stamp repeated (duplicate message)")
-        else:
-            self._event(
-                sensor, stamp_ns, kind, f"header stamp {(newest - stamp_ns) * 1e-6:.1f} ms before the previous one"
-            )
-        return False
-
     def _image_usable(self, sensor: str, stamp_ns: int) -> bool:
         """False (recorded) for an image whose stamp its camera already sent (a late image with a new
         stamp is kept: it joins its pending frame, or opens one of its own)."""
@@ -169,19 +155,22 @@ class FrameSync:
         return True
 
     def _keep_sweep(self, sensor: str, stamp_ns: int, payload: Any) -> bool:
-        """Add a sweep to its lidar's kept sweeps in time order; False for a repeated stamp."""
-        sw = self._recent[sensor]
-        if self._in_order(sensor, stamp_ns, "sweep dropped"):
+        """Add a sweep to its lidar's kept sweeps in time order (recording one earlier than the
+        lidar's newest as reordered); False for a repeated stamp (recorded, dropped) or a late one
+        (a clock lidar's late sweep triggers no frame)."""
+        sw, newest = self._recent[sensor], self._newest.get(sensor)
+        if newest is None or stamp_ns > newest:
+            self._newest[sensor] = stamp_ns
             sw.append((stamp_ns, payload))
             return True
-        dropped = self.events.pop()  # _in_order recorded it as dropped: decide here
-        if dropped["reason"].startswith("header stamp repeated") or any(s == stamp_ns for s, _ in sw):
-            self.events.append({**dropped, "reason": "header stamp repeated (duplicate message)"})
+        if stamp_ns == newest or any(s == stamp_ns for s, _ in sw):
+            self._event(sensor, stamp_ns, "sweep dropped", "header stamp repeated (duplicate message)")
             return False
         k = next((i for i, (s, _) in enumerate(sw) if s > stamp_ns), len(sw))
         sw.insert(k, (stamp_ns, payload))
-        self.events.append({**dropped, "kind": "sweep reordered"})
-        return False  # in time order among the kept sweeps; a clock lidar's late sweep triggers no frame
+        late_ms = (newest - stamp_ns) * 1e-6
+        self._event(sensor, stamp_ns, "sweep reordered", f"header stamp {late_ms:.1f} ms before the previous one")
+        return False
 
     def finish(self) -> None:
         """The stream has ended: every pending frame closes with what it has."""
