@@ -2,6 +2,8 @@
 
 import json
 
+from shapely.geometry import LineString
+
 from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive
 from curbkit.pipeline import PipelineConfig, run_pipeline
@@ -40,3 +42,6 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     curves = load_curbs(out / "curbs_utm.geojson", epsg)
     assert len(curves) >= rows["delaunay"].curbs_found
     assert rows["delaunay"].curves.at(0.2).precision > 0.5 and (out / "report.md").is_file()
+    # no exported curve crosses itself (before filter version 12: 3 of 21 here, hooks and folds)
+    tangled = [c.id for c in curves if not LineString(c.points_utm[:, :2]).is_simple]
+    assert not tangled

@@ -3,14 +3,18 @@
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
+from shapely.geometry import LinearRing, LineString
 
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
     pca_frame,
     polyline_length,
+    remove_loops,
     segment_lengths,
+    self_crossings,
     shortest_path,
+    trim_hooks,
     voxel_grid,
 )
 
@@ -85,3 +89,62 @@ def test_double_sweep_finds_a_trees_diameter():
     assert double_sweep(g, start=5) == ([3, 2, 5], 9.0)  # from the spur's end: 3 is the farthest too
     g = _graph([(0, 1, 2.5)], 3)  # node 2 unreachable: ignored
     assert double_sweep(g) == ([1, 0], 2.5)
+
+
+def _flat(xy) -> np.ndarray:
+    xy = np.asarray(xy, dtype=np.float64)
+    return np.column_stack([xy, np.linspace(0.0, 1.0, len(xy))])
+
+
+def test_self_crossings_finds_a_loop_and_nothing_on_a_simple_line():
+    x = np.linspace(0, 10, 101)
+    assert len(self_crossings(_flat(np.column_stack([x, np.sin(x)])))[0]) == 0
+    # along x to 5, a loop up and back down across the line, then on along x
+    loop = np.vstack([np.column_stack([x[:51], 0 * x[:51]]), [[5.5, 0.5], [5.0, 1.0], [4.5, 0.5], [4.8, -0.5]]])
+    line = _flat(np.vstack([loop, np.column_stack([x[55:], np.full(46, -0.5)])]))
+    pairs, at, _ = self_crossings(line)
+    assert len(pairs) == 1
+    np.testing.assert_allclose(at[0], [4.65, 0.0], atol=1e-9)
+    assert LineString(line[:, :2]).is_simple is False
+
+
+def test_remove_loops_cuts_the_loop_at_the_crossing_and_keeps_heights():
+    x = np.linspace(0, 10, 101)
+    loop = np.vstack([np.column_stack([x[:51], 0 * x[:51]]), [[5.5, 0.5], [5.0, 1.0], [4.5, 0.5], [4.8, -0.5]]])
+    line = _flat(np.vstack([loop, np.column_stack([x[55:], np.full(46, -0.5)])]))
+    out = remove_loops(line)
+    assert LineString(out[:, :2]).is_simple
+    assert len(out) < len(line)
+    np.testing.assert_allclose(out[0], line[0])
+    np.testing.assert_allclose(out[-1], line[-1])
+    k = np.flatnonzero(np.isclose(out[:, 0], 4.65) & np.isclose(out[:, 1], 0.0))
+    assert len(k) == 1 and line[46, 2] < out[k[0], 2] < line[47, 2]  # height interpolated on the segment
+    simple = _flat(np.column_stack([x, np.sin(x)]))
+    np.testing.assert_array_equal(remove_loops(simple), simple)
+
+
+def test_remove_loops_on_a_ring_keeps_the_ring_and_drops_the_fold():
+    th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    ring = np.column_stack([5 * np.cos(th), 3 * np.sin(th)])
+    # a 1 m fold outwards that crosses back over the ring
+    fold = [ring[50] + [0.6, 0.8], ring[46] + [0.0, 0.3], ring[46] + [0.2, -0.4]]
+    folded = _flat(np.vstack([ring[:51], fold, ring[51:]]))
+    assert not LinearRing(folded[:, :2]).is_simple
+    out = remove_loops(folded, closed=True)
+    assert LinearRing(out[:, :2]).is_simple
+    assert LinearRing(out[:, :2]).length < LinearRing(folded[:, :2]).length
+    assert abs(LinearRing(out[:, :2]).length - LinearRing(ring).length) < 1.0  # the fold cut out, its dent left
+
+
+def test_trim_hooks_cuts_a_fold_back_but_not_a_corner():
+    x = np.linspace(0, 10, 101)
+    hooked = _flat(np.vstack([np.column_stack([x, 0 * x]), [[10.0, 0.3], [9.8, 0.35]]]))
+    out = trim_hooks(hooked)
+    np.testing.assert_allclose(out[-1, :2], [10.0, 0.0])
+    np.testing.assert_allclose(trim_hooks(hooked[::-1])[0, :2], [10.0, 0.0])  # the start too
+    # a corner of 3 m radius at the end: a curb, kept whole
+    th = np.linspace(0, np.pi / 2, 30)
+    corner = _flat(np.vstack([np.column_stack([x, 0 * x]), np.column_stack([10 + 3 * np.sin(th), 3 - 3 * np.cos(th)])]))
+    np.testing.assert_array_equal(trim_hooks(corner), corner)
+    short = hooked[-12:]  # shorter than the end and the body: left as it is
+    np.testing.assert_array_equal(trim_hooks(short), short)

@@ -102,6 +102,22 @@ seed 4 0.865 / 0.941, 0.052 / 0.201 -> 0.903 / 0.945, 0.041 / 0.143; seed 5 0.92
 completeness (0.385 -> 0.486) and loses curve accuracy (lateral median 0.072 -> 0.083 m), the fused
 source gains completeness (0.650 -> 0.767) at a lower point precision (0.936 -> 0.877).
 
+**A simple curve** (since filter version 12).  Every step after the Voronoi path can fold the
+axis over itself: the path's ends run into the band's corners, centring and the step line shift
+vertices across the axis by up to ``step_search_m``, and at a tight bend or a noisy end two such
+shifts cross; the extension adds a vertex up to ``extend_m`` ahead.  On seed 5 24 of 104 curves
+crossed themselves and half of the bad curve samples within 1 m of an end (26 % of all samples
+over 0.15 m off) turned more than 30 degrees from the line before.  The axis now leaves
+:func:`_medial_axis` through :func:`~curbkit.geometry.polyline.remove_loops` (each loop cut out at
+its crossing, the shorter way round; a ring stays one simple ring) and, when open,
+:func:`~curbkit.geometry.polyline.trim_hooks` (an end stretch of at most 1 m that turns more than
+60 degrees from the 2 m before it is cut; a 3 m corner turns about 40).  Seeds 0 / 4 / 5, model
+semantics + DBSCAN: curves crossing themselves 16 / 9 / 24 -> 0; curves' lateral p95 0.118 /
+0.143 / 0.251 -> 0.112 / 0.137 / 0.210 m (medians unchanged, 0.034 / 0.040 / 0.033); points'
+precision@0.2 0.928 / 0.903 / 0.931 -> 0.929 / 0.904 / 0.932, completeness 0.906 / 0.945 / 0.859
+-> 0.905 / 0.943 / 0.854.  Real-like study: 0.834 / 0.687 / 0.752 -> 0.853 / 0.682 / 0.756, 0
+emptied, axis error 1.34 -> 1.36 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -135,14 +151,16 @@ from curbkit.geometry.polyline import (
     double_sweep,
     pca_frame,
     polyline_length,
+    remove_loops,
     segment_lengths,
     shortest_path,
+    trim_hooks,
     voxel_grid,
 )
 from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 11
+ALGORITHM_VERSION = 12
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -698,6 +716,9 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     diag["step_share"] = 0.0
     if p.step_search_m > 0:  # then to the curb's face, where the height steps
         axis, diag["step_share"] = _to_step(axis, uniq, loop, p)
+    axis = remove_loops(axis, closed=loop)  # shifts across a tight bend fold the line over itself
+    if not loop:
+        axis = trim_hooks(axis)
     return axis, loop, "ok", diag
 
 
