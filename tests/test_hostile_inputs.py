@@ -329,6 +329,28 @@ def test_a_checkpoint_with_other_classes_is_named(tmp_path):
         load_model(renamed)
 
 
+def test_a_checkpoint_of_another_backbone_is_named(tmp_path):
+    import torch
+
+    from curbkit.segmentation import SegmenterError
+    from curbkit.segmentation.model import CurbSegNet, ModelConfig
+    from curbkit.segmentation.train import TrainConfig, load_model, save_checkpoint
+
+    for saved, claimed in (("b0", "lite0"), ("lite0", "b0")):
+        path = tmp_path / f"{saved}.pt"
+        save_checkpoint(path, CurbSegNet(ModelConfig(decoder_channels=8, backbone=saved)), TrainConfig(), 0, [])
+        assert load_model(path)[0].cfg.backbone == saved
+        state = torch.load(path, weights_only=True)
+        state["model_config"]["backbone"] = claimed
+        torch.save(state, path)
+        with pytest.raises(SegmenterError, match=f"backbone' says '{claimed}'.*\\({saved}\\)"):
+            load_model(path)
+    state["model_config"]["backbone"] = "resnet50"
+    torch.save(state, path)
+    with pytest.raises(SegmenterError, match="field 'model_config'.*backbone 'resnet50'"):
+        load_model(path)
+
+
 def test_cli_turns_a_bad_checkpoint_into_a_message(tmp_path, capsys, ci_drive_dir):
     bad = tmp_path / "model.pt"
     bad.write_bytes(b"not a checkpoint")

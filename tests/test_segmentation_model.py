@@ -1,14 +1,25 @@
-"""The EfficientNet-B0 segmenter's architecture (issue 4, item 1)."""
+"""The segmenter's architecture: the paper's EfficientNet-B0 and EfficientNet-Lite0 with its ImageNet weights."""
 
 import pytest
 import torch
 
 from curbkit.classes import NUM_CLASSES
-from curbkit.segmentation.model import STAGES, CurbSegNet, EfficientNetB0Backbone, MBConv, ModelConfig, SqueezeExcite
+from curbkit.segmentation.model import (
+    STAGES,
+    Conv2dSame,
+    CurbSegNet,
+    EfficientNetBackbone,
+    MBConv,
+    ModelConfig,
+    PretrainedWeightsError,
+    SqueezeExcite,
+    imagenet_lite0_path,
+    load_imagenet_lite0,
+)
 
 
 def test_backbone_matches_efficientnet_b0():
-    b = EfficientNetB0Backbone()
+    b = EfficientNetBackbone()
     n = sum(p.numel() for p in b.parameters())
     assert abs(n - 4.0e6) / 4.0e6 < 0.01, n  # EfficientNet-B0 without its classifier: 4,007,548
     blocks = [m for m in b.modules() if isinstance(m, MBConv)]
@@ -50,3 +61,60 @@ def test_forward_backward_step_reduces_the_loss():
         losses.append(loss.item())
     assert losses[-1] < losses[0]
     assert all(p.grad is not None for p in m.parameters() if p.requires_grad)
+
+
+def test_lite0_is_b0_without_squeeze_excitation_with_relu6_and_same_padding():
+    b = EfficientNetBackbone(kind="lite0")
+    n = sum(p.numel() for p in b.parameters())
+    assert abs(n - 3.371e6) / 3.371e6 < 0.01, n  # EfficientNet-Lite0 without its classifier
+    assert not any(isinstance(m, SqueezeExcite) for m in b.modules())
+    assert not any(isinstance(m, torch.nn.SiLU) for m in b.modules())
+    assert any(isinstance(m, torch.nn.ReLU6) for m in b.modules())
+    feats = b.eval()(torch.zeros(1, 3, 64, 96))
+    assert {s: tuple(f.shape[1:]) for s, f in feats.items()} == {
+        4: (24, 16, 24),
+        8: (40, 8, 12),
+        16: (112, 4, 6),
+        32: (1280, 2, 3),
+    }
+    # TensorFlow's SAME padding: a stride-2 3x3 conv pads 0 before and 1 after on an even input
+    conv = Conv2dSame(1, 1, 3, 2)
+    with torch.no_grad():
+        conv.weight.fill_(1.0)
+        y = conv(torch.ones(1, 1, 4, 4))
+    assert y.shape == (1, 1, 2, 2)
+    assert y[0, 0].tolist() == [[9.0, 6.0], [6.0, 4.0]]  # the last row and column see the padding
+    with pytest.raises(ValueError, match="backbone 'b1'"):
+        ModelConfig(backbone="b1")
+
+
+def test_imagenet_lite0_weights_load_tensor_by_tensor():
+    b = EfficientNetBackbone(kind="lite0")
+    before = b.stem[0].weight.detach().clone()
+    assert load_imagenet_lite0(b) == 294  # every backbone tensor of the package's checkpoint; _fc left out
+    published = torch.load(imagenet_lite0_path(), map_location="cpu", weights_only=True)
+    torch.testing.assert_close(b.stem[0].weight, published["_conv_stem.weight"])
+    torch.testing.assert_close(b.stages[6][0].block[6].weight, published["_blocks.15._project_conv.weight"])
+    torch.testing.assert_close(b.head[1].running_var, published["_bn1.running_var"])
+    assert not torch.equal(before, b.stem[0].weight)
+
+
+def test_imagenet_weights_that_do_not_fit_get_a_named_error(tmp_path):
+    with pytest.raises(PretrainedWeightsError, match="'lite0' backbone, not 'b0'"):
+        load_imagenet_lite0(EfficientNetBackbone(kind="b0"))
+    published = torch.load(imagenet_lite0_path(), map_location="cpu", weights_only=True)
+    bad = dict(published)
+    bad["_blocks.3._depthwise_conv.weight"] = torch.zeros(10, 1, 3, 3)
+    torch.save(bad, tmp_path / "bad.pth")
+    with pytest.raises(
+        PretrainedWeightsError, match=r"bad.pth: tensor '_blocks.3._depthwise_conv.weight'.*expected shape"
+    ):
+        load_imagenet_lite0(EfficientNetBackbone(kind="lite0"), tmp_path / "bad.pth")
+    del bad["_blocks.3._depthwise_conv.weight"]
+    bad.pop("_conv_head.weight")
+    torch.save(bad, tmp_path / "short.pth")
+    with pytest.raises(PretrainedWeightsError, match="missing"):
+        load_imagenet_lite0(EfficientNetBackbone(kind="lite0"), tmp_path / "short.pth")
+    (tmp_path / "junk.pth").write_bytes(b"not a checkpoint")
+    with pytest.raises(PretrainedWeightsError, match="junk.pth: not a readable torch checkpoint"):
+        load_imagenet_lite0(EfficientNetBackbone(kind="lite0"), tmp_path / "junk.pth")

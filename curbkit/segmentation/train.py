@@ -35,7 +35,7 @@ from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.segmentation import SegmenterError
 from curbkit.segmentation.data import Augment, build_cache, class_frequencies, load_cache
-from curbkit.segmentation.model import CurbSegNet, ModelConfig
+from curbkit.segmentation.model import BACKBONES, CurbSegNet, ModelConfig, load_imagenet_lite0
 
 __all__ = [
     "TrainConfig",
@@ -71,6 +71,7 @@ class TrainConfig:
     eval_images: int = 40  # validation images per evaluation during training
     checkpoint_every: int = 25
     threads: int = 0  # torch threads; 0 keeps torch's default
+    pretrained: bool = False  # start the backbone from ImageNet weights (model.backbone 'lite0' only)
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
@@ -104,10 +105,8 @@ def scores(conf: np.ndarray) -> dict:
 
 
 def _to_tensor(images: np.ndarray, device) -> torch.Tensor:
-    x = (
-        torch.from_numpy(np.array(images, dtype=np.uint8)).to(device).permute(0, 3, 1, 2).float()
-    )  # a copy: caches are read-only
-    return (x - 128.0) / 64.0
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float 0..255 (the network scales its input)."""
+    return torch.from_numpy(np.array(images, dtype=np.uint8)).to(device).permute(0, 3, 1, 2).float()  # a copy
 
 
 def _loss(logits: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None, cfg: TrainConfig):
@@ -169,7 +168,7 @@ def _check_classes(path: Path, state: dict, mcfg: ModelConfig) -> None:
         size = json.loads(state.get("train_config", "{}")).get("image_size")
     except (TypeError, ValueError):
         size = None
-    what = f"a {mcfg.num_classes}-class segmenter (CurbSegNet, EfficientNet-B0 encoder, trained at {size} H x W)"
+    what = f"a {mcfg.num_classes}-class segmenter (CurbSegNet, {mcfg.backbone} backbone, trained at {size} H x W)"
     if mcfg.num_classes != NUM_CLASSES:
         raise SegmenterError(
             f"{path}: field 'model_config.num_classes': expected {NUM_CLASSES} classes {names}, got {what}"
@@ -191,6 +190,13 @@ def load_model(path: str | Path, device=None) -> tuple[CurbSegNet, dict]:
     model = CurbSegNet(mcfg)
     expected = model.state_dict()
     found = state["model"]
+    has_se = any(".reduce.weight" in k for k in found)  # squeeze-and-excitation: b0's, never lite0's
+    if has_se != (BACKBONES[mcfg.backbone]["se_ratio"] > 0):
+        raise SegmenterError(
+            f"{path}: field 'model_config.backbone' says '{mcfg.backbone}', but the tensors are those of a "
+            f"backbone {'with' if has_se else 'without'} squeeze-and-excitation "
+            f"({'b0' if has_se else 'lite0'}); expected tensors of a '{mcfg.backbone}' backbone"
+        )
     for k, v in expected.items():
         if k not in found:
             raise SegmenterError(f"{path}: tensor '{k}' missing (expected shape {tuple(v.shape)})")
@@ -292,7 +298,10 @@ def train(
     weights = torch.tensor(w, dtype=torch.float32, device=device) if cfg.loss != "ce" else None
 
     torch.manual_seed(cfg.seed)
-    model = CurbSegNet(cfg.model).to(device)
+    model = CurbSegNet(cfg.model)
+    if cfg.pretrained:  # overwritten below when resuming
+        load_imagenet_lite0(model.backbone)
+    model = model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, history = _resume(ckpt, cfg, model, opt)
     (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
