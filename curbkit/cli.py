@@ -30,6 +30,7 @@ from curbkit.paths import drive_dir, outputs_dir
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
+from curbkit.sim.style import STYLES
 from curbkit.stages.association import AssociationConfig, run_associate
 from curbkit.stages.clustering import run_cluster
 from curbkit.stages.filtering import FilterConfig, run_filter
@@ -41,12 +42,24 @@ __all__ = ["main"]
 
 
 def _config(args):
-    return load_drive_config(args.preset, args.config, seed=args.seed)
+    cfg = load_drive_config(args.preset, args.config, seed=args.seed)
+    if args.style is not None or args.style_seed is not None:
+        look = {
+            "style": cfg.render.style if args.style is None else args.style,
+            "style_seed": cfg.render.style_seed if args.style_seed is None else args.style_seed,
+        }
+        cfg = apply_overrides(cfg, {"render": look})
+    return cfg
+
+
+def _drive_path(cfg) -> Path:
+    """Where the built-in drive of ``cfg`` lives (a styled one under its own name)."""
+    return drive_dir(cfg.preset, cfg.seed, cfg.render.style, cfg.render.style_seed)
 
 
 def cmd_generate(args) -> int:
     cfg = _config(args)
-    out = Path(args.out) if args.out else drive_dir(cfg.preset, cfg.seed)
+    out = Path(args.out) if args.out else _drive_path(cfg)
     generate_drive(cfg, out, overwrite=args.overwrite, progress=not args.no_progress)
     print(out)
     return 0
@@ -166,7 +179,7 @@ def cmd_run(args) -> int:
     """The main job: the drive (generated, cached), segmentation with the shipped model, association,
     clustering (every method), both filters, evaluation, export, report and one recording."""
     cfg = _config(args)
-    drive_path = Path(args.data) if args.data else drive_dir(cfg.preset, cfg.seed)
+    drive_path = Path(args.data) if args.data else _drive_path(cfg)
     out_dir = Path(args.out) if args.out else outputs_dir() / drive_path.name
     fmt = _data_format(drive_path, args.format) if args.data else "drive"  # a missing --data stops here
     config = PipelineConfig(
@@ -312,6 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
     def drive_config(sp):
         sp.add_argument("--preset", default="default", help="named preset: ci or default")
         sp.add_argument("--seed", type=int, default=None, help="random seed (route, sensors, noise)")
+        sp.add_argument(
+            "--style", default=None, choices=sorted(STYLES), help="the look (curbkit.sim.style; default: default)"
+        )
+        sp.add_argument("--style-seed", type=int, default=None, help="which look of the style (default 0)")
         sp.add_argument(
             "--config", default=None, help="YAML file of overrides, e.g. 'errors: {camera_time_offset_s: 0.01}'"
         )

@@ -32,9 +32,11 @@ def outputs_dir() -> Path:
     return project_root() / "outputs"
 
 
-def drive_dir(preset: str, seed: int) -> Path:
-    """The built-in drive of a preset and seed: ``data/drives/<preset>-seed<seed>``."""
-    return drives_dir() / f"{preset}-seed{seed}"
+def drive_dir(preset: str, seed: int, style: str = "default", style_seed: int = 0) -> Path:
+    """The built-in drive of a preset and seed: ``data/drives/<preset>-seed<seed>``, with
+    ``-<style><style_seed>`` after it in a look other than the default (``ci-seed3-dusk2``)."""
+    look = "" if style == "default" else f"-{style}{style_seed}"
+    return drives_dir() / f"{preset}-seed{seed}{look}"
 
 
 def resolve_drive(name: str | Path) -> Path:

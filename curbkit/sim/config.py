@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from curbkit.config import ConfigError, apply_overrides, load_overrides
+from curbkit.sim.style import STYLES
 
 __all__ = ["RouteConfig", "SensorConfig", "ErrorConfig", "RenderConfig", "DriveConfig", "PRESETS", "load_drive_config"]
 
@@ -62,8 +63,16 @@ class ErrorConfig:
 @dataclass(frozen=True)
 class RenderConfig:
     shadows: bool = True  # cast a shadow ray per pixel towards the sun
-    jpeg_quality: int = 92
-    noise_std: float = 2.0  # sensor noise, in 8-bit grey levels
+    jpeg_quality: int = 92  # unless the style sets one
+    noise_std: float = 2.0  # sensor noise, in 8-bit grey levels, unless the style sets one
+    style: str = "default"  # the look (curbkit.sim.style.STYLES), apart from the geometry
+    style_seed: int = 0  # which look of that style (the same pair, the same look)
+
+    def __post_init__(self) -> None:
+        if self.style not in STYLES:
+            raise ConfigError(f"field 'render.style': '{self.style}' is not a style; expected one of {sorted(STYLES)}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"field 'render.jpeg_quality': expected 1..100, got {self.jpeg_quality}")
 
 
 @dataclass(frozen=True)

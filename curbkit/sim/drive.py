@@ -37,6 +37,7 @@ from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.io.rig import default_rig, perturb_extrinsics
 from curbkit.sim.config import DriveConfig
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
+from curbkit.sim.style import appearance
 from curbkit.sim.world import World, build_world
 
 __all__ = ["generate_drive", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
@@ -190,6 +191,7 @@ def _manifest(
         "parked_cars": world.parked_cars,
         "mesh_triangles": int(len(world.faces)),
         "messages": counts,
+        "appearance": appearance(cfg.render.style, cfg.render.style_seed).to_dict(),
         "true_extrinsics": {
             name: np.round(s.T_base_sensor, 9).tolist() for name, s in {**true_rig.cameras, **true_rig.lidars}.items()
         },
@@ -213,7 +215,10 @@ def _write_bag(
 ) -> dict[str, int]:
     scene = make_scene(world)
     lidars = {n: LidarSimulator(scene, world.face_class, lid, true_rig.vehicle) for n, lid in true_rig.lidars.items()}
-    cams = {n: FisheyeRenderer(scene, world, c, true_rig.vehicle, cfg.render) for n, c in true_rig.cameras.items()}
+    look = appearance(cfg.render.style, cfg.render.style_seed)
+    cams = {
+        n: FisheyeRenderer(scene, world, c, true_rig.vehicle, cfg.render, look) for n, c in true_rig.cameras.items()
+    }
     for n in cams:
         (work / "labels" / n).mkdir(parents=True)
 
@@ -338,7 +343,7 @@ def _write_camera_frames(
         bag.write(
             nominal.cameras[name].topic,
             _stamp(t_log),
-            compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=cfg.render.jpeg_quality),
+            compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=r.jpeg_quality),
         )
         cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
         counts[name] += 1

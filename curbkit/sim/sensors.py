@@ -7,17 +7,19 @@ why the local frame exists: float32 UTM northings would be off by decimetres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import open3d as o3d
 from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
-from curbkit.classes import CLASS_ID
+from curbkit.classes import CLASS_ID, NUM_CLASSES
 from curbkit.geometry.transforms import PoseStream, make_T
 from curbkit.io.rig import CameraSensor, LidarSensor, Vehicle
 from curbkit.sim.config import ErrorConfig, RenderConfig, SensorConfig
+from curbkit.sim.style import DEFAULT_LOOK, Appearance
 from curbkit.sim.world import World
 
 __all__ = ["make_scene", "make_trajectory", "gnss_measurements", "LidarSimulator", "FisheyeRenderer"]
@@ -214,9 +216,9 @@ def _smooth_noise(p: np.ndarray, scale: float) -> np.ndarray:
     return out
 
 
-def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray, look: Appearance = DEFAULT_LOOK) -> np.ndarray:
     """Per-pixel multiplicative texture (N, 3) by class, anchored to world positions so it
-    moves with the scene, not with the image."""
+    moves with the scene, not with the image; ``look`` sets the materials (:mod:`curbkit.sim.style`)."""
     tex = np.ones((len(cls), 3), np.float32)
 
     def sel(name):
@@ -225,21 +227,29 @@ def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     k = sel("road")
     if len(k):
         tex[k] *= (0.8 + 0.3 * _grain(p[k], 0.03) + 0.35 * (_smooth_noise(p[k], 2.0) - 0.5))[:, None]
+        if look.asphalt_wear > 0:  # worn and repaired patches, metres across
+            patch = _smooth_noise(p[k], 7.0) - 0.5
+            repair = _smooth_noise(p[k] + 31.0, 3.0) > 0.72
+            tex[k] *= (1 + look.asphalt_wear * (0.9 * patch - 0.35 * repair))[:, None]
     for name in ("lane_marking", "crosswalk"):
         k = sel(name)
         if len(k):
             tex[k] *= (0.75 + 0.3 * _smooth_noise(p[k], 0.4) + 0.1 * _grain(p[k], 0.02))[:, None]
+            if look.marking_wear > 0:  # the paint worn through to the asphalt in places
+                gone = np.clip(look.marking_wear * (0.6 + 0.8 * _smooth_noise(p[k], 0.25)), 0, 1)
+                tex[k] *= (1 - 0.7 * gone)[:, None]  # at most down to about the asphalt's level
     k = sel("curb")
     if len(k):
-        speck = _grain(p[k], 0.012)
-        along = (p[k, 0] + p[k, 1]) % 1.0 < 0.03  # stone joints
-        tex[k] *= (0.8 + 0.35 * speck - 0.35 * along)[:, None]
+        tex[k] *= _curbstone(p[k], look)
     k = sel("sidewalk")
     if len(k):
-        q = p[k, :2] / 0.35
-        joint = (np.abs(q - np.round(q)) < 0.05).any(1)
-        tile = _hash(np.floor(q[:, 0]), np.floor(q[:, 1]), np.zeros(len(k)))
-        tex[k] *= (0.85 + 0.2 * tile + 0.1 * _grain(p[k], 0.02) - 0.3 * joint)[:, None]
+        if look.tile_m > 0:
+            q = p[k, :2] / look.tile_m
+            joint = (np.abs(q - np.round(q)) < 0.05).any(1)
+            tile = _hash(np.floor(q[:, 0]), np.floor(q[:, 1]), np.zeros(len(k)))
+            tex[k] *= (0.85 + 0.2 * tile + 0.1 * _grain(p[k], 0.02) - look.joint_dark * joint)[:, None]
+        else:  # poured asphalt or concrete
+            tex[k] *= (0.85 + 0.2 * _grain(p[k], 0.02) + 0.2 * (_smooth_noise(p[k], 1.5) - 0.5))[:, None]
     k = sel("traffic_island")
     if len(k):
         q = p[k, :2] / 0.15
@@ -263,37 +273,67 @@ def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
     k = np.flatnonzero(np.isin(cls, [CLASS_ID["pole"], CLASS_ID["fence"], CLASS_ID["car"], CLASS_ID["traffic_sign"]]))
     if len(k):
         tex[k] *= (0.9 + 0.2 * _grain(p[k], 0.05))[:, None]
+    if look.texture_contrast != 1.0:  # in log space: stronger or weaker, never negative
+        tex = np.maximum(tex, np.float32(1e-3)) ** np.float32(look.texture_contrast)
     return tex
 
 
-def _sky(dirs_w: np.ndarray, sun: np.ndarray) -> np.ndarray:
+def _curbstone(p: np.ndarray, look: Appearance) -> np.ndarray:
+    """(N, 3) texture of the curbstone's faces: concrete (fine speckle, joints every metre),
+    granite (coarse dark and light grains) or painted (stripes of the paint colour, 1 m)."""
+    along = (p[:, 0] + p[:, 1]) % 1.0 < 0.03  # stone joints
+    if look.curb_material == "granite":
+        coarse = _grain(p, 0.006) * 0.5 + _grain(p, 0.02) * 0.5
+        return np.broadcast_to((0.55 + 0.9 * coarse - 0.3 * along)[:, None], (len(p), 3)).astype(np.float32)
+    tex = np.broadcast_to((0.8 + 0.35 * _grain(p, 0.012) - 0.35 * along)[:, None], (len(p), 3)).astype(np.float32)
+    if look.curb_material == "painted":
+        stripe = (p[:, 0] + p[:, 1]) % 2.0 < 1.0
+        tex[stripe] *= np.asarray(look.paint, np.float32) / np.float32(0.49)  # paint over the stone's grey
+        tex[~stripe] *= np.float32(0.85 / 0.49)  # and white between
+    return tex
+
+
+def _sky(dirs_w: np.ndarray, sun: np.ndarray, look: Appearance = DEFAULT_LOOK) -> np.ndarray:
     el = np.clip(dirs_w[:, 2], 0.0, 1.0)[:, None]
     horizon = np.array([0.78, 0.82, 0.88], np.float32)
     zenith = np.array([0.30, 0.50, 0.85], np.float32)
     c = horizon + (zenith - horizon) * np.sqrt(el)
     glow = np.clip(dirs_w @ sun.astype(np.float32), 0, 1)[:, None] ** 32
-    return c + np.float32(0.6) * glow
+    c = c + np.float32(0.6 * min(1.0, look.direct / 0.9)) * glow
+    return c if look.sky_rgb == (1.0, 1.0, 1.0) else c * np.asarray(look.sky_rgb, np.float32)
 
 
 @dataclass
 class FisheyeRenderer:
-    """Renders a fisheye camera by casting one ray per pixel: an RGB image and its labels."""
+    """Renders a camera (any model) by casting one ray per pixel: an RGB image and its labels,
+    in the look ``appearance`` sets (:mod:`curbkit.sim.style`; the default: the built-in look)."""
 
     scene: o3d.t.geometry.RaycastingScene
     world: World
     camera: CameraSensor  # with the TRUE extrinsic
     vehicle: Vehicle
     cfg: RenderConfig
+    appearance: Appearance = field(default_factory=Appearance)
 
     def __post_init__(self) -> None:
+        look = self.appearance
+        self.sun = look.sun_dir(self.world.sun_dir).astype(np.float32)
+        self.gain = look.class_gain(max(NUM_CLASSES, int(self.world.face_class.max()) + 1)) if look.tint else None
+        self.gamma_lut = (
+            _GAMMA_LUT
+            if look.gamma == 2.2
+            else (np.linspace(0, 1, 4096) ** (1 / look.gamma) * 255.0).astype(np.float32)
+        )
+        self.noise_std = self.cfg.noise_std if look.noise_std is None else look.noise_std
+        self.jpeg_quality = self.cfg.jpeg_quality if look.jpeg_quality is None else look.jpeg_quality
         rays, valid = self.camera.model.pixel_rays()
         self.valid = valid
         self.idx = np.flatnonzero(valid.ravel())
         self.rays_cam = rays.reshape(-1, 3)[self.idx].astype(np.float32)
         theta = np.arccos(np.clip(self.rays_cam[:, 2], -1, 1))
-        self.vignette = (1.0 - 0.3 * (theta / min(self.camera.model.theta_max, np.pi / 2 + 0.2)) ** 3).astype(
-            np.float32
-        )[:, None]
+        self.vignette = (
+            1.0 - look.vignetting * (theta / min(self.camera.model.theta_max, np.pi / 2 + 0.2)) ** 3
+        ).astype(np.float32)[:, None]
         T = self.camera.T_base_sensor
         d_base = self.rays_cam @ T[:3, :3].T
         self.t_ego = ray_box(
@@ -314,40 +354,83 @@ class FisheyeRenderer:
         cls[hit] = self.world.face_class[prim[hit]]
         cls[ego] = EGO
 
+        look = self.appearance
         color = np.empty((len(dirs), 3), np.float32)
         sky = np.flatnonzero(cls == SKY)
-        color[sky] = _sky(dirs[sky], self.world.sun_dir)
+        color[sky] = _sky(dirs[sky], self.sun, look)
         h = np.flatnonzero(hit)
         if len(h):
-            p = origin[h] + dirs[h] * t_hit[h, None]
-            n = normal[h]
-            n *= -np.sign((n * dirs[h]).sum(1, keepdims=True) + np.float32(1e-12))  # face the camera
-            albedo = self.world.face_albedo[prim[h]] * _texture(cls[h], p, n)
-            sun = self.world.sun_dir.astype(np.float32)
-            lambert = np.clip(n @ sun, 0, 1)
-            if self.cfg.shadows:
-                lit_idx = np.flatnonzero(lambert > 0)
-                t_sh, _, _ = cast(self.scene, p[lit_idx] + 0.02 * n[lit_idx], np.broadcast_to(sun, (len(lit_idx), 3)))
-                lambert[lit_idx[np.isfinite(t_sh)]] = 0.0
-            shade = (0.35 + 0.15 * np.clip(n[:, 2], 0, 1) + 0.9 * lambert)[:, None]
-            fog = np.exp(-t_hit[h] / np.float32(350.0))[:, None]
-            color[h] = (albedo * shade) * fog + _HAZE * (1 - fog)
+            color[h] = self._shade(
+                h, cls[h], origin[h] + dirs[h] * t_hit[h, None], dirs[h], normal[h], prim[h], t_hit[h]
+            )
         e = np.flatnonzero(ego)
         if len(e):
             color[e] = (
                 np.array([0.55, 0.07, 0.05], np.float32) * (0.7 + 0.3 * np.clip(-self.rays_cam[e, 1], 0, 1))[:, None]
             )
-        color *= self.vignette * np.float32(exposure)
-        code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
-        color = _GAMMA_LUT[code]
-        color += (
-            np.float32(self.cfg.noise_std) * rng.standard_normal(color.shape, dtype=np.float32) * (0.5 + color / 255.0)
-        )
+        color = self._camera_response(color, exposure, rng)
         rgb = np.zeros((cam.height * cam.width, 3), np.uint8)
         rgb[self.idx] = np.clip(color, 0, 255).astype(np.uint8)
         labels = np.full(cam.height * cam.width, UNLABELED, np.uint8)
         labels[self.idx] = cls
-        return rgb.reshape(cam.height, cam.width, 3), labels.reshape(cam.height, cam.width)
+        rgb = rgb.reshape(cam.height, cam.width, 3)
+        if look.blur_px > 0:  # optics and motion: the labels stay sharp
+            rgb = cv2.GaussianBlur(rgb, (0, 0), look.blur_px)
+        return rgb, labels.reshape(cam.height, cam.width)
+
+    def _shade(self, h, cls, p, d, n, prim, t) -> np.ndarray:
+        """Linear RGB of the hit pixels: albedo x texture under sun, sky and ambient light, cast
+        shadows, a wet road's darkening and sky reflection, distance haze."""
+        look = self.appearance
+        n = n * -np.sign((n * d).sum(1, keepdims=True) + np.float32(1e-12))  # face the camera
+        albedo = self.world.face_albedo[prim] * _texture(cls, p, n, look)
+        if self.gain is not None:
+            albedo *= self.gain[cls]
+        sun = self.sun
+        lambert = np.clip(n @ sun, 0, 1)
+        if self.cfg.shadows and look.shadows:
+            lit_idx = np.flatnonzero(lambert > 0)
+            t_sh, _, _ = cast(self.scene, p[lit_idx] + 0.02 * n[lit_idx], np.broadcast_to(sun, (len(lit_idx), 3)))
+            lambert[lit_idx[np.isfinite(t_sh)]] = 0.0
+        if look.light_rgb == (1.0, 1.0, 1.0):
+            shade = (look.ambient + look.sky_light * np.clip(n[:, 2], 0, 1) + look.direct * lambert)[:, None]
+        else:
+            direct = (look.direct * lambert)[:, None] * np.asarray(look.light_rgb, np.float32)
+            shade = (look.ambient + look.sky_light * np.clip(n[:, 2], 0, 1))[:, None] + direct
+        color = albedo * shade
+        if look.wet > 0:
+            color = self._wet(color, cls, d, n, look.wet)
+        fog = np.exp(-t / np.float32(350.0))[:, None]
+        return color * fog + _HAZE * (1 - fog)
+
+    def _wet(self, color, cls, d, n, wet: float) -> np.ndarray:
+        """A wet ground: darker (water fills the pores) and mirroring the sky, more at grazing angles (Schlick)."""
+        ground = np.isin(cls, [CLASS_ID[c] for c in ("road", "lane_marking", "crosswalk", "sidewalk", "curb")])
+        k = np.flatnonzero(ground)
+        if not len(k):
+            return color
+        color = color.copy()
+        cos = np.clip(-(d[k] * n[k]).sum(1), 0, 1)
+        fresnel = 0.04 + 0.96 * (1 - cos) ** 5
+        refl = d[k] - 2 * (d[k] * n[k]).sum(1, keepdims=True) * n[k]
+        color[k] = color[k] * np.float32(1 - 0.5 * wet) + (np.float32(wet) * fresnel)[:, None] * _sky(
+            refl, self.sun, self.appearance
+        )
+        return color
+
+    def _camera_response(self, color: np.ndarray, exposure: float, rng: np.random.Generator) -> np.ndarray:
+        """Linear RGB -> 8-bit levels: vignetting, exposure, white balance, saturation, gamma, noise."""
+        look = self.appearance
+        color *= self.vignette * np.float32(exposure * look.exposure)
+        if look.white_balance != (1.0, 1.0, 1.0):
+            color *= np.asarray(look.white_balance, np.float32)
+        if look.saturation != 1.0:
+            lum = color @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+            color = lum[:, None] + np.float32(look.saturation) * (color - lum[:, None])
+        code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
+        color = self.gamma_lut[code]
+        color += np.float32(self.noise_std) * rng.standard_normal(color.shape, dtype=np.float32) * (0.5 + color / 255.0)
+        return color
 
 
 _HAZE = np.array([0.70, 0.74, 0.80], np.float32)
