@@ -31,12 +31,14 @@ bootstrap: $(STAMP)
 # open3d's wheel links against libusb-1.0 (and libgomp), which slim images lack.
 system-deps:
 	@if ! ldconfig -p | grep -q 'libusb-1.0.so.0' || ! ldconfig -p | grep -q 'libgomp.so.1'; then \
-		echo "installing libusb-1.0-0 and libgomp1 for open3d"; \
+		echo "open3d needs libusb-1.0-0 and libgomp1; installing them with: $(SUDO) apt-get install libusb-1.0-0 libgomp1"; \
 		$(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq --no-install-recommends libusb-1.0-0 libgomp1; \
 	fi
 
 $(STAMP): environment.txt pyproject.toml | system-deps
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is needed)"; exit 1; }
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' || { \
+		echo "error: curbkit's pins are for Python 3.11; $(PYTHON) is $$($(PYTHON) -V 2>&1) (make PYTHON=python3.11 ...)"; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -r environment.txt

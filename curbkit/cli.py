@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.config import apply_overrides, load_overrides
 from curbkit.errors import CurbkitError
@@ -26,12 +27,12 @@ from curbkit.io.kalibr import rig_from_camchain
 from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
-from curbkit.paths import drive_dir, outputs_dir
+from curbkit.paths import drive_dir, outputs_dir, project_root, resolve_drive, shipped_model
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
-from curbkit.sim.config import load_drive_config
+from curbkit.sim.config import PRESETS, load_drive_config
 from curbkit.sim.drive import generate_drive
 from curbkit.sim.style import STYLES
-from curbkit.stages.association import AssociationConfig, run_associate
+from curbkit.stages.association import SEMANTICS, AssociationConfig, run_associate
 from curbkit.stages.clustering import run_cluster
 from curbkit.stages.filtering import FilterConfig, run_filter
 from curbkit.viz.observer import RerunObserver, add_recording_args, recording_sink
@@ -66,6 +67,7 @@ def cmd_generate(args) -> int:
 
 
 def cmd_info(args) -> int:
+    args.drive = resolve_drive(args.drive)
     with Drive.open(args.drive) as d:
         m = d.manifest
         print(f"drive      {args.drive}")
@@ -83,6 +85,7 @@ def cmd_info(args) -> int:
 
 
 def cmd_visualize(args) -> int:
+    args.drive = resolve_drive(args.drive)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / f"{Path(args.drive).name}.rrd"
         write_drive_recording(d, out, max_frames=args.max_frames, progress=not args.no_progress)
@@ -104,6 +107,7 @@ def _association_config(args):
 
 def cmd_associate(args) -> int:
     cfg = _association_config(args)
+    args.drive = resolve_drive(args.drive)
     with Drive.open(args.drive) as d:
         out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
         with OutputLock(out), recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
@@ -129,7 +133,8 @@ def _cluster_config(args):
 def cmd_cluster(args) -> int:
     cfg = _cluster_config(args)
     cands = Path(args.candidates)
-    out = Path(args.out) if args.out else cands.parent.parent / f"cluster-{cfg.method}"
+    sem = cands.parent.name.removeprefix("associate-") if cands.parent.name.startswith("associate-") else ""
+    out = Path(args.out) if args.out else cands.parent.parent / "-".join(["cluster", *filter(None, [sem]), cfg.method])
     with OutputLock(out), recording_sink(args) as rec:
         path = run_cluster(
             cfg, cands, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
@@ -164,10 +169,12 @@ def cmd_train(args) -> int:
 def cmd_evaluate_segmenter(args) -> int:
     from curbkit.segmentation.infer import Segmenter, evaluate_on_drive
 
-    seg = Segmenter.load(args.checkpoint)
+    checkpoint = args.checkpoint or shipped_model()
+    seg = Segmenter.load(checkpoint)
+    args.drive = resolve_drive(args.drive)
     with Drive.open(args.drive) as d:
         result = evaluate_on_drive(seg, d, step=args.step, progress=not args.no_progress)
-    result = {"checkpoint": str(args.checkpoint), "drive": str(args.drive), **result}
+    result = {"checkpoint": str(checkpoint), "drive": str(args.drive), **result}
     text = json.dumps(result, indent=2)
     if args.out:
         Path(args.out).write_text(text)
@@ -278,7 +285,8 @@ def cmd_kalibr(args) -> int:
         if not sep or not key or not value:
             raise CalibrationError(f"--names {item!r}: expected CAMCHAIN_NAME=RIG_CAMERA, e.g. cam0=camera_fl")
         names[key] = value
-    rig = rig_from_camchain(args.camchain, Rig.load(args.rig), names=names, imu_is_base=args.imu_is_base)
+    base = args.rig or project_root() / "data" / "rig.yaml"
+    rig = rig_from_camchain(args.camchain, Rig.load(base), names=names, imu_is_base=args.imu_is_base)
     rig.save(args.out)
     for cam in rig.cameras.values():
         print(
@@ -317,13 +325,58 @@ def _print_run(result, config) -> None:
         )
 
 
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Help with every real default shown (``(default: ...)``; not for flags and unset options)
+    and the epilog's examples kept as written."""
+
+    def _get_help_string(self, action) -> str:
+        text = action.help or ""
+        if "%(default)" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+#: examples at the end of every verb's help, as a user would type them (from the repository root or anywhere)
+EXAMPLES = {
+    "generate": "python -m curbkit generate --preset ci --seed 0\n"
+    "python -m curbkit generate --preset ci --seed 3 --style dusk --style-seed 1   # -> data/drives/ci-seed3-dusk1",
+    "info": "python -m curbkit info ci-seed0\npython -m curbkit info /path/to/drive",
+    "visualize": "python -m curbkit visualize ci-seed0 --max-frames 20   # then: rerun outputs/ci-seed0.rrd",
+    "associate": "python -m curbkit associate ci-seed0 --semantics oracle\n"
+    "python -m curbkit associate ci-seed0 --semantics model --radius-px 3",
+    "cluster": "python -m curbkit cluster outputs/ci-seed0/associate-oracle/candidates.npz --method dbscan\n"
+    "   # -> outputs/ci-seed0/cluster-oracle-dbscan, the layout `run` uses",
+    "filter": "python -m curbkit filter outputs/ci-seed0/cluster-oracle-dbscan/curbs.npz --method delaunay\n"
+    "python -m curbkit filter outputs/ci-seed0/cluster-oracle-dbscan/curbs.npz --method ransac "
+    "--filter-config ransac.yaml   # ransac.yaml: 'ransac: {residual_m: 0.1}'",
+    "train": "python -m curbkit train --config my_train.yaml   # e.g. 'iterations: 200' and 'model: {backbone: lite0}'",
+    "evaluate-segmenter": "python -m curbkit evaluate-segmenter ci-seed0 --step 2",
+    "import": "python -m curbkit import run.mcap --rig rig.yaml --map curbs.geojson --out data/drives/mine\n"
+    "python -m curbkit import /data/av2/sensor/val/<log_id> --out data/drives/av2-log",
+    "kalibr": "python -m curbkit kalibr camchain.yaml --out my_rig.yaml --names cam0=camera_fl cam1=camera_fr",
+    "run": "python -m curbkit run --preset ci --seed 0          # the main job on the ci drive (minutes)\n"
+    "python -m curbkit run                                # the default drive (make run)\n"
+    "python -m curbkit run --data data/drives/mine --semantics lidar --method dbscan",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="curbkit", description=__doc__.splitlines()[0])
-    p.add_argument("-v", "--verbose", action="store_true")
+    p = argparse.ArgumentParser(
+        prog="curbkit",
+        description=__doc__.splitlines()[0],
+        epilog="python -m curbkit <verb> --help shows each verb's options, defaults and examples",
+        formatter_class=_Help,
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging; errors with their traceback")
+    p.add_argument("--version", action="version", version=f"curbkit {__version__}")
     sub = p.add_subparsers(dest="verb", required=True)
 
+    def verb(name: str, **kw) -> argparse.ArgumentParser:
+        examples = "examples:\n  " + EXAMPLES[name].replace("\n", "\n  ")
+        return sub.add_parser(name, formatter_class=_Help, epilog=examples, **kw)
+
     def drive_config(sp):
-        sp.add_argument("--preset", default="default", help="named preset: ci or default")
+        sp.add_argument("--preset", default="default", choices=sorted(PRESETS), help="named preset")
         sp.add_argument("--seed", type=int, default=None, help="random seed (route, sensors, noise)")
         sp.add_argument(
             "--style", default=None, choices=sorted(STYLES), help="the look (curbkit.sim.style; default: default)"
@@ -334,20 +387,20 @@ def build_parser() -> argparse.ArgumentParser:
         )
         sp.add_argument("--no-progress", action="store_true")
 
-    g = sub.add_parser("generate", help="generate a built-in drive")
+    g = verb("generate", help="generate a built-in drive")
     drive_config(g)
     g.add_argument("--out", default=None, help="output directory (default data/drives/<preset>-seed<seed>)")
     g.add_argument("--overwrite", action="store_true", help="replace an existing drive")
     g.set_defaults(func=cmd_generate)
 
-    i = sub.add_parser("info", help="summarise a drive")
-    i.add_argument("drive")
+    i = verb("info", help="summarise a drive")
+    i.add_argument("drive", help="a drive directory, or a name under data/drives (ci-seed0)")
     i.set_defaults(func=cmd_info)
 
-    v = sub.add_parser("visualize", help="write a drive as a rerun recording (.rrd)")
-    v.add_argument("drive")
-    v.add_argument("--out", default=None)
-    v.add_argument("--max-frames", type=int, default=None)
+    v = verb("visualize", help="write a drive as a rerun recording (.rrd)")
+    v.add_argument("drive", help="a drive directory, or a name under data/drives (ci-seed0)")
+    v.add_argument("--out", default=None, help="the recording (default outputs/<drive>.rrd)")
+    v.add_argument("--max-frames", type=int, default=None, help="only the first N camera frames (default all)")
     v.add_argument("--no-progress", action="store_true")
     v.set_defaults(func=cmd_visualize)
 
@@ -355,14 +408,16 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument(
             "--semantics",
             default=None,
-            help="model | oracle | degraded | lidar (the lidar curb detector) | fused (model checked by the lidar); "
-            "run: default model, plus oracle when the drive has label images",
+            choices=SEMANTICS,
+            help="model: the shipped segmenter | oracle: the label images | degraded: labels with errors | "
+            "lidar: the lidar curb detector | fused: model checked by the lidar (associate: default oracle; "
+            "run: default model, plus oracle when the drive has label images)",
         )
         sp.add_argument("--radius-px", type=float, default=None, help="association radius (default 3 px)")
         sp.add_argument("--association-config", default=None, help="YAML overrides of AssociationConfig")
 
-    a = sub.add_parser("associate", help="curb candidates: lidar points on curb pixels, in UTM")
-    a.add_argument("drive")
+    a = verb("associate", help="curb candidates: lidar points on curb pixels, in UTM")
+    a.add_argument("drive", help="a drive directory, or a name under data/drives (ci-seed0)")
     association_options(a)
     a.add_argument("--out", default=None, help="output directory (default outputs/<drive>/associate-<semantics>)")
     add_recording_args(a)
@@ -371,41 +426,47 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_associate)
 
     def cluster_options(sp):
-        sp.add_argument("--method", default=None, help="dbscan | optics | agglomerative | birch")
+        sp.add_argument(
+            "--method", default=None, choices=METHODS, help="clustering method (cluster: default dbscan; run: all four)"
+        )
         sp.add_argument("--cluster-config", default=None, help="YAML overrides of ClusterConfig")
 
-    c = sub.add_parser("cluster", help="curbs: clustering and frame-to-frame association of candidates")
+    c = verb("cluster", help="curbs: clustering and frame-to-frame association of candidates")
     c.add_argument("candidates", help="a candidates.npz of the associate stage")
     cluster_options(c)
-    c.add_argument("--out", default=None, help="output directory (default beside the candidates' directory)")
+    c.add_argument(
+        "--out", default=None, help="output directory (default: cluster-<semantics>-<method> beside the candidates')"
+    )
     add_recording_args(c)
     c.add_argument("--overwrite", action="store_true")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_cluster)
 
-    f = sub.add_parser("filter", help="outlier removal per curb: Delaunay (medial axis) or RANSAC")
+    f = verb("filter", help="outlier removal per curb: Delaunay (medial axis) or RANSAC")
     f.add_argument("curbs", help="a curbs.npz of the cluster stage")
-    f.add_argument("--method", default=None, help="delaunay | ransac (default: the config's, delaunay)")
+    f.add_argument(
+        "--method", default=None, choices=[m for m in FILTERS if m != "none"], help="filter (default: delaunay)"
+    )
     f.add_argument(
         "--filter-config",
         default=None,
         help="YAML overrides of FilterConfig, e.g. 'method: ransac' and 'ransac: {residual_m: 0.1}'",
     )
-    f.add_argument("--out", default=None, help="output directory (default beside the curbs' directory)")
+    f.add_argument("--out", default=None, help="output directory (default: <curbs' directory>-<method> beside it)")
     add_recording_args(f)
     f.add_argument("--overwrite", action="store_true")
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(func=cmd_filter)
 
-    t = sub.add_parser("train", help="train the fisheye segmenter")
+    t = verb("train", help="train the fisheye segmenter")
     t.add_argument("--config", default=None, help="YAML overrides of TrainConfig (curbkit/segmentation/train.py)")
     t.add_argument("--out", default=None, help="run directory (default outputs/segmentation/run); resumes if present")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)
 
-    e = sub.add_parser("evaluate-segmenter", help="pixel accuracy, per-class IoU and mIoU on a drive")
-    e.add_argument("drive")
-    e.add_argument("--checkpoint", default="data/models/segmenter.pt")
+    e = verb("evaluate-segmenter", help="pixel accuracy, per-class IoU and mIoU on a drive")
+    e.add_argument("drive", help="a drive directory, or a name under data/drives (ci-seed0)")
+    e.add_argument("--checkpoint", default=None, help="a segmenter checkpoint (default: the shipped model)")
     e.add_argument("--step", type=int, default=1, help="every step-th image")
     e.add_argument("--out", default=None, help="also write the JSON here")
     e.add_argument("--no-progress", action="store_true")
@@ -416,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--epsg", type=int, default=None, help="the UTM CRS of Odometry poses (e.g. 32633)")
         sp.add_argument("--imu-topic", default=None, help="orientation for NavSatFix poses (sensor_msgs/Imu)")
 
-    im = sub.add_parser(
+    im = verb(
         "import", help="a real ROS 2 bag or an Argoverse 2 log into a drive directory (topics, extrinsics, poses, CRS)"
     )
     im.add_argument("bag", help="rosbag2 directory, .mcap or .db3; or an Argoverse 2 sensor log directory")
@@ -427,9 +488,11 @@ def build_parser() -> argparse.ArgumentParser:
     recording_options(im)
     im.set_defaults(func=cmd_import)
 
-    k = sub.add_parser("kalibr", help="import a Kalibr camchain YAML (any camera model) into a rig file")
+    k = verb("kalibr", help="import a Kalibr camchain YAML (any camera model) into a rig file")
     k.add_argument("camchain", help="Kalibr's camchain.yaml or camchain-imucam.yaml")
-    k.add_argument("--rig", default="data/rig.yaml", help="the rig whose cameras it replaces or extends")
+    k.add_argument(
+        "--rig", default=None, help="the rig whose cameras it replaces or extends (default: the built-in rig)"
+    )
     k.add_argument("--out", required=True, help="the new rig file")
     k.add_argument(
         "--names", nargs="*", default=None, help="CAMCHAIN=RIG pairs (cam0=camera_fl) where rostopics differ"
@@ -437,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--imu-is-base", action="store_true", help="the IMU frame is the base frame (uses T_cam_imu)")
     k.set_defaults(func=cmd_kalibr)
 
-    r = sub.add_parser("run", help="the main job on the built-in drive (or --data DIR)")
+    r = verb("run", help="the main job on the built-in drive (or --data DIR)")
     drive_config(r)
     r.add_argument(
         "--data",
@@ -449,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     association_options(r)
     cluster_options(r)
     r.add_argument("--out", default=None, help="output directory (default outputs/<preset>-seed<seed>)")
-    r.add_argument("--jobs", type=int, default=2, help="worker processes for the clustering/filtering branches")
+    r.add_argument("--jobs", type=int, default=2, help="worker processes for the clustering / filtering branches")
     r.add_argument(
         "--map",
         default=None,

@@ -1,8 +1,10 @@
 """Where drives and outputs live: ``<project>/data/drives`` and ``<project>/outputs``.
 
-The project root is found by walking up from the working directory to the folder that
-holds curbkit's ``pyproject.toml`` (so notebooks, which run in ``notebooks/``, and the CLI
-agree); ``CURBKIT_HOME`` overrides it.
+The project root is ``CURBKIT_HOME`` when set; else the folder holding curbkit's
+``pyproject.toml`` found by walking up from the working directory (so notebooks, which run in
+``notebooks/``, and the CLI agree); else, run from anywhere else, the checkout curbkit itself was
+installed from (``pip install -e .``), so the shipped model and the built-in rig are found
+wherever the command is typed.
 """
 
 from __future__ import annotations
@@ -10,18 +12,34 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["project_root", "drives_dir", "outputs_dir", "drive_dir", "resolve_drive", "parse_drive_name"]
+__all__ = [
+    "project_root",
+    "drives_dir",
+    "outputs_dir",
+    "drive_dir",
+    "resolve_drive",
+    "parse_drive_name",
+    "shipped_model",
+]
 
 
 def project_root() -> Path:
     if os.environ.get("CURBKIT_HOME"):
         return Path(os.environ["CURBKIT_HOME"]).resolve()
     here = Path.cwd().resolve()
-    for d in (here, *here.parents):
+    for d in (here, *here.parents, _CHECKOUT):
         p = d / "pyproject.toml"
         if p.is_file() and 'name = "curbkit"' in p.read_text():
             return d
     return here
+
+
+_CHECKOUT = Path(__file__).resolve().parents[1]  # the folder above the package: a checkout's root
+
+
+def shipped_model() -> Path:
+    """The segmenter checkpoint curbkit ships: ``<project>/data/models/segmenter.pt``."""
+    return project_root() / "data" / "models" / "segmenter.pt"
 
 
 def drives_dir() -> Path:

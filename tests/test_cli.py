@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from curbkit.cli import main
@@ -137,6 +138,41 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     assert time.perf_counter() - t < first / 2
 
 
+def _refused(argv: list[str], capsys=None) -> None:
+    """The command line is refused by argparse (exit 2) before any work, naming the choices."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    if capsys is not None:
+        assert "invalid choice" in capsys.readouterr().err
+
+
+def test_the_cli_follows_conventions(ci_candidates, tmp_path, capsys, monkeypatch):
+    from curbkit import __version__
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"curbkit {__version__}"
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 2)" in text and "(default: default)" in text and "examples:" in text  # defaults, examples
+    _refused(["run", "--preset", "ci", "--method", "dbscn", "--out", str(tmp_path / "never")], capsys)
+    assert not (tmp_path / "never").exists()  # refused before the drive is generated or anything written
+    # drive names resolve, from any directory
+    monkeypatch.chdir(tmp_path)
+    assert main(["info", "ci-seed0"]) == 0 and "preset     ci seed 0" in capsys.readouterr().out
+    from curbkit.paths import shipped_model
+
+    assert shipped_model().is_file()  # the shipped model found from elsewhere too
+    # the stage verbs chain in the layout `run` writes: associate-<sem>/ -> cluster-<sem>-<method>/
+    run = tmp_path / "run"
+    (run / "associate-oracle").mkdir(parents=True)
+    shutil.copy(ci_candidates, run / "associate-oracle" / "candidates.npz")
+    assert main(["cluster", str(run / "associate-oracle" / "candidates.npz"), "--no-progress"]) == 0
+    assert (run / "cluster-oracle-dbscan" / "curbs.npz").is_file()
+
+
 def test_module_entry_point():
     out = subprocess.run([sys.executable, "-m", "curbkit", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "generate" in out.stdout and "run" in out.stdout
@@ -181,7 +217,7 @@ def test_associate_verb(ci_drive_dir, tmp_path):
         "/world/curbs/candidates_accumulated",
     ):
         assert p in paths, p
-    assert main(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)]) == 2
+    _refused(["associate", str(ci_drive_dir), "--semantics", "psychic", "--out", str(out)])
 
 
 def test_cluster_verb(ci_candidates, tmp_path, capsys):
@@ -217,8 +253,8 @@ def test_cluster_verb(ci_candidates, tmp_path, capsys):
         "/events/merges",
     ):
         assert p in paths, p
-    assert main(["cluster", str(ci_candidates), "--method", "kmeans", "--out", str(tmp_path / "x")]) == 2
-    assert "expected one of" in capsys.readouterr().err
+    _refused(["cluster", str(ci_candidates), "--method", "kmeans", "--out", str(tmp_path / "x")], capsys)
+    assert not (tmp_path / "x").exists()
 
 
 def test_filter_verb(ci_candidates, tmp_path, capsys):
@@ -245,8 +281,7 @@ def test_filter_verb(ci_candidates, tmp_path, capsys):
     f = FilteredCurbs.load(tmp_path / "f" / "filtered.npz")
     assert f.meta["method"] == "delaunay" and len(f) > 0
     _rrd_verify(rrd)
-    assert main(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "kalman", "--out", str(tmp_path / "x")]) == 2
-    assert "expected one of" in capsys.readouterr().err
+    _refused(["filter", str(tmp_path / "cl" / "curbs.npz"), "--method", "kalman", "--out", str(tmp_path / "x")], capsys)
 
 
 def test_every_user_facing_error_is_a_curbkit_error(tmp_path, capsys):
