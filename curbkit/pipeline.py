@@ -43,7 +43,7 @@ from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
 from curbkit.config import ConfigError, check_ranges
 from curbkit.io.artifacts import CurbClusters, read_meta
-from curbkit.io.curbmap import export_curbs
+from curbkit.io.curbmap import BUILT_IN_DATUM, POSE_DATUM, export_curbs
 from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import write_curbs_geojson
@@ -277,10 +277,10 @@ def _metrics(
     }
 
 
-def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg: int) -> dict:
-    exports = {
-        k: str(v) for k, v in export_curbs(export_lines(layout, config.main_combination), epsg, layout.root).items()
-    }
+def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg: int, built_in: bool) -> dict:
+    datum = BUILT_IN_DATUM if built_in else POSE_DATUM
+    lines = export_lines(layout, config.main_combination)
+    exports = {k: str(v) for k, v in export_curbs(lines, epsg, layout.root, datum).items()}
     if truth.curbs:
         write_curbs_geojson(layout.reference, truth.reference_lines(), epsg)
         exports["reference"] = str(layout.reference)
@@ -340,6 +340,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
         _check(config, sems)
         truth = _ground_truth(drive, drive_dir, config)
         epsg, n_frames, pose_checks = drive.epsg, len(drive), drive.pose_checks
+        built_in = (drive.manifest or {}).get("generator") == "curbkit built-in drive"
         for sem in sems:
             with clock(f"associate-{sem}"):
                 run_associate(
@@ -360,7 +361,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     for b in branches.values():
         clock.seconds.update(b["seconds"])
     summary = _summary(
-        drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg), clock.seconds
+        drive_dir, layout, sems, frames, rows, branches, _export(layout, config, truth, epsg, built_in), clock.seconds
     )
     summary["poses"] = pose_checks  # out of order (sorted), duplicates and jumps (dropped), counted
     result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary, alignment))

@@ -29,14 +29,18 @@ def _lines():
     return [open_, ring, low]
 
 
-def test_round_trips_to_a_micrometre(tmp_path):
+def test_round_trips_to_the_survey_precision(tmp_path):
     lines = _lines()
     paths = export_curbs(lines, EPSG, tmp_path)
     for key in ("geojson", "geojson_utm", "osm"):
         back = load_curbs(paths[key], EPSG)
         assert [c.id for c in back] == [c.id for c in lines], key
         for a, b in zip(lines, back):
-            assert np.abs(a.points_utm - b.points_utm).max() < 1e-6, key
+            # 1 cm in UTM and height (half of it at most), 1e-7 degrees (under 6 mm at 59 N)
+            assert np.abs(a.points_utm - b.points_utm).max() <= 0.006, key
+    utm = json.loads(paths["geojson_utm"].read_text())
+    xyz = np.array(utm["features"][0]["geometry"]["coordinates"])
+    assert np.array_equal(xyz, np.round(xyz, 2)) and "vertical_datum" in utm
     osm = load_curbs(paths["osm"], EPSG)
     assert [c.properties["lowered"] for c in osm] == [False, False, True]
 

@@ -2,7 +2,8 @@
 
 import json
 
-from shapely.geometry import LineString
+import numpy as np
+from shapely.geometry import LinearRing, LineString
 
 from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive
@@ -45,3 +46,15 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     # no exported curve crosses itself (before filter version 12: 3 of 21 here, hooks and folds)
     tangled = [c.id for c in curves if not LineString(c.points_utm[:, :2]).is_simple]
     assert not tangled
+    # what a map team reads: detection ids, lengths, step heights, support, rings, rounded coordinates, the datum
+    doc = json.loads((out / "curbs_utm.geojson").read_text())
+    assert doc["vertical_datum"].startswith("built-in drive")
+    for f in doc["features"]:
+        p, xyz = f["properties"], np.array(f["geometry"]["coordinates"])
+        assert p["id"].startswith("det_") and p["length_m"] > 0 and p["support_points"] > 0
+        assert p["height_m"] is None or 0 < p["height_m"] < 0.5
+        assert np.allclose(xyz, np.round(xyz, 2))  # 1 cm
+        if p["closed"]:
+            assert LinearRing(xyz[:, :2]).is_ring
+    wgs = json.loads((out / "curbs.geojson").read_text())["features"][0]["geometry"]["coordinates"][0]
+    assert all(len(f"{v:.10f}".rstrip("0").split(".")[1]) <= 7 for v in wgs[:2])  # 1e-7 degrees

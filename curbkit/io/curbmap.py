@@ -5,7 +5,14 @@ named CRS) and Lanelet2-style OSM (``type=curbstone`` line strings, ``subtype`` 
 ``curbs.osm``; ``load_curbs(path, epsg)`` reads any of them (or a supplier's GeoJSON HD map) back
 as :class:`~curbkit.io.hdmap.CurbLine` in UTM, so a user's own map can serve as ground truth.
 
-OSM: nodes carry ``lat``/``lon`` (WGS84, 11 decimals, ~1 µm) and an ``ele`` tag (metres); ways
+Exported maps are rounded to the survey's precision: 1 cm in UTM (2 decimals), 1e-7 degrees
+(about 1 cm) in WGS84, heights to 1 cm.  Heights (the third coordinate, the OSM ``ele``) are those
+of the drive's poses, named in each file's ``vertical_datum`` member: ellipsoidal (WGS84) for a
+recording whose poses come from ``NavSatFix`` altitudes, the generator's vertical frame for the
+built-in drive (:data:`BUILT_IN_DATUM`); RFC 7946 expects ellipsoidal heights, so a file whose
+datum is not says so.
+
+OSM: nodes carry ``lat``/``lon`` (WGS84, 7 decimals) and an ``ele`` tag (metres); ways
 carry ``type=curbstone``, ``subtype=high|low`` and curbkit's ``curbkit:id``; a closed curb repeats
 its first node.  Lanelet2 loads the file with ``lanelet2.io.load(path, UtmProjector(Origin(lat, lon)))``.
 """
@@ -30,7 +37,15 @@ __all__ = [
     "read_lanelet2_osm",
     "load_curbs",
     "export_curbs",
+    "BUILT_IN_DATUM",
+    "POSE_DATUM",
 ]
+
+#: the vertical datum of the built-in drive's heights (its local frame's origin is at height 0)
+BUILT_IN_DATUM = "built-in drive: metres above the generator's vertical origin (not ellipsoidal)"
+#: the vertical datum when nothing more is known: the drive's pose heights
+POSE_DATUM = "the drive's pose heights, metres (ellipsoidal where the poses are NavSatFix altitudes)"
+UTM_DECIMALS, DEGREE_DECIMALS, HEIGHT_DECIMALS = 2, 7, 2
 
 
 def _transformer(src: int, dst: int):
@@ -49,22 +64,21 @@ def from_wgs84(lonlat: np.ndarray, epsg: int) -> np.ndarray:
     return np.column_stack([e, n, lonlat[:, 2] if lonlat.shape[1] > 2 else np.zeros(len(lonlat))])
 
 
-def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
-    """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member), heights in metres."""
+def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int, vertical_datum: str = POSE_DATUM) -> None:
+    """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member; 1e-7 degrees), heights in metres (1 cm)."""
     feats = []
     for c in lines:
         ll = to_wgs84(c.points_utm, epsg)
+        coords = np.column_stack([np.round(ll[:, :2], DEGREE_DECIMALS), np.round(ll[:, 2], HEIGHT_DECIMALS)])
         feats.append(
             {
                 "type": "Feature",
                 "properties": {"id": c.id, "type": "curb", **c.properties},
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [[float(x), float(y), round(float(z), 6)] for x, y, z in ll],
-                },
+                "geometry": {"type": "LineString", "coordinates": coords.tolist()},
             }
         )
-    atomic_write_text(path, json.dumps({"type": "FeatureCollection", "name": "curbs", "features": feats}))
+    doc = {"type": "FeatureCollection", "name": "curbs", "vertical_datum": vertical_datum, "features": feats}
+    atomic_write_text(path, json.dumps(doc))
 
 
 def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> None:
@@ -81,9 +95,15 @@ def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> No
         refs = []
         for lon, lat, z in ll:
             n = ET.SubElement(
-                root, "node", id=str(node_id), visible="true", version="1", lat=f"{lat:.11f}", lon=f"{lon:.11f}"
+                root,
+                "node",
+                id=str(node_id),
+                visible="true",
+                version="1",
+                lat=f"{lat:.{DEGREE_DECIMALS}f}",
+                lon=f"{lon:.{DEGREE_DECIMALS}f}",
             )
-            ET.SubElement(n, "tag", k="ele", v=f"{z:.6f}")
+            ET.SubElement(n, "tag", k="ele", v=f"{z:.{HEIGHT_DECIMALS}f}")
             refs.append(node_id)
             node_id += 1
         if closed:
@@ -161,10 +181,13 @@ def load_curbs(path: str | Path, epsg: int) -> list[CurbLine]:
     return lines
 
 
-def export_curbs(lines: list[CurbLine], epsg: int, dest_dir: str | Path) -> dict[str, Path]:
+def export_curbs(
+    lines: list[CurbLine], epsg: int, dest_dir: str | Path, vertical_datum: str = POSE_DATUM
+) -> dict[str, Path]:
+    """The three deliverable maps of a run, rounded to the survey's precision (module docstring)."""
     dest = Path(dest_dir)
     paths = {"geojson": dest / "curbs.geojson", "geojson_utm": dest / "curbs_utm.geojson", "osm": dest / "curbs.osm"}
-    write_geojson_wgs84(paths["geojson"], lines, epsg)
-    write_curbs_geojson(paths["geojson_utm"], lines, epsg)
+    write_geojson_wgs84(paths["geojson"], lines, epsg, vertical_datum)
+    write_curbs_geojson(paths["geojson_utm"], lines, epsg, UTM_DECIMALS, {"vertical_datum": vertical_datum})
     write_lanelet2_osm(paths["osm"], lines, epsg)
     return paths

@@ -53,11 +53,15 @@ class CurbLine:
         return polyline_length(self.points_utm[:, :2])
 
 
-def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> None:
+def write_curbs_geojson(
+    path: str | Path, curbs: list[CurbLine], epsg: int, decimals: int = 6, extra: dict | None = None
+) -> None:
+    """Curbs as GeoJSON in a named UTM CRS, coordinates rounded to ``decimals`` (metres); ``extra``
+    adds members to the FeatureCollection (e.g. the vertical datum)."""
     features = []
     for c in curbs:
         props = {"id": c.id, "type": "curb", **c.properties}
-        coords = [[round(float(x), 6), round(float(y), 6), round(float(z), 6)] for x, y, z in c.points_utm]
+        coords = np.round(np.asarray(c.points_utm, dtype=np.float64), decimals).tolist()
         features.append(
             {"type": "Feature", "properties": props, "geometry": {"type": "LineString", "coordinates": coords}}
         )
@@ -65,6 +69,7 @@ def write_curbs_geojson(path: str | Path, curbs: list[CurbLine], epsg: int) -> N
         "type": "FeatureCollection",
         "name": "curbs",
         "crs": {"type": "name", "properties": {"name": f"urn:ogc:def:crs:EPSG::{epsg}"}},
+        **(extra or {}),
         "features": features,
     }
     path = Path(path)

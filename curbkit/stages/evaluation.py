@@ -194,36 +194,41 @@ def curves_without_filter(clusters: CurbClusters) -> list[np.ndarray]:
     return out
 
 
+#: exported curve ids: "det" (a detection), never the HD map's "curb_" ids
+DETECTION_ID = "det_{curb:04d}"
+
+
 def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
-    """The curves of a combination as exported lines: one per axis piece, with its properties."""
+    """The curves of a combination as exported lines: one per axis piece (ids ``det_0007``,
+    ``det_0007_1``: detections, not map curbs), with ``curb``, ``piece``, ``closed``, ``lowered``,
+    ``length_m`` (ground plane), ``height_m`` (the curb's measured step, None where not measurable),
+    ``support_points`` (the points behind it) and the filter's ``status``."""
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     if combo.filter == "none":
-        return [
-            CurbLine(f"curb_{i:04d}", c, {"curb": i, "piece": 0})
-            for i, c in enumerate(curves_without_filter(clusters))
-            if len(c) >= 2
-        ]
-    filtered = FilteredCurbs.load(layout.filtered(combo))
+        curves = [[c] for c in curves_without_filter(clusters)]
+        support, status, closed_of = clusters.curbs["points"], None, clusters.curbs["closed"]
+    else:
+        filtered = FilteredCurbs.load(layout.filtered(combo))
+        curves, support = filtered.curves(), filtered.curbs["points_kept"]
+        status, closed_of = filtered.curbs["status"], filtered.curbs["closed"]
     lines = []
-    for i, pieces in enumerate(filtered.curves()):
+    for i, pieces in enumerate(curves):
+        height = float(clusters.curbs["height_m"][i])
         for k, ax in enumerate(pieces):
             if len(ax) < 2:
                 continue
-            closed = bool(filtered.curbs["closed"][i]) and k == 0
-            lines.append(
-                CurbLine(
-                    f"curb_{i:04d}" + (f"_{k}" if k else ""),
-                    ax,
-                    {
-                        "curb": i,
-                        "piece": k,
-                        "lowered": bool(clusters.curbs["lowered"][i]),
-                        "closed": closed,
-                        "points": int(filtered.curbs["points_kept"][i]),
-                        "status": str(filtered.curbs["status"][i]),
-                    },
-                )
-            )
+            props = {
+                "curb": i,
+                "piece": k,
+                "closed": bool(closed_of[i]) and k == 0 and len(ax) > 3,
+                "lowered": bool(clusters.curbs["lowered"][i]),
+                "length_m": round(polyline_length(np.asarray(ax)[:, :2]), 2),
+                "height_m": round(height, 3) if np.isfinite(height) else None,
+                "support_points": int(support[i]),
+            }
+            if status is not None:
+                props["status"] = str(status[i])
+            lines.append(CurbLine(DETECTION_ID.format(curb=i) + (f"_{k}" if k else ""), ax, props))
     return lines
 
 
