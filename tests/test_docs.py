@@ -1,0 +1,76 @@
+"""What the notebooks and the README say a default is, the code has: every "`field` value" or
+"`field` = value" claim about a parameter of curbkit's configuration dataclasses (not a
+before -> after history) is checked against that field's default."""
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from curbkit.algorithms.clustering import AgglomerativeParams, BirchParams, ClusterConfig, DbscanParams, OpticsParams
+from curbkit.algorithms.filtering import DelaunayParams, RansacParams
+from curbkit.segmentation.model import ModelConfig
+from curbkit.segmentation.train import TrainConfig
+from curbkit.sim.config import ErrorConfig, RenderConfig, RouteConfig, SensorConfig
+from curbkit.stages.association import AssociationConfig
+from curbkit.stages.filtering import FilterConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = (
+    DbscanParams,
+    OpticsParams,
+    AgglomerativeParams,
+    BirchParams,
+    ClusterConfig,
+    DelaunayParams,
+    RansacParams,
+    AssociationConfig,
+    FilterConfig,
+    ModelConfig,
+    TrainConfig,
+    RouteConfig,
+    SensorConfig,
+    ErrorConfig,
+    RenderConfig,
+)
+# `name` [=|:] number, unless an arrow follows (a change's history, "0.2 -> 0.05")
+CLAIM = re.compile(r"`(\w+)`\s*(?:=|:)?\s*`?(-?[0-9][0-9.]*[0-9]|-?[0-9])(?![0-9.]*\s*(?:->|→))")
+
+
+def _defaults() -> dict[str, set[float]]:
+    out: dict[str, set[float]] = {}
+    for cls in CONFIGS:
+        for f in dataclasses.fields(cls):
+            value = f.default if f.default is not dataclasses.MISSING else None
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                out.setdefault(f.name, set()).add(float(value))
+    return out
+
+
+def _texts() -> list[tuple[str, str]]:
+    texts = [("README.md", (ROOT / "README.md").read_text())]
+    for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cells = json.loads(nb.read_text())["cells"]
+        texts.append((nb.name, "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")))
+    return texts
+
+
+def _claims() -> list[tuple[str, str, float]]:
+    defaults = _defaults()
+    return [
+        (where, m.group(1), float(m.group(2)))
+        for where, text in _texts()
+        for m in CLAIM.finditer(text)
+        if m.group(1) in defaults
+    ]
+
+
+def test_the_claims_are_found():
+    assert len(_claims()) >= 4  # the check reads something: keep_m, step_side_m, min_step_fit, lidar_range_m, ...
+
+
+@pytest.mark.parametrize("where,name,value", _claims())
+def test_a_stated_default_is_the_codes(where, name, value):
+    assert value in _defaults()[name], f"{where} says `{name}` {value:g}; the code's default is {_defaults()[name]}"
