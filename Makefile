@@ -8,7 +8,7 @@ PRESET ?= default
 SEED   ?= 0
 SUDO   := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test lint format bootstrap system-deps benchmarks notebooks clean
+.PHONY: run test lint format bootstrap system-deps benchmarks notebooks docs clean
 
 run: $(STAMP)
 	$(BIN)/python -m curbkit run --preset $(PRESET) --seed $(SEED)
@@ -52,6 +52,10 @@ benchmarks: $(STAMP)
 
 notebooks: $(STAMP)
 	$(BIN)/jupyter lab notebooks
+
+# the README's picture, from the main job's outputs (run `make run` first)
+docs: $(STAMP)
+	$(BIN)/python docs/figures.py
 
 clean:
 	rm -rf outputs .pytest_cache

@@ -1,6 +1,6 @@
 """curbkit: multi-modal curb detection and filtering (after Das et al., arXiv 2205.07096).
 
-Layers (README "Architecture"; enforced by the import-linter contracts in pyproject.toml):
+Layers (docs/architecture.md; enforced by the import-linter contracts in pyproject.toml):
 ``algorithms`` and ``geometry`` are pure functions on arrays; ``io`` reads and writes the formats
 (bags, maps, rig files, the stages' artifacts); ``stages`` turn artifacts on disk into artifacts on
 disk (caching, resume, progress); ``pipeline`` chains them into the main job; ``cli`` and the

@@ -12,7 +12,7 @@ import yaml
 from curbkit.cli import main
 
 #: cv2.fisheye.projectPoints throughput (1M points, best of 5) on the machine where the main job's
-#: budget was set (README "Projection and semantic association": 8.1 M points/s, the job 195 s)
+#: budget was set (docs/measurements.md "Projection and semantic association": 8.1 M points/s, the job 195 s)
 REFERENCE_PTS_PER_S = 8.1e6
 
 

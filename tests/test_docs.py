@@ -1,4 +1,4 @@
-"""What the notebooks and the README say a default is, the code has: every "`field` value" or
+"""What the notebooks, the README and docs/ say a default is, the code has: every "`field` value" or
 "`field` = value" claim about a parameter of curbkit's configuration dataclasses (not a
 before -> after history) is checked against that field's default."""
 
@@ -51,6 +51,7 @@ def _defaults() -> dict[str, set[float]]:
 
 def _texts() -> list[tuple[str, str]]:
     texts = [("README.md", (ROOT / "README.md").read_text())]
+    texts += [(f"docs/{p.name}", p.read_text()) for p in sorted((ROOT / "docs").glob("*.md"))]
     for nb in sorted((ROOT / "notebooks").glob("*.ipynb")):
         cells = json.loads(nb.read_text())["cells"]
         texts.append((nb.name, "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "markdown")))

@@ -56,7 +56,7 @@ def write_figures(
         lines,
         ax=ax,
         title=f"{sem} semantics, {method}, {filt}: {len(pts):,} points, {len(lines)} curves "
-        f"(ground truth green, detections blue)",
+        f"(ground truth green, points orange, curves black)",
     )
     _save(fig, figdir / "fig1_map.png")
     fig = Figure(figsize=(12, 4))

@@ -394,8 +394,8 @@ def plot_curb_map(
     max_points: int = 150_000,
     origin=None,
 ):
-    """The paper's Fig. 1: the route, the ground-truth curbs (green) and the detections (blue
-    points, and the exported curves in dark blue when given), local metres."""
+    """The paper's Fig. 1: the route (grey), the ground-truth curbs (green), the detected points
+    (orange) and the exported curves (black) when given, local metres."""
     if ax is None:
         _, ax = plt.subplots(figsize=(11, 9))
     o = np.asarray(origin if origin is not None else np.round(trajectory[0], -2) * [1, 1, 0])
@@ -414,10 +414,10 @@ def plot_curb_map(
         )
     if points_utm is not None and len(points_utm):
         q = points_utm[:: max(1, len(points_utm) // max_points)] - o
-        ax.scatter(q[:, 0], q[:, 1], s=0.3, color="tab:blue", zorder=2, label="detected curb points")
+        ax.scatter(q[:, 0], q[:, 1], s=0.3, color="tab:orange", alpha=0.6, zorder=2, label="detected curb points")
     for k, line in enumerate(lines):
         p = np.asarray(line) - o
-        ax.plot(p[:, 0], p[:, 1], "-", color="navy", lw=0.9, zorder=3, label="exported curves" if k == 0 else None)
+        ax.plot(p[:, 0], p[:, 1], "-", color="black", lw=0.9, zorder=3, label="exported curves" if k == 0 else None)
     ax.set_aspect("equal")
     ax.set_xlabel(f"easting - {o[0]:.0f} m")
     ax.set_ylabel(f"northing - {o[1]:.0f} m")
