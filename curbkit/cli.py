@@ -198,6 +198,7 @@ def cmd_run(args) -> int:
         association=_association_config(args),  # a bad config file stops the run here, named
         cluster=_cluster_config(args),
         hdmap=Path(args.map) if args.map else None,
+        viewer="spawn" if args.spawn else args.connect,
     )  # every name and value checked before anything is written
     with OutputLock(out_dir, "the main job"):  # from the import on: one run per output directory
         return _run_main(args, cfg, config, fmt, drive_path, out_dir)
@@ -356,7 +357,8 @@ EXAMPLES = {
     "kalibr": "python -m curbkit kalibr camchain.yaml --out my_rig.yaml --names cam0=camera_fl cam1=camera_fr",
     "run": "python -m curbkit run --preset ci --seed 0          # the main job on the ci drive (minutes)\n"
     "python -m curbkit run                                # the default drive (make run)\n"
-    "python -m curbkit run --data data/drives/mine --semantics lidar --method dbscan",
+    "python -m curbkit run --data data/drives/mine --semantics lidar --method dbscan\n"
+    "python -m curbkit run --preset ci --spawn                # and watch pipeline.rrd in a rerun viewer",
 }
 
 
@@ -519,6 +521,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="your own HD map as ground truth: GeoJSON (LineString [Z], WGS84 or a named UTM CRS) or "
         "Lanelet2 .osm (curbstone / road_border ways); checked for a shift first",
     )
+    r.add_argument(
+        "--connect",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="URL",
+        help="also stream pipeline.rrd to a running rerun viewer (no URL: rerun's local default)",
+    )
+    r.add_argument("--spawn", action="store_true", help="also start a rerun viewer and stream pipeline.rrd to it")
     r.set_defaults(func=cmd_run)
     return p
 

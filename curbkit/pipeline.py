@@ -90,6 +90,7 @@ class PipelineConfig:
     filter: FilterConfig = field(default_factory=FilterConfig)
     report: bool = True
     recording: bool = True
+    viewer: str | None = None  # also stream pipeline.rrd to a viewer: "spawn", or a gRPC URL ("": rerun's default)
     hdmap: Path | None = None  # a user's map (GeoJSON / Lanelet2, curbkit.io.maps) instead of the drive's
 
     def __post_init__(self) -> None:
@@ -384,6 +385,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
                 semantics=source,
                 sources=sems,
                 progress=progress,
+                sink=config.viewer,
             )
     summary["seconds"] = clock.total()
     atomic_write_json(layout.metrics, result.metrics)

@@ -112,7 +112,13 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     report = (tmp_path / "report.md").read_text()
     assert "report/fig1_map.png" in report and "| model | dbscan | delaunay |" in report
     _rrd_verify(tmp_path / "pipeline.rrd")
-    paths = {ch.entity_path for ch in rrc.RrdReader(tmp_path / "pipeline.rrd").stream()}
+    chunks = list(rrc.RrdReader(tmp_path / "pipeline.rrd").stream())
+    paths = {ch.entity_path for ch in chunks}
+    for ch in chunks:  # every plot series on its own timeline: none inherits another's time
+        if ch.entity_path.startswith("/evaluation/"):
+            own = "route_m" if "segment_error" in ch.entity_path else "tolerance_cm"
+            assert set(ch.timeline_names) - {"log_time", "log_tick"} == {own}, ch.entity_path
+    assert "/world/curbs/candidates_by_source/model" not in paths  # the main source's are /world/curbs/candidates
     for p in (
         "/world/hdmap/curbs",
         "/world/trajectory",

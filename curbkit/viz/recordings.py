@@ -10,6 +10,7 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.algorithms.route import route_position
+from curbkit.classes import palette
 from curbkit.geometry.arrays import group_rows
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.io.drive import Drive
@@ -18,6 +19,7 @@ from curbkit.io.records import Combination, EvaluationRow
 from curbkit.viz.rerun_log import (
     CANDIDATES,
     CLUSTERS,
+    FILTERED,
     curb_colors,
     default_blueprint,
     image_path,
@@ -65,6 +67,7 @@ def log_evaluation(
     for r in rows:
         if (r.combination.semantics, r.combination.clustering) != (combo.semantics, combo.clustering):
             continue
+        rec.reset_time()  # each series on its own timeline, none carrying another's time
         for seg in sorted(r.per_segment, key=lambda k: pos.get(k, 0.0)):
             if seg in pos:
                 rec.set_time("route_m", sequence=int(round(pos[seg])))
@@ -72,6 +75,7 @@ def log_evaluation(
                     f"evaluation/segment_error/{r.combination.filter}",
                     rr.Scalars(r.per_segment[seg]["normalized_l2_m"]),
                 )
+        rec.reset_time()
         for at in r.pr_curve:
             rec.set_time("tolerance_cm", sequence=int(round(at.tolerance_m * 100)))
             rec.log(f"evaluation/precision/{r.combination.filter}", rr.Scalars(at.precision))
@@ -80,6 +84,12 @@ def log_evaluation(
 
 
 #: colours of the semantic sources' candidates (``world/curbs/candidates_by_source/<source>``)
+#: the other clustering methods' final curbs in the recording: every n-th point (they are there to compare)
+OTHER_METHODS_EVERY = 4
+#: class id -> RGB for the semantics images (256 entries: 255, unlabeled, and unused ids black)
+PALETTE = np.zeros((256, 3), np.uint8)
+PALETTE[: len(palette())] = palette()
+
 SOURCE_COLORS = {"model": (0, 90, 255), "oracle": (40, 200, 60), "lidar": (255, 140, 0), "fused": (200, 0, 200)}
 
 
@@ -124,8 +134,8 @@ def _log_images(rec, drive: Drive, cands: Candidates, semantics, with_labels: bo
             root = image_path(name)
             rec.log(f"{root}/rgb", rr.Image(im.image).compress(jpeg_quality=85))
             labels = im.labels if semantics is None else semantics(im)
-            if labels is not None:
-                rec.log(f"{root}/semantics", rr.SegmentationImage(labels, opacity=0.35))
+            if labels is not None:  # coloured by class and JPEG-encoded: a tenth of the raw class image
+                rec.log(f"{root}/semantics", rr.Image(PALETTE[labels]).compress(jpeg_quality=80))
             mine = rows[cands.camera[rows] == cams.index(name)] if name in cams else rows[:0]
             rec.log(f"{root}/candidates", rr.Points2D(cands.uv[mine], colors=[(0, 90, 255)], radii=2.5))
 
@@ -140,13 +150,14 @@ def _log_results(
         p = layout.curbs(sem, m)
         if p.exists():
             cl = clusters if m == method else CurbClusters.load(p)
+            every = 1 if m == method else OTHER_METHODS_EVERY  # the other methods for comparison: thinned
             log_points_world(
                 rec,
                 f"{CLUSTERS}_final/{m}",
-                cl.points_utm,
+                cl.points_utm[::every],
                 origin,
-                colors=curb_colors(cl.curb),
-                radii=0.04,
+                colors=curb_colors(cl.curb[::every]),
+                radii=0.04 * np.sqrt(every),
                 static=True,
             )
     pts = clusters.points_utm  # the main combination's points
@@ -180,9 +191,14 @@ def write_pipeline_recording(
     image_every: int = 10,
     progress: bool = True,
     path: str | Path | None = None,
+    sink=None,
 ) -> Path:
     """Every stage of the main job in one recording (``pipeline.rrd``), from the artifacts of the
-    run (so it is complete however many stages a re-run reused):
+    run (so it is complete however many stages a re-run reused); ``sink`` also streams it to a
+    viewer (:func:`curbkit.viz.observer.recording`).  Only the main combination shows in the 3-D
+    view at first: the other methods' curbs (thinned to every :data:`OTHER_METHODS_EVERY`-th
+    point), the other filter, the candidates by source and the error colouring are one click away.
+    Semantics are logged as class-coloured JPEGs.
 
     * static: rig, trajectory, HD-map curbs (green);
     * per frame (timeline ``frame``): the pose, the main semantics' candidates, the main method's
@@ -200,9 +216,16 @@ def write_pipeline_recording(
     cands = Candidates.load(layout.candidates(combo.semantics))
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     path = Path(path) if path else layout.recording
-    with recording(path, "curbkit", pipeline_blueprint(list(drive.rig.cameras))) as rec:
+    hidden = [f"{CLUSTERS}_final/{m}" for m in methods if m != combo.clustering]
+    hidden += [f"{FILTERED}/{f}" for f in ("delaunay", "ransac") if f != combo.filter]
+    hidden += [f"{CANDIDATES}_by_source", "world/evaluation/error"]
+    with recording(path, "curbkit", pipeline_blueprint(list(drive.rig.cameras), hidden), sink=sink) as rec:
         log_drive_static(rec, drive)
-        others = {k: Candidates.load(layout.candidates(k)) for k in sources if layout.candidates(k).exists()}
+        others = {  # the main semantics' candidates are CANDIDATES already
+            k: Candidates.load(layout.candidates(k))
+            for k in sources
+            if k != combo.semantics and layout.candidates(k).exists()
+        }
         _log_frames(rec, drive, cands, clusters, progress, others)
         if drive.rig.cameras:
             _log_images(rec, drive, cands, semantics, combo.semantics == "oracle", image_every)

@@ -83,13 +83,20 @@ def image_path(camera: str) -> str:
 
 @contextmanager
 def recording(
-    path: str | Path, application_id: str = "curbkit", blueprint: rrb.Blueprint | None = None
+    path: str | Path, application_id: str = "curbkit", blueprint: rrb.Blueprint | None = None, sink=None
 ) -> Iterator[rr.RecordingStream]:
     """A recording streamed to ``path`` (written atomically: to a partial file unique to the process,
-    renamed on success, removed on failure)."""
+    renamed on success, removed on failure) and, with ``sink``, to a viewer as well: ``"spawn"``
+    starts one, any other string is the gRPC URL of a running one ("" its default)."""
     with atomic_path(path, ".rrd") as tmp:
         rec = rr.RecordingStream(application_id)
-        rec.save(tmp, default_blueprint=blueprint)
+        if sink is None:
+            rec.save(tmp, default_blueprint=blueprint)
+        else:
+            if sink == "spawn":
+                rr.spawn(connect=False)
+            viewer = rr.GrpcSink(sink) if sink not in ("spawn", "") else rr.GrpcSink()
+            rec.set_sinks(rr.FileSink(tmp), viewer, default_blueprint=blueprint)
         try:
             yield rec
             rec.flush()
@@ -109,8 +116,9 @@ def default_blueprint(cameras: list[str]) -> rrb.Blueprint:
     )
 
 
-def pipeline_blueprint(cameras: list[str]) -> rrb.Blueprint:
-    """The main job's recording: the world, the cameras, and the evaluation plots."""
+def pipeline_blueprint(cameras: list[str], hidden=()) -> rrb.Blueprint:
+    """The main job's recording: the world, the cameras, and the evaluation plots; the entities
+    ``hidden`` start switched off in the 3-D view (one click in the viewer's tree shows them)."""
     views = [rrb.Spatial2DView(name=c, origin=image_path(c)) for c in cameras]
     plots = rrb.Tabs(
         rrb.TimeSeriesView(name="error per segment along the route", origin="evaluation/segment_error"),
@@ -119,7 +127,11 @@ def pipeline_blueprint(cameras: list[str]) -> rrb.Blueprint:
     )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="world", origin=WORLD), rrb.Vertical(*views, plots), column_shares=[3, 2]
+            rrb.Spatial3DView(
+                name="world", origin=WORLD, overrides={p: rrb.EntityBehavior(visible=False) for p in hidden}
+            ),
+            rrb.Vertical(*views, plots),
+            column_shares=[3, 2],
         ),
         collapse_panels=True,
     )
