@@ -28,6 +28,7 @@ processes: cluster -> filter -> evaluate) -> export -> tables -> report -> recor
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import os
 import threading
@@ -39,9 +40,10 @@ from pathlib import Path
 from joblib import Parallel, delayed
 from tqdm.auto import tqdm
 
+from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
-from curbkit.config import ConfigError, check_ranges
+from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.io.artifacts import CurbClusters, read_meta
 from curbkit.io.curbmap import BUILT_IN_DATUM, POSE_DATUM, export_curbs
 from curbkit.io.drive import Drive, DriveError
@@ -259,6 +261,8 @@ def _metrics(
         "normalized_l2_manual_m",
     )
     return {
+        "curbkit_version": __version__,
+        "config": json.loads(json.dumps(to_dict(config), default=str)),  # what ran, once (the report quotes it)
         "main": main.to_json(per_segment=False),
         "main_combination": dict(zip(("semantics", "clustering", "filter"), config.main)),
         "evaluated": evaluated,
@@ -366,7 +370,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     )
     summary["poses"] = pose_checks  # out of order (sorted), duplicates and jumps (dropped), counted
     result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary, alignment))
-    write_tables(layout, rows, evaluated=result.evaluated)
+    write_tables(layout, rows, evaluated=result.evaluated, main=config.main_combination)
     summary["seconds"] = clock.total()
     if config.report and result.evaluated:
         with clock("report"):

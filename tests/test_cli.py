@@ -110,7 +110,7 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     assert (m["main_combination"]["semantics"], m["main"]["filter"]) == ("model", "delaunay")
     assert m["summary"]["frames"]["model"]["frames_read"] > 0
     report = (tmp_path / "report.md").read_text()
-    assert "report/fig1_map.png" in report and "| model | dbscan | delaunay |" in report
+    assert "report/fig1_map.png" in report and "| ★ model | dbscan | delaunay |" in report
     _rrd_verify(tmp_path / "pipeline.rrd")
     chunks = list(rrc.RrdReader(tmp_path / "pipeline.rrd").stream())
     paths = {ch.entity_path for ch in chunks}

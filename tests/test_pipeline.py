@@ -33,8 +33,11 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
     assert rows["delaunay"].detections < rows["none"].detections
     assert rows["delaunay"].points.at(0.2).precision > rows["none"].points.at(0.2).precision
     table = (out / "table2.md").read_text()
-    assert table.count("| oracle | dbscan |") == 3
+    assert table.count(" oracle | dbscan |") == 3 and "| ★ oracle | dbscan | delaunay |" in table  # main marked
+    assert "| paper (real data) | dbscan | delaunay | 14.753 |" in table and "↓" in table
     saved = json.loads((out / "metrics.json").read_text())
+    assert saved["curbkit_version"] and saved["config"]["main"] == ["oracle", "dbscan", "delaunay"]
+    assert str(tmp_path) not in (out / "report.md").read_text()  # relative paths: the report reads anywhere
     assert saved["combinations"] == [r.to_json() for r in result.rows]
     # the exported map is the main combination's curves, and it reads back in the drive's CRS
     with Drive.open(ci_drive_dir) as d:

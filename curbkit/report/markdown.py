@@ -3,6 +3,7 @@ key plots as PNG (``report/``), written from ``metrics.json``'s content and the 
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -144,18 +145,26 @@ def _main_md(metrics: dict, combo: Combination) -> list[str]:
         ("height p95 (m)", "height_p95_m"),
         ("3-D distance median (m)", "distance_median_m"),
         ("3-D distance p95 (m)", "distance_p95_m"),
-        ("Chamfer, whole set (m²)", "chamfer_m2"),
     ):
         lines.append(f"| {label} | {_fmt(m[k])} | {_fmt(m['curve_' + k])} |")
     return lines + [
         f"| normalized L2 (m) | {_fmt(m['normalized_l2_manual_m'])} | |",
-        f"| Chamfer, automatic association (mean / median over curbs, m²) | "
+        f"| Chamfer (the paper's equation 4 per curb, automatic association; mean / median over curbs, m²) | "
         f"{_fmt(m['chamfer_auto_m2'], '.4f')} / {_fmt(m['chamfer_auto_median_m2'], '.4f')} | |",
+        "",
+        "Another distance, not the paper's: the whole-set Chamfer (every detection against the whole "
+        f"reference at once) is {_fmt(m['chamfer_m2'], '.4f')} m² for the points and "
+        f"{_fmt(m['curve_chamfer_m2'], '.4f')} m² for the curves.",
         "",
         f"Best combination by F1@0.2: {best['semantics']}/{best['clustering']}/{best['filter']} "
         f"(F1 {best['f1@0.2']:.3f}, precision@0.2 {best['precision@0.2']:.3f}, "
         f"completeness {best['completeness']:.3f}).",
     ]
+
+
+def _relative(path: str, root: Path) -> str:
+    """``path`` relative to the run's folder (so the report reads the same wherever the run is)."""
+    return os.path.relpath(path, root)
 
 
 def write_report(
@@ -173,8 +182,9 @@ def write_report(
     lines = [
         f"# curbkit report: {Path(s['drive']).name}",
         "",
-        f"Drive `{s['drive']}`, outputs `{s['out']}`; semantics {', '.join(s['semantics'])}; "
-        f"{s.get('seconds', 0):.0f} s for this run (finished stages are reused).",
+        f"Drive `{_relative(s['drive'], layout.root)}`; semantics {', '.join(s['semantics'])}; curbkit "
+        f"{metrics.get('curbkit_version', '?')}. What ran, and each stage's seconds: `metrics.json` "
+        "(`config`, `summary.seconds`).",
         "",
         *_counts_md(s),
         *_main_md(metrics, combo),
@@ -187,7 +197,7 @@ def write_report(
         "",
         "## Table II",
         "",
-        table_markdown(rows),
+        table_markdown(rows, main=combo),
         "",
         "![Table II](report/table2.png)",
         "",
