@@ -521,15 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="your own HD map as ground truth: GeoJSON (LineString [Z], WGS84 or a named UTM CRS) or "
         "Lanelet2 .osm (curbstone / road_border ways); checked for a shift first",
     )
-    r.add_argument(
-        "--connect",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="URL",
-        help="also stream pipeline.rrd to a running rerun viewer (no URL: rerun's local default)",
-    )
-    r.add_argument("--spawn", action="store_true", help="also start a rerun viewer and stream pipeline.rrd to it")
+    add_recording_args(r, to_file=False, what="pipeline.rrd as it is written")
     r.set_defaults(func=cmd_run)
     return p
 

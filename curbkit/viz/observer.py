@@ -56,19 +56,21 @@ class RerunObserver:
         log_training_step(self.rec, entry)
 
 
-def add_recording_args(parser) -> None:
-    """``--rrd FILE`` / ``--connect [URL]`` / ``--spawn``: where a verb's recording goes (none: no recording)."""
+def add_recording_args(parser, to_file: bool = True, what: str = "the recording") -> None:
+    """``--rrd FILE`` (with ``to_file``) / ``--connect [URL]`` / ``--spawn``: where a verb's recording
+    goes (none: no recording); ``what`` names it in the help (``run``: pipeline.rrd, always written)."""
     g = parser.add_mutually_exclusive_group()
-    g.add_argument("--rrd", default=None, metavar="FILE", help="write a rerun recording of the stage to FILE")
+    if to_file:
+        g.add_argument("--rrd", default=None, metavar="FILE", help="write a rerun recording of the stage to FILE")
     g.add_argument(
         "--connect",
         nargs="?",
         const="",
         default=None,
         metavar="URL",
-        help="stream the recording to a running rerun viewer (default URL: rerun's local viewer)",
+        help=f"stream {what} to a running rerun viewer (default URL: rerun's local viewer)",
     )
-    g.add_argument("--spawn", action="store_true", help="start a rerun viewer and stream the recording to it")
+    g.add_argument("--spawn", action="store_true", help=f"start a rerun viewer and stream {what} to it")
 
 
 @contextmanager
