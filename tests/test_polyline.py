@@ -102,7 +102,7 @@ def test_self_crossings_finds_a_loop_and_nothing_on_a_simple_line():
     # along x to 5, a loop up and back down across the line, then on along x
     loop = np.vstack([np.column_stack([x[:51], 0 * x[:51]]), [[5.5, 0.5], [5.0, 1.0], [4.5, 0.5], [4.8, -0.5]]])
     line = _flat(np.vstack([loop, np.column_stack([x[55:], np.full(46, -0.5)])]))
-    pairs, at, _ = self_crossings(line)
+    pairs, at, _, _ = self_crossings(line)
     assert len(pairs) == 1
     np.testing.assert_allclose(at[0], [4.65, 0.0], atol=1e-9)
     assert LineString(line[:, :2]).is_simple is False
@@ -148,3 +148,28 @@ def test_trim_hooks_cuts_a_fold_back_but_not_a_corner():
     np.testing.assert_array_equal(trim_hooks(corner), corner)
     short = hooked[-12:]  # shorter than the end and the body: left as it is
     np.testing.assert_array_equal(trim_hooks(short), short)
+
+
+def test_remove_loops_keeps_the_long_way_round():
+    # an open near-circle whose ends run past each other: the tails go, the 60 m loop stays
+    th = np.linspace(0, 2 * np.pi + 0.2, 60)
+    circle = _flat(np.column_stack([10 * np.cos(th), 10 * np.sin(th)]))
+    out = remove_loops(circle)
+    assert LineString(out[:, :2]).is_simple and polyline_length(out[:, :2]) > 55
+    # a ring on coarse segments: the lengths are measured to the crossing, so the small lobe goes
+    ring = _flat([[0, 0.2], [10, -2], [10, 2], [0, -0.2], [-0.2, 0]])
+    kept = remove_loops(ring, closed=True)
+    assert LinearRing(kept[:, :2]).is_simple and LinearRing(kept[:, :2]).length > 20
+    # a ring given with its first vertex repeated is the same ring
+    square = _flat([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]])
+    np.testing.assert_array_equal(remove_loops(square, closed=True)[:, :2], square[:4, :2])
+    # a curve with a loop at every turn (a prolate trochoid, 9 loops): every one removed
+    t = np.linspace(0, 20 * np.pi, 2000)
+    trochoid = _flat(np.column_stack([0.5 * t + 2 * np.cos(t), 2 * np.sin(t)]))
+    assert len(self_crossings(trochoid)[0]) == 9
+    assert LineString(remove_loops(trochoid)[:, :2]).is_simple
+
+
+def test_trim_hooks_on_a_coarse_line():
+    coarse = _flat([[0, 0], [3, 0], [6, 0], [6.5, 0], [6.5, 0.5], [6.2, 0.5]])
+    np.testing.assert_allclose(trim_hooks(coarse)[-1, :2], [6.5, 0.0])

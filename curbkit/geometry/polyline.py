@@ -77,17 +77,28 @@ def polyline_length(line: np.ndarray) -> float:
     return float(segment_lengths(line).sum())
 
 
-def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _distinct(line: np.ndarray, closed: bool) -> np.ndarray:
+    """The line without consecutive repeated vertices (and, closed, without a last vertex repeating the first)."""
+    keep = np.ones(len(line), bool)
+    keep[1:] = np.any(np.diff(line[:, :2], axis=0) != 0, axis=1)
+    line = line[keep]
+    if closed and len(line) > 1 and np.array_equal(line[0, :2], line[-1, :2]):
+        line = line[:-1]
+    return line
+
+
+def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Where a polyline crosses itself in the ground plane: segment pairs ``(i, j)``, ``i < j``, not
     neighbours (segment ``k`` runs from vertex ``k`` to ``k + 1``; a closed line's last segment
-    returns to vertex 0), their crossing points (K, 2) and the position on segment ``i`` (K,).
-    Candidate pairs come from a k-d tree over the segments' midpoints, so the cost grows with the
-    number of vertices, not its square."""
+    returns to vertex 0), their crossing points (K, 2) and the positions on segments ``i`` and
+    ``j`` (K,), 0..1.  Candidate pairs come from a k-d tree over the segments' midpoints, so the
+    cost grows with the number of vertices, not its square.  Give the line without repeated
+    vertices (:func:`remove_loops` removes them)."""
     xy = np.asarray(line, dtype=np.float64)[:, :2]
     if closed and len(xy) > 2:
         xy = np.vstack([xy, xy[:1]])
     n = len(xy) - 1
-    empty = (np.zeros((0, 2), np.int64), np.zeros((0, 2)), np.zeros(0))
+    empty = (np.zeros((0, 2), np.int64), np.zeros((0, 2)), np.zeros(0), np.zeros(0))
     if n < 3:
         return empty
     a, d = xy[:-1], np.diff(xy, axis=0)
@@ -97,7 +108,8 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
         return empty
     pairs = np.sort(pairs, axis=1)
     i, j = pairs[:, 0], pairs[:, 1]
-    apart = (j - i > 1) & ~(closed & (i == 0) & (j == n - 1))
+    ends_meet = closed or bool(np.array_equal(xy[0], xy[-1]))  # the first and last segments share a vertex
+    apart = (j - i > 1) & ~(ends_meet & (i == 0) & (j == n - 1))
     i, j = i[apart], j[apart]
     r, q = d[i], d[j]
     w = a[j] - a[i]
@@ -108,31 +120,39 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     u = (w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]) / den
     hit = ok & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
     order = np.lexsort((j[hit], i[hit]))
-    i, j, t = i[hit][order], j[hit][order], t[hit][order]
-    return np.column_stack([i, j]), a[i] + t[:, None] * r[hit][order], t
+    i, j, t, u = i[hit][order], j[hit][order], t[hit][order], u[hit][order]
+    return np.column_stack([i, j]), a[i] + t[:, None] * r[hit][order], t, u
 
 
-def remove_loops(line: np.ndarray, closed: bool = False, max_iterations: int = 100) -> np.ndarray:
-    """The polyline with every loop it makes by crossing itself cut out at the crossing (the
-    shorter way round: for an open line the stretch between the two visits, for a closed one
-    whichever of the two rings is shorter).  The crossing becomes a vertex; its height is
-    interpolated on the first segment.  A line that does not cross itself is returned as it is."""
-    line = np.asarray(line, dtype=np.float64)
-    for _ in range(max_iterations):
-        pairs, at, t = self_crossings(line, closed)
+def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
+    """The polyline with every loop it makes by crossing itself cut out at the crossing, the
+    shorter way round (lengths measured to the crossing itself): on an open line either the
+    stretch between the two visits or the two tails beyond them (a line whose ends run past each
+    other keeps its loop, first and last vertex at the crossing); on a closed one whichever of
+    the two rings is shorter.  The crossing becomes a vertex, its height interpolated on the first
+    segment.  Repeated vertices are dropped first; a line that does not cross itself is returned
+    as it is otherwise."""
+    line = _distinct(np.asarray(line, dtype=np.float64), closed)
+    for _ in range(len(line)):  # every pass removes at least one vertex
+        pairs, at, t, u = self_crossings(line, closed)
         if len(pairs) == 0:
             break
-        s = cumulative_length(np.vstack([line, line[:1]]) if closed else line)
-        inner = s[pairs[:, 1]] - s[pairs[:, 0] + 1]
-        outer = s[-1] - inner if closed else np.full(len(inner), np.inf)
-        k = int(np.argmin(np.minimum(inner, outer)))
-        i, j = pairs[k]
-        cross = line[i] + t[k] * (line[(i + 1) % len(line)] - line[i])
+        ring = np.vstack([line, line[:1]]) if closed else line
+        s, seg = cumulative_length(ring), segment_lengths(ring)
+        i, j = pairs[:, 0], pairs[:, 1]
+        inner = (1 - t) * seg[i] + (s[j] - s[i + 1]) + u * seg[j]
+        other = s[-1] - inner if closed else s[i] + t * seg[i] + (s[-1] - s[j + 1]) + (1 - u) * seg[j]
+        k = int(np.argmin(np.minimum(inner, other)))
+        ik, jk = pairs[k]
+        cross = line[ik] + t[k] * (ring[ik + 1] - line[ik])
         cross[:2] = at[k]
-        if inner[k] <= outer[k]:  # cut out the stretch between the two visits
-            line = np.vstack([line[: i + 1], cross[None], line[j + 1 :]])
-        else:  # a ring whose other way round is the loop: keep the stretch between the visits
-            line = np.vstack([cross[None], line[i + 1 : j + 1]])
+        if inner[k] <= other[k]:  # cut out the stretch between the two visits
+            line = np.vstack([line[: ik + 1], cross[None], line[jk + 1 :]])
+        elif closed:  # the other way round is the loop: keep the stretch between the visits
+            line = np.vstack([cross[None], line[ik + 1 : jk + 1]])
+        else:  # the ends ran past each other: drop the tails, keep the loop from crossing to crossing
+            line = np.vstack([cross[None], line[ik + 1 : jk + 1], cross[None]])
+        line = _distinct(line, closed)
     return line
 
 
@@ -154,17 +174,16 @@ def _trim_end(line: np.ndarray, end_m: float, body_m: float, max_turn_deg: float
     if len(line) < 3 or s[-1] <= end_m + body_m:
         return line
     from_end = s[-1] - s
-    body = line[(from_end >= end_m) & (from_end <= end_m + body_m), :2]
-    chord = body[-1] - body[0] if len(body) >= 2 else np.zeros(2)
+    # the chord over [end_m, end_m + body_m] from the end, its ends interpolated (coarse lines too)
+    at = s[-1] - np.array([end_m + body_m, end_m])
+    chord = np.array([np.interp(at, s, line[:, k]) for k in (0, 1)]).T
+    chord = chord[1] - chord[0]
     if np.linalg.norm(chord) < 1e-6:
         return line
     seg = np.diff(line[:, :2], axis=0)
     length = np.linalg.norm(seg, axis=1)
-    turned = (
-        (from_end[:-1] < end_m)
-        & (length > 1e-9)
-        & (seg @ chord < np.cos(np.radians(max_turn_deg)) * length * np.linalg.norm(chord))
-    )
+    cos_max = np.cos(np.radians(max_turn_deg))
+    turned = (from_end[:-1] < end_m) & (length > 1e-9) & (seg @ chord < cos_max * length * np.linalg.norm(chord))
     return line[: int(np.flatnonzero(turned)[0]) + 1] if turned.any() else line
 
 

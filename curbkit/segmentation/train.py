@@ -35,7 +35,13 @@ from curbkit.observer import NULL_OBSERVER, StageObserver
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.segmentation import SegmenterError
 from curbkit.segmentation.data import Augment, build_cache, class_frequencies, load_cache
-from curbkit.segmentation.model import BACKBONES, CurbSegNet, ModelConfig, load_imagenet_lite0
+from curbkit.segmentation.model import (
+    BACKBONES,
+    CurbSegNet,
+    ModelConfig,
+    imagenet_lite0_path,
+    load_imagenet_lite0,
+)
 
 __all__ = [
     "TrainConfig",
@@ -248,7 +254,8 @@ def _resume(ckpt: Path, cfg: TrainConfig, model: torch.nn.Module, opt) -> tuple[
     step, history = 0, []
     if ckpt.exists():
         _, state = load_model(ckpt)
-        if json.loads(state["train_config"]) != to_dict(cfg):
+        saved = apply_overrides(TrainConfig(), json.loads(state["train_config"]))  # fields added since: defaults
+        if to_dict(saved) != to_dict(cfg):
             raise SegmenterError(f"{ckpt}: was trained with a different config; use another output directory")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
@@ -293,6 +300,12 @@ def train(
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = _device()
+    if cfg.pretrained:  # before minutes of caching: the weights exist and fit the backbone
+        if cfg.model.backbone != "lite0":
+            raise SegmenterError(
+                f"pretrained: ImageNet weights are for the 'lite0' backbone, not '{cfg.model.backbone}'"
+            )
+        imagenet_lite0_path()
     tr_img, tr_lab, va_img, va_lab = _load_images(cfg, progress)
     w = _class_weights(tr_lab)
     weights = torch.tensor(w, dtype=torch.float32, device=device) if cfg.loss != "ce" else None

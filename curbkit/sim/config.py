@@ -71,6 +71,8 @@ class RenderConfig:
     def __post_init__(self) -> None:
         if self.style not in STYLES:
             raise ConfigError(f"field 'render.style': '{self.style}' is not a style; expected one of {sorted(STYLES)}")
+        if self.style_seed < 0:
+            raise ConfigError(f"field 'render.style_seed': expected an integer >= 0, got {self.style_seed}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ConfigError(f"field 'render.jpeg_quality': expected 1..100, got {self.jpeg_quality}")
 

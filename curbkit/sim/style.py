@@ -101,7 +101,7 @@ def _grey(rng: np.random.Generator, lo: float, hi: float, warmth: float = 0.04) 
 
 def _camera(rng: np.random.Generator, wb: float, blur: tuple[float, float], jpeg: tuple[int, int]) -> dict:
     return {
-        "white_balance": tuple(float(x) for x in np.exp(rng.normal(0, wb, 3)) / np.exp(rng.normal(0, wb, 3)).mean()),
+        "white_balance": tuple(float(x) for x in (lambda g: g / g.mean())(np.exp(rng.normal(0, wb, 3)))),
         "exposure": float(np.exp(rng.normal(0, 0.25))),
         "gamma": float(rng.uniform(1.8, 2.6)),
         "saturation": float(rng.uniform(0.6, 1.3)),
@@ -217,6 +217,8 @@ def appearance(style: str = "default", seed: int = 0) -> Appearance:
     """The look that ``seed`` draws from the named ``style`` (the same pair, the same look)."""
     if style not in STYLES:
         raise ValueError(f"style '{style}': expected one of {sorted(STYLES)}")
+    if int(seed) < 0:
+        raise ValueError(f"style seed {seed}: expected an integer >= 0")
     draw = STYLES[style]
     if draw is None:
         return Appearance(style=style, seed=int(seed))

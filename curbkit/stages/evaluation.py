@@ -206,7 +206,8 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     if combo.filter == "none":
         curves = [[c] for c in curves_without_filter(clusters)]
-        support, status, closed_of = clusters.curbs["points"], None, clusters.curbs["closed"]
+        support, status = clusters.curbs["points"], None
+        closed_of = np.array([len(c) > 3 and np.array_equal(c[0], c[-1]) for (c,) in curves])  # the path's own ring
     else:
         filtered = FilteredCurbs.load(layout.filtered(combo))
         curves, support = filtered.curves(), filtered.curbs["points_kept"]
