@@ -116,7 +116,9 @@ semantics + DBSCAN: curves crossing themselves 16 / 9 / 24 -> 0; curves' lateral
 0.143 / 0.251 -> 0.112 / 0.137 / 0.210 m (medians unchanged, 0.034 / 0.040 / 0.033); points'
 precision@0.2 0.928 / 0.903 / 0.931 -> 0.929 / 0.904 / 0.932, completeness 0.906 / 0.945 / 0.859
 -> 0.905 / 0.943 / 0.854.  Real-like study: 0.834 / 0.687 / 0.752 -> 0.853 / 0.682 / 0.756, 0
-emptied, axis error 1.34 -> 1.36 m.
+emptied, axis error 1.34 -> 1.36 m.  Version 13 (loop lengths to the crossing itself, the long way
+round kept): p95 0.112 / 0.139 / 0.214 m, precision@0.2 0.929 / 0.903 / 0.932, completeness
+0.904 / 0.944 / 0.855, still no curve crossing itself.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
