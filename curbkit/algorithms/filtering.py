@@ -102,7 +102,8 @@ seed 4 0.865 / 0.941, 0.052 / 0.201 -> 0.903 / 0.945, 0.041 / 0.143; seed 5 0.92
 completeness (0.385 -> 0.486) and loses curve accuracy (lateral median 0.072 -> 0.083 m), the fused
 source gains completeness (0.650 -> 0.767) at a lower point precision (0.936 -> 0.877).
 
-**A simple curve** (since filter version 12; 13 measures each loop to the crossing itself and keeps the long way round).  Every step after the Voronoi path can fold the
+**A simple curve** (since filter version 12; 13 measures each loop to the crossing itself and
+keeps the long way round).  Every step after the Voronoi path can fold the
 axis over itself: the path's ends run into the band's corners, centring and the step line shift
 vertices across the axis by up to ``step_search_m``, and at a tight bend or a noisy end two such
 shifts cross; the extension adds a vertex up to ``extend_m`` ahead.  On seed 5 24 of 104 curves
