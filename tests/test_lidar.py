@@ -189,7 +189,7 @@ def test_a_drive_without_cameras_is_mapped_with_the_lidar(tiny_drive_dir, tmp_pa
     assert m["summary"]["frames"]["lidar"]["candidates"] > 0
     for name in ("table2.md", "curbs.geojson", "report.md", "pipeline.rrd"):
         assert (out / name).is_file(), name
-    assert "| lidar | dbscan | delaunay |" in (out / "table2.md").read_text()
+    assert "| ★ lidar | dbscan | delaunay |" in (out / "table2.md").read_text()  # the main combination, starred
 
 
 def test_range_scores_per_bin():
