@@ -34,6 +34,17 @@ __all__ = ["Appearance", "DEFAULT_LOOK", "STYLES", "HELD_OUT", "TRAINING_STYLES"
 CURB_MATERIALS = ("concrete", "granite", "painted")
 
 
+def sun_vector(azimuth_rad: float, elevation_rad: float) -> np.ndarray:
+    """The unit vector towards a sun at that azimuth (from +x, counter-clockwise) and elevation."""
+    return np.array(
+        [
+            np.cos(elevation_rad) * np.cos(azimuth_rad),
+            np.cos(elevation_rad) * np.sin(azimuth_rad),
+            np.sin(elevation_rad),
+        ]
+    )
+
+
 @dataclass(frozen=True)
 class Appearance:
     """One drive's realised look (every number a value, not a range); the defaults are ``default``'s."""
@@ -73,8 +84,7 @@ class Appearance:
         """The unit vector towards the sun: the style's where it sets one, else the world's."""
         if self.sun_azimuth_deg is None or self.sun_elevation_deg is None:
             return np.asarray(world_sun, dtype=np.float64)
-        az, el = np.radians(self.sun_azimuth_deg), np.radians(self.sun_elevation_deg)
-        return np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        return sun_vector(np.radians(self.sun_azimuth_deg), np.radians(self.sun_elevation_deg))
 
     def class_gain(self, num_classes: int) -> np.ndarray:
         """(num_classes, 3) float32: the albedo gain of every class id."""

@@ -21,6 +21,7 @@ from shapely.geometry.polygon import orient
 
 from curbkit.classes import CLASS_ID
 from curbkit.sim.config import RouteConfig
+from curbkit.sim.style import sun_vector
 
 __all__ = ["Terrain", "RoutePlan", "CurbSegment", "World", "plan_route", "build_world"]
 
@@ -467,7 +468,7 @@ def build_world(cfg: RouteConfig, rng: np.random.Generator) -> World:
 
     verts, faces, cls, alb = mesh.arrays()
     sun_az, sun_el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(25, 55))
-    sun = np.array([np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)])
+    sun = sun_vector(sun_az, sun_el)
     return World(
         plan=plan,
         terrain=terrain,
