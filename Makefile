@@ -53,9 +53,11 @@ benchmarks: $(STAMP)
 notebooks: $(STAMP)
 	$(BIN)/jupyter lab notebooks
 
-# the README's picture, from the main job's outputs (run `make run` first)
+# the README's picture and the notebooks rendered to docs/notebooks/*.html in their default mode,
+# with their times in docs/notebooks/times.json, from the main job's outputs (run `make run` first)
 docs: $(STAMP)
 	$(BIN)/python docs/figures.py
+	$(BIN)/python docs/render_notebooks.py
 
 clean:
 	rm -rf outputs .pytest_cache

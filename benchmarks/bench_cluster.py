@@ -3,7 +3,7 @@ curb tracker's time per frame.
 
     python benchmarks/bench_cluster.py [--drive default-seed0] [--repeat 3]
 
-1. The drive's accumulated oracle candidates (``outputs/<drive>/associate-oracle``, computed
+1. The drive's accumulated oracle candidates (``outputs/<drive>/stages/associate-oracle``, computed
    when missing), voxel-downsampled to ``ClusterConfig().voxel_m`` (0.1 m), clustered whole by
    ``sklearn.cluster.DBSCAN(eps, min_samples)`` and by
    ``open3d.geometry.PointCloud.cluster_dbscan(eps, min_points)`` with the same parameters;
@@ -27,6 +27,7 @@ from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.config import to_dict
 from curbkit.geometry.polyline import voxel_grid
 from curbkit.io.drive import Drive
+from curbkit.io.layout import RunLayout
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.stages.association import AssociationConfig, Candidates, run_associate
 from curbkit.stages.clustering import track
@@ -43,7 +44,7 @@ def main() -> None:
     from sklearn.cluster import DBSCAN
     from sklearn.metrics import adjusted_rand_score
 
-    path = outputs_dir() / args.drive / "associate-oracle" / "candidates.npz"
+    path = RunLayout(outputs_dir() / args.drive).candidates("oracle")
     if not path.exists():
         with Drive.open(resolve_drive(args.drive)) as d:
             run_associate(AssociationConfig(), d, path.parent)

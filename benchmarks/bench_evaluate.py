@@ -8,7 +8,7 @@ Table II combination, against a plain reference in the same run.
 
     python benchmarks/bench_evaluate.py [--out outputs/default-seed0] [--drive data/drives/default-seed0]
 
-It reads the main job's ``cluster-model-dbscan-delaunay/filtered.npz``; results go to
+It reads the main job's ``stages/cluster-model-dbscan-delaunay/filtered.npz``; results go to
 ``outputs/benchmarks/evaluate.json``.
 """
 
@@ -24,6 +24,8 @@ from scipy.spatial import cKDTree
 from curbkit.algorithms.evaluation import assign_automatic, evaluate_points, sample_curbs
 from curbkit.algorithms.ground_truth import CurbIndex
 from curbkit.io.drive import Drive
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import Combination
 from curbkit.paths import drive_dir, outputs_dir
 from curbkit.stages.filtering import FilteredCurbs
 
@@ -34,7 +36,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default=str(outputs_dir() / "default-seed0"))
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
-    f = FilteredCurbs.load(f"{args.out}/cluster-model-dbscan-delaunay/filtered.npz")
+    f = FilteredCurbs.load(RunLayout(args.out).filtered(Combination("model", "dbscan", "delaunay")))
     with Drive.open(args.drive) as d:
         curbs, traj = d.curbs, d.poses.T_world_base[:, :3, 3]
     pts = f.points_utm

@@ -19,6 +19,7 @@ from common import write_result
 from curbkit.algorithms.ground_truth import range_scores
 from curbkit.io.artifacts import Candidates
 from curbkit.io.drive import Drive
+from curbkit.io.layout import RunLayout
 from curbkit.paths import drive_dir, outputs_dir
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.drive import generate_drive
@@ -40,7 +41,7 @@ def main() -> None:
         generate_drive(cfg, path, progress=True)
         t = time.perf_counter()
         with Drive.open(path) as drive:
-            out = outputs_dir() / path.name / "associate-lidar"
+            out = RunLayout(outputs_dir() / path.name).association_dir("lidar")
             cands = Candidates.load(run_associate(AssociationConfig(semantics="lidar"), drive, out))
             seconds = time.perf_counter() - t
             scores = range_scores(

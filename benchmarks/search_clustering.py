@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from common import write_result  # noqa: E402
 
 from curbkit.io.drive import Drive  # noqa: E402
+from curbkit.io.layout import RunLayout  # noqa: E402
 from curbkit.paths import drive_dir, outputs_dir  # noqa: E402
 from curbkit.report.plots import plot_clustering_search  # noqa: E402
 from curbkit.sim.config import load_drive_config  # noqa: E402
@@ -39,7 +40,8 @@ def main() -> None:
     path = generate_drive(load_drive_config(args.preset, seed=args.seed), drive_dir(args.preset, args.seed))
     out = outputs_dir() / f"{path.name}-main"
     with Drive.open(path) as drive:
-        cands = run_associate(AssociationConfig(semantics=args.semantics), drive, out / f"associate-{args.semantics}")
+        where = RunLayout(out).association_dir(args.semantics)
+        cands = run_associate(AssociationConfig(semantics=args.semantics), drive, where)
         curbs = drive.curbs
     rows = search_clustering(cands, curbs, outputs_dir() / "benchmarks" / "search_clustering_rows.json")
     best = best_parameters(rows)

@@ -3,7 +3,8 @@
 Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visualize``
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
 from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
-job on the built-in drive), ``train`` and ``evaluate-segmenter`` (the fisheye segmenter),
+job on the built-in drive), ``train``, ``evaluate-segmenter`` and ``adapt`` (the fisheye segmenter;
+``adapt`` fine-tunes it on a drive's own images without labels),
 ``kalibr`` (a Kalibr camchain into a rig file), ``import`` (a real ROS 2 bag into a drive directory).
 """
 
@@ -22,8 +23,9 @@ from curbkit.config import apply_overrides, load_overrides
 from curbkit.errors import CurbkitError
 from curbkit.io.av2 import import_av2, is_av2_log
 from curbkit.io.drive import Drive, DriveError
-from curbkit.io.files import OutputLock
+from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.kalibr import rig_from_camchain
+from curbkit.io.layout import RunLayout
 from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
@@ -109,7 +111,8 @@ def cmd_associate(args) -> int:
     cfg = _association_config(args)
     args.drive = resolve_drive(args.drive)
     with Drive.open(args.drive) as d:
-        out = Path(args.out) if args.out else outputs_dir() / Path(args.drive).name / f"associate-{cfg.semantics}"
+        run = RunLayout(outputs_dir() / Path(args.drive).name)
+        out = Path(args.out) if args.out else run.association_dir(cfg.semantics)
         with OutputLock(out), recording_sink(args, blueprint=default_blueprint(list(d.rig.cameras))) as rec:
             path = run_associate(
                 cfg, d, out, observer=_observer(rec), progress=not args.no_progress, overwrite=args.overwrite
@@ -179,6 +182,26 @@ def cmd_evaluate_segmenter(args) -> int:
     if args.out:
         Path(args.out).write_text(text)
     print(text)
+    return 0
+
+
+def cmd_adapt(args) -> int:
+    from curbkit.segmentation.adapt import AdaptConfig, adapt
+    from curbkit.segmentation.infer import Segmenter, evaluate_on_drive
+
+    cfg = load_overrides(AdaptConfig(), args.config) if args.config else AdaptConfig()
+    drive = resolve_drive(args.data)
+    start = Path(args.checkpoint) if args.checkpoint else shipped_model()
+    out = adapt(drive, args.out, cfg, start, progress=not args.no_progress)
+    if args.evaluate:  # after adapt, which never reads them: the drive's label images score both models
+        scores = {}
+        with Drive.open(drive) as d:
+            for name, ckpt in (("before", start), ("after", out)):
+                scores[name] = evaluate_on_drive(Segmenter.load(ckpt), d, step=args.evaluate_step, progress=False)
+        meta = json.loads(out.with_suffix(".json").read_text())
+        atomic_write_json(out.with_suffix(".json"), {**meta, "evaluation": scores})
+        print(f"curb IoU before {scores['before']['curb_iou']:.3f}, after {scores['after']['curb_iou']:.3f}")
+    print(out)
     return 0
 
 
@@ -346,13 +369,15 @@ EXAMPLES = {
     "visualize": "python -m curbkit visualize ci-seed0 --max-frames 20   # then: rerun outputs/ci-seed0.rrd",
     "associate": "python -m curbkit associate ci-seed0 --semantics oracle\n"
     "python -m curbkit associate ci-seed0 --semantics model --radius-px 3",
-    "cluster": "python -m curbkit cluster outputs/ci-seed0/associate-oracle/candidates.npz --method dbscan\n"
-    "   # -> outputs/ci-seed0/cluster-oracle-dbscan, the layout `run` uses",
-    "filter": "python -m curbkit filter outputs/ci-seed0/cluster-oracle-dbscan/curbs.npz --method delaunay\n"
-    "python -m curbkit filter outputs/ci-seed0/cluster-oracle-dbscan/curbs.npz --method ransac "
+    "cluster": "python -m curbkit cluster outputs/ci-seed0/stages/associate-oracle/candidates.npz --method dbscan\n"
+    "   # -> outputs/ci-seed0/stages/cluster-oracle-dbscan, the layout `run` uses",
+    "filter": "python -m curbkit filter outputs/ci-seed0/stages/cluster-oracle-dbscan/curbs.npz --method delaunay\n"
+    "python -m curbkit filter outputs/ci-seed0/stages/cluster-oracle-dbscan/curbs.npz --method ransac "
     "--filter-config ransac.yaml   # ransac.yaml: 'ransac: {residual_m: 0.1}'",
     "train": "python -m curbkit train --config my_train.yaml   # e.g. 'iterations: 200' and 'model: {backbone: lite0}'",
     "evaluate-segmenter": "python -m curbkit evaluate-segmenter ci-seed0 --step 2",
+    "adapt": "python -m curbkit adapt --data data/drives/mine --out outputs/mine-segmenter.pt\n"
+    "python -m curbkit adapt --data ci-seed11-evening-rain0 --out adapted.pt --evaluate   # scores before/after",
     "import": "python -m curbkit import run.mcap --rig rig.yaml --map curbs.geojson --out data/drives/mine\n"
     "python -m curbkit import /data/av2/sensor/val/<log_id> --out data/drives/av2-log",
     "kalibr": "python -m curbkit kalibr camchain.yaml --out my_rig.yaml --names cam0=camera_fl cam1=camera_fr",
@@ -422,7 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     a = verb("associate", help="curb candidates: lidar points on curb pixels, in UTM")
     a.add_argument("drive", help="a drive directory, or a name under data/drives (ci-seed0)")
     association_options(a)
-    a.add_argument("--out", default=None, help="output directory (default outputs/<drive>/associate-<semantics>)")
+    a.add_argument(
+        "--out", default=None, help="output directory (default outputs/<drive>/stages/associate-<semantics>)"
+    )
     add_recording_args(a)
     a.add_argument("--overwrite", action="store_true")
     a.add_argument("--no-progress", action="store_true")
@@ -474,6 +501,19 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", default=None, help="also write the JSON here")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_evaluate_segmenter)
+
+    ad = verb(
+        "adapt",
+        help="fine-tune the segmenter on a drive's own images without labels (pseudo-labels: its HD map, lidar)",
+    )
+    ad.add_argument("--data", required=True, help="a drive directory with an HD map and lidar, or a name (ci-seed0)")
+    ad.add_argument("--out", required=True, help="the adapted checkpoint (.pt; its provenance in .json beside it)")
+    ad.add_argument("--checkpoint", default=None, help="the model to start from (default: the shipped model)")
+    ad.add_argument("--config", default=None, help="YAML overrides of AdaptConfig (e.g. 'iterations: 100')")
+    ad.add_argument("--evaluate", action="store_true", help="afterwards, score both models on the drive's label images")
+    ad.add_argument("--evaluate-step", type=int, default=2, help="every step-th image for --evaluate")
+    ad.add_argument("--no-progress", action="store_true")
+    ad.set_defaults(func=cmd_adapt)
 
     def recording_options(sp):
         sp.add_argument("--format", choices=DATA_FORMATS, default=None, help="what --data is (default: detected)")

@@ -98,6 +98,11 @@ def _coerce(current: Any, value: Any, name: str) -> Any:
         if not isinstance(value, bool):
             raise ConfigError(f"config: '{name}' expects true/false, got {value!r}")
         return value
+    if isinstance(current, tuple) and all(isinstance(c, str) for c in current):
+        # a list of names (drives, semantic sources, methods; an empty default too): any length, strings
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"config: '{name}' expects a list of strings, got {value!r}")
+        return tuple(value)
     if isinstance(current, tuple):
         if not isinstance(value, (list, tuple)) or len(value) != len(current):
             raise ConfigError(f"config: '{name}' expects a list of {len(current)} values, got {value!r}")

@@ -20,6 +20,7 @@ __all__ = [
     "resolve_drive",
     "parse_drive_name",
     "shipped_model",
+    "notebook_dir",
 ]
 
 
@@ -48,6 +49,12 @@ def drives_dir() -> Path:
 
 def outputs_dir() -> Path:
     return project_root() / "outputs"
+
+
+def notebook_dir(drive: str | Path) -> Path:
+    """Where the notebooks write what is their own for a drive (recordings, sweeps, demo runs):
+    ``outputs/notebooks/<drive>``, apart from the main job's ``outputs/<drive>``, which they only read."""
+    return outputs_dir() / "notebooks" / Path(drive).name
 
 
 def drive_dir(preset: str, seed: int, style: str = "default", style_seed: int = 0) -> Path:

@@ -66,7 +66,17 @@ from curbkit.stages.evaluation import GroundTruth, check_map_alignment, export_l
 from curbkit.stages.filtering import FilterConfig, run_filter
 from curbkit.viz.recordings import write_pipeline_recording
 
-__all__ = ["PipelineConfig", "RunResult", "run_pipeline", "default_semantics", "MAIN", "METHODS", "FILTERS"]
+__all__ = [
+    "PipelineConfig",
+    "RunResult",
+    "run_pipeline",
+    "load_run",
+    "main_job",
+    "default_semantics",
+    "MAIN",
+    "METHODS",
+    "FILTERS",
+]
 
 log = logging.getLogger(__name__)
 MAIN = ("model", "dbscan", "delaunay")
@@ -326,6 +336,42 @@ def _ground_truth(drive: Drive, drive_dir, config: PipelineConfig) -> GroundTrut
         log.warning("%s has no HD map: curbs are found, filtered and exported, not evaluated", drive_dir)
     reference_m = config.association.max_range_m if config.association.max_range_m > 0 else REFERENCE_M
     return GroundTruth(curbs, trajectory, reference_m)
+
+
+#: fields of PipelineConfig that change what a run writes beside its results, not the results
+_OUTPUT_ONLY = ("jobs", "report", "recording", "viewer")
+
+
+def _result_config(config: PipelineConfig | dict) -> dict:
+    d = config if isinstance(config, dict) else json.loads(json.dumps(to_dict(config), default=str))
+    return {k: v for k, v in d.items() if k not in _OUTPUT_ONLY}
+
+
+def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig = PipelineConfig()) -> RunResult | None:
+    """A finished main job's result read back from its ``metrics.json``, without running or
+    writing anything; ``None`` when there is none for this drive, this curbkit version and this
+    config (the output-only fields aside: jobs, report, recording, viewer)."""
+    layout = RunLayout(Path(out_dir))
+    try:
+        metrics = json.loads(layout.metrics.read_text())
+    except (OSError, ValueError):
+        return None
+    if (
+        metrics.get("curbkit_version") != __version__
+        or Path(metrics.get("summary", {}).get("drive", "")).resolve() != Path(drive_dir).resolve()
+        or _result_config(metrics.get("config", {})) != _result_config(config)
+    ):
+        return None
+    return RunResult(layout, [EvaluationRow.from_json(r) for r in metrics["combinations"]], metrics)
+
+
+def main_job(
+    drive_dir: str | Path, out_dir: str | Path, config: PipelineConfig = PipelineConfig(), progress: bool = True
+) -> RunResult:
+    """The main job's result: read back when ``out_dir`` holds a finished run of this drive and
+    config (:func:`load_run`: nothing is rewritten), else run (:func:`run_pipeline`).  What the
+    notebooks call, so they reuse ``make run`` instead of redoing it."""
+    return load_run(out_dir, drive_dir, config) or run_pipeline(drive_dir, out_dir, config, progress)
 
 
 def run_pipeline(

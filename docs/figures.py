@@ -14,6 +14,8 @@ import numpy as np
 
 from curbkit.io.artifacts import FilteredCurbs
 from curbkit.io.drive import Drive
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import Combination
 from curbkit.paths import outputs_dir, resolve_drive
 from curbkit.pipeline import MAIN
 from curbkit.report.plots import plot_curb_map
@@ -26,7 +28,7 @@ def main() -> None:
     run = Path(sys.argv[2]) if len(sys.argv) > 2 else outputs_dir() / drive.name
     with Drive.open(drive) as d:
         curbs, traj = d.curbs, d.poses.T_world_base[:, :3, 3].copy()
-    f = FilteredCurbs.load(run / "-".join(["cluster", *MAIN]) / FilteredCurbs.FILENAME)
+    f = FilteredCurbs.load(RunLayout(run).filtered(Combination(*MAIN)))
     lines = [c for pieces in f.curves() for c in pieces]
     fig, axes = plt.subplots(1, 2, figsize=(14, 6.2), gridspec_kw={"width_ratios": [1.25, 1]})
     origin = np.round(traj[0], -2) * [1, 1, 0]

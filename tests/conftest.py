@@ -58,9 +58,26 @@ def tiny_drive_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def ci_candidates(ci_drive) -> Path:
-    """Oracle candidates of the ci drive, in ``outputs/ci-seed0/associate-oracle`` (where
+    """Oracle candidates of the ci drive, in ``outputs/ci-seed0/stages/associate-oracle`` (where
     ``make run`` and the notebooks find them; computed once, reused while the config holds)."""
+    from curbkit.io.layout import RunLayout
     from curbkit.paths import outputs_dir
     from curbkit.stages.association import AssociationConfig, run_associate
 
-    return run_associate(AssociationConfig(), ci_drive, outputs_dir() / "ci-seed0" / "associate-oracle", progress=False)
+    out = RunLayout(outputs_dir() / "ci-seed0").association_dir("oracle")
+    return run_associate(AssociationConfig(), ci_drive, out, progress=False)
+
+
+@pytest.fixture
+def seeded_run(ci_candidates, tmp_path) -> Path:
+    """A fresh run directory (``tmp_path/run``) that already holds the session's oracle candidates
+    where the pipeline looks for them (same config, same key: the association is not redone)."""
+    from curbkit.io.layout import RunLayout
+
+    out = tmp_path / "run"
+    dest = RunLayout(out).association_dir("oracle")
+    dest.mkdir(parents=True)
+    for f in ci_candidates.parent.iterdir():
+        if f.is_file():
+            (dest / f.name).write_bytes(f.read_bytes())
+    return out

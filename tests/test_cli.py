@@ -10,6 +10,8 @@ import pytest
 import yaml
 
 from curbkit.cli import main
+from curbkit.io.layout import RunLayout
+from curbkit.io.records import Combination
 
 #: cv2.fisheye.projectPoints throughput (1M points, best of 5) on the machine where the main job's
 #: budget was set (docs/measurements.md "Projection and semantic association": 8.1 M points/s, the job 195 s)
@@ -171,12 +173,16 @@ def test_the_cli_follows_conventions(ci_candidates, tmp_path, capsys, monkeypatc
     from curbkit.paths import shipped_model
 
     assert shipped_model().is_file()  # the shipped model found from elsewhere too
-    # the stage verbs chain in the layout `run` writes: associate-<sem>/ -> cluster-<sem>-<method>/
-    run = tmp_path / "run"
-    (run / "associate-oracle").mkdir(parents=True)
-    shutil.copy(ci_candidates, run / "associate-oracle" / "candidates.npz")
-    assert main(["cluster", str(run / "associate-oracle" / "candidates.npz"), "--no-progress"]) == 0
-    assert (run / "cluster-oracle-dbscan" / "curbs.npz").is_file()
+    # the stage verbs chain in the layout `run` writes:
+    # stages/associate-<sem>/ -> stages/cluster-<sem>-<method>/ -> stages/cluster-<sem>-<method>-<filter>/
+    run = RunLayout(tmp_path / "run")
+    run.association_dir("oracle").mkdir(parents=True)
+    shutil.copy(ci_candidates, run.candidates("oracle"))
+    assert main(["cluster", str(run.candidates("oracle")), "--no-progress"]) == 0
+    assert run.curbs("oracle", "dbscan").is_file()
+    assert main(["filter", str(run.curbs("oracle", "dbscan")), "--method", "ransac", "--no-progress"]) == 0
+    assert run.filtered(Combination("oracle", "dbscan", "ransac")).is_file()
+    assert RunLayout.of_artifact(run.curbs("oracle", "dbscan")) == RunLayout(run.root.resolve())
 
 
 def test_module_entry_point():

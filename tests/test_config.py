@@ -1,6 +1,7 @@
 import pytest
 
-from curbkit.config import ConfigError, to_dict
+from curbkit.config import ConfigError, apply_overrides, to_dict
+from curbkit.segmentation.train import TrainConfig
 from curbkit.sim.config import PRESETS, load_drive_config
 
 
@@ -82,3 +83,13 @@ def test_config_values_are_range_checked_where_they_are_built():
         with pytest.raises(ConfigError, match=rf"config: {cls.__name__}\.{key}: expected"):
             dataclasses.replace(cls(), **{key: bad})
     assert AssociationConfig(max_range_m=0.0).range_limit_m is None  # 0 still switches the limit off
+
+
+def test_lists_of_names_take_any_length():
+    """A list of drives or sources is not a fixed-size vector: a checkpoint of nine training drives resumes."""
+    cfg = apply_overrides(TrainConfig(), {"train_drives": ["a", "b", "c"], "val_drives": []})
+    assert cfg.train_drives == ("a", "b", "c") and cfg.val_drives == ()
+    with pytest.raises(ConfigError, match="expects a list of strings"):
+        apply_overrides(TrainConfig(), {"train_drives": [1, 2]})
+    with pytest.raises(ConfigError, match="expects a list of 2"):
+        apply_overrides(TrainConfig(), {"image_size": [64, 128, 3]})

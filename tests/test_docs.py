@@ -75,3 +75,24 @@ def test_the_claims_are_found():
 @pytest.mark.parametrize("where,name,value", _claims())
 def test_a_stated_default_is_the_codes(where, name, value):
     assert value in _defaults()[name], f"{where} says `{name}` {value:g}; the code's default is {_defaults()[name]}"
+
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
+FAST_BY_DEFAULT = re.compile(r"^FULL = False  # True: .+", re.M)
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_a_notebook_is_fast_by_default_and_says_what_it_reuses(path):
+    """Its first code cell holds the FULL flag, off (the expensive variant only when asked, the comment
+    says what it does); its first markdown cells say what it reads and how long each mode takes; it
+    reads the main job's stage artifacts through RunLayout and writes its own below notebook_dir."""
+    cells = json.loads(path.read_text())["cells"]
+    code = [("".join(c["source"])) for c in cells if c["cell_type"] == "code"]
+    text = "\n".join("".join(c["source"]) for c in cells[:3] if c["cell_type"] == "markdown")
+    assert FAST_BY_DEFAULT.search(code[0]) or path.stem in ("05_evaluate", "06_lidar_curbs"), path.name
+    if FAST_BY_DEFAULT.search(code[0]):
+        assert "FULL" in text and re.search(r"\d+ (?:s|min|minutes)\b", text), path.name
+    for src in code:
+        spelled = re.search(r"/ \"(?:associate|cluster)-", src)
+        assert not spelled, f"{path.name}: a stage path spelled out, not RunLayout's"
+        assert "run_pipeline(" not in src, f"{path.name}: main_job reads a finished run, run_pipeline rewrites it"

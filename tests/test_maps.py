@@ -125,18 +125,14 @@ def test_map_alignment_finds_a_shift_and_a_turn():
     assert np.median(np.linalg.norm(moved - expected, axis=1)) < 0.05
 
 
-def test_run_with_a_users_shifted_lanelet2_map(ci_drive_dir, ci_candidates, tmp_path):
+def test_run_with_a_users_shifted_lanelet2_map(ci_drive_dir, ci_candidates, seeded_run, tmp_path):
     with Drive.open(ci_drive_dir) as d:
         curbs, traj = d.curbs, d.poses.T_world_base[:, :3, 3].copy()
     truth = GroundTruth(curbs, traj, 12.0)
     assert not check_map_alignment(ci_candidates, truth).shifted  # the drive's own map sits on its curbs
     path = tmp_path / "city.osm"
     path.write_text(osm([c.points_utm for c in curbs], ["curbstone"] * len(curbs), shift=(1.2, -0.6)))
-    out = tmp_path / "run"
-    (out / "associate-oracle").mkdir(parents=True)
-    for f in ci_candidates.parent.iterdir():  # the session's candidates: same config, same key
-        if f.is_file():
-            (out / "associate-oracle" / f.name).write_bytes(f.read_bytes())
+    out = seeded_run
     config = PipelineConfig(
         semantics=("oracle",),
         methods=("dbscan",),

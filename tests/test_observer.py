@@ -53,8 +53,8 @@ def test_observers_satisfy_the_protocol():
 
 
 def test_an_observer_sees_every_step_and_the_cache_still_holds(ci_candidates, tmp_path):
-    cands = tmp_path / "associate-oracle" / "candidates.npz"
-    cands.parent.mkdir()
+    cands = tmp_path / "stages" / "associate-oracle" / "candidates.npz"
+    cands.parent.mkdir(parents=True)
     shutil.copy(ci_candidates, cands)
     first = Tally()
     curbs = run_cluster(ClusterConfig(), cands, tmp_path / "cl", observer=first, progress=False)

@@ -1,29 +1,24 @@
 """The evaluation pipeline end to end on the ci drive (one semantic source and method, for time)."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 from shapely.geometry import LinearRing, LineString
 
+from curbkit.io.artifacts import Candidates, CurbClusters
 from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive
-from curbkit.pipeline import PipelineConfig, run_pipeline
+from curbkit.io.layout import RunLayout
+from curbkit.pipeline import PipelineConfig, load_run, main_job, run_pipeline
 
 
-def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
-    out = tmp_path / "run"
-    (out / "associate-oracle").mkdir(parents=True)
-    for f in ci_candidates.parent.iterdir():  # reuse the session's candidates: same config, same key
-        if f.is_file():
-            (out / "associate-oracle" / f.name).write_bytes(f.read_bytes())
-    result = run_pipeline(
-        ci_drive_dir,
-        out,
-        PipelineConfig(
-            semantics=("oracle",), methods=("dbscan",), main=("oracle", "dbscan", "delaunay"), recording=False
-        ),
-        progress=False,
+def test_pipeline_on_the_ci_drive(ci_drive_dir, seeded_run, tmp_path):
+    out = seeded_run
+    config = PipelineConfig(
+        semantics=("oracle",), methods=("dbscan",), main=("oracle", "dbscan", "delaunay"), recording=False
     )
+    result = run_pipeline(ci_drive_dir, out, config, progress=False)
     rows = {r.combination.filter: r for r in result.rows}
     assert set(rows) == {"none", "delaunay", "ransac"}
     for r in rows.values():
@@ -61,3 +56,18 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, ci_candidates, tmp_path):
             assert LinearRing(xyz[:, :2]).is_ring
     wgs = json.loads((out / "curbs.geojson").read_text())["features"][0]["geometry"]["coordinates"][0]
     assert all(len(f"{v:.10f}".rstrip("0").split(".")[1]) <= 7 for v in wgs[:2])  # 1e-7 degrees
+    # the intermediate artifacts sit below stages/, the deliverables at the top
+    assert (out / "stages" / "cluster-oracle-dbscan-delaunay" / "filtered.npz").is_file()
+    assert not [p.name for p in out.iterdir() if p.is_dir() and p.name.startswith(("associate-", "cluster-"))]
+    # a finished run reads back without running or writing anything; another config does not match it
+    stamp = (out / "metrics.json").stat().st_mtime_ns
+    again = main_job(ci_drive_dir, out, replace(config, recording=True, jobs=1), progress=False)
+    assert (out / "metrics.json").stat().st_mtime_ns == stamp and again.metrics == saved
+    assert [r.to_json() for r in again.rows] == saved["combinations"]
+    assert load_run(out, ci_drive_dir, replace(config, filters=("none", "ransac"))) is None
+    assert load_run(out, tmp_path, config) is None  # another drive
+    # the clusters label the candidates they came from (what the notebooks read instead of re-clustering)
+    layout = RunLayout(out)
+    clusters = CurbClusters.load(layout.curbs("oracle", "dbscan"))
+    labels = clusters.candidate_labels(len(Candidates.load(layout.candidates("oracle"))))
+    assert (labels >= 0).sum() == len(clusters.points_utm) and np.array_equal(labels[clusters.candidate], clusters.curb)

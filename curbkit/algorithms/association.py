@@ -41,6 +41,7 @@ __all__ = [
     "CHAMFER_EXACT_RADII",
     "curb_distance",
     "associate_frame",
+    "depth_buffer",
 ]
 
 
@@ -218,14 +219,26 @@ def visible(
     idx = np.flatnonzero(valid)
     if len(idx) == 0:
         return out
+    zbuf = depth_buffer(uv, rng, valid, shape, window_px)
     iu, iv = pixels(uv[idx], shape)
-    zbuf = np.full(shape, np.inf, np.float32)
-    np.minimum.at(zbuf, (iv, iu), rng[idx].astype(np.float32))
-    if window_px > 0:
-        zbuf = cv2.erode(zbuf, np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8))
     zmin = zbuf[iv, iu].astype(np.float64)
     out[idx] = rng[idx] <= zmin * (1.0 + rel) + margin_m
     return out
+
+
+def depth_buffer(
+    uv: np.ndarray, rng: np.ndarray, valid: np.ndarray, shape: tuple[int, int], window_px: int = 2
+) -> np.ndarray:
+    """(H, W) float32: the nearest range of the valid projections per pixel (inf where none), spread
+    over a ``(2 w + 1)^2`` neighbourhood with a morphological minimum (the depth test of :func:`visible`)."""
+    zbuf = np.full(shape, np.inf, np.float32)
+    idx = np.flatnonzero(valid)
+    if len(idx):
+        iu, iv = pixels(uv[idx], shape)
+        np.minimum.at(zbuf, (iv, iu), rng[idx].astype(np.float32))
+    if window_px > 0:
+        zbuf = cv2.erode(zbuf, np.ones((2 * window_px + 1, 2 * window_px + 1), np.uint8))
+    return zbuf
 
 
 def _sees_world(uv: np.ndarray, ok: np.ndarray, semantic: np.ndarray) -> np.ndarray:

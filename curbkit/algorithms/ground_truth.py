@@ -118,17 +118,23 @@ def curb_samples(curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def visible_curb_samples(
-    drive, samples: np.ndarray, max_route_dist_m: float = 20.0, tol_px: int = 2, step: int = 1
+    drive,
+    samples: np.ndarray,
+    max_route_dist_m: float = 20.0,
+    tol_px: int = 2,
+    step: int = 1,
+    stop: int | None = None,
 ) -> np.ndarray:
     """Which curb samples a camera sees: within ``max_route_dist_m`` of the trajectory, and at
-    some frame projected into a camera image onto (within ``tol_px`` of) a ground-truth curb
-    pixel, so hidden curbs (behind parked cars, outside the view) do not count."""
+    some frame (of the first ``stop``, all by default) projected into a camera image onto (within
+    ``tol_px`` of) a ground-truth curb pixel, so hidden curbs (behind parked cars, outside the
+    view) do not count."""
 
     traj = drive.poses.T_world_base[:, :3, 3]
     near = cKDTree(traj[:, :2]).query(samples[:, :2])[0] <= max_route_dist_m
     seen = np.zeros(len(samples), bool)
     kernel = np.ones((2 * tol_px + 1, 2 * tol_px + 1), np.uint8)
-    for frame in drive.frames(step=step):
+    for frame in drive.frames(stop=stop, step=step):
         p_base = transform_points(invert(drive.poses.at(frame.stamp)), samples)
         for name, im in frame.images.items():
             if im.labels is None:

@@ -366,6 +366,13 @@ class CurbClusters(Artifact):
         """(n, 3) UTM points of curb ``i``."""
         return self.points_utm[self.curb == i]
 
+    def candidate_labels(self, n_candidates: int) -> np.ndarray:
+        """(n_candidates,) i4: the curb id of every row of the candidates these curbs were
+        clustered from, -1 where a candidate is in no curb (the labels the tracker returned)."""
+        labels = np.full(n_candidates, -1, np.int32)
+        labels[self.candidate] = self.curb
+        return labels
+
     def groups(self) -> list[np.ndarray]:
         """Row indices of every curb, in curb order."""
         return group_rows(self.curb, len(self))

@@ -52,6 +52,7 @@ __all__ = [
     "confusion",
     "scores",
     "export",
+    "fit",
     "CHECKPOINT_FORMAT",
 ]
 
@@ -296,7 +297,6 @@ def train(
     """Train (or resume) into ``out_dir``; returns the checkpoint path.  ``observer`` sees every step."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    ckpt = out / "checkpoint.pt"
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     device = _device()
@@ -314,21 +314,44 @@ def train(
     model = CurbSegNet(cfg.model)
     if cfg.pretrained:  # overwritten below when resuming
         load_imagenet_lite0(model.backbone)
+    extra = {"class_weights": torch.tensor(w)}
+    return fit(model, cfg, out, tr_img, tr_lab, weights, (va_img, va_lab), extra, progress, observer)
+
+
+def fit(
+    model: CurbSegNet,
+    cfg: TrainConfig,
+    out: Path,
+    images: np.ndarray,
+    labels: np.ndarray,
+    weights: torch.Tensor | None,
+    val: tuple[np.ndarray, np.ndarray] | None = None,
+    extra: dict | None = None,
+    progress: bool = True,
+    observer: StageObserver = NULL_OBSERVER,
+) -> Path:
+    """The optimisation loop of :func:`train` (and of :func:`curbkit.segmentation.adapt.adapt`):
+    ``cfg.iterations`` steps on ``images`` / ``labels`` (class 0 ignored) from ``model``'s weights,
+    resumed from ``out/checkpoint.pt`` when it holds the same config, scored on ``val`` every
+    ``eval_every`` steps when given; ``extra`` goes into every checkpoint.  Returns the checkpoint."""
+    ckpt = out / "checkpoint.pt"
+    device = _device()
     model = model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, history = _resume(ckpt, cfg, model, opt)
     (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
     aug = Augment(crop=tuple(cfg.crop))
+    va_img, va_lab = val if val is not None else (images[:0], labels[:0])
     eval_idx = np.linspace(0, len(va_img) - 1, min(cfg.eval_images, len(va_img))).astype(int)
 
     model.train()
     bar = tqdm(total=cfg.iterations, initial=step, desc="train", disable=not progress)
     t0 = time.time()
     while step < cfg.iterations:
-        loss = _train_step(model, opt, cfg, step, tr_img, tr_lab, aug, weights, device)
+        loss = _train_step(model, opt, cfg, step, images, labels, aug, weights, device)
         step += 1
         entry = {"step": step, "loss": float(loss.item()), "lr": _lr_at(cfg, step - 1), "time_s": time.time() - t0}
-        if step % cfg.eval_every == 0 or step == cfg.iterations:
+        if len(eval_idx) and (step % cfg.eval_every == 0 or step == cfg.iterations):
             entry["val"] = _evaluate(model, va_img[eval_idx], va_lab[eval_idx], device)
             log.info(
                 "step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f",
@@ -342,7 +365,7 @@ def train(
         bar.update(1)
         bar.set_postfix(loss=f"{entry['loss']:.3f}")
         if step % cfg.checkpoint_every == 0 or step == cfg.iterations:
-            save_checkpoint(ckpt, model, cfg, step, history, opt, {"class_weights": torch.tensor(w)})
+            save_checkpoint(ckpt, model, cfg, step, history, opt, extra)
     bar.close()
     return ckpt
 

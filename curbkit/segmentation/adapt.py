@@ -1,0 +1,216 @@
+"""Self-training on a user's own drive, without labels: ``python -m curbkit adapt --data DIR --out CKPT``.
+
+:func:`adapt` fine-tunes a segmenter (the shipped one by default) on the images of one drive:
+
+1. **Pseudo-labels** for every image (:func:`curbkit.algorithms.pseudo_labels.pseudo_labels`): the drive's
+   HD-map curbs projected with the pose and the extrinsics (stretches hidden behind closer lidar returns
+   dropped), the lidar curb detector's points (:mod:`curbkit.lidar`), road strips beside the curbs, the
+   starting model's own confident predictions elsewhere, and everything else unlabeled (ignored by the
+   loss).  The drive's label images are never read (``with_labels=False``).  They are cached with the
+   images at ``cfg.image_size`` in ``<CKPT>.work/pseudo-<H>x<W>/`` (written atomically; a re-run reuses them).
+2. **Fine-tuning** with the training loss and augmentation (:func:`curbkit.segmentation.train.fit`):
+   ``cfg.iterations`` steps from ``cfg.lr`` (warm-up, cosine decay), class weights from the pseudo-labels,
+   checkpoints in ``<CKPT>.work/`` (a re-run resumes).
+3. **The checkpoint** ``CKPT`` (model only, as shipped) with its provenance in the field ``adapted`` (the
+   starting checkpoint, the drive, the config, the pseudo-labels' counts, the time) and ``CKPT.json`` beside it.
+
+Scores before and after on the drive's label images, when it has them, are a separate step
+(``python -m curbkit evaluate-segmenter DRIVE --checkpoint CKPT``, or ``adapt --evaluate``).
+
+A drive without an HD map with curbs, without lidar or without cameras gets an :class:`AdaptError` that
+says what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from curbkit.algorithms.association import fuse, lidar_curbs
+from curbkit.algorithms.pseudo_labels import PseudoLabelParams, map_curb_samples, pseudo_labels
+from curbkit.classes import CURB
+from curbkit.config import check_ranges, to_dict
+from curbkit.geometry.transforms import invert, transform_points
+from curbkit.io.drive import Drive
+from curbkit.io.files import atomic_write_text
+from curbkit.lidar import LidarCurbParams
+from curbkit.paths import shipped_model
+from curbkit.segmentation import SegmenterError
+from curbkit.segmentation.train import (
+    TrainConfig,
+    _class_weights,
+    _device,
+    _to_tensor,
+    fit,
+    load_model,
+    save_checkpoint,
+)
+
+__all__ = ["AdaptConfig", "AdaptError", "adapt", "build_pseudo_labels"]
+
+
+class AdaptError(SegmenterError):
+    """The drive lacks what the pseudo-labels are made of (an HD map with curbs, lidar, cameras)."""
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    iterations: int = 300
+    lr: float = 5e-4  # a quarter of training's: the model is already trained
+    warmup: int = 20
+    batch_size: int = 4
+    image_size: tuple[int, int] = (320, 512)  # (H, W) of the pseudo-labels and the fine-tuning
+    crop: tuple[int, int] = (256, 384)
+    step: int = 1  # every step-th frame
+    seed: int = 0
+    threads: int = 0  # torch threads; 0 keeps torch's default
+    labels: PseudoLabelParams = field(default_factory=PseudoLabelParams)
+    lidar: LidarCurbParams = field(default_factory=LidarCurbParams)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, iterations="> 0", lr="> 0", warmup=">= 0", batch_size="> 0", step="> 0", threads=">= 0")
+
+
+def _check_drive(drive: Drive, where: Path) -> None:
+    if not drive.curbs:
+        raise AdaptError(
+            f"{where}: adapt needs an HD map with curbs (hdmap_curbs.geojson, or --map): the pseudo-labels are "
+            "the map's curbs projected into the images; this drive has none"
+        )
+    if not drive.rig.lidars:
+        raise AdaptError(f"{where}: adapt needs lidar (the depth test and the lidar curbs); the rig has none")
+    if not drive.rig.cameras:
+        raise AdaptError(f"{where}: adapt needs camera images; the rig has no camera")
+
+
+def _predict(model, images: np.ndarray, device) -> tuple[np.ndarray, np.ndarray]:
+    """Arg-max and its softmax probability of a batch at the images' size."""
+    with torch.inference_mode():
+        p = torch.softmax(model(_to_tensor(images, device)), 1)
+        prob, cls = p.max(1)
+    return cls.to(torch.uint8).cpu().numpy(), prob.cpu().numpy()
+
+
+def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, progress: bool = True) -> Path:
+    """Images and pseudo-labels of every ``cfg.step``-th frame of a drive at ``cfg.image_size`` ->
+    ``out`` (``images.npy``, ``labels.npy``, ``meta.json`` with the counts); reused when it exists."""
+    if (out / "meta.json").exists():
+        return out
+    h, w = cfg.image_size
+    tmp = out.with_name(out.name + ".partial")
+    tmp.mkdir(parents=True, exist_ok=True)
+    device = _device()
+    model = model.to(device).eval()
+    with Drive.open(drive_dir) as d:
+        _check_drive(d, Path(drive_dir))
+        cams, lids = list(d.rig.cameras), list(d.rig.lidars)
+        T_base_lidar = {n: s.T_base_sensor for n, s in d.rig.lidars.items()}
+        samples = map_curb_samples(d.curbs, d.poses.T_world_base[:, :3, 3], cfg.labels.sample_m)
+        n = -(-len(d) // cfg.step) * len(cams)
+        images = np.lib.format.open_memmap(tmp / "images.npy", "w+", np.uint8, (n, h, w, 3))
+        labels = np.lib.format.open_memmap(tmp / "labels.npy", "w+", np.uint8, (n, h, w))
+        k, counts = 0, {"images": 0, "labelled": 0, "curb": 0, "frames_skipped": 0}
+        frames = d.frames(step=cfg.step, with_labels=False, sweep_window_s=d.frame_period_s)
+        for frame in tqdm(frames, total=n // len(cams), desc="pseudo-labels", unit="frame", disable=not progress):
+            if not d.poses.covers(frame.stamp):
+                counts["frames_skipped"] += 1
+                continue
+            cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, d.poses, frame.stamp)
+            found, _ = lidar_curbs(cloud, cfg.labels.max_range_m, cfg.lidar)
+            T_base_world = invert(d.poses.at(frame.stamp))
+            pts = transform_points(T_base_world, samples.points)
+            to_road = samples.to_road @ T_base_world[:3, :3].T
+            names = [c for c in cams if c in frame.images]
+            small = np.stack([cv2.resize(frame.images[c].image, (w, h), interpolation=cv2.INTER_AREA) for c in names])
+            pred, prob = _predict(model, small, device)
+            for j, name in enumerate(names):
+                cam = d.rig.cameras[name]
+                lab = pseudo_labels(
+                    (h, w), cam.model, cam.T_base_sensor, pts, to_road, samples.curb, cloud.points, found,
+                    pred[j], prob[j], cfg.labels,
+                )  # fmt: skip
+                images[k], labels[k] = small[j], lab
+                counts["labelled"] += int((lab > 0).sum())
+                counts["curb"] += int((lab == CURB).sum())
+                k += 1
+        images.flush()
+        labels.flush()
+        del images, labels
+    counts["images"] = k
+    counts["labelled_fraction"] = counts["labelled"] / max(k * h * w, 1)
+    counts["curb_fraction"] = counts["curb"] / max(k * h * w, 1)
+    (tmp / "meta.json").write_text(json.dumps({"drive": str(drive_dir), "size": [h, w], "count": k, **counts}))
+    if out.exists():
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    return out
+
+
+def adapt(
+    drive_dir: str | Path,
+    out: str | Path,
+    cfg: AdaptConfig = AdaptConfig(),
+    checkpoint: str | Path | None = None,
+    progress: bool = True,
+) -> Path:
+    """Fine-tune ``checkpoint`` (default: the shipped model) on ``drive_dir``'s own images with
+    pseudo-labels (module docstring) -> the model-only checkpoint ``out``; a re-run resumes."""
+    drive_dir, out = Path(drive_dir), Path(out)
+    start = Path(checkpoint) if checkpoint else shipped_model()
+    with Drive.open(drive_dir) as d:  # the named errors before minutes of work
+        _check_drive(d, drive_dir)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    t0 = time.time()
+    model, state = load_model(start)
+    work = out.with_name(out.name + ".work")
+    h, w = cfg.image_size
+    cache = build_pseudo_labels(drive_dir, model, cfg, work / f"pseudo-{h}x{w}", progress)
+    meta = json.loads((cache / "meta.json").read_text())
+    if meta["count"] == 0:
+        raise AdaptError(f"{drive_dir}: no frame with poses and images to build pseudo-labels from")
+    images = np.load(cache / "images.npy", mmap_mode="r")[: meta["count"]]
+    labels = np.load(cache / "labels.npy", mmap_mode="r")[: meta["count"]]
+    started = json.loads(state["train_config"])
+    tcfg = TrainConfig(
+        train_drives=(str(drive_dir),),
+        val_drives=(),
+        image_size=cfg.image_size,
+        crop=cfg.crop,
+        batch_size=cfg.batch_size,
+        iterations=cfg.iterations,
+        lr=cfg.lr,
+        warmup=cfg.warmup,
+        seed=cfg.seed,
+        eval_every=cfg.iterations,
+        checkpoint_every=25,
+        threads=cfg.threads,
+        model=model.cfg,
+        loss=started.get("loss", TrainConfig.loss),
+    )
+    cw = _class_weights(labels)
+    weights = torch.tensor(cw, dtype=torch.float32, device=_device()) if tcfg.loss != "ce" else None
+    ckpt = fit(model, tcfg, work, images, labels, weights, None, {"class_weights": torch.tensor(cw)}, progress)
+    tuned, tstate = load_model(ckpt)
+    provenance = {
+        "adapted_from": str(start),
+        "adapted_from_step": int(state["step"]),
+        "drive": str(drive_dir),
+        "config": to_dict(cfg),
+        "pseudo_labels": {k: v for k, v in meta.items() if k not in ("drive", "size")},
+        "seconds": round(time.time() - t0, 1),
+        "label_images_read": False,
+    }
+    save_checkpoint(out, tuned, tcfg, int(tstate["step"]), json.loads(tstate["history"]), None,
+                    {"adapted": json.dumps(provenance)})  # fmt: skip
+    atomic_write_text(out.with_suffix(".json"), json.dumps(provenance, indent=2))
+    return out
