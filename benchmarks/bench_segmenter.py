@@ -1,6 +1,10 @@
 """Segmenter inference speed on this machine: images per second at 640x1024 and at the
 reduced training size, ``Segmenter.predict`` (resize, forward, bilinear upsampling to the
-camera's 640x1024, arg-max) against the bare network forward at the same size in the same run.
+camera's 640x1024, arg-max) against the bare network forward at the same size in the same run,
+on the input layout ``predict`` feeds it (channels-last: the images' HWC bytes permuted, no copy)
+and on a plain contiguous NCHW tensor.  (An earlier version timed the bare forward on NCHW zeros
+only and found it slower than the whole of ``predict``: oneDNN's convolutions run about 1.7x faster
+on channels-last input on this CPU, which ``predict`` got for free.)
 
     python benchmarks/bench_segmenter.py [--batch 4] [--repeat 3] [--checkpoint data/models/segmenter.pt]
 
@@ -12,6 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from common import best_of, write_result
@@ -19,6 +24,7 @@ from common import best_of, write_result
 from curbkit.paths import project_root
 from curbkit.segmentation.infer import Segmenter
 from curbkit.segmentation.model import CurbSegNet
+from curbkit.segmentation.train import _to_tensor
 
 
 def main(argv=None) -> dict:
@@ -32,19 +38,25 @@ def main(argv=None) -> dict:
     result = {"threads": torch.get_num_threads(), "batch": args.batch, "device": "cpu"}
     for size in ((640, 1024), (320, 512)):
         seg = Segmenter(model, size, device=torch.device("cpu"), batch_size=args.batch)
-        x = torch.zeros(args.batch, 3, *size)
+        small = np.stack([cv2.resize(im, (size[1], size[0]), interpolation=cv2.INTER_AREA) for im in images])
+        x = _to_tensor(small, "cpu")  # what predict feeds the network: channels-last
+        x_nchw = x.contiguous()
         with torch.inference_mode():
             bare = best_of(lambda: model(x), args.repeat, warmup=True)
+            bare_nchw = best_of(lambda: model(x_nchw), args.repeat, warmup=True)
         full = best_of(lambda: seg.predict(images), args.repeat, warmup=True)
         key = f"{size[0]}x{size[1]}"
         result[key] = {
             "images_per_s": args.batch / full,
             "forward_only_images_per_s": args.batch / bare,
+            "forward_only_nchw_images_per_s": args.batch / bare_nchw,
             "predict_vs_forward": full / bare,
+            "channels_last_speedup": bare_nchw / bare,
         }
         print(
             f"input {key}: {args.batch / full:5.2f} images/s end to end (to 640x1024 class images), "
-            f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f})"
+            f"{args.batch / bare:5.2f} images/s forward only (ratio {full / bare:.2f}); forward on NCHW "
+            f"{args.batch / bare_nchw:5.2f} images/s (channels-last {bare_nchw / bare:.2f}x faster)"
         )
     write_result("segmenter", result)
     return result

@@ -121,20 +121,21 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
             own = "route_m" if "segment_error" in ch.entity_path else "tolerance_cm"
             assert set(ch.timeline_names) - {"log_time", "log_tick"} == {own}, ch.entity_path
     assert "/world/curbs/candidates_by_source/model" not in paths  # the main source's are /world/curbs/candidates
+    # one copy of each point set: the candidates per frame carry their curb's colour (no separate clusters
+    # layer), the main combination's points once (its filter's layer; the error colouring apart, thinned)
+    assert "/world/curbs/clusters" not in paths and "/world/evaluation/detections" not in paths
     for p in (
         "/world/hdmap/curbs",
         "/world/trajectory",
         "/world/curbs/candidates",
         "/world/curbs/candidates_by_source/lidar",
         "/world/curbs/candidates_by_source/fused",
-        "/world/curbs/clusters",
         "/world/ego/camera_fl/image/rgb",
         "/world/ego/camera_fl/image/semantics",
         "/world/curbs/clusters_final/optics",
         "/world/curbs/filtered/delaunay/curves",
         "/world/curbs/filtered/ransac/points",
         "/world/evaluation/error",
-        "/world/evaluation/detections",
         "/evaluation/segment_error/delaunay",
         "/evaluation/precision/ransac",
         "/evaluation/recall/none",

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
@@ -15,6 +17,8 @@ from curbkit.io.records import EvaluationRow
 
 __all__ = [
     "plot_route",
+    "plot_sim_to_real",
+    "plot_adaptation",
     "plot_frame",
     "plot_sweeps_bev",
     "plot_association",
@@ -198,6 +202,24 @@ def plot_predictions(images: list, predictions: np.ndarray, alpha: float = 0.5):
     return fig
 
 
+def plot_adaptation(images: np.ndarray, pseudo: np.ndarray, before: np.ndarray, after: np.ndarray, alpha=0.5):
+    """Per image (rows): the image, the pseudo-labels ``adapt`` trained on (unlabeled pixels left bare), the
+    prediction of the model before and after adapting."""
+    pal = palette()
+    fig, axes = plt.subplots(len(images), 4, figsize=(20, 3.4 * len(images)), squeeze=False)
+    for i, im in enumerate(images):
+        lab = pseudo[i]
+        overlay = np.where((lab > 0)[..., None], (1 - alpha) * im + alpha * pal[lab], im)
+        panels = [(im, "image"), (overlay, "pseudo-labels (bare: ignored)")]
+        panels += [((1 - alpha) * im + alpha * pal[p[i]], t) for p, t in ((before, "before adapt"), (after, "after"))]
+        for ax, (img, title) in zip(axes[i], panels):
+            ax.imshow(np.asarray(img).astype(np.uint8))
+            ax.set_title(title)
+            ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
 def plot_clusters_map(
     points_utm: np.ndarray,
     labels: np.ndarray,
@@ -293,6 +315,33 @@ def plot_ablation(result: dict, ax=None):
     ax.legend(loc="lower right", fontsize=8)
     h, w = result["image_size"]
     ax.set_title(f"test route {result['test_route']}, {result['iterations']} steps each, {h}x{w}")
+    ax.figure.tight_layout()
+    return ax
+
+
+def plot_sim_to_real(result: dict, ax=None):
+    """Curb IoU of each model on the held-out-style drive before and after ``adapt``, and on the default
+    look before and after (benchmarks/sim_to_real.py)."""
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 3.4))
+    runs = result["runs"]
+    names = [Path(r["checkpoint"]).stem for r in runs]
+    x = np.arange(len(runs))
+    cols = [
+        ("before", f"{result['drive']}, as shipped"),
+        ("after", f"{result['drive']}, after adapt"),
+        ("before_default_look", f"{result['default_look_drive']}, as shipped"),
+        ("after_default_look", f"{result['default_look_drive']}, after adapt"),
+    ]
+    width = 0.8 / len(cols)
+    for j, (key, label) in enumerate(cols):
+        bars = ax.bar(x + (j - 1.5) * width, [r[key]["curb_iou"] for r in runs], width, label=label)
+        ax.bar_label(bars, fmt="%.3f", fontsize=7)
+    ax.set_xticks(x, names, fontsize=8)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("curb IoU")
+    ax.legend(loc="lower right", fontsize=7)
+    ax.set_title(f"held-out style '{result['held_out_style']}' on an unseen route, and the default look")
     ax.figure.tight_layout()
     return ax
 

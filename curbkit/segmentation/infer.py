@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.semantics import SemanticSource
 from curbkit.classes import NUM_CLASSES
 from curbkit.io.drive import CameraImage
-from curbkit.segmentation.train import _device, _to_tensor, confusion, load_model, scores
+from curbkit.segmentation.train import _device, _to_tensor, autocast, confusion, load_model, scores
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
 
@@ -33,7 +33,7 @@ class Segmenter(SemanticSource):
         h, w = input_size
         if h % 32 or w % 32:
             raise ValueError(f"Segmenter: input size {h}x{w} must be divisible by 32")
-        self.device = device or _device()
+        self.device = torch.device(device) if device else _device()
         self.model = model.to(self.device).eval()
         self.input_size = (int(h), int(w))
         self.batch_size = batch_size
@@ -58,7 +58,8 @@ class Segmenter(SemanticSource):
             for i in range(0, len(images), self.batch_size):
                 batch = images[i : i + self.batch_size]
                 small = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in batch])
-                logits = self.model(_to_tensor(small, self.device))
+                with autocast(self.device):
+                    logits = self.model(_to_tensor(small, self.device)).float()
                 if (h, w) != (H, W):
                     logits = F.interpolate(logits, size=(H, W), mode="bilinear", align_corners=False)
                 out[i : i + len(batch)] = logits.argmax(1).to(torch.uint8).cpu().numpy()

@@ -16,6 +16,7 @@ cross-entropy baseline for comparison.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -84,6 +85,12 @@ class TrainConfig:
 
 def _device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def autocast(device: torch.device):
+    """Mixed precision where it pays: bfloat16 autocast on a CUDA device (no loss scaling needed),
+    nothing on the CPU (where float32 is as fast and exactly what the shipped numbers used)."""
+    return torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
 
 
 def confusion(pred: np.ndarray, target: np.ndarray, num_classes: int = NUM_CLASSES) -> np.ndarray:
@@ -285,7 +292,9 @@ def _train_step(
     for g in opt.param_groups:
         g["lr"] = _lr_at(cfg, step)
     opt.zero_grad(set_to_none=True)
-    loss = _loss(model(x), y, weights, cfg)
+    with autocast(device):
+        logits = model(x)
+    loss = _loss(logits.float(), y, weights, cfg)
     loss.backward()
     opt.step()
     return loss

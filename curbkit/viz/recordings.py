@@ -85,7 +85,9 @@ def log_evaluation(
 
 #: colours of the semantic sources' candidates (``world/curbs/candidates_by_source/<source>``)
 #: the other clustering methods' final curbs in the recording: every n-th point (they are there to compare)
-OTHER_METHODS_EVERY = 4
+OTHERS_EVERY = 4
+#: the static point layers keep one point per cell of this size (spheres of radius 0.04 m: the same picture)
+VIEW_VOXEL_M = 0.08
 #: class id -> RGB for the semantics images (256 entries: 255, unlabeled, and unused ids black)
 PALETTE = np.zeros((256, 3), np.uint8)
 PALETTE[: len(palette())] = palette()
@@ -93,14 +95,25 @@ PALETTE[: len(palette())] = palette()
 SOURCE_COLORS = {"model": (0, 90, 255), "oracle": (40, 200, 60), "lidar": (255, 140, 0), "fused": (200, 0, 200)}
 
 
+def view_thin(points_utm: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Row indices of one point per occupied ``voxel_m`` cell (the first): what a viewer draws with
+    spheres of about that diameter looks the same, in a fraction of the bytes."""
+    if len(points_utm) == 0 or voxel_m <= 0:
+        return np.arange(len(points_utm))
+    keys = np.floor((points_utm - points_utm.min(0)) / voxel_m).astype(np.int64)
+    return np.sort(np.unique(keys, axis=0, return_index=True)[1])
+
+
 def _log_frames(
     rec, drive: Drive, cands: Candidates, clusters: CurbClusters, progress: bool, sources: dict | None = None
 ) -> None:
-    """Per frame: the pose, the candidates, the clusters coloured by the curb they joined, and
-    every semantic source's candidates (``sources``: name -> Candidates)."""
+    """Per frame: the pose, the candidates coloured by the curb they joined (blue: in none), and the
+    other semantic sources' candidates (``sources``: name -> Candidates; every :data:`OTHERS_EVERY`-th)."""
     origin, t0 = drive.local_origin_utm, drive.t0_ns * 1e-9
     n = int(cands.frame.max(initial=-1)) + 1
-    rows_of, cluster_rows_of = group_rows(cands.frame, n), group_rows(clusters.points["frame"], n)
+    rows_of = group_rows(cands.frame, n)
+    colors = np.tile(np.array([[0, 90, 255]], np.uint8), (len(cands), 1))
+    colors[clusters.points["candidate"]] = curb_colors(clusters.curb)[:, :3]
     by_source = {k: (c, group_rows(c.frame, n)) for k, c in (sources or {}).items()}
     stamps = dict(zip(cands.frames["index"].tolist(), cands.frames["stamp"].tolist()))
     for f in tqdm(sorted(stamps), desc="pipeline.rrd", unit="frame", disable=not progress):
@@ -108,13 +121,9 @@ def _log_frames(
         rec.set_time("sensor_time", timestamp=t0 + stamps[f])
         log_pose(rec, drive.poses.at(stamps[f]), origin)
         rows = rows_of[f] if f < n else np.zeros(0, int)
-        log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=[(0, 90, 255)], radii=0.05)
-        crow = cluster_rows_of[f] if f < n else np.zeros(0, int)
-        log_points_world(
-            rec, CLUSTERS, clusters.points_utm[crow], origin, colors=curb_colors(clusters.curb[crow]), radii=0.05
-        )
+        log_points_world(rec, CANDIDATES, cands.points_utm[rows], origin, colors=colors[rows], radii=0.05)
         for name, (c, rows_of_c) in by_source.items():
-            r = rows_of_c[f] if f < n else np.zeros(0, int)
+            r = (rows_of_c[f] if f < n else np.zeros(0, int))[::OTHERS_EVERY]
             color = SOURCE_COLORS.get(name, (128, 128, 128))
             log_points_world(rec, f"{CANDIDATES}_by_source/{name}", c.points_utm[r], origin, colors=[color], radii=0.04)
 
@@ -150,13 +159,15 @@ def _log_results(
         p = layout.curbs(sem, m)
         if p.exists():
             cl = clusters if m == method else CurbClusters.load(p)
-            every = 1 if m == method else OTHER_METHODS_EVERY  # the other methods for comparison: thinned
+            keep = view_thin(cl.points_utm, VIEW_VOXEL_M)
+            every = 1 if m == method else OTHERS_EVERY  # the other methods for comparison: thinned further
+            keep = keep[::every]
             log_points_world(
                 rec,
                 f"{CLUSTERS}_final/{m}",
-                cl.points_utm[::every],
+                cl.points_utm[keep],
                 origin,
-                colors=curb_colors(cl.curb[::every]),
+                colors=curb_colors(cl.curb[keep]),
                 radii=0.04 * np.sqrt(every),
                 static=True,
             )
@@ -168,15 +179,13 @@ def _log_results(
         fc = FilteredCurbs.load(p)
         if fname == combo.filter:
             pts = fc.points_utm
-        log_filtered(rec, fc, fname, origin)
+        log_filtered(rec, fc, fname, origin, keep=view_thin(fc.points_utm, VIEW_VOXEL_M))
     if drive.curbs and len(pts):
-        d, _ = CurbIndex(drive.curbs).query(pts)
+        shown = pts[view_thin(pts, VIEW_VOXEL_M)]
+        d, _ = CurbIndex(drive.curbs).query(shown)
         palette = np.array([[40, 200, 60], [240, 220, 0], [255, 140, 0], [230, 30, 30]], np.uint8)
         colors = palette[np.digitize(d, [0.1, 0.2, 0.3], right=True)]
-        log_points_world(rec, "world/evaluation/error", pts, origin, colors=colors, radii=0.04, static=True)
-        log_points_world(
-            rec, "world/evaluation/detections", pts, origin, colors=[(0, 90, 255)], radii=0.04, static=True
-        )
+        log_points_world(rec, "world/evaluation/error", shown, origin, colors=colors, radii=0.04, static=True)
     return pts
 
 
@@ -196,20 +205,21 @@ def write_pipeline_recording(
     """Every stage of the main job in one recording (``pipeline.rrd``), from the artifacts of the
     run (so it is complete however many stages a re-run reused); ``sink`` also streams it to a
     viewer (:func:`curbkit.viz.observer.recording`).  Only the main combination shows in the 3-D
-    view at first: the other methods' curbs (thinned to every :data:`OTHER_METHODS_EVERY`-th
-    point), the other filter, the candidates by source and the error colouring are one click away.
-    Semantics are logged as class-coloured JPEGs.
+    view at first: the other methods' curbs, the other filter, the candidates by source and the error
+    colouring are one click away.  Each point set is logged once; the static layers keep one point per
+    :data:`VIEW_VOXEL_M` cell (the other methods' curbs every :data:`OTHERS_EVERY`-th of those), the other
+    sources' candidates every :data:`OTHERS_EVERY`-th; images and semantics are JPEGs.
 
     * static: rig, trajectory, HD-map curbs (green);
-    * per frame (timeline ``frame``): the pose, the main semantics' candidates, the main method's
-      clusters coloured by the curb they joined, the candidates of every semantic source in
+    * per frame (timeline ``frame``): the pose, the main semantics' candidates coloured by the main
+      method's curb they joined (blue: none), the candidates of every other semantic source in
       ``sources`` (``world/curbs/candidates_by_source/<source>``, colours :data:`SOURCE_COLORS`);
       every ``image_every``-th frame the camera images with the semantics (``semantics``, a semantic
       source run again on them; None: the drive's label images) and the candidates' pixels;
     * static results: every method's final curbs, the main method's filtered points (inliers)
-      and curves per filter, the main combination's points in blue over the green HD map (the
-      paper's Fig. 1) and coloured by their distance to the ground truth (green within 0.1 m,
-      yellow 0.2, orange 0.3, red beyond);
+      and curves per filter over the green HD map (the paper's Fig. 1), and the main combination's
+      points coloured by their distance to the ground truth (green within 0.1 m, yellow 0.2,
+      orange 0.3, red beyond);
     * with ``rows`` (Table II), the per-segment error along the route and precision / recall
       against the tolerance as plots (:func:`log_evaluation`).
     """

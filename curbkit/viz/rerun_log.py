@@ -299,14 +299,18 @@ def log_curbs(rec: rr.RecordingStream, clusters) -> None:
     )
 
 
-def log_filtered(rec: rr.RecordingStream, filtered, name: str, origin_utm: np.ndarray, static: bool = True) -> None:
-    """A filter's result: every curb's kept points in its colour and the curves (the axes)."""
+def log_filtered(
+    rec: rr.RecordingStream, filtered, name: str, origin_utm: np.ndarray, static: bool = True, keep=None
+) -> None:
+    """A filter's result: every curb's kept points in its colour (the rows ``keep`` of them, when
+    given: a thinned view) and the curves (the axes)."""
+    keep = slice(None) if keep is None else keep
     log_points_world(
         rec,
         f"{FILTERED}/{name}/points",
-        filtered.points_utm,
+        filtered.points_utm[keep],
         origin_utm,
-        colors=curb_colors(filtered.curb),
+        colors=curb_colors(filtered.curb[keep]),
         radii=0.04,
         static=static,
     )
