@@ -8,9 +8,10 @@ extrinsics and lidar.  :func:`pseudo_labels` turns them into a label image in wh
 1. **curb**: the map's curb top edges (sampled every ``sample_m``, :func:`map_curb_samples`) within
    ``max_range_m`` of the camera, projected with the pose and the extrinsics, each stretch between two
    samples of one curb filled as a quad from the top edge down to ``curb_height_m`` below it (the
-   face); samples hidden behind a closer lidar return (a z-buffer of the frame's points spread over
-   ``zbuffer_window_px``, the association stage's depth test) are dropped; and the lidar curb
-   detector's points (discs of ``lidar_px``), which see curbs the map may lack;
+   face) and back to ``curb_top_m`` behind it (the stone's top); samples hidden behind a closer
+   lidar return (a z-buffer of the frame's points spread over ``zbuffer_window_px``, the
+   association stage's depth test) are dropped; and the lidar curb detector's points (discs of
+   ``lidar_px``), which see curbs the map may lack;
 2. **road**: a strip on the trajectory's side of every visible curb sample, ``road_gap_m`` to
    ``road_gap_m + road_strip_m`` from the edge, at road level (a curb's road side is the side the
    vehicle drove on; round an island that is the outside);
@@ -47,10 +48,11 @@ ROAD, EGO = CLASS_ID["road"], CLASS_ID["ego_vehicle"]
 class PseudoLabelParams:
     sample_m: float = 0.1  # spacing of the map's curb samples
     max_range_m: float = 15.0  # map curbs farther from the camera are left unlabeled (a few pixels, pose errors)
-    curb_height_m: float = 0.12  # the face drawn below the map's top edge
-    road_gap_m: float = 0.3  # the road strip starts this far from the curb's edge ...
+    curb_height_m: float = 0.10  # the face drawn below the map's top edge (curbs stand 0.10-0.18 m)
+    curb_top_m: float = 0.15  # the curbstone's top drawn behind the edge (a common curbstone width)
+    road_gap_m: float = 0.1  # the road strip starts this far from the curb's edge ...
     road_strip_m: float = 0.8  # ... and is this wide
-    band_px: int = 3  # unlabeled band round the curb pixels, at the label image's resolution
+    band_px: int = 1  # unlabeled band round the curb pixels, at the label image's resolution
     lidar_px: int = 1  # radius of a lidar curb point's disc
     confidence: float = 0.9  # the model's own labels where its probability is at least this
     zbuffer_window_px: int = 2
@@ -63,6 +65,7 @@ class PseudoLabelParams:
             sample_m="> 0",
             max_range_m="> 0",
             curb_height_m=">= 0",
+            curb_top_m=">= 0",
             road_gap_m=">= 0",
             road_strip_m=">= 0",
             band_px=">= 0",
@@ -148,6 +151,9 @@ def pseudo_labels(
     visible = ok_top & ok_bot
     curb = np.zeros(shape, np.uint8)
     cv2.fillPoly(curb, list(_quads(uv_top, uv_bot, visible, curb_id)), 1)
+    if p.curb_top_m > 0:  # the stone's top, away from the road
+        uv_back, ok_back = seen(samples_base - to_road_base * p.curb_top_m)
+        cv2.fillPoly(curb, list(_quads(uv_top, uv_back, ok_top & ok_back, curb_id)), 1)
     iu, iv = pixels(uv_top[visible], shape)  # isolated samples (a curb seen for one step) too
     curb[iv, iu] = 1
     if len(lidar_curb):

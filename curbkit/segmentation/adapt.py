@@ -65,7 +65,9 @@ class AdaptError(SegmenterError):
 @dataclass(frozen=True)
 class AdaptConfig:
     iterations: int = 300
-    lr: float = 5e-4  # a quarter of training's: the model is already trained
+    lr: float = 2e-4  # a tenth of training's: the model is already trained
+    freeze_bn: bool = True  # keep the batch-norm statistics of the training set (a few images, batches of 4)
+    loss: str = ""  # "" : the starting model's training loss; "ce": plain cross-entropy (no class weights, no Dice)
     warmup: int = 20
     batch_size: int = 4
     image_size: tuple[int, int] = (320, 512)  # (H, W) of the pseudo-labels and the fine-tuning
@@ -78,6 +80,7 @@ class AdaptConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self, iterations="> 0", lr="> 0", warmup=">= 0", batch_size="> 0", step="> 0", threads=">= 0")
+        check_ranges(self, loss="one of |ce|weighted_ce+dice")
 
 
 def _check_drive(drive: Drive, where: Path) -> None:
@@ -195,11 +198,12 @@ def adapt(
         checkpoint_every=25,
         threads=cfg.threads,
         model=model.cfg,
-        loss=started.get("loss", TrainConfig.loss),
+        loss=cfg.loss or started.get("loss", TrainConfig.loss),
     )
     cw = _class_weights(labels)
     weights = torch.tensor(cw, dtype=torch.float32, device=_device()) if tcfg.loss != "ce" else None
-    ckpt = fit(model, tcfg, work, images, labels, weights, None, {"class_weights": torch.tensor(cw)}, progress)
+    extra = {"class_weights": torch.tensor(cw)}
+    ckpt = fit(model, tcfg, work, images, labels, weights, None, extra, progress, freeze_bn=cfg.freeze_bn)
     tuned, tstate = load_model(ckpt)
     provenance = {
         "adapted_from": str(start),

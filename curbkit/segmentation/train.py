@@ -327,6 +327,14 @@ def train(
     return fit(model, cfg, out, tr_img, tr_lab, weights, (va_img, va_lab), extra, progress, observer)
 
 
+def _train_mode(model: torch.nn.Module, freeze_bn: bool) -> None:
+    model.train()
+    if freeze_bn:
+        for m in model.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.eval()
+
+
 def fit(
     model: CurbSegNet,
     cfg: TrainConfig,
@@ -338,11 +346,14 @@ def fit(
     extra: dict | None = None,
     progress: bool = True,
     observer: StageObserver = NULL_OBSERVER,
+    freeze_bn: bool = False,
 ) -> Path:
     """The optimisation loop of :func:`train` (and of :func:`curbkit.segmentation.adapt.adapt`):
     ``cfg.iterations`` steps on ``images`` / ``labels`` (class 0 ignored) from ``model``'s weights,
     resumed from ``out/checkpoint.pt`` when it holds the same config, scored on ``val`` every
-    ``eval_every`` steps when given; ``extra`` goes into every checkpoint.  Returns the checkpoint."""
+    ``eval_every`` steps when given; ``extra`` goes into every checkpoint.  ``freeze_bn`` keeps the
+    batch-norm statistics as they are (fine-tuning on a few images in small batches would otherwise
+    overwrite what the statistics learned from many).  Returns the checkpoint."""
     ckpt = out / "checkpoint.pt"
     device = _device()
     model = model.to(device)
@@ -353,7 +364,7 @@ def fit(
     va_img, va_lab = val if val is not None else (images[:0], labels[:0])
     eval_idx = np.linspace(0, len(va_img) - 1, min(cfg.eval_images, len(va_img))).astype(int)
 
-    model.train()
+    _train_mode(model, freeze_bn)
     bar = tqdm(total=cfg.iterations, initial=step, desc="train", disable=not progress)
     t0 = time.time()
     while step < cfg.iterations:
@@ -362,6 +373,7 @@ def fit(
         entry = {"step": step, "loss": float(loss.item()), "lr": _lr_at(cfg, step - 1), "time_s": time.time() - t0}
         if len(eval_idx) and (step % cfg.eval_every == 0 or step == cfg.iterations):
             entry["val"] = _evaluate(model, va_img[eval_idx], va_lab[eval_idx], device)
+            _train_mode(model, freeze_bn)
             log.info(
                 "step %d: loss %.3f, val curb IoU %.3f, mIoU %.3f",
                 step,
