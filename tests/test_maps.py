@@ -7,10 +7,12 @@ import json
 import numpy as np
 import pytest
 from pyproj import Transformer
+from shapely.geometry import LinearRing, LineString
 
 from curbkit.algorithms.alignment import map_alignment
+from curbkit.io.curbmap import export_curbs, load_curbs, rounded_simple
 from curbkit.io.drive import Drive
-from curbkit.io.hdmap import HDMapError
+from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson
 from curbkit.io.maps import read_map
 from curbkit.pipeline import PipelineConfig, run_pipeline
 from curbkit.stages.evaluation import GroundTruth, check_map_alignment
@@ -146,3 +148,29 @@ def test_run_with_a_users_shifted_lanelet2_map(ci_drive_dir, ci_candidates, seed
     assert fit["shifted"] and fit["offset_m"] == pytest.approx([1.2, -0.6], abs=0.15)
     assert result.evaluated and result.metrics["reference"]["hdmap"] == str(path)
     assert result.row(("oracle", "dbscan", "delaunay")).points.at(0.2).precision < 0.5  # scored against the shifted map
+
+
+def test_rounding_to_the_survey_unit_keeps_a_curb_simple(tmp_path):
+    """Four vertices a few millimetres off a 1 cm grid: simple as they are, crossing once rounded to
+    1 cm (what a densely sampled curb did in curbs_utm.geojson).  The export cuts the crossing and
+    keeps every file's lines simple, each vertex within the unit of the original line."""
+    zig = np.array([[0.144, 0.234], [0.126, 0.150], [0.134, 0.176], [0.154, 0.094]])
+    xy = np.vstack([zig[0] + [0.0, 0.3], zig, zig[-1] + [0.0, -0.3]]) + CURB[0, :2]
+    line = np.column_stack([xy, np.full(len(xy), 80.15)])
+    assert LineString(line[:, :2]).is_simple and not LineString(np.round(line[:, :2], 2)).is_simple
+    out = rounded_simple(line, 2, 2)
+    assert LineString(out[:, :2]).is_simple and np.array_equal(out, np.round(out, 2))
+    assert LineString(out[:, :2]).hausdorff_distance(LineString(line[:, :2])) < 0.02
+    ring = np.column_stack(
+        [CURB[0, :2] + 3 * np.c_[np.cos(np.linspace(0, 6.2, 60)), np.sin(np.linspace(0, 6.2, 60))], np.full(60, 80.0)]
+    )
+    closed = rounded_simple(ring, 2, 2, closed=True)
+    assert np.array_equal(closed[0], closed[-1]) and LinearRing(closed[:, :2]).is_ring
+    lines = [CurbLine("det_0", line, {"closed": False}), CurbLine("det_1", ring, {"closed": True})]
+    paths = export_curbs(lines, EPSG, tmp_path)
+    wgs = [f["geometry"]["coordinates"] for f in json.loads(paths["geojson"].read_text())["features"]]
+    assert LineString([p[:2] for p in wgs[0]]).is_simple and LinearRing([p[:2] for p in wgs[1]]).is_ring
+    utm, _ = read_curbs_geojson(paths["geojson_utm"])
+    assert LineString(utm[0].points_utm[:, :2]).is_simple and LinearRing(utm[1].points_utm[:, :2]).is_ring
+    osm_lines = load_curbs(paths["osm"], EPSG)
+    assert [c.properties["closed"] for c in osm_lines] == [False, True]

@@ -362,6 +362,11 @@ class CurbClusters(Artifact):
     def curb(self) -> np.ndarray:
         return self.points["curb"]
 
+    @property
+    def candidate(self) -> np.ndarray:
+        """(N,) i8: each curb point's row in the candidates it was clustered from."""
+        return self.points["candidate"]
+
     def curb_points(self, i: int) -> np.ndarray:
         """(n, 3) UTM points of curb ``i``."""
         return self.points_utm[self.curb == i]
@@ -370,7 +375,7 @@ class CurbClusters(Artifact):
         """(n_candidates,) i4: the curb id of every row of the candidates these curbs were
         clustered from, -1 where a candidate is in no curb (the labels the tracker returned)."""
         labels = np.full(n_candidates, -1, np.int32)
-        labels[self.candidate] = self.curb
+        labels[self.points["candidate"]] = self.curb
         return labels
 
     def groups(self) -> list[np.ndarray]:

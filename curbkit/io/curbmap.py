@@ -6,11 +6,16 @@ named CRS) and Lanelet2-style OSM (``type=curbstone`` line strings, ``subtype`` 
 as :class:`~curbkit.io.hdmap.CurbLine` in UTM, so a user's own map can serve as ground truth.
 
 Exported maps are rounded to the survey's precision: 1 cm in UTM (2 decimals), 1e-7 degrees
-(about 1 cm) in WGS84, heights to 1 cm.  Heights (the third coordinate, the OSM ``ele``) are those
-of the drive's poses, named in each file's ``vertical_datum`` member: ellipsoidal (WGS84) for a
-recording whose poses come from ``NavSatFix`` altitudes, the generator's vertical frame for the
-built-in drive (:data:`BUILT_IN_DATUM`); RFC 7946 expects ellipsoidal heights, so a file whose
-datum is not says so.
+(about 1 cm) in WGS84, heights to 1 cm.  Rounding moves a vertex by up to half a unit, which can
+make a line sampled every few centimetres cross or touch itself over a centimetre: such a line is
+cut at its crossings (:func:`~curbkit.geometry.polyline.remove_loops`), thinned to the unit where
+that is not enough, and rounded again (:func:`rounded_simple`), so every exported open curb is a
+simple line and every closed one a simple ring in each file's own coordinates.
+
+Heights (the third coordinate, the OSM ``ele``) are those of the drive's poses, named in each file's
+``vertical_datum`` member: ellipsoidal (WGS84) for a recording whose poses come from ``NavSatFix``
+altitudes, the generator's vertical frame for the built-in drive (:data:`BUILT_IN_DATUM`); RFC 7946
+expects ellipsoidal heights, so a file whose datum is not says so.
 
 OSM: nodes carry ``lat``/``lon`` (WGS84, 7 decimals) and an ``ele`` tag (metres); ways
 carry ``type=curbstone``, ``subtype=high|low`` and curbkit's ``curbkit:id``; a closed curb repeats
@@ -25,7 +30,9 @@ from pathlib import Path
 
 import numpy as np
 from pyproj import Transformer
+from shapely.geometry import LinearRing, LineString
 
+from curbkit.geometry.polyline import remove_loops
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
 
@@ -37,6 +44,7 @@ __all__ = [
     "read_lanelet2_osm",
     "load_curbs",
     "export_curbs",
+    "rounded_simple",
     "BUILT_IN_DATUM",
     "POSE_DATUM",
 ]
@@ -64,12 +72,64 @@ def from_wgs84(lonlat: np.ndarray, epsg: int) -> np.ndarray:
     return np.column_stack([e, n, lonlat[:, 2] if lonlat.shape[1] > 2 else np.zeros(len(lonlat))])
 
 
+def _is_simple(line: np.ndarray, closed: bool) -> bool:
+    if closed:
+        return len(line) > 2 and LinearRing(line[:, :2]).is_ring
+    return LineString(line[:, :2]).is_simple
+
+
+def rounded_simple(line: np.ndarray, decimals: int, height_decimals: int, closed: bool = False) -> np.ndarray:
+    """``line`` (N, 3) rounded to ``decimals`` in the plane and ``height_decimals`` in height, without
+    consecutive repeated vertices, and still simple: a crossing the rounding made is cut out
+    (:func:`remove_loops`), a touch that leaves (a vertex rounded onto another segment) is thinned
+    away (Douglas-Peucker at one unit) and the result rounded again.  A closed line is returned with
+    its first vertex repeated at the end.  A line that stays short of simple after a few passes (it
+    did before rounding) is returned as the last pass left it."""
+    unit = 10.0**-decimals
+    line = np.asarray(line, dtype=np.float64)
+    ring = closed and len(line) > 3
+    if ring and np.array_equal(line[0, :2], line[-1, :2]):
+        line = line[:-1]
+
+    def rounded(a: np.ndarray) -> np.ndarray:
+        a = np.column_stack([np.round(a[:, :2], decimals), np.round(a[:, 2], height_decimals)])
+        keep = np.ones(len(a), bool)
+        keep[1:] = np.any(np.diff(a[:, :2], axis=0) != 0, axis=1)
+        a = a[keep]
+        while ring and len(a) > 3 and np.array_equal(a[0, :2], a[-1, :2]):
+            a = a[:-1]
+        return a
+
+    out = rounded(line)
+    for _ in range(4):
+        if len(out) < 2 or _is_simple(out, ring):
+            break
+        cut = rounded(remove_loops(out, closed=ring))
+        if len(cut) >= 2 and not _is_simple(cut, ring):
+            shape = LinearRing(cut[:, :2]) if ring else LineString(cut[:, :2])
+            kept = np.asarray(shape.simplify(unit, preserve_topology=ring).coords)
+            if ring:
+                kept = kept[:-1]
+            idx = [int(np.argmin(np.abs(cut[:, :2] - q).sum(axis=1))) for q in kept]
+            cut = cut[np.unique(idx)] if len(np.unique(idx)) >= (3 if ring else 2) else cut
+        out = cut
+    return np.vstack([out, out[:1]]) if ring and len(out) > 2 else out
+
+
+def _wgs84(c: CurbLine, epsg: int) -> np.ndarray:
+    """Curb ``c``'s exported lon, lat, height: rounded to 1e-7 degrees and 1 cm, simple."""
+    return rounded_simple(to_wgs84(c.points_utm, epsg), DEGREE_DECIMALS, HEIGHT_DECIMALS, _closed(c))
+
+
+def _closed(c: CurbLine) -> bool:
+    return bool(c.properties.get("closed")) and len(c.points_utm) > 3
+
+
 def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int, vertical_datum: str = POSE_DATUM) -> None:
     """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member; 1e-7 degrees), heights in metres (1 cm)."""
     feats = []
     for c in lines:
-        ll = to_wgs84(c.points_utm, epsg)
-        coords = np.column_stack([np.round(ll[:, :2], DEGREE_DECIMALS), np.round(ll[:, 2], HEIGHT_DECIMALS)])
+        coords = _wgs84(c, epsg)
         feats.append(
             {
                 "type": "Feature",
@@ -87,11 +147,10 @@ def write_lanelet2_osm(path: str | Path, lines: list[CurbLine], epsg: int) -> No
     way_id = 1_000_000
     ways = []
     for c in lines:
-        pts = c.points_utm
-        closed = bool(c.properties.get("closed")) and len(pts) > 3
-        if closed and np.allclose(pts[0], pts[-1]):
-            pts = pts[:-1]
-        ll = to_wgs84(pts, epsg)
+        closed = _closed(c)
+        ll = _wgs84(c, epsg)
+        if closed:
+            ll = ll[:-1]  # the way repeats its first node instead
         refs = []
         for lon, lat, z in ll:
             n = ET.SubElement(
@@ -188,6 +247,10 @@ def export_curbs(
     dest = Path(dest_dir)
     paths = {"geojson": dest / "curbs.geojson", "geojson_utm": dest / "curbs_utm.geojson", "osm": dest / "curbs.osm"}
     write_geojson_wgs84(paths["geojson"], lines, epsg, vertical_datum)
-    write_curbs_geojson(paths["geojson_utm"], lines, epsg, UTM_DECIMALS, {"vertical_datum": vertical_datum})
+    utm = [
+        CurbLine(c.id, rounded_simple(c.points_utm, UTM_DECIMALS, HEIGHT_DECIMALS, _closed(c)), c.properties)
+        for c in lines
+    ]
+    write_curbs_geojson(paths["geojson_utm"], utm, epsg, UTM_DECIMALS, {"vertical_datum": vertical_datum})
     write_lanelet2_osm(paths["osm"], lines, epsg)
     return paths
