@@ -192,6 +192,10 @@ def cmd_adapt(args) -> int:
     cfg = load_overrides(AdaptConfig(), args.config) if args.config else AdaptConfig()
     drive = resolve_drive(args.data)
     start = Path(args.checkpoint) if args.checkpoint else shipped_model()
+    if args.evaluate:  # before minutes of adapting
+        with Drive.open(drive) as d:
+            if d.labels_dir is None or not d.labels_dir.is_dir():
+                raise DriveError(f"{drive}: --evaluate scores on the drive's label images (labels/); it has none")
     out = adapt(drive, args.out, cfg, start, progress=not args.no_progress)
     if args.evaluate:  # after adapt, which never reads them: the drive's label images score both models
         scores = {}

@@ -44,9 +44,9 @@ from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.algorithms.evaluation import REFERENCE_M
 from curbkit.config import ConfigError, check_ranges, to_dict
-from curbkit.io.artifacts import CurbClusters, read_meta
+from curbkit.io.artifacts import CurbClusters, read_key, read_meta
 from curbkit.io.curbmap import BUILT_IN_DATUM, POSE_DATUM, export_curbs
-from curbkit.io.drive import Drive, DriveError
+from curbkit.io.drive import Drive, DriveError, DriveIdentity
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import write_curbs_geojson
 from curbkit.io.layout import RunLayout
@@ -57,6 +57,7 @@ from curbkit.report.tables import write_tables
 from curbkit.stages.association import (
     SEMANTICS,
     AssociationConfig,
+    association_key,
     association_summary,
     run_associate,
     semantics_for,
@@ -350,18 +351,30 @@ def _result_config(config: PipelineConfig | dict) -> dict:
 def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig = PipelineConfig()) -> RunResult | None:
     """A finished main job's result read back from its ``metrics.json``, without running or
     writing anything; ``None`` when there is none for this drive, this curbkit version and this
-    config (the output-only fields aside: jobs, report, recording, viewer)."""
+    config (the output-only fields aside: jobs, report, recording, viewer), when its candidates are
+    not those the association would make now (another segmenter checkpoint, a regenerated drive:
+    the stage keys differ) or when the main combination's curves are gone."""
     layout = RunLayout(Path(out_dir))
     try:
         metrics = json.loads(layout.metrics.read_text())
     except (OSError, ValueError):
         return None
+    sems = tuple(metrics.get("summary", {}).get("semantics", ()))
+    if sems and not config.semantics and config.main[0] not in sems:  # as _run substitutes it
+        config = replace(config, main=(sems[0], *config.main[1:]))
     if (
-        metrics.get("curbkit_version") != __version__
+        not sems
+        or metrics.get("curbkit_version") != __version__
         or Path(metrics.get("summary", {}).get("drive", "")).resolve() != Path(drive_dir).resolve()
         or _result_config(metrics.get("config", {})) != _result_config(config)
+        or not layout.filtered(config.main_combination).is_file()
     ):
         return None
+    drive = DriveIdentity.of(drive_dir)
+    for sem in sems:
+        path, key = layout.candidates(sem), association_key(replace(config.association, semantics=sem), drive)
+        if not path.is_file() or read_key(path) != key:
+            return None
     return RunResult(layout, [EvaluationRow.from_json(r) for r in metrics["combinations"]], metrics)
 
 

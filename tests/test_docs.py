@@ -92,7 +92,22 @@ def test_a_notebook_is_fast_by_default_and_says_what_it_reuses(path):
     assert FAST_BY_DEFAULT.search(code[0]) or path.stem in ("05_evaluate", "06_lidar_curbs"), path.name
     if FAST_BY_DEFAULT.search(code[0]):
         assert "FULL" in text and re.search(r"\d+ (?:s|min|minutes)\b", text), path.name
+    assert "TODO" not in path.read_text(), f"{path.name}: a TODO left in the notebook"
     for src in code:
         spelled = re.search(r"/ \"(?:associate|cluster)-", src)
         assert not spelled, f"{path.name}: a stage path spelled out, not RunLayout's"
         assert "run_pipeline(" not in src, f"{path.name}: main_job reads a finished run, run_pipeline rewrites it"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_every_notebook_has_a_rendered_copy_with_its_time(path):
+    """docs/notebooks/<name>.html (make docs) exists for each notebook, holds its current markdown (a
+    render older than the notebook's text would not) and has its time in times.json."""
+    html = ROOT / "docs" / "notebooks" / f"{path.stem}.html"
+    assert html.is_file(), f"{html.name} missing: run make docs"
+    times = json.loads((ROOT / "docs" / "notebooks" / "times.json").read_text())
+    assert times[path.stem]["seconds"] > 0
+    first = next(c for c in json.loads(path.read_text())["cells"] if c["cell_type"] == "markdown")
+    title = "".join(first["source"]).splitlines()[0].lstrip("# ").strip()
+    rendered = html.read_text()
+    assert title.split(" ")[-1] in rendered and "TODO-MEASURE" not in rendered, f"{html.name}: render is stale"

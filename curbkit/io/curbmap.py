@@ -83,8 +83,9 @@ def rounded_simple(line: np.ndarray, decimals: int, height_decimals: int, closed
     consecutive repeated vertices, and still simple: a crossing the rounding made is cut out
     (:func:`remove_loops`), a touch that leaves (a vertex rounded onto another segment) is thinned
     away (Douglas-Peucker at one unit) and the result rounded again.  A closed line is returned with
-    its first vertex repeated at the end.  A line that stays short of simple after a few passes (it
-    did before rounding) is returned as the last pass left it."""
+    its first vertex repeated at the end.  A line that is still not simple after a few passes (one
+    that crossed itself before rounding, or a ring thinner than the unit) is returned as the last
+    pass left it, and one shorter than the unit as its rounded vertices."""
     unit = 10.0**-decimals
     line = np.asarray(line, dtype=np.float64)
     ring = closed and len(line) > 3
@@ -100,20 +101,26 @@ def rounded_simple(line: np.ndarray, decimals: int, height_decimals: int, closed
             a = a[:-1]
         return a
 
+    least = 3 if ring else 2  # distinct vertices of a ring / a line
     out = rounded(line)
+    if len(out) < least:  # shorter than the unit: the rounded vertices as they are
+        out = np.column_stack([np.round(line[:, :2], decimals), np.round(line[:, 2], height_decimals)])
+        return np.vstack([out, out[:1]]) if ring else out
     for _ in range(4):
-        if len(out) < 2 or _is_simple(out, ring):
+        if _is_simple(out, ring):
             break
         cut = rounded(remove_loops(out, closed=ring))
-        if len(cut) >= 2 and not _is_simple(cut, ring):
+        if len(cut) < least:
+            break
+        if not _is_simple(cut, ring):
             shape = LinearRing(cut[:, :2]) if ring else LineString(cut[:, :2])
             kept = np.asarray(shape.simplify(unit, preserve_topology=ring).coords)
             if ring:
                 kept = kept[:-1]
-            idx = [int(np.argmin(np.abs(cut[:, :2] - q).sum(axis=1))) for q in kept]
-            cut = cut[np.unique(idx)] if len(np.unique(idx)) >= (3 if ring else 2) else cut
+            idx = np.unique([int(np.argmin(np.abs(cut[:, :2] - q).sum(axis=1))) for q in kept])
+            cut = cut[idx] if len(idx) >= least else cut
         out = cut
-    return np.vstack([out, out[:1]]) if ring and len(out) > 2 else out
+    return np.vstack([out, out[:1]]) if ring else out
 
 
 def _wgs84(c: CurbLine, epsg: int) -> np.ndarray:

@@ -34,7 +34,16 @@ from curbkit.io.hdmap import CurbLine, read_curbs_geojson
 from curbkit.io.rig import Rig
 from curbkit.io.sync import FrameSync, SyncedFrame
 
-__all__ = ["DriveError", "ImageDecodeError", "LidarSweep", "CameraImage", "Frame", "Drive"]
+__all__ = [
+    "DriveError",
+    "ImageDecodeError",
+    "LidarSweep",
+    "CameraImage",
+    "Frame",
+    "Drive",
+    "DriveIdentity",
+    "read_manifest",
+]
 
 log = logging.getLogger(__name__)
 #: GNSS/INS poses further apart than this (or five of the rig's GNSS periods) are an outage:
@@ -143,6 +152,37 @@ def _implausible_duration(sweep: LidarSweep, period_s: float) -> str | None:
     return None
 
 
+def read_manifest(path: str | Path) -> dict:
+    """A drive directory's ``drive.yaml``, checked (what :meth:`Drive.open` reads first; no bag opened)."""
+    path = Path(path)
+    manifest_path = path / "drive.yaml"
+    if not manifest_path.is_file():
+        partial = path.with_name(path.name + ".partial")
+        hint = f" ({partial} exists: generation was interrupted; re-run it)" if partial.exists() else ""
+        raise DriveError(f"{path}: not a drive directory: {manifest_path.name} is missing{hint}")
+    manifest = read_yaml(manifest_path, DriveError, "drive manifest")
+    if not isinstance(manifest, dict):
+        raise DriveError(f"{manifest_path}: expected a mapping of fields, got {type(manifest).__name__}")
+    for key in ("t0_ns", "local_origin_utm"):
+        if key not in manifest:
+            raise DriveError(f"{manifest_path}: missing field '{key}'")
+    return manifest
+
+
+@dataclass(frozen=True)
+class DriveIdentity:
+    """What a stage's key reads of a drive (:func:`curbkit.stages.association.association_key`): its
+    bag and its manifest, without opening the bag (a :class:`Drive` has both too)."""
+
+    bag_path: Path
+    manifest: dict
+
+    @classmethod
+    def of(cls, path: str | Path) -> DriveIdentity:
+        manifest = read_manifest(path)
+        return cls(Path(path) / manifest.get("bag", "bag"), manifest)
+
+
 class Drive:
     """A recording: its rig, GNSS/INS poses, HD-map curbs (optional) and sensor messages."""
 
@@ -199,17 +239,7 @@ class Drive:
     def open(cls, path: str | Path) -> Drive:
         """Open a drive directory in the built-in layout (see ``data/README.md``)."""
         path = Path(path)
-        manifest_path = path / "drive.yaml"
-        if not manifest_path.is_file():
-            partial = path.with_name(path.name + ".partial")
-            hint = f" ({partial} exists: generation was interrupted; re-run it)" if partial.exists() else ""
-            raise DriveError(f"{path}: not a drive directory: {manifest_path.name} is missing{hint}")
-        manifest = read_yaml(manifest_path, DriveError, "drive manifest")
-        if not isinstance(manifest, dict):
-            raise DriveError(f"{manifest_path}: expected a mapping of fields, got {type(manifest).__name__}")
-        for key in ("t0_ns", "local_origin_utm"):
-            if key not in manifest:
-                raise DriveError(f"{manifest_path}: missing field '{key}'")
+        manifest = read_manifest(path)
         hdmap = path / "hdmap_curbs.geojson"  # optional: a recording without a map is mapped, not scored
         poses = None
         if "poses" in manifest:  # an imported recording whose poses were converted (curbkit.io.recording)

@@ -7,7 +7,9 @@
    dropped), the lidar curb detector's points (:mod:`curbkit.lidar`), road strips beside the curbs, the
    starting model's own confident predictions elsewhere, and everything else unlabeled (ignored by the
    loss).  The drive's label images are never read (``with_labels=False``).  They are cached with the
-   images at ``cfg.image_size`` in ``<CKPT>.work/pseudo-<H>x<W>/`` (written atomically; a re-run reuses them).
+   images at ``cfg.image_size`` in ``<CKPT>.work/pseudo-<H>x<W>/`` (written atomically; a re-run with the
+   same drive, start model and config reuses them, and the fine-tuning resumes; with another, the work
+   directory starts afresh).
 2. **Fine-tuning** with the training loss and augmentation (:func:`curbkit.segmentation.train.fit`):
    ``cfg.iterations`` steps from ``cfg.lr`` (warm-up, cosine decay), class weights from the pseudo-labels,
    checkpoints in ``<CKPT>.work/`` (a re-run resumes).
@@ -23,7 +25,9 @@ says what is missing.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import os
 import shutil
 import time
@@ -57,6 +61,8 @@ from curbkit.segmentation.train import (
 
 __all__ = ["AdaptConfig", "AdaptError", "adapt", "build_pseudo_labels"]
 
+log = logging.getLogger(__name__)
+
 
 class AdaptError(SegmenterError):
     """The drive lacks what the pseudo-labels are made of (an HD map with curbs, lidar, cameras)."""
@@ -86,7 +92,8 @@ class AdaptConfig:
 def _check_drive(drive: Drive, where: Path) -> None:
     if not drive.curbs:
         raise AdaptError(
-            f"{where}: adapt needs an HD map with curbs (hdmap_curbs.geojson, or --map): the pseudo-labels are "
+            f"{where}: adapt needs an HD map with curbs (hdmap_curbs.geojson; `import --map FILE` stores one): "
+            "the pseudo-labels are "
             "the map's curbs projected into the images; this drive has none"
         )
     if not drive.rig.lidars:
@@ -118,7 +125,8 @@ def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, pro
         cams, lids = list(d.rig.cameras), list(d.rig.lidars)
         T_base_lidar = {n: s.T_base_sensor for n, s in d.rig.lidars.items()}
         samples = map_curb_samples(d.curbs, d.poses.T_world_base[:, :3, 3], cfg.labels.sample_m)
-        n = -(-len(d) // cfg.step) * len(cams)
+        # frames open on any camera's image: bound the slots by the camera with the most images
+        n = -(-max(d.count(c) for c in cams) // cfg.step) * len(cams)
         images = np.lib.format.open_memmap(tmp / "images.npy", "w+", np.uint8, (n, h, w, 3))
         labels = np.lib.format.open_memmap(tmp / "labels.npy", "w+", np.uint8, (n, h, w))
         k, counts = 0, {"images": 0, "labelled": 0, "curb": 0, "frames_skipped": 0}
@@ -132,7 +140,10 @@ def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, pro
             T_base_world = invert(d.poses.at(frame.stamp))
             pts = transform_points(T_base_world, samples.points)
             to_road = samples.to_road @ T_base_world[:3, :3].T
-            names = [c for c in cams if c in frame.images]
+            names = [c for c in cams if c in frame.images][: n - k]
+            if not names:  # no image decoded (or no slot left)
+                counts["frames_skipped"] += 1
+                continue
             small = np.stack([cv2.resize(frame.images[c].image, (w, h), interpolation=cv2.INTER_AREA) for c in names])
             pred, prob = _predict(model, small, device)
             for j, name in enumerate(names):
@@ -158,6 +169,22 @@ def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, pro
     return out
 
 
+def _claim_work_dir(work: Path, drive_dir: Path, start: Path, cfg: AdaptConfig) -> None:
+    """``work`` holds the pseudo-labels and the fine-tuning of one (drive, start model, config): a
+    re-run with the same resumes there, one with another starts the work directory afresh."""
+    key = {
+        "drive": str(drive_dir.resolve()),
+        "start_sha256": hashlib.sha256(start.read_bytes()).hexdigest(),
+        "config": to_dict(cfg),
+    }
+    path = work / "key.json"
+    if path.exists() and json.loads(path.read_text()) != key:
+        log.info("%s: made for another drive, start model or config; starting afresh", work)
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(key, indent=1))
+
+
 def adapt(
     drive_dir: str | Path,
     out: str | Path,
@@ -176,6 +203,7 @@ def adapt(
     t0 = time.time()
     model, state = load_model(start)
     work = out.with_name(out.name + ".work")
+    _claim_work_dir(work, drive_dir, start, cfg)
     h, w = cfg.image_size
     cache = build_pseudo_labels(drive_dir, model, cfg, work / f"pseudo-{h}x{w}", progress)
     meta = json.loads((cache / "meta.json").read_text())

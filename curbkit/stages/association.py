@@ -33,7 +33,7 @@ from curbkit.classes import CURB
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
-from curbkit.io.drive import Drive
+from curbkit.io.drive import Drive, DriveIdentity
 from curbkit.io.files import atomic_write_text
 from curbkit.io.parts import ResumableParts
 from curbkit.lidar import LidarCurbParams
@@ -170,7 +170,7 @@ def _deduplicate(c: Candidates) -> Candidates:
     return c.select(keep)
 
 
-def association_key(cfg: AssociationConfig, drive: Drive, semantics_key: str = "") -> str:
+def association_key(cfg: AssociationConfig, drive: Drive | DriveIdentity, semantics_key: str = "") -> str:
     """The stage key: the config, the stage's version and what it reads: the drive (its bag and
     the config it was generated with), the segmenter checkpoint (``model``: a retrained model
     invalidates the candidates) and a given semantic source's key."""
