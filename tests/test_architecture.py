@@ -17,7 +17,14 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "curbkit"
 #: imported inside functions on purpose: heavy and needed by few verbs (torch and the segmenter
 #: modules that import it, scikit-learn, Open3D)
-LAZY_OK = ("torch", "sklearn", "open3d", "curbkit.segmentation.infer", "curbkit.segmentation.train")
+LAZY_OK = (
+    "torch",
+    "sklearn",
+    "open3d",
+    "curbkit.segmentation.infer",
+    "curbkit.segmentation.train",
+    "curbkit.segmentation.adapt",
+)
 #: argument-parser builders are long lists of options, not logic
 LONG_OK = {"build_parser"}
 MAX_LONG = 3

@@ -167,7 +167,13 @@ def pseudo_labels(
         uv_f, ok_f = seen(level + to_road_base * (p.road_gap_m + p.road_strip_m))
         cv2.fillPoly(road, list(_quads(uv_n, uv_f, visible & ok_n & ok_f, curb_id)), 1)
 
-    k = 2 * p.band_px + 1
+    return _combine(labels, curb, road, p.band_px)
+
+
+def _combine(labels: np.ndarray, curb: np.ndarray, road: np.ndarray, band_px: int) -> np.ndarray:
+    """The confident predictions ``labels`` with the curb and road masks drawn over them, and a band
+    of ``band_px`` round the curb left unlabeled; the vehicle's own body stays what the model said."""
+    k = 2 * band_px + 1
     band = cv2.dilate(curb, np.ones((k, k), np.uint8)) > 0
     ego = labels == EGO  # the vehicle's own body hides whatever the map puts behind it
     labels[band] = 0

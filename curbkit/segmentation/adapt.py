@@ -185,6 +185,27 @@ def _claim_work_dir(work: Path, drive_dir: Path, start: Path, cfg: AdaptConfig) 
     atomic_write_text(path, json.dumps(key, indent=1))
 
 
+def _fine_tune_config(cfg: AdaptConfig, drive_dir: Path, model_cfg, started: dict) -> TrainConfig:
+    """The training loop's config of a fine-tuning: ``cfg``'s schedule on the drive, no validation,
+    the starting model's loss unless ``cfg.loss`` names one (``started``: its training config)."""
+    return TrainConfig(
+        train_drives=(str(drive_dir),),
+        val_drives=(),
+        image_size=cfg.image_size,
+        crop=cfg.crop,
+        batch_size=cfg.batch_size,
+        iterations=cfg.iterations,
+        lr=cfg.lr,
+        warmup=cfg.warmup,
+        seed=cfg.seed,
+        eval_every=cfg.iterations,
+        checkpoint_every=25,
+        threads=cfg.threads,
+        model=model_cfg,
+        loss=cfg.loss or started.get("loss", TrainConfig.loss),
+    )
+
+
 def adapt(
     drive_dir: str | Path,
     out: str | Path,
@@ -211,23 +232,7 @@ def adapt(
         raise AdaptError(f"{drive_dir}: no frame with poses and images to build pseudo-labels from")
     images = np.load(cache / "images.npy", mmap_mode="r")[: meta["count"]]
     labels = np.load(cache / "labels.npy", mmap_mode="r")[: meta["count"]]
-    started = json.loads(state["train_config"])
-    tcfg = TrainConfig(
-        train_drives=(str(drive_dir),),
-        val_drives=(),
-        image_size=cfg.image_size,
-        crop=cfg.crop,
-        batch_size=cfg.batch_size,
-        iterations=cfg.iterations,
-        lr=cfg.lr,
-        warmup=cfg.warmup,
-        seed=cfg.seed,
-        eval_every=cfg.iterations,
-        checkpoint_every=25,
-        threads=cfg.threads,
-        model=model.cfg,
-        loss=cfg.loss or started.get("loss", TrainConfig.loss),
-    )
+    tcfg = _fine_tune_config(cfg, drive_dir, model.cfg, json.loads(state["train_config"]))
     cw = _class_weights(labels)
     weights = torch.tensor(cw, dtype=torch.float32, device=_device()) if tcfg.loss != "ce" else None
     extra = {"class_weights": torch.tensor(cw)}
