@@ -5,7 +5,7 @@ clustering, filtering and evaluation algorithms.
 * :func:`pca_frame`: centre, singular values and principal axes of a point set;
 * :func:`segment_lengths`, :func:`cumulative_length`, :func:`polyline_length`: arc length;
 * :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`: a simple curve from one that
-  crosses itself or folds back at its ends;
+  crosses itself or folds back at its ends; :func:`distinct_vertices`: without repeated vertices;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
   (undirected), the double sweep giving the longest shortest path from a start node's farthest
   node (exact on a tree: its diameter).
@@ -25,6 +25,7 @@ __all__ = [
     "polyline_length",
     "self_crossings",
     "remove_loops",
+    "distinct_vertices",
     "trim_hooks",
     "shortest_path",
     "double_sweep",
@@ -77,7 +78,7 @@ def polyline_length(line: np.ndarray) -> float:
     return float(segment_lengths(line).sum())
 
 
-def _distinct(line: np.ndarray, closed: bool) -> np.ndarray:
+def distinct_vertices(line: np.ndarray, closed: bool = False) -> np.ndarray:
     """The line without consecutive repeated vertices (and, closed, without a last vertex repeating the first)."""
     keep = np.ones(len(line), bool)
     keep[1:] = np.any(np.diff(line[:, :2], axis=0) != 0, axis=1)
@@ -132,7 +133,7 @@ def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
     the two rings is shorter.  The crossing becomes a vertex, its height interpolated on the first
     segment.  Repeated vertices are dropped first; a line that does not cross itself is returned
     as it is otherwise."""
-    line = _distinct(np.asarray(line, dtype=np.float64), closed)
+    line = distinct_vertices(np.asarray(line, dtype=np.float64), closed)
     for _ in range(len(line)):  # every pass removes at least one vertex
         pairs, at, t, u = self_crossings(line, closed)
         if len(pairs) == 0:
@@ -152,7 +153,7 @@ def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
             line = np.vstack([cross[None], line[ik + 1 : jk + 1]])
         else:  # the ends ran past each other: drop the tails, keep the loop from crossing to crossing
             line = np.vstack([cross[None], line[ik + 1 : jk + 1], cross[None]])
-        line = _distinct(line, closed)
+        line = distinct_vertices(line, closed)
     return line
 
 

@@ -375,7 +375,7 @@ class CurbClusters(Artifact):
         """(n_candidates,) i4: the curb id of every row of the candidates these curbs were
         clustered from, -1 where a candidate is in no curb (the labels the tracker returned)."""
         labels = np.full(n_candidates, -1, np.int32)
-        labels[self.points["candidate"]] = self.curb
+        labels[self.candidate] = self.curb
         return labels
 
     def groups(self) -> list[np.ndarray]:

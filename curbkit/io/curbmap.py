@@ -32,7 +32,7 @@ import numpy as np
 from pyproj import Transformer
 from shapely.geometry import LinearRing, LineString
 
-from curbkit.geometry.polyline import remove_loops
+from curbkit.geometry.polyline import distinct_vertices, remove_loops
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
 
@@ -94,12 +94,7 @@ def rounded_simple(line: np.ndarray, decimals: int, height_decimals: int, closed
 
     def rounded(a: np.ndarray) -> np.ndarray:
         a = np.column_stack([np.round(a[:, :2], decimals), np.round(a[:, 2], height_decimals)])
-        keep = np.ones(len(a), bool)
-        keep[1:] = np.any(np.diff(a[:, :2], axis=0) != 0, axis=1)
-        a = a[keep]
-        while ring and len(a) > 3 and np.array_equal(a[0, :2], a[-1, :2]):
-            a = a[:-1]
-        return a
+        return distinct_vertices(a, ring)
 
     least = 3 if ring else 2  # distinct vertices of a ring / a line
     out = rounded(line)

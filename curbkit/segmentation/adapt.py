@@ -85,8 +85,16 @@ class AdaptConfig:
     lidar: LidarCurbParams = field(default_factory=LidarCurbParams)
 
     def __post_init__(self) -> None:
-        check_ranges(self, iterations="> 0", lr="> 0", warmup=">= 0", batch_size="> 0", step="> 0", threads=">= 0")
-        check_ranges(self, loss="one of |ce|weighted_ce+dice")
+        check_ranges(
+            self,
+            iterations="> 0",
+            lr="> 0",
+            warmup=">= 0",
+            batch_size="> 0",
+            step="> 0",
+            threads=">= 0",
+            loss="one of |ce|weighted_ce+dice",
+        )
 
 
 def _check_drive(drive: Drive, where: Path) -> None:
