@@ -179,15 +179,16 @@ def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, pro
 
 def _claim_work_dir(work: Path, drive_dir: Path, start: Path, cfg: AdaptConfig) -> None:
     """``work`` holds the pseudo-labels and the fine-tuning of one (drive, start model, config): a
-    re-run with the same resumes there, one with another starts the work directory afresh."""
+    re-run with the same resumes there, one with another (or a work directory that does not say
+    which it was made for) starts it afresh."""
     key = {
         "drive": str(drive_dir.resolve()),
         "start_sha256": hashlib.sha256(start.read_bytes()).hexdigest(),
         "config": to_dict(cfg),
     }
     path = work / "key.json"
-    if path.exists() and json.loads(path.read_text()) != key:
-        log.info("%s: made for another drive, start model or config; starting afresh", work)
+    if work.is_dir() and any(work.iterdir()) and (not path.is_file() or json.loads(path.read_text()) != key):
+        log.info("%s: made for another (or an unrecorded) drive, start model or config; starting afresh", work)
         shutil.rmtree(work)
     work.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(key, indent=1))
