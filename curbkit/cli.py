@@ -5,7 +5,9 @@ Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visuali
 from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
 job on the built-in drive), ``train``, ``evaluate-segmenter`` and ``adapt`` (the fisheye segmenter;
 ``adapt`` fine-tunes it on a drive's own images without labels),
-``kalibr`` (a Kalibr camchain into a rig file), ``import`` (a real ROS 2 bag into a drive directory).
+``kalibr`` (a Kalibr camchain into a rig file), ``import`` (a real ROS 2 bag into a drive directory),
+``generate-city`` (one world, several drives through it and an old map of it) and ``fleet`` (many
+drives into one map with stable ids and its changes against an old map, locally or on Ray).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
 from curbkit.config import apply_overrides, load_overrides
 from curbkit.errors import CurbkitError
+from curbkit.fleet import ENGINES, FleetConfig, run_fleet
 from curbkit.io.av2 import import_av2, is_av2_log
 from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
@@ -31,6 +34,7 @@ from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
 from curbkit.paths import drive_dir, outputs_dir, project_root, resolve_drive, shipped_model
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
+from curbkit.sim.city import CityConfig, generate_city
 from curbkit.sim.config import PRESETS, load_drive_config
 from curbkit.sim.drive import generate_drive
 from curbkit.sim.style import STYLES
@@ -65,6 +69,35 @@ def cmd_generate(args) -> int:
     out = Path(args.out) if args.out else _drive_path(cfg)
     generate_drive(cfg, out, overwrite=args.overwrite, progress=not args.no_progress)
     print(out)
+    return 0
+
+
+def cmd_generate_city(args) -> int:
+    city = CityConfig(drives=args.drives, styles=tuple(args.styles))
+    out = Path(args.out) if args.out else project_root() / "data" / "cities" / f"{args.preset}-seed{args.seed}"
+    generate_city(
+        load_drive_config(args.preset, args.config, seed=args.seed),
+        city,
+        out,
+        args.overwrite,
+        progress=not args.no_progress,
+    )
+    print(out)
+    return 0
+
+
+def cmd_fleet(args) -> int:
+    cfg = FleetConfig(engine=args.engine, workers=args.workers, address=args.address)
+    drives = [resolve_drive(d) for d in args.drives]
+    summary = run_fleet(drives, Path(args.out), cfg, old_map=args.map, progress=not args.no_progress)
+    m = summary["merge"]
+    print(
+        f"{m['drives']} drives, {m['curves_in']} curves -> {m['curbs']} curbs (version {m['version']}); "
+        f"support histogram {m['support_histogram']}; changes {m['changes']}; "
+        f"{summary['seconds']:.0f} s ({summary['seconds_drives']:.0f} s drives, {m['seconds']:.1f} s merge)"
+    )
+    files = "curbs.geojson, curb_ids.json, fleet.json" + (", changes.geojson" if args.map else "")
+    print(f"outputs in {args.out}: {files}")
     return 0
 
 
@@ -367,6 +400,9 @@ class _Help(argparse.RawDescriptionHelpFormatter):
 
 #: examples at the end of every verb's help, as a user would type them (from the repository root or anywhere)
 EXAMPLES = {
+    "generate-city": "python -m curbkit generate-city --preset ci --seed 0 --drives 4 --out data/cities/ci-seed0",
+    "fleet": "python -m curbkit fleet data/cities/ci-seed0/drives/* --map data/cities/ci-seed0/hdmap_old.geojson "
+    "--engine ray --workers 2 --out outputs/fleet-ci-seed0",
     "generate": "python -m curbkit generate --preset ci --seed 0\n"
     "python -m curbkit generate --preset ci --seed 3 --style dusk --style-seed 1   # -> data/drives/ci-seed3-dusk1",
     "info": "python -m curbkit info ci-seed0\npython -m curbkit info /path/to/drive",
@@ -546,6 +582,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     k.add_argument("--imu-is-base", action="store_true", help="the IMU frame is the base frame (uses T_cam_imu)")
     k.set_defaults(func=cmd_kalibr)
+
+    gc = verb("generate-city", help="one world, several drives through it, and an older HD map of it")
+    gc.add_argument("--preset", default="ci", choices=sorted(PRESETS), help="named preset of each drive")
+    gc.add_argument("--seed", type=int, default=0, help="the world's seed")
+    gc.add_argument("--drives", type=int, default=4, help="how many drives")
+    gc.add_argument(
+        "--styles", nargs="+", default=["default"], choices=sorted(STYLES), help="the drives' looks, in turn"
+    )
+    gc.add_argument("--config", default=None, help="YAML file of drive-config overrides")
+    gc.add_argument("--out", default=None, help="the city directory (default data/cities/<preset>-seed<seed>)")
+    gc.add_argument("--overwrite", action="store_true", help="replace drives generated with another config")
+    gc.add_argument("--no-progress", action="store_true")
+    gc.set_defaults(func=cmd_generate_city)
+
+    fl = verb("fleet", help="many drives into one curb map with stable ids, and its changes against an old map")
+    fl.add_argument("drives", nargs="+", help="drive directories (or names under data/drives)")
+    fl.add_argument("--map", default=None, help="the old HD map (GeoJSON or Lanelet2 .osm) to detect changes against")
+    fl.add_argument("--engine", default="local", choices=ENGINES, help="local: in this process; ray: Ray tasks")
+    fl.add_argument("--workers", type=int, default=2, help="CPUs of the local Ray instance (one drive task each)")
+    fl.add_argument("--address", default=None, help="an existing Ray cluster's address instead of a local instance")
+    fl.add_argument("--out", required=True, help="the fleet's output directory (re-runs keep its curb ids)")
+    fl.add_argument("--no-progress", action="store_true")
+    fl.set_defaults(func=cmd_fleet)
 
     r = verb("run", help="the main job on the built-in drive (or --data DIR)")
     drive_config(r)

@@ -29,13 +29,14 @@ class ConfigError(CurbkitError, ValueError):
 def check_ranges(cfg: Any, **rules: str) -> None:
     """Range-check fields of a config where it is built (``__post_init__``), so a bad value stops the
     run at start-up with the field named, never minutes later or as a silently empty result. Each
-    rule is ``field="> 0"``, ``">= 0"``, ``"> 1"``, ``"in [0, 1]"``, ``"in (0, 1)"`` or ``"one of a|b|c"``;
+    rule is ``field="> 0"``, ``">= 0"``, ``"> 1"``, ``">= 1"``, ``"in [0, 1]"``, ``"in (0, 1)"`` or ``"one of a|b|c"``;
     ``" or None"`` after a rule also allows None."""
     name = type(cfg).__name__
     tests = {
         "> 0": lambda x: x > 0,
         ">= 0": lambda x: x >= 0,
         "> 1": lambda x: x > 1,
+        ">= 1": lambda x: x >= 1,
         "in [0, 1]": lambda x: 0 <= x <= 1,
         "in (0, 1)": lambda x: 0 < x < 1,
     }

@@ -16,9 +16,10 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "curbkit"
 #: imported inside functions on purpose: heavy and needed by few verbs (torch and the segmenter
-#: modules that import it, scikit-learn, Open3D)
+#: modules that import it, scikit-learn, Open3D; Ray, for the fleet's ray engine only)
 LAZY_OK = (
     "torch",
+    "ray",
     "sklearn",
     "open3d",
     "curbkit.segmentation.infer",

@@ -4,6 +4,7 @@ clustering, filtering and evaluation algorithms.
 * :func:`voxel_grid`: centroids of the occupied cells of a regular grid, and each point's cell;
 * :func:`pca_frame`: centre, singular values and principal axes of a point set;
 * :func:`segment_lengths`, :func:`cumulative_length`, :func:`polyline_length`: arc length;
+  :func:`resample`: points every so many metres along a line;
 * :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`: a simple curve from one that
   crosses itself or folds back at its ends; :func:`distinct_vertices`: without repeated vertices;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
@@ -23,6 +24,7 @@ __all__ = [
     "segment_lengths",
     "cumulative_length",
     "polyline_length",
+    "resample",
     "self_crossings",
     "remove_loops",
     "distinct_vertices",
@@ -76,6 +78,18 @@ def cumulative_length(line: np.ndarray) -> np.ndarray:
 def polyline_length(line: np.ndarray) -> float:
     """Total length of a polyline: the sum of its segments (0 for fewer than two vertices)."""
     return float(segment_lengths(line).sum())
+
+
+def resample(line: np.ndarray, step: float) -> np.ndarray:
+    """The line with a vertex every ``step`` metres (in xy) from its first, plus its last; every
+    column (z, ...) interpolated.  A line shorter than ``step``: its two ends."""
+    line = np.asarray(line, dtype=np.float64)
+    s = cumulative_length(line[:, :2])
+    if s[-1] < step:
+        return line[[0, -1]]
+    q = np.arange(0.0, s[-1], step)
+    q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-6 else q
+    return np.column_stack([np.interp(q, s, line[:, k]) for k in range(line.shape[1])])
 
 
 def distinct_vertices(line: np.ndarray, closed: bool = False) -> np.ndarray:

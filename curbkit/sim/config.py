@@ -14,7 +14,16 @@ from pathlib import Path
 from curbkit.config import ConfigError, apply_overrides, load_overrides
 from curbkit.sim.style import STYLES
 
-__all__ = ["RouteConfig", "SensorConfig", "ErrorConfig", "RenderConfig", "DriveConfig", "PRESETS", "load_drive_config"]
+__all__ = [
+    "RouteConfig",
+    "SensorConfig",
+    "ErrorConfig",
+    "RenderConfig",
+    "PassConfig",
+    "DriveConfig",
+    "PRESETS",
+    "load_drive_config",
+]
 
 
 @dataclass(frozen=True)
@@ -78,6 +87,22 @@ class RenderConfig:
 
 
 @dataclass(frozen=True)
+class PassConfig:
+    """Which stretch of the world's route the bus drives, and which way: one drive of a city
+    (:mod:`curbkit.sim.city`).  The defaults drive the whole route forward, as a lone drive does."""
+
+    start_m: float = 0.0  # where the pass starts, in metres along the route after its lead-in
+    length_m: float = 0.0  # how far it drives (0: to the route's end)
+    reverse: bool = False  # drive the other way, in the lanes of the other direction
+    realisation: int = 0  # which draw of the errors and sensor noise (0: the seed's own; a city's drives differ)
+
+    def __post_init__(self) -> None:
+        for name in ("start_m", "length_m", "realisation"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"field 'drive_pass.{name}': expected a value >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
 class DriveConfig:
     preset: str = "default"
     seed: int = 0
@@ -85,6 +110,7 @@ class DriveConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     errors: ErrorConfig = field(default_factory=ErrorConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    drive_pass: PassConfig = field(default_factory=PassConfig)
     utm_zone: int = 33  # 33N, near Södertälje
     origin_lat_lon: tuple[float, float] = (59.1955, 17.6253)  # where the route starts
 

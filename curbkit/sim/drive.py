@@ -38,9 +38,9 @@ from curbkit.io.rig import default_rig, perturb_extrinsics
 from curbkit.sim.config import DriveConfig
 from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, gnss_measurements, make_scene, make_trajectory
 from curbkit.sim.style import appearance
-from curbkit.sim.world import World, build_world
+from curbkit.sim.world import CurbSegment, World, build_world
 
-__all__ = ["generate_drive", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
+__all__ = ["generate_drive", "hdmap_lines", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,11 @@ def _twist(T: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v_b, np.vstack([w, w[-1:]])
 
 
-def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = False, progress: bool = True) -> Path:
+def generate_drive(
+    cfg: DriveConfig, out_dir: str | Path, overwrite: bool = False, progress: bool = True, world: World | None = None
+) -> Path:
+    """Write the drive of ``cfg`` to ``out_dir`` (see the module docstring); ``world``: the world
+    ``cfg`` builds, when the caller has built it already (a city's drives share one)."""
     out = Path(out_dir)
     if _drive_is_current(out, cfg, overwrite):
         return out
@@ -79,14 +83,16 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     work.mkdir(parents=True)
     t_wall = time.time()
 
-    seeds = np.random.SeedSequence(cfg.seed).spawn(5)
-    rng_world, rng_err, rng_gnss, rng_lidar, rng_cam = (np.random.default_rng(s) for s in seeds)
-    world = build_world(cfg.route, rng_world)
+    rng_world, rng_err, rng_gnss, rng_lidar, rng_cam = _rngs(cfg)
+    world = world if world is not None else build_world(cfg.route, rng_world)
     nominal = default_rig(
         cfg.sensors.lidar_columns, cfg.sensors.camera_rate_hz, cfg.sensors.lidar_model, cfg.sensors.camera_model
     )
     true_rig = perturb_extrinsics(nominal, cfg.errors.extrinsic_rot_deg, cfg.errors.extrinsic_trans_m, rng_err)
-    truth = make_trajectory(world, cfg.sensors, rate_hz=nominal.gnss.rate_hz)
+    try:
+        truth = make_trajectory(world, cfg.sensors, rate_hz=nominal.gnss.rate_hz, drive_pass=cfg.drive_pass)
+    except ValueError as e:
+        raise ConfigError(f"field 'drive_pass': {e}") from None
     T_gnss_local = gnss_measurements(truth, cfg.errors, rng_gnss)
 
     origin = utm_origin(cfg)
@@ -105,6 +111,15 @@ def generate_drive(cfg: DriveConfig, out_dir: str | Path, overwrite: bool = Fals
     work.rename(out)
     log.info("wrote drive %s in %.1f s", out, time.time() - t_wall)
     return out
+
+
+def _rngs(cfg: DriveConfig) -> list[np.random.Generator]:
+    """World, extrinsic errors, GNSS, lidar and camera generators.  The world comes from the seed
+    alone; the others from the seed and ``drive_pass.realisation`` (0: the seed's own, as before)."""
+    seeds = np.random.SeedSequence(cfg.seed).spawn(5)
+    if cfg.drive_pass.realisation:
+        seeds = seeds[:1] + np.random.SeedSequence([cfg.seed, cfg.drive_pass.realisation]).spawn(4)
+    return [np.random.default_rng(s) for s in seeds]
 
 
 def _recorded_config(recorded) -> dict | None:
@@ -142,18 +157,22 @@ def _drive_is_current(out: Path, cfg: DriveConfig, overwrite: bool) -> bool:
     return False
 
 
+def hdmap_lines(curbs: list[CurbSegment], origin: np.ndarray) -> list[CurbLine]:
+    """The HD map's curbs of a world (local frame) in UTM, with their properties."""
+    return [
+        CurbLine(
+            c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered, "closed": c.closed}
+        )
+        for c in curbs
+    ]
+
+
 def _write_ground_truth(
     work: Path, world: World, truth, nominal, origin: np.ndarray, T_utm_local: np.ndarray, epsg: int
 ) -> None:
     """Write the nominal rig, the HD-map curbs (UTM) and the true trajectory into ``work``."""
     nominal.save(work / "rig.yaml")
-    curbs = [
-        CurbLine(
-            c.id, c.points + origin, {"kind": c.kind, "height_m": c.height, "lowered": c.lowered, "closed": c.closed}
-        )
-        for c in world.curbs
-    ]
-    write_curbs_geojson(work / "hdmap_curbs.geojson", curbs, epsg)
+    write_curbs_geojson(work / "hdmap_curbs.geojson", hdmap_lines(world.curbs, origin), epsg)
     (work / "ground_truth").mkdir()
     np.savez_compressed(
         work / "ground_truth" / "trajectory.npz",
@@ -184,7 +203,7 @@ def _manifest(
         "local_origin_utm": origin.tolist(),
         "t0_ns": T0_NS,
         "duration_s": round(float(truth.end), 3),
-        "route_length_m": round(float(world.plan.drive_end - world.plan.drive_start), 1),
+        "route_length_m": round(float(np.linalg.norm(np.diff(truth.T_world_base[:, :2, 3], axis=0), axis=1).sum()), 1),
         "intersections": len(world.plan.intersections),
         "islands": sum(c.kind == "island" for c in world.curbs),
         "curb_segments": len(world.curbs),

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from curbkit.classes import CLASS_ID, NUM_CLASSES
 from curbkit.geometry.transforms import PoseStream, make_T
 from curbkit.io.rig import CameraSensor, LidarSensor, Vehicle
-from curbkit.sim.config import ErrorConfig, RenderConfig, SensorConfig
+from curbkit.sim.config import ErrorConfig, PassConfig, RenderConfig, SensorConfig
 from curbkit.sim.style import DEFAULT_LOOK, Appearance
 from curbkit.sim.world import World
 
@@ -58,12 +58,14 @@ def ray_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarra
 
 
 # ----------------------------------------------------------------------------- motion
-def make_trajectory(world: World, cfg: SensorConfig, rate_hz: float = 100.0) -> PoseStream:
-    """The bus's true motion: the rightmost lane of the route, a curvature-limited speed
-    profile, pitch and roll from the terrain and a little body roll in curves."""
-    plan = world.plan
-    m = (plan.s >= plan.drive_start) & (plan.s <= plan.drive_end)
-    path = plan.offset_line(plan.ego_offset)[m]
+def make_trajectory(
+    world: World, cfg: SensorConfig, rate_hz: float = 100.0, drive_pass: PassConfig | None = None
+) -> PoseStream:
+    """The bus's true motion: the rightmost lane of the route (of ``drive_pass``'s stretch and
+    direction), a curvature-limited speed profile, pitch and roll from the terrain and a little
+    body roll in curves."""
+    p = drive_pass or PassConfig()
+    path = world.plan.ego_path(p.start_m, p.length_m, p.reverse)
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     s = np.concatenate([[0.0], np.cumsum(seg)])
     q = np.arange(0.0, s[-1], 0.1)

@@ -20,6 +20,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
 from curbkit.classes import CLASS_ID
+from curbkit.geometry.polyline import resample
 from curbkit.sim.config import RouteConfig
 from curbkit.sim.style import sun_vector
 
@@ -99,6 +100,26 @@ class RoutePlan:
 
     def offset_line(self, offset: np.ndarray | float) -> np.ndarray:
         return self.xy + self.normal * np.broadcast_to(offset, self.s.shape)[:, None]
+
+    @property
+    def drive_length(self) -> float:
+        return float(self.drive_end - self.drive_start)
+
+    def ego_path(self, start_m: float = 0.0, length_m: float = 0.0, reverse: bool = False) -> np.ndarray:
+        """The bus's lane centre from ``start_m`` (after the lead-in) for ``length_m`` (0: to the
+        end), in driving order: the rightmost lane of the route's direction, or of the other one
+        when ``reverse``.  Raises ``ValueError`` for a stretch that is not on the route."""
+        s0 = self.drive_start + start_m
+        s1 = self.drive_end if length_m <= 0 else min(self.drive_end, s0 + length_m)
+        if s1 - s0 < 10.0:
+            raise ValueError(
+                f"a pass from {start_m:.1f} m for {length_m:.1f} m is not on the route "
+                f"({self.drive_length:.1f} m long): expected at least 10 m of it"
+            )
+        m = (self.s >= s0) & (self.s <= s1)
+        offset = -self.ego_offset if reverse else self.ego_offset
+        path = self.offset_line(offset)[m]
+        return path[::-1] if reverse else path
 
     def index(self, s: float) -> int:
         return int(np.clip(np.searchsorted(self.s, s), 0, len(self.s) - 1))
@@ -612,16 +633,6 @@ def _smooth_closed(x: np.ndarray, n: int) -> np.ndarray:
     return uniform_filter1d(x, n, mode="wrap")
 
 
-def _resample(points: np.ndarray, step: float = 0.5) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(points[:, :2], axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] < step:
-        return points[[0, -1]]
-    q = np.arange(0.0, s[-1], step)  # every `step` metres along the line, plus its end point
-    q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-6 else q
-    return np.column_stack([np.interp(q, s, points[:, k]) for k in range(3)])
-
-
 def _split_segments(
     top: np.ndarray, heights: np.ndarray, lowered: np.ndarray, kind: str, start_id: int
 ) -> list[CurbSegment]:
@@ -629,13 +640,13 @@ def _split_segments(
     change = np.flatnonzero(lowered != np.roll(lowered, 1))
     out = []
     if len(change) == 0:
-        pts = _resample(np.concatenate([top, top[:1]]))
+        pts = resample(np.concatenate([top, top[:1]]), 0.5)
         runs = [(pts, float(heights.mean()), bool(lowered[0]), True)]
     else:
         runs = []
         for a, b in zip(change, np.roll(change, -1)):
             idx = np.arange(a, b + (n if b <= a else 0) + 1) % n
-            runs.append((_resample(top[idx]), float(heights[idx].mean()), bool(lowered[a]), False))
+            runs.append((resample(top[idx], 0.5), float(heights[idx].mean()), bool(lowered[a]), False))
     for pts, height, low, closed in runs:
         pieces = [pts] if closed or len(pts) <= 241 else np.array_split(pts, int(np.ceil(len(pts) / 240)))
         for k, p in enumerate(pieces):

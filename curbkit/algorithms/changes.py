@@ -1,0 +1,204 @@
+"""What changed since the HD map was made: curbs added, removed and moved, with their evidence.
+
+The map a fleet produced (the merged curbs) is compared with the old map, curb by curb, where the
+drives looked (:class:`curbkit.algorithms.coverage.CoverageGrid`: cells their lidars hit near the
+ground; a curb behind a parked car was not looked at, however close the drives passed):
+
+* an old curb of which less than ``looked_share``, or less than ``min_length_m``, was looked at is
+  *not observed*: no claim is made about it (a side street whose first metres a drive saw);
+* of the looked-at stretch, the distance of every sample to the nearest merged curb: where at least
+  ``removed_share`` of it has no merged curb within ``move_max_m``, the curb is ``removed``;
+* else how the merged curb lies beside it (:func:`_displacement`: an island's median displacement
+  vector, a roadside curb's median signed offset across itself, so detection noise, which scatters
+  to both sides, cancels): above ``same_m``, with ``agree_share`` of the samples displaced the same
+  way over at least ``min_length_m``, the curb is ``moved`` (``offset_m``; its geometry the merged
+  curb's stretch beside it), else unchanged;
+* a merged curb of which at least ``added_share`` lies farther than ``move_max_m`` from every old
+  curb is ``added``.
+
+Each change carries its evidence: ``support`` (the most drives that looked at it, or for an added
+curb the drives that saw it) and ``distance_m`` (the median distance to the other map).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from curbkit.algorithms.coverage import CoverageGrid
+from curbkit.algorithms.merge import MergedCurb
+from curbkit.config import check_ranges
+from curbkit.geometry.polyline import polyline_length, resample
+from curbkit.io.hdmap import CurbLine
+
+__all__ = ["ChangeConfig", "Change", "detect_changes", "score_changes", "CHANGE_KINDS"]
+
+CHANGE_KINDS = ("added", "removed", "moved")
+
+
+@dataclass(frozen=True)
+class ChangeConfig:
+    sample_m: float = 0.5
+    same_m: float = 0.25  # an old curb whose looked-at stretch lies this close (median) is unchanged
+    move_max_m: float = 2.5  # farther than this, a merged curb is not the old one moved
+    looked_share: float = 0.5  # an old curb is observed when this share of it was looked at
+    min_length_m: float = 3.0  # ... or at least this length
+    removed_share: float = 0.7  # removed: this share of its looked-at stretch has no merged curb near
+    agree_share: float = 0.7  # moved: this share of its samples moved the same way
+    added_share: float = 0.7  # added: this share of a merged curb is far from every old one
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            sample_m="> 0",
+            same_m="> 0",
+            move_max_m="> 0",
+            looked_share="in (0, 1)",
+            min_length_m=">= 0",
+            removed_share="in (0, 1)",
+            agree_share="in (0, 1)",
+            added_share="in (0, 1)",
+        )
+
+
+@dataclass(frozen=True)
+class Change:
+    change: str  # added | removed | moved
+    points: np.ndarray  # (N, 3) UTM: the curb now (added, moved) or in the old map (removed)
+    old_id: str | None  # the old map's curb (removed, moved)
+    curb_id: str | None  # the merged curb (added, moved)
+    support: int
+    distance_m: float
+    offset_m: float | None = None
+
+    def properties(self) -> dict:
+        props = {
+            "change": self.change,
+            "old_id": self.old_id,
+            "curb_id": self.curb_id,
+            "support": int(self.support),
+            "distance_m": round(float(self.distance_m), 3),
+        }
+        if self.offset_m is not None:
+            props["offset_m"] = round(float(self.offset_m), 3)
+        return props
+
+
+def _normals(xy: np.ndarray) -> np.ndarray:
+    t = np.gradient(xy, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+    return np.stack([-t[:, 1], t[:, 0]], 1)
+
+
+def _displacement(s: np.ndarray, near: np.ndarray, closed: bool) -> tuple[float, float]:
+    """How far the merged curb (``near``, finely sampled) lies from the old curb (samples ``s``),
+    and the share of the samples that agree: for a closed curb the translation that lays it onto
+    ``near`` (point-to-point ICP, trimmed means: an island moves whole) and the share that then lies
+    within 0.2 m; for an open curb the median signed offset along its normal (a roadside curb moves
+    across itself) and the share on that side.  Detection noise scatters to both sides and cancels;
+    a real move does not."""
+    xy, tree = s[:, :2], cKDTree(near[:, :2])
+    if closed:
+        t = np.zeros(2)
+        for _ in range(30):
+            d, j = tree.query(xy + t)
+            ok = d <= 3 * np.median(d) + 0.1
+            step = np.mean(tree.data[j[ok]] - (xy[ok] + t), axis=0)
+            t += step
+            if np.linalg.norm(step) < 1e-3:
+                break
+        return float(np.linalg.norm(t)), float(np.mean(tree.query(xy + t)[0] <= 0.2))
+    v = tree.data[tree.query(xy)[1]] - xy
+    signed = (v * _normals(xy)).sum(1)
+    off = float(np.median(signed))
+    return abs(off), float(np.mean(np.sign(signed) == np.sign(off)))
+
+
+def _old_curb(
+    old_id: str, line: np.ndarray, merged: list[MergedCurb], tree, owner, coverage: CoverageGrid, cfg: ChangeConfig
+) -> Change | None:
+    s = resample(line, cfg.sample_m)
+    closed = len(line) > 3 and np.allclose(line[0, :2], line[-1, :2])
+    looked = coverage.count_at(s)
+    seen = looked > 0
+    if seen.mean() < cfg.looked_share or seen.sum() * cfg.sample_m < cfg.min_length_m:
+        return None
+    d, j = tree.query(s[seen, :2]) if tree is not None else (np.full(seen.sum(), np.inf), None)
+    far = d > cfg.move_max_m
+    support = int(looked.max())
+    if far.mean() >= cfg.removed_share:
+        return Change("removed", line, old_id, None, support, float(np.median(np.minimum(d, 1e3))))
+    near = merged[int(np.bincount(owner[j[~far]]).argmax())]
+    offset, agree = _displacement(s[seen][~far], resample(near.points, 0.05), closed)
+    if offset <= cfg.same_m or agree < cfg.agree_share or (~far).sum() * cfg.sample_m < cfg.min_length_m:
+        return None
+    m = resample(near.points, cfg.sample_m)
+    beside = cKDTree(s[seen, :2]).query(m[:, :2])[0] <= cfg.move_max_m
+    geometry = m[beside] if beside.sum() >= 2 else m
+    return Change("moved", geometry, old_id, near.curb_id, support, float(np.median(d[~far])), offset)
+
+
+def detect_changes(
+    old: dict[str, np.ndarray], merged: list[MergedCurb], coverage: CoverageGrid, cfg: ChangeConfig = ChangeConfig()
+) -> list[Change]:
+    """The changes from the ``old`` map (id -> UTM line) to the ``merged`` curbs (see the module docstring)."""
+    samples = [resample(m.points, cfg.sample_m) for m in merged]
+    tree = cKDTree(np.concatenate(samples)[:, :2]) if samples else None
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(samples)]) if samples else None
+    changes = [c for k, line in old.items() if (c := _old_curb(k, line, merged, tree, owner, coverage, cfg))]
+    old_tree = cKDTree(np.concatenate([resample(v, cfg.sample_m) for v in old.values()])[:, :2]) if old else None
+    for m, s in zip(merged, samples):
+        d = old_tree.query(s[:, :2])[0] if old_tree is not None else np.full(len(s), np.inf)
+        if (d > cfg.move_max_m).mean() >= cfg.added_share and polyline_length(s[:, :2]) >= cfg.min_length_m:
+            changes.append(Change("added", m.points, None, m.curb_id, m.support, float(np.median(np.minimum(d, 1e3)))))
+    return changes
+
+
+def _same_place(a: np.ndarray, b: np.ndarray, near_m: float, step: float) -> bool:
+    sa, sb = resample(a, step), resample(b, step)
+    return bool(np.mean(cKDTree(sb[:, :2]).query(sa[:, :2])[0] <= near_m) >= 0.5)
+
+
+def score_changes(found: list[CurbLine], truth: list[CurbLine], near_m: float = 1.0, step: float = 0.5) -> dict:
+    """Found changes (``changes.geojson``'s features) against the true ones (``changes_truth.geojson``):
+    a removed or moved curb is found when a change of its kind names its old id, an added curb when
+    an added change lies within ``near_m`` of half of it.  Recall counts the observable true changes;
+    ``offset_error_m`` is the mean error of the found moves' offsets."""
+    matched, hits, offset_err = set(), [], []
+    for t in truth:
+        kind = t.properties["change"]
+        for i, f in enumerate(found):
+            if f.properties["change"] != kind or i in matched:
+                continue
+            if kind == "added":
+                ok = _same_place(t.points_utm, f.points_utm, near_m, step)
+            else:
+                ok = f.properties.get("old_id") == t.properties["curb_id"]
+            if ok:
+                matched.add(i)
+                hits.append(t)
+                if kind == "moved":
+                    offset_err.append(abs(f.properties["offset_m"] - t.properties["offset_m"]))
+                break
+    observable = [t for t in truth if t.properties.get("observable", True)]
+    found_observable = [t for t in hits if t.properties.get("observable", True)]
+    per_kind = {
+        k: {
+            "true": sum(t.properties["change"] == k for t in observable),
+            "found": sum(t.properties["change"] == k for t in found_observable),
+            "reported": sum(f.properties["change"] == k for f in found),
+        }
+        for k in CHANGE_KINDS
+    }
+    return {
+        "true_observable": len(observable),
+        "true_unobservable": len(truth) - len(observable),
+        "reported": len(found),
+        "true_positives": len(hits),
+        "precision": len(matched) / len(found) if found else float("nan"),
+        "recall": len(found_observable) / len(observable) if observable else float("nan"),
+        "offset_error_m": float(np.mean(offset_err)) if offset_err else float("nan"),
+        "per_kind": per_kind,
+    }

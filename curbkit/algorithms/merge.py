@@ -1,0 +1,219 @@
+"""Many drives' curbs into one map: the same curb across drives, one fused line, stable ids.
+
+The inputs are the single-drive job's exported curves (UTM polylines, each with its evidence: the
+support points per metre that made it), never candidate points, so the merge's memory grows with
+the map, not with the fleet's data.
+
+1. :func:`group_curves`: two curves of *different* drives are the same physical curb where they run
+   within ``match_m`` of each other for at least ``min_overlap_m`` (or half the shorter one); the
+   groups are the connected components of that relation.  Curves of one drive are never joined
+   directly: the single-drive job already split them where it saw a gap.
+2. :func:`fuse`: a group's line starts from its strongest member (evidence x length), is extended
+   by the other members past its ends (a curb seen in part by each drive becomes whole), and each
+   vertex is then moved across the line to the evidence-weighted *median* of the members' lateral
+   offsets there (one drive's wrong curve cannot drag it; with two drives the stronger one decides
+   where they disagree).  ``support`` is the number of drives that saw the curb.
+3. :func:`assign_ids`: a merged curb that overlaps a curb of the previous version of the map (within
+   ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first;
+   a curb that several previous curbs fused into keeps the id of the largest and records all as
+   ``parents``; the pieces of a previous curb that split get new ids with it as parent; everything
+   else gets a new id.  Ids are never reused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from curbkit.config import check_ranges
+from curbkit.geometry.polyline import polyline_length, remove_loops, resample
+
+__all__ = ["MergeConfig", "DriveCurve", "MergedCurb", "group_curves", "fuse", "merge_curves", "assign_ids"]
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    sample_m: float = 0.5  # the fused lines' vertex spacing
+    match_m: float = 0.5  # two drives' curves this close are the same curb there
+    min_overlap_m: float = 2.0  # ... over at least this length (or half the shorter curve)
+    id_match_m: float = 1.0  # a merged curb this close to a previous one over
+    id_overlap: float = 0.5  # ... this share of either's length is the same curb: it keeps the id
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self, sample_m="> 0", match_m="> 0", min_overlap_m=">= 0", id_match_m="> 0", id_overlap="in (0, 1)"
+        )
+
+
+@dataclass(frozen=True)
+class DriveCurve:
+    """One drive's exported curve (UTM, float64) and the evidence behind it."""
+
+    drive: str
+    points: np.ndarray  # (N, 3)
+    evidence: float  # support points per metre of the curve
+    closed: bool = False
+
+
+@dataclass
+class MergedCurb:
+    points: np.ndarray  # (N, 3) UTM
+    drives: tuple[str, ...]  # the drives that saw it
+    closed: bool
+    evidence: float  # the members' evidence, summed
+    curb_id: str = ""
+    parents: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def support(self) -> int:
+        return len(self.drives)
+
+
+def _samples(curves: list[DriveCurve], step: float) -> tuple[np.ndarray, np.ndarray]:
+    pts = [resample(c.points, step) for c in curves]
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)]) if pts else np.zeros(0, int)
+    return (np.concatenate(pts) if pts else np.zeros((0, 3))), owner
+
+
+def group_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> list[list[int]]:
+    """The curves (by index) of each physical curb (see the module docstring, step 1)."""
+    n = len(curves)
+    if n == 0:
+        return []
+    pts, owner = _samples(curves, cfg.sample_m / 2)
+    pairs = cKDTree(pts[:, :2]).query_pairs(cfg.match_m, output_type="ndarray")
+    a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
+    drive = np.array([c.drive for c in curves])
+    other = drive[a] != drive[b]
+    # per ordered pair of curves: how many of the first's samples have the second near
+    both = np.concatenate([np.column_stack([a, b, pairs[:, 0]]), np.column_stack([b, a, pairs[:, 1]])])[
+        np.concatenate([other, other])
+    ]
+    both = np.unique(both, axis=0)
+    pair, count = np.unique(both[:, :2], axis=0, return_counts=True)
+    length = np.array([polyline_length(c.points[:, :2]) for c in curves])
+    overlap = count * cfg.sample_m / 2
+    need = np.minimum(cfg.min_overlap_m, 0.5 * np.minimum(length[pair[:, 0]], length[pair[:, 1]]))
+    link = pair[overlap >= need]
+    graph = coo_matrix((np.ones(len(link)), (link[:, 0], link[:, 1])), shape=(n, n)) if len(link) else None
+    if graph is None:
+        return [[i] for i in range(n)]
+    _, label = connected_components(graph, directed=False)
+    return [list(np.flatnonzero(label == g)) for g in np.unique(label)]
+
+
+def _normals(xy: np.ndarray, closed: bool) -> np.ndarray:
+    t = np.gradient(np.vstack([xy[-2:-1], xy, xy[1:2]]) if closed else xy, axis=0)
+    t = t[1:-1] if closed else t
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+    return np.stack([-t[:, 1], t[:, 0]], 1)
+
+
+def _extend(line: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
+    """``line`` continued by the stretches of ``other`` beyond its ends (where ``other`` overlaps it)."""
+    d, j = cKDTree(line[:, :2]).query(other[:, :2])
+    near = np.flatnonzero(d <= tol)
+    if len(near) < 2:
+        return line
+    if j[near[-1]] < j[near[0]]:  # the other runs the other way
+        other, d, j = other[::-1], d[::-1], j[::-1]
+        near = np.flatnonzero(d <= tol)
+    first, last = near[0], near[-1]
+    head = other[:first] if j[first] <= 2 else other[:0]
+    tail = other[last + 1 :] if j[last] >= len(line) - 3 else other[:0]
+    return np.vstack([head, line, tail])
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Per column of ``values`` (M, N), the ``weights`` (M,)-weighted median of its finite entries (NaN if none)."""
+    order = np.argsort(np.where(np.isfinite(values), values, np.inf), axis=0)
+    v = np.take_along_axis(values, order, 0)
+    w = np.where(np.isfinite(v), weights[order], 0.0)
+    cum = np.cumsum(w, axis=0)
+    total = cum[-1]
+    k = np.argmax(cum >= 0.5 * total, axis=0)
+    out = v[k, np.arange(values.shape[1])]
+    return np.where(total > 0, out, np.nan)
+
+
+def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedCurb:
+    """One line for a group of curves (see the module docstring, step 2)."""
+    strength = [m.evidence * polyline_length(m.points[:, :2]) for m in members]
+    order = [members[i] for i in np.argsort(strength)[::-1]]
+    closed = order[0].closed
+    line = resample(order[0].points, cfg.sample_m)
+    if closed and len(line) > 2:
+        line = line[:-1]
+    for m in order[1:] if not closed else ():
+        line = _extend(line, resample(m.points, cfg.sample_m), cfg.match_m)
+    n = _normals(line[:, :2], closed)
+    lateral = np.full((len(members), len(line)), np.nan)
+    height = np.full((len(members), len(line)), np.nan)
+    for i, m in enumerate(members):
+        pts = resample(m.points, cfg.sample_m / 4)
+        d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=2 * cfg.match_m)
+        ok = np.isfinite(d)
+        lateral[i, ok] = ((pts[j[ok], :2] - line[ok, :2]) * n[ok]).sum(1)
+        height[i, ok] = pts[j[ok], 2]
+    w = np.array([m.evidence for m in members], dtype=np.float64)
+    shift, z = _weighted_median(lateral, w), _weighted_median(height, w)
+    line = line.copy()
+    line[:, :2] += n * np.nan_to_num(shift)[:, None]
+    line[:, 2] = np.where(np.isfinite(z), z, line[:, 2])
+    line = remove_loops(line, closed)
+    if closed:
+        line = np.vstack([line, line[:1]])
+    drives = tuple(sorted({m.drive for m in members}))
+    return MergedCurb(line, drives, closed, float(w.sum()))
+
+
+def merge_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> list[MergedCurb]:
+    """Every physical curb of the fleet, fused (the longest first)."""
+    merged = [fuse([curves[i] for i in g], cfg) for g in group_curves(curves, cfg)]
+    return sorted(merged, key=lambda c: -polyline_length(c.points[:, :2]))
+
+
+def _overlaps(a: list[np.ndarray], b: list[np.ndarray], step: float, near_m: float) -> np.ndarray:
+    """(len(a), len(b)) metres of each ``a`` line that run within ``near_m`` of each ``b`` line."""
+    if not a or not b:
+        return np.zeros((len(a), len(b)))
+    pa, line_a = _samples([DriveCurve("", x, 0.0) for x in a], step)
+    pb, line_b = _samples([DriveCurve("", x, 0.0) for x in b], step)
+    hits = cKDTree(pb[:, :2]).query_ball_point(pa[:, :2], near_m)
+    sample = np.repeat(np.arange(len(pa)), [len(h) for h in hits])
+    other = line_b[np.concatenate([np.asarray(h, dtype=int) for h in hits])] if len(sample) else sample
+    pairs = np.unique(np.column_stack([sample, other]), axis=0)
+    out = np.zeros((len(a), len(b)))
+    np.add.at(out, (line_a[pairs[:, 0]], pairs[:, 1]), step)
+    return out
+
+
+def assign_ids(
+    merged: list[MergedCurb], previous: dict[str, np.ndarray], next_number: int, cfg: MergeConfig = MergeConfig()
+) -> int:
+    """Give every merged curb a ``curb_id`` (and ``parents``) from the ``previous`` map's curbs
+    (id -> UTM line; see the module docstring, step 3); new ids count from ``next_number``, which
+    is returned advanced."""
+    prev_ids = list(previous)
+    ab = _overlaps([m.points for m in merged], list(previous.values()), cfg.sample_m, cfg.id_match_m)
+    ba = _overlaps(list(previous.values()), [m.points for m in merged], cfg.sample_m, cfg.id_match_m).T
+    len_m = np.array([max(polyline_length(m.points[:, :2]), cfg.sample_m) for m in merged])[:, None]
+    len_p = np.array([max(polyline_length(p[:, :2]), cfg.sample_m) for p in previous.values()])[None, :]
+    related = (ab / len_m >= cfg.id_overlap) | (ba / len_p >= cfg.id_overlap)
+    taken: set[int] = set()
+    for i, j in sorted(zip(*np.nonzero(related)), key=lambda ij: -ab[ij]):
+        if not merged[i].curb_id and j not in taken:
+            merged[i].curb_id = prev_ids[j]
+            taken.add(j)
+    for i, m in enumerate(merged):
+        parents = [prev_ids[j] for j in np.flatnonzero(related[i])]
+        split = any(related[:, j].sum() > 1 for j in np.flatnonzero(related[i]))
+        if not m.curb_id:
+            m.curb_id, next_number = f"fc_{next_number:06d}", next_number + 1
+        if len(parents) > 1 or split:
+            m.parents = tuple(parents)
+    return next_number

@@ -1,0 +1,171 @@
+"""The fleet job: many drives mapped by the single-drive job's stages, merged into one map.
+
+``run_fleet(drive_dirs, out_dir, FleetConfig(engine="ray", workers=2), old_map=...)``:
+
+1. one task per drive (:func:`map_drive`): the main job's own stage code (:func:`curbkit.pipeline.main_job`
+   with the fleet's combination, model semantics + DBSCAN + Delaunay by default, and no report or
+   recording) into ``out_dir/drives/<name>/``, then the coverage stage
+   (:mod:`curbkit.stages.coverage`).  Each stage caches its artifact, so a re-run with one more
+   drive only runs that drive;
+2. the merge (:mod:`curbkit.stages.merge`) of the drives' exported curves and coverage: one map
+   with stable ids (``curbs.geojson``, ``curb_ids.json``) and, given the old map, its changes
+   (``changes.geojson``);
+3. ``fleet.json``: per drive its seconds, peak memory and single-drive metrics; the merge's seconds
+   and counts; the engine and workers.
+
+Engines: ``local`` runs the tasks one after another in this process (a laptop without Ray);
+``ray`` submits them as Ray tasks of one CPU each, to a local Ray instance of ``workers`` CPUs
+started for the job, or to an existing cluster (``address``).  Both run the same
+:func:`map_drive`; progress is one bar for the fleet.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import resource
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from curbkit.config import ConfigError, check_ranges, to_dict
+from curbkit.io.drive import Drive, read_manifest
+from curbkit.io.files import OutputLock, atomic_write_json
+from curbkit.io.layout import RunLayout
+from curbkit.pipeline import PipelineConfig, main_job
+from curbkit.stages.coverage import CoverageConfig, run_coverage
+from curbkit.stages.merge import DriveOutputs, MergeStageConfig, run_merge
+
+__all__ = ["FleetConfig", "ENGINES", "map_drive", "run_fleet", "drive_name", "fleet_layout"]
+
+log = logging.getLogger(__name__)
+ENGINES = ("local", "ray")
+
+
+def _fleet_pipeline() -> PipelineConfig:
+    return PipelineConfig(
+        semantics=("model",), methods=("dbscan",), filters=("delaunay",), jobs=1, report=False, recording=False
+    )
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    engine: str = "local"  # local | ray
+    workers: int = 2  # Ray CPUs of a local instance (one per drive task)
+    address: str | None = None  # an existing Ray cluster ("auto", "ray://host:10001"); None: a local one
+    pipeline: PipelineConfig = field(default_factory=_fleet_pipeline)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
+    merge: MergeStageConfig = field(default_factory=MergeStageConfig)
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ConfigError(f"config: FleetConfig.engine: expected one of {list(ENGINES)}, got {self.engine!r}")
+        check_ranges(self, workers="> 0")
+
+
+def drive_name(drive_dir: str | Path) -> str:
+    return Path(drive_dir).resolve().name
+
+
+def map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage: CoverageConfig) -> dict:
+    """One drive's task: the single-drive stages, then its coverage; what the merge needs to find them."""
+    t0 = time.perf_counter()
+    result = main_job(drive_dir, out_dir, pipeline, progress=False)
+    t1 = time.perf_counter()
+    with Drive.open(drive_dir) as drive:
+        cov = run_coverage(coverage, drive, result.layout.stages / "coverage", progress=False)
+    main = result.row(pipeline.main_combination).metrics if result.evaluated else {}
+    keep = ("curve_precision@0.2", "curve_completeness", "curve_lateral_median_m", "curve_lateral_p95_m")
+    return {
+        "drive": drive_name(drive_dir),
+        "curves": str(result.layout.root / "curbs_utm.geojson"),
+        "coverage": str(cov),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "seconds_stages": round(t1 - t0, 1),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "metrics": {k: main[k] for k in keep if k in main},
+    }
+
+
+def _local(tasks: list[tuple], cfg: FleetConfig) -> Iterator[dict]:
+    for t in tasks:
+        yield map_drive(*t)
+
+
+def _ray(tasks: list[tuple], cfg: FleetConfig) -> Iterator[dict]:
+    import ray  # only the ray engine needs it
+
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": cfg.address} if cfg.address else {"num_cpus": cfg.workers, "include_dashboard": False}
+        ray.init(log_to_driver=False, **kw)
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=1)(map_drive)
+        pending = [remote.remote(*t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+_ENGINES: dict[str, Callable[[list[tuple], FleetConfig], Iterator[dict]]] = {"local": _local, "ray": _ray}
+
+
+def _check_drives(drive_dirs: list[Path]) -> None:
+    names = [drive_name(d) for d in drive_dirs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigError(f"fleet: two drives share the name {dup[0]!r}: each drive needs its own directory name")
+    for d in drive_dirs:
+        read_manifest(d)  # a missing or broken drive fails here, before any task runs
+
+
+def run_fleet(
+    drive_dirs: list[str | Path],
+    out_dir: str | Path,
+    cfg: FleetConfig = FleetConfig(),
+    old_map: str | Path | None = None,
+    progress: bool = True,
+) -> dict:
+    """See the module docstring; returns what ``fleet.json`` holds."""
+    drive_dirs = [Path(d) for d in drive_dirs]
+    if not drive_dirs:
+        raise ConfigError("fleet: no drives given")
+    _check_drives(drive_dirs)
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    with OutputLock(out, "the fleet job"):
+        tasks = [(str(d), str(fleet_layout(out, drive_name(d)).root), cfg.pipeline, cfg.coverage) for d in drive_dirs]
+        bar = tqdm(
+            total=len(tasks), desc=f"fleet ({cfg.engine}, {cfg.workers} workers)", unit="drive", disable=not progress
+        )
+        per_drive = {}
+        for res in _ENGINES[cfg.engine](tasks, cfg):
+            per_drive[res["drive"]] = res
+            bar.update(1)
+        bar.close()
+        t1 = time.perf_counter()
+        outputs = [DriveOutputs(n, Path(r["curves"]), Path(r["coverage"])) for n, r in sorted(per_drive.items())]
+        merge = run_merge(cfg.merge, outputs, out, old_map)
+        summary = {
+            "engine": cfg.engine,
+            "workers": cfg.workers,
+            "drives": per_drive,
+            "merge": {**merge, "seconds": round(time.perf_counter() - t1, 2)},
+            "seconds_drives": round(t1 - t0, 1),
+            "seconds": round(time.perf_counter() - t0, 1),
+            "old_map": str(old_map) if old_map else None,
+            "config": json.loads(json.dumps(to_dict(replace(cfg, address=None)), default=str)),
+        }
+        atomic_write_json(out / "fleet.json", summary)
+    return summary
+
+
+def fleet_layout(out_dir: str | Path, drive: str) -> RunLayout:
+    """Where the fleet job keeps one drive's single-drive outputs."""
+    return RunLayout(Path(out_dir) / "drives" / drive)

@@ -1,0 +1,85 @@
+"""The coverage stage: where a drive's lidars looked, as ground cells of a UTM grid.
+
+``run_coverage(CoverageConfig(), drive, out_dir)`` reads every sweep, places it with the drive's
+poses at the sweep's mid-time (at ``cell_m`` = 0.5 m a sweep's motion of at most 1.4 m at 50 km/h
+moves a return by less than a cell over a tenth of it, so no per-point correction) and keeps the
+cells of the returns near the ground within ``range_m`` of the sensor
+(:func:`curbkit.algorithms.coverage.ground_cells`).  It writes ``out_dir/coverage.npz``: ``cells``
+(K, 2) int64 indices of the UTM grid (cell = floor(utm / cell_m)) with the meta ``epsg``,
+``cell_m`` and the stage key, reused when the key matches.  A fleet's merge reads it, never the
+points.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from curbkit.algorithms.coverage import ground_cells
+from curbkit.config import check_ranges
+from curbkit.io.artifacts import read_key, read_meta, stage_key
+from curbkit.io.drive import Drive, DriveIdentity
+from curbkit.io.files import save_npz
+
+__all__ = ["CoverageConfig", "run_coverage", "coverage_key", "load_coverage", "COVERAGE_FILE"]
+
+log = logging.getLogger(__name__)
+COVERAGE_FILE = "coverage.npz"
+COVERAGE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CoverageConfig:
+    cell_m: float = 0.5
+    range_m: float = 12.0  # the association's range limit
+    ground_band_m: tuple[float, float] = (-0.5, 0.6)  # of the base's height (the road under the bus)
+    path_step_m: float = 1.0  # the drive's path, kept beside the cells: one position per this travel
+
+    def __post_init__(self) -> None:
+        check_ranges(self, cell_m="> 0", range_m="> 0", path_step_m="> 0")
+
+
+def coverage_key(cfg: CoverageConfig, drive: Drive | DriveIdentity) -> str:
+    drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
+    return stage_key("coverage", cfg, COVERAGE_VERSION, [drive_key])
+
+
+def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progress: bool = True) -> Path:
+    """See the module docstring."""
+    out = Path(out_dir) / COVERAGE_FILE
+    key = coverage_key(cfg, drive)
+    if read_key(out) == key:
+        log.info("coverage %s already computed with this config; skipping", out)
+        return out
+    cells = []
+    n = sum(drive.count(name) for name in drive.rig.lidars)
+    for sweep in tqdm(drive.sweeps(), total=n, desc="coverage", unit="sweep", disable=not progress):
+        if not len(sweep) or not drive.poses.covers(np.array([sweep.times.mean()]))[0]:
+            continue
+        T = drive.poses.at(float(sweep.times.mean())) @ drive.rig.lidars[sweep.sensor].T_base_sensor
+        pts = sweep.points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        base_z = float(drive.poses.at(float(sweep.times.mean()))[2, 3])
+        cells.append(ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m))
+    cells = np.unique(np.concatenate(cells), axis=0) if cells else np.zeros((0, 2), np.int64)
+    arrays = {"cells": cells, "path": _path(drive.poses.T_world_base[:, :3, 3], cfg.path_step_m)}
+    save_npz(out, arrays, {"key": key, "epsg": drive.epsg, "cell_m": cfg.cell_m, "sweeps": n})
+    return out
+
+
+def _path(xyz: np.ndarray, step: float) -> np.ndarray:
+    """The positions thinned to one every ``step`` metres of travel."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1))])
+    keep = np.unique(np.searchsorted(s, np.arange(0.0, s[-1] + step, step)).clip(0, len(s) - 1))
+    return xyz[keep]
+
+
+def load_coverage(path: str | Path) -> tuple[np.ndarray, float, np.ndarray]:
+    """The cells, the cell size and the (thinned) path of a coverage artifact."""
+    meta = read_meta(path) or {}
+    with np.load(path, allow_pickle=False) as z:
+        return z["cells"], float(meta.get("cell_m", CoverageConfig.cell_m)), z["path"]

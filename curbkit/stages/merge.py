@@ -1,0 +1,160 @@
+"""The fleet's merge stage: every drive's curves into one map with stable ids, and its changes.
+
+``run_merge(MergeStageConfig(), drives, out_dir, old_map=...)`` reads, per drive, what the
+single-drive job exported (``curbs_utm.geojson``, each curve with its ``support_points`` and
+``length_m``) and what the coverage stage wrote (``coverage.npz``: the ground cells its lidars hit
+and its path), never the candidate points, and writes into ``out_dir``:
+
+* ``curbs.geojson`` (UTM, like a run's ``curbs_utm.geojson``): one feature per physical curb with
+  ``curb_id``, ``support`` (drives that saw it), ``confidence`` (the share of the drives whose
+  lidars looked at it that saw it; the median along the curb), ``drives``, ``parents`` (the
+  previous version's curbs it was split from or fused from), ``length_m`` and ``closed``;
+* ``curb_ids.json``: the next free id number and one entry per version (drives, ids kept, new,
+  retired), so a re-run with more drives keeps the ids of the curbs already mapped
+  (:func:`curbkit.algorithms.merge.assign_ids` against the previous ``curbs.geojson``);
+* ``changes.geojson`` (UTM), with an old map: one feature per change
+  (:func:`curbkit.algorithms.changes.detect_changes`): ``change`` = added | removed | moved,
+  ``offset_m`` for moved curbs, ``support`` and ``distance_m`` as evidence, ``old_id`` /
+  ``curb_id``.
+
+The fused lines are rounded like the single-drive export (1 cm).  Every file is written atomically,
+``curbs.geojson`` last of the map files, so an interrupted merge leaves the previous version whole.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from curbkit.algorithms.changes import CHANGE_KINDS, Change, ChangeConfig, detect_changes
+from curbkit.algorithms.coverage import CoverageGrid
+from curbkit.algorithms.merge import DriveCurve, MergeConfig, MergedCurb, assign_ids, merge_curves
+from curbkit.geometry.polyline import polyline_length
+from curbkit.io.curbmap import HEIGHT_DECIMALS, UTM_DECIMALS, rounded_simple
+from curbkit.io.files import atomic_write_json
+from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
+from curbkit.io.maps import read_map
+from curbkit.stages.coverage import load_coverage
+
+__all__ = ["MergeStageConfig", "DriveOutputs", "run_merge", "read_fleet_curbs"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MergeStageConfig:
+    merge: MergeConfig = field(default_factory=MergeConfig)
+    changes: ChangeConfig = field(default_factory=ChangeConfig)
+
+
+@dataclass(frozen=True)
+class DriveOutputs:
+    """Where one drive's single-drive outputs are: its exported curves and its coverage."""
+
+    name: str
+    curves: Path  # curbs_utm.geojson
+    coverage: Path  # coverage.npz
+
+
+def _drive_curves(d: DriveOutputs) -> tuple[list[DriveCurve], int | None]:
+    lines, epsg = read_curbs_geojson(d.curves)
+    out = []
+    for c in lines:
+        length = max(float(c.properties.get("length_m") or c.length), 1e-3)
+        evidence = float(c.properties.get("support_points", 1)) / length
+        out.append(DriveCurve(d.name, c.points_utm, evidence, bool(c.properties.get("closed", False))))
+    return out, epsg
+
+
+def read_fleet_curbs(path: str | Path) -> dict[str, np.ndarray]:
+    """A fleet map's curbs by ``curb_id`` (UTM), e.g. the previous version of ``curbs.geojson``."""
+    lines, _ = read_curbs_geojson(path)
+    return {str(c.properties.get("curb_id", c.id)): c.points_utm for c in lines}
+
+
+def _confidence(m: MergedCurb, grid: CoverageGrid) -> float:
+    looked = grid.count_at(m.points)
+    return float(np.clip(m.support / max(float(np.median(looked)), 1.0), 0.0, 1.0))
+
+
+def _line(m: MergedCurb, grid: CoverageGrid) -> CurbLine:
+    props = {
+        "curb_id": m.curb_id,
+        "support": m.support,
+        "confidence": round(_confidence(m, grid), 3),
+        "drives": list(m.drives),
+        "parents": list(m.parents),
+        "length_m": round(polyline_length(m.points[:, :2]), 2),
+        "closed": m.closed,
+    }
+    return CurbLine(m.curb_id, rounded_simple(m.points, UTM_DECIMALS, HEIGHT_DECIMALS, m.closed), props)
+
+
+def _ids(out: Path, merged: list[MergedCurb], names: list[str], cfg: MergeConfig) -> dict:
+    """Ids from the previous version in ``out`` (if any); the updated id registry."""
+    reg_path, prev_path = out / "curb_ids.json", out / "curbs.geojson"
+    registry = json.loads(reg_path.read_text()) if reg_path.is_file() else {"next": 1, "versions": []}
+    previous = read_fleet_curbs(prev_path) if prev_path.is_file() else {}
+    registry["next"] = assign_ids(merged, previous, int(registry["next"]), cfg)
+    ids = {m.curb_id for m in merged}
+    registry["versions"].append(
+        {
+            "version": len(registry["versions"]) + 1,
+            "drives": names,
+            "kept": sorted(ids & set(previous)),
+            "new": sorted(ids - set(previous)),
+            "retired": sorted(set(previous) - ids),
+        }
+    )
+    return registry
+
+
+def _old_map(path: Path, epsg: int, paths: list[np.ndarray]) -> dict[str, np.ndarray]:
+    lines = read_map(path, epsg, np.concatenate(paths))
+    return {c.id: c.points_utm for c in lines}
+
+
+def _change_line(c: Change) -> CurbLine:
+    name = c.old_id if c.old_id is not None else c.curb_id
+    return CurbLine(f"{c.change}_{name}", c.points, c.properties())
+
+
+def run_merge(
+    cfg: MergeStageConfig, drives: list[DriveOutputs], out_dir: str | Path, old_map: str | Path | None = None
+) -> dict:
+    """See the module docstring; returns the counts (curbs, support histogram, changes)."""
+    out = Path(out_dir)
+    curves, epsgs, paths, grid = [], set(), [], None
+    for d in drives:
+        c, epsg = _drive_curves(d)
+        curves += c
+        epsgs.add(epsg)
+        cells, cell_m, path = load_coverage(d.coverage)
+        grid = grid or CoverageGrid.empty(cell_m)
+        grid.add(cells)
+        paths.append(path)
+    if len(epsgs) != 1 or None in epsgs:
+        raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
+    epsg = epsgs.pop()
+    merged = merge_curves(curves, cfg.merge)
+    registry = _ids(out, merged, [d.name for d in drives], cfg.merge)
+    changes = []
+    if old_map is not None:
+        changes = detect_changes(_old_map(Path(old_map), epsg, paths), merged, grid, cfg.changes)
+        write_curbs_geojson(out / "changes.geojson", [_change_line(c) for c in changes], epsg, UTM_DECIMALS)
+    write_curbs_geojson(out / "curbs.geojson", [_line(m, grid) for m in merged], epsg, UTM_DECIMALS)
+    atomic_write_json(out / "curb_ids.json", registry)
+    support = np.bincount([m.support for m in merged], minlength=len(drives) + 1)
+    return {
+        "drives": len(drives),
+        "curves_in": len(curves),
+        "curbs": len(merged),
+        "support_histogram": support.tolist(),
+        "changes": {k: sum(c.change == k for c in changes) for k in CHANGE_KINDS},
+        "epsg": epsg,
+        "version": registry["versions"][-1]["version"],
+    }

@@ -1,0 +1,168 @@
+"""The fleet's algorithms on synthetic lines: merging drives, stable ids, coverage, change detection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from curbkit.algorithms.changes import ChangeConfig, detect_changes, score_changes
+from curbkit.algorithms.coverage import CoverageGrid, ground_cells
+from curbkit.algorithms.merge import DriveCurve, MergeConfig, assign_ids, group_curves, merge_curves
+from curbkit.config import ConfigError
+from curbkit.geometry.polyline import polyline_length, resample
+from curbkit.io.hdmap import CurbLine
+
+E0, N0 = 650000.0, 6564000.0
+
+
+def line(x0, x1, y=0.0, step=0.5, wiggle=0.0, seed=0):
+    x = np.arange(x0, x1 + 1e-9, step)
+    rng = np.random.default_rng(seed)
+    return np.column_stack([E0 + x, N0 + y + wiggle * rng.standard_normal(len(x)), np.zeros(len(x))])
+
+
+def ring(cx, cy, a=3.0, b=1.0, n=40):
+    t = np.linspace(0, 2 * np.pi, n + 1)
+    return np.column_stack([E0 + cx + a * np.cos(t), N0 + cy + b * np.sin(t), np.zeros(n + 1)])
+
+
+def lateral(merged_pts, y):
+    return np.abs(merged_pts[:, 1] - (N0 + y))
+
+
+def test_two_drives_seeing_one_curb_in_parts_give_one_whole_line():
+    a = DriveCurve("d0", line(0, 30, 0.05), 20.0)
+    b = DriveCurve("d1", line(20, 50, -0.05), 20.0)
+    (m,) = merge_curves([a, b])
+    assert m.support == 2 and m.drives == ("d0", "d1")
+    assert polyline_length(m.points[:, :2]) == pytest.approx(50.0, abs=1.0)
+    # where both saw it, the fused line lies between them (the two have equal evidence)
+    mid = m.points[(m.points[:, 0] > E0 + 22) & (m.points[:, 0] < E0 + 28)]
+    assert np.all(lateral(mid, 0.0) <= 0.051)
+
+
+def test_one_wrong_drive_does_not_drag_the_fused_line():
+    good = [DriveCurve(f"d{i}", line(0, 40, 0.02 * (i - 1), seed=i), 20.0) for i in range(3)]
+    wrong = DriveCurve("d9", line(0, 40, 0.4), 20.0)
+    (m,) = merge_curves(good + [wrong])
+    assert m.support == 4
+    assert np.median(lateral(m.points, 0.0)) <= 0.03
+
+
+def test_parallel_curbs_and_one_drives_pieces_stay_apart():
+    across = [DriveCurve("d0", line(0, 40, 0.0), 10.0), DriveCurve("d1", line(0, 40, 3.0), 10.0)]
+    assert sorted(map(len, group_curves(across))) == [1, 1]
+    pieces = [DriveCurve("d0", line(0, 20, 0.0), 10.0), DriveCurve("d0", line(19.8, 40, 0.0), 10.0)]
+    assert len(group_curves(pieces)) == 2  # a drive's own split is kept
+
+
+def test_islands_fuse_as_closed_rings():
+    a = DriveCurve("d0", ring(10, 10), 30.0, closed=True)
+    b = DriveCurve("d1", ring(10.1, 10), 10.0, closed=True)
+    (m,) = merge_curves([a, b])
+    assert m.closed and np.allclose(m.points[0], m.points[-1])
+    assert m.points[:-1, 0].mean() == pytest.approx(E0 + 10.0, abs=0.06)  # the stronger drive decides
+
+
+def test_ids_survive_a_rerun_and_record_splits_and_merges():
+    first = merge_curves([DriveCurve("d0", line(0, 30), 10.0), DriveCurve("d0", line(0, 30, 6.0), 10.0)])
+    nxt = assign_ids(first, {}, 1)
+    assert nxt == 3 and sorted(m.curb_id for m in first) == ["fc_000001", "fc_000002"]
+    previous = {m.curb_id: m.points for m in first}
+    # again, with one more drive that also sees a new curb: the old ids stay, the new one is new
+    again = merge_curves(
+        [
+            DriveCurve("d0", line(0, 30), 10.0),
+            DriveCurve("d0", line(0, 30, 6.0), 10.0),
+            DriveCurve("d1", line(0, 30, 0.05), 10.0),
+            DriveCurve("d1", line(0, 20, 20.0), 10.0),
+        ]
+    )
+    assert assign_ids(again, previous, nxt) == 4
+    was = {round(float(np.median(m.points[:, 1] - N0))): m.curb_id for m in first}
+    by_y = {round(float(np.median(m.points[:, 1] - N0))): m for m in again}
+    assert by_y[0].curb_id == was[0] and by_y[6].curb_id == was[6]
+    assert by_y[20].curb_id == "fc_000003" and by_y[20].parents == ()
+    # two previous pieces of one curb seen whole: the larger keeps its id, both are parents
+    pieces = {"fc_000010": line(0, 18), "fc_000011": line(22, 30)}
+    whole = merge_curves([DriveCurve("d2", line(0, 30), 10.0)])
+    assign_ids(whole, pieces, 12)
+    assert whole[0].curb_id == "fc_000010" and set(whole[0].parents) == set(pieces)
+    # one previous curb seen as two pieces: the larger keeps the id, both record it as parent
+    split = merge_curves([DriveCurve("d3", line(0, 18), 10.0), DriveCurve("d3", line(22, 30), 10.0)])
+    assign_ids(split, {"fc_000020": line(0, 30)}, 21)
+    ids = {round(polyline_length(m.points[:, :2])): m for m in split}
+    assert ids[18].curb_id == "fc_000020" and ids[8].curb_id == "fc_000021"
+    assert ids[8].parents == ("fc_000020",) and ids[18].parents == ("fc_000020",)
+
+
+def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
+    pts = np.array([[E0 + 1.2, N0 + 1.2, 0.1], [E0 + 1.3, N0 + 1.3, 0.0], [E0 + 5, N0, 2.0], [E0 + 30, N0, 0.0]])
+    cells = ground_cells(pts, np.array([E0, N0, 1.5]), 0.0, 0.5, 12.0)
+    assert len(cells) == 1  # the two near returns share a cell; a wall and a far return are out
+    grid = CoverageGrid.empty(0.5)
+    grid.add(cells)
+    grid.add(cells)
+    q = np.array([[E0 + 1.2, N0 + 1.2], [E0 + 1.2 + 0.5, N0 + 1.2], [E0 + 9, N0 + 9]])
+    assert grid.count_at(q).tolist() == [2, 2, 0]
+    assert grid.count_at(q, reach=0).tolist() == [2, 0, 0]
+
+
+def _coverage(lines_seen: list[np.ndarray]) -> CoverageGrid:
+    grid = CoverageGrid.empty(0.5)
+    for seen in lines_seen:
+        pts = resample(seen, 0.2)
+        grid.add(np.unique(np.floor(pts[:, :2] / 0.5).astype(np.int64), axis=0))
+    return grid
+
+
+def test_changes_moved_removed_added_and_unobserved():
+    old = {
+        "same": line(0, 40, 0.0),
+        "moved": line(0, 40, 10.0),
+        "gone": ring(20, 20),
+        "behind_a_car": line(0, 40, 30.0),
+        "island": ring(20, -10),
+    }
+    new = merge_curves(
+        [
+            DriveCurve("d0", line(0, 40, 0.03, wiggle=0.03), 20.0),
+            DriveCurve("d0", line(0, 40, 10.8, wiggle=0.03), 20.0),
+            DriveCurve("d0", line(0, 30, 50.0), 20.0),  # added
+            DriveCurve("d0", ring(20.6, -9.7), 20.0, closed=True),  # the island moved whole
+        ]
+    )
+    assign_ids(new, {}, 1)
+    looked = _coverage([old["same"], old["moved"], old["gone"], old["island"], line(0, 30, 50.0)])
+    found = {c.old_id or c.curb_id: c for c in detect_changes(old, new, looked)}
+    assert found["moved"].change == "moved" and found["moved"].offset_m == pytest.approx(0.8, abs=0.05)
+    assert found["island"].change == "moved" and found["island"].offset_m == pytest.approx(np.hypot(0.6, 0.3), abs=0.1)
+    assert found["gone"].change == "removed"
+    assert "same" not in found and "behind_a_car" not in found  # unchanged; not looked at
+    added = [c for c in found.values() if c.change == "added"]
+    assert len(added) == 1 and np.median(added[0].points[:, 1] - N0) == pytest.approx(50.0, abs=0.1)
+    truth = [
+        CurbLine("t0", old["moved"], {"change": "moved", "curb_id": "moved", "offset_m": 0.8, "observable": True}),
+        CurbLine("t1", old["gone"], {"change": "removed", "curb_id": "gone", "observable": True}),
+        CurbLine("t2", line(0, 30, 50.0), {"change": "added", "curb_id": "new", "observable": True}),
+        CurbLine("t3", old["behind_a_car"], {"change": "removed", "curb_id": "x", "observable": False}),
+    ]
+    score = score_changes([CurbLine(k, c.points, c.properties()) for k, c in found.items()], truth)
+    assert score["recall"] == 1.0 and score["precision"] == pytest.approx(3 / 4)  # the island is not in the truth
+    assert score["true_unobservable"] == 1 and score["offset_error_m"] < 0.05
+
+
+def test_noise_on_both_sides_is_not_a_move():
+    old = {"a": line(0, 40, 0.0)}
+    zigzag = line(0, 40, 0.0)
+    zigzag[:, 1] += np.where(np.arange(len(zigzag)) % 10 < 5, 0.35, -0.35)
+    new = merge_curves([DriveCurve("d0", zigzag, 10.0)])
+    assign_ids(new, {}, 1)
+    assert detect_changes(old, new, _coverage([old["a"]])) == []
+
+
+def test_bad_merge_and_change_settings_are_named():
+    with pytest.raises(ConfigError, match="id_overlap"):
+        MergeConfig(id_overlap=1.5)
+    with pytest.raises(ConfigError, match="removed_share"):
+        ChangeConfig(removed_share=0.0)
