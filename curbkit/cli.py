@@ -32,7 +32,7 @@ from curbkit.io.layout import RunLayout
 from curbkit.io.recording import import_bag
 from curbkit.io.rig import CalibrationError, Rig
 from curbkit.observer import NULL_OBSERVER
-from curbkit.paths import drive_dir, outputs_dir, project_root, resolve_drive, shipped_model
+from curbkit.paths import city_dir, drive_dir, outputs_dir, project_root, resolve_drive, shipped_model
 from curbkit.pipeline import FILTERS, MAIN, METHODS, PipelineConfig, run_pipeline
 from curbkit.sim.city import CityConfig, generate_city
 from curbkit.sim.config import PRESETS, load_drive_config
@@ -74,7 +74,7 @@ def cmd_generate(args) -> int:
 
 def cmd_generate_city(args) -> int:
     city = CityConfig(drives=args.drives, styles=tuple(args.styles))
-    out = Path(args.out) if args.out else project_root() / "data" / "cities" / f"{args.preset}-seed{args.seed}"
+    out = Path(args.out) if args.out else city_dir(args.preset, args.seed)
     generate_city(
         load_drive_config(args.preset, args.config, seed=args.seed),
         city,
@@ -402,7 +402,7 @@ class _Help(argparse.RawDescriptionHelpFormatter):
 EXAMPLES = {
     "generate-city": "python -m curbkit generate-city --preset ci --seed 0 --drives 4 --out data/cities/ci-seed0",
     "fleet": "python -m curbkit fleet data/cities/ci-seed0/drives/* --map data/cities/ci-seed0/hdmap_old.geojson "
-    "--engine ray --workers 2 --out outputs/fleet-ci-seed0",
+    "--engine ray --workers 2 --out outputs/fleet/ci-seed0",
     "generate": "python -m curbkit generate --preset ci --seed 0\n"
     "python -m curbkit generate --preset ci --seed 3 --style dusk --style-seed 1   # -> data/drives/ci-seed3-dusk1",
     "info": "python -m curbkit info ci-seed0\npython -m curbkit info /path/to/drive",

@@ -11,7 +11,11 @@
    with stable ids (``curbs.geojson``, ``curb_ids.json``) and, given the old map, its changes
    (``changes.geojson``);
 3. ``fleet.json``: per drive its seconds, peak memory and single-drive metrics; the merge's seconds
-   and counts; the engine and workers.
+   and counts; the engine and workers; ``report.md`` (:mod:`curbkit.report.fleet`).  When the old
+   map is a built-in city's (``hdmap_old.geojson`` beside ``city.yaml``), both also score the merged
+   map against the city as it is now and the changes against the true ones;
+4. ``fleet.rrd`` (rerun): the old map, every drive's path and curves, the merged curbs coloured by
+   support, the changes found (and the true ones on a built-in city).
 
 Engines: ``local`` runs the tasks one after another in this process (a laptop without Ray);
 ``ray`` submits them as Ray tasks of one CPU each, to a local Ray instance of ``workers`` CPUs
@@ -32,12 +36,16 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, check_ranges, to_dict
+from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive, read_manifest
 from curbkit.io.files import OutputLock, atomic_write_json
+from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.layout import RunLayout
 from curbkit.pipeline import PipelineConfig, main_job
+from curbkit.report.fleet import drive_paths, evaluate_fleet, write_fleet_report
 from curbkit.stages.coverage import CoverageConfig, run_coverage
 from curbkit.stages.merge import DriveOutputs, MergeStageConfig, run_merge
+from curbkit.viz.recordings import write_fleet_recording
 
 __all__ = ["FleetConfig", "ENGINES", "map_drive", "run_fleet", "drive_name", "fleet_layout"]
 
@@ -59,6 +67,7 @@ class FleetConfig:
     pipeline: PipelineConfig = field(default_factory=_fleet_pipeline)
     coverage: CoverageConfig = field(default_factory=CoverageConfig)
     merge: MergeStageConfig = field(default_factory=MergeStageConfig)
+    recording: bool = True  # fleet.rrd: the old map, every drive's curves, the merged map, the changes
 
     def __post_init__(self) -> None:
         if self.engine not in ENGINES:
@@ -140,15 +149,7 @@ def run_fleet(
     out = Path(out_dir)
     t0 = time.perf_counter()
     with OutputLock(out, "the fleet job"):
-        tasks = [(str(d), str(fleet_layout(out, drive_name(d)).root), cfg.pipeline, cfg.coverage) for d in drive_dirs]
-        bar = tqdm(
-            total=len(tasks), desc=f"fleet ({cfg.engine}, {cfg.workers} workers)", unit="drive", disable=not progress
-        )
-        per_drive = {}
-        for res in _ENGINES[cfg.engine](tasks, cfg):
-            per_drive[res["drive"]] = res
-            bar.update(1)
-        bar.close()
+        per_drive = _map_drives(drive_dirs, out, cfg, progress)
         t1 = time.perf_counter()
         outputs = [DriveOutputs(n, Path(r["curves"]), Path(r["coverage"])) for n, r in sorted(per_drive.items())]
         merge = run_merge(cfg.merge, outputs, out, old_map)
@@ -158,12 +159,46 @@ def run_fleet(
             "drives": per_drive,
             "merge": {**merge, "seconds": round(time.perf_counter() - t1, 2)},
             "seconds_drives": round(t1 - t0, 1),
-            "seconds": round(time.perf_counter() - t0, 1),
             "old_map": str(old_map) if old_map else None,
             "config": json.loads(json.dumps(to_dict(replace(cfg, address=None)), default=str)),
         }
+        _observe(out, summary, cfg, old_map, merge["epsg"])
+        summary["seconds"] = round(time.perf_counter() - t0, 1)
         atomic_write_json(out / "fleet.json", summary)
     return summary
+
+
+def _map_drives(drive_dirs: list[Path], out: Path, cfg: FleetConfig, progress: bool) -> dict[str, dict]:
+    """Every drive's task on the engine, with one bar for the fleet."""
+    tasks = [(str(d), str(fleet_layout(out, drive_name(d)).root), cfg.pipeline, cfg.coverage) for d in drive_dirs]
+    desc = f"fleet ({cfg.engine}, {cfg.workers} workers)"
+    per_drive = {}
+    with tqdm(total=len(tasks), desc=desc, unit="drive", disable=not progress) as bar:
+        for res in _ENGINES[cfg.engine](tasks, cfg):
+            per_drive[res["drive"]] = res
+            bar.update(1)
+    return per_drive
+
+
+def _observe(out: Path, summary: dict, cfg: FleetConfig, old_map, epsg: int) -> None:
+    """The report and the recording; on a built-in city the evaluation against its truth first."""
+    truth = _city_truth(old_map)
+    if truth is not None:
+        summary["evaluation"] = evaluate_fleet(out, *truth)
+    write_fleet_report(out, summary, summary.get("evaluation"))
+    if cfg.recording:
+        old = load_curbs(old_map, epsg) if old_map else None
+        true_changes = read_curbs_geojson(truth[1])[0] if truth else None
+        write_fleet_recording(out, drive_paths(out), old, true_changes)
+
+
+def _city_truth(old_map: str | Path | None) -> tuple[Path, Path] | None:
+    """A built-in city's map of now and true changes, when ``old_map`` is that city's old map."""
+    if old_map is None:
+        return None
+    city = Path(old_map).resolve().parent
+    files = (city / "hdmap_current.geojson", city / "changes_truth.geojson")
+    return files if (city / "city.yaml").is_file() and all(f.is_file() for f in files) else None
 
 
 def fleet_layout(out_dir: str | Path, drive: str) -> RunLayout:

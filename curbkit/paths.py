@@ -64,6 +64,16 @@ def drive_dir(preset: str, seed: int, style: str = "default", style_seed: int = 
     return drives_dir() / f"{preset}-seed{seed}{look}"
 
 
+def city_dir(preset: str, seed: int) -> Path:
+    """A built-in city (one world, several drives, an old map): ``data/cities/<preset>-seed<seed>``."""
+    return project_root() / "data" / "cities" / f"{preset}-seed{seed}"
+
+
+def fleet_dir(city: str | Path) -> Path:
+    """Where the fleet job over a built-in city writes by default: ``outputs/fleet/<city>``."""
+    return outputs_dir() / "fleet" / Path(city).name
+
+
 def resolve_drive(name: str | Path) -> Path:
     """A drive directory given as a path, or as a name under ``data/drives`` (``ci-seed0``)."""
     p = Path(name)

@@ -39,6 +39,8 @@ from curbkit.io.files import save_npz
 __all__ = [
     "Artifact",
     "ArtifactError",
+    "COVERAGE_FILE",
+    "load_coverage",
     "Table",
     "stage_key",
     "intact",
@@ -475,3 +477,18 @@ class FilteredCurbs(Artifact):
         for name, ids in (("curb", self.points["curb"]), ("axis_curb", self.axes["curb"])):
             if len(ids) and (ids.min() < 0 or ids.max() >= len(self)):
                 raise self.ERROR(f"{path}: field '{name}': ids must lie in [0, {len(self)})")
+
+
+COVERAGE_FILE = "coverage.npz"  # the coverage stage's artifact (curbkit.stages.coverage)
+
+
+def load_coverage(path: str | Path) -> tuple[np.ndarray, float, np.ndarray]:
+    """A coverage artifact's ground cells (K, 2) int64, their size (m) and the drive's thinned path (M, 3) UTM."""
+    meta = read_meta(path)
+    if meta is None:
+        raise ArtifactError(f"{path}: not a coverage artifact (missing or damaged); run the coverage stage again")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return z["cells"], float(meta["cell_m"]), z["path"]
+    except KeyError as e:
+        raise ArtifactError(f"{path}: coverage artifact without field {e}") from None

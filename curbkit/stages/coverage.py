@@ -22,14 +22,13 @@ from tqdm.auto import tqdm
 
 from curbkit.algorithms.coverage import ground_cells
 from curbkit.config import check_ranges
-from curbkit.io.artifacts import read_key, read_meta, stage_key
+from curbkit.io.artifacts import COVERAGE_FILE, read_key, stage_key
 from curbkit.io.drive import Drive, DriveIdentity
 from curbkit.io.files import save_npz
 
-__all__ = ["CoverageConfig", "run_coverage", "coverage_key", "load_coverage", "COVERAGE_FILE"]
+__all__ = ["CoverageConfig", "run_coverage", "coverage_key"]
 
 log = logging.getLogger(__name__)
-COVERAGE_FILE = "coverage.npz"
 COVERAGE_VERSION = 1
 
 
@@ -76,10 +75,3 @@ def _path(xyz: np.ndarray, step: float) -> np.ndarray:
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1))])
     keep = np.unique(np.searchsorted(s, np.arange(0.0, s[-1] + step, step)).clip(0, len(s) - 1))
     return xyz[keep]
-
-
-def load_coverage(path: str | Path) -> tuple[np.ndarray, float, np.ndarray]:
-    """The cells, the cell size and the (thinned) path of a coverage artifact."""
-    meta = read_meta(path) or {}
-    with np.load(path, allow_pickle=False) as z:
-        return z["cells"], float(meta.get("cell_m", CoverageConfig.cell_m)), z["path"]

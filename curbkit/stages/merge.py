@@ -34,11 +34,11 @@ from curbkit.algorithms.changes import CHANGE_KINDS, Change, ChangeConfig, detec
 from curbkit.algorithms.coverage import CoverageGrid
 from curbkit.algorithms.merge import DriveCurve, MergeConfig, MergedCurb, assign_ids, merge_curves
 from curbkit.geometry.polyline import polyline_length
+from curbkit.io.artifacts import load_coverage
 from curbkit.io.curbmap import HEIGHT_DECIMALS, UTM_DECIMALS, rounded_simple
 from curbkit.io.files import atomic_write_json
 from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
 from curbkit.io.maps import read_map
-from curbkit.stages.coverage import load_coverage
 
 __all__ = ["MergeStageConfig", "DriveOutputs", "run_merge", "read_fleet_curbs"]
 

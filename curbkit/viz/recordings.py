@@ -14,18 +14,25 @@ from curbkit.classes import palette
 from curbkit.geometry.arrays import group_rows
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs
 from curbkit.io.drive import Drive
+from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.layout import RunLayout
 from curbkit.io.records import Combination, EvaluationRow
 from curbkit.viz.rerun_log import (
     CANDIDATES,
     CLUSTERS,
     FILTERED,
+    FLEET,
+    FLEET_OLD_MAP,
     curb_colors,
     default_blueprint,
+    fleet_blueprint,
     image_path,
     log_camera_image,
+    log_changes,
     log_drive_static,
     log_filtered,
+    log_fleet_curbs,
+    log_fleet_drive,
     log_points_world,
     log_pose,
     log_sweep,
@@ -33,7 +40,7 @@ from curbkit.viz.rerun_log import (
     recording,
 )
 
-__all__ = ["write_drive_recording", "write_pipeline_recording", "log_evaluation"]
+__all__ = ["write_drive_recording", "write_pipeline_recording", "write_fleet_recording", "log_evaluation"]
 
 
 def write_drive_recording(drive: Drive, path: str | Path, max_frames: int | None = None, progress: bool = True) -> Path:
@@ -244,3 +251,27 @@ def write_pipeline_recording(
         if drive.curbs and len(pts) and rows:
             log_evaluation(rec, rows, drive.curbs, drive.poses.T_world_base[:, :3, 3], combo)
     return path
+
+
+def write_fleet_recording(
+    out: str | Path, paths: dict[str, np.ndarray], old_map: list | None = None, truth: list | None = None
+) -> Path:
+    """``out/fleet.rrd``: the old map, every drive's path and own curves, the merged curbs (coloured by
+    support) and the changes found (and, on a built-in city, the true ones), all static, in UTM
+    minus a local origin (the first path's start, rounded to 100 m)."""
+    out = Path(out)
+    origin = np.round(next(iter(paths.values()))[0], -2) * [1, 1, 0]
+    with recording(out / "fleet.rrd", "curbkit-fleet", fleet_blueprint()) as rec:
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        if old_map:
+            strips = [c.points_utm - origin for c in old_map]
+            rec.log(FLEET_OLD_MAP, rr.LineStrips3D(strips, colors=[(150, 150, 150)], radii=0.03), static=True)
+        for name, path in paths.items():
+            curves = [c.points_utm for c in read_curbs_geojson(out / "drives" / name / "curbs_utm.geojson")[0]]
+            log_fleet_drive(rec, name, curves, path, origin)
+        log_fleet_curbs(rec, read_curbs_geojson(out / "curbs.geojson")[0], origin)
+        if (out / "changes.geojson").is_file():
+            log_changes(rec, read_curbs_geojson(out / "changes.geojson")[0], origin, f"{FLEET}/changes")
+        if truth:
+            log_changes(rec, truth, origin, f"{FLEET}/changes_truth")
+    return out / "fleet.rrd"

@@ -371,3 +371,40 @@ def log_drive_static(rec: rr.RecordingStream, drive: Drive) -> None:
     log_trajectory(rec, drive.poses.T_world_base, drive.local_origin_utm)
     if drive.curbs:
         log_hdmap_curbs(rec, drive.curbs, drive.local_origin_utm)
+
+
+FLEET = "world/fleet"
+FLEET_OLD_MAP = "world/hdmap/old"
+CHANGE_COLOURS = {"added": (40, 200, 60), "removed": (190, 60, 220), "moved": (255, 150, 0)}
+
+
+def log_fleet_drive(rec: rr.RecordingStream, name: str, curves: list[np.ndarray], path: np.ndarray, origin_utm) -> None:
+    """One drive of a fleet: its path and its own curves (what the single-drive job exported)."""
+    root = f"{FLEET}/drives/{name}"
+    rec.log(f"{root}/path", rr.LineStrips3D([path - origin_utm], colors=[(0, 150, 255)], radii=0.05), static=True)
+    if curves:
+        rec.log(f"{root}/curbs", rr.LineStrips3D([c - origin_utm for c in curves], radii=0.04), static=True)
+
+
+def log_fleet_curbs(rec: rr.RecordingStream, curbs: list[CurbLine], origin_utm: np.ndarray) -> None:
+    """The merged curbs, coloured by support (viridis over 1..max), labelled with their id and support."""
+    support = np.array([c.properties["support"] for c in curbs], dtype=float)
+    top = max(support.max(initial=1.0), 1.0)
+    colours = (matplotlib.colormaps["viridis"](support / top)[:, :3] * 255).astype(np.uint8)
+    labels = [f"{c.properties['curb_id']} ({c.properties['support']})" for c in curbs]
+    strips = [c.points_utm - origin_utm for c in curbs]
+    rec.log(f"{FLEET}/curbs", rr.LineStrips3D(strips, colors=colours, radii=0.08, labels=labels), static=True)
+
+
+def log_changes(rec: rr.RecordingStream, changes: list[CurbLine], origin_utm: np.ndarray, path: str) -> None:
+    """Changes (found or true) by kind, each a thick strip labelled with its kind and ids."""
+    for kind, colour in CHANGE_COLOURS.items():
+        mine = [c for c in changes if c.properties["change"] == kind]
+        if mine:
+            labels = [c.id for c in mine]
+            strips = [c.points_utm - origin_utm for c in mine]
+            rec.log(f"{path}/{kind}", rr.LineStrips3D(strips, colors=[colour], radii=0.25, labels=labels), static=True)
+
+
+def fleet_blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(rrb.Spatial3DView(name="fleet", origin=WORLD), collapse_panels=True)

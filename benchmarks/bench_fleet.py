@@ -1,0 +1,150 @@
+"""The fleet job at scale on this machine: throughput per worker count, memory per worker, the
+merge's cost against the number of drives and curbs, and the accuracy of merged against single-drive maps.
+
+    python benchmarks/bench_fleet.py [--preset ci] [--seed 1] [--drives 10] [--throughput-drives 4]
+                                     [--replicas 1 10 50]
+
+1. Generates the city when missing (``data/cities/<preset>-seed<seed>``).
+2. Throughput: the first ``--throughput-drives`` drives, from nothing, on the Ray engine with 1 and
+   with 2 workers (each into a fresh ``outputs/benchmarks/fleet-<city>/w<N>/``): drives per minute,
+   each task's seconds and its worker's peak memory.
+3. The whole fleet (every drive, 2 workers, reusing the 2-worker run's drives) with the old map:
+   the merged map and every single drive's against the city as it is now, and the changes found
+   against the true ones.
+4. The merge alone against the number of drives (1, 2, 4, ... all) and, with ``--replicas``, against
+   copies of the whole fleet's curves shifted by a few centimetres (the same city driven R times as
+   often): seconds, curves in, curbs out.
+
+Writes ``outputs/benchmarks/fleet-<city>.json`` and prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+from common import write_result
+
+from curbkit import __version__
+from curbkit.algorithms.merge import DriveCurve, merge_curves
+from curbkit.fleet import FleetConfig, run_fleet
+from curbkit.io.hdmap import read_curbs_geojson
+from curbkit.paths import city_dir, outputs_dir
+from curbkit.report.fleet import evaluate_fleet
+from curbkit.sim.city import CityConfig, generate_city
+from curbkit.sim.config import load_drive_config
+from curbkit.stages.merge import DriveOutputs, MergeStageConfig, run_merge
+
+
+def throughput(drives: list[Path], root: Path, workers: int) -> dict:
+    out = root / f"w{workers}"
+    shutil.rmtree(out, ignore_errors=True)
+    t = time.perf_counter()
+    s = run_fleet(drives, out, FleetConfig(engine="ray", workers=workers), progress=False)
+    wall = time.perf_counter() - t
+    return {
+        "workers": workers,
+        "drives": len(drives),
+        "seconds": round(wall, 1),
+        "drives_per_minute": round(60 * len(drives) / wall, 2),
+        "task_seconds": [r["seconds"] for r in s["drives"].values()],
+        "peak_rss_mb": max(r["peak_rss_mb"] for r in s["drives"].values()),
+    }
+
+
+def merge_scaling(out: Path, names: list[str], replicas: list[int]) -> list[dict]:
+    rows = []
+    counts = sorted({1, 2, *range(4, len(names), 4), len(names)})
+    for n in counts:
+        dest = out.parent / f"merge-{n}"
+        shutil.rmtree(dest, ignore_errors=True)
+        outputs = [
+            DriveOutputs(
+                d, out / "drives" / d / "curbs_utm.geojson", out / "drives" / d / "stages" / "coverage" / "coverage.npz"
+            )
+            for d in names[:n]
+        ]
+        t = time.perf_counter()
+        m = run_merge(MergeStageConfig(), outputs, dest)
+        rows.append(
+            {
+                "drives": n,
+                "curves_in": m["curves_in"],
+                "curbs": m["curbs"],
+                "seconds": round(time.perf_counter() - t, 3),
+            }
+        )
+    curves = []
+    for d in names:
+        for c in read_curbs_geojson(out / "drives" / d / "curbs_utm.geojson")[0]:
+            ev = float(c.properties["support_points"]) / max(float(c.properties["length_m"]), 1e-3)
+            curves.append(DriveCurve(d, c.points_utm, ev, bool(c.properties["closed"])))
+    rng = np.random.default_rng(0)
+    for r in replicas:
+        copies = [
+            DriveCurve(f"{c.drive}-{k}", c.points + np.r_[rng.normal(0, 0.03, 2), 0.0], c.evidence, c.closed)
+            for k in range(r)
+            for c in curves
+        ]
+        t = time.perf_counter()
+        merged = merge_curves(copies)
+        rows.append(
+            {
+                "drives": len(names) * r,
+                "curves_in": len(copies),
+                "curbs": len(merged),
+                "seconds": round(time.perf_counter() - t, 3),
+                "merge_curves_only": True,
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="ci")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--drives", type=int, default=10)
+    ap.add_argument("--throughput-drives", type=int, default=4)
+    ap.add_argument("--replicas", type=int, nargs="*", default=[1, 10, 50])
+    args = ap.parse_args()
+    city = city_dir(args.preset, args.seed)
+    t = time.perf_counter()
+    generate_city(load_drive_config(args.preset, seed=args.seed), CityConfig(drives=args.drives), city, progress=True)
+    generation = time.perf_counter() - t
+    drives = sorted((city / "drives").iterdir())
+    root = outputs_dir() / "benchmarks" / f"fleet-{city.name}"
+    runs = [throughput(drives[: args.throughput_drives], root, w) for w in (1, 2)]
+    full = root / "w2"
+    t = time.perf_counter()
+    summary = run_fleet(
+        drives, full, FleetConfig(engine="ray", workers=2), old_map=city / "hdmap_old.geojson", progress=True
+    )
+    full_seconds = time.perf_counter() - t
+    evaluation = summary.get("evaluation") or evaluate_fleet(
+        full, city / "hdmap_current.geojson", city / "changes_truth.geojson"
+    )
+    scaling = merge_scaling(full, [d.name for d in drives], args.replicas)
+    result = {
+        "curbkit_version": __version__,
+        "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
+        "city": str(city),
+        "generation_seconds": round(generation, 1),
+        "throughput": runs,
+        "full_fleet_seconds": round(full_seconds, 1),
+        "merge": summary["merge"],
+        "evaluation": evaluation,
+        "merge_scaling": scaling,
+    }
+    write_result(f"fleet-{city.name}", result)
+    print(json.dumps({k: result[k] for k in ("throughput", "merge", "merge_scaling")}, indent=1))
+    print(json.dumps(evaluation, indent=1))
+
+
+if __name__ == "__main__":
+    main()
