@@ -2,7 +2,7 @@
 merge's cost against the number of drives and curbs, and the accuracy of merged against single-drive maps.
 
     python benchmarks/bench_fleet.py [--preset ci] [--seed 1] [--drives 10] [--throughput-drives 4]
-                                     [--replicas 1 10 50]
+                                     [--replicas 1 10 30]
 
 1. Generates the city when missing (``data/cities/<preset>-seed<seed>``).
 2. Throughput: the first ``--throughput-drives`` drives, from nothing, on the Ray engine with 1 and
@@ -111,7 +111,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--drives", type=int, default=10)
     ap.add_argument("--throughput-drives", type=int, default=4)
-    ap.add_argument("--replicas", type=int, nargs="*", default=[1, 10, 50])
+    ap.add_argument("--replicas", type=int, nargs="*", default=[1, 10, 30])
     args = ap.parse_args()
     city = city_dir(args.preset, args.seed)
     t = time.perf_counter()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from curbkit.algorithms.changes import ChangeConfig, detect_changes, score_changes
-from curbkit.algorithms.coverage import CoverageGrid, ground_cells
+from curbkit.algorithms.coverage import CoverageGrid, ground_cells, neighbourhood_steps, reduce_cells
 from curbkit.algorithms.merge import DriveCurve, MergeConfig, assign_ids, group_curves, merge_curves
 from curbkit.config import ConfigError
 from curbkit.geometry.polyline import polyline_length, resample
@@ -98,22 +98,41 @@ def test_ids_survive_a_rerun_and_record_splits_and_merges():
 
 def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
     pts = np.array([[E0 + 1.2, N0 + 1.2, 0.1], [E0 + 1.3, N0 + 1.3, 0.0], [E0 + 5, N0, 2.0], [E0 + 30, N0, 0.0]])
-    cells = ground_cells(pts, np.array([E0, N0, 1.5]), 0.0, 0.5, 12.0)
+    cells, _, _ = ground_cells(pts, np.array([E0, N0, 1.5]), 0.0, 0.5, 12.0)
     assert len(cells) == 1  # the two near returns share a cell; a wall and a far return are out
     grid = CoverageGrid.empty(0.5)
-    grid.add(cells)
-    grid.add(cells)
+    grid.add(cells, np.array([0.02]))
+    grid.add(cells, np.array([0.15]))
     q = np.array([[E0 + 1.2, N0 + 1.2], [E0 + 1.2 + 0.5, N0 + 1.2], [E0 + 9, N0 + 9]])
     assert grid.count_at(q).tolist() == [2, 2, 0]
     assert grid.count_at(q, reach=0).tolist() == [2, 0, 0]
+    assert grid.step_at(q).tolist() == pytest.approx([0.15, 0.0, 0.0])  # the largest a drive saw
 
 
-def _coverage(lines_seen: list[np.ndarray]) -> CoverageGrid:
+def test_a_step_is_seen_across_neighbouring_cells_of_one_drive():
+    road = np.array([[0.0, 0.0, 0.00], [0.3, 0.0, 0.01]])
+    top = np.array([[0.7, 0.0, 0.14], [0.9, 0.0, 0.15]])  # the next cell: the curb's top
+    far = np.array([[5.2, 0.0, 0.0]])
+    cells, lo, hi = reduce_cells(
+        np.array([[0, 0], [0, 0], [1, 0], [1, 0], [10, 0]]), *(2 * [np.r_[road, top, far][:, 2]])
+    )
+    steps = neighbourhood_steps(cells, lo, hi)
+    assert steps.tolist() == pytest.approx([0.15, 0.15, 0.0])
+
+
+def _coverage(lines_seen: list[np.ndarray], steps: list[np.ndarray] = ()) -> CoverageGrid:
+    """A grid where one drive looked along ``lines_seen`` (flat) and saw a 0.12 m step along ``steps``."""
     grid = CoverageGrid.empty(0.5)
-    for seen in lines_seen:
-        pts = resample(seen, 0.2)
-        grid.add(np.unique(np.floor(pts[:, :2] / 0.5).astype(np.int64), axis=0))
+    cells = [np.floor(resample(x, 0.2)[:, :2] / 0.5).astype(np.int64) for x in (*lines_seen, *steps)]
+    step = [np.full(len(c), 0.0 if i < len(lines_seen) else 0.12) for i, c in enumerate(cells)]
+    cells, step = np.concatenate(cells), np.concatenate(step)
+    keep = np.unique(cells, axis=0, return_index=True)[1]
+    grid.add(cells[keep], step[keep])
     return grid
+
+
+def _old(lines: dict) -> list[CurbLine]:
+    return [CurbLine(k, v, {"lowered": k == "driveway"}) for k, v in lines.items()]
 
 
 def test_changes_moved_removed_added_and_unobserved():
@@ -123,6 +142,8 @@ def test_changes_moved_removed_added_and_unobserved():
         "gone": ring(20, 20),
         "behind_a_car": line(0, 40, 30.0),
         "island": ring(20, -10),
+        "missed": line(0, 40, -20.0),
+        "driveway": line(0, 10, -30.0),
     }
     new = merge_curves(
         [
@@ -133,12 +154,15 @@ def test_changes_moved_removed_added_and_unobserved():
         ]
     )
     assign_ids(new, {}, 1)
-    looked = _coverage([old["same"], old["moved"], old["gone"], old["island"], line(0, 30, 50.0)])
-    found = {c.old_id or c.curb_id: c for c in detect_changes(old, new, looked)}
+    flat = [old["same"], old["moved"], old["gone"], old["island"], line(0, 30, 50.0), old["driveway"]]
+    looked = _coverage(flat, steps=[old["missed"]])
+    found = {c.old_id or c.curb_id: c for c in detect_changes(_old(old), new, looked)}
     assert found["moved"].change == "moved" and found["moved"].offset_m == pytest.approx(0.8, abs=0.05)
     assert found["island"].change == "moved" and found["island"].offset_m == pytest.approx(np.hypot(0.6, 0.3), abs=0.1)
     assert found["gone"].change == "removed"
     assert "same" not in found and "behind_a_car" not in found  # unchanged; not looked at
+    assert "missed" not in found  # no curve there, but the lidar saw a step: not removed
+    assert "driveway" not in found  # a lowered curb is no step: its absence says nothing
     added = [c for c in found.values() if c.change == "added"]
     assert len(added) == 1 and np.median(added[0].points[:, 1] - N0) == pytest.approx(50.0, abs=0.1)
     truth = [
@@ -158,7 +182,7 @@ def test_noise_on_both_sides_is_not_a_move():
     zigzag[:, 1] += np.where(np.arange(len(zigzag)) % 10 < 5, 0.35, -0.35)
     new = merge_curves([DriveCurve("d0", zigzag, 10.0)])
     assign_ids(new, {}, 1)
-    assert detect_changes(old, new, _coverage([old["a"]])) == []
+    assert detect_changes(_old(old), new, _coverage([old["a"]])) == []
 
 
 def test_bad_merge_and_change_settings_are_named():

@@ -4,10 +4,13 @@ The map a fleet produced (the merged curbs) is compared with the old map, curb b
 drives looked (:class:`curbkit.algorithms.coverage.CoverageGrid`: cells their lidars hit near the
 ground; a curb behind a parked car was not looked at, however close the drives passed):
 
-* an old curb of which less than ``looked_share``, or less than ``min_length_m``, was looked at is
-  *not observed*: no claim is made about it (a side street whose first metres a drive saw);
+* an old curb of which less than ``min_length_m`` was looked at is *not observed*: no claim is made;
 * of the looked-at stretch, the distance of every sample to the nearest merged curb: where at least
-  ``removed_share`` of it has no merged curb within ``move_max_m``, the curb is ``removed``;
+  ``removed_share`` of it has no merged curb within ``move_max_m``, the curb is ``removed`` when the
+  drives looked at ``looked_share`` of it (not a side street whose first metres a drive saw), the
+  lidar saw no step of ``step_m`` over ``flat_share`` of it (flat road where the map has a curb: a
+  curb the cameras missed is still a step), and the map does not call it lowered (a driveway is no
+  step); a negative claim needs all three, while a move is positive evidence;
 * else how the merged curb lies beside it (:func:`_displacement`: an island's median displacement
   vector, a roadside curb's median signed offset across itself, so detection noise, which scatters
   to both sides, cancels): above ``same_m``, with ``agree_share`` of the samples displaced the same
@@ -46,6 +49,8 @@ class ChangeConfig:
     looked_share: float = 0.5  # an old curb is observed when this share of it was looked at
     min_length_m: float = 3.0  # ... or at least this length
     removed_share: float = 0.7  # removed: this share of its looked-at stretch has no merged curb near
+    step_m: float = 0.09  # ... and the lidar saw no step of this height (a curb is 0.10-0.18 m)
+    flat_share: float = 0.7  # ... over this share of it
     agree_share: float = 0.7  # moved: this share of its samples moved the same way
     added_share: float = 0.7  # added: this share of a merged curb is far from every old one
 
@@ -58,6 +63,8 @@ class ChangeConfig:
             looked_share="in (0, 1)",
             min_length_m=">= 0",
             removed_share="in (0, 1)",
+            step_m="> 0",
+            flat_share="in (0, 1)",
             agree_share="in (0, 1)",
             added_share="in (0, 1)",
         )
@@ -92,14 +99,14 @@ def _normals(xy: np.ndarray) -> np.ndarray:
     return np.stack([-t[:, 1], t[:, 0]], 1)
 
 
-def _displacement(s: np.ndarray, near: np.ndarray, closed: bool) -> tuple[float, float]:
-    """How far the merged curb (``near``, finely sampled) lies from the old curb (samples ``s``),
-    and the share of the samples that agree: for a closed curb the translation that lays it onto
-    ``near`` (point-to-point ICP, trimmed means: an island moves whole) and the share that then lies
+def _displacement(s: np.ndarray, tree: cKDTree, closed: bool) -> tuple[float, float]:
+    """How far the merged curbs (``tree`` of their points every 5 cm) lie from the old curb (samples
+    ``s``), and the share of the samples that agree: for a closed curb the translation that lays it
+    onto them (point-to-point ICP, trimmed means: an island moves whole) and the share that then lies
     within 0.2 m; for an open curb the median signed offset along its normal (a roadside curb moves
     across itself) and the share on that side.  Detection noise scatters to both sides and cancels;
     a real move does not."""
-    xy, tree = s[:, :2], cKDTree(near[:, :2])
+    xy = s[:, :2]
     if closed:
         t = np.zeros(2)
         for _ in range(30):
@@ -117,38 +124,43 @@ def _displacement(s: np.ndarray, near: np.ndarray, closed: bool) -> tuple[float,
 
 
 def _old_curb(
-    old_id: str, line: np.ndarray, merged: list[MergedCurb], tree, owner, coverage: CoverageGrid, cfg: ChangeConfig
+    curb: CurbLine, merged: list[MergedCurb], tree, owner, fine, coverage: CoverageGrid, cfg: ChangeConfig
 ) -> Change | None:
+    line = curb.points_utm
     s = resample(line, cfg.sample_m)
     closed = len(line) > 3 and np.allclose(line[0, :2], line[-1, :2])
     looked = coverage.count_at(s)
     seen = looked > 0
-    if seen.mean() < cfg.looked_share or seen.sum() * cfg.sample_m < cfg.min_length_m:
+    if seen.sum() * cfg.sample_m < cfg.min_length_m:
         return None
     d, j = tree.query(s[seen, :2]) if tree is not None else (np.full(seen.sum(), np.inf), None)
     far = d > cfg.move_max_m
     support = int(looked.max())
     if far.mean() >= cfg.removed_share:
-        return Change("removed", line, old_id, None, support, float(np.median(np.minimum(d, 1e3))))
-    near = merged[int(np.bincount(owner[j[~far]]).argmax())]
-    offset, agree = _displacement(s[seen][~far], resample(near.points, 0.05), closed)
+        flat = np.mean(coverage.step_at(s[seen]) < cfg.step_m)
+        if seen.mean() >= cfg.looked_share and flat >= cfg.flat_share and not curb.properties.get("lowered"):
+            return Change("removed", line, curb.id, None, support, float(np.median(np.minimum(d, 1e3))))
+        return None
+    offset, agree = _displacement(s[seen][~far], fine, closed)
     if offset <= cfg.same_m or agree < cfg.agree_share or (~far).sum() * cfg.sample_m < cfg.min_length_m:
         return None
+    near = merged[int(np.bincount(owner[j[~far]]).argmax())]
     m = resample(near.points, cfg.sample_m)
     beside = cKDTree(s[seen, :2]).query(m[:, :2])[0] <= cfg.move_max_m
     geometry = m[beside] if beside.sum() >= 2 else m
-    return Change("moved", geometry, old_id, near.curb_id, support, float(np.median(d[~far])), offset)
+    return Change("moved", geometry, curb.id, near.curb_id, support, float(np.median(d[~far])), offset)
 
 
 def detect_changes(
-    old: dict[str, np.ndarray], merged: list[MergedCurb], coverage: CoverageGrid, cfg: ChangeConfig = ChangeConfig()
+    old: list[CurbLine], merged: list[MergedCurb], coverage: CoverageGrid, cfg: ChangeConfig = ChangeConfig()
 ) -> list[Change]:
-    """The changes from the ``old`` map (id -> UTM line) to the ``merged`` curbs (see the module docstring)."""
+    """The changes from the ``old`` map's curbs (UTM) to the ``merged`` curbs (see the module docstring)."""
     samples = [resample(m.points, cfg.sample_m) for m in merged]
     tree = cKDTree(np.concatenate(samples)[:, :2]) if samples else None
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(samples)]) if samples else None
-    changes = [c for k, line in old.items() if (c := _old_curb(k, line, merged, tree, owner, coverage, cfg))]
-    old_tree = cKDTree(np.concatenate([resample(v, cfg.sample_m) for v in old.values()])[:, :2]) if old else None
+    fine = cKDTree(np.concatenate([resample(m.points, 0.05) for m in merged])[:, :2]) if merged else None
+    changes = [c for curb in old if (c := _old_curb(curb, merged, tree, owner, fine, coverage, cfg))]
+    old_tree = cKDTree(np.concatenate([resample(c.points_utm, cfg.sample_m) for c in old])[:, :2]) if old else None
     for m, s in zip(merged, samples):
         d = old_tree.query(s[:, :2])[0] if old_tree is not None else np.full(len(s), np.inf)
         if (d > cfg.move_max_m).mean() >= cfg.added_share and polyline_length(s[:, :2]) >= cfg.min_length_m:

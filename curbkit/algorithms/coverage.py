@@ -1,12 +1,17 @@
-"""Where a drive looked: the ground cells its lidar returns hit, and their count over a fleet.
+"""Where a drive looked, and whether it saw a step there: ground cells of a UTM grid.
 
 A change detector may call a curb *removed* only where the drives looked and saw none.  Being
 within sensor range of a trajectory is not looking: a parked car or a bus shelter hides the curb
 behind it from every drive that passes.  So a drive's coverage is the set of ``cell_m`` cells of a
 UTM grid in which its lidar returns landed near the ground (``ground_band_m`` of the base's height,
-within ``range_m`` of the sensor): a curb that lies in such a cell was hit, so it was seen.  A
-:class:`CoverageGrid` counts, per cell, how many drives hit it; the fleet's merge and change
-detection read that count (a bounded summary per drive, not its points).
+within ``range_m`` of the sensor): a curb that lies in such a cell was hit.  And a curb is a step:
+per cell the drive also keeps the height range of its returns over the cell and its 8 neighbours
+(:func:`neighbourhood_steps`; one drive's own returns, so the drives' vertical pose errors do not
+add up).  Where the old map has a curb but every drive saw flat ground there, it is gone; where a
+drive saw a step, something is there even when the camera found no curb.
+
+:class:`CoverageGrid` holds, per cell, how many drives hit it and the largest step any of them saw:
+a bounded summary per drive (its cells), never its points.
 """
 
 from __future__ import annotations
@@ -15,7 +20,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ground_cells", "CoverageGrid"]
+__all__ = ["ground_cells", "reduce_cells", "neighbourhood_steps", "CoverageGrid"]
+
+_SHIFT = np.int64(1 << 31)
+
+
+def _key(cells: np.ndarray) -> np.ndarray:
+    c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    return (c[:, 0] + _SHIFT) * (2 * _SHIFT) + (c[:, 1] + _SHIFT)
+
+
+def _cells(keys: np.ndarray) -> np.ndarray:
+    return np.column_stack([keys // (2 * _SHIFT) - _SHIFT, keys % (2 * _SHIFT) - _SHIFT])
+
+
+def reduce_cells(cells: np.ndarray, zmin: np.ndarray, zmax: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Distinct cells (K, 2) with the lowest and highest height seen in each."""
+    keys, inv = np.unique(_key(cells), return_inverse=True)
+    lo = np.full(len(keys), np.inf)
+    hi = np.full(len(keys), -np.inf)
+    np.minimum.at(lo, inv, zmin)
+    np.maximum.at(hi, inv, zmax)
+    return _cells(keys), lo, hi
 
 
 def ground_cells(
@@ -24,54 +50,78 @@ def ground_cells(
     base_z: float,
     cell_m: float,
     range_m: float,
-    ground_band_m: tuple[float, float] = (-0.5, 0.6),
-) -> np.ndarray:
-    """The distinct (K, 2) int64 grid cells of the returns near the ground and within range."""
+    ground_band_m: tuple[float, float] = (-0.4, 0.45),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct (K, 2) int64 grid cells of the returns near the ground and within range, with
+    the lowest and highest return height in each."""
     p = np.asarray(points_world, dtype=np.float64)
     dz = p[:, 2] - base_z
     near = np.linalg.norm(p[:, :2] - sensor_world[:2], axis=1) <= range_m
     keep = near & (dz >= ground_band_m[0]) & (dz <= ground_band_m[1])
-    return np.unique(np.floor(p[keep, :2] / cell_m).astype(np.int64), axis=0)
+    z = p[keep, 2]
+    return reduce_cells(np.floor(p[keep, :2] / cell_m).astype(np.int64), z, z)
+
+
+def neighbourhood_steps(cells: np.ndarray, zmin: np.ndarray, zmax: np.ndarray) -> np.ndarray:
+    """Per cell, the height range of the returns in it and its 8 neighbours (one drive's cells)."""
+    keys = _key(cells)
+    order = np.argsort(keys)
+    keys, lo_s, hi_s = keys[order], zmin[order], zmax[order]
+    lo, hi = lo_s.copy(), hi_s.copy()
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            k = _key(cells[order] + [dx, dy])
+            i = np.clip(np.searchsorted(keys, k), 0, len(keys) - 1)
+            hit = keys[i] == k
+            lo = np.where(hit, np.minimum(lo, lo_s[i]), lo)
+            hi = np.where(hit, np.maximum(hi, hi_s[i]), hi)
+    out = np.empty(len(cells))
+    out[order] = hi - lo
+    return out
 
 
 @dataclass
 class CoverageGrid:
-    """How many drives hit each cell (sparse: the cells and their counts, sorted by key)."""
+    """How many drives hit each cell and the largest step one of them saw there (sparse, sorted by key)."""
 
     cell_m: float
     keys: np.ndarray  # (K,) int64 cell keys, sorted
     counts: np.ndarray  # (K,) int32 drives that hit the cell
-
-    _SHIFT = np.int64(1 << 31)
+    steps: np.ndarray  # (K,) float32 the largest neighbourhood step (m) a drive saw at the cell
 
     @classmethod
     def empty(cls, cell_m: float) -> CoverageGrid:
-        return cls(cell_m, np.zeros(0, np.int64), np.zeros(0, np.int32))
+        return cls(cell_m, np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.float32))
 
-    @classmethod
-    def _key(cls, cells: np.ndarray) -> np.ndarray:
-        c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
-        return (c[:, 0] + cls._SHIFT) * (2 * cls._SHIFT) + (c[:, 1] + cls._SHIFT)
-
-    def add(self, cells: np.ndarray) -> None:
-        """Count one more drive in each of its (distinct) ``cells``."""
-        k = np.unique(self._key(cells))
+    def add(self, cells: np.ndarray, steps: np.ndarray | None = None) -> None:
+        """Count one more drive in each of its (distinct) ``cells``, with the steps it saw there."""
+        k = _key(cells)
+        s = np.zeros(len(k), np.float32) if steps is None else np.asarray(steps, np.float32)
         keys, inv = np.unique(np.concatenate([self.keys, k]), return_inverse=True)
         counts = np.zeros(len(keys), np.int32)
         np.add.at(counts, inv[: len(self.keys)], self.counts)
-        np.add.at(counts, inv[len(self.keys) :], 1)
-        self.keys, self.counts = keys, counts
+        np.add.at(counts, np.unique(inv[len(self.keys) :]), 1)
+        out = np.zeros(len(keys), np.float32)
+        np.maximum.at(out, inv, np.concatenate([self.steps, s]))
+        self.keys, self.counts, self.steps = keys, counts, out
 
-    def count_at(self, xy: np.ndarray, reach: int = 1) -> np.ndarray:
-        """Per point, the most drives that hit a cell within ``reach`` cells of it (a curb line is
-        hit on its face and top, which may fall in the next cell)."""
+    def _lookup(self, xy: np.ndarray, reach: int, values: np.ndarray) -> np.ndarray:
         c = np.floor(np.asarray(xy, dtype=np.float64)[:, :2] / self.cell_m).astype(np.int64)
-        out = np.zeros(len(c), np.int32)
+        out = np.zeros(len(c), values.dtype)
         if not len(self.keys):
             return out
         for dx in range(-reach, reach + 1):
             for dy in range(-reach, reach + 1):
-                k = self._key(c + [dx, dy])
+                k = _key(c + [dx, dy])
                 i = np.clip(np.searchsorted(self.keys, k), 0, len(self.keys) - 1)
-                out = np.maximum(out, np.where(self.keys[i] == k, self.counts[i], 0))
+                out = np.maximum(out, np.where(self.keys[i] == k, values[i], 0))
         return out
+
+    def count_at(self, xy: np.ndarray, reach: int = 1) -> np.ndarray:
+        """Per point, the most drives that hit a cell within ``reach`` cells of it (a curb line is
+        hit on its face and top, which may fall in the next cell)."""
+        return self._lookup(xy, reach, self.counts)
+
+    def step_at(self, xy: np.ndarray, reach: int = 0) -> np.ndarray:
+        """Per point, the largest step (m) a drive saw at its cell (0 where none looked)."""
+        return self._lookup(xy, reach, self.steps)

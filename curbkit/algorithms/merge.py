@@ -4,9 +4,11 @@ The inputs are the single-drive job's exported curves (UTM polylines, each with 
 support points per metre that made it), never candidate points, so the merge's memory grows with
 the map, not with the fleet's data.
 
-1. :func:`group_curves`: two curves of *different* drives are the same physical curb where they run
-   within ``match_m`` of each other for at least ``min_overlap_m`` (or half the shorter one); the
-   groups are the connected components of that relation.  Curves of one drive are never joined
+1. :func:`group_curves`: a drive's curve is the same physical curb as a curb of the map so far
+   where it runs within ``match_m`` of it for at least ``min_overlap_m`` (or half the shorter one);
+   a curve that touches two curbs joins them.  The drives are taken one after another, each against
+   the map of those before (its curbs' representative samples), so the cost grows with the drives
+   and the map, not with the square of the drives per street.  Curves of one drive are never joined
    directly: the single-drive job already split them where it saw a gap.
 2. :func:`fuse`: a group's line starts from its strongest member (evidence x length), is extended
    by the other members past its ends (a curb seen in part by each drive becomes whole), and each
@@ -25,8 +27,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from curbkit.config import check_ranges
@@ -79,30 +79,54 @@ def _samples(curves: list[DriveCurve], step: float) -> tuple[np.ndarray, np.ndar
     return (np.concatenate(pts) if pts else np.zeros((0, 3))), owner
 
 
+def _find(parent: list[int], g: int) -> int:
+    while parent[g] != g:
+        parent[g] = parent[parent[g]]
+        g = parent[g]
+    return g
+
+
 def group_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> list[list[int]]:
-    """The curves (by index) of each physical curb (see the module docstring, step 1)."""
-    n = len(curves)
-    if n == 0:
-        return []
-    pts, owner = _samples(curves, cfg.sample_m / 2)
-    pairs = cKDTree(pts[:, :2]).query_pairs(cfg.match_m, output_type="ndarray")
-    a, b = owner[pairs[:, 0]], owner[pairs[:, 1]]
-    drive = np.array([c.drive for c in curves])
-    other = drive[a] != drive[b]
-    # per ordered pair of curves: how many of the first's samples have the second near
-    both = np.concatenate([np.column_stack([a, b, pairs[:, 0]]), np.column_stack([b, a, pairs[:, 1]])])[
-        np.concatenate([other, other])
-    ]
-    both = np.unique(both, axis=0)
-    pair, count = np.unique(both[:, :2], axis=0, return_counts=True)
-    length = np.array([polyline_length(c.points[:, :2]) for c in curves])
-    overlap = count * cfg.sample_m / 2
-    need = np.minimum(cfg.min_overlap_m, 0.5 * np.minimum(length[pair[:, 0]], length[pair[:, 1]]))
-    link = pair[overlap >= need]
-    graph = coo_matrix((np.ones(len(link)), (link[:, 0], link[:, 1])), shape=(n, n)) if len(link) else None
-    if graph is None:
-        return [[i] for i in range(n)]
-    _, label = connected_components(graph, directed=False)
+    """The curves (by index) of each physical curb (see the module docstring, step 1).
+
+    Drive by drive, each curve is compared with the map so far, not with every other drive's curves:
+    every group keeps *representative* samples, its first curve's plus what later members add beyond
+    it, so the work per drive grows with the map, not with how often a street was driven (comparing
+    all pairs grows with the square of the drives per street)."""
+    step = cfg.sample_m / 2
+    parent: list[int] = []
+    reps: list[np.ndarray] = []  # per group: its representative samples (xy)
+    group_of = np.zeros(len(curves), int)
+    order: dict[str, list[int]] = {}
+    for i, c in enumerate(curves):
+        order.setdefault(c.drive, []).append(i)
+    for members in order.values():
+        roots = [_find(parent, g) for g in range(len(reps))]
+        tree = cKDTree(np.concatenate(reps)) if reps else None
+        owner = np.concatenate([np.full(len(r), roots[g]) for g, r in enumerate(reps)]) if reps else None
+        for i in members:
+            s = resample(curves[i].points, step)[:, :2]
+            hits = tree.query_ball_point(s, cfg.match_m) if tree is not None else [[] for _ in s]
+            sample = np.repeat(np.arange(len(s)), [len(h) for h in hits])
+            groups = owner[np.concatenate([np.asarray(h, dtype=int) for h in hits])] if len(sample) else sample
+            pairs = np.unique(np.column_stack([sample, groups]), axis=0) if len(sample) else np.zeros((0, 2), int)
+            gid, count = np.unique(pairs[:, 1], return_counts=True)
+            length = len(s) * step
+            need = np.minimum(cfg.min_overlap_m, 0.5 * np.minimum(length, [len(reps[g]) * step for g in gid]))
+            joined = [int(g) for g in gid[count * step >= need]]
+            if not joined:
+                parent.append(len(reps))
+                reps.append(s)
+                group_of[i] = len(reps) - 1
+                continue
+            root = min(_find(parent, g) for g in joined)
+            for g in joined:
+                parent[_find(parent, g)] = root
+            new = np.ones(len(s), bool)
+            new[pairs[:, 0]] = False
+            reps[root] = np.vstack([reps[root], s[new]])
+            group_of[i] = root
+    label = np.array([_find(parent, g) for g in group_of])
     return [list(np.flatnonzero(label == g)) for g in np.unique(label)]
 
 

@@ -27,7 +27,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -41,6 +41,7 @@ __all__ = [
     "ArtifactError",
     "COVERAGE_FILE",
     "load_coverage",
+    "Coverage",
     "Table",
     "stage_key",
     "intact",
@@ -482,13 +483,22 @@ class FilteredCurbs(Artifact):
 COVERAGE_FILE = "coverage.npz"  # the coverage stage's artifact (curbkit.stages.coverage)
 
 
-def load_coverage(path: str | Path) -> tuple[np.ndarray, float, np.ndarray]:
-    """A coverage artifact's ground cells (K, 2) int64, their size (m) and the drive's thinned path (M, 3) UTM."""
+class Coverage(NamedTuple):
+    """A drive's coverage (curbkit.stages.coverage): ground cells, the step seen at each, the path."""
+
+    cells: np.ndarray  # (K, 2) int64 indices of the UTM grid: floor(utm / cell_m)
+    steps: np.ndarray  # (K,) float32 height range (m) of the drive's returns around each cell
+    cell_m: float
+    path: np.ndarray  # (M, 3) UTM positions, one per metre of travel
+
+
+def load_coverage(path: str | Path) -> Coverage:
+    """A coverage artifact (raises :class:`ArtifactError` naming the file when it is not one)."""
     meta = read_meta(path)
     if meta is None:
         raise ArtifactError(f"{path}: not a coverage artifact (missing or damaged); run the coverage stage again")
     try:
         with np.load(path, allow_pickle=False) as z:
-            return z["cells"], float(meta["cell_m"]), z["path"]
+            return Coverage(z["cells"], z["steps"], float(meta["cell_m"]), z["path"])
     except KeyError as e:
         raise ArtifactError(f"{path}: coverage artifact without field {e}") from None

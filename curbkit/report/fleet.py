@@ -22,7 +22,7 @@ import numpy as np
 
 from curbkit.algorithms.changes import score_changes
 from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
-from curbkit.io.artifacts import load_coverage
+from curbkit.io.artifacts import COVERAGE_FILE, load_coverage
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, read_curbs_geojson
 
@@ -35,7 +35,7 @@ CHANGE_COLOURS = {"added": "tab:green", "removed": "tab:purple", "moved": "tab:o
 def drive_paths(out: str | Path) -> dict[str, np.ndarray]:
     """Each drive's path (UTM, one position per metre) from its coverage artifact."""
     drives = sorted((Path(out) / "drives").iterdir())
-    return {d.name: load_coverage(d / "stages" / "coverage" / "coverage.npz")[2] for d in drives}
+    return {d.name: load_coverage(d / "stages" / "coverage" / COVERAGE_FILE).path for d in drives}
 
 
 def _scores(lines: list[np.ndarray], now: list[CurbLine], own: np.ndarray, fleet: np.ndarray) -> dict:

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.coverage import ground_cells
+from curbkit.algorithms.coverage import ground_cells, neighbourhood_steps, reduce_cells
 from curbkit.config import check_ranges
 from curbkit.io.artifacts import COVERAGE_FILE, read_key, stage_key
 from curbkit.io.drive import Drive, DriveIdentity
@@ -29,14 +29,14 @@ from curbkit.io.files import save_npz
 __all__ = ["CoverageConfig", "run_coverage", "coverage_key"]
 
 log = logging.getLogger(__name__)
-COVERAGE_VERSION = 1
+COVERAGE_VERSION = 2
 
 
 @dataclass(frozen=True)
 class CoverageConfig:
     cell_m: float = 0.5
     range_m: float = 12.0  # the association's range limit
-    ground_band_m: tuple[float, float] = (-0.5, 0.6)  # of the base's height (the road under the bus)
+    ground_band_m: tuple[float, float] = (-0.4, 0.45)  # of the base's height (the road under the bus)
     path_step_m: float = 1.0  # the drive's path, kept beside the cells: one position per this travel
 
     def __post_init__(self) -> None:
@@ -55,7 +55,7 @@ def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progres
     if read_key(out) == key:
         log.info("coverage %s already computed with this config; skipping", out)
         return out
-    cells = []
+    found = []
     n = sum(drive.count(name) for name in drive.rig.lidars)
     for sweep in tqdm(drive.sweeps(), total=n, desc="coverage", unit="sweep", disable=not progress):
         if not len(sweep) or not drive.poses.covers(np.array([sweep.times.mean()]))[0]:
@@ -63,9 +63,13 @@ def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progres
         T = drive.poses.at(float(sweep.times.mean())) @ drive.rig.lidars[sweep.sensor].T_base_sensor
         pts = sweep.points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         base_z = float(drive.poses.at(float(sweep.times.mean()))[2, 3])
-        cells.append(ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m))
-    cells = np.unique(np.concatenate(cells), axis=0) if cells else np.zeros((0, 2), np.int64)
-    arrays = {"cells": cells, "path": _path(drive.poses.T_world_base[:, :3, 3], cfg.path_step_m)}
+        found.append(ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m))
+    if found:
+        cells, lo, hi = reduce_cells(*(np.concatenate(a) for a in zip(*found)))
+        steps = neighbourhood_steps(cells, lo, hi).astype(np.float32)
+    else:
+        cells, steps = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+    arrays = {"cells": cells, "steps": steps, "path": _path(drive.poses.T_world_base[:, :3, 3], cfg.path_step_m)}
     save_npz(out, arrays, {"key": key, "epsg": drive.epsg, "cell_m": cfg.cell_m, "sweeps": n})
     return out
 

@@ -113,9 +113,8 @@ def _ids(out: Path, merged: list[MergedCurb], names: list[str], cfg: MergeConfig
     return registry
 
 
-def _old_map(path: Path, epsg: int, paths: list[np.ndarray]) -> dict[str, np.ndarray]:
-    lines = read_map(path, epsg, np.concatenate(paths))
-    return {c.id: c.points_utm for c in lines}
+def _old_map(path: Path, epsg: int, paths: list[np.ndarray]) -> list[CurbLine]:
+    return read_map(path, epsg, np.concatenate(paths))
 
 
 def _change_line(c: Change) -> CurbLine:
@@ -128,15 +127,16 @@ def run_merge(
 ) -> dict:
     """See the module docstring; returns the counts (curbs, support histogram, changes)."""
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     curves, epsgs, paths, grid = [], set(), [], None
     for d in drives:
         c, epsg = _drive_curves(d)
         curves += c
         epsgs.add(epsg)
-        cells, cell_m, path = load_coverage(d.coverage)
-        grid = grid or CoverageGrid.empty(cell_m)
-        grid.add(cells)
-        paths.append(path)
+        cov = load_coverage(d.coverage)
+        grid = grid or CoverageGrid.empty(cov.cell_m)
+        grid.add(cov.cells, cov.steps)
+        paths.append(cov.path)
     if len(epsgs) != 1 or None in epsgs:
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
