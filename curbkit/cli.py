@@ -96,6 +96,8 @@ def cmd_fleet(args) -> int:
         f"support histogram {m['support_histogram']}; changes {m['changes']}; "
         f"{summary['seconds']:.0f} s ({summary['seconds_drives']:.0f} s drives, {m['seconds']:.1f} s merge)"
     )
+    for name, why in summary["failed"].items():
+        print(f"drive {name} FAILED (left out; a re-run retries it): {why}", file=sys.stderr)
     files = "curbs.geojson, curb_ids.json, fleet.json" + (", changes.geojson" if args.map else "")
     print(f"outputs in {args.out}: {files}")
     return 0

@@ -10,7 +10,8 @@
 2. the merge (:mod:`curbkit.stages.merge`) of the drives' exported curves and coverage: one map
    with stable ids (``curbs.geojson``, ``curb_ids.json``) and, given the old map, its changes
    (``changes.geojson``);
-3. ``fleet.json``: per drive its seconds, peak memory and single-drive metrics; the merge's seconds
+3. ``fleet.json``: per drive its seconds, peak memory and single-drive metrics (a drive that failed:
+   its reason, under ``failed``; the others are merged and a re-run retries it); the merge's seconds
    and counts; the engine and workers; ``report.md`` (:mod:`curbkit.report.fleet`).  When the old
    map is a built-in city's (``hdmap_old.geojson`` beside ``city.yaml``), both also score the merged
    map against the city as it is now and the changes against the true ones;
@@ -37,7 +38,7 @@ from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.io.curbmap import load_curbs
-from curbkit.io.drive import Drive, read_manifest
+from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.layout import RunLayout
@@ -80,7 +81,17 @@ def drive_name(drive_dir: str | Path) -> str:
 
 
 def map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage: CoverageConfig) -> dict:
-    """One drive's task: the single-drive stages, then its coverage; what the merge needs to find them."""
+    """One drive's task: the single-drive stages, then its coverage; what the merge needs to find
+    them.  A drive that cannot be mapped (an unreadable bag, no poses, a broken manifest) returns
+    its ``error`` instead, so the fleet goes on with the others."""
+    try:
+        return _map_drive(drive_dir, out_dir, pipeline, coverage)
+    except Exception as e:  # noqa: BLE001 - one drive's failure, whatever it is, must not sink the fleet
+        log.warning("drive %s failed: %s", drive_dir, e)
+        return {"drive": drive_name(drive_dir), "error": f"{type(e).__name__}: {e}"}
+
+
+def _map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage: CoverageConfig) -> dict:
     t0 = time.perf_counter()
     result = main_job(drive_dir, out_dir, pipeline, progress=False)
     t1 = time.perf_counter()
@@ -130,8 +141,6 @@ def _check_drives(drive_dirs: list[Path]) -> None:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"fleet: two drives share the name {dup[0]!r}: each drive needs its own directory name")
-    for d in drive_dirs:
-        read_manifest(d)  # a missing or broken drive fails here, before any task runs
 
 
 def run_fleet(
@@ -150,6 +159,10 @@ def run_fleet(
     t0 = time.perf_counter()
     with OutputLock(out, "the fleet job"):
         per_drive = _map_drives(drive_dirs, out, cfg, progress)
+        failed = {n: r["error"] for n, r in per_drive.items() if "error" in r}
+        per_drive = {n: r for n, r in per_drive.items() if "error" not in r}
+        if not per_drive:
+            raise DriveError(f"fleet: no drive could be mapped: {failed}")
         t1 = time.perf_counter()
         outputs = [DriveOutputs(n, Path(r["curves"]), Path(r["coverage"])) for n, r in sorted(per_drive.items())]
         merge = run_merge(cfg.merge, outputs, out, old_map)
@@ -157,6 +170,7 @@ def run_fleet(
             "engine": cfg.engine,
             "workers": cfg.workers,
             "drives": per_drive,
+            "failed": failed,
             "merge": {**merge, "seconds": round(time.perf_counter() - t1, 2)},
             "seconds_drives": round(t1 - t0, 1),
             "old_map": str(old_map) if old_map else None,
@@ -182,14 +196,14 @@ def _map_drives(drive_dirs: list[Path], out: Path, cfg: FleetConfig, progress: b
 
 def _observe(out: Path, summary: dict, cfg: FleetConfig, old_map, epsg: int) -> None:
     """The report and the recording; on a built-in city the evaluation against its truth first."""
-    truth = _city_truth(old_map)
+    truth, drives = _city_truth(old_map), sorted(summary["drives"])
     if truth is not None:
-        summary["evaluation"] = evaluate_fleet(out, *truth)
+        summary["evaluation"] = evaluate_fleet(out, *truth, drives=drives)
     write_fleet_report(out, summary, summary.get("evaluation"))
     if cfg.recording:
         old = load_curbs(old_map, epsg) if old_map else None
         true_changes = read_curbs_geojson(truth[1])[0] if truth else None
-        write_fleet_recording(out, drive_paths(out), old, true_changes)
+        write_fleet_recording(out, drive_paths(out, drives), old, true_changes)
 
 
 def _city_truth(old_map: str | Path | None) -> tuple[Path, Path] | None:

@@ -148,10 +148,15 @@ def test_one_more_drive_on_ray_runs_only_that_drive_and_keeps_the_ids(city, driv
 def test_the_fleet_verbs(city, drives, fleet, tmp_path, capsys):
     out = tmp_path / "cli"
     _seed(out, fleet, [d.name for d in drives])
-    args = ["fleet", *map(str, drives), "--map", str(city / "hdmap_old.geojson"), "--out", str(out), "--no-progress"]
-    assert main(args) == 0
-    printed = capsys.readouterr().out
-    assert "3 drives" in printed and (out / "changes.geojson").is_file()
+    broken = tmp_path / "broken-drive"  # a drive whose manifest is not YAML: reported, the others mapped
+    broken.mkdir()
+    (broken / "drive.yaml").write_text("format_version: [2\n")
+    args = ["fleet", *map(str, drives), str(broken), "--map", str(city / "hdmap_old.geojson"), "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "3 drives" in captured.out and (out / "changes.geojson").is_file()
+    assert "broken-drive FAILED" in captured.err and "drive.yaml" in captured.err
+    assert "broken-drive" in json.loads((out / "fleet.json").read_text())["failed"]
     assert main(["fleet", str(drives[0]), str(drives[0]), "--out", str(out)]) == 2
     assert "share the name" in capsys.readouterr().err
     assert main(["generate-city", "--drives", "0", "--out", str(tmp_path / "c")]) == 2

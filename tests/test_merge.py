@@ -98,7 +98,8 @@ def test_ids_survive_a_rerun_and_record_splits_and_merges():
 
 def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
     pts = np.array([[E0 + 1.2, N0 + 1.2, 0.1], [E0 + 1.3, N0 + 1.3, 0.0], [E0 + 5, N0, 2.0], [E0 + 30, N0, 0.0]])
-    cells, _, _ = ground_cells(pts, np.array([E0, N0, 1.5]), 0.0, 0.5, 12.0)
+    cells, z = ground_cells(pts, np.array([E0, N0, 1.5]), 0.0, 0.5, 12.0)
+    assert z == pytest.approx([0.05])  # the mean of the cell's two returns
     assert len(cells) == 1  # the two near returns share a cell; a wall and a far return are out
     grid = CoverageGrid.empty(0.5)
     grid.add(cells, np.array([0.02]))
@@ -106,18 +107,14 @@ def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
     q = np.array([[E0 + 1.2, N0 + 1.2], [E0 + 1.2 + 0.5, N0 + 1.2], [E0 + 9, N0 + 9]])
     assert grid.count_at(q).tolist() == [2, 2, 0]
     assert grid.count_at(q, reach=0).tolist() == [2, 0, 0]
-    assert grid.step_at(q).tolist() == pytest.approx([0.15, 0.0, 0.0])  # the largest a drive saw
+    assert grid.step_share_at(q).tolist() == pytest.approx([0.5, 0.0, 0.0])  # one of the two saw a step
 
 
-def test_a_step_is_seen_across_neighbouring_cells_of_one_drive():
-    road = np.array([[0.0, 0.0, 0.00], [0.3, 0.0, 0.01]])
-    top = np.array([[0.7, 0.0, 0.14], [0.9, 0.0, 0.15]])  # the next cell: the curb's top
-    far = np.array([[5.2, 0.0, 0.0]])
-    cells, lo, hi = reduce_cells(
-        np.array([[0, 0], [0, 0], [1, 0], [1, 0], [10, 0]]), *(2 * [np.r_[road, top, far][:, 2]])
-    )
-    steps = neighbourhood_steps(cells, lo, hi)
-    assert steps.tolist() == pytest.approx([0.15, 0.15, 0.0])
+def test_a_step_is_seen_across_neighbouring_cells_of_one_sweep():
+    z = np.array([0.00, 0.01, 0.14, 0.16, 0.0])  # road, road, the curb's top in the next cell, far road
+    cells, mean = reduce_cells(np.array([[0, 0], [0, 0], [1, 0], [1, 0], [10, 0]]), z)
+    assert mean.tolist() == pytest.approx([0.005, 0.15, 0.0])
+    assert neighbourhood_steps(cells, mean).tolist() == pytest.approx([0.145, 0.145, 0.0])
 
 
 def _coverage(lines_seen: list[np.ndarray], steps: list[np.ndarray] = ()) -> CoverageGrid:

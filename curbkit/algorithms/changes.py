@@ -49,8 +49,7 @@ class ChangeConfig:
     looked_share: float = 0.5  # an old curb is observed when this share of it was looked at
     min_length_m: float = 3.0  # ... or at least this length
     removed_share: float = 0.7  # removed: this share of its looked-at stretch has no merged curb near
-    step_m: float = 0.09  # ... and the lidar saw no step of this height (a curb is 0.10-0.18 m)
-    flat_share: float = 0.7  # ... over this share of it
+    flat_share: float = 0.7  # ... and most drives' lidars saw no step over this share of it
     agree_share: float = 0.7  # moved: this share of its samples moved the same way
     added_share: float = 0.7  # added: this share of a merged curb is far from every old one
 
@@ -63,7 +62,6 @@ class ChangeConfig:
             looked_share="in (0, 1)",
             min_length_m=">= 0",
             removed_share="in (0, 1)",
-            step_m="> 0",
             flat_share="in (0, 1)",
             agree_share="in (0, 1)",
             added_share="in (0, 1)",
@@ -137,7 +135,7 @@ def _old_curb(
     far = d > cfg.move_max_m
     support = int(looked.max())
     if far.mean() >= cfg.removed_share:
-        flat = np.mean(coverage.step_at(s[seen]) < cfg.step_m)
+        flat = np.mean(coverage.step_share_at(s[seen]) < 0.5)
         if seen.mean() >= cfg.looked_share and flat >= cfg.flat_share and not curb.properties.get("lowered"):
             return Change("removed", line, curb.id, None, support, float(np.median(np.minimum(d, 1e3))))
         return None

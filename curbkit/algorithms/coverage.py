@@ -5,13 +5,15 @@ within sensor range of a trajectory is not looking: a parked car or a bus shelte
 behind it from every drive that passes.  So a drive's coverage is the set of ``cell_m`` cells of a
 UTM grid in which its lidar returns landed near the ground (``ground_band_m`` of the base's height,
 within ``range_m`` of the sensor): a curb that lies in such a cell was hit.  And a curb is a step:
-per cell the drive also keeps the height range of its returns over the cell and its 8 neighbours
-(:func:`neighbourhood_steps`; one drive's own returns, so the drives' vertical pose errors do not
-add up).  Where the old map has a curb but every drive saw flat ground there, it is gone; where a
-drive saw a step, something is there even when the camera found no curb.
+per cell the drive also keeps the height range of one sweep's cell means over the cell and its 8
+neighbours (:func:`neighbourhood_steps`; the largest over its sweeps: within one sweep neither the
+drives' vertical pose errors nor one drive's drift add up; means, so the range noise averages out).
+Where the old map has a curb but the drives saw flat ground there, it is gone; where they saw a
+step, something is there even when the cameras found no curb.
 
-:class:`CoverageGrid` holds, per cell, how many drives hit it and the largest step any of them saw:
-a bounded summary per drive (its cells), never its points.
+:class:`CoverageGrid` holds, per cell, how many drives hit it and how many of them saw a step of
+``step_m`` there (a vote: one drive's pose noise cannot make a step, nor hide one): a bounded
+summary per drive (its cells), never its points.
 """
 
 from __future__ import annotations
@@ -34,14 +36,15 @@ def _cells(keys: np.ndarray) -> np.ndarray:
     return np.column_stack([keys // (2 * _SHIFT) - _SHIFT, keys % (2 * _SHIFT) - _SHIFT])
 
 
-def reduce_cells(cells: np.ndarray, zmin: np.ndarray, zmax: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Distinct cells (K, 2) with the lowest and highest height seen in each."""
+def reduce_cells(cells: np.ndarray, values: np.ndarray, how: str = "mean") -> tuple[np.ndarray, np.ndarray]:
+    """Distinct cells (K, 2) with the ``mean`` (or ``max``) of the values in each."""
     keys, inv = np.unique(_key(cells), return_inverse=True)
-    lo = np.full(len(keys), np.inf)
-    hi = np.full(len(keys), -np.inf)
-    np.minimum.at(lo, inv, zmin)
-    np.maximum.at(hi, inv, zmax)
-    return _cells(keys), lo, hi
+    if how == "max":
+        out = np.full(len(keys), -np.inf)
+        np.maximum.at(out, inv, values)
+    else:
+        out = np.bincount(inv, weights=values, minlength=len(keys)) / np.bincount(inv, minlength=len(keys))
+    return _cells(keys), out
 
 
 def ground_cells(
@@ -51,30 +54,29 @@ def ground_cells(
     cell_m: float,
     range_m: float,
     ground_band_m: tuple[float, float] = (-0.4, 0.45),
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """The distinct (K, 2) int64 grid cells of the returns near the ground and within range, with
-    the lowest and highest return height in each."""
+    the mean return height in each (a mean: the lidar's range noise averages out)."""
     p = np.asarray(points_world, dtype=np.float64)
     dz = p[:, 2] - base_z
     near = np.linalg.norm(p[:, :2] - sensor_world[:2], axis=1) <= range_m
     keep = near & (dz >= ground_band_m[0]) & (dz <= ground_band_m[1])
-    z = p[keep, 2]
-    return reduce_cells(np.floor(p[keep, :2] / cell_m).astype(np.int64), z, z)
+    return reduce_cells(np.floor(p[keep, :2] / cell_m).astype(np.int64), p[keep, 2])
 
 
-def neighbourhood_steps(cells: np.ndarray, zmin: np.ndarray, zmax: np.ndarray) -> np.ndarray:
-    """Per cell, the height range of the returns in it and its 8 neighbours (one drive's cells)."""
+def neighbourhood_steps(cells: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Per cell, the range of the cell heights ``z`` over it and its 8 neighbours (one sweep's cells)."""
     keys = _key(cells)
     order = np.argsort(keys)
-    keys, lo_s, hi_s = keys[order], zmin[order], zmax[order]
-    lo, hi = lo_s.copy(), hi_s.copy()
+    keys, z_s = keys[order], z[order]
+    lo, hi = z_s.copy(), z_s.copy()
     for dx in (-1, 0, 1):
         for dy in (-1, 0, 1):
             k = _key(cells[order] + [dx, dy])
             i = np.clip(np.searchsorted(keys, k), 0, len(keys) - 1)
             hit = keys[i] == k
-            lo = np.where(hit, np.minimum(lo, lo_s[i]), lo)
-            hi = np.where(hit, np.maximum(hi, hi_s[i]), hi)
+            lo = np.where(hit, np.minimum(lo, z_s[i]), lo)
+            hi = np.where(hit, np.maximum(hi, z_s[i]), hi)
     out = np.empty(len(cells))
     out[order] = hi - lo
     return out
@@ -87,23 +89,26 @@ class CoverageGrid:
     cell_m: float
     keys: np.ndarray  # (K,) int64 cell keys, sorted
     counts: np.ndarray  # (K,) int32 drives that hit the cell
-    steps: np.ndarray  # (K,) float32 the largest neighbourhood step (m) a drive saw at the cell
+    stepped: np.ndarray  # (K,) int32 drives that saw a step of at least ``step_m`` there
+    step_m: float = 0.09  # flat road within one drive: up to 0.07 (pose noise, crossfall); curbs 0.12-0.3
 
     @classmethod
-    def empty(cls, cell_m: float) -> CoverageGrid:
-        return cls(cell_m, np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.float32))
+    def empty(cls, cell_m: float, step_m: float = 0.09) -> CoverageGrid:
+        return cls(cell_m, np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32), step_m)
 
     def add(self, cells: np.ndarray, steps: np.ndarray | None = None) -> None:
-        """Count one more drive in each of its (distinct) ``cells``, with the steps it saw there."""
+        """Count one more drive in each of its (distinct) ``cells``, and where it saw a step."""
         k = _key(cells)
         s = np.zeros(len(k), np.float32) if steps is None else np.asarray(steps, np.float32)
         keys, inv = np.unique(np.concatenate([self.keys, k]), return_inverse=True)
-        counts = np.zeros(len(keys), np.int32)
-        np.add.at(counts, inv[: len(self.keys)], self.counts)
-        np.add.at(counts, np.unique(inv[len(self.keys) :]), 1)
-        out = np.zeros(len(keys), np.float32)
-        np.maximum.at(out, inv, np.concatenate([self.steps, s]))
-        self.keys, self.counts, self.steps = keys, counts, out
+        counts, stepped = np.zeros(len(keys), np.int32), np.zeros(len(keys), np.int32)
+        old, new = inv[: len(self.keys)], inv[len(self.keys) :]
+        np.add.at(counts, old, self.counts)
+        np.add.at(stepped, old, self.stepped)
+        first = np.unique(new, return_index=True)[1]
+        np.add.at(counts, new[first], 1)
+        np.add.at(stepped, new[first], (s[first] >= self.step_m).astype(np.int32))
+        self.keys, self.counts, self.stepped = keys, counts, stepped
 
     def _lookup(self, xy: np.ndarray, reach: int, values: np.ndarray) -> np.ndarray:
         c = np.floor(np.asarray(xy, dtype=np.float64)[:, :2] / self.cell_m).astype(np.int64)
@@ -122,6 +127,6 @@ class CoverageGrid:
         hit on its face and top, which may fall in the next cell)."""
         return self._lookup(xy, reach, self.counts)
 
-    def step_at(self, xy: np.ndarray, reach: int = 0) -> np.ndarray:
-        """Per point, the largest step (m) a drive saw at its cell (0 where none looked)."""
-        return self._lookup(xy, reach, self.steps)
+    def step_share_at(self, xy: np.ndarray) -> np.ndarray:
+        """Per point, the share of the drives that hit its cell that saw a step there (0 where none looked)."""
+        return self._lookup(xy, 0, self.stepped / np.maximum(self.counts, 1))

@@ -14,7 +14,10 @@ the map, not with the fleet's data.
    by the other members past its ends (a curb seen in part by each drive becomes whole), and each
    vertex is then moved across the line to the evidence-weighted *median* of the members' lateral
    offsets there (one drive's wrong curve cannot drag it; with two drives the stronger one decides
-   where they disagree).  ``support`` is the number of drives that saw the curb.
+   where they disagree).  ``support`` is the number of drives that saw the curb.  With the fleet's
+   coverage, :func:`confirmed` then cuts out the stretches that fewer than half of the drives that
+   looked there confirm (on a 10-drive ci city, seed 1: precision@0.2 0.944 -> 0.978, completeness
+   0.882 -> 0.855; on a 3-drive one, seed 0: 0.938 -> 0.941, completeness unchanged).
 3. :func:`assign_ids`: a merged curb that overlaps a curb of the previous version of the map (within
    ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first;
    a curb that several previous curbs fused into keeps the id of the largest and records all as
@@ -32,7 +35,16 @@ from scipy.spatial import cKDTree
 from curbkit.config import check_ranges
 from curbkit.geometry.polyline import polyline_length, remove_loops, resample
 
-__all__ = ["MergeConfig", "DriveCurve", "MergedCurb", "group_curves", "fuse", "merge_curves", "assign_ids"]
+__all__ = [
+    "MergeConfig",
+    "DriveCurve",
+    "MergedCurb",
+    "group_curves",
+    "fuse",
+    "confirmed",
+    "merge_curves",
+    "assign_ids",
+]
 
 
 @dataclass(frozen=True)
@@ -42,10 +54,17 @@ class MergeConfig:
     min_overlap_m: float = 2.0  # ... over at least this length (or half the shorter curve)
     id_match_m: float = 1.0  # a merged curb this close to a previous one over
     id_overlap: float = 0.5  # ... this share of either's length is the same curb: it keeps the id
+    confirm_m: float = 0.3  # a drive confirms a fused vertex with a curve this close
 
     def __post_init__(self) -> None:
         check_ranges(
-            self, sample_m="> 0", match_m="> 0", min_overlap_m=">= 0", id_match_m="> 0", id_overlap="in (0, 1)"
+            self,
+            sample_m="> 0",
+            match_m="> 0",
+            min_overlap_m=">= 0",
+            id_match_m="> 0",
+            id_overlap="in (0, 1)",
+            confirm_m="> 0",
         )
 
 
@@ -67,6 +86,7 @@ class MergedCurb:
     evidence: float  # the members' evidence, summed
     curb_id: str = ""
     parents: tuple[str, ...] = field(default_factory=tuple)
+    vertex_support: np.ndarray | None = None  # (N,) drives with a curve within ``confirm_m`` of each vertex
 
     @property
     def support(self) -> int:
@@ -192,12 +212,44 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
     if closed:
         line = np.vstack([line, line[:1]])
     drives = tuple(sorted({m.drive for m in members}))
-    return MergedCurb(line, drives, closed, float(w.sum()))
+    return MergedCurb(line, drives, closed, float(w.sum()), vertex_support=_vertex_support(line, members, cfg))
 
 
-def merge_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> list[MergedCurb]:
-    """Every physical curb of the fleet, fused (the longest first)."""
+def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfig) -> np.ndarray:
+    """Per vertex of the fused line, how many drives have a curve within ``confirm_m`` of it."""
+    near: dict[str, np.ndarray] = {}
+    for m in members:
+        d = cKDTree(resample(m.points, cfg.sample_m / 5)[:, :2]).query(line[:, :2])[0] <= cfg.confirm_m
+        near[m.drive] = near.get(m.drive, np.zeros(len(line), bool)) | d
+    return np.sum(list(near.values()), axis=0).astype(np.int32)
+
+
+def confirmed(merged: list[MergedCurb], looked, cfg: MergeConfig = MergeConfig()) -> list[MergedCurb]:
+    """The merged curbs without the stretches most drives that looked there did not confirm: a
+        vertex goes where fewer than half of the drives whose lidars hit it (``looked(xy)``, at least
+        two) have a curve within ``confirm_m``; a curb is cut there, pieces under 1 m are dropped (a ring
+    is kept whole when at least half of it is confirmed, else dropped).  One
+        drive's wrong stretch (a hook, a parked car's edge) goes; a stretch only one drive could see stays."""
+    out = []
+    for m in merged:
+        keep = ~((m.vertex_support < 0.5 * (n := looked(m.points))) & (n >= 2))
+        if keep.all() or (m.closed and keep.mean() >= 0.5):  # a ring is one curb: kept whole or not at all
+            out.append(m)
+            continue
+        if m.closed:
+            continue
+        for run in np.split(np.arange(len(keep)), np.flatnonzero(np.diff(keep.astype(int))) + 1):
+            if keep[run[0]] and polyline_length(m.points[run, :2]) >= 1.0:
+                out.append(MergedCurb(m.points[run], m.drives, False, m.evidence, vertex_support=m.vertex_support[run]))
+    return out
+
+
+def merge_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig(), looked=None) -> list[MergedCurb]:
+    """Every physical curb of the fleet, fused (the longest first); with ``looked`` (xy -> drives
+    whose lidars hit there), only its :func:`confirmed` stretches."""
     merged = [fuse([curves[i] for i in g], cfg) for g in group_curves(curves, cfg)]
+    if looked is not None:
+        merged = confirmed(merged, looked, cfg)
     return sorted(merged, key=lambda c: -polyline_length(c.points[:, :2]))
 
 

@@ -32,10 +32,13 @@ KEYS = ("precision@0.2", "completeness", "lateral_median_m", "lateral_p95_m")
 CHANGE_COLOURS = {"added": "tab:green", "removed": "tab:purple", "moved": "tab:orange"}
 
 
-def drive_paths(out: str | Path) -> dict[str, np.ndarray]:
-    """Each drive's path (UTM, one position per metre) from its coverage artifact."""
-    drives = sorted((Path(out) / "drives").iterdir())
-    return {d.name: load_coverage(d / "stages" / "coverage" / COVERAGE_FILE).path for d in drives}
+def drive_paths(out: str | Path, drives: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Each drive's path (UTM, one position per metre) from its coverage artifact: of ``drives``,
+    or of every drive below ``out/drives`` that has one."""
+    root = Path(out) / "drives"
+    names = sorted(drives) if drives is not None else sorted(d.name for d in root.iterdir())
+    files = {n: root / n / "stages" / "coverage" / COVERAGE_FILE for n in names}
+    return {n: load_coverage(f).path for n, f in files.items() if drives is not None or f.is_file()}
 
 
 def _scores(lines: list[np.ndarray], now: list[CurbLine], own: np.ndarray, fleet: np.ndarray) -> dict:
@@ -45,11 +48,14 @@ def _scores(lines: list[np.ndarray], now: list[CurbLine], own: np.ndarray, fleet
     return {**{k: m[k] for k in KEYS}, "completeness_fleet": f["completeness"]}
 
 
-def evaluate_fleet(out: str | Path, current_map: str | Path, changes_truth: str | Path | None = None) -> dict:
-    """See the module docstring; ``{"merged": {...}, "drives": {name: {...}}, "changes": {...}}``."""
+def evaluate_fleet(
+    out: str | Path, current_map: str | Path, changes_truth: str | Path | None = None, drives: list[str] | None = None
+) -> dict:
+    """See the module docstring; ``{"merged": {...}, "drives": {name: {...}}, "changes": {...}}``
+    (``drives``: the fleet's drives, default every one below ``out/drives``)."""
     out = Path(out)
     now, _ = read_curbs_geojson(current_map)
-    paths = drive_paths(out)
+    paths = drive_paths(out, drives)
     fleet_path = np.concatenate(list(paths.values()))
     merged = [c.points_utm for c in read_curbs_geojson(out / "curbs.geojson")[0]]
     result = {"merged": _scores(merged, now, fleet_path, fleet_path), "drives": {}}
@@ -92,6 +98,8 @@ def write_fleet_report(out: str | Path, summary: dict, evaluation: dict | None =
             f"| {name} | {r['seconds']} | {r['peak_rss_mb']} | "
             f"{_fmt(met.get('curve_precision@0.2', '-'))} | {_fmt(met.get('curve_completeness', '-'))} |"
         )
+    for name, why in sorted(summary.get("failed", {}).items()):
+        lines.append(f"| {name} | failed: {why} | | | |")
     lines += ["", "## Changes against the old map", ""]
     changes = out / "changes.geojson"
     if changes.is_file():
@@ -130,7 +138,9 @@ def _evaluation_lines(ev: dict) -> list[str]:
     return lines
 
 
-def plot_fleet(out: str | Path, old_map: str | Path | None = None, truth: str | Path | None = None, ax=None):
+def plot_fleet(
+    out: str | Path, old_map: str | Path | None = None, truth: str | Path | None = None, ax=None, drives=None
+):
     """The city (see the module docstring); returns the axes."""
     out = Path(out)
     ax = ax or plt.subplots(figsize=(10, 10))[1]
@@ -142,7 +152,7 @@ def plot_fleet(out: str | Path, old_map: str | Path | None = None, truth: str | 
     cmap = plt.get_cmap("viridis")
     for c in curbs:
         ax.plot(*c.points_utm[:, :2].T, color=cmap(c.properties["support"] / top), lw=1.8)
-    for p in drive_paths(out).values():
+    for p in drive_paths(out, drives).values():
         ax.plot(*p[:, :2].T, color="tab:blue", lw=0.5, alpha=0.5)
     if truth is not None:
         for c in read_curbs_geojson(truth)[0]:

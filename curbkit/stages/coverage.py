@@ -29,7 +29,7 @@ from curbkit.io.files import save_npz
 __all__ = ["CoverageConfig", "run_coverage", "coverage_key"]
 
 log = logging.getLogger(__name__)
-COVERAGE_VERSION = 2
+COVERAGE_VERSION = 4
 
 
 @dataclass(frozen=True)
@@ -63,10 +63,12 @@ def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progres
         T = drive.poses.at(float(sweep.times.mean())) @ drive.rig.lidars[sweep.sensor].T_base_sensor
         pts = sweep.points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         base_z = float(drive.poses.at(float(sweep.times.mean()))[2, 3])
-        found.append(ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m))
+        cells, z = ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m)
+        found.append((cells, neighbourhood_steps(cells, z)))  # within one sweep: no pose drift
     if found:
-        cells, lo, hi = reduce_cells(*(np.concatenate(a) for a in zip(*found)))
-        steps = neighbourhood_steps(cells, lo, hi).astype(np.float32)
+        steps = np.concatenate([f[1] for f in found])
+        cells, steps = reduce_cells(np.concatenate([f[0] for f in found]), steps, "max")
+        steps = steps.astype(np.float32)
     else:
         cells, steps = np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
     arrays = {"cells": cells, "steps": steps, "path": _path(drive.poses.T_world_base[:, :3, 3], cfg.path_step_m)}

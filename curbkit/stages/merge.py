@@ -140,7 +140,7 @@ def run_merge(
     if len(epsgs) != 1 or None in epsgs:
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
-    merged = merge_curves(curves, cfg.merge)
+    merged = merge_curves(curves, cfg.merge, looked=grid.count_at)
     registry = _ids(out, merged, [d.name for d in drives], cfg.merge)
     changes = []
     if old_map is not None:
