@@ -187,3 +187,13 @@ def test_bad_merge_and_change_settings_are_named():
         MergeConfig(id_overlap=1.5)
     with pytest.raises(ConfigError, match="removed_share"):
         ChangeConfig(removed_share=0.0)
+
+
+def test_a_new_island_found_in_two_pieces_is_one_change():
+    old = [CurbLine("far", line(0, 40, 0.0), {})]
+    arc = ring(20, 30)
+    new = merge_curves([DriveCurve("d0", arc[:18], 20.0), DriveCurve("d1", arc[22:], 20.0)])
+    assign_ids(new, {}, 1)
+    assert len(new) == 2  # the two arcs do not overlap: two merged curbs
+    (added,) = detect_changes(old, new, _coverage([arc]))  # the old curb not looked at: no claim
+    assert added.change == "added" and set(added.curb_id.split(",")) == {"fc_000001", "fc_000002"}

@@ -17,7 +17,8 @@ ground; a curb behind a parked car was not looked at, however close the drives p
   way over at least ``min_length_m``, the curb is ``moved`` (``offset_m``; its geometry the merged
   curb's stretch beside it), else unchanged;
 * a merged curb of which at least ``added_share`` lies farther than ``move_max_m`` from every old
-  curb is ``added``.
+  curb is ``added``; added curbs within ``move_max_m`` of each other are one change (an island the
+  merge got in two pieces), named by all their ids.
 
 Each change carries its evidence: ``support`` (the most drives that looked at it, or for an added
 curb the drives that saw it) and ``distance_m`` (the median distance to the other map).
@@ -25,9 +26,10 @@ curb the drives that saw it) and ``distance_m`` (the median distance to the othe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from curbkit.algorithms.coverage import CoverageGrid
@@ -159,11 +161,29 @@ def detect_changes(
     fine = cKDTree(np.concatenate([resample(m.points, 0.05) for m in merged])[:, :2]) if merged else None
     changes = [c for curb in old if (c := _old_curb(curb, merged, tree, owner, fine, coverage, cfg))]
     old_tree = cKDTree(np.concatenate([resample(c.points_utm, cfg.sample_m) for c in old])[:, :2]) if old else None
+    added = []
     for m, s in zip(merged, samples):
         d = old_tree.query(s[:, :2])[0] if old_tree is not None else np.full(len(s), np.inf)
         if (d > cfg.move_max_m).mean() >= cfg.added_share and polyline_length(s[:, :2]) >= cfg.min_length_m:
-            changes.append(Change("added", m.points, None, m.curb_id, m.support, float(np.median(np.minimum(d, 1e3)))))
-    return changes
+            added.append(Change("added", m.points, None, m.curb_id, m.support, float(np.median(np.minimum(d, 1e3)))))
+    return changes + _one_per_structure(added, cfg.move_max_m)
+
+
+def _one_per_structure(added: list[Change], near_m: float) -> list[Change]:
+    """Added curbs that come within ``near_m`` of each other are one new structure (an island the
+    merge got in two pieces): one change, the longest piece's geometry, every piece's id."""
+    if len(added) < 2:
+        return added
+    pts = [resample(c.points, 0.25)[:, :2] for c in added]
+    trees = [cKDTree(p) for p in pts]
+    near = np.array([[trees[i].query(pts[j])[0].min() <= near_m for j in range(len(added))] for i in range(len(added))])
+    _, label = connected_components(near, directed=False)
+    out = []
+    for g in np.unique(label):
+        group = sorted((added[k] for k in np.flatnonzero(label == g)), key=lambda c: -polyline_length(c.points))
+        ids = ",".join(str(c.curb_id) for c in group)
+        out.append(replace(group[0], curb_id=ids, support=max(c.support for c in group)))
+    return out
 
 
 def _same_place(a: np.ndarray, b: np.ndarray, near_m: float, step: float) -> bool:
