@@ -8,9 +8,11 @@ from shapely.geometry import LinearRing, LineString
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
+    normals,
     pca_frame,
     polyline_length,
     remove_loops,
+    resample,
     segment_lengths,
     self_crossings,
     shortest_path,
@@ -173,3 +175,13 @@ def test_remove_loops_keeps_the_long_way_round():
 def test_trim_hooks_on_a_coarse_line():
     coarse = _flat([[0, 0], [3, 0], [6, 0], [6.5, 0], [6.5, 0.5], [6.2, 0.5]])
     np.testing.assert_allclose(trim_hooks(coarse)[-1, :2], [6.5, 0.0])
+
+
+def test_normals_of_a_ring_point_inwards_at_every_vertex_and_resample_keeps_the_end():
+    t = np.linspace(0, 2 * np.pi, 13)[:-1]  # counter-clockwise, first vertex not repeated
+    ring = np.column_stack([np.cos(t), np.sin(t)]) * 5.0
+    n = normals(ring, closed=True)
+    assert np.allclose(n, -ring / 5.0, atol=1e-9)  # the left of a counter-clockwise circle is its centre
+    line = np.array([[0.0, 0.0, 1.0], [1.2, 0.0, 2.2]])
+    r = resample(line, 0.5)
+    assert np.allclose(r[:, 0], [0.0, 0.5, 1.0, 1.2]) and np.allclose(r[:, 2], [1.0, 1.5, 2.0, 2.2])

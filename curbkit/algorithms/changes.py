@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 from curbkit.algorithms.coverage import CoverageGrid
 from curbkit.algorithms.merge import MergedCurb
 from curbkit.config import check_ranges
-from curbkit.geometry.polyline import polyline_length, resample
+from curbkit.geometry.polyline import normals, polyline_length, resample
 from curbkit.io.hdmap import CurbLine
 
 __all__ = ["ChangeConfig", "Change", "detect_changes", "score_changes", "CHANGE_KINDS"]
@@ -93,12 +93,6 @@ class Change:
         return props
 
 
-def _normals(xy: np.ndarray) -> np.ndarray:
-    t = np.gradient(xy, axis=0)
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
-    return np.stack([-t[:, 1], t[:, 0]], 1)
-
-
 def _displacement(s: np.ndarray, tree: cKDTree, closed: bool) -> tuple[float, float]:
     """How far the merged curbs (``tree`` of their points every 5 cm) lie from the old curb (samples
     ``s``), and the share of the samples that agree: for a closed curb the translation that lays it
@@ -118,7 +112,7 @@ def _displacement(s: np.ndarray, tree: cKDTree, closed: bool) -> tuple[float, fl
                 break
         return float(np.linalg.norm(t)), float(np.mean(tree.query(xy + t)[0] <= 0.2))
     v = tree.data[tree.query(xy)[1]] - xy
-    signed = (v * _normals(xy)).sum(1)
+    signed = (v * normals(xy)).sum(1)
     off = float(np.median(signed))
     return abs(off), float(np.mean(np.sign(signed) == np.sign(off)))
 

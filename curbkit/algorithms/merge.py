@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from curbkit.config import check_ranges
-from curbkit.geometry.polyline import polyline_length, remove_loops, resample
+from curbkit.geometry.polyline import normals, polyline_length, remove_loops, resample
 
 __all__ = [
     "MergeConfig",
@@ -150,13 +150,6 @@ def group_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> 
     return [list(np.flatnonzero(label == g)) for g in np.unique(label)]
 
 
-def _normals(xy: np.ndarray, closed: bool) -> np.ndarray:
-    t = np.gradient(np.vstack([xy[-2:-1], xy, xy[1:2]]) if closed else xy, axis=0)
-    t = t[1:-1] if closed else t
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
-    return np.stack([-t[:, 1], t[:, 0]], 1)
-
-
 def _extend(line: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
     """``line`` continued by the stretches of ``other`` beyond its ends (where ``other`` overlaps it)."""
     d, j = cKDTree(line[:, :2]).query(other[:, :2])
@@ -194,7 +187,7 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
         line = line[:-1]
     for m in order[1:] if not closed else ():
         line = _extend(line, resample(m.points, cfg.sample_m), cfg.match_m)
-    n = _normals(line[:, :2], closed)
+    n = normals(line[:, :2], closed)
     lateral = np.full((len(members), len(line)), np.nan)
     height = np.full((len(members), len(line)), np.nan)
     for i, m in enumerate(members):

@@ -4,7 +4,7 @@ clustering, filtering and evaluation algorithms.
 * :func:`voxel_grid`: centroids of the occupied cells of a regular grid, and each point's cell;
 * :func:`pca_frame`: centre, singular values and principal axes of a point set;
 * :func:`segment_lengths`, :func:`cumulative_length`, :func:`polyline_length`: arc length;
-  :func:`resample`: points every so many metres along a line;
+  :func:`resample`: points every so many metres along a line; :func:`normals`: unit normals;
 * :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`: a simple curve from one that
   crosses itself or folds back at its ends; :func:`distinct_vertices`: without repeated vertices;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
@@ -25,6 +25,7 @@ __all__ = [
     "cumulative_length",
     "polyline_length",
     "resample",
+    "normals",
     "self_crossings",
     "remove_loops",
     "distinct_vertices",
@@ -90,6 +91,15 @@ def resample(line: np.ndarray, step: float) -> np.ndarray:
     q = np.arange(0.0, s[-1], step)
     q = np.append(q, s[-1]) if s[-1] - q[-1] > 1e-6 else q
     return np.column_stack([np.interp(q, s, line[:, k]) for k in range(line.shape[1])])
+
+
+def normals(xy: np.ndarray, closed: bool = False) -> np.ndarray:
+    """Unit normals (to the left) at the vertices of a line, from central differences; ``closed``:
+    a ring without its first vertex repeated, whose ends are neighbours."""
+    xy = np.asarray(xy, dtype=np.float64)[:, :2]
+    t = np.gradient(np.vstack([xy[-1:], xy, xy[:1]]), axis=0)[1:-1] if closed else np.gradient(xy, axis=0)
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+    return np.stack([-t[:, 1], t[:, 0]], 1)
 
 
 def distinct_vertices(line: np.ndarray, closed: bool = False) -> np.ndarray:

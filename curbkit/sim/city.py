@@ -39,7 +39,7 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, check_ranges, to_dict
-from curbkit.geometry.polyline import polyline_length
+from curbkit.geometry.polyline import normals, polyline_length
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.sim.config import DriveConfig, PassConfig
 from curbkit.sim.drive import generate_drive, hdmap_lines, utm_origin
@@ -121,12 +121,6 @@ def city_drive_configs(base: DriveConfig, city: CityConfig, world: World) -> dic
     return drives
 
 
-def _normals(xy: np.ndarray) -> np.ndarray:
-    t = np.gradient(xy, axis=0)
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
-    return np.stack([-t[:, 1], t[:, 0]], 1)
-
-
 def _moved(c: CurbSegment, rng: np.random.Generator, move_m: tuple[float, float]) -> tuple[np.ndarray, float]:
     """Where the old map had ``c``: an island shifted whole, a roadside curb along its normal."""
     off = float(rng.uniform(*move_m))
@@ -135,7 +129,7 @@ def _moved(c: CurbSegment, rng: np.random.Generator, move_m: tuple[float, float]
         a = rng.uniform(0, 2 * np.pi)
         pts[:, :2] += off * np.array([np.cos(a), np.sin(a)])
     else:
-        pts[:, :2] += rng.choice([-1.0, 1.0]) * off * _normals(pts[:, :2])
+        pts[:, :2] += rng.choice([-1.0, 1.0]) * off * normals(pts[:, :2])
     return pts, off
 
 
