@@ -70,7 +70,9 @@ def evaluate_fleet(
 
 
 def _fmt(v) -> str:
-    return f"{v:.3f}" if isinstance(v, float) else str(v)
+    if isinstance(v, float):
+        return "-" if v != v else f"{v:.3f}"
+    return str(v)
 
 
 def write_fleet_report(out: str | Path, summary: dict, evaluation: dict | None = None) -> Path:
