@@ -124,10 +124,14 @@ def _ray(tasks: list[tuple], cfg: FleetConfig) -> Iterator[dict]:
         ray.init(log_to_driver=False, **kw)
     try:
         remote = ray.remote(num_cpus=1, max_retries=1)(map_drive)
-        pending = [remote.remote(*t) for t in tasks]
+        names = {remote.remote(*t): drive_name(t[0]) for t in tasks}
+        pending = list(names)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+            try:
+                yield ray.get(done[0])
+            except ray.exceptions.RayError as e:  # the worker died (out of memory, killed): the drive failed
+                yield {"drive": names[done[0]], "error": f"{type(e).__name__}: {e}"}
     finally:
         if started:
             ray.shutdown()
