@@ -93,10 +93,22 @@ class MergedCurb:
         return len(self.drives)
 
 
-def _samples(curves: list[DriveCurve], step: float) -> tuple[np.ndarray, np.ndarray]:
-    pts = [resample(c.points, step) for c in curves]
+def _samples(lines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every line resampled every ``step`` metres, concatenated, and the line each sample is of."""
+    pts = [resample(x, step) for x in lines]
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)]) if pts else np.zeros(0, int)
     return (np.concatenate(pts) if pts else np.zeros((0, 3))), owner
+
+
+def _near_pairs(tree: cKDTree | None, owner: np.ndarray, xy: np.ndarray, radius: float) -> np.ndarray:
+    """(P, 2) distinct pairs (index into ``xy``, owner of a ``tree`` point within ``radius`` of it)."""
+    if tree is None:
+        return np.zeros((0, 2), int)
+    hits = tree.query_ball_point(xy, radius)
+    sample = np.repeat(np.arange(len(xy)), [len(h) for h in hits])
+    if not len(sample):
+        return np.zeros((0, 2), int)
+    return np.unique(np.column_stack([sample, owner[np.concatenate([np.asarray(h, dtype=int) for h in hits])]]), axis=0)
 
 
 def _find(parent: list[int], g: int) -> int:
@@ -126,10 +138,7 @@ def group_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> 
         owner = np.concatenate([np.full(len(r), roots[g]) for g, r in enumerate(reps)]) if reps else None
         for i in members:
             s = resample(curves[i].points, step)[:, :2]
-            hits = tree.query_ball_point(s, cfg.match_m) if tree is not None else [[] for _ in s]
-            sample = np.repeat(np.arange(len(s)), [len(h) for h in hits])
-            groups = owner[np.concatenate([np.asarray(h, dtype=int) for h in hits])] if len(sample) else sample
-            pairs = np.unique(np.column_stack([sample, groups]), axis=0) if len(sample) else np.zeros((0, 2), int)
+            pairs = _near_pairs(tree, owner, s, cfg.match_m)
             gid, count = np.unique(pairs[:, 1], return_counts=True)
             length = len(s) * step
             need = np.minimum(cfg.min_overlap_m, 0.5 * np.minimum(length, [len(reps[g]) * step for g in gid]))
@@ -219,10 +228,10 @@ def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfi
 
 def confirmed(merged: list[MergedCurb], looked, cfg: MergeConfig = MergeConfig()) -> list[MergedCurb]:
     """The merged curbs without the stretches most drives that looked there did not confirm: a
-        vertex goes where fewer than half of the drives whose lidars hit it (``looked(xy)``, at least
-        two) have a curve within ``confirm_m``; a curb is cut there, pieces under 1 m are dropped (a ring
-    is kept whole when at least half of it is confirmed, else dropped).  One
-        drive's wrong stretch (a hook, a parked car's edge) goes; a stretch only one drive could see stays."""
+    vertex goes where fewer than half of the drives whose lidars hit it (``looked(xy)``, at least
+    two) have a curve within ``confirm_m``; a curb is cut there, pieces under 1 m are dropped (a ring
+    is kept whole when at least half of it is confirmed, else dropped).  One drive's wrong stretch
+    (a hook, a parked car's edge) goes; a stretch only one drive could see stays."""
     out = []
     for m in merged:
         keep = ~((m.vertex_support < 0.5 * (n := looked(m.points))) & (n >= 2))
@@ -250,12 +259,9 @@ def _overlaps(a: list[np.ndarray], b: list[np.ndarray], step: float, near_m: flo
     """(len(a), len(b)) metres of each ``a`` line that run within ``near_m`` of each ``b`` line."""
     if not a or not b:
         return np.zeros((len(a), len(b)))
-    pa, line_a = _samples([DriveCurve("", x, 0.0) for x in a], step)
-    pb, line_b = _samples([DriveCurve("", x, 0.0) for x in b], step)
-    hits = cKDTree(pb[:, :2]).query_ball_point(pa[:, :2], near_m)
-    sample = np.repeat(np.arange(len(pa)), [len(h) for h in hits])
-    other = line_b[np.concatenate([np.asarray(h, dtype=int) for h in hits])] if len(sample) else sample
-    pairs = np.unique(np.column_stack([sample, other]), axis=0)
+    pa, line_a = _samples(a, step)
+    pb, line_b = _samples(b, step)
+    pairs = _near_pairs(cKDTree(pb[:, :2]), line_b, pa[:, :2], near_m)
     out = np.zeros((len(a), len(b)))
     np.add.at(out, (line_a[pairs[:, 0]], pairs[:, 1]), step)
     return out

@@ -18,6 +18,7 @@ and for each lidar the sweep whose time span contains the trigger (else the near
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -43,6 +44,7 @@ __all__ = [
     "Drive",
     "DriveIdentity",
     "read_manifest",
+    "drive_key",
 ]
 
 log = logging.getLogger(__name__)
@@ -181,6 +183,11 @@ class DriveIdentity:
     def of(cls, path: str | Path) -> DriveIdentity:
         manifest = read_manifest(path)
         return cls(Path(path) / manifest.get("bag", "bag"), manifest)
+
+
+def drive_key(drive: Drive | DriveIdentity) -> str:
+    """What a stage's cache key reads of a drive: its bag's path and the config it was generated with."""
+    return json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
 
 
 class Drive:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,11 +39,12 @@ from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.polyline import normals, polyline_length
+from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.sim.config import DriveConfig, PassConfig
-from curbkit.sim.drive import generate_drive, hdmap_lines, utm_origin
+from curbkit.sim.drive import drive_world, generate_drive, hdmap_lines, utm_origin
 from curbkit.sim.style import STYLES
-from curbkit.sim.world import CurbSegment, World, build_world
+from curbkit.sim.world import CurbSegment, World
 
 __all__ = ["CityConfig", "MapChange", "CHANGES", "city_drive_configs", "age_map", "generate_city", "observable"]
 
@@ -197,7 +197,7 @@ def generate_city(
     out = Path(out_dir)
     t_wall = time.time()
     world_cfg = city_world_config(base, city)
-    world = build_world(world_cfg.route, np.random.default_rng(np.random.SeedSequence(world_cfg.seed).spawn(5)[0]))
+    world = drive_world(world_cfg)
     drives = city_drive_configs(base, city, world)
     (out / "drives").mkdir(parents=True, exist_ok=True)
     origin = utm_origin(world_cfg)
@@ -226,7 +226,5 @@ def generate_city(
         "generation_seconds": round(time.time() - t_wall, 1),
         "config": {"city": to_dict(city), "drive": to_dict(world_cfg)},
     }
-    tmp = out / "city.yaml.tmp"
-    tmp.write_text(yaml.safe_dump(manifest, sort_keys=False))
-    os.replace(tmp, out / "city.yaml")
+    atomic_write_text(out / "city.yaml", yaml.safe_dump(manifest, sort_keys=False))
     return out

@@ -40,7 +40,7 @@ from curbkit.sim.sensors import FisheyeRenderer, LidarSimulator, gnss_measuremen
 from curbkit.sim.style import appearance
 from curbkit.sim.world import CurbSegment, World, build_world
 
-__all__ = ["generate_drive", "hdmap_lines", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
+__all__ = ["generate_drive", "drive_world", "hdmap_lines", "DRIVE_FORMAT_VERSION", "T0_NS", "utm_origin"]
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +120,11 @@ def _rngs(cfg: DriveConfig) -> list[np.random.Generator]:
     if cfg.drive_pass.realisation:
         seeds = seeds[:1] + np.random.SeedSequence([cfg.seed, cfg.drive_pass.realisation]).spawn(4)
     return [np.random.default_rng(s) for s in seeds]
+
+
+def drive_world(cfg: DriveConfig) -> World:
+    """The world ``cfg`` builds (from its seed alone: a city's drives share one)."""
+    return build_world(cfg.route, _rngs(cfg)[0])
 
 
 def _recorded_config(recorded) -> dict | None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import json
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -33,7 +32,7 @@ from curbkit.classes import CURB
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
-from curbkit.io.drive import Drive, DriveIdentity
+from curbkit.io.drive import Drive, DriveIdentity, drive_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.parts import ResumableParts
 from curbkit.lidar import LidarCurbParams
@@ -177,9 +176,8 @@ def association_key(cfg: AssociationConfig, drive: Drive | DriveIdentity, semant
     model = ""
     if cfg.semantics in ("model", "fused") and _checkpoint(cfg).is_file():
         model = hashlib.sha256(_checkpoint(cfg).read_bytes()).hexdigest()[:16]
-    drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
     return stage_key(
-        "associate", cfg, (ASSOCIATION_VERSION, Candidates.FORMAT_VERSION), [drive_key, model, semantics_key]
+        "associate", cfg, (ASSOCIATION_VERSION, Candidates.FORMAT_VERSION), [drive_key(drive), model, semantics_key]
     )
 
 

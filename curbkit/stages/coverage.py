@@ -12,7 +12,6 @@ points.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.coverage import ground_cells, neighbourhood_steps, reduce_cells
 from curbkit.config import check_ranges
 from curbkit.io.artifacts import COVERAGE_FILE, read_key, stage_key
-from curbkit.io.drive import Drive, DriveIdentity
+from curbkit.io.drive import Drive, DriveIdentity, drive_key
 from curbkit.io.files import save_npz
 
 __all__ = ["CoverageConfig", "run_coverage", "coverage_key"]
@@ -44,8 +43,7 @@ class CoverageConfig:
 
 
 def coverage_key(cfg: CoverageConfig, drive: Drive | DriveIdentity) -> str:
-    drive_key = json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
-    return stage_key("coverage", cfg, COVERAGE_VERSION, [drive_key])
+    return stage_key("coverage", cfg, COVERAGE_VERSION, [drive_key(drive)])
 
 
 def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progress: bool = True) -> Path:
@@ -60,10 +58,10 @@ def run_coverage(cfg: CoverageConfig, drive: Drive, out_dir: str | Path, progres
     for sweep in tqdm(drive.sweeps(), total=n, desc="coverage", unit="sweep", disable=not progress):
         if not len(sweep) or not drive.poses.covers(np.array([sweep.times.mean()]))[0]:
             continue
-        T = drive.poses.at(float(sweep.times.mean())) @ drive.rig.lidars[sweep.sensor].T_base_sensor
+        T_world_base = drive.poses.at(float(sweep.times.mean()))
+        T = T_world_base @ drive.rig.lidars[sweep.sensor].T_base_sensor
         pts = sweep.points.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
-        base_z = float(drive.poses.at(float(sweep.times.mean()))[2, 3])
-        cells, z = ground_cells(pts, T[:3, 3], base_z, cfg.cell_m, cfg.range_m, cfg.ground_band_m)
+        cells, z = ground_cells(pts, T[:3, 3], float(T_world_base[2, 3]), cfg.cell_m, cfg.range_m, cfg.ground_band_m)
         found.append((cells, neighbourhood_steps(cells, z)))  # within one sweep: no pose drift
     if found:
         steps = np.concatenate([f[1] for f in found])
