@@ -79,7 +79,8 @@ mesh is now built over one centroid per cell of ``mesh_voxel_m`` (0.2 m), in the
 axes, and never wider than the band's spread across itself (:func:`_spread_across`: a thin band,
 a lidar detector's face points, keeps its width in cells); every point is still scored against
 the axis.  The curve's heights were the triangulation's (the mean of road, face and top, 5 cm
-under the top edge the HD map records); they are now the curb top's (:func:`_top_height`).  With
+under the top edge the HD map records); they are now the curb top's
+(:func:`curbkit.algorithms.filter_kernels.top_heights`).  With
 ``step_side_m`` 0.2 (was 0.3), model semantics + DBSCAN (eps 1 m), seeds 0 / 1 (the training seeds):
 Chamfer mean 0.189 / 2.25 -> 0.263 / 0.339 m^2, completeness 0.876 / 0.849 -> 0.905 / 0.909,
 curves' precision@0.2 0.905 / 0.887 -> 0.961 / 0.957, curves' error median 0.088 / 0.088 ->
@@ -146,7 +147,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from curbkit.algorithms.ground_truth import CurbIndex
+from curbkit.algorithms.filter_kernels import (
+    ball_csr,
+    center_shifts,
+    polyline_distances,
+    step_split,
+    step_windows,
+    top_heights,
+)
 from curbkit.config import ConfigError, check_ranges
 from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import (
@@ -158,9 +166,9 @@ from curbkit.geometry.polyline import (
     segment_lengths,
     shortest_path,
     trim_hooks,
+    unique_rows,
     voxel_grid,
 )
-from curbkit.io.hdmap import CurbLine
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
 ALGORITHM_VERSION = 13
@@ -295,11 +303,18 @@ def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     p0 = vertices[:, :1, :]
     A = 2.0 * (vertices[:, 1:, :] - p0)
     b = (vertices[:, 1:, :] ** 2).sum(-1) - (p0**2).sum(-1)
-    det = np.linalg.det(A)
+    if A.shape[1] == 2:  # triangles: Cramer's rule, several times faster than a batched LU
+        det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0]
+    else:
+        det = np.linalg.det(A)
     scale = np.abs(A).max(axis=(1, 2)) ** A.shape[1] + 1e-300
     ok = np.abs(det) > 1e-12 * scale
     centres = np.full((len(vertices), vertices.shape[2]), np.nan)
-    if ok.any():
+    if ok.any() and A.shape[1] == 2:
+        a, bb, d = A[ok], b[ok], det[ok]
+        centres[ok, 0] = (bb[:, 0] * a[:, 1, 1] - a[:, 0, 1] * bb[:, 1]) / d
+        centres[ok, 1] = (a[:, 0, 0] * bb[:, 1] - bb[:, 0] * a[:, 1, 0]) / d
+    elif ok.any():
         centres[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
     radii = np.where(ok, np.linalg.norm(centres - vertices[:, 0, :], axis=1), np.inf)
     return centres, radii
@@ -312,10 +327,7 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
         line = np.vstack([line, line[:1]])
     if len(line) < 2:
         return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
-    pts3 = np.column_stack([points, np.zeros(len(points))]) if points.shape[1] == 2 else points
-    line3 = np.column_stack([line, np.zeros(len(line))]) if line.shape[1] == 2 else line
-    step = max(float(np.median(segment_lengths(line3))), 0.05)
-    return CurbIndex([CurbLine("axis", line3)], step=step).query(pts3)[0]
+    return polyline_distances(points, line)
 
 
 def _check_points(points) -> np.ndarray:
@@ -407,19 +419,14 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
     axis = axis.copy()
     if len(axis) < 3:
         return axis
-    tree = cKDTree(points[:, :2])
+    xy = np.ascontiguousarray(points[:, :2])
     for _ in range(iterations):
         t = np.gradient(axis[:, :2], axis=0)
         t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
         nrm = np.column_stack([-t[:, 1], t[:, 0]])
-        shift = np.zeros(len(axis))
-        for i, idx in enumerate(tree.query_ball_point(axis[:, :2], radius)):
-            if len(idx) < 5:
-                continue
-            d = points[idx, :2] - axis[i, :2]
-            across = np.abs(d @ t[i]) <= radius / 4  # a thin slab across the axis: no bias at bends or ends
-            if across.sum() >= 5:
-                shift[i] = np.median(d[across] @ nrm[i])
+        indptr, indices = ball_csr(axis[:, :2], xy, radius)
+        # a thin slab across the axis: no bias at bends or ends
+        shift = center_shifts(np.ascontiguousarray(axis[:, :2]), t, nrm, xy, indptr, indices, radius)
         k = max(3, int(round(radius / max(np.median(segment_lengths(axis[:, :2])), 1e-3))))
         shift = uniform_filter1d(shift, k, mode="wrap" if closed else "nearest")
         axis[:, :2] += nrm * shift[:, None]
@@ -434,30 +441,22 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     levels differ by at least ``min_step_m`` and explain at least ``min_step_fit`` of the heights'
     variance.  Vertices without a step take their shift from their neighbours'; shifts are
     median-smoothed along the axis.  Then each vertex's height is that of the curb's top
-    (:func:`_top_height`: the HD map records the top edge; the triangulation's heights mix road,
-    face and top).  Returns the axis and the share of its vertices with points around them where
-    a step was found."""
+    (:func:`curbkit.algorithms.filter_kernels.top_heights`: the HD map records the top edge; the
+    triangulation's heights mix road, face and top).  Returns the axis and the share of its
+    vertices with points around them where a step was found."""
     if len(axis) < 3 or len(points) < 10:
         return axis, 0.0
     t = np.gradient(axis[:, :2], axis=0)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
     nrm = np.column_stack([-t[:, 1], t[:, 0]])
-    shift = np.full(len(axis), np.nan)
-    windows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     radius = float(np.hypot(p.step_search_m, p.step_along_m))
-    for i, idx in enumerate(cKDTree(points[:, :2]).query_ball_point(axis[:, :2], radius)):
-        if len(idx) < 10:
-            continue
-        d = points[idx, :2] - axis[i, :2]
-        lat, z = d @ nrm[i], points[idx, 2]
-        sel = (np.abs(d @ t[i]) <= p.step_along_m) & (np.abs(lat) <= p.step_search_m)
-        if sel.sum() < 10:
-            continue
-        sel &= z - np.quantile(z[sel], 0.1) <= p.step_top_m  # no car bodies
-        if sel.sum() >= 10:
-            windows[i] = lat[sel], z[sel]
-            shift[i] = _step_split(lat[sel], z[sel], p.min_step_m, p.min_step_fit, p.step_side_m)
-    if not windows:
+    indptr, indices = ball_csr(axis[:, :2], points[:, :2], radius)
+    shift, wstart, lat, z = step_windows(
+        np.ascontiguousarray(axis[:, :2]), t, nrm, np.ascontiguousarray(points), indptr, indices,
+        p.step_along_m, p.step_search_m, p.step_top_m, p.min_step_m, p.min_step_fit, p.step_side_m,
+    )  # fmt: skip
+    windows = np.diff(wstart) > 0
+    if not windows.any():
         return axis, 0.0
     found = np.isfinite(shift)
     k = np.arange(len(axis))
@@ -470,23 +469,10 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
         shift = np.zeros(len(axis))
     out = axis.copy()
     out[:, :2] += nrm * shift[:, None]
-    top = np.full(len(axis), np.nan)
-    for i, (lat, z) in windows.items():
-        top[i] = _top_height(lat - shift[i], z, p.top_gap_m)
+    top = top_heights(wstart, lat, z, shift, p.top_gap_m)  # the HD map records the top edge
     have = np.isfinite(top)
     out[:, 2] = median_filter(np.interp(k, k[have], top[have], period=len(axis) if closed else None), w, mode=mode)
-    return out, float(found.sum() / len(windows))
-
-
-def _top_height(lat: np.ndarray, z: np.ndarray, gap_m: float) -> float:
-    """The height of a curb's top at a line across it (``lat`` the points' offsets from the line):
-    the higher of the median heights of the points more than ``gap_m`` before and behind it (the
-    top and sidewalk on one side, the road on the other; the face between left out), the median
-    height where one side has fewer than 5 points."""
-    before, behind = z[lat < -gap_m], z[lat > gap_m]
-    if len(before) < 5 or len(behind) < 5:
-        return float(np.median(z))
-    return float(max(np.median(before), np.median(behind)))
+    return out, float(found.sum() / windows.sum())
 
 
 def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarray:
@@ -519,9 +505,7 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             if ahead.sum() < 3:
                 break
             ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
-            across = (
-                _step_split(lat[ahead], z[ahead], min_step, min_fit, p.step_side_m) if ahead.sum() >= 10 else np.nan
-            )
+            across = step_split(lat[ahead], z[ahead], min_step, min_fit, p.step_side_m) if ahead.sum() >= 10 else np.nan
             across = float(np.median(lat[ahead])) if not np.isfinite(across) else across
             step = float(a[ahead].max())
             nxt = tip + t * step + np.array([-t[1], t[0]]) * across
@@ -529,32 +513,6 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             tail = np.vstack([tail, nxt])
         ends.append(np.asarray(grown).reshape(-1, 3))
     return np.vstack([ends[0][::-1], axis, ends[1]])
-
-
-def _step_split(lat: np.ndarray, z: np.ndarray, min_step: float, min_fit: float, min_side_m: float) -> float:
-    """The lateral position of the best two-level split of the heights ``z`` over ``lat`` (NaN
-    where the levels differ by less than ``min_step``, explain less than ``min_fit`` of the
-    variance, or either level spans less than ``min_side_m`` across: points on the face alone,
-    a lidar detector's candidates, have no ground on either side to split); at least 3 points on
-    either side."""
-    o = np.argsort(lat)
-    lat, z = lat[o], z[o]
-    n = len(z)
-    c1, c2 = np.cumsum(z), np.cumsum(z * z)
-    k = np.arange(3, n - 2)  # the split before point k: [0, k) and [k, n)
-    if not len(k):
-        return float("nan")
-    sl, sr = c1[k - 1], c1[-1] - c1[k - 1]
-    sse = c2[-1] - sl**2 / k - sr**2 / (n - k)
-    best = int(np.argmin(sse))
-    kb = k[best]
-    var = c2[-1] - c1[-1] ** 2 / n
-    step = sr[best] / (n - kb) - sl[best] / kb
-    if abs(step) < min_step or var <= 0 or 1 - sse[best] / var < min_fit:
-        return float("nan")
-    if lat[kb - 1] - lat[0] < min_side_m or lat[-1] - lat[kb] < min_side_m:
-        return float("nan")
-    return float(0.5 * (lat[kb - 1] + lat[kb]))
 
 
 def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15) -> bool:
@@ -589,8 +547,7 @@ def delaunay_filter(
     n = len(points)
     centre = points.mean(0) if n else np.zeros(3)
     local = points - centre  # UTM-sized coordinates would cost Qhull its precision
-    uniq, inv = np.unique(np.round(local, 6), axis=0, return_inverse=True)
-    inv = inv.ravel()
+    uniq, inv, _ = unique_rows(np.round(local, 6))
     axis_local, is_closed, status, diag = _medial_axis(uniq, closed, p)
     if axis_local is None:
         return FilterResult(
@@ -788,13 +745,16 @@ def _spread_across(xy: np.ndarray, radius: float = 0.5, sample: int = 1000) -> f
     minor standard deviation of the points within ``radius`` of each (local PCA, in the ground
     plane).  About a third of a uniform band's width; a thin band's noise."""
     pick = xy if len(xy) <= sample else xy[np.random.default_rng(0).choice(len(xy), sample, replace=False)]
-    tree = cKDTree(pick)
-    minor = []
-    for idx in tree.query_ball_point(pick, radius):
-        if len(idx) >= 8:
-            q = pick[idx] - pick[idx].mean(0)
-            minor.append(np.linalg.eigvalsh(q.T @ q / len(idx))[0])
-    return float(np.sqrt(max(np.median(minor), 0.0))) if minor else 0.0
+    indptr, idx = ball_csr(pick, pick, radius)
+    sizes = np.diff(indptr)
+    ball = np.repeat(np.arange(len(pick)), sizes)
+    mean = np.column_stack([np.bincount(ball, pick[idx, k], len(pick)) for k in (0, 1)]) / np.maximum(sizes, 1)[:, None]
+    q = pick[idx] - mean[ball]
+    a, b, c = (
+        np.bincount(ball, w, len(pick)) / np.maximum(sizes, 1) for w in (q[:, 0] ** 2, q[:, 0] * q[:, 1], q[:, 1] ** 2)
+    )
+    minor = ((a + c) / 2 - np.hypot((a - c) / 2, b))[sizes >= 8]  # the smaller eigenvalue of each 2x2 covariance
+    return float(np.sqrt(max(np.median(minor), 0.0))) if len(minor) else 0.0
 
 
 def _voronoi_graph(mesh: _Mesh, bridge_share: float) -> _Graph:
@@ -913,8 +873,6 @@ def _powers(x: np.ndarray, deg: int, scale: float) -> np.ndarray:
 def _ransac_fit(x: np.ndarray, y: np.ndarray, thr: float, p: RansacParams):
     """The polynomial y(x) of the best degree: (degree, the curve as a function of x, |residual| of
     every point), or None when RANSAC finds no consensus at any degree."""
-    from sklearn.linear_model import LinearRegression, RANSACRegressor
-
     n = len(x)
     # the consensus search runs on at most ``fit_points`` points; residuals are then taken for all
     sub = np.random.default_rng(p.seed).choice(n, p.fit_points, replace=False) if n > p.fit_points else np.arange(n)
@@ -924,24 +882,76 @@ def _ransac_fit(x: np.ndarray, y: np.ndarray, thr: float, p: RansacParams):
         if n < deg + 2:
             break
         F = _powers(x, deg, scale)
-        try:
-            r = RANSACRegressor(
-                LinearRegression(),
-                residual_threshold=thr,
-                random_state=p.seed,
-                max_trials=p.max_trials,
-                min_samples=deg + 1,
-            ).fit(F[sub], y[sub])
-        except ValueError:  # no consensus set found for this degree
+        fit = _ransac_consensus(F[sub], y[sub], thr, p.max_trials, p.seed)
+        if fit is None:  # no consensus set found for this degree
             continue
-        res = np.abs(y - r.predict(F))
+        res = np.abs(y - fit[0] - F @ fit[1])
         score = n * np.log(np.mean(np.minimum(res, thr) ** 2) + 1e-12) + (deg + 1) * np.log(n)
         if best is None or score < best[0]:
-            best = (score, deg, r, res)
+            best = (score, deg, fit, res)
     if best is None:
         return None
-    _, deg, r, res = best
-    return deg, lambda xs: r.predict(_powers(xs, deg, scale)), res
+    _, deg, (intercept, coef), res = best
+    return deg, lambda xs: intercept + _powers(xs, deg, scale) @ coef, res
+
+
+def _ransac_consensus(F: np.ndarray, y: np.ndarray, thr: float, max_trials: int, seed: int):
+    """scikit-learn's ``RANSACRegressor(LinearRegression(), residual_threshold=thr,
+    min_samples=deg + 1, max_trials, random_state=seed).fit(F, y)``, every trial at once:
+    (intercept, coefficients) of the least-squares line through the best consensus set, or None.
+
+    The same minimal sets (drawn from the same ``RandomState`` stream with scikit-learn's
+    ``sample_without_replacement``), the same rule (most inliers, ties to the higher R^2 on the
+    inliers, the trial budget cut as the inlier share grows, stop probability 0.99) and the same
+    final fit: the loop only replays counts.  scikit-learn validates its inputs on every one of
+    its 100 trials per degree, which made RANSAC the slowest filter (0.34 s a curb); here the
+    trials are one batch of small solves and one (trials x points) residual matrix."""
+    from sklearn.utils.random import sample_without_replacement
+
+    n, m = len(y), F.shape[1] + 1
+    if n < m:
+        return None
+    rs = np.random.RandomState(seed)
+    idx = np.stack([sample_without_replacement(n, m, random_state=rs) for _ in range(max_trials)])
+    Fs, ys = F[idx], y[idx]  # (T, m, deg), (T, m)
+    Fc, yc = Fs - Fs.mean(1, keepdims=True), ys - ys.mean(1, keepdims=True)
+    coef = (np.linalg.pinv(Fc) @ yc[..., None])[..., 0]  # LinearRegression: centred least squares
+    intercept = ys.mean(1) - np.einsum("tk,tk->t", Fs.mean(1), coef)
+    pred = intercept[:, None] + coef @ F.T
+    inl = np.abs(y - pred) <= thr
+    counts = inl.sum(1)
+    n_best, score_best, best, budget = 1, -np.inf, -1, max_trials
+    for t in range(max_trials):
+        if t >= budget:
+            break
+        if counts[t] < n_best:
+            continue
+        yi, pi = y[inl[t]], pred[t, inl[t]]
+        ss_tot = float(((yi - yi.mean()) ** 2).sum())
+        ss_res = float(((yi - pi) ** 2).sum())
+        score = 1.0 - ss_res / ss_tot if ss_tot > 0 else (1.0 if ss_res == 0 else 0.0)
+        if counts[t] == n_best and score < score_best:
+            continue
+        n_best, score_best, best = int(counts[t]), score, t
+        budget = min(budget, _dynamic_trials(n_best, n, m, 0.99))
+    if best < 0:
+        return None
+    Fi, yi = F[inl[best]], y[inl[best]]
+    c = np.linalg.lstsq(Fi - Fi.mean(0), yi - yi.mean(), rcond=None)[0]
+    return float(yi.mean() - Fi.mean(0) @ c), c
+
+
+def _dynamic_trials(n_inliers: int, n: int, m: int, probability: float) -> float:
+    """RANSAC's trial budget for an inlier share (scikit-learn's ``_dynamic_max_trials``): enough
+    trials that one minimal set of ``m`` is outlier-free with ``probability``."""
+    eps = np.spacing(1)
+    nom = max(eps, 1 - probability)
+    denom = max(eps, 1 - (n_inliers / n) ** m)
+    if nom == 1:
+        return 0
+    if denom == 1:
+        return float("inf")
+    return abs(float(np.ceil(np.log(nom) / np.log(denom))))
 
 
 # ----------------------------------------------------------------------------- registry

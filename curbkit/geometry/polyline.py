@@ -20,6 +20,7 @@ from scipy.spatial import cKDTree
 
 __all__ = [
     "voxel_grid",
+    "unique_rows",
     "pca_frame",
     "segment_lengths",
     "cumulative_length",
@@ -47,14 +48,26 @@ def voxel_grid(points: np.ndarray, size: float, relative: bool = True) -> tuple[
         return points.copy(), np.arange(len(points)), np.ones(len(points), np.int64)
     origin = points.min(0)
     keys = np.floor((points - origin) / size).astype(np.int64)
-    _, cell, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    cell = cell.ravel()
-    sums = np.zeros((len(counts), points.shape[1]))
-    if relative:
-        np.add.at(sums, cell, points - origin)
-        return sums / counts[:, None] + origin, cell, counts
-    np.add.at(sums, cell, points)
-    return sums / counts[:, None], cell, counts
+    _, cell, counts = unique_rows(keys)
+    rel = points - origin if relative else points
+    sums = np.column_stack([np.bincount(cell, rel[:, k], len(counts)) for k in range(points.shape[1])])
+    return sums / counts[:, None] + (origin if relative else 0.0), cell, counts
+
+
+def unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``np.unique(a, axis=0, return_inverse=True, return_counts=True)`` (the same rows in the same
+    lexicographic order), by one ``lexsort`` of the columns: several times faster than
+    ``np.unique``'s sort of rows as structured records."""
+    a = np.asarray(a)
+    if len(a) == 0:
+        return a.copy(), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order = np.lexsort(a.T[::-1])
+    s = a[order]
+    new = np.ones(len(a), bool)
+    new[1:] = np.any(s[1:] != s[:-1], axis=1)
+    inverse = np.empty(len(a), np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return s[new], inverse, np.diff(np.append(np.flatnonzero(new), len(a)))
 
 
 def pca_frame(points: np.ndarray, centre: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,11 +140,9 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     if n < 3:
         return empty
     a, d = xy[:-1], np.diff(xy, axis=0)
-    half = np.linalg.norm(d, axis=1).max() / 2
-    pairs = cKDTree(a + d / 2).query_pairs(2 * half + 1e-9, output_type="ndarray")
+    pairs = _near_segments(a + d / 2, np.linalg.norm(d, axis=1) / 2)
     if len(pairs) == 0:
         return empty
-    pairs = np.sort(pairs, axis=1)
     i, j = pairs[:, 0], pairs[:, 1]
     ends_meet = closed or bool(np.array_equal(xy[0], xy[-1]))  # the first and last segments share a vertex
     apart = (j - i > 1) & ~(ends_meet & (i == 0) & (j == n - 1))
@@ -147,6 +158,25 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     order = np.lexsort((j[hit], i[hit]))
     i, j, t, u = i[hit][order], j[hit][order], t[hit][order], u[hit][order]
     return np.column_stack([i, j]), a[i] + t[:, None] * r[hit][order], t, u
+
+
+def _near_segments(mid: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Index pairs ``(i, j)``, ``i < j``, of segments (midpoints ``mid``, half-lengths ``half``)
+    that may touch: midpoints within the sum of their half-lengths.  The common, short segments
+    are paired by one radius query; the few long ones (above twice the median: an axis's
+    extension over a sparse stretch) each by their own, so one long segment does not widen
+    every query."""
+    cap = 2 * float(np.median(half))
+    long = np.flatnonzero(half > cap)
+    short = np.flatnonzero(half <= cap)
+    tree = cKDTree(mid)
+    found = [short[cKDTree(mid[short]).query_pairs(2 * cap + 1e-9, output_type="ndarray")].reshape(-1, 2)]
+    for i, ball in zip(long, tree.query_ball_point(mid[long], half[long] + half.max() + 1e-9)):
+        ball = np.asarray(ball, np.int64)
+        ball = ball[(ball != i) & (np.linalg.norm(mid[ball] - mid[i], axis=1) <= half[ball] + half[i] + 1e-9)]
+        found.append(np.column_stack([np.full(len(ball), i), ball]))
+    pairs = np.sort(np.concatenate(found), axis=1)
+    return np.unique(pairs, axis=0) if len(pairs) else pairs
 
 
 def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
@@ -171,14 +201,34 @@ def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
         ik, jk = pairs[k]
         cross = line[ik] + t[k] * (ring[ik + 1] - line[ik])
         cross[:2] = at[k]
-        if inner[k] <= other[k]:  # cut out the stretch between the two visits
-            line = np.vstack([line[: ik + 1], cross[None], line[jk + 1 :]])
+        if inner[k] <= other[k]:  # cut out the stretch between the two visits, and every other such
+            line = _cut_inner(line, ring, pairs, at, t, np.flatnonzero(inner <= other), np.minimum(inner, other))
         elif closed:  # the other way round is the loop: keep the stretch between the visits
             line = np.vstack([cross[None], line[ik + 1 : jk + 1]])
         else:  # the ends ran past each other: drop the tails, keep the loop from crossing to crossing
             line = np.vstack([cross[None], line[ik + 1 : jk + 1], cross[None]])
         line = distinct_vertices(line, closed)
     return line
+
+
+def _cut_inner(line, ring, pairs, at, t, inner, length) -> np.ndarray:
+    """``line`` with the stretches between the two visits of crossings ``inner`` cut out, in one
+    pass: the shortest loop first, then each next-shortest whose segments lie wholly outside the
+    stretches already cut (the crossings of a tangled axis are mostly small disjoint loops, and
+    cutting one leaves the others' segments as they were)."""
+    taken: list[int] = []
+    for k in inner[np.argsort(length[inner], kind="stable")]:
+        i, j = pairs[k]
+        if all(i > pairs[c, 1] or j < pairs[c, 0] for c in taken):
+            taken.append(int(k))
+    parts, last = [], 0
+    for k in sorted(taken, key=lambda c: pairs[c, 0]):
+        i, j = pairs[k]
+        cross = line[i] + t[k] * (ring[i + 1] - line[i])
+        cross[:2] = at[k]
+        parts += [line[last : i + 1], cross[None]]
+        last = j + 1
+    return np.vstack([*parts, line[last:]])
 
 
 def trim_hooks(line: np.ndarray, end_m: float = 1.0, body_m: float = 2.0, max_turn_deg: float = 60.0) -> np.ndarray:
