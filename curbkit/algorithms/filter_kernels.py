@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.spatial import cKDTree
 
 __all__ = [
     "cell_grid",
@@ -212,8 +211,9 @@ def polyline_distances(points: np.ndarray, line: np.ndarray, block: int = 16) ->
     lo, hi = np.minimum(v[:-1], v[1:]), np.maximum(v[:-1], v[1:])
     starts = np.arange(0, len(lo), block)
     blo, bhi = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
-    seed = cKDTree(v).query(p)[0] ** 2  # the nearest vertex: an upper bound that prunes from the start
-    return _polyline_distances(p, v, lo, hi, blo, bhi, block, seed)
+    # points in grid order: each starts from its predecessor's nearest segment, a tight bound
+    order = cell_grid(p[:, :2], 1.0)[0] if len(p) else np.zeros(0, np.int64)
+    return _polyline_distances(p, v, lo, hi, blo, bhi, block, order)
 
 
 @njit(cache=True, nogil=True)
@@ -230,31 +230,39 @@ def _box_gap2(x, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _polyline_distances(p, v, lo, hi, blo, bhi, block, seed):  # pragma: no cover - compiled
-    """Per point, the best over the segments, skipping each block of ``block`` segments, then
-    each segment, whose bounding box is already farther than the best so far (``seed``: squared
-    distances to the nearest vertex)."""
-    d, m = p.shape[1], len(v) - 1
+def _segment_d2(x, v, s):  # pragma: no cover - compiled
+    """Squared distance from point ``x`` to segment ``s`` of polyline ``v``."""
+    ab, ap = 0.0, 0.0
+    for k in range(len(x)):
+        ab += (v[s + 1, k] - v[s, k]) ** 2
+        ap += (x[k] - v[s, k]) * (v[s + 1, k] - v[s, k])
+    t = min(max(ap / max(ab, 1e-12), 0.0), 1.0)
+    dd = 0.0
+    for k in range(len(x)):
+        e = x[k] - (v[s, k] + t * (v[s + 1, k] - v[s, k]))
+        dd += e * e
+    return dd
+
+
+@njit(cache=True, nogil=True)
+def _polyline_distances(p, v, lo, hi, blo, bhi, block, order):  # pragma: no cover - compiled
+    """Per point (visited in ``order``), the best over the segments, skipping each block of
+    ``block`` segments, then each segment, whose bounding box is already farther than the best so
+    far (which starts at the previous point's nearest segment)."""
+    m = len(v) - 1
     out = np.empty(len(p))
-    for i in range(len(p)):
-        best = seed[i]
+    last = 0
+    for i in order:
         x = p[i]
+        best = _segment_d2(x, v, last)
         for bi in range(len(blo)):
             if _box_gap2(x, blo[bi], bhi[bi]) >= best:
                 continue
             for s in range(bi * block, min((bi + 1) * block, m)):
                 if _box_gap2(x, lo[s], hi[s]) >= best:
                     continue
-                ab, ap = 0.0, 0.0
-                for k in range(d):
-                    ab += (v[s + 1, k] - v[s, k]) ** 2
-                    ap += (x[k] - v[s, k]) * (v[s + 1, k] - v[s, k])
-                t = min(max(ap / max(ab, 1e-12), 0.0), 1.0)
-                dd = 0.0
-                for k in range(d):
-                    e = x[k] - (v[s, k] + t * (v[s + 1, k] - v[s, k]))
-                    dd += e * e
+                dd = _segment_d2(x, v, s)
                 if dd < best:
-                    best = dd
+                    best, last = dd, s
         out[i] = np.sqrt(best)
     return out

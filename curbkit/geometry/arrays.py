@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["group_rows", "counting_order", "csr_neighbours"]
+__all__ = ["group_rows", "counting_order", "csr_neighbours", "overlapping_boxes"]
 
 
 def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
@@ -51,3 +51,31 @@ def csr_neighbours(pairs, n):  # pragma: no cover - compiled
         nbr[fill[b]] = a
         fill[b] += 1
     return start, nbr
+
+
+@njit(cache=True, nogil=True)
+def overlapping_boxes(lo, hi):  # pragma: no cover - compiled
+    """Index pairs ``(i, j)``, ``i < j``, of the axis-aligned boxes ``[lo[i], hi[i]]`` (N, 2) that
+    overlap or touch: sort by the boxes' left edges and sweep, each box meeting only those that
+    start before it ends (O(N log N + pairs))."""
+    order = np.argsort(lo[:, 0])
+    n = len(order)
+    counts = 0
+    for pass_ in range(2):
+        if pass_ == 1:
+            pairs = np.empty((counts, 2), np.int64)
+            counts = 0
+        for a in range(n):
+            i = order[a]
+            for b in range(a + 1, n):
+                j = order[b]
+                if lo[j, 0] > hi[i, 0]:
+                    break
+                if lo[j, 1] <= hi[i, 1] and lo[i, 1] <= hi[j, 1]:
+                    if pass_ == 1:
+                        pairs[counts, 0] = min(i, j)
+                        pairs[counts, 1] = max(i, j)
+                    counts += 1
+    if n == 0:
+        return np.zeros((0, 2), np.int64)
+    return pairs

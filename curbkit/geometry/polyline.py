@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import cKDTree
+
+from curbkit.geometry.arrays import overlapping_boxes
 
 __all__ = [
     "voxel_grid",
@@ -129,8 +130,9 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     """Where a polyline crosses itself in the ground plane: segment pairs ``(i, j)``, ``i < j``, not
     neighbours (segment ``k`` runs from vertex ``k`` to ``k + 1``; a closed line's last segment
     returns to vertex 0), their crossing points (K, 2) and the positions on segments ``i`` and
-    ``j`` (K,), 0..1.  Candidate pairs come from a k-d tree over the segments' midpoints, so the
-    cost grows with the number of vertices, not its square.  Give the line without repeated
+    ``j`` (K,), 0..1.  Candidate pairs are the segments whose bounding boxes overlap (a sweep
+    over the boxes sorted by their left edges), so the cost grows with the number of vertices,
+    not its square, and one long segment does not widen every search.  Give the line without repeated
     vertices (:func:`remove_loops` removes them)."""
     xy = np.asarray(line, dtype=np.float64)[:, :2]
     if closed and len(xy) > 2:
@@ -140,7 +142,7 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     if n < 3:
         return empty
     a, d = xy[:-1], np.diff(xy, axis=0)
-    pairs = _near_segments(a + d / 2, np.linalg.norm(d, axis=1) / 2)
+    pairs = overlapping_boxes(np.minimum(xy[:-1], xy[1:]), np.maximum(xy[:-1], xy[1:]))
     if len(pairs) == 0:
         return empty
     i, j = pairs[:, 0], pairs[:, 1]
@@ -158,25 +160,6 @@ def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, 
     order = np.lexsort((j[hit], i[hit]))
     i, j, t, u = i[hit][order], j[hit][order], t[hit][order], u[hit][order]
     return np.column_stack([i, j]), a[i] + t[:, None] * r[hit][order], t, u
-
-
-def _near_segments(mid: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Index pairs ``(i, j)``, ``i < j``, of segments (midpoints ``mid``, half-lengths ``half``)
-    that may touch: midpoints within the sum of their half-lengths.  The common, short segments
-    are paired by one radius query; the few long ones (above twice the median: an axis's
-    extension over a sparse stretch) each by their own, so one long segment does not widen
-    every query."""
-    cap = 2 * float(np.median(half))
-    long = np.flatnonzero(half > cap)
-    short = np.flatnonzero(half <= cap)
-    tree = cKDTree(mid)
-    found = [short[cKDTree(mid[short]).query_pairs(2 * cap + 1e-9, output_type="ndarray")].reshape(-1, 2)]
-    for i, ball in zip(long, tree.query_ball_point(mid[long], half[long] + half.max() + 1e-9)):
-        ball = np.asarray(ball, np.int64)
-        ball = ball[(ball != i) & (np.linalg.norm(mid[ball] - mid[i], axis=1) <= half[ball] + half[i] + 1e-9)]
-        found.append(np.column_stack([np.full(len(ball), i), ball]))
-    pairs = np.sort(np.concatenate(found), axis=1)
-    return np.unique(pairs, axis=0) if len(pairs) else pairs
 
 
 def remove_loops(line: np.ndarray, closed: bool = False) -> np.ndarray:
