@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from curbkit.algorithms.filter_kernels import ball_csr, polyline_distances, step_split, step_windows
+from curbkit.algorithms.filter_kernels import step_split, step_windows
 from curbkit.algorithms.filtering import RansacParams, _ransac_consensus, circumspheres, ransac_filter
+from curbkit.geometry.nearest import SegmentIndex, ball_csr, polyline_distances
 from curbkit.geometry.polyline import unique_rows, voxel_grid
 
 
@@ -134,3 +135,28 @@ def test_circumcircles_of_triangles():
     assert np.isinf(r[0]) and np.isnan(cc[0]).all()
     d = np.linalg.norm(tri[1:] - cc[1:, None], axis=2)
     np.testing.assert_allclose(d, np.repeat(r[1:, None], 3, 1), rtol=1e-9)
+
+
+def test_segment_index_finds_the_nearest_curb_and_its_height():
+    from curbkit.algorithms.ground_truth import CurbIndex
+    from curbkit.io.hdmap import CurbLine
+
+    rng = np.random.default_rng(7)
+    curbs = []
+    for i in range(30):
+        xy = np.cumsum(rng.normal(0, 1, (60, 2)), 0) + rng.uniform(-40, 40, 2)
+        curbs.append(CurbLine(f"c{i}", np.column_stack([xy, rng.normal(0, 0.1, 60)]) + [650_000.0, 6_565_000.0, 30.0]))
+    on = np.concatenate([c.points_utm for c in curbs])
+    pts = on + rng.normal(0, 2, on.shape)
+    want = np.stack([_segment_distances(pts, c.points_utm) for c in curbs], 1)
+    d, curb, _ = CurbIndex(curbs).nearest(pts)
+    np.testing.assert_allclose(d, want.min(1), atol=1e-9)
+    assert np.mean(curb == want.argmin(1)) > 0.999  # ties only where two curbs are equally near
+    flat = np.stack([_segment_distances(pts[:, :2], c.points_utm[:, :2]) for c in curbs], 1)
+    np.testing.assert_allclose(CurbIndex(curbs, ground_plane=True).query(pts)[0], flat.min(1), atol=1e-9)
+    above = on + [0.0, 0.0, 5.0]  # straight above a vertex: the ground-plane foot is the vertex
+    d0, _, z = CurbIndex(curbs, ground_plane=True).nearest(above)
+    np.testing.assert_allclose(d0, 0.0, atol=1e-9)
+    np.testing.assert_allclose(z, on[:, 2], atol=1e-9)
+    with pytest.raises(ValueError, match="points: expected"):
+        SegmentIndex(np.zeros((3, 2)), np.ones((3, 2))).query(np.zeros((4, 3)))

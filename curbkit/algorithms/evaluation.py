@@ -46,7 +46,8 @@ Definitions (distances in metres, in the ground plane's UTM coordinates, 3D unle
   medial axes, the RANSAC polynomials, the clusters' principal paths without a filter) sampled
   every 0.1 m: the map a user exports (``curbs.geojson``), not the points behind it.
 
-Nearest-neighbour queries use ``scipy.spatial.cKDTree`` (``workers=-1``); point-to-polyline
+Nearest-neighbour queries use ``scipy.spatial.cKDTree`` (one thread: the pipeline runs its
+branches in parallel processes, and a thread pool per small query cost more than the query); point-to-polyline
 distances are exact (:class:`curbkit.algorithms.ground_truth.CurbIndex`).
 """
 
@@ -142,7 +143,7 @@ def nn_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if len(a) == 0:
         return np.zeros(0)
     origin = b.mean(0)
-    return cKDTree(b - origin).query(a - origin, workers=-1)[0]
+    return cKDTree(b - origin).query(a - origin)[0]
 
 
 def chamfer(detections: np.ndarray, truth: np.ndarray) -> float:
@@ -211,19 +212,19 @@ def assign_automatic(
             mine = np.flatnonzero(seg_of == g)
             truth = samples[mine]
             t_tree = cKDTree(truth)
-            d_p, j = t_tree.query(p, workers=-1)
-            d_e, j = (d_p, j) if extent_points is None else t_tree.query(ext, workers=-1)
-            # the cluster's extent along each of the line's segments
-            span = {}
-            for sg, o in zip(raw[mine[j[d_e <= window_m]]], order[mine[j[d_e <= window_m]]]):
-                lo, hi = span.get(sg, (o, o))
-                span[sg] = (min(lo, o), max(hi, o))
-            if not span:
+            d_p, j = t_tree.query(p)
+            d_e, j = (d_p, j) if extent_points is None else t_tree.query(ext)
+            # the cluster's extent along each of the line's segments: per map segment, the first
+            # and the last sample nearest to a point of it
+            hit = mine[j[d_e <= window_m]]
+            if not len(hit):
                 continue
             seg_m, ord_m = raw[mine], order[mine]
-            within = np.zeros(len(mine), bool)
-            for sg, (lo, hi) in span.items():
-                within |= (seg_m == sg) & (ord_m >= lo) & (ord_m <= hi)
+            lo = np.full(len(curbs), np.iinfo(np.int64).max)
+            hi = np.full(len(curbs), -1)
+            np.minimum.at(lo, raw[hit], order[hit])
+            np.maximum.at(hi, raw[hit], order[hit])
+            within = (ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])
             d_t = nn_distances(truth[within], p)
             local = (d_t if extent_points is None else nn_distances(truth[within], ext)) <= window_m
             if not local.any():

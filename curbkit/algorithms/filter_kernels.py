@@ -1,12 +1,11 @@
-"""The Delaunay filter's per-vertex passes, compiled (numba): the neighbourhoods of an axis's
-vertices, the centring shift, the step split and the curb top's height, and exact distances
-from points to a polyline.
+"""The Delaunay filter's per-vertex passes, compiled (numba): the centring shift, the step split
+and the curb top's height, over the neighbourhoods of an axis's vertices
+(:func:`curbkit.geometry.nearest.ball_csr`).
 
 The filter used to run these as Python loops over the axis's vertices, one ``cKDTree``
 ball query, one median or least-squares split per vertex (394 ms per 10k points of a
 constructed curb before issue 19, 1.4 s after its pieces and step line landed).  Here each is
-one pass over a grid of the points (cells as wide as the search radius: a vertex's
-neighbours lie in its cell and the 8 around it), so no Python list of neighbours is ever
+one pass over the neighbourhoods as one CSR array, so no Python list of neighbours is ever
 built.  The arithmetic is the same as the loops' (the same medians, linear-interpolation
 quantiles and prefix-sum split), so results agree with them to rounding (tested in
 ``tests/test_filters.py``).
@@ -17,63 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = [
-    "cell_grid",
-    "ball_csr",
-    "center_shifts",
-    "step_windows",
-    "step_split",
-    "top_heights",
-    "polyline_distances",
-]
-
-
-def cell_grid(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
-    """Points ``xy`` (N, 2) binned into square cells of ``cell`` metres: (order, start, lo, nx,
-    ny), the points of cell (i, j) being ``order[start[i * ny + j]:start[i * ny + j + 1]]``."""
-    xy = np.ascontiguousarray(xy, dtype=np.float64)
-    lo = xy.min(0) if len(xy) else np.zeros(2)
-    ij = np.floor((xy - lo) / cell).astype(np.int64)
-    nx, ny = (ij.max(0) + 1) if len(xy) else (1, 1)
-    key = ij[:, 0] * ny + ij[:, 1]
-    order = np.argsort(key, kind="stable")
-    start = np.searchsorted(key[order], np.arange(nx * ny + 1))
-    return order, start, lo, int(nx), int(ny)
-
-
-def ball_csr(queries: np.ndarray, xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(indptr, indices): the points of ``xy`` within ``radius`` (ground plane) of each query,
-    query ``i``'s at ``indices[indptr[i]:indptr[i + 1]]`` (in cell order, not sorted)."""
-    order, start, lo, nx, ny = cell_grid(xy, radius)
-    q = np.ascontiguousarray(queries[:, :2], dtype=np.float64)
-    return _ball_csr(q, np.ascontiguousarray(xy[:, :2], dtype=np.float64), order, start, lo, nx, ny, radius)
-
-
-@njit(cache=True, nogil=True)
-def _ball_csr(q, xy, order, start, lo, nx, ny, r):  # pragma: no cover - compiled
-    counts = np.zeros(len(q) + 1, np.int64)
-    for pass_ in range(2):
-        if pass_ == 1:
-            for i in range(len(q)):
-                counts[i + 1] += counts[i]
-            indices = np.empty(counts[-1], np.int64)
-            fill = counts[:-1].copy()
-        for i in range(len(q)):
-            ci = int(np.floor((q[i, 0] - lo[0]) / r))
-            cj = int(np.floor((q[i, 1] - lo[1]) / r))
-            for a in range(max(ci - 1, 0), min(ci + 2, nx)):
-                for b in range(max(cj - 1, 0), min(cj + 2, ny)):
-                    c = a * ny + b
-                    for k in range(start[c], start[c + 1]):
-                        j = order[k]
-                        dx, dy = xy[j, 0] - q[i, 0], xy[j, 1] - q[i, 1]
-                        if dx * dx + dy * dy <= r * r:
-                            if pass_ == 0:
-                                counts[i + 1] += 1
-                            else:
-                                indices[fill[i]] = j
-                                fill[i] += 1
-    return counts, indices
+__all__ = ["center_shifts", "step_windows", "step_split", "top_heights"]
 
 
 @njit(cache=True, nogil=True)
@@ -200,69 +143,3 @@ def top_heights(wstart, lat, z, shift, gap_m):  # pragma: no cover - compiled
         else:
             top[i] = max(np.median(before), np.median(behind))
     return top
-
-
-def polyline_distances(points: np.ndarray, line: np.ndarray, block: int = 16) -> np.ndarray:
-    """Exact distance from every point (N, d) to the polyline ``line`` (M, d), d = 2 or 3."""
-    p = np.ascontiguousarray(points, dtype=np.float64)
-    v = np.ascontiguousarray(line, dtype=np.float64)
-    if len(v) == 1:
-        return np.linalg.norm(p - v[0], axis=1)
-    lo, hi = np.minimum(v[:-1], v[1:]), np.maximum(v[:-1], v[1:])
-    starts = np.arange(0, len(lo), block)
-    blo, bhi = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
-    # points in grid order: each starts from its predecessor's nearest segment, a tight bound
-    order = cell_grid(p[:, :2], 1.0)[0] if len(p) else np.zeros(0, np.int64)
-    return _polyline_distances(p, v, lo, hi, blo, bhi, block, order)
-
-
-@njit(cache=True, nogil=True)
-def _box_gap2(x, lo, hi):  # pragma: no cover - compiled
-    """Squared distance from point ``x`` to the box [lo, hi]."""
-    g = 0.0
-    for k in range(len(x)):
-        e = lo[k] - x[k]
-        if e < 0:
-            e = x[k] - hi[k]
-        if e > 0:
-            g += e * e
-    return g
-
-
-@njit(cache=True, nogil=True)
-def _segment_d2(x, v, s):  # pragma: no cover - compiled
-    """Squared distance from point ``x`` to segment ``s`` of polyline ``v``."""
-    ab, ap = 0.0, 0.0
-    for k in range(len(x)):
-        ab += (v[s + 1, k] - v[s, k]) ** 2
-        ap += (x[k] - v[s, k]) * (v[s + 1, k] - v[s, k])
-    t = min(max(ap / max(ab, 1e-12), 0.0), 1.0)
-    dd = 0.0
-    for k in range(len(x)):
-        e = x[k] - (v[s, k] + t * (v[s + 1, k] - v[s, k]))
-        dd += e * e
-    return dd
-
-
-@njit(cache=True, nogil=True)
-def _polyline_distances(p, v, lo, hi, blo, bhi, block, order):  # pragma: no cover - compiled
-    """Per point (visited in ``order``), the best over the segments, skipping each block of
-    ``block`` segments, then each segment, whose bounding box is already farther than the best so
-    far (which starts at the previous point's nearest segment)."""
-    m = len(v) - 1
-    out = np.empty(len(p))
-    last = 0
-    for i in order:
-        x = p[i]
-        best = _segment_d2(x, v, last)
-        for bi in range(len(blo)):
-            if _box_gap2(x, blo[bi], bhi[bi]) >= best:
-                continue
-            for s in range(bi * block, min((bi + 1) * block, m)):
-                if _box_gap2(x, lo[s], hi[s]) >= best:
-                    continue
-                dd = _segment_d2(x, v, s)
-                if dd < best:
-                    best, last = dd, s
-        out[i] = np.sqrt(best)
-    return out

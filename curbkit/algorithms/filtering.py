@@ -147,16 +147,10 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from curbkit.algorithms.filter_kernels import (
-    ball_csr,
-    center_shifts,
-    polyline_distances,
-    step_split,
-    step_windows,
-    top_heights,
-)
+from curbkit.algorithms.filter_kernels import center_shifts, step_split, step_windows, top_heights
 from curbkit.config import ConfigError, check_ranges
 from curbkit.errors import CurbkitError
+from curbkit.geometry.nearest import ball_csr, polyline_distances
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,

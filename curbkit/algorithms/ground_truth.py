@@ -1,11 +1,7 @@
 """Distances between detected points and HD-map curb polylines.
 
-Exact point-to-polyline distances.  Every segment is sampled at most ``step`` apart, both
-ends included, and a KD-tree over the samples proposes segments: the segment holding the true
-nearest point (at distance d) has a sample within ``d + step / 2``, and the nearest sample is
-at r0 >= d, so every segment with a sample within ``r0 + step / 2`` is a candidate.  The k
-nearest samples are taken; a point whose k-th sample is still inside that radius is
-re-queried with all samples in the ball.  Distances to the candidate segments are exact.
+Exact point-to-polyline distances (:class:`curbkit.geometry.nearest.SegmentIndex`: every
+segment whose bounding box could hold a nearer point is checked).
 """
 
 from __future__ import annotations
@@ -18,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from curbkit.algorithms.association import pixels, project
 from curbkit.classes import CURB
+from curbkit.geometry.nearest import SegmentIndex
 from curbkit.geometry.polyline import segment_lengths
 from curbkit.geometry.transforms import invert, transform_points
 from curbkit.io.hdmap import CurbLine
@@ -43,64 +40,31 @@ class CurbIndex:
     in the ground plane (x, y), the nearest point's height still from the polyline."""
 
     curbs: list[CurbLine]
-    step: float = 0.25
     ground_plane: bool = False
 
     def __post_init__(self) -> None:
         a = np.concatenate([c.points_utm[:-1] for c in self.curbs])
         b = np.concatenate([c.points_utm[1:] for c in self.curbs])
         self._z, self._dz = a[:, 2].copy(), b[:, 2] - a[:, 2]
+        self._origin = a.mean(0)  # queries relative to the map's middle: UTM-sized numbers lose bits
         if self.ground_plane:
-            a, b = a * [1, 1, 0], b * [1, 1, 0]
-        self._a, self._ab = a, b - a
+            a, b, self._origin = a[:, :2], b[:, :2], self._origin[:2]
+        self._index = SegmentIndex(a - self._origin, b - self._origin)
         self._seg_curb = np.concatenate([np.full(len(c.points_utm) - 1, i) for i, c in enumerate(self.curbs)])
-        lengths = np.linalg.norm(self._ab, axis=1)
-        reps = np.maximum(1, np.ceil(lengths / self.step).astype(int)) + 1  # both ends of every segment
-        seg = np.repeat(np.arange(len(a)), reps)
-        frac = (np.arange(len(seg)) - np.repeat(np.cumsum(reps) - reps, reps)) / np.repeat(reps - 1, reps)
-        self._sample_seg = seg
-        self._tree = cKDTree(a[seg] + frac[:, None] * self._ab[seg])
-        self._origin = a.mean(0)
 
-    def query(self, points: np.ndarray, k: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (m) from each point to the nearest curb and that curb's index."""
-        d, c, _ = self.nearest(points, k)
+        d, c, _ = self.nearest(points)
         return d, c
 
-    def nearest(self, points: np.ndarray, k: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (m) from each point to the nearest curb, that curb's index, and the height of
         the nearest point on it."""
         points = np.asarray(points, dtype=np.float64)
         if len(points) == 0:
             return np.zeros(0), np.zeros(0, int), np.zeros(0)
-        if self.ground_plane:
-            points = points * [1, 1, 0]
-        k = min(k, len(self._sample_seg))
-        dist, nn = self._tree.query(points, k=k)
-        dist, nn = dist.reshape(len(points), -1), nn.reshape(len(points), -1)
-        d, c, z = self._exact(points, self._sample_seg[nn])
-        unsure = np.flatnonzero(dist[:, -1] <= dist[:, 0] + self.step / 2)
-        if len(unsure) and k < len(self._sample_seg):  # points far from every curb: a wider net first
-            k2 = min(64, len(self._sample_seg))
-            dist2, nn2 = self._tree.query(points[unsure], k=k2)
-            dist2, nn2 = dist2.reshape(len(unsure), -1), nn2.reshape(len(unsure), -1)
-            d[unsure], c[unsure], z[unsure] = self._exact(points[unsure], self._sample_seg[nn2])
-            unsure = unsure[dist2[:, -1] <= dist2[:, 0] + self.step / 2] if k2 < len(self._sample_seg) else unsure[:0]
-        for i in unsure:  # rare: more candidate segments than 64 samples
-            ball = self._tree.query_ball_point(points[i], dist[i, 0] + self.step / 2 + 1e-9)
-            di, ci, zi = self._exact(points[i : i + 1], self._sample_seg[np.asarray(ball)][None])
-            d[i], c[i], z[i] = di[0], ci[0], zi[0]
-        return d, c, z
-
-    def _exact(self, points: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, ab = self._a[seg], self._ab[seg]
-        ap = points[:, None, :] - a
-        t = np.clip(np.einsum("nki,nki->nk", ap, ab) / np.maximum(np.einsum("nki,nki->nk", ab, ab), 1e-12), 0, 1)
-        d = np.linalg.norm(ap - t[..., None] * ab, axis=2)
-        j = np.argmin(d, axis=1)
-        rows = np.arange(len(points))
-        best, tb = seg[rows, j], t[rows, j]
-        return d[rows, j], self._seg_curb[best], self._z[best] + tb * self._dz[best]
+        d, seg, t = self._index.query(points[:, : len(self._origin)] - self._origin)
+        return d, self._seg_curb[seg], self._z[seg] + t * self._dz[seg]
 
 
 def fraction_within(distances: np.ndarray, tol: float) -> float:

@@ -1,0 +1,171 @@
+"""Neighbourhood and nearest-segment queries, compiled (numba).
+
+* :func:`cell_grid` / :func:`ball_csr`: the points within a radius of each query, from a grid of
+  cells as wide as the radius (a query's neighbours lie in its cell and the 8 around it), as
+  one CSR array: no Python list per query, as ``cKDTree.query_ball_point`` returns.
+* :class:`SegmentIndex`: the exact nearest segment of a set of segments (an HD map's curbs, a
+  filter's axis) for every query point.  Consecutive segments are grouped in blocks of 16 and
+  blocks in super-blocks of 16, each with its bounding box; a query visits a box only while
+  the box is nearer than the best segment so far, which starts at the previous query's nearest
+  segment (queries run in grid order, so neighbours follow each other).  This replaced a k-d
+  tree over segment samples with exact re-checks (``CurbIndex`` before issue 19), which spent
+  most of the evaluation stage's time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["cell_grid", "grid_order", "ball_csr", "SegmentIndex", "polyline_distances"]
+
+
+def cell_grid(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """Points ``xy`` (N, 2) binned into square cells of ``cell`` metres: (order, start, lo, nx,
+    ny), the points of cell (i, j) being ``order[start[i * ny + j]:start[i * ny + j + 1]]``."""
+    xy = np.ascontiguousarray(xy[:, :2], dtype=np.float64)
+    lo = xy.min(0) if len(xy) else np.zeros(2)
+    ij = np.floor((xy - lo) / cell).astype(np.int64)
+    nx, ny = (ij.max(0) + 1) if len(xy) else (1, 1)
+    key = ij[:, 0] * ny + ij[:, 1]
+    order = np.argsort(key, kind="stable")
+    start = np.searchsorted(key[order], np.arange(nx * ny + 1))
+    return order, start, lo, int(nx), int(ny)
+
+
+def grid_order(xy: np.ndarray, cell: float = 1.0) -> np.ndarray:
+    """The points' indices ordered cell by cell (``cell`` metres, row-major): near points near in
+    the order."""
+    xy = np.asarray(xy, dtype=np.float64)[:, :2]
+    if len(xy) == 0:
+        return np.zeros(0, np.int64)
+    ij = np.floor((xy - xy.min(0)) / cell).astype(np.int64)
+    return np.argsort(ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1], kind="stable")
+
+
+def ball_csr(queries: np.ndarray, xy: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(indptr, indices): the points of ``xy`` within ``radius`` (ground plane) of each query,
+    query ``i``'s at ``indices[indptr[i]:indptr[i + 1]]`` (in cell order, not sorted)."""
+    order, start, lo, nx, ny = cell_grid(xy, radius)
+    q = np.ascontiguousarray(queries[:, :2], dtype=np.float64)
+    return _ball_csr(q, np.ascontiguousarray(xy[:, :2], dtype=np.float64), order, start, lo, nx, ny, radius)
+
+
+@njit(cache=True, nogil=True)
+def _ball_csr(q, xy, order, start, lo, nx, ny, r):  # pragma: no cover - compiled
+    counts = np.zeros(len(q) + 1, np.int64)
+    indices = np.zeros(0, np.int64)
+    fill = counts[:-1].copy()
+    for pass_ in range(2):
+        if pass_ == 1:
+            for i in range(len(q)):
+                counts[i + 1] += counts[i]
+            indices = np.empty(counts[-1], np.int64)
+            fill = counts[:-1].copy()
+        for i in range(len(q)):
+            ci = int(np.floor((q[i, 0] - lo[0]) / r))
+            cj = int(np.floor((q[i, 1] - lo[1]) / r))
+            for a in range(max(ci - 1, 0), min(ci + 2, nx)):
+                for b in range(max(cj - 1, 0), min(cj + 2, ny)):
+                    c = a * ny + b
+                    for k in range(start[c], start[c + 1]):
+                        j = order[k]
+                        dx, dy = xy[j, 0] - q[i, 0], xy[j, 1] - q[i, 1]
+                        if dx * dx + dy * dy <= r * r:
+                            if pass_ == 0:
+                                counts[i + 1] += 1
+                            else:
+                                indices[fill[i]] = j
+                                fill[i] += 1
+    return counts, indices
+
+
+class SegmentIndex:
+    """Exact nearest-segment queries against segments ``a[k] -> b[k]`` (M, d), d = 2 or 3."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray, block: int = 16) -> None:
+        self.a = np.ascontiguousarray(a, dtype=np.float64)
+        self.b = np.ascontiguousarray(b, dtype=np.float64)
+        if self.a.shape != self.b.shape or self.a.ndim != 2 or len(self.a) == 0:
+            raise ValueError(f"segments: expected two equal (M, d) arrays, M > 0, got {self.a.shape}, {self.b.shape}")
+        self.block = block
+        lo, hi = np.minimum(self.a, self.b), np.maximum(self.a, self.b)
+        starts = np.arange(0, len(lo), block)
+        blo, bhi = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
+        sstarts = np.arange(0, len(blo), block)
+        self._boxes = (lo, hi, blo, bhi, np.minimum.reduceat(blo, sstarts), np.maximum.reduceat(bhi, sstarts))
+
+    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(distance, segment, t) per point: the nearest segment, the distance to it and where its
+        nearest point lies on it (0 at ``a``, 1 at ``b``)."""
+        p = np.ascontiguousarray(points, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != self.a.shape[1]:
+            raise ValueError(f"points: expected (N, {self.a.shape[1]}), got {p.shape}")
+        d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, grid_order(p))
+        return np.sqrt(d2), seg, t
+
+
+def polyline_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Exact distance from every point (N, d) to the polyline ``line`` (M, d), d = 2 or 3."""
+    line = np.asarray(line, dtype=np.float64)
+    if len(line) == 1:
+        return np.linalg.norm(np.asarray(points, dtype=np.float64) - line[0], axis=1)
+    return SegmentIndex(line[:-1], line[1:]).query(points)[0]
+
+
+@njit(cache=True, nogil=True)
+def _box_gap2(x, lo, hi):  # pragma: no cover - compiled
+    """Squared distance from point ``x`` to the box [lo, hi]."""
+    g = 0.0
+    for k in range(len(x)):
+        e = lo[k] - x[k]
+        if e < 0:
+            e = x[k] - hi[k]
+        if e > 0:
+            g += e * e
+    return g
+
+
+@njit(cache=True, nogil=True)
+def _segment_d2(x, a, b, s):  # pragma: no cover - compiled
+    """(squared distance, t) from point ``x`` to segment ``a[s] -> b[s]``."""
+    ab, ap = 0.0, 0.0
+    for k in range(len(x)):
+        ab += (b[s, k] - a[s, k]) ** 2
+        ap += (x[k] - a[s, k]) * (b[s, k] - a[s, k])
+    t = min(max(ap / max(ab, 1e-12), 0.0), 1.0)
+    dd = 0.0
+    for k in range(len(x)):
+        e = x[k] - (a[s, k] + t * (b[s, k] - a[s, k]))
+        dd += e * e
+    return dd, t
+
+
+@njit(cache=True, nogil=True)
+def _nearest(p, a, b, lo, hi, blo, bhi, slo, shi, block, order):  # pragma: no cover - compiled
+    """Per point (visited in ``order``), the nearest segment: super-blocks, blocks and segments
+    whose boxes are farther than the best so far are skipped (ties: the lower segment index)."""
+    m = len(a)
+    d2 = np.empty(len(p))
+    seg = np.empty(len(p), np.int64)
+    tt = np.empty(len(p))
+    last = 0
+    for i in order:
+        x = p[i]
+        best, bt = _segment_d2(x, a, b, last)
+        bs = last
+        for si in range(len(slo)):
+            if _box_gap2(x, slo[si], shi[si]) > best:
+                continue
+            for bi in range(si * block, min((si + 1) * block, len(blo))):
+                if _box_gap2(x, blo[bi], bhi[bi]) > best:
+                    continue
+                for s in range(bi * block, min((bi + 1) * block, m)):
+                    if _box_gap2(x, lo[s], hi[s]) > best:
+                        continue
+                    dd, t = _segment_d2(x, a, b, s)
+                    if dd < best or (dd == best and s < bs):
+                        best, bt, bs = dd, t, s
+        d2[i], seg[i], tt[i] = best, bs, bt
+        last = bs
+    return d2, seg, tt
