@@ -118,3 +118,26 @@ def test_imagenet_weights_that_do_not_fit_get_a_named_error(tmp_path):
     (tmp_path / "junk.pth").write_bytes(b"not a checkpoint")
     with pytest.raises(PretrainedWeightsError, match="junk.pth: not a readable torch checkpoint"):
         load_imagenet_lite0(EfficientNetBackbone(kind="lite0"), tmp_path / "junk.pth")
+
+
+def test_the_cpu_engines_give_the_same_classes():
+    """ONNX Runtime (the CPU default) and PyTorch give the same class images, and the fused
+    upsampling + arg-max is F.interpolate's bilinear upsampling then arg-max."""
+    import numpy as np
+    import torch.nn.functional as F
+
+    from curbkit.segmentation.infer import Segmenter, _upsample_argmax
+
+    torch.manual_seed(0)
+    net = CurbSegNet().eval()
+    images = np.random.default_rng(0).integers(0, 255, (3, 128, 192, 3), dtype=np.uint8)
+    fast = Segmenter(net, (64, 96), device="cpu", batch_size=2)
+    plain = Segmenter(net, (64, 96), device="cpu", batch_size=2, engine="torch")
+    assert fast.engine == "onnxruntime" and plain.engine == "torch"
+    a, b = fast.predict(images), plain.predict(images)
+    assert a.shape == (3, 128, 192) and np.mean(a != b) < 1e-4
+    x = np.random.default_rng(1).normal(0, 1, (2, NUM_CLASSES, 37, 53)).astype(np.float32)
+    want = F.interpolate(torch.from_numpy(x), size=(101, 150), mode="bilinear", align_corners=False).argmax(1)
+    assert np.array_equal(_upsample_argmax(x, 101, 150), want.numpy().astype(np.uint8))
+    with pytest.raises(ValueError, match="engine 'tensorrt'"):
+        Segmenter(net, (64, 96), device="cpu", engine="tensorrt")

@@ -22,7 +22,7 @@ import numpy as np
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.io.drive import CameraImage
 
-__all__ = ["SemanticSource", "Oracle", "DegradedOracle", "Remembered"]
+__all__ = ["SemanticSource", "Oracle", "DegradedOracle", "Remembered", "frame_semantics"]
 
 
 class SemanticSource:
@@ -32,6 +32,10 @@ class SemanticSource:
 
     def __call__(self, image: CameraImage) -> np.ndarray:  # pragma: no cover - interface
         raise TypeError(f"{type(self).__name__} does not implement __call__")
+
+    def frame(self, images: dict[str, CameraImage]) -> dict[str, np.ndarray]:
+        """The class images of one frame's cameras (a network runs them as one batch)."""
+        return {name: self(im) for name, im in images.items()}
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,18 @@ class DegradedOracle(SemanticSource):
         return labels
 
 
+def frame_semantics(source, images: dict[str, CameraImage]) -> dict[str, np.ndarray]:
+    """One frame's class images from ``source``: a :class:`SemanticSource` (batched where it can)
+    or any callable ``source(image) -> class image``."""
+    if isinstance(source, SemanticSource):
+        return source.frame(images)
+    return {name: source(im) for name, im in images.items()}
+
+
+def _digest(image: np.ndarray) -> bytes:
+    return hashlib.blake2b(np.ascontiguousarray(image).data, digest_size=16).digest()
+
+
 class Remembered(SemanticSource):
     """A semantic source that remembers what it computed: label images kept PNG-compressed in memory
     (about 20 KB each), keyed by a digest of the image's pixels, the ``max_images`` most recent.
@@ -93,16 +109,24 @@ class Remembered(SemanticSource):
         return getattr(self.source, "cache_key", None)
 
     def __call__(self, image: CameraImage) -> np.ndarray:
-        key = hashlib.blake2b(np.ascontiguousarray(image.image).data, digest_size=16).digest()
-        if key in self._memo:
-            self._memo.move_to_end(key)
-            self.hits += 1
-            return cv2.imdecode(self._memo[key], cv2.IMREAD_UNCHANGED)
-        labels = self.source(image)
-        self.misses += 1
-        ok, png = cv2.imencode(".png", np.ascontiguousarray(labels, np.uint8))
-        if ok:
-            self._memo[key] = png
-            if len(self._memo) > self.max_images:
-                self._memo.popitem(last=False)
-        return labels
+        return self.frame({"image": image})["image"]
+
+    def frame(self, images: dict[str, CameraImage]) -> dict[str, np.ndarray]:
+        """The remembered class images, and the others from the source in one call (one batch)."""
+        keys = {n: _digest(im.image) for n, im in images.items()}
+        out = {}
+        for name, key in keys.items():
+            if key in self._memo:
+                self._memo.move_to_end(key)
+                self.hits += 1
+                out[name] = cv2.imdecode(self._memo[key], cv2.IMREAD_UNCHANGED)
+        missing = {n: im for n, im in images.items() if n not in out}
+        for name, labels in (frame_semantics(self.source, missing) if missing else {}).items():
+            self.misses += 1
+            ok, png = cv2.imencode(".png", np.ascontiguousarray(labels, np.uint8))
+            if ok:
+                self._memo[keys[name]] = png
+                if len(self._memo) > self.max_images:
+                    self._memo.popitem(last=False)
+            out[name] = labels
+        return {n: out[n] for n in images}

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "make_T",
@@ -28,6 +28,22 @@ __all__ = [
     "rpy_to_matrix",
     "PoseStream",
 ]
+
+
+def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) of rotation vectors (N, 3): ``I + a [v]x + b [v]x^2`` with
+    ``a = sin(t) / t``, ``b = (1 - cos(t)) / t^2`` (their series below 1e-4 rad)."""
+    theta2 = np.einsum("ni,ni->n", rotvec, rotvec)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    x, y, z = rotvec.T
+    K = np.zeros((len(rotvec), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -z, y, -x
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = z, -y, x
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 def make_T(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
@@ -99,7 +115,12 @@ class PoseStream:
             raise ValueError("PoseStream: times must be strictly increasing")
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "T_world_base", T)
-        object.__setattr__(self, "_slerp", Slerp(times, Rotation.from_matrix(T[:, :3, :3])))
+        # slerp as scipy's Slerp computes it: R_i exp(w * log(R_i^T R_{i+1})), here with the
+        # interval rotation vectors computed once and Rodrigues' formula per query (scipy's
+        # Rotation objects cost ~1 ms a call, the per-firing-column motion correction's main cost)
+        rot = Rotation.from_matrix(T[:, :3, :3])
+        object.__setattr__(self, "_R", rot.as_matrix())
+        object.__setattr__(self, "_rotvec", (rot[:-1].inv() * rot[1:]).as_rotvec() if len(T) > 1 else np.zeros((0, 3)))
         object.__setattr__(self, "_gap", np.diff(times) > self.max_gap_s)  # per interval: an outage
 
     def __len__(self) -> int:
@@ -150,7 +171,7 @@ class PoseStream:
         t0, t1 = self.times[idx], self.times[idx + 1]
         w = ((t_arr - t0) / (t1 - t0))[:, None]
         p = (1.0 - w) * self.T_world_base[idx, :3, 3] + w * self.T_world_base[idx + 1, :3, 3]
-        R = self._slerp(t_arr).as_matrix()
+        R = self._R[idx] @ _rodrigues(self._rotvec[idx] * w)
         out = make_T(R, p)
         return out[0] if np.ndim(t) == 0 else out
 

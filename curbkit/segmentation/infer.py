@@ -2,7 +2,8 @@
 
 ``Segmenter.load(checkpoint)`` builds the network from a checkpoint (``weights_only=True``);
 ``segmenter.predict(images)`` resizes a batch to the network's input size (area filter), runs
-it under ``torch.inference_mode()``, upsamples the logits bilinearly back to the images'
+the network (``engine``: ONNX Runtime on the CPU, PyTorch with bfloat16 autocast on CUDA, by
+default), upsamples the logits bilinearly back to the images'
 resolution and takes the arg-max.  A ``Segmenter`` is also a semantic source for the
 association stage (``segmenter(camera_image)``; semantics ``model``).
 """
@@ -16,35 +17,60 @@ import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
+from numba import njit, prange
 from tqdm.auto import tqdm
 
 from curbkit.algorithms.semantics import SemanticSource
 from curbkit.classes import NUM_CLASSES
 from curbkit.io.drive import CameraImage
+from curbkit.segmentation.runtime import OnnxForward
 from curbkit.segmentation.train import _device, _to_tensor, autocast, confusion, load_model, scores
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
 
 
+#: the engines that run the network: PyTorch, or ONNX Runtime (CPU only); "auto" picks ONNX
+#: Runtime on the CPU and PyTorch on CUDA (see :mod:`curbkit.segmentation.runtime`)
+ENGINES = ("auto", "torch", "onnxruntime")
+
+
 class Segmenter(SemanticSource):
     name = "model"
 
-    def __init__(self, model: torch.nn.Module, input_size: tuple[int, int], device=None, batch_size: int = 4):
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        input_size: tuple[int, int],
+        device=None,
+        batch_size: int = 4,
+        engine: str = "auto",
+    ):
         h, w = input_size
         if h % 32 or w % 32:
             raise ValueError(f"Segmenter: input size {h}x{w} must be divisible by 32")
+        if engine not in ENGINES:
+            raise ValueError(f"Segmenter: engine {engine!r}: expected one of {ENGINES}")
         self.device = torch.device(device) if device else _device()
+        if engine == "onnxruntime" and self.device.type != "cpu":
+            raise ValueError(f"Segmenter: engine 'onnxruntime' runs on the CPU, not on {self.device}")
         self.model = model.to(self.device).eval()
         self.input_size = (int(h), int(w))
         self.batch_size = batch_size
+        self.engine = ("onnxruntime" if self.device.type == "cpu" else "torch") if engine == "auto" else engine
+        self._forward = OnnxForward(self.model, self.input_size) if self.engine == "onnxruntime" else self.model
 
     @classmethod
     def load(
-        cls, checkpoint: str | Path, input_size: tuple[int, int] | None = None, device=None, batch_size: int = 4
+        cls,
+        checkpoint: str | Path,
+        input_size: tuple[int, int] | None = None,
+        device=None,
+        batch_size: int = 4,
+        engine: str = "auto",
     ) -> Segmenter:
         model, state = load_model(checkpoint)
         size = input_size or tuple(json.loads(state["train_config"])["image_size"])
-        return cls(model, size, device, batch_size)
+        return cls(model, size, device, batch_size, engine)
 
     def predict(self, images: np.ndarray | list[np.ndarray]) -> np.ndarray:
         """(B, H, W, 3) uint8 RGB -> (B, H, W) uint8 class ids."""
@@ -59,14 +85,70 @@ class Segmenter(SemanticSource):
                 batch = images[i : i + self.batch_size]
                 small = np.stack([cv2.resize(im, (w, h), interpolation=cv2.INTER_AREA) for im in batch])
                 with autocast(self.device):
-                    logits = self.model(_to_tensor(small, self.device)).float()
-                if (h, w) != (H, W):
-                    logits = F.interpolate(logits, size=(H, W), mode="bilinear", align_corners=False)
-                out[i : i + len(batch)] = logits.argmax(1).to(torch.uint8).cpu().numpy()
+                    logits = self._forward(_to_tensor(small, self.device)).float()
+                out[i : i + len(batch)] = _classes(logits, (H, W))
         return out
+
+    def frame(self, images: dict[str, CameraImage]) -> dict[str, np.ndarray]:
+        """The class images of one frame's cameras, as one batch when they share a size."""
+        shapes = {im.image.shape for im in images.values()}
+        if len(shapes) != 1:
+            return super().frame(images)
+        return dict(zip(images, self.predict(np.stack([im.image for im in images.values()]))))
 
     def __call__(self, image: CameraImage) -> np.ndarray:
         return self.predict(image.image[None])[0]
+
+
+def _classes(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+    """(B, H, W) uint8 arg-max classes of (B, C, h, w) logits upsampled bilinearly to ``size``
+    (``align_corners=False``, as ``F.interpolate``).  On the CPU one compiled pass
+    (:func:`_upsample_argmax`) that never holds the (B, C, H, W) upsampled logits: at 640x1024
+    from 320x512 those are 63 MB an image, and writing then reading them took longer than the
+    network's forward pass."""
+    if tuple(logits.shape[2:]) == size:
+        return logits.argmax(1).to(torch.uint8).cpu().numpy()
+    if logits.device.type != "cpu":
+        logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
+        return logits.argmax(1).to(torch.uint8).cpu().numpy()
+    return _upsample_argmax(np.ascontiguousarray(logits.numpy(), dtype=np.float32), size[0], size[1])
+
+
+@njit(cache=True, parallel=True)
+def _upsample_argmax(x, H, W):  # pragma: no cover - compiled
+    """Bilinear upsampling (PyTorch's ``align_corners=False`` source coordinates and weights, in
+    float32) fused with the arg-max over channels (ties to the lower class), row by row."""
+    B, C, h, w = x.shape
+    out = np.empty((B, H, W), np.uint8)
+    sy, sx = np.float32(h / H), np.float32(w / W)
+    x0 = np.empty(W, np.int64)
+    x1 = np.empty(W, np.int64)
+    lx = np.empty(W, np.float32)
+    for X in range(W):
+        src = max((np.float32(X) + np.float32(0.5)) * sx - np.float32(0.5), np.float32(0.0))
+        x0[X] = min(int(src), w - 1)
+        x1[X] = x0[X] + 1 if x0[X] < w - 1 else x0[X]
+        lx[X] = src - np.float32(x0[X])
+    for r in prange(B * H):
+        b, Y = r // H, r % H
+        src = max((np.float32(Y) + np.float32(0.5)) * sy - np.float32(0.5), np.float32(0.0))
+        y0 = min(int(src), h - 1)
+        y1 = y0 + 1 if y0 < h - 1 else y0
+        ly1 = src - np.float32(y0)
+        ly0 = np.float32(1.0) - ly1
+        best = np.full(W, -np.inf, np.float32)
+        arg = np.zeros(W, np.uint8)
+        for c in range(C):
+            top, bot = x[b, c, y0], x[b, c, y1]
+            for X in range(W):
+                lx1 = lx[X]
+                lx0 = np.float32(1.0) - lx1
+                v = ly0 * (lx0 * top[x0[X]] + lx1 * top[x1[X]]) + ly1 * (lx0 * bot[x0[X]] + lx1 * bot[x1[X]])
+                if v > best[X]:
+                    best[X] = v
+                    arg[X] = c
+        out[b, Y] = arg
+    return out
 
 
 def evaluate_on_drive(segmenter: Segmenter, drive, step: int = 1, progress: bool = True) -> dict:

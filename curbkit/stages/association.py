@@ -27,7 +27,7 @@ from curbkit.algorithms.association import (
     fuse_camera_lidar,
     lidar_curbs,
 )
-from curbkit.algorithms.semantics import DegradedOracle, Oracle, Remembered, SemanticSource
+from curbkit.algorithms.semantics import DegradedOracle, Oracle, Remembered, SemanticSource, frame_semantics
 from curbkit.classes import CURB
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.transforms import transform_points
@@ -392,12 +392,12 @@ def _frame_candidates(
     if cfg.semantics == "lidar":
         res, sem = _lidar_association(cloud, cfg), {}
     elif cfg.semantics == "fused":
-        sem = {name: semantics(im) for name, im in frame.images.items()}
+        sem = frame_semantics(semantics, frame.images)
         wide = _camera_association(cloud, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
         found, steps = lidar_curbs(cloud, cfg.range_limit_m, cfg.lidar)
         res = fuse_camera_lidar(wide, found, steps, cfg.radius_px, cfg.fused_confirm_m, cfg.fused_flat_m)
     else:
-        sem = {name: semantics(im) for name, im in frame.images.items()}
+        sem = frame_semantics(semantics, frame.images)
         res = _camera_association(cloud, drive, sem, cfg, frame, events)
     return _frame_artifact(frame, drive, cloud, res, sem, observer)
 
