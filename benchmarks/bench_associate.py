@@ -11,7 +11,12 @@
    (``cv2.setNumThreads(1)``; numpy here is single-threaded), per step and in total, next to
    the time OpenCV's ``projectPoints`` alone takes for the same two projections.
 
-Targets (issue 3): projection >= 5x OpenCV on 250k points; the frame under 50 ms.
+The same frame is timed with the association as it was at git revision ``--against`` (default
+``5b3e9ff``, before the distance transform was cropped and the motion correction compiled; its
+imports resolve to today's package, so today's faster pose interpolation helps it too), and the
+two frames' candidates are compared.
+
+Targets: projection >= 5x OpenCV on 250k points; the frame under 20 ms.
 Results go to ``outputs/benchmarks/associate.json``.
 """
 
@@ -23,9 +28,9 @@ from dataclasses import replace
 
 import cv2
 import numpy as np
-from common import best_of, write_result
+from common import best_of, module_at, write_result
 
-from curbkit.algorithms.association import curb_distance, curb_distance_map, fuse, project, visible
+from curbkit.algorithms import association
 from curbkit.io.drive import LidarSweep
 from curbkit.io.rig import BeamModel, default_rig
 from curbkit.sim.config import load_drive_config
@@ -59,7 +64,7 @@ def bench_projection(repeat: int) -> dict:
     return out
 
 
-def bench_frame(repeat: int) -> dict:
+def bench_frame(repeat: int, previous) -> dict:
     cv2.setNumThreads(1)
     cfg = load_drive_config("ci")
     world = build_world(cfg.route, np.random.default_rng(0))
@@ -88,26 +93,32 @@ def bench_frame(repeat: int) -> dict:
         steps[key] = steps.get(key, 0.0) + time.perf_counter() - start
         return out
 
-    def frame():
-        cloud = timed("fuse + motion correction", lambda: fuse(sweeps, T_bl, names, truth, t))
+    def frame(m=association):
+        cloud = timed("fuse + motion correction", lambda: m.fuse(sweeps, T_bl, names, truth, t))
+        found = []
         for name, cam in rig.cameras.items():
-            uv, rng_m, ok = timed("projection", lambda: project(cloud.points, cam.T_base_sensor, cam.model))
+            uv, rng_m, ok = timed("projection", lambda: m.project(cloud.points, cam.T_base_sensor, cam.model))
             ok &= rng_m <= 12.0
-            vis = timed("z-buffer", lambda: visible(uv, rng_m, ok, (cam.model.height, cam.model.width)))
-            dmap = timed("distance transform", lambda: curb_distance_map(sem[name], radius_px=3.0))
-            d = timed("lookup + select", lambda: curb_distance(uv, vis, dmap))
-            timed("lookup + select", lambda: np.flatnonzero(d <= 3.0))
-        return len(cloud.points)
+            vis = timed("z-buffer", lambda: m.visible(uv, rng_m, ok, (cam.model.height, cam.model.width)))
+            dmap = timed("distance transform", lambda: m.curb_distance_map(sem[name], radius_px=3.0))
+            d = timed("lookup + select", lambda: m.curb_distance(uv, vis, dmap))
+            found.append(timed("lookup + select", lambda: np.flatnonzero(d <= 3.0)))
+        return len(cloud.points), found
 
-    n_points = frame()
-    totals = []
-    for _ in range(repeat):
-        steps.clear()
-        start = time.perf_counter()
-        frame()
-        totals.append((time.perf_counter() - start, dict(steps)))
-    total, per_step = min(totals, key=lambda x: x[0])
-    cloud = fuse(sweeps, T_bl, names, truth, t)
+    def best(m):
+        out = frame(m)
+        totals = []
+        for _ in range(repeat):
+            steps.clear()
+            start = time.perf_counter()
+            frame(m)
+            totals.append((time.perf_counter() - start, dict(steps)))
+        return out, min(totals, key=lambda x: x[0])
+
+    (n_points, found), (total, per_step) = best(association)
+    (_, found_before), (before, _) = best(previous)
+    same = all(np.array_equal(a, b) for a, b in zip(found, found_before))
+    cloud = association.fuse(sweeps, T_bl, names, truth, t)
     ref = sum(
         best_of(
             lambda c=c: cv2.fisheye.projectPoints(
@@ -124,6 +135,9 @@ def bench_frame(repeat: int) -> dict:
     return {
         "points": int(n_points),
         "frame_ms": total * 1e3,
+        "previous_frame_ms": before * 1e3,
+        "speedup_over_previous": before / total,
+        "same_candidates_as_previous": bool(same),
         "steps_ms": {k: v * 1e3 for k, v in per_step.items()},
         "opencv_projectPoints_both_cameras_ms": ref * 1e3,
         "frame_vs_opencv_projection": total / ref,
@@ -133,6 +147,7 @@ def bench_frame(repeat: int) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--against", default="5b3e9ff", help="the git revision of the previous association")
     args = ap.parse_args(argv)
     proj = bench_projection(args.repeat)
     print(f"projection (best of {args.repeat})      curbkit     OpenCV   ratio   max |diff|")
@@ -141,13 +156,15 @@ def main(argv=None) -> dict:
             f"  {n:>9,} points      {r['curbkit_ms']:7.1f} ms {r['opencv_ms']:7.1f} ms  {r['ratio']:5.2f}x   "
             f"{r['max_diff_px']:.1e} px"
         )
-    fr = bench_frame(args.repeat)
+    fr = bench_frame(args.repeat, module_at(args.against, "curbkit/algorithms/association.py"))
     print(f"association of one frame, one core: {fr['points']:,} points (two 64-channel sweeps), two cameras")
     for k, v in fr["steps_ms"].items():
         print(f"  {k:<26} {v:6.1f} ms")
     print(
         f"  {'total':<26} {fr['frame_ms']:6.1f} ms   (OpenCV projectPoints alone for both cameras: "
-        f"{fr['opencv_projectPoints_both_cameras_ms']:.1f} ms)"
+        f"{fr['opencv_projectPoints_both_cameras_ms']:.1f} ms)\n"
+        f"  {'previous (' + args.against + ')':<26} {fr['previous_frame_ms']:6.1f} ms   "
+        f"({fr['speedup_over_previous']:.2f}x; same candidates: {fr['same_candidates_as_previous']})"
     )
     result = {"projection": {str(k): v for k, v in proj.items()}, "frame": fr}
     write_result("associate", result)

@@ -92,7 +92,10 @@ def test_chamfer_transform_decides_like_the_euclidean_one_for_its_radii():
         fast = curb_distance_map(sem, radius_px=r)
         assert ((fast <= r) == (exact <= r)).all(), r
         assert np.abs(fast - exact)[exact <= r].max() < 0.1
-    np.testing.assert_allclose(curb_distance_map(sem, radius_px=2.5), exact, atol=1e-5)  # the exact transform
+    near = exact <= 2.5 + 1  # the exact transform, over the curb pixels' box grown by the radius
+    np.testing.assert_allclose(curb_distance_map(sem, radius_px=2.5)[near], exact[near], atol=1e-5)
+    assert np.isinf(curb_distance_map(sem, radius_px=2.5)[exact > 6]).all()  # beyond: farther than the radius
+    np.testing.assert_allclose(curb_distance_map(sem), exact, atol=1e-5)  # no radius: the whole image
 
 
 def _points_at_pixels(cam, pixels, rng_m):

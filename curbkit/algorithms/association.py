@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from curbkit.camera import CameraModel
@@ -102,10 +103,19 @@ def motion_correct(
     else:
         unique, inverse = np.unique(t, return_inverse=True)
     T = invert(poses.at(t_ref))[None] @ poses.at(unique) @ T_base_lidar  # (U, 4, 4): base(t_ref) <- lidar(t)
-    p = points[kept].astype(np.float64)
-    out = np.einsum("nij,nj->ni", T[inverse, :3, :3], p)
-    out += T[inverse, :3, 3]
-    return out, kept, dropped_time, dropped_nonfinite
+    p = np.ascontiguousarray(points[kept], dtype=np.float64)
+    return _apply_transforms(np.ascontiguousarray(T[:, :3]), inverse, p), kept, dropped_time, dropped_nonfinite
+
+
+@njit(cache=True, nogil=True)
+def _apply_transforms(T, which, p):  # pragma: no cover - compiled
+    """``T[which[i]] @ [p_i, 1]`` for every point (T: (U, 3, 4)), without gathering a matrix per point."""
+    out = np.empty_like(p)
+    for i in range(len(p)):
+        M = T[which[i]]
+        for r in range(3):
+            out[i, r] = M[r, 0] * p[i, 0] + M[r, 1] * p[i, 1] + M[r, 2] * p[i, 2] + M[r, 3]
+    return out
 
 
 def fuse(
@@ -263,12 +273,24 @@ def curb_distance_map(semantic: np.ndarray, curb_class: int = CURB, radius_px: f
     """Per-pixel distance (float32, px) to the nearest curb pixel; inf without curb pixels.
 
     With ``radius_px`` in :data:`CHAMFER_EXACT_RADII` the faster 5x5 chamfer transform is used
-    (same decisions ``d <= radius_px``), else OpenCV's exact Euclidean transform."""
+    (same decisions ``d <= radius_px``), else OpenCV's exact Euclidean transform.  With
+    ``radius_px`` the transform runs only over the curb pixels' bounding box grown by
+    ``radius_px + 1`` (the distances there are those of the whole image: every curb pixel is
+    inside, and both transforms' paths stay in the box of their two ends) and pixels outside it
+    read inf: farther than the radius, which is all the association asks of them."""
     curb = semantic == curb_class
-    if not curb.any():
+    rows, cols = np.flatnonzero(curb.any(1)), np.flatnonzero(curb.any(0))
+    if not len(rows):
         return np.full(semantic.shape, np.inf, np.float32)
     mask = cv2.DIST_MASK_5 if radius_px in CHAMFER_EXACT_RADII else cv2.DIST_MASK_PRECISE
-    return cv2.distanceTransform((~curb).astype(np.uint8), cv2.DIST_L2, mask)
+    if radius_px is None:
+        return cv2.distanceTransform((~curb).astype(np.uint8), cv2.DIST_L2, mask)
+    pad = int(np.ceil(radius_px)) + 1
+    r0, r1 = max(rows[0] - pad, 0), min(rows[-1] + pad + 1, curb.shape[0])
+    c0, c1 = max(cols[0] - pad, 0), min(cols[-1] + pad + 1, curb.shape[1])
+    out = np.full(semantic.shape, np.inf, np.float32)
+    out[r0:r1, c0:c1] = cv2.distanceTransform((~curb[r0:r1, c0:c1]).astype(np.uint8), cv2.DIST_L2, mask)
+    return out
 
 
 def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.ndarray:
