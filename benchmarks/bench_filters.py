@@ -35,6 +35,8 @@ def main() -> None:
     import open3d as o3d
 
     old = module_at(args.against, "curbkit/algorithms/filtering.py")
+    # and its exact distances as they were then (today's index has no sampling step)
+    old.CurbIndex = module_at(args.against, "curbkit/algorithms/ground_truth.py").CurbIndex
 
     line = curb_line("curve", radius=25.0)
     length = 25.0 * np.pi / 2

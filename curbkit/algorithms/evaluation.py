@@ -153,12 +153,13 @@ def chamfer(detections: np.ndarray, truth: np.ndarray) -> float:
     return float(np.mean(nn_distances(detections, truth) ** 2) + np.mean(nn_distances(truth, detections) ** 2))
 
 
-def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float = 1.0) -> dict:
+def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float = 1.0, nearest=None) -> dict:
     """The manual segment-wise association: each detection to its nearest ground-truth segment
-    within ``assign_m``; per segment RMS distance; overall RMS over all assigned points."""
+    within ``assign_m``; per segment RMS distance; overall RMS over all assigned points.
+    ``nearest``: ``CurbIndex(curbs).query(detections)`` when the caller has it already."""
     if len(detections) == 0 or not curbs:
         return {"normalized_l2_m": float("nan"), "assigned": 0, "per_segment": {}}
-    d, k = CurbIndex(curbs).query(detections)
+    d, k = nearest if nearest is not None else CurbIndex(curbs).query(detections)
     ok = d <= assign_m
     per = {}
     for seg in np.unique(k[ok]):
@@ -248,9 +249,12 @@ def evaluate_points(
     assign_m: float = 1.0,
     cover_m: float = 0.3,
     pr_tolerances=None,
+    nearest=None,
 ) -> dict:
     """Every point-set metric of the module docstring for one detection set; with
-    ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them.
+    ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them; ``nearest``:
+    ``CurbIndex(curbs).query(detections)`` when the caller has it (the map's nearest-segment
+    queries are most of the evaluation's time).
 
     The reference ground truth is the curb within ``reference_m`` of ``trajectory`` (the whole
     map when either is None); ``completeness_all`` is over the whole map regardless."""
@@ -260,7 +264,9 @@ def evaluate_points(
     out = {"completeness_all": float((w * (d_all <= cover_m)).sum() / max(w.sum(), 1e-9))}
     keep = reference_mask(samples, trajectory, reference_m)
     samples, seg_of, w, d_gt = samples[keep], seg_of[keep], w[keep], d_all[keep]
-    d_det, _ = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), None)
+    if nearest is None:
+        nearest = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), np.zeros(0, int))
+    d_det = nearest[0]
     out.update(
         {
             "detections": int(len(detections)),
@@ -284,7 +290,8 @@ def evaluate_points(
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
     out.update(_position_errors(detections, curbs, d_det, assign_m))
-    out.update({k: v for k, v in normalized_l2(detections, curbs, assign_m).items() if k != "per_segment"})
+    l2 = normalized_l2(detections, curbs, assign_m, nearest=nearest if len(detections) else None)
+    out.update({k: v for k, v in l2.items() if k != "per_segment"})
     if trajectory is not None and len(samples):
         rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])
         for lo, hi in RANGE_BINS:

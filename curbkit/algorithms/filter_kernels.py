@@ -30,6 +30,13 @@ def _quantile(v, q):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _offsets(p, origin, tangent, normal):  # pragma: no cover - compiled
+    """(along, across): point ``p``'s offsets from ``origin`` along ``tangent`` and ``normal`` (xy)."""
+    dx, dy = p[0] - origin[0], p[1] - origin[1]
+    return dx * tangent[0] + dy * tangent[1], dx * normal[0] + dy * normal[1]
+
+
+@njit(cache=True, nogil=True)
 def center_shifts(axis_xy, tangent, normal, xy, indptr, indices, radius):  # pragma: no cover - compiled
     """Per axis vertex, the median offset along ``normal`` of its ball's points within
     ``radius / 4`` of the line across the axis there (0 with fewer than 5 in the ball or the slab)."""
@@ -41,10 +48,9 @@ def center_shifts(axis_xy, tangent, normal, xy, indptr, indices, radius):  # pra
             continue
         n = 0
         for k in range(a, b):
-            j = indices[k]
-            dx, dy = xy[j, 0] - axis_xy[i, 0], xy[j, 1] - axis_xy[i, 1]
-            if abs(dx * tangent[i, 0] + dy * tangent[i, 1]) <= radius / 4:
-                buf[n] = dx * normal[i, 0] + dy * normal[i, 1]
+            along, across = _offsets(xy[indices[k]], axis_xy[i], tangent[i], normal[i])
+            if abs(along) <= radius / 4:
+                buf[n] = across
                 n += 1
         if n >= 5:
             shift[i] = np.median(buf[:n])
@@ -104,9 +110,8 @@ def step_windows(
         n = 0
         for k in range(a, b):
             j = indices[k]
-            dx, dy = pts[j, 0] - axis_xy[i, 0], pts[j, 1] - axis_xy[i, 1]
-            li = dx * normal[i, 0] + dy * normal[i, 1]
-            if abs(dx * tangent[i, 0] + dy * tangent[i, 1]) <= along_m and abs(li) <= search_m:
+            along, li = _offsets(pts[j], axis_xy[i], tangent[i], normal[i])
+            if abs(along) <= along_m and abs(li) <= search_m:
                 lat[o + n] = li
                 z[o + n] = pts[j, 2]
                 n += 1

@@ -33,7 +33,7 @@ from curbkit.algorithms.evaluation import (
     sample_curbs,
     sample_polylines,
 )
-from curbkit.algorithms.ground_truth import curb_runs
+from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
 from curbkit.geometry.polyline import polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
@@ -167,8 +167,11 @@ def evaluate_combination(
         extent_points=None if extent_points is None else [extent_points[i] for i in kept],
     )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
-    m = evaluate_points(pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES)
-    l2 = normalized_l2(pts, curbs)
+    nearest = CurbIndex(curbs).query(pts) if len(pts) and curbs else None  # shared by both metrics below
+    m = evaluate_points(
+        pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES, nearest=nearest
+    )
+    l2 = normalized_l2(pts, curbs, nearest=nearest)
     m.update(
         {
             "curbs_found": len(kept),
