@@ -7,7 +7,8 @@
    pixels, the largest difference is printed).
 2. The whole association of one frame — fuse and motion-correct two 64-channel sweeps (1024
    columns, Ouster-OS1-64-like uniform elevations over 45 degrees) simulated on the ci world,
-   project into both fisheyes, z-buffer, distance transform, select — on one core
+   keep the points within the 12 m range limit, project into both fisheyes, z-buffer, distance
+   transform, select (``fuse`` + ``associate_frame``, and its steps timed one by one) — on one core
    (``cv2.setNumThreads(1)``; numpy here is single-threaded), per step and in total, next to
    the time OpenCV's ``projectPoints`` alone takes for the same two projections.
 
@@ -93,31 +94,40 @@ def bench_frame(repeat: int, previous) -> dict:
         steps[key] = steps.get(key, 0.0) + time.perf_counter() - start
         return out
 
-    def frame(m=association):
-        cloud = timed("fuse + motion correction", lambda: m.fuse(sweeps, T_bl, names, truth, t))
-        found = []
+    def steps_of_frame():
+        """The current association's steps, one by one, as ``associate_frame`` runs them."""
+        cloud = timed("fuse + motion correction", lambda: association.fuse(sweeps, T_bl, names, truth, t))
         for name, cam in rig.cameras.items():
-            uv, rng_m, ok = timed("projection", lambda: m.project(cloud.points, cam.T_base_sensor, cam.model))
+            sub = timed("range cut", lambda: association._within(cloud.points, cam.T_base_sensor[:3, 3], 12.0))
+            uv, rng_m, ok = timed(
+                "projection", lambda: association.project(cloud.points[sub], cam.T_base_sensor, cam.model)
+            )
             ok &= rng_m <= 12.0
-            vis = timed("z-buffer", lambda: m.visible(uv, rng_m, ok, (cam.model.height, cam.model.width)))
-            dmap = timed("distance transform", lambda: m.curb_distance_map(sem[name], radius_px=3.0))
-            d = timed("lookup + select", lambda: m.curb_distance(uv, vis, dmap))
-            found.append(timed("lookup + select", lambda: np.flatnonzero(d <= 3.0)))
-        return len(cloud.points), found
+            vis = timed("z-buffer", lambda: association.visible(uv, rng_m, ok, (cam.model.height, cam.model.width)))
+            dmap = timed("distance transform", lambda: association.curb_distance_map(sem[name], radius_px=3.0))
+            d = timed("lookup + select", lambda: association.curb_distance(uv, vis, dmap))
+            timed("lookup + select", lambda: np.flatnonzero(d <= 3.0))
 
-    def best(m):
-        out = frame(m)
+    def frame(m):
+        """One frame as the association stage runs it: fuse, then ``associate_frame``."""
+        cloud = m.fuse(sweeps, T_bl, names, truth, t)
+        res = m.associate_frame(cloud, rig.cameras, sem, radius_px=3.0, max_range_m=12.0)
+        return len(cloud.points), res.index
+
+    def best(fn):
+        out = fn()
         totals = []
         for _ in range(repeat):
             steps.clear()
             start = time.perf_counter()
-            frame(m)
+            fn()
             totals.append((time.perf_counter() - start, dict(steps)))
         return out, min(totals, key=lambda x: x[0])
 
-    (n_points, found), (total, per_step) = best(association)
-    (_, found_before), (before, _) = best(previous)
-    same = all(np.array_equal(a, b) for a, b in zip(found, found_before))
+    (n_points, found), (total, _) = best(lambda: frame(association))
+    (_, found_before), (before, _) = best(lambda: frame(previous))
+    _, (_, per_step) = best(steps_of_frame)
+    same = bool(np.array_equal(found, found_before))
     cloud = association.fuse(sweeps, T_bl, names, truth, t)
     ref = sum(
         best_of(

@@ -1,9 +1,9 @@
 """Evaluation speed on this machine: the point metrics and the automatic association of one
 Table II combination, against a plain reference in the same run.
 
-* ``evaluate_points`` (exact point-to-polyline distances through ``CurbIndex``, ``cKDTree`` with
-  ``workers=-1``) against the same distances from a brute-force ``cKDTree`` over the map sampled
-  every 1 cm (``workers=1``), on the drive's detections;
+* ``evaluate_points`` (exact point-to-polyline distances through ``CurbIndex``: the blocked
+  nearest-segment index of ``curbkit.geometry.nearest``) against the same distances from a
+  ``cKDTree`` over the map sampled every 1 cm, on the drive's detections;
 * ``assign_automatic`` per cluster.
 
     python benchmarks/bench_evaluate.py [--out outputs/default-seed0] [--drive data/drives/default-seed0]
