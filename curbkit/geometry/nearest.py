@@ -94,6 +94,7 @@ class SegmentIndex:
         blo, bhi = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
         sstarts = np.arange(0, len(blo), block)
         self._boxes = (lo, hi, blo, bhi, np.minimum.reduceat(blo, sstarts), np.maximum.reduceat(bhi, sstarts))
+        self._grid = _segment_grid(lo[:, :2], hi[:, :2])
 
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(distance, segment, t) per point: the nearest segment, the distance to it and where its
@@ -101,8 +102,28 @@ class SegmentIndex:
         p = np.ascontiguousarray(points, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != self.a.shape[1]:
             raise ValueError(f"points: expected (N, {self.a.shape[1]}), got {p.shape}")
-        d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, grid_order(p))
+        d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, *self._grid, grid_order(p))
         return np.sqrt(d2), seg, t
+
+
+def _segment_grid(lo: np.ndarray, hi: np.ndarray, max_cells: int = 4_000_000):
+    """Every segment listed under each grid cell its bounding box overlaps (ground plane): (origin,
+    cell size, nx, ny, start, segments), the segments of cell (i, j) being
+    ``segments[start[i * ny + j]:start[i * ny + j + 1]]``.  Cells of 2 m, coarser where the map's
+    extent would need more than ``max_cells``."""
+    origin = lo.min(0)
+    extent = np.maximum(hi.max(0) - origin, 1e-9)
+    cell = max(2.0, float(np.sqrt(extent[0] * extent[1] / max_cells)))
+    n = np.floor(extent / cell).astype(np.int64) + 1
+    i0, i1 = np.floor((lo - origin) / cell).astype(np.int64), np.floor((hi - origin) / cell).astype(np.int64)
+    span = (i1 - i0 + 1).prod(1)
+    seg = np.repeat(np.arange(len(lo)), span)
+    k = np.arange(len(seg)) - np.repeat(np.cumsum(span) - span, span)  # position within each segment's cells
+    w = np.repeat(i1[:, 1] - i0[:, 1] + 1, span)
+    keys = (np.repeat(i0[:, 0], span) + k // w) * n[1] + np.repeat(i0[:, 1], span) + k % w
+    order = np.argsort(keys, kind="stable")
+    start = np.searchsorted(keys[order], np.arange(n[0] * n[1] + 1))
+    return origin, cell, int(n[0]), int(n[1]), start, seg[order]
 
 
 def polyline_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -142,9 +163,13 @@ def _segment_d2(x, a, b, s):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _nearest(p, a, b, lo, hi, blo, bhi, slo, shi, block, order):  # pragma: no cover - compiled
-    """Per point (visited in ``order``), the nearest segment: super-blocks, blocks and segments
-    whose boxes are farther than the best so far are skipped (ties: the lower segment index)."""
+def _nearest(
+    p, a, b, lo, hi, blo, bhi, slo, shi, block, g0, gc, gnx, gny, gstart, gseg, order
+):  # pragma: no cover - compiled
+    """Per point (visited in ``order``), the nearest segment (ties: the lower segment index).  The
+    best so far starts at the previous point's nearest segment.  Within one grid cell of it, the
+    grid cells the disk of that radius overlaps hold every segment that could be nearer; farther
+    out, super-blocks, blocks and segments whose boxes are farther than the best are skipped."""
     m = len(a)
     d2 = np.empty(len(p))
     seg = np.empty(len(p), np.int64)
@@ -154,6 +179,25 @@ def _nearest(p, a, b, lo, hi, blo, bhi, slo, shi, block, order):  # pragma: no c
         x = p[i]
         best, bt = _segment_d2(x, a, b, last)
         bs = last
+        r = np.sqrt(best)
+        if r <= gc:
+            cx0 = min(max(int(np.floor((x[0] - r - g0[0]) / gc)), 0), gnx - 1)
+            cx1 = min(max(int(np.floor((x[0] + r - g0[0]) / gc)), 0), gnx - 1)
+            cy0 = min(max(int(np.floor((x[1] - r - g0[1]) / gc)), 0), gny - 1)
+            cy1 = min(max(int(np.floor((x[1] + r - g0[1]) / gc)), 0), gny - 1)
+            for cx in range(cx0, cx1 + 1):
+                for cy in range(cy0, cy1 + 1):
+                    c = cx * gny + cy
+                    for k in range(gstart[c], gstart[c + 1]):
+                        s = gseg[k]
+                        if _box_gap2(x, lo[s], hi[s]) > best:
+                            continue
+                        dd, t = _segment_d2(x, a, b, s)
+                        if dd < best or (dd == best and s < bs):
+                            best, bt, bs = dd, t, s
+            d2[i], seg[i], tt[i] = best, bs, bt
+            last = bs
+            continue
         for si in range(len(slo)):
             if _box_gap2(x, slo[si], shi[si]) > best:
                 continue
