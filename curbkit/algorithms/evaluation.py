@@ -210,33 +210,45 @@ def assign_automatic(
         cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float("inf"))
         for g in cand:
-            mine = np.flatnonzero(seg_of == g)
-            truth = samples[mine]
-            t_tree = cKDTree(truth)
-            d_p, j = t_tree.query(p)
-            d_e, j = (d_p, j) if extent_points is None else t_tree.query(ext)
-            # the cluster's extent along each of the line's segments: per map segment, the first
-            # and the last sample nearest to a point of it
-            hit = mine[j[d_e <= window_m]]
-            if not len(hit):
-                continue
-            seg_m, ord_m = raw[mine], order[mine]
-            lo = np.full(len(curbs), np.iinfo(np.int64).max)
-            hi = np.full(len(curbs), -1)
-            np.minimum.at(lo, raw[hit], order[hit])
-            np.maximum.at(hi, raw[hit], order[hit])
-            within = (ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])
-            d_t = nn_distances(truth[within], p)
-            local = (d_t if extent_points is None else nn_distances(truth[within], ext)) <= window_m
-            if not local.any():
-                continue
-            cd = float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
+            cd = _line_chamfer(p, None if extent_points is None else ext, samples, raw, order, seg_of == g, window_m)
             if cd < best[1]:
                 best = (int(g), cd)
         if best[0] < 0:  # no curb near: a false detection, scored by its distance to the map
             best = (-1, float(np.mean(index.query(p)[0] ** 2)))
         out.append(best)
     return out
+
+
+def _line_chamfer(p, ext, samples, raw, order, on_line, window_m: float) -> float:
+    """Equation 4 between a cluster's points ``p`` and the part of one kerb line (its samples
+    ``on_line``) that the cluster stands for (:func:`assign_automatic`; ``ext``: the points that
+    set that part, None for ``p``); inf when no part of the line is within ``window_m``."""
+    mine = np.flatnonzero(on_line)
+    truth = samples[mine]
+    t_tree = cKDTree(truth)
+    d_p, j = t_tree.query(p)
+    d_e, j = (d_p, j) if ext is None else t_tree.query(ext)
+    # the cluster's extent along each of the line's segments: per map segment, the first and the
+    # last sample nearest to a point of it
+    hit = mine[j[d_e <= window_m]]
+    if not len(hit):
+        return float("inf")
+    seg_m, ord_m = raw[mine], order[mine]
+    lo = np.full(int(raw.max()) + 1, np.iinfo(np.int64).max)
+    hi = np.full(int(raw.max()) + 1, -1)
+    np.minimum.at(lo, raw[hit], order[hit])
+    np.maximum.at(hi, raw[hit], order[hit])
+    within = (ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])
+    d_t = nn_distances(truth[within], p)
+    local = (d_t if ext is None else nn_distances(truth[within], ext)) <= window_m
+    if not local.any():
+        return float("inf")
+    return float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
+
+
+def _nearest_curbs(detections: np.ndarray, curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
+    """``CurbIndex(curbs).query(detections)``, empty for no detections."""
+    return CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), np.zeros(0, int))
 
 
 def evaluate_points(
@@ -264,8 +276,7 @@ def evaluate_points(
     out = {"completeness_all": float((w * (d_all <= cover_m)).sum() / max(w.sum(), 1e-9))}
     keep = reference_mask(samples, trajectory, reference_m)
     samples, seg_of, w, d_gt = samples[keep], seg_of[keep], w[keep], d_all[keep]
-    if nearest is None:
-        nearest = CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), np.zeros(0, int))
+    nearest = nearest if nearest is not None else _nearest_curbs(detections, curbs)
     d_det = nearest[0]
     out.update(
         {
