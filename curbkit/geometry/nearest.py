@@ -163,6 +163,18 @@ def _segment_d2(x, a, b, s):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _try(x, a, b, lo, hi, s, best, bt, bs):  # pragma: no cover - compiled
+    """(best, t, segment) after trying segment ``s``: skipped when its box is farther than ``best``,
+    taken when nearer (ties: the lower index)."""
+    if _box_gap2(x, lo[s], hi[s]) > best:
+        return best, bt, bs
+    dd, t = _segment_d2(x, a, b, s)
+    if dd < best or (dd == best and s < bs):
+        return dd, t, s
+    return best, bt, bs
+
+
+@njit(cache=True, nogil=True)
 def _nearest(
     p, a, b, lo, hi, blo, bhi, slo, shi, block, g0, gc, gnx, gny, gstart, gseg, order
 ):  # pragma: no cover - compiled
@@ -189,12 +201,7 @@ def _nearest(
                 for cy in range(cy0, cy1 + 1):
                     c = cx * gny + cy
                     for k in range(gstart[c], gstart[c + 1]):
-                        s = gseg[k]
-                        if _box_gap2(x, lo[s], hi[s]) > best:
-                            continue
-                        dd, t = _segment_d2(x, a, b, s)
-                        if dd < best or (dd == best and s < bs):
-                            best, bt, bs = dd, t, s
+                        best, bt, bs = _try(x, a, b, lo, hi, gseg[k], best, bt, bs)
             d2[i], seg[i], tt[i] = best, bs, bt
             last = bs
             continue
@@ -205,11 +212,7 @@ def _nearest(
                 if _box_gap2(x, blo[bi], bhi[bi]) > best:
                     continue
                 for s in range(bi * block, min((bi + 1) * block, m)):
-                    if _box_gap2(x, lo[s], hi[s]) > best:
-                        continue
-                    dd, t = _segment_d2(x, a, b, s)
-                    if dd < best or (dd == best and s < bs):
-                        best, bt, bs = dd, t, s
+                    best, bt, bs = _try(x, a, b, lo, hi, s, best, bt, bs)
         d2[i], seg[i], tt[i] = best, bs, bt
         last = bs
     return d2, seg, tt
