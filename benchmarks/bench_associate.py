@@ -7,7 +7,7 @@
    pixels, the largest difference is printed).
 2. The whole association of one frame — fuse and motion-correct two 64-channel sweeps (1024
    columns, Ouster-OS1-64-like uniform elevations over 45 degrees) simulated on the ci world,
-   keep the points within the 12 m range limit, project into both fisheyes, z-buffer, distance
+   project into both fisheyes, keep the points within the 12 m range limit, z-buffer, distance
    transform, select (``fuse`` + ``associate_frame``, and its steps timed one by one) — on one core
    (``cv2.setNumThreads(1)``; numpy here is single-threaded), per step and in total, next to
    the time OpenCV's ``projectPoints`` alone takes for the same two projections.
@@ -98,10 +98,7 @@ def bench_frame(repeat: int, previous) -> dict:
         """The current association's steps, one by one, as ``associate_frame`` runs them."""
         cloud = timed("fuse + motion correction", lambda: association.fuse(sweeps, T_bl, names, truth, t))
         for name, cam in rig.cameras.items():
-            sub = timed("range cut", lambda: association._within(cloud.points, cam.T_base_sensor[:3, 3], 12.0))
-            uv, rng_m, ok = timed(
-                "projection", lambda: association.project(cloud.points[sub], cam.T_base_sensor, cam.model)
-            )
+            uv, rng_m, ok = timed("projection", lambda: association.project(cloud.points, cam.T_base_sensor, cam.model))
             ok &= rng_m <= 12.0
             vis = timed("z-buffer", lambda: association.visible(uv, rng_m, ok, (cam.model.height, cam.model.width)))
             dmap = timed("distance transform", lambda: association.curb_distance_map(sem[name], radius_px=3.0))

@@ -303,17 +303,6 @@ def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.nd
     return out
 
 
-def _within(points: np.ndarray, centre: np.ndarray, max_range_m: float | None) -> np.ndarray:
-    """Indices of the points within ``max_range_m`` of ``centre`` (all without a limit), with a
-    1 mm margin: the exact test on the projected range follows, so no point near the limit is lost
-    to rounding.  Points beyond the range limit are never candidates, and they are most of a
-    frame's cloud: projecting only the others is the same association at a fraction of the cost."""
-    if max_range_m is None:
-        return np.arange(len(points))
-    d = points - centre
-    return np.flatnonzero(np.einsum("ni,ni->n", d, d) <= (max_range_m + 1e-3) ** 2)
-
-
 def associate_frame(
     cloud: FusedCloud,
     cameras: dict,
@@ -345,8 +334,7 @@ def associate_frame(
         if name not in semantics:
             continue
         cam = cameras[name]
-        sub = _within(cloud.points, cam.T_base_sensor[:3, 3], max_range_m)  # only these can be candidates
-        uv, rng, ok = project(cloud.points[sub], cam.T_base_sensor, cam.model)
+        uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
         if max_range_m is not None:
             ok &= rng <= max_range_m
         ok &= _sees_world(uv, ok, semantics[name])
@@ -356,12 +344,11 @@ def associate_frame(
             stats[f"{name}/occluded"] = int((ok & ~vis).sum())
             ok = vis
         d = curb_distance(uv, ok, curb_distance_map(semantics[name], radius_px=radius_px))
-        better = d < best[sub]
-        rows = sub[better]
-        best[rows] = d[better]
-        best_cam[rows] = ci
-        best_uv[rows] = uv[better]
-        best_rng[rows] = rng[better]
+        better = d < best
+        best[better] = d[better]
+        best_cam[better] = ci
+        best_uv[better] = uv[better]
+        best_rng[better] = rng[better]
         stats[f"{name}/candidates"] = int((d <= radius_px).sum())
     index = np.flatnonzero(best <= radius_px)
     stats["candidates"] = int(len(index))
