@@ -7,8 +7,14 @@ import pytest
 from scipy.spatial import cKDTree
 
 from curbkit.algorithms.filter_kernels import step_split, step_windows
-from curbkit.algorithms.filtering import RansacParams, _ransac_consensus, circumspheres, ransac_filter
-from curbkit.geometry.nearest import SegmentIndex, ball_csr, polyline_distances
+from curbkit.algorithms.filtering import (
+    RansacParams,
+    _ransac_consensus,
+    circumspheres,
+    polyline_distance,
+    ransac_filter,
+)
+from curbkit.geometry.nearest import SegmentIndex, ball_csr
 from curbkit.geometry.polyline import unique_rows, voxel_grid
 
 
@@ -27,7 +33,7 @@ def test_polyline_distances_are_exact(dim):
     line = np.cumsum(rng.normal(0, 1, (300, dim)), axis=0)
     line[150] += 25.0  # one long excursion: two long segments
     pts = line[rng.integers(0, 300, 2000)] + rng.normal(0, 3, (2000, dim))
-    np.testing.assert_allclose(polyline_distances(pts, line), _segment_distances(pts, line), atol=1e-9)
+    np.testing.assert_allclose(polyline_distance(pts, line), _segment_distances(pts, line), atol=1e-9)
 
 
 def test_ball_csr_finds_the_kd_tree_neighbours():

@@ -150,7 +150,7 @@ from scipy.spatial import Delaunay, QhullError, cKDTree
 from curbkit.algorithms.filter_kernels import center_shifts, step_split, step_windows, top_heights
 from curbkit.config import ConfigError, check_ranges
 from curbkit.errors import CurbkitError
-from curbkit.geometry.nearest import ball_csr, polyline_distances
+from curbkit.geometry.nearest import SegmentIndex, ball_csr
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
@@ -321,7 +321,7 @@ def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False
         line = np.vstack([line, line[:1]])
     if len(line) < 2:
         return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
-    return polyline_distances(points, line)
+    return SegmentIndex(line[:-1], line[1:]).query(points)[0]
 
 
 def _check_points(points) -> np.ndarray:

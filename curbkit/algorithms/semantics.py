@@ -85,7 +85,7 @@ def frame_semantics(source, images: dict[str, CameraImage]) -> dict[str, np.ndar
     or any callable ``source(image) -> class image``."""
     if isinstance(source, SemanticSource):
         return source.frame(images)
-    return {name: source(im) for name, im in images.items()}
+    return SemanticSource.frame(source, images)  # one image at a time, as the base class does
 
 
 def _digest(image: np.ndarray) -> bytes:

@@ -61,6 +61,7 @@ def overlapping_boxes(lo, hi):  # pragma: no cover - compiled
     order = np.argsort(lo[:, 0])
     n = len(order)
     counts = 0
+    pairs = np.empty((0, 2), np.int64)
     for pass_ in range(2):
         if pass_ == 1:
             pairs = np.empty((counts, 2), np.int64)
@@ -76,6 +77,4 @@ def overlapping_boxes(lo, hi):  # pragma: no cover - compiled
                         pairs[counts, 0] = min(i, j)
                         pairs[counts, 1] = max(i, j)
                     counts += 1
-    if n == 0:
-        return np.zeros((0, 2), np.int64)
     return pairs

@@ -4,10 +4,11 @@
   cells as wide as the radius (a query's neighbours lie in its cell and the 8 around it), as
   one CSR array: no Python list per query, as ``cKDTree.query_ball_point`` returns.
 * :class:`SegmentIndex`: the exact nearest segment of a set of segments (an HD map's curbs, a
-  filter's axis) for every query point.  Consecutive segments are grouped in blocks of 16 and
-  blocks in super-blocks of 16, each with its bounding box; a query visits a box only while
-  the box is nearer than the best segment so far, which starts at the previous query's nearest
-  segment (queries run in grid order, so neighbours follow each other).  This replaced a k-d
+  filter's axis) for every query point.  The best so far starts at the previous query's nearest
+  segment (queries run in grid order, so neighbours follow each other).  Within one grid cell
+  (2 m) of it, the cells that disk touches list every segment that could be nearer; farther
+  out, consecutive segments are grouped in blocks of 16 and blocks in super-blocks of 16, each
+  with its bounding box, and a query visits a box only while it is nearer than the best.  This replaced a k-d
   tree over segment samples with exact re-checks (``CurbIndex`` before issue 19), which spent
   most of the evaluation stage's time.
 """
@@ -17,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["cell_grid", "grid_order", "ball_csr", "SegmentIndex", "polyline_distances"]
+__all__ = ["cell_grid", "grid_order", "ball_csr", "SegmentIndex"]
 
 
 def cell_grid(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
@@ -27,10 +28,15 @@ def cell_grid(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.n
     lo = xy.min(0) if len(xy) else np.zeros(2)
     ij = np.floor((xy - lo) / cell).astype(np.int64)
     nx, ny = (ij.max(0) + 1) if len(xy) else (1, 1)
-    key = ij[:, 0] * ny + ij[:, 1]
-    order = np.argsort(key, kind="stable")
-    start = np.searchsorted(key[order], np.arange(nx * ny + 1))
+    order, start = _bins(ij[:, 0] * ny + ij[:, 1], nx * ny)
     return order, start, lo, int(nx), int(ny)
+
+
+def _bins(keys: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(order, start): the items sorted by their bin ``keys`` (stable), bin ``k``'s being
+    ``order[start[k]:start[k + 1]]``, for bins 0..n-1."""
+    order = np.argsort(keys, kind="stable")
+    return order, np.searchsorted(keys[order], np.arange(n + 1))
 
 
 def grid_order(xy: np.ndarray, cell: float = 1.0) -> np.ndarray:
@@ -121,17 +127,8 @@ def _segment_grid(lo: np.ndarray, hi: np.ndarray, max_cells: int = 4_000_000):
     k = np.arange(len(seg)) - np.repeat(np.cumsum(span) - span, span)  # position within each segment's cells
     w = np.repeat(i1[:, 1] - i0[:, 1] + 1, span)
     keys = (np.repeat(i0[:, 0], span) + k // w) * n[1] + np.repeat(i0[:, 1], span) + k % w
-    order = np.argsort(keys, kind="stable")
-    start = np.searchsorted(keys[order], np.arange(n[0] * n[1] + 1))
+    order, start = _bins(keys, int(n[0] * n[1]))
     return origin, cell, int(n[0]), int(n[1]), start, seg[order]
-
-
-def polyline_distances(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Exact distance from every point (N, d) to the polyline ``line`` (M, d), d = 2 or 3."""
-    line = np.asarray(line, dtype=np.float64)
-    if len(line) == 1:
-        return np.linalg.norm(np.asarray(points, dtype=np.float64) - line[0], axis=1)
-    return SegmentIndex(line[:-1], line[1:]).query(points)[0]
 
 
 @njit(cache=True, nogil=True)
