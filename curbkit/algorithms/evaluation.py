@@ -301,7 +301,7 @@ def evaluate_points(
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
     out.update(_position_errors(detections, curbs, d_det, assign_m))
-    l2 = normalized_l2(detections, curbs, assign_m, nearest=nearest if len(detections) else None)
+    l2 = normalized_l2(detections, curbs, assign_m, nearest=nearest)
     out.update({k: v for k, v in l2.items() if k != "per_segment"})
     if trajectory is not None and len(samples):
         rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])
