@@ -66,7 +66,7 @@ def test_islands_fuse_as_closed_rings():
 
 def test_ids_survive_a_rerun_and_record_splits_and_merges():
     first = merge_curves([DriveCurve("d0", line(0, 30), 10.0), DriveCurve("d0", line(0, 30, 6.0), 10.0)])
-    nxt = assign_ids(first, {}, 1)
+    first, nxt = assign_ids(first, {}, 1)
     assert nxt == 3 and sorted(m.curb_id for m in first) == ["fc_000001", "fc_000002"]
     previous = {m.curb_id: m.points for m in first}
     # again, with one more drive that also sees a new curb: the old ids stay, the new one is new
@@ -78,19 +78,31 @@ def test_ids_survive_a_rerun_and_record_splits_and_merges():
             DriveCurve("d1", line(0, 20, 20.0), 10.0),
         ]
     )
-    assert assign_ids(again, previous, nxt) == 4
+    again, nxt = assign_ids(again, previous, nxt)
+    assert nxt == 4
     was = {round(float(np.median(m.points[:, 1] - N0))): m.curb_id for m in first}
     by_y = {round(float(np.median(m.points[:, 1] - N0))): m for m in again}
     assert by_y[0].curb_id == was[0] and by_y[6].curb_id == was[6]
     assert by_y[20].curb_id == "fc_000003" and by_y[20].parents == ()
-    # two previous pieces of one curb seen whole: the larger keeps its id, both are parents
+    # two previous pieces of one curb seen whole: cut back at the gap's middle, both keep their ids
     pieces = {"fc_000010": line(0, 18), "fc_000011": line(22, 30)}
     whole = merge_curves([DriveCurve("d2", line(0, 30), 10.0)])
-    assign_ids(whole, pieces, 12)
-    assert whole[0].curb_id == "fc_000010" and set(whole[0].parents) == set(pieces)
+    kept, nxt = assign_ids(whole, pieces, 12)
+    assert nxt == 12 and sorted(m.curb_id for m in kept) == sorted(pieces)
+    by_id = {m.curb_id: m.points[:, 0] - E0 for m in kept}
+    assert by_id["fc_000010"].min() == 0 and by_id["fc_000010"].max() == pytest.approx(20, abs=0.5)
+    assert by_id["fc_000011"].min() == by_id["fc_000010"].max() and by_id["fc_000011"].max() == 30
+    assert all(m.parents == () for m in kept)
+    # ... or, without keep_pieces, fused: the larger keeps its id, both are parents
+    (fused,), _ = assign_ids(whole, pieces, 12, MergeConfig(keep_pieces=False))
+    assert fused.curb_id == "fc_000010" and set(fused.parents) == set(pieces)
+    # a previous piece shorter than min_piece_m is absorbed
+    whole = merge_curves([DriveCurve("d2", line(0, 30), 10.0)])
+    (one,), _ = assign_ids(whole, {"fc_000010": line(0, 29.5), "fc_000011": line(29.6, 30)}, 12)
+    assert one.curb_id == "fc_000010" and set(one.parents) == {"fc_000010", "fc_000011"}
     # one previous curb seen as two pieces: the larger keeps the id, both record it as parent
     split = merge_curves([DriveCurve("d3", line(0, 18), 10.0), DriveCurve("d3", line(22, 30), 10.0)])
-    assign_ids(split, {"fc_000020": line(0, 30)}, 21)
+    split, _ = assign_ids(split, {"fc_000020": line(0, 30)}, 21)
     ids = {round(polyline_length(m.points[:, :2])): m for m in split}
     assert ids[18].curb_id == "fc_000020" and ids[8].curb_id == "fc_000021"
     assert ids[8].parents == ("fc_000020",) and ids[18].parents == ("fc_000020",)
@@ -150,7 +162,7 @@ def test_changes_moved_removed_added_and_unobserved():
             DriveCurve("d0", ring(20.6, -9.7), 20.0, closed=True),  # the island moved whole
         ]
     )
-    assign_ids(new, {}, 1)
+    new, _ = assign_ids(new, {}, 1)
     flat = [old["same"], old["moved"], old["gone"], old["island"], line(0, 30, 50.0), old["driveway"]]
     looked = _coverage(flat, steps=[old["missed"]])
     found = {c.old_id or c.curb_id: c for c in detect_changes(_old(old), new, looked)}
@@ -178,7 +190,7 @@ def test_noise_on_both_sides_is_not_a_move():
     zigzag = line(0, 40, 0.0)
     zigzag[:, 1] += np.where(np.arange(len(zigzag)) % 10 < 5, 0.35, -0.35)
     new = merge_curves([DriveCurve("d0", zigzag, 10.0)])
-    assign_ids(new, {}, 1)
+    new, _ = assign_ids(new, {}, 1)
     assert detect_changes(_old(old), new, _coverage([old["a"]])) == []
 
 
@@ -193,7 +205,7 @@ def test_a_new_island_found_in_two_pieces_is_one_change():
     old = [CurbLine("far", line(0, 40, 0.0), {})]
     arc = ring(20, 30)
     new = merge_curves([DriveCurve("d0", arc[:18], 20.0), DriveCurve("d1", arc[22:], 20.0)])
-    assign_ids(new, {}, 1)
+    new, _ = assign_ids(new, {}, 1)
     assert len(new) == 2  # the two arcs do not overlap: two merged curbs
     (added,) = detect_changes(old, new, _coverage([arc]))  # the old curb not looked at: no claim
     assert added.change == "added" and set(added.curb_id.split(",")) == {"fc_000001", "fc_000002"}

@@ -19,10 +19,14 @@ the map, not with the fleet's data.
    looked there confirm (on a 10-drive ci city, seed 1: precision@0.2 0.944 -> 0.978, completeness
    0.882 -> 0.855; on a 3-drive one, seed 0: 0.938 -> 0.941, completeness unchanged).
 3. :func:`assign_ids`: a merged curb that overlaps a curb of the previous version of the map (within
-   ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first;
-   a curb that several previous curbs fused into keeps the id of the largest and records all as
-   ``parents``; the pieces of a previous curb that split get new ids with it as parent; everything
-   else gets a new id.  Ids are never reused.
+   ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first.
+   A merged curb that runs along several previous curbs (a new drive saw the gap between them) is
+   cut back into those curbs' pieces, at the middle of each gap, so each keeps its id: a published
+   curb does not vanish into its neighbour because one more drive passed (the pieces touch end to
+   end; ``keep_pieces=False`` fuses them instead, the largest keeping its id and all recorded as
+   ``parents``; previous pieces shorter than ``min_piece_m`` are always absorbed).  The pieces of a
+   previous curb that split get new ids with it as parent; everything else gets a new id.  Ids
+   are never reused.
 """
 
 from __future__ import annotations
@@ -55,6 +59,11 @@ class MergeConfig:
     id_match_m: float = 1.0  # a merged curb this close to a previous one over
     id_overlap: float = 0.5  # ... this share of either's length is the same curb: it keeps the id
     confirm_m: float = 0.3  # a drive confirms a fused vertex with a curve this close
+    min_length_m: float = 1.0  # a confirmed piece shorter than this is dropped
+    keep_published: float = 0.25  # near a published curb, the share of the drives that must confirm
+    end_m: float = 3.0  # a curve's weight in the fusion falls over this stretch to its ends
+    keep_pieces: bool = True  # a merged curb along several previous ones is cut back into them
+    min_piece_m: float = 1.0  # ... where each runs along it for at least this long
 
     def __post_init__(self) -> None:
         check_ranges(
@@ -65,6 +74,10 @@ class MergeConfig:
             id_match_m="> 0",
             id_overlap="in (0, 1)",
             confirm_m="> 0",
+            end_m=">= 0",
+            min_length_m=">= 0",
+            keep_published="in [0, 1]",
+            min_piece_m=">= 0",
         )
 
 
@@ -174,11 +187,20 @@ def _extend(line: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
     return np.vstack([head, line, tail])
 
 
+def _end_weight(from_end_m: np.ndarray, end_m: float) -> np.ndarray:
+    """A curve's weight at points ``from_end_m`` along it from its nearer end: 1 in its body,
+    falling to 1 % at the end itself over ``end_m`` (a single drive's curve is least sure at its
+    ends, where hooks, driveway ramps and a parked car's edge bend it away from the curb)."""
+    return np.clip(from_end_m / end_m, 0.01, 1.0) if end_m > 0 else np.ones_like(from_end_m)
+
+
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Per column of ``values`` (M, N), the ``weights`` (M,)-weighted median of its finite entries (NaN if none)."""
+    """Per column of ``values`` (M, N), the ``weights``-weighted median of its finite entries
+    (NaN if none); ``weights`` per row (M,) or per entry (M, N)."""
     order = np.argsort(np.where(np.isfinite(values), values, np.inf), axis=0)
     v = np.take_along_axis(values, order, 0)
-    w = np.where(np.isfinite(v), weights[order], 0.0)
+    weights = np.broadcast_to(weights[:, None] if weights.ndim == 1 else weights, values.shape)
+    w = np.where(np.isfinite(v), np.take_along_axis(weights, order, 0), 0.0)
     cum = np.cumsum(w, axis=0)
     total = cum[-1]
     k = np.argmax(cum >= 0.5 * total, axis=0)
@@ -199,13 +221,15 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
     n = normals(line[:, :2], closed)
     lateral = np.full((len(members), len(line)), np.nan)
     height = np.full((len(members), len(line)), np.nan)
+    w = np.zeros((len(members), len(line)))
     for i, m in enumerate(members):
-        pts = resample(m.points, cfg.sample_m / 4)
+        step = cfg.sample_m / 4
+        pts = resample(m.points, step)
         d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=2 * cfg.match_m)
         ok = np.isfinite(d)
         lateral[i, ok] = ((pts[j[ok], :2] - line[ok, :2]) * n[ok]).sum(1)
         height[i, ok] = pts[j[ok], 2]
-    w = np.array([m.evidence for m in members], dtype=np.float64)
+        w[i] = m.evidence * (1.0 if m.closed else _end_weight(np.minimum(j, len(pts) - 1 - j) * step, cfg.end_m))
     shift, z = _weighted_median(lateral, w), _weighted_median(height, w)
     line = line.copy()
     line[:, :2] += n * np.nan_to_num(shift)[:, None]
@@ -226,32 +250,77 @@ def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfi
     return np.sum(list(near.values()), axis=0).astype(np.int32)
 
 
-def confirmed(merged: list[MergedCurb], looked, cfg: MergeConfig = MergeConfig()) -> list[MergedCurb]:
+def confirmed(
+    merged: list[MergedCurb], looked, cfg: MergeConfig = MergeConfig(), published: list[np.ndarray] | None = None
+) -> list[MergedCurb]:
     """The merged curbs without the stretches most drives that looked there did not confirm: a
     vertex goes where fewer than half of the drives whose lidars hit it (``looked(xy)``, at least
-    two) have a curve within ``confirm_m``; a curb is cut there, pieces under 1 m are dropped (a ring
-    is kept whole when at least half of it is confirmed, else dropped).  One drive's wrong stretch
-    (a hook, a parked car's edge) goes; a stretch only one drive could see stays."""
+    two) have a curve within ``confirm_m``; a curb is cut there, pieces under ``min_length_m`` are
+    dropped (a ring is kept whole when at least half of it is confirmed, else dropped).  One
+    drive's wrong stretch (a hook, a parked car's edge) goes; a stretch only one drive could see
+    stays.  Near a ``published`` curb (the previous version's, within ``id_match_m``) the bar is
+    ``keep_published`` of the drives instead of half, and its pieces are kept down to
+    ``min_piece_m``: a published curb is retired on clearer evidence than a new one is admitted
+    on, so one more drive does not make curbs blink in and out of the map."""
+    near_published = _near_lines(published, cfg.sample_m / 2, cfg.id_match_m)
     out = []
     for m in merged:
-        keep = ~((m.vertex_support < 0.5 * (n := looked(m.points))) & (n >= 2))
+        old = near_published(m.points)
+        share = np.where(old, cfg.keep_published, 0.5)
+        keep = ~((m.vertex_support < share * (n := looked(m.points))) & (n >= 2))
         if keep.all() or (m.closed and keep.mean() >= 0.5):  # a ring is one curb: kept whole or not at all
             out.append(m)
             continue
         if m.closed:
             continue
         for run in np.split(np.arange(len(keep)), np.flatnonzero(np.diff(keep.astype(int))) + 1):
-            if keep[run[0]] and polyline_length(m.points[run, :2]) >= 1.0:
+            shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
+            if keep[run[0]] and polyline_length(m.points[run, :2]) >= shortest:
                 out.append(MergedCurb(m.points[run], m.drives, False, m.evidence, vertex_support=m.vertex_support[run]))
     return out
 
 
-def merge_curves(curves: list[DriveCurve], cfg: MergeConfig = MergeConfig(), looked=None) -> list[MergedCurb]:
+def _near_lines(lines: list[np.ndarray] | None, step: float, near_m: float):
+    """xy (N, 2+) -> (N,) bool: within ``near_m`` of one of ``lines`` (sampled every ``step``)."""
+    if not lines:
+        return lambda xy: np.zeros(len(xy), bool)
+    tree = cKDTree(_samples(lines, step)[0][:, :2])
+    return lambda xy: tree.query(xy[:, :2], distance_upper_bound=near_m)[0] <= near_m
+
+
+def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) -> list[DriveCurve]:
+    """The stretches of ``members`` that ``fused`` does not run along (farther than twice
+    ``match_m``, at least ``min_overlap_m`` long): a curve that touched two curbs joined them in
+    one group, but where it, or one of them, runs beside the fused line rather than on it, that
+    curb is still there and must not vanish from the map."""
+    tree = cKDTree(fused.points[:, :2])
+    out = []
+    for m in members:
+        pts = resample(m.points, cfg.sample_m / 2)
+        far = tree.query(pts[:, :2], distance_upper_bound=2 * cfg.match_m)[0] > 2 * cfg.match_m
+        for run in np.split(np.arange(len(pts)), np.flatnonzero(np.diff(far.astype(int))) + 1):
+            if far[run[0]] and len(run) > 1 and polyline_length(pts[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
+                out.append(DriveCurve(m.drive, pts[run], m.evidence, False))
+    return out
+
+
+def merge_curves(
+    curves: list[DriveCurve], cfg: MergeConfig = MergeConfig(), looked=None, published: list[np.ndarray] | None = None
+) -> list[MergedCurb]:
     """Every physical curb of the fleet, fused (the longest first); with ``looked`` (xy -> drives
-    whose lidars hit there), only its :func:`confirmed` stretches."""
-    merged = [fuse([curves[i] for i in g], cfg) for g in group_curves(curves, cfg)]
+    whose lidars hit there), only its :func:`confirmed` stretches (``published``: the previous
+    version's curbs, UTM lines)."""
+    merged, todo = [], curves
+    for _ in range(3):  # what a fused line left out is grouped and fused again (rarely twice)
+        left = []
+        for g in group_curves(todo, cfg):
+            members = [todo[i] for i in g]
+            merged.append(fuse(members, cfg))
+            left += _left_out(merged[-1], members, cfg)
+        if not (todo := left):
+            break
     if looked is not None:
-        merged = confirmed(merged, looked, cfg)
+        merged = confirmed(merged, looked, cfg, published)
     return sorted(merged, key=lambda c: -polyline_length(c.points[:, :2]))
 
 
@@ -267,12 +336,64 @@ def _overlaps(a: list[np.ndarray], b: list[np.ndarray], step: float, near_m: flo
     return out
 
 
+def _piece_labels(line: np.ndarray, previous: list[np.ndarray], cfg: MergeConfig) -> np.ndarray:
+    """Per vertex of ``line``, which of the ``previous`` curbs it belongs to: the nearest within
+    ``id_match_m``; vertices near none go to the piece beside them (a gap between two pieces is
+    cut at its middle); runs under ``min_piece_m`` go to the run before them (or after)."""
+    pts, owner = _samples(previous, cfg.sample_m / 2)
+    d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=cfg.id_match_m)
+    label = np.where(np.isfinite(d), owner[np.minimum(j, len(owner) - 1)], -1)
+    known = np.flatnonzero(label >= 0)
+    if not len(known):
+        return label
+    # each unlabelled vertex takes the label of the nearer labelled vertex along the line
+    pos = np.searchsorted(known, np.arange(len(line)))
+    left, right = known[np.clip(pos - 1, 0, len(known) - 1)], known[np.clip(pos, 0, len(known) - 1)]
+    idx = np.arange(len(line))
+    nearer = np.where(np.abs(idx - left) <= np.abs(right - idx), left, right)
+    label = label[nearer]
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))]
+    while True:
+        starts = np.r_[0, np.flatnonzero(np.diff(label)) + 1]
+        ends = np.r_[starts[1:], len(label)]
+        span = s[np.minimum(ends, len(s) - 1)] - s[starts]
+        short = np.flatnonzero(span < cfg.min_piece_m)
+        if len(starts) == 1 or not len(short):
+            return label
+        k = short[np.argmin(span[short])]
+        label[starts[k] : ends[k]] = label[starts[k] - 1] if k > 0 else label[ends[k]]
+
+
+def _keep_pieces(merged: list[MergedCurb], previous: list[np.ndarray], cfg: MergeConfig) -> list[MergedCurb]:
+    """Every open merged curb that runs along two or more ``previous`` curbs, cut back into their
+    pieces (see the module docstring, step 3); the others as they are."""
+    if not previous or not merged:
+        return list(merged)
+    ab = _overlaps([m.points for m in merged], previous, cfg.sample_m, cfg.id_match_m)
+    out = []
+    for m, over in zip(merged, ab):
+        along = np.flatnonzero(over >= max(cfg.min_piece_m, cfg.sample_m))
+        if m.closed or len(along) < 2:
+            out.append(m)
+            continue
+        label = _piece_labels(m.points, [previous[j] for j in along], cfg)
+        cuts = np.flatnonzero(np.diff(label)) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(label)]):
+            b = min(b + 1, len(label))  # the pieces share their cut vertex: they touch end to end
+            vs = m.vertex_support[a:b] if m.vertex_support is not None else None
+            out.append(MergedCurb(m.points[a:b], m.drives, False, m.evidence, vertex_support=vs))
+    return out
+
+
 def assign_ids(
     merged: list[MergedCurb], previous: dict[str, np.ndarray], next_number: int, cfg: MergeConfig = MergeConfig()
-) -> int:
+) -> tuple[list[MergedCurb], int]:
     """Give every merged curb a ``curb_id`` (and ``parents``) from the ``previous`` map's curbs
-    (id -> UTM line; see the module docstring, step 3); new ids count from ``next_number``, which
-    is returned advanced."""
+    (id -> UTM line; see the module docstring, step 3); new ids count from ``next_number``.
+    Returns the curbs (cut back into the previous pieces with ``cfg.keep_pieces``) and the next
+    free number."""
+    if cfg.keep_pieces:
+        merged = _keep_pieces(merged, list(previous.values()), cfg)
     prev_ids = list(previous)
     ab = _overlaps([m.points for m in merged], list(previous.values()), cfg.sample_m, cfg.id_match_m)
     ba = _overlaps(list(previous.values()), [m.points for m in merged], cfg.sample_m, cfg.id_match_m).T
@@ -291,4 +412,4 @@ def assign_ids(
             m.curb_id, next_number = f"fc_{next_number:06d}", next_number + 1
         if len(parents) > 1 or split:
             m.parents = tuple(parents)
-    return next_number
+    return merged, next_number

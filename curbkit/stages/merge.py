@@ -94,12 +94,13 @@ def _line(m: MergedCurb, grid: CoverageGrid) -> CurbLine:
     return CurbLine(m.curb_id, rounded_simple(m.points, UTM_DECIMALS, HEIGHT_DECIMALS, m.closed), props)
 
 
-def _ids(out: Path, merged: list[MergedCurb], names: list[str], cfg: MergeConfig) -> dict:
-    """Ids from the previous version in ``out`` (if any); the updated id registry."""
-    reg_path, prev_path = out / "curb_ids.json", out / "curbs.geojson"
+def _ids(
+    out: Path, merged: list[MergedCurb], previous: dict[str, np.ndarray], names: list[str], cfg: MergeConfig
+) -> tuple[list[MergedCurb], dict]:
+    """The curbs with ids from the ``previous`` version in ``out`` (if any); the updated id registry."""
+    reg_path = out / "curb_ids.json"
     registry = json.loads(reg_path.read_text()) if reg_path.is_file() else {"next": 1, "versions": []}
-    previous = read_fleet_curbs(prev_path) if prev_path.is_file() else {}
-    registry["next"] = assign_ids(merged, previous, int(registry["next"]), cfg)
+    merged, registry["next"] = assign_ids(merged, previous, int(registry["next"]), cfg)
     ids = {m.curb_id for m in merged}
     registry["versions"].append(
         {
@@ -110,7 +111,7 @@ def _ids(out: Path, merged: list[MergedCurb], names: list[str], cfg: MergeConfig
             "retired": sorted(set(previous) - ids),
         }
     )
-    return registry
+    return merged, registry
 
 
 def _old_map(path: Path, epsg: int, paths: list[np.ndarray]) -> list[CurbLine]:
@@ -140,8 +141,9 @@ def run_merge(
     if len(epsgs) != 1 or None in epsgs:
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
-    merged = merge_curves(curves, cfg.merge, looked=grid.count_at)
-    registry = _ids(out, merged, [d.name for d in drives], cfg.merge)
+    previous = read_fleet_curbs(out / "curbs.geojson") if (out / "curbs.geojson").is_file() else {}
+    merged = merge_curves(curves, cfg.merge, looked=grid.count_at, published=list(previous.values()))
+    merged, registry = _ids(out, merged, previous, [d.name for d in drives], cfg.merge)
     changes = []
     if old_map is not None:
         changes = detect_changes(_old_map(Path(old_map), epsg, paths), merged, grid, cfg.changes)
