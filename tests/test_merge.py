@@ -9,7 +9,7 @@ from curbkit.algorithms.changes import ChangeConfig, detect_changes, score_chang
 from curbkit.algorithms.coverage import CoverageGrid, ground_cells, neighbourhood_steps, reduce_cells
 from curbkit.algorithms.merge import DriveCurve, MergeConfig, assign_ids, group_curves, merge_curves
 from curbkit.config import ConfigError
-from curbkit.geometry.polyline import polyline_length, resample
+from curbkit.geometry.polyline import polyline_length, resample, trim_kinks
 from curbkit.io.hdmap import CurbLine
 
 E0, N0 = 650000.0, 6564000.0
@@ -54,6 +54,52 @@ def test_parallel_curbs_and_one_drives_pieces_stay_apart():
     assert sorted(map(len, group_curves(across))) == [1, 1]
     pieces = [DriveCurve("d0", line(0, 20, 0.0), 10.0), DriveCurve("d0", line(19.8, 40, 0.0), 10.0)]
     assert len(group_curves(pieces)) == 2  # a drive's own split is kept
+
+
+def test_a_curb_beside_the_fused_line_is_not_lost():
+    # one drive's curve runs along the long curb, then crosses to a parallel one 3 m away: the
+    # three are one group, and the fused line follows the long curb; the other stays in the map
+    long = DriveCurve("d0", line(0, 40, 0.0), 10.0)
+    beside = DriveCurve("d0", line(0, 20, 3.0), 10.0)
+    xs = np.r_[np.arange(30, 22, -0.5), np.linspace(22, 20, 8), np.arange(20, 10, -0.5)]
+    ys = np.r_[np.zeros(16), np.linspace(0, 3, 8), np.full(20, 3.0)]
+    across = DriveCurve("d1", np.column_stack([E0 + xs, N0 + ys, np.zeros(len(xs))]), 10.0)
+    assert len(group_curves([long, beside, across])) == 1
+    merged = merge_curves([long, beside, across])
+    near3 = [m for m in merged if np.median(lateral(m.points, 3.0)) < 0.1]
+    assert near3 and max(np.ptp(m.points[:, 0]) for m in near3) >= 15.0
+    assert any(np.median(lateral(m.points, 0.0)) < 0.1 and np.ptp(m.points[:, 0]) >= 38 for m in merged)
+
+
+def test_kinks_at_a_curves_ends_go_and_a_corner_stays():
+    straight = line(0, 20)
+    kink = np.vstack([straight, straight[-1] + np.array([[0.5, 0.5, 0], [1.0, 1.0, 0], [1.5, 1.5, 0]])])
+    assert np.allclose(trim_kinks(kink), straight)
+    # a 3 m corner arc at the end, and a 45-degree turn 4 m from the end (beyond end_m): kept
+    t = np.linspace(0, np.pi / 2, 20)
+    corner = np.vstack([straight, straight[-1] + np.column_stack([3 * np.sin(t), 3 - 3 * np.cos(t), 0 * t])[1:]])
+    assert len(trim_kinks(corner)) == len(corner)
+    far = np.vstack([straight, straight[-1] + np.column_stack([np.arange(1, 9) * 0.5, np.arange(1, 9) * 0.5, np.zeros(8)])])
+    assert len(trim_kinks(far)) == len(far)
+    # in the merge: the kinked end of the stronger drive does not pull the fused line off
+    a = DriveCurve("d0", kink, 50.0)
+    b = DriveCurve("d1", line(0, 25), 10.0)
+    (m,) = merge_curves([a, b])
+    assert np.all(lateral(m.points, 0.0) < 0.05)
+
+
+def test_a_published_curb_needs_clearer_evidence_to_go():
+    # 4 drives looked, 1 saw it: a new curb is not admitted, a published one is kept
+    curb = [DriveCurve("d0", line(0, 20), 10.0)]
+
+    def looked(xy):
+        return np.full(len(xy), 4)
+
+    assert merge_curves(curb, looked=looked) == []
+    (kept,) = merge_curves(curb, looked=looked, published=[line(0, 20, 0.1)])
+    assert polyline_length(kept.points[:, :2]) == pytest.approx(20, abs=0.6)
+    # ... but not when none of them saw it any more
+    assert merge_curves(curb, MergeConfig(keep_published=0.3), looked=looked, published=[line(0, 20)]) == []
 
 
 def test_islands_fuse_as_closed_rings():

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from curbkit.config import check_ranges
-from curbkit.geometry.polyline import normals, polyline_length, remove_loops, resample
+from curbkit.geometry.polyline import normals, polyline_length, remove_loops, resample, trim_kinks
 
 __all__ = [
     "MergeConfig",
@@ -61,6 +61,8 @@ class MergeConfig:
     confirm_m: float = 0.3  # a drive confirms a fused vertex with a curve this close
     min_length_m: float = 1.0  # a confirmed piece shorter than this is dropped
     keep_published: float = 0.25  # near a published curb, the share of the drives that must confirm
+    kink_deg: float = 30.0  # a drive's curve is cut where it turns more than this near an end (0: never)
+    kink_end_m: float = 2.5  # ... within this of the end
     end_m: float = 3.0  # a curve's weight in the fusion falls over this stretch to its ends
     keep_pieces: bool = True  # a merged curb along several previous ones is cut back into them
     min_piece_m: float = 1.0  # ... where each runs along it for at least this long
@@ -75,6 +77,8 @@ class MergeConfig:
             id_overlap="in (0, 1)",
             confirm_m="> 0",
             end_m=">= 0",
+            kink_deg=">= 0",
+            kink_end_m=">= 0",
             min_length_m=">= 0",
             keep_published="in [0, 1]",
             min_piece_m=">= 0",
@@ -288,6 +292,13 @@ def _near_lines(lines: list[np.ndarray] | None, step: float, near_m: float):
     return lambda xy: tree.query(xy[:, :2], distance_upper_bound=near_m)[0] <= near_m
 
 
+def _without_kinks(c: DriveCurve, cfg: MergeConfig) -> DriveCurve:
+    """A drive's open curve without the kinks at its ends (:func:`~curbkit.geometry.polyline.trim_kinks`)."""
+    if c.closed or cfg.kink_deg <= 0:
+        return c
+    return DriveCurve(c.drive, trim_kinks(c.points, end_m=cfg.kink_end_m, max_turn_deg=cfg.kink_deg), c.evidence, False)
+
+
 def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) -> list[DriveCurve]:
     """The stretches of ``members`` that ``fused`` does not run along (farther than twice
     ``match_m``, at least ``min_overlap_m`` long): a curve that touched two curbs joined them in
@@ -310,7 +321,7 @@ def merge_curves(
     """Every physical curb of the fleet, fused (the longest first); with ``looked`` (xy -> drives
     whose lidars hit there), only its :func:`confirmed` stretches (``published``: the previous
     version's curbs, UTM lines)."""
-    merged, todo = [], curves
+    merged, todo = [], [_without_kinks(c, cfg) for c in curves]
     for _ in range(3):  # what a fused line left out is grouped and fused again (rarely twice)
         left = []
         for g in group_curves(todo, cfg):

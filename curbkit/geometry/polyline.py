@@ -5,8 +5,8 @@ clustering, filtering and evaluation algorithms.
 * :func:`pca_frame`: centre, singular values and principal axes of a point set;
 * :func:`segment_lengths`, :func:`cumulative_length`, :func:`polyline_length`: arc length;
   :func:`resample`: points every so many metres along a line; :func:`normals`: unit normals;
-* :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`: a simple curve from one that
-  crosses itself or folds back at its ends; :func:`distinct_vertices`: without repeated vertices;
+* :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`, :func:`trim_kinks`: a simple
+  curve from one that crosses itself, folds back or kinks away at its ends; :func:`distinct_vertices`: without repeated vertices;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
   (undirected), the double sweep giving the longest shortest path from a start node's farthest
   node (exact on a tree: its diameter).
@@ -32,6 +32,7 @@ __all__ = [
     "remove_loops",
     "distinct_vertices",
     "trim_hooks",
+    "trim_kinks",
     "shortest_path",
     "double_sweep",
 ]
@@ -243,6 +244,40 @@ def _trim_end(line: np.ndarray, end_m: float, body_m: float, max_turn_deg: float
     cos_max = np.cos(np.radians(max_turn_deg))
     turned = (from_end[:-1] < end_m) & (length > 1e-9) & (seg @ chord < cos_max * length * np.linalg.norm(chord))
     return line[: int(np.flatnonzero(turned)[0]) + 1] if turned.any() else line
+
+
+def trim_kinks(
+    line: np.ndarray, end_m: float = 2.5, before_m: float = 1.5, after_m: float = 1.0, max_turn_deg: float = 30.0
+) -> np.ndarray:
+    """An open polyline without the kinked stretches at its ends: from each end, what lies beyond
+    the innermost point within ``end_m`` of it where the line turns by more than ``max_turn_deg``
+    between the chord over the ``before_m`` before the point and the one over the ``after_m``
+    after it.  This is a local turn, unlike :func:`trim_hooks`' turn against the body: a curb's
+    corner arc of radius R turns by about (before + after) / (2 R) there (8 degrees at R = 8 m, 24
+    at 3 m), while a single drive's curve that bends off the curb where its evidence runs out
+    (a driveway ramp, a parked car, the band's end) kinks by 30-90 degrees over a metre or two.
+    Lines shorter than ``end_m + before_m`` are returned as they are."""
+    line = np.asarray(line, dtype=np.float64)
+    return _cut_kink(_cut_kink(line, end_m, before_m, after_m, max_turn_deg)[::-1], end_m, before_m, after_m, max_turn_deg)[::-1]
+
+
+def _cut_kink(line: np.ndarray, end_m: float, before_m: float, after_m: float, max_turn_deg: float) -> np.ndarray:
+    """:func:`trim_kinks` at the last vertex only."""
+    s = cumulative_length(line[:, :2])
+    if len(line) < 3 or s[-1] <= end_m + before_m:
+        return line
+    at = np.flatnonzero((s[-1] - s <= end_m) & (s - s[0] >= before_m) & (s[-1] - s >= min(after_m, end_m) / 2))
+    if not len(at):
+        return line
+
+    def xy(q):
+        return np.column_stack([np.interp(q, s, line[:, 0]), np.interp(q, s, line[:, 1])])
+
+    p, a, b = line[at, :2], xy(s[at] - before_m), xy(np.minimum(s[at] + after_m, s[-1]))
+    u, v = p - a, b - p
+    cos = (u * v).sum(1) / np.maximum(np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-12)
+    kinked = np.flatnonzero(cos < np.cos(np.radians(max_turn_deg)))
+    return line[: at[kinked[0]] + 1] if len(kinked) else line
 
 
 def _walk(pred: np.ndarray, a: int, b: int) -> list[int]:
