@@ -4,7 +4,8 @@
 
 1. one task per drive (:func:`map_drive`): the main job's own stage code (:func:`curbkit.pipeline.main_job`
    with the fleet's combination, model semantics + DBSCAN + Delaunay by default, and no report or
-   recording) into ``out_dir/drives/<name>/``, then the coverage stage
+   recording; a drive without cameras maps with the lidar curb detector instead,
+   :func:`drive_pipeline`) into ``out_dir/drives/<name>/``, then the coverage stage
    (:mod:`curbkit.stages.coverage`).  Each stage caches its artifact, so a re-run with one more
    drive only runs that drive;
 2. the merge (:mod:`curbkit.stages.merge`) of the drives' exported curves and coverage: one map
@@ -42,13 +43,14 @@ from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.layout import RunLayout
+from curbkit.io.rig import Rig
 from curbkit.pipeline import PipelineConfig, main_job
 from curbkit.report.fleet import drive_paths, evaluate_fleet, write_fleet_report
 from curbkit.stages.coverage import CoverageConfig, run_coverage
 from curbkit.stages.merge import DriveOutputs, MergeStageConfig, run_merge
 from curbkit.viz.recordings import write_fleet_recording
 
-__all__ = ["FleetConfig", "ENGINES", "map_drive", "run_fleet", "drive_name", "fleet_layout"]
+__all__ = ["FleetConfig", "ENGINES", "map_drive", "drive_pipeline", "run_fleet", "drive_name", "fleet_layout"]
 
 log = logging.getLogger(__name__)
 ENGINES = ("local", "ray")
@@ -91,8 +93,19 @@ def map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage: 
         return {"drive": drive_name(drive_dir), "error": f"{type(e).__name__}: {e}"}
 
 
+def drive_pipeline(drive_dir: str | Path, pipeline: PipelineConfig) -> PipelineConfig:
+    """The fleet's pipeline for one drive: ``pipeline`` as it is, or, for a drive whose rig has
+    no cameras (a lidar-only recording, an Argoverse 2 lidar log), the same clustering and filter
+    on the lidar curb detector's candidates (``lidar`` semantics), so a fleet can mix both."""
+    if Rig.load(Path(drive_dir) / "rig.yaml").cameras or pipeline.main[0] == "lidar":
+        return pipeline
+    _, method, filt = pipeline.main
+    return replace(pipeline, semantics=("lidar",), main=("lidar", method, filt))
+
+
 def _map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage: CoverageConfig) -> dict:
     t0 = time.perf_counter()
+    pipeline = drive_pipeline(drive_dir, pipeline)
     result = main_job(drive_dir, out_dir, pipeline, progress=False)
     t1 = time.perf_counter()
     with Drive.open(drive_dir) as drive:
@@ -105,6 +118,7 @@ def _map_drive(drive_dir: str, out_dir: str, pipeline: PipelineConfig, coverage:
         "coverage": str(cov),
         "seconds": round(time.perf_counter() - t0, 1),
         "seconds_stages": round(t1 - t0, 1),
+        "semantics": pipeline.main[0],
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "metrics": {k: main[k] for k in keep if k in main},
     }

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from curbkit.algorithms.association import (
+    height_above_ground,
     associate_frame,
     curb_distance,
     curb_distance_map,
@@ -279,3 +280,21 @@ def test_remembered_semantics_segment_each_image_once():
     assert np.array_equal(memo(b), source(b)) and memo.misses == 2 and memo.hits == 1
     memo(a)  # only the most recent image is kept: a was evicted
     assert memo.misses == 3
+
+
+def test_height_above_ground_drops_a_parked_cars_body_and_keeps_the_curb():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 20, (20000, 2))
+    z = np.where(xy[:, 1] > 10.0, 0.15, 0.0) + 0.02 * xy[:, 0] / 20  # a curb step at y = 10 on a slope
+    car = (xy[:, 0] > 5) & (xy[:, 0] < 9.5) & (xy[:, 1] > 8.0) & (xy[:, 1] < 9.8)
+    ground = np.column_stack([xy[~car], z[~car]])
+    roof = np.column_stack([rng.uniform(5.2, 9.3, (300, 2)) * [1, 0] + [0, 8.9], np.full(300, 1.45)])
+    door = np.array([[7.0, 9.79, 0.9], [7.5, 9.79, 0.3]])
+    cloud = np.vstack([ground, roof, door])
+    q = np.vstack([[[3.0, 10.05, 0.15], [3.0, 9.95, 0.0]], roof[:3], door, [[60.0, 60.0, 0.0]]])
+    h = height_above_ground(cloud, q)
+    assert np.all(np.abs(h[:2] - [0.15, 0.0]) < 0.05)  # the curb's top and its foot
+    assert np.all(h[2:5] > 1.3)  # the roof, over the car's middle too (the road beside it reaches)
+    assert h[5] > 0.8 and h[6] < 0.5  # the door above half a metre goes, the sill stays
+    assert np.isnan(h[7])  # no return around: unknown, kept by the gate
+    assert len(height_above_ground(cloud, q[:0])) == 0 and np.isnan(height_above_ground(cloud[:0], q)).all()

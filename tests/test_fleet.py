@@ -19,7 +19,7 @@ from curbkit.algorithms.changes import score_changes
 from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
 from curbkit.cli import main
 from curbkit.config import ConfigError
-from curbkit.fleet import FleetConfig, run_fleet
+from curbkit.fleet import FleetConfig, drive_pipeline, map_drive, run_fleet
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.paths import city_dir, fleet_dir
 from curbkit.sim.city import CityConfig, generate_city
@@ -163,3 +163,21 @@ def test_the_fleet_verbs(city, drives, fleet, tmp_path, capsys):
     assert "drives" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="engine"):
         FleetConfig(engine="spark")
+
+
+def test_a_drive_without_cameras_is_mapped_from_its_lidars(drives, tmp_path):
+    src = drives[0]
+    nocam = tmp_path / "lidar-only"
+    nocam.mkdir()
+    for f in ("bag", "drive.yaml", "ground_truth", "hdmap_curbs.geojson"):
+        (nocam / f).symlink_to(src / f)
+    rig = yaml.safe_load((src / "rig.yaml").read_text())
+    rig["sensors"] = {k: v for k, v in rig["sensors"].items() if v["type"] != "camera"}
+    (nocam / "rig.yaml").write_text(yaml.safe_dump(rig))
+    cfg = FleetConfig()
+    assert drive_pipeline(src, cfg.pipeline) == cfg.pipeline
+    assert drive_pipeline(nocam, cfg.pipeline).main == ("lidar", *cfg.pipeline.main[1:])
+    res = map_drive(str(nocam), str(tmp_path / "out"), cfg.pipeline, cfg.coverage)
+    assert "error" not in res, res
+    assert res["semantics"] == "lidar" and read_curbs_geojson(res["curves"])[0]
+    assert res["metrics"]["curve_precision@0.2"] > 0.5

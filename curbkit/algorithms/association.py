@@ -9,6 +9,11 @@ Pure functions over numpy arrays, one per step:
    projected point (a parked car, seen by the lidar from metres away) cannot take the pixel's class.
 4. :func:`curb_distance` - pixel distance of each projection to the nearest curb pixel, from
    ``cv2.distanceTransform`` of the curb mask; points within ``radius_px`` are curb candidates.
+5. :func:`height_above_ground` - a candidate more than ``max_height_m`` above the lowest return
+   around it is not on a curb: a parked car's door or roof whose silhouette edge lies within a few
+   pixels of the curb it hides (the z-buffer keeps such points, they are the nearer surface).  Near
+   parking bays on the ci city, half of the exported curve length was off the curb by 0.2-1 m
+   before this gate.
 
 :func:`associate_frame` chains them for one frame (both lidars, every camera).
 """
@@ -20,6 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numba import njit
+from scipy.ndimage import minimum_filter
 from scipy.spatial import cKDTree
 
 from curbkit.camera import CameraModel
@@ -43,6 +49,7 @@ __all__ = [
     "curb_distance",
     "associate_frame",
     "depth_buffer",
+    "height_above_ground",
 ]
 
 
@@ -303,6 +310,30 @@ def curb_distance(uv: np.ndarray, ok: np.ndarray, dist_map: np.ndarray) -> np.nd
     return out
 
 
+def height_above_ground(points: np.ndarray, query: np.ndarray, cell_m: float = 1.0) -> np.ndarray:
+    """Height of each ``query`` point (M, 3) above the lowest of ``points`` (N, 3, the same frame,
+    z up) in its ``cell_m`` grid cell and the 8 around it (a 3 x 3 cell window: the road or
+    pavement beside a car reaches under its roof); NaN where that window holds no point."""
+    pts = np.asarray(points, dtype=np.float64)
+    q = np.asarray(query, dtype=np.float64)
+    if len(pts) and len(q):  # only the returns around the queries matter (the cloud reaches far)
+        lo_q, hi_q = q[:, :2].min(0) - 2 * cell_m, q[:, :2].max(0) + 2 * cell_m
+        pts = pts[np.all((pts[:, :2] >= lo_q) & (pts[:, :2] <= hi_q), axis=1)]
+    if not len(pts) or not len(q):
+        return np.full(len(q), np.nan)
+    lo = pts[:, :2].min(0) - cell_m
+    ij = np.floor((pts[:, :2] - lo) / cell_m).astype(np.int64)
+    shape = tuple(ij.max(0) + 2)
+    floor = np.full(shape, np.inf)
+    np.minimum.at(floor, (ij[:, 0], ij[:, 1]), pts[:, 2])
+    floor = minimum_filter(floor, size=3, mode="constant", cval=np.inf)
+    qij = np.floor((q[:, :2] - lo) / cell_m).astype(np.int64)
+    inside = np.all((qij >= 0) & (qij < np.array(shape)), axis=1)
+    ground = np.full(len(q), np.inf)
+    ground[inside] = floor[qij[inside, 0], qij[inside, 1]]
+    return np.where(np.isfinite(ground), q[:, 2] - ground, np.nan)
+
+
 def associate_frame(
     cloud: FusedCloud,
     cameras: dict,
@@ -313,8 +344,11 @@ def associate_frame(
     margin_m: float = 0.3,
     rel: float = 0.05,
     max_range_m: float | None = None,
+    max_height_m: float | None = None,
 ) -> FrameAssociation:
-    """Curb candidates of one frame: points within ``radius_px`` of a curb pixel in any camera.
+    """Curb candidates of one frame: points within ``radius_px`` of a curb pixel in any camera
+    and, with ``max_height_m``, at most that far above the ground around them
+    (:func:`height_above_ground` over the frame's cloud).
 
     ``cameras``: name -> ``CameraSensor`` (extrinsic and model); ``semantics``: name -> class
     image ``(H, W)`` for the cameras of this frame.  A point seen as a candidate by two
@@ -351,6 +385,10 @@ def associate_frame(
         best_rng[better] = rng[better]
         stats[f"{name}/candidates"] = int((d <= radius_px).sum())
     index = np.flatnonzero(best <= radius_px)
+    if max_height_m is not None and len(index):
+        high = height_above_ground(cloud.points, cloud.points[index]) > max_height_m  # NaN: no ground seen, kept
+        stats["above_ground"] = int(high.sum())
+        index = index[~high]
     stats["candidates"] = int(len(index))
     return FrameAssociation(cloud, index, best_cam[index], best[index], best_uv[index], best_rng[index], stats)
 

@@ -76,6 +76,7 @@ class AssociationConfig:
     zbuffer_window_px: int = 2
     zbuffer_margin_m: float = 0.3
     zbuffer_rel: float = 0.05
+    max_height_m: float = 0.5  # candidates higher above the lowest return within ~1.5 m are dropped (0: keep all)
     degraded_k_px: int = 2  # semantics 'degraded': curb boundary shift (px, > 0 dilates)
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
@@ -95,6 +96,7 @@ class AssociationConfig:
             zbuffer_window_px=">= 0",
             zbuffer_margin_m=">= 0",
             zbuffer_rel=">= 0",
+            max_height_m=">= 0",
             degraded_fp_blobs=">= 0",
             chunk_frames="> 0",
             lidar_range_m=">= 0",
@@ -449,6 +451,7 @@ def _camera_association(
         margin_m=cfg.zbuffer_margin_m,
         rel=cfg.zbuffer_rel,
         max_range_m=cfg.range_limit_m,
+        max_height_m=cfg.max_height_m or None,
     )
 
 
