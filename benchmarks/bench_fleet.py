@@ -14,6 +14,10 @@ merge's cost against the number of drives and curbs, and the accuracy of merged 
 4. The merge alone against the number of drives (1, 2, 4, ... all) and, with ``--replicas``, against
    copies of the whole fleet's curves shifted by a few centimetres (the same city driven R times as
    often): seconds, curves in, curbs out.
+5. The fleet's coverage grid for the same R copies of every drive's coverage: counted in batches
+   (``CoverageGrid.of_drives`` per ``coverage_batch`` drives, then the parts combined pairwise, as
+   the merge stage does) against one drive after another (``CoverageGrid.add``, as it did before),
+   in the same run (both grids are checked equal).
 
 Writes ``outputs/benchmarks/fleet-<city>.json`` and prints the tables.
 """
@@ -31,8 +35,10 @@ import numpy as np
 from common import write_result
 
 from curbkit import __version__
+from curbkit.algorithms.coverage import CoverageGrid
 from curbkit.algorithms.merge import DriveCurve, merge_curves
 from curbkit.fleet import FleetConfig, run_fleet
+from curbkit.io.artifacts import load_coverage
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.paths import city_dir, outputs_dir
 from curbkit.report.fleet import evaluate_fleet
@@ -105,6 +111,37 @@ def merge_scaling(out: Path, names: list[str], replicas: list[int]) -> list[dict
     return rows
 
 
+def coverage_scaling(out: Path, names: list[str], replicas: list[int], batch: int = 32) -> list[dict]:
+    """Seconds to build the coverage grid of R copies of every drive's coverage, batched against one by one."""
+    covs = [load_coverage(out / "drives" / d / "stages" / "coverage" / "coverage.npz") for d in names]
+    drives = [(c.cells, c.steps) for c in covs]
+    rows = []
+    for r in replicas:
+        many = drives * r
+        t = time.perf_counter()
+        parts = [CoverageGrid.of_drives(many[i : i + batch], covs[0].cell_m) for i in range(0, len(many), batch)]
+        while len(parts) > 1:
+            parts = [a.combine(b) for a, b in zip(parts[::2], parts[1::2])] + (parts[-1:] if len(parts) % 2 else [])
+        batched = time.perf_counter() - t
+        t = time.perf_counter()
+        one = CoverageGrid.empty(covs[0].cell_m)
+        for cells, steps in many:
+            one.add(cells, steps)
+        single = time.perf_counter() - t
+        assert np.array_equal(one.counts, parts[0].counts), "the batched grid differs"
+        rows.append(
+            {
+                "drives": len(many),
+                "cells_in": int(sum(len(c) for c, _ in many)),
+                "cells": int(len(one.keys)),
+                "batched_seconds": round(batched, 3),
+                "one_by_one_seconds": round(single, 3),
+                "speedup": round(single / batched, 1),
+            }
+        )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="ci")
@@ -130,6 +167,7 @@ def main() -> None:
         full, city / "hdmap_current.geojson", city / "changes_truth.geojson"
     )
     scaling = merge_scaling(full, [d.name for d in drives], args.replicas)
+    coverage = coverage_scaling(full, [d.name for d in drives], args.replicas)
     result = {
         "curbkit_version": __version__,
         "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
@@ -140,9 +178,10 @@ def main() -> None:
         "merge": summary["merge"],
         "evaluation": evaluation,
         "merge_scaling": scaling,
+        "coverage_scaling": coverage,
     }
     write_result(f"fleet-{city.name}", result)
-    print(json.dumps({k: result[k] for k in ("throughput", "merge", "merge_scaling")}, indent=1))
+    print(json.dumps({k: result[k] for k in ("throughput", "merge", "merge_scaling", "coverage_scaling")}, indent=1))
     print(json.dumps(evaluation, indent=1))
 
 

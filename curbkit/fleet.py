@@ -43,7 +43,7 @@ from curbkit.io.drive import Drive, DriveError
 from curbkit.io.files import OutputLock, atomic_write_json
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.io.layout import RunLayout
-from curbkit.io.rig import Rig
+from curbkit.io.rig import CalibrationError, Rig
 from curbkit.pipeline import PipelineConfig, main_job
 from curbkit.report.fleet import drive_paths, evaluate_fleet, write_fleet_report
 from curbkit.stages.coverage import CoverageConfig, run_coverage
@@ -97,7 +97,11 @@ def drive_pipeline(drive_dir: str | Path, pipeline: PipelineConfig) -> PipelineC
     """The fleet's pipeline for one drive: ``pipeline`` as it is, or, for a drive whose rig has
     no cameras (a lidar-only recording, an Argoverse 2 lidar log), the same clustering and filter
     on the lidar curb detector's candidates (``lidar`` semantics), so a fleet can mix both."""
-    if Rig.load(Path(drive_dir) / "rig.yaml").cameras or pipeline.main[0] == "lidar":
+    try:
+        cameras = Rig.load(Path(drive_dir) / "rig.yaml").cameras
+    except CalibrationError:  # the drive's own checks (main_job) name what is wrong with it, manifest first
+        return pipeline
+    if cameras or pipeline.main[0] == "lidar":
         return pipeline
     _, method, filt = pipeline.main
     return replace(pipeline, semantics=("lidar",), main=("lidar", method, filt))

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from curbkit.algorithms.association import (
-    height_above_ground,
     associate_frame,
     curb_distance,
     curb_distance_map,
     fuse,
+    height_above_ground,
     motion_correct,
     project,
     visible,

@@ -19,12 +19,14 @@ from curbkit.algorithms.changes import score_changes
 from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
 from curbkit.cli import main
 from curbkit.config import ConfigError
-from curbkit.fleet import FleetConfig, drive_pipeline, map_drive, run_fleet
+from curbkit.fleet import FleetConfig, drive_pipeline, fleet_layout, map_drive, run_fleet
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.paths import city_dir, fleet_dir
+from curbkit.report.fleet import id_stability
 from curbkit.sim.city import CityConfig, generate_city
 from curbkit.sim.config import load_drive_config
 from curbkit.sim.world import build_world
+from curbkit.stages.merge import DriveOutputs, MergeStageConfig, run_merge
 
 CITY = CityConfig(drives=3)
 
@@ -133,12 +135,16 @@ def test_one_more_drive_on_ray_runs_only_that_drive_and_keeps_the_ids(city, driv
     registry = json.loads((out / "curb_ids.json").read_text())
     kept = set(registry["versions"][-1]["kept"])
     assert len(kept) >= 0.8 * len(v1), (len(kept), len(v1))
+    shutil.copy(out / "curbs.geojson", tmp_path / "v2.geojson")
     v2 = {c.properties["curb_id"]: c for c in read_curbs_geojson(out / "curbs.geojson")[0]}
     for cid in kept:  # a kept id names the same curb
         d = cKDTree(v1[cid][:, :2]).query(v2[cid].points_utm[:, :2])[0]
         assert np.mean(d <= 1.0) >= 0.5
     assert all(c.properties["curb_id"] > max(v1) for cid, c in v2.items() if cid in registry["versions"][-1]["new"])
     third = run_fleet(drives, out, FleetConfig(engine="local"), progress=False)
+    stable = id_stability(tmp_path / "v2.geojson", out / "curbs.geojson")
+    assert stable["stable"] >= 0.9, stable  # one more drive: the curbs keep their ids (issue 20: 95 %)
+    assert id_stability(out / "curbs.geojson", out / "curbs.geojson")["stable"] == 1.0
     new = drives[2].name
     assert third["drives"][new]["seconds_stages"] > 5 * max(
         r["seconds_stages"] for n, r in third["drives"].items() if n != new
@@ -181,3 +187,24 @@ def test_a_drive_without_cameras_is_mapped_from_its_lidars(drives, tmp_path):
     assert "error" not in res, res
     assert res["semantics"] == "lidar" and read_curbs_geojson(res["curves"])[0]
     assert res["metrics"]["curve_precision@0.2"] > 0.5
+
+
+def test_the_merge_counts_coverage_in_batches_with_the_same_map(city, drives, fleet, tmp_path):
+    outputs = [
+        DriveOutputs(
+            d.name,
+            fleet / "drives" / d.name / "curbs_utm.geojson",
+            fleet_layout(fleet, d.name).stages / "coverage" / "coverage.npz",
+        )
+        for d in drives
+    ]
+    maps = []
+    for batch in (1, 2, 32):
+        out = tmp_path / f"b{batch}"
+        run_merge(MergeStageConfig(coverage_batch=batch), outputs, out, city / "hdmap_old.geojson")
+        maps.append(((out / "curbs.geojson").read_text(), (out / "changes.geojson").read_text()))
+    assert maps[0] == maps[1] == maps[2]
+    with pytest.raises(ValueError, match="no drives"):
+        run_merge(MergeStageConfig(), [], tmp_path / "none")
+    with pytest.raises(ConfigError, match="coverage_batch"):
+        MergeStageConfig(coverage_batch=0)

@@ -79,7 +79,8 @@ def test_kinks_at_a_curves_ends_go_and_a_corner_stays():
     t = np.linspace(0, np.pi / 2, 20)
     corner = np.vstack([straight, straight[-1] + np.column_stack([3 * np.sin(t), 3 - 3 * np.cos(t), 0 * t])[1:]])
     assert len(trim_kinks(corner)) == len(corner)
-    far = np.vstack([straight, straight[-1] + np.column_stack([np.arange(1, 9) * 0.5, np.arange(1, 9) * 0.5, np.zeros(8)])])
+    steps = np.arange(1, 9) * 0.5
+    far = np.vstack([straight, straight[-1] + np.column_stack([steps, steps, 0 * steps])])
     assert len(trim_kinks(far)) == len(far)
     # in the merge: the kinked end of the stronger drive does not pull the fused line off
     a = DriveCurve("d0", kink, 50.0)
@@ -166,6 +167,22 @@ def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
     assert grid.count_at(q).tolist() == [2, 2, 0]
     assert grid.count_at(q, reach=0).tolist() == [2, 0, 0]
     assert grid.step_share_at(q).tolist() == pytest.approx([0.5, 0.0, 0.0])  # one of the two saw a step
+
+
+def test_coverage_of_many_drives_counted_in_batches_equals_one_by_one():
+    rng = np.random.default_rng(3)
+    drives = [(rng.integers(-40, 40, (300, 2)), rng.uniform(0, 0.2, 300)) for _ in range(9)]
+    one = CoverageGrid.empty(0.5)
+    for cells, steps in drives:
+        one.add(cells, steps)
+    parts = [CoverageGrid.of_drives(drives[i : i + 4], 0.5) for i in range(0, 9, 4)]
+    batched = parts[0].combine(parts[1]).combine(parts[2])
+    for g in (batched, CoverageGrid.of_drives(drives, 0.5)):
+        assert np.array_equal(g.keys, one.keys)
+        assert np.array_equal(g.counts, one.counts) and np.array_equal(g.stepped, one.stepped)
+    assert one.counts.max() <= 9 and one.stepped.max() <= one.counts.max()
+    with pytest.raises(ValueError, match="cannot be combined"):
+        one.combine(CoverageGrid.empty(1.0))
 
 
 def test_a_step_is_seen_across_neighbouring_cells_of_one_sweep():

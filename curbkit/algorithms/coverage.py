@@ -98,17 +98,36 @@ class CoverageGrid:
 
     def add(self, cells: np.ndarray, steps: np.ndarray | None = None) -> None:
         """Count one more drive in each of its (distinct) ``cells``, and where it saw a step."""
-        k = _key(cells)
-        s = np.zeros(len(k), np.float32) if steps is None else np.asarray(steps, np.float32)
-        keys, inv = np.unique(np.concatenate([self.keys, k]), return_inverse=True)
-        counts, stepped = np.zeros(len(keys), np.int32), np.zeros(len(keys), np.int32)
-        old, new = inv[: len(self.keys)], inv[len(self.keys) :]
-        np.add.at(counts, old, self.counts)
-        np.add.at(stepped, old, self.stepped)
-        first = np.unique(new, return_index=True)[1]
-        np.add.at(counts, new[first], 1)
-        np.add.at(stepped, new[first], (s[first] >= self.step_m).astype(np.int32))
-        self.keys, self.counts, self.stepped = keys, counts, stepped
+        total = self.combine(self.of_drives([(cells, steps)], self.cell_m, self.step_m))
+        self.keys, self.counts, self.stepped = total.keys, total.counts, total.stepped
+
+    @classmethod
+    def of_drives(cls, drives, cell_m: float, step_m: float = 0.09) -> CoverageGrid:
+        """The grid of several drives at once: ``drives`` an iterable of (cells (K, 2), steps (K,) or
+        None), each drive's distinct cells counted once, all in one sort."""
+        keys, flags = [], []
+        for cells, steps in drives:
+            k, first = np.unique(_key(cells), return_index=True)
+            s = np.zeros(len(first), np.float32) if steps is None else np.asarray(steps, np.float32)[first]
+            keys.append(k)
+            flags.append(s >= step_m)
+        if not keys:
+            return cls.empty(cell_m, step_m)
+        uniq, inv = np.unique(np.concatenate(keys), return_inverse=True)
+        counts = np.bincount(inv, minlength=len(uniq)).astype(np.int32)
+        stepped = np.bincount(inv, weights=np.concatenate(flags), minlength=len(uniq)).astype(np.int32)
+        return cls(cell_m, uniq, counts, stepped, step_m)
+
+    def combine(self, other: CoverageGrid) -> CoverageGrid:
+        """The grid of both grids' drives: counts summed over the union of their cells.  The merge
+        builds the fleet's grid batch by batch and combines the parts, so the cost is one sort per
+        batch and per combination, not one of the whole grid per drive."""
+        if other.cell_m != self.cell_m or other.step_m != self.step_m:
+            raise ValueError(f"coverage grids of {self.cell_m} / {other.cell_m} m cells cannot be combined")
+        keys, inv = np.unique(np.concatenate([self.keys, other.keys]), return_inverse=True)
+        counts = np.bincount(inv, weights=np.concatenate([self.counts, other.counts]), minlength=len(keys))
+        stepped = np.bincount(inv, weights=np.concatenate([self.stepped, other.stepped]), minlength=len(keys))
+        return CoverageGrid(self.cell_m, keys, counts.astype(np.int32), stepped.astype(np.int32), self.step_m)
 
     def _lookup(self, xy: np.ndarray, reach: int, values: np.ndarray) -> np.ndarray:
         c = np.floor(np.asarray(xy, dtype=np.float64)[:, :2] / self.cell_m).astype(np.int64)

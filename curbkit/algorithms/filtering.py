@@ -122,6 +122,19 @@ emptied, axis error 1.34 -> 1.36 m.  Version 13 (loop lengths to the crossing it
 round kept): p95 0.112 / 0.139 / 0.214 m, precision@0.2 0.929 / 0.903 / 0.932, completeness
 0.904 / 0.944 / 0.855, still no curve crossing itself.
 
+**Kinked ends** (version 14, ``kink_deg``): an open axis also loses what lies beyond a point within
+2.5 m of an end where it turns by more than 30 degrees between the 1.5 m before and the 1 m after
+(:func:`~curbkit.geometry.polyline.trim_kinks`; a corner of radius R turns by about 1.25 / R
+radians there, 9 degrees at 8 m, 24 at 3 m).  A curve bends off the curb where its evidence runs
+out (a parked car's sill, a driveway ramp); ``trim_hooks`` only caught folds over the last metre.
+Measured with the association's height gate of the same day (``python benchmarks/bench_pipeline.py``,
+model semantics + DBSCAN): default drive seed 0, curves' precision@0.2 0.971 -> 0.974,
+completeness 0.914 -> 0.923, lateral p95 0.112 -> 0.125 m (the gate alone 0.133; at the largest
+new error a far curb's sparse patches, no longer bent off by a parked car's points, come out as one
+line running 0.2 m off the curb between them); points' precision@0.2 0.929 -> 0.932, completeness 0.904 -> 0.901, the
+mean per-curb Chamfer 0.253 -> 0.223 m^2 (RANSAC 15.1 -> 22.6); ci drive, curves 0.946 / 0.785 /
+0.170 m -> 0.968 / 0.800 / 0.147 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -160,12 +173,13 @@ from curbkit.geometry.polyline import (
     segment_lengths,
     shortest_path,
     trim_hooks,
+    trim_kinks,
     unique_rows,
     voxel_grid,
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 13
+ALGORITHM_VERSION = 14
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -218,9 +232,11 @@ class DelaunayParams:
     step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
+    kink_deg: float = 30.0  # an open axis is cut where it turns more than this within 2.5 m of an end (0: never)
 
     def __post_init__(self) -> None:
         nonneg = ("center_m", "extend_m", "step_search_m", "mesh_voxel_m", "top_gap_m", "min_step_m", "piece_gap_m")
+        nonneg += ("kink_deg",)
         check_ranges(
             self,
             radius_factor="> 0",
@@ -673,6 +689,8 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     axis = remove_loops(axis, closed=loop)  # shifts across a tight bend fold the line over itself
     if not loop:
         axis = trim_hooks(axis)
+        if p.kink_deg > 0:
+            axis = trim_kinks(axis, max_turn_deg=p.kink_deg)
     return axis, loop, "ok", diag
 
 

@@ -4,6 +4,10 @@ The inputs are the single-drive job's exported curves (UTM polylines, each with 
 support points per metre that made it), never candidate points, so the merge's memory grows with
 the map, not with the fleet's data.
 
+0. Each drive's open curve first loses the kinks at its ends (:func:`~curbkit.geometry.polyline.trim_kinks`:
+   a local turn of more than ``kink_deg`` within ``kink_end_m`` of an end): a single drive's curve
+   bends off the curb where its evidence runs out, and on the ci cities most of the wrong merged
+   length lay within 2 m of a curve's end.
 1. :func:`group_curves`: a drive's curve is the same physical curb as a curb of the map so far
    where it runs within ``match_m`` of it for at least ``min_overlap_m`` (or half the shorter one);
    a curve that touches two curbs joins them.  The drives are taken one after another, each against
@@ -12,12 +16,16 @@ the map, not with the fleet's data.
    directly: the single-drive job already split them where it saw a gap.
 2. :func:`fuse`: a group's line starts from its strongest member (evidence x length), is extended
    by the other members past its ends (a curb seen in part by each drive becomes whole), and each
-   vertex is then moved across the line to the evidence-weighted *median* of the members' lateral
-   offsets there (one drive's wrong curve cannot drag it; with two drives the stronger one decides
-   where they disagree).  ``support`` is the number of drives that saw the curb.  With the fleet's
-   coverage, :func:`confirmed` then cuts out the stretches that fewer than half of the drives that
-   looked there confirm (on a 10-drive ci city, seed 1: precision@0.2 0.944 -> 0.978, completeness
-   0.882 -> 0.855; on a 3-drive one, seed 0: 0.938 -> 0.941, completeness unchanged).
+   vertex is then moved across the line to the weighted *median* of the members' lateral offsets
+   there (one drive's wrong curve cannot drag it).  A member's weight is its evidence, falling to
+   1 % over the last ``end_m`` to its ends, so where one drive's curve ends beside another's body,
+   the body decides.  ``support`` is the number of drives that saw the curb.  What a fused line
+   does not run along (a member's stretch farther than twice ``match_m`` from it: a curve that
+   touched two curbs side by side joined them) is grouped and fused again, so no curb seen by a
+   drive vanishes from the map.  With the fleet's coverage, :func:`confirmed` then cuts out the
+   stretches that fewer than half of the drives that looked there confirm (``keep_published``, a
+   quarter, near a curb of the previous version: a published curb is retired on clearer evidence
+   than a new one is admitted on).
 3. :func:`assign_ids`: a merged curb that overlaps a curb of the previous version of the map (within
    ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first.
    A merged curb that runs along several previous curbs (a new drive saw the gap between them) is

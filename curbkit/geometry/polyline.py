@@ -6,7 +6,8 @@ clustering, filtering and evaluation algorithms.
 * :func:`segment_lengths`, :func:`cumulative_length`, :func:`polyline_length`: arc length;
   :func:`resample`: points every so many metres along a line; :func:`normals`: unit normals;
 * :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`, :func:`trim_kinks`: a simple
-  curve from one that crosses itself, folds back or kinks away at its ends; :func:`distinct_vertices`: without repeated vertices;
+  curve from one that crosses itself, folds back or kinks away at its ends;
+  :func:`distinct_vertices`: without repeated vertices;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
   (undirected), the double sweep giving the longest shortest path from a start node's farthest
   node (exact on a tree: its diameter).
@@ -258,7 +259,8 @@ def trim_kinks(
     (a driveway ramp, a parked car, the band's end) kinks by 30-90 degrees over a metre or two.
     Lines shorter than ``end_m + before_m`` are returned as they are."""
     line = np.asarray(line, dtype=np.float64)
-    return _cut_kink(_cut_kink(line, end_m, before_m, after_m, max_turn_deg)[::-1], end_m, before_m, after_m, max_turn_deg)[::-1]
+    args = (end_m, before_m, after_m, max_turn_deg)
+    return _cut_kink(_cut_kink(line, *args)[::-1], *args)[::-1]
 
 
 def _cut_kink(line: np.ndarray, end_m: float, before_m: float, after_m: float, max_turn_deg: float) -> np.ndarray:

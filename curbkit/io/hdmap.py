@@ -23,7 +23,7 @@ from pyproj.exceptions import CRSError
 from curbkit.errors import CurbkitError
 from curbkit.geometry.polyline import polyline_length
 
-__all__ = ["HDMapError", "CurbLine", "write_curbs_geojson", "read_curbs_geojson", "utm_epsg"]
+__all__ = ["HDMapError", "CurbLine", "write_curbs_geojson", "read_curbs_geojson", "read_fleet_curbs", "utm_epsg"]
 
 
 class HDMapError(CurbkitError, ValueError):
@@ -133,6 +133,12 @@ def read_curbs_geojson(path: str | Path, missing_z: float = 0.0) -> tuple[list[C
     if epsg is not None and curbs:
         _check_in_crs(path, np.vstack([c.points_utm[:, :2] for c in curbs]), epsg)
     return curbs, epsg
+
+
+def read_fleet_curbs(path: str | Path) -> dict[str, np.ndarray]:
+    """A fleet map's curbs by ``curb_id`` (UTM), e.g. the previous version of ``curbs.geojson``."""
+    lines, _ = read_curbs_geojson(path)
+    return {str(c.properties.get("curb_id", c.id)): c.points_utm for c in lines}
 
 
 def _check_in_crs(path: Path, xy: np.ndarray, epsg: int) -> None:

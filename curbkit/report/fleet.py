@@ -6,6 +6,8 @@ also how good the merged map and the changes are against the truth.
   ``hdmap_current.geojson``), each near its own path and near the fleet's paths together
   (``*_fleet``: how much of what the fleet could reach a single drive maps), and the found changes
   against ``changes_truth.geojson`` (:func:`curbkit.algorithms.changes.score_changes`);
+* :func:`id_stability`: how many curbs of one version of a fleet map keep their ``curb_id`` in the
+  next, on the same curb (the issue's target: at least 95 % when one more drive is mapped);
 * :func:`write_fleet_report` writes ``report.md``: the drives, the merged map's support, the
   changes, and the evaluation when there is one;
 * :func:`plot_merged_vs_single`: every drive alone against the merged map, as bars;
@@ -19,14 +21,16 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.spatial import cKDTree
 
 from curbkit.algorithms.changes import score_changes
 from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
+from curbkit.geometry.polyline import polyline_length, resample
 from curbkit.io.artifacts import COVERAGE_FILE, load_coverage
 from curbkit.io.files import atomic_write_text
-from curbkit.io.hdmap import CurbLine, read_curbs_geojson
+from curbkit.io.hdmap import CurbLine, read_curbs_geojson, read_fleet_curbs
 
-__all__ = ["evaluate_fleet", "write_fleet_report", "plot_fleet", "plot_merged_vs_single", "drive_paths"]
+__all__ = ["evaluate_fleet", "id_stability", "write_fleet_report", "plot_fleet", "plot_merged_vs_single", "drive_paths"]
 
 KEYS = ("precision@0.2", "completeness", "lateral_median_m", "lateral_p95_m")
 CHANGE_COLOURS = {"added": "tab:green", "removed": "tab:purple", "moved": "tab:orange"}
@@ -67,6 +71,26 @@ def evaluate_fleet(
             read_curbs_geojson(out / "changes.geojson")[0], read_curbs_geojson(changes_truth)[0]
         )
     return result
+
+
+def id_stability(previous: str | Path, current: str | Path, near_m: float = 1.0, step: float = 0.5) -> dict:
+    """Of the curbs of the ``previous`` version of a fleet map (``curbs.geojson``), the share whose
+    ``curb_id`` the ``current`` version still has on the same curb: its line there runs within
+    ``near_m`` of the previous line over at least half of either's length.  Returns ``stable``,
+    ``curbs`` (the previous version's) and the ids that were ``lost``."""
+    before, after = read_fleet_curbs(previous), read_fleet_curbs(current)
+    lost = []
+    for cid, line in before.items():
+        if cid not in after:
+            lost.append(cid)
+            continue
+        pa, pb = resample(line, step)[:, :2], resample(after[cid], step)[:, :2]
+        ab = (cKDTree(pb).query(pa)[0] <= near_m).sum() * step  # metres of the previous line along the new
+        ba = (cKDTree(pa).query(pb)[0] <= near_m).sum() * step
+        if max(ab / max(polyline_length(line[:, :2]), step), ba / max(polyline_length(after[cid][:, :2]), step)) < 0.5:
+            lost.append(cid)
+    n = len(before)
+    return {"stable": (n - len(lost)) / n if n else 1.0, "curbs": n, "lost": sorted(lost)}
 
 
 def _fmt(v) -> str:

@@ -33,14 +33,15 @@ import numpy as np
 from curbkit.algorithms.changes import CHANGE_KINDS, Change, ChangeConfig, detect_changes
 from curbkit.algorithms.coverage import CoverageGrid
 from curbkit.algorithms.merge import DriveCurve, MergeConfig, MergedCurb, assign_ids, merge_curves
+from curbkit.config import check_ranges
 from curbkit.geometry.polyline import polyline_length
 from curbkit.io.artifacts import load_coverage
 from curbkit.io.curbmap import HEIGHT_DECIMALS, UTM_DECIMALS, rounded_simple
 from curbkit.io.files import atomic_write_json
-from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, write_curbs_geojson
+from curbkit.io.hdmap import CurbLine, HDMapError, read_curbs_geojson, read_fleet_curbs, write_curbs_geojson
 from curbkit.io.maps import read_map
 
-__all__ = ["MergeStageConfig", "DriveOutputs", "run_merge", "read_fleet_curbs"]
+__all__ = ["MergeStageConfig", "DriveOutputs", "run_merge"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +50,10 @@ log = logging.getLogger(__name__)
 class MergeStageConfig:
     merge: MergeConfig = field(default_factory=MergeConfig)
     changes: ChangeConfig = field(default_factory=ChangeConfig)
+    coverage_batch: int = 32  # drives whose coverage is counted in one pass (memory: one batch's cells)
+
+    def __post_init__(self) -> None:
+        check_ranges(self, coverage_batch="> 0")
 
 
 @dataclass(frozen=True)
@@ -70,10 +75,11 @@ def _drive_curves(d: DriveOutputs) -> tuple[list[DriveCurve], int | None]:
     return out, epsg
 
 
-def read_fleet_curbs(path: str | Path) -> dict[str, np.ndarray]:
-    """A fleet map's curbs by ``curb_id`` (UTM), e.g. the previous version of ``curbs.geojson``."""
-    lines, _ = read_curbs_geojson(path)
-    return {str(c.properties.get("curb_id", c.id)): c.points_utm for c in lines}
+def _combined(parts: list[CoverageGrid]) -> CoverageGrid:
+    """The partial grids summed pairwise (a balanced tree: each cell is re-sorted log2(parts) times)."""
+    while len(parts) > 1:
+        parts = [a.combine(b) for a, b in zip(parts[::2], parts[1::2])] + (parts[-1:] if len(parts) % 2 else [])
+    return parts[0]
 
 
 def _confidence(m: MergedCurb, grid: CoverageGrid) -> float:
@@ -127,17 +133,22 @@ def run_merge(
     cfg: MergeStageConfig, drives: list[DriveOutputs], out_dir: str | Path, old_map: str | Path | None = None
 ) -> dict:
     """See the module docstring; returns the counts (curbs, support histogram, changes)."""
+    if not drives:
+        raise ValueError("merge: no drives to merge")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    curves, epsgs, paths, grid = [], set(), [], None
+    curves, epsgs, paths, parts, batch = [], set(), [], [], []
     for d in drives:
         c, epsg = _drive_curves(d)
         curves += c
         epsgs.add(epsg)
         cov = load_coverage(d.coverage)
-        grid = grid or CoverageGrid.empty(cov.cell_m)
-        grid.add(cov.cells, cov.steps)
+        batch.append((cov.cells, cov.steps))
         paths.append(cov.path)
+        if len(batch) == cfg.coverage_batch or d is drives[-1]:  # a batch's cells counted in one sort
+            parts.append(CoverageGrid.of_drives(batch, cov.cell_m))
+            batch = []
+    grid = _combined(parts)
     if len(epsgs) != 1 or None in epsgs:
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
