@@ -122,18 +122,22 @@ emptied, axis error 1.34 -> 1.36 m.  Version 13 (loop lengths to the crossing it
 round kept): p95 0.112 / 0.139 / 0.214 m, precision@0.2 0.929 / 0.903 / 0.932, completeness
 0.904 / 0.944 / 0.855, still no curve crossing itself.
 
-**Kinked ends** (version 14, ``kink_deg``): an open axis also loses what lies beyond a point within
-2.5 m of an end where it turns by more than 30 degrees between the 1.5 m before and the 1 m after
-(:func:`~curbkit.geometry.polyline.trim_kinks`; a corner of radius R turns by about 1.25 / R
-radians there, 9 degrees at 8 m, 24 at 3 m).  A curve bends off the curb where its evidence runs
-out (a parked car's sill, a driveway ramp); ``trim_hooks`` only caught folds over the last metre.
-Measured with the association's height gate of the same day (``python benchmarks/bench_pipeline.py``,
-model semantics + DBSCAN): default drive seed 0, curves' precision@0.2 0.971 -> 0.974,
-completeness 0.914 -> 0.923, lateral p95 0.112 -> 0.125 m (the gate alone 0.133; at the largest
-new error a far curb's sparse patches, no longer bent off by a parked car's points, come out as one
-line running 0.2 m off the curb between them); points' precision@0.2 0.929 -> 0.932, completeness 0.904 -> 0.901, the
-mean per-curb Chamfer 0.253 -> 0.223 m^2 (RANSAC 15.1 -> 22.6); ci drive, curves 0.946 / 0.785 /
-0.170 m -> 0.968 / 0.800 / 0.147 m.
+**Kinked ends** (version 14, ``kink_deg``): an open curve (the axis and further pieces, after the
+band is drawn round the whole axis, so the kept points do not change) loses what lies beyond a
+point within 2.5 m of an end where it turns by more than 30 degrees between the 1.5 m before and
+the 1 m after (:func:`~curbkit.geometry.polyline.trim_kinks`; a corner of radius R turns by about
+1.25 / R radians there, 9 degrees at 8 m, 24 at 3 m).  A curve bends off the curb where its
+evidence runs out (a parked car's sill, a driveway ramp); ``trim_hooks`` only caught folds over
+the last metre.  Measured with the association's height gate of the same day
+(``python benchmarks/bench_pipeline.py``, model semantics + DBSCAN; before -> gate -> gate and
+kinks): ci drive, curves' precision@0.2 0.946 -> 0.956 -> 0.969, completeness 0.785 -> 0.809,
+lateral p95 0.170 -> 0.158 -> 0.147 m, the mean per-curb Chamfer 0.070 -> 0.062 m^2; default drive
+seed 0, curves 0.971 -> 0.969 -> 0.972, completeness 0.914 -> 0.925 -> 0.923, lateral p95 0.112 ->
+0.133 -> 0.126 m (the gate's loss: at the largest new error a far curb's sparse patches, no longer
+bent off by a parked car's points, come out as one line 0.2 m off the curb between them); points'
+precision@0.2 0.929 -> 0.930, completeness 0.904 -> 0.903, mean per-curb Chamfer 0.253 -> 0.246
+m^2 (RANSAC 15.1 -> 22.6).  Real-like study: F1 0.756 unchanged (the same kept points), axis error 1.355 ->
+1.500 m (the trimmed ends leave more of the edge farther from the axis; RANSAC 1.623).
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -571,18 +575,25 @@ def delaunay_filter(
     if not inliers.any() and diag.get("step_share", 0.0) >= p.min_step_share:  # a curb line in a wide band
         inliers = d_uniq[inv] <= keep_thr
         status = f"wide band: kept the {inliers.mean():.0%} within {keep_thr:g} m of the step line"
+    # the curves lose their kinked ends; the band above came from the whole axis (the points there
+    # may well be curb, the line through them is not sure)
+    curves = [
+        pc if (k == 0 and is_closed) or p.kink_deg <= 0 else trim_kinks(pc, max_turn_deg=p.kink_deg)
+        for k, pc in enumerate(pieces)
+    ]
     diag.update(
         {
             "keep_threshold": keep_thr,
             "distances": d_uniq[inv],
             "centre": centre,
             "coords_origin": centre + diag["coords_offset"],
-            "pieces": [pc + centre for pc in pieces],
+            "pieces": [pc + centre for pc in curves],
         }
     )
+    pieces = curves
     return FilterResult(
         inliers,
-        axis_local + centre,
+        pieces[0] + centre,
         closed=bool(is_closed),
         diagnostics=diag,
         pieces=[pc + centre for pc in pieces[1:]],
@@ -689,8 +700,6 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     axis = remove_loops(axis, closed=loop)  # shifts across a tight bend fold the line over itself
     if not loop:
         axis = trim_hooks(axis)
-        if p.kink_deg > 0:
-            axis = trim_kinks(axis, max_turn_deg=p.kink_deg)
     return axis, loop, "ok", diag
 
 
