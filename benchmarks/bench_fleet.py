@@ -15,9 +15,9 @@ merge's cost against the number of drives and curbs, and the accuracy of merged 
    copies of the whole fleet's curves shifted by a few centimetres (the same city driven R times as
    often): seconds, curves in, curbs out.
 5. The fleet's coverage grid for the same R copies of every drive's coverage: counted in batches
-   (``CoverageGrid.of_drives`` per ``coverage_batch`` drives, then the parts combined pairwise, as
-   the merge stage does) against one drive after another (``CoverageGrid.add``, as it did before),
-   in the same run (both grids are checked equal).
+   (``CoverageGrid.of_drives`` per ``coverage_batch`` drives, then the parts summed pairwise, as
+   the merge stage does) against one drive after another (``CoverageGrid.add`` as it was at revision
+   0c19d95), in the same run (both grids are checked equal).
 
 Writes ``outputs/benchmarks/fleet-<city>.json`` and prints the tables.
 """
@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import write_result
+from common import module_at, write_result
 
 from curbkit import __version__
 from curbkit.algorithms.coverage import CoverageGrid
@@ -111,8 +111,13 @@ def merge_scaling(out: Path, names: list[str], replicas: list[int]) -> list[dict
     return rows
 
 
-def coverage_scaling(out: Path, names: list[str], replicas: list[int], batch: int = 32) -> list[dict]:
-    """Seconds to build the coverage grid of R copies of every drive's coverage, batched against one by one."""
+def coverage_scaling(
+    out: Path, names: list[str], replicas: list[int], batch: int = 32, against: str = "0c19d95"
+) -> list[dict]:
+    """Seconds to build the coverage grid of R copies of every drive's coverage: batched as the
+    merge stage does now, against ``CoverageGrid.add`` one drive after another as it was at
+    revision ``against`` (the same run; keys, counts and steps checked equal)."""
+    before = module_at(against, "curbkit/algorithms/coverage.py").CoverageGrid
     covs = [load_coverage(out / "drives" / d / "stages" / "coverage" / "coverage.npz") for d in names]
     drives = [(c.cells, c.steps) for c in covs]
     rows = []
@@ -120,20 +125,20 @@ def coverage_scaling(out: Path, names: list[str], replicas: list[int], batch: in
         many = drives * r
         t = time.perf_counter()
         parts = [CoverageGrid.of_drives(many[i : i + batch], covs[0].cell_m) for i in range(0, len(many), batch)]
-        while len(parts) > 1:
-            parts = [a.combine(b) for a, b in zip(parts[::2], parts[1::2])] + (parts[-1:] if len(parts) % 2 else [])
+        now = CoverageGrid.total(parts)
         batched = time.perf_counter() - t
         t = time.perf_counter()
-        one = CoverageGrid.empty(covs[0].cell_m)
+        one = before.empty(covs[0].cell_m)
         for cells, steps in many:
             one.add(cells, steps)
         single = time.perf_counter() - t
-        assert np.array_equal(one.counts, parts[0].counts), "the batched grid differs"
+        same = all(np.array_equal(getattr(one, k), getattr(now, k)) for k in ("keys", "counts", "stepped"))
+        assert same, "the batched grid differs from the one built drive by drive"
         rows.append(
             {
                 "drives": len(many),
                 "cells_in": int(sum(len(c) for c, _ in many)),
-                "cells": int(len(one.keys)),
+                "cells": int(len(now.keys)),
                 "batched_seconds": round(batched, 3),
                 "one_by_one_seconds": round(single, 3),
                 "speedup": round(single / batched, 1),

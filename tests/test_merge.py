@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
@@ -99,7 +101,7 @@ def test_a_published_curb_needs_clearer_evidence_to_go():
     assert merge_curves(curb, looked=looked) == []
     (kept,) = merge_curves(curb, looked=looked, published=[line(0, 20, 0.1)])
     assert polyline_length(kept.points[:, :2]) == pytest.approx(20, abs=0.6)
-    # ... but not when none of them saw it any more
+    # ... and with a higher bar for published curbs, one drive of four is not enough for it either
     assert merge_curves(curb, MergeConfig(keep_published=0.3), looked=looked, published=[line(0, 20)]) == []
 
 
@@ -144,9 +146,10 @@ def test_ids_survive_a_rerun_and_record_splits_and_merges():
     (fused,), _ = assign_ids(whole, pieces, 12, MergeConfig(keep_pieces=False))
     assert fused.curb_id == "fc_000010" and set(fused.parents) == set(pieces)
     # a previous piece shorter than min_piece_m is absorbed
-    whole = merge_curves([DriveCurve("d2", line(0, 30), 10.0)])
-    (one,), _ = assign_ids(whole, {"fc_000010": line(0, 29.5), "fc_000011": line(29.6, 30)}, 12)
-    assert one.curb_id == "fc_000010" and set(one.parents) == {"fc_000010", "fc_000011"}
+    for short in (line(29.6, 30), line(27.6, 28)):  # right beside the other, or a few metres on
+        whole = merge_curves([DriveCurve("d2", line(0, 30), 10.0)])
+        (one,), _ = assign_ids(whole, {"fc_000010": line(0, 25), "fc_000011": short}, 12)
+        assert one.curb_id == "fc_000010" and set(one.parents) == {"fc_000010", "fc_000011"}
     # one previous curb seen as two pieces: the larger keeps the id, both record it as parent
     split = merge_curves([DriveCurve("d3", line(0, 18), 10.0), DriveCurve("d3", line(22, 30), 10.0)])
     split, _ = assign_ids(split, {"fc_000020": line(0, 30)}, 21)
@@ -172,15 +175,28 @@ def test_coverage_counts_drives_per_cell_and_keeps_the_ground():
 def test_coverage_of_many_drives_counted_in_batches_equals_one_by_one():
     rng = np.random.default_rng(3)
     drives = [(rng.integers(-40, 40, (300, 2)), rng.uniform(0, 0.2, 300)) for _ in range(9)]
+    # the reference: per cell, the drives that hit it and those whose first return there stepped
+    hits, steps_seen = Counter(), Counter()
+    for cells, steps in drives:
+        seen = {}
+        for c, st in zip(map(tuple, cells.tolist()), steps):
+            seen.setdefault(c, st)
+        hits.update(seen.keys())
+        steps_seen.update(c for c, st in seen.items() if st >= 0.09)
     one = CoverageGrid.empty(0.5)
     for cells, steps in drives:
         one.add(cells, steps)
     parts = [CoverageGrid.of_drives(drives[i : i + 4], 0.5) for i in range(0, 9, 4)]
-    batched = parts[0].combine(parts[1]).combine(parts[2])
-    for g in (batched, CoverageGrid.of_drives(drives, 0.5)):
-        assert np.array_equal(g.keys, one.keys)
-        assert np.array_equal(g.counts, one.counts) and np.array_equal(g.stepped, one.stepped)
-    assert one.counts.max() <= 9 and one.stepped.max() <= one.counts.max()
+    for g in (one, CoverageGrid.total(parts), CoverageGrid.of_drives(drives, 0.5)):
+        got = dict(zip(map(tuple, g.cells().tolist()), zip(g.counts.tolist(), g.stepped.tolist())))
+        assert got == {c: (hits[c], steps_seen[c]) for c in hits}
+    with pytest.raises(ValueError, match="no coverage"):
+        CoverageGrid.total([])
+    utm = np.array([[1_300_000, 13_129_808], [-5, 3], [1_300_001, -13_129_808]])  # 0.5 m cells of UTM metres
+    assert sorted(map(tuple, CoverageGrid.of_drives([(utm, None)], 0.5).cells().tolist())) == sorted(
+        map(tuple, utm.tolist())
+    )
+    assert sorted(map(tuple, reduce_cells(utm, np.ones(3))[0].tolist())) == sorted(map(tuple, utm.tolist()))
     with pytest.raises(ValueError, match="cannot be combined"):
         one.combine(CoverageGrid.empty(1.0))
 

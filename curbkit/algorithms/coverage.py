@@ -24,11 +24,14 @@ import numpy as np
 
 __all__ = ["ground_cells", "reduce_cells", "neighbourhood_steps", "CoverageGrid"]
 
-_SHIFT = np.int64(1 << 31)
+_SHIFT = np.int64(1 << 30)  # cells within +-2^30 of 0 in each axis (0.5 m cells: +-5e5 km): keys below 2^62
 
 
 def _key(cells: np.ndarray) -> np.ndarray:
+    """One int64 per cell, ordered by (x, y); exact (no wrap-around) for cells within +-2^30."""
     c = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(c) and (np.abs(c).max() >= _SHIFT):
+        raise ValueError(f"coverage cells beyond +-2^30 of the grid's origin: {np.abs(c).max()}")
     return (c[:, 0] + _SHIFT) * (2 * _SHIFT) + (c[:, 1] + _SHIFT)
 
 
@@ -128,6 +131,19 @@ class CoverageGrid:
         counts = np.bincount(inv, weights=np.concatenate([self.counts, other.counts]), minlength=len(keys))
         stepped = np.bincount(inv, weights=np.concatenate([self.stepped, other.stepped]), minlength=len(keys))
         return CoverageGrid(self.cell_m, keys, counts.astype(np.int32), stepped.astype(np.int32), self.step_m)
+
+    def cells(self) -> np.ndarray:
+        """(K, 2) int64 grid cells, in the order of ``keys``."""
+        return _cells(self.keys)
+
+    @classmethod
+    def total(cls, parts: list[CoverageGrid]) -> CoverageGrid:
+        """The partial grids summed pairwise (a balanced tree: each cell is re-sorted log2(parts) times)."""
+        if not parts:
+            raise ValueError("no coverage grids to sum")
+        while len(parts) > 1:
+            parts = [a.combine(b) for a, b in zip(parts[::2], parts[1::2])] + (parts[-1:] if len(parts) % 2 else [])
+        return parts[0]
 
     def _lookup(self, xy: np.ndarray, reach: int, values: np.ndarray) -> np.ndarray:
         c = np.floor(np.asarray(xy, dtype=np.float64)[:, :2] / self.cell_m).astype(np.int64)

@@ -56,6 +56,7 @@ __all__ = [
     "confirmed",
     "merge_curves",
     "assign_ids",
+    "overlaps",
 ]
 
 
@@ -250,7 +251,8 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
     if closed:
         line = np.vstack([line, line[:1]])
     drives = tuple(sorted({m.drive for m in members}))
-    return MergedCurb(line, drives, closed, float(w.sum()), vertex_support=_vertex_support(line, members, cfg))
+    evidence = float(sum(m.evidence for m in members))
+    return MergedCurb(line, drives, closed, evidence, vertex_support=_vertex_support(line, members, cfg))
 
 
 def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfig) -> np.ndarray:
@@ -338,12 +340,13 @@ def merge_curves(
             left += _left_out(merged[-1], members, cfg)
         if not (todo := left):
             break
+    merged += [fuse([c], cfg) for c in todo]  # still left out after three rounds: each on its own
     if looked is not None:
         merged = confirmed(merged, looked, cfg, published)
     return sorted(merged, key=lambda c: -polyline_length(c.points[:, :2]))
 
 
-def _overlaps(a: list[np.ndarray], b: list[np.ndarray], step: float, near_m: float) -> np.ndarray:
+def overlaps(a: list[np.ndarray], b: list[np.ndarray], step: float, near_m: float) -> np.ndarray:
     """(len(a), len(b)) metres of each ``a`` line that run within ``near_m`` of each ``b`` line."""
     if not a or not b:
         return np.zeros((len(a), len(b)))
@@ -388,10 +391,11 @@ def _keep_pieces(merged: list[MergedCurb], previous: list[np.ndarray], cfg: Merg
     pieces (see the module docstring, step 3); the others as they are."""
     if not previous or not merged:
         return list(merged)
-    ab = _overlaps([m.points for m in merged], previous, cfg.sample_m, cfg.id_match_m)
+    ab = overlaps([m.points for m in merged], previous, cfg.sample_m, cfg.id_match_m)
+    length = np.array([polyline_length(p[:, :2]) for p in previous])
     out = []
     for m, over in zip(merged, ab):
-        along = np.flatnonzero(over >= max(cfg.min_piece_m, cfg.sample_m))
+        along = np.flatnonzero((over >= max(cfg.min_piece_m, cfg.sample_m)) & (length >= cfg.min_piece_m))
         if m.closed or len(along) < 2:
             out.append(m)
             continue
@@ -414,8 +418,8 @@ def assign_ids(
     if cfg.keep_pieces:
         merged = _keep_pieces(merged, list(previous.values()), cfg)
     prev_ids = list(previous)
-    ab = _overlaps([m.points for m in merged], list(previous.values()), cfg.sample_m, cfg.id_match_m)
-    ba = _overlaps(list(previous.values()), [m.points for m in merged], cfg.sample_m, cfg.id_match_m).T
+    ab = overlaps([m.points for m in merged], list(previous.values()), cfg.sample_m, cfg.id_match_m)
+    ba = overlaps(list(previous.values()), [m.points for m in merged], cfg.sample_m, cfg.id_match_m).T
     len_m = np.array([max(polyline_length(m.points[:, :2]), cfg.sample_m) for m in merged])[:, None]
     len_p = np.array([max(polyline_length(p[:, :2]), cfg.sample_m) for p in previous.values()])[None, :]
     related = (ab / len_m >= cfg.id_overlap) | (ba / len_p >= cfg.id_overlap)

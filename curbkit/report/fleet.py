@@ -21,11 +21,11 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from scipy.spatial import cKDTree
 
 from curbkit.algorithms.changes import score_changes
 from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
-from curbkit.geometry.polyline import polyline_length, resample
+from curbkit.algorithms.merge import overlaps
+from curbkit.geometry.polyline import polyline_length
 from curbkit.io.artifacts import COVERAGE_FILE, load_coverage
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, read_curbs_geojson, read_fleet_curbs
@@ -84,9 +84,8 @@ def id_stability(previous: str | Path, current: str | Path, near_m: float = 1.0,
         if cid not in after:
             lost.append(cid)
             continue
-        pa, pb = resample(line, step)[:, :2], resample(after[cid], step)[:, :2]
-        ab = (cKDTree(pb).query(pa)[0] <= near_m).sum() * step  # metres of the previous line along the new
-        ba = (cKDTree(pa).query(pb)[0] <= near_m).sum() * step
+        ab = overlaps([line], [after[cid]], step, near_m)[0, 0]  # metres of the previous line along the new
+        ba = overlaps([after[cid]], [line], step, near_m)[0, 0]
         if max(ab / max(polyline_length(line[:, :2]), step), ba / max(polyline_length(after[cid][:, :2]), step)) < 0.5:
             lost.append(cid)
     n = len(before)

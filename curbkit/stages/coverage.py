@@ -28,7 +28,7 @@ from curbkit.io.files import save_npz
 __all__ = ["CoverageConfig", "run_coverage", "coverage_key"]
 
 log = logging.getLogger(__name__)
-COVERAGE_VERSION = 4
+COVERAGE_VERSION = 5  # 5: cells stored as they are (4 wrapped x past 2^31 cells in the key)
 
 
 @dataclass(frozen=True)

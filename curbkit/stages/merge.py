@@ -75,13 +75,6 @@ def _drive_curves(d: DriveOutputs) -> tuple[list[DriveCurve], int | None]:
     return out, epsg
 
 
-def _combined(parts: list[CoverageGrid]) -> CoverageGrid:
-    """The partial grids summed pairwise (a balanced tree: each cell is re-sorted log2(parts) times)."""
-    while len(parts) > 1:
-        parts = [a.combine(b) for a, b in zip(parts[::2], parts[1::2])] + (parts[-1:] if len(parts) % 2 else [])
-    return parts[0]
-
-
 def _confidence(m: MergedCurb, grid: CoverageGrid) -> float:
     looked = grid.count_at(m.points)
     return float(np.clip(m.support / max(float(np.median(looked)), 1.0), 0.0, 1.0))
@@ -137,18 +130,21 @@ def run_merge(
         raise ValueError("merge: no drives to merge")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    curves, epsgs, paths, parts, batch = [], set(), [], [], []
-    for d in drives:
+    curves, epsgs, paths, parts, batch, cell_m = [], set(), [], [], [], None
+    for k, d in enumerate(drives):
         c, epsg = _drive_curves(d)
         curves += c
         epsgs.add(epsg)
         cov = load_coverage(d.coverage)
+        cell_m = cov.cell_m if cell_m is None else cell_m
+        if cov.cell_m != cell_m:
+            raise ValueError(f"{d.coverage}: cell_m {cov.cell_m} m, the fleet's first drive has {cell_m} m cells")
         batch.append((cov.cells, cov.steps))
         paths.append(cov.path)
-        if len(batch) == cfg.coverage_batch or d is drives[-1]:  # a batch's cells counted in one sort
-            parts.append(CoverageGrid.of_drives(batch, cov.cell_m))
+        if len(batch) == cfg.coverage_batch or k == len(drives) - 1:  # a batch's cells counted in one sort
+            parts.append(CoverageGrid.of_drives(batch, cell_m))
             batch = []
-    grid = _combined(parts)
+    grid = CoverageGrid.total(parts)
     if len(epsgs) != 1 or None in epsgs:
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
