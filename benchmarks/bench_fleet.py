@@ -117,7 +117,8 @@ def coverage_scaling(
     """Seconds to build the coverage grid of R copies of every drive's coverage: batched as the
     merge stage does now, against ``CoverageGrid.add`` one drive after another as it was at
     revision ``against`` (the same run; keys, counts and steps checked equal)."""
-    before = module_at(against, "curbkit/algorithms/coverage.py").CoverageGrid
+    old = module_at(against, "curbkit/algorithms/coverage.py")
+    before = old.CoverageGrid
     covs = [load_coverage(out / "drives" / d / "stages" / "coverage" / "coverage.npz") for d in names]
     drives = [(c.cells, c.steps) for c in covs]
     rows = []
@@ -132,7 +133,11 @@ def coverage_scaling(
         for cells, steps in many:
             one.add(cells, steps)
         single = time.perf_counter() - t
-        same = all(np.array_equal(getattr(one, k), getattr(now, k)) for k in ("keys", "counts", "stepped"))
+        as_before = old._key(now.cells())  # the old grid's keys (they wrapped past 2^31 cells, the order differs)
+        order = np.argsort(as_before)
+        same = np.array_equal(as_before[order], one.keys) and all(
+            np.array_equal(getattr(now, k)[order], getattr(one, k)) for k in ("counts", "stepped")
+        )
         assert same, "the batched grid differs from the one built drive by drive"
         rows.append(
             {

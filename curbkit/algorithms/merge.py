@@ -7,7 +7,9 @@ the map, not with the fleet's data.
 0. Each drive's open curve first loses the kinks at its ends (:func:`~curbkit.geometry.polyline.trim_kinks`:
    a local turn of more than ``kink_deg`` within ``kink_end_m`` of an end): a single drive's curve
    bends off the curb where its evidence runs out, and on the ci cities most of the wrong merged
-   length lay within 2 m of a curve's end.
+   length lay within 2 m of a curve's end.  The Delaunay filter's curves come trimmed already
+   (filter version 14); the second pass is for curves of other filters and older runs, and on a
+   noisy end it may cut a little further (the trim is not idempotent there).
 1. :func:`group_curves`: a drive's curve is the same physical curb as a curb of the map so far
    where it runs within ``match_m`` of it for at least ``min_overlap_m`` (or half the shorter one);
    a curve that touches two curbs joins them.  The drives are taken one after another, each against
