@@ -24,7 +24,7 @@ the map, not with the fleet's data.
    the body decides.  ``support`` is the number of drives that saw the curb.  What a fused line
    does not run along (a member's stretch farther than twice ``match_m`` from it: a curve that
    touched two curbs side by side joined them) is grouped and fused again, so no curb seen by a
-   drive vanishes from the map.  With the fleet's coverage, :func:`confirmed` then cuts out the
+   drive vanishes in the fusion.  With the fleet's coverage, :func:`confirmed` then cuts out the
    stretches that fewer than half of the drives that looked there confirm (``keep_published``, a
    quarter, near a curb of the previous version: a published curb is retired on clearer evidence
    than a new one is admitted on).
