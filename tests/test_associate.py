@@ -127,6 +127,24 @@ def test_association_keeps_2px_and_drops_4px_and_frames_without_curbs():
     assert len(none.index) == 0
 
 
+def test_the_height_gate_drops_a_candidate_high_above_the_ground_around_it():
+    rig = default_rig()
+    name = "camera_fl"
+    cam = rig.cameras[name]
+    h, w = cam.model.height, cam.model.width
+    sem = np.full((h, w), ROAD, np.uint8)
+    sem[300, 600] = sem[300, 900] = CURB
+    low, high = _points_at_pixels(cam, [[600, 300], [900, 300]], [8.0, 8.0])
+    assert np.linalg.norm(low[:2] - high[:2]) > 4  # in windows of their own
+    # the ground: 0.1 m under the first (a curb's top), 1.2 m under the second (a car's door)
+    ground = np.array([low - [0.3, 0.0, 0.1], high - [0.3, 0.0, 1.2]])
+    cloud = _cloud(np.vstack([low, high, ground]))
+    kept = associate_frame(cloud, {name: cam}, {name: sem}, zbuffer=False)
+    gated = associate_frame(cloud, {name: cam}, {name: sem}, zbuffer=False, max_height_m=0.5)
+    assert {0, 1} <= set(kept.index.tolist()) and "above_ground" not in kept.stats
+    assert 0 in gated.index and 1 not in gated.index and gated.stats["above_ground"] >= 1
+
+
 def test_points_on_the_own_vehicle_body_are_not_candidates():
     rig = default_rig()
     name = "camera_fl"
