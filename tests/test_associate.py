@@ -112,13 +112,19 @@ def _cloud(points):
     return FusedCloud(points, np.zeros(n), np.zeros(n, np.uint8), None, 0.0, 0, 0)
 
 
-def test_association_keeps_2px_and_drops_4px_and_frames_without_curbs():
-    rig = default_rig()
+def _road_camera(*curb_pixels):
+    """The default rig's front-left camera and a road image with curb pixels at ``curb_pixels`` (u, v)."""
     name = "camera_fl"
-    cam = rig.cameras[name]
-    h, w = cam.model.height, cam.model.width
-    sem = np.full((h, w), ROAD, np.uint8)
-    sem[300, 600] = CURB
+    cam = default_rig().cameras[name]
+    sem = np.full((cam.model.height, cam.model.width), ROAD, np.uint8)
+    for u, v in curb_pixels:
+        sem[v, u] = CURB
+    return name, cam, sem
+
+
+def test_association_keeps_2px_and_drops_4px_and_frames_without_curbs():
+    name, cam, sem = _road_camera((600, 300))
+    h, w = sem.shape
     pts = _points_at_pixels(cam, [[602, 300], [604, 300], [600, 300]], [8.0, 8.0, 8.0])
     res = associate_frame(_cloud(pts), {name: cam}, {name: sem}, radius_px=3.0, zbuffer=False)
     assert res.index.tolist() == [0, 2]
@@ -128,12 +134,7 @@ def test_association_keeps_2px_and_drops_4px_and_frames_without_curbs():
 
 
 def test_the_height_gate_drops_a_candidate_high_above_the_ground_around_it():
-    rig = default_rig()
-    name = "camera_fl"
-    cam = rig.cameras[name]
-    h, w = cam.model.height, cam.model.width
-    sem = np.full((h, w), ROAD, np.uint8)
-    sem[300, 600] = sem[300, 900] = CURB
+    name, cam, sem = _road_camera((600, 300), (900, 300))
     low, high = _points_at_pixels(cam, [[600, 300], [900, 300]], [8.0, 8.0])
     assert np.linalg.norm(low[:2] - high[:2]) > 4  # in windows of their own
     # the ground: 0.1 m under the first (a curb's top), 1.2 m under the second (a car's door)
