@@ -47,7 +47,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from curbkit.config import check_ranges
-from curbkit.geometry.polyline import normals, polyline_length, remove_loops, resample, trim_kinks
+from curbkit.geometry.arrays import true_runs
+from curbkit.geometry.polyline import cumulative_length, normals, polyline_length, remove_loops, resample, trim_kinks
 
 __all__ = [
     "MergeConfig",
@@ -289,9 +290,9 @@ def confirmed(
             continue
         if m.closed:
             continue
-        for run in np.split(np.arange(len(keep)), np.flatnonzero(np.diff(keep.astype(int))) + 1):
+        for run in true_runs(keep):
             shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
-            if keep[run[0]] and polyline_length(m.points[run, :2]) >= shortest:
+            if polyline_length(m.points[run, :2]) >= shortest:
                 out.append(MergedCurb(m.points[run], m.drives, False, m.evidence, vertex_support=m.vertex_support[run]))
     return out
 
@@ -321,8 +322,8 @@ def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) ->
     for m in members:
         pts = resample(m.points, cfg.sample_m / 2)
         far = tree.query(pts[:, :2], distance_upper_bound=2 * cfg.match_m)[0] > 2 * cfg.match_m
-        for run in np.split(np.arange(len(pts)), np.flatnonzero(np.diff(far.astype(int))) + 1):
-            if far[run[0]] and len(run) > 1 and polyline_length(pts[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
+        for run in true_runs(far):
+            if len(run) > 1 and polyline_length(pts[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
                 out.append(DriveCurve(m.drive, pts[run], m.evidence, False))
     return out
 
@@ -376,7 +377,7 @@ def _piece_labels(line: np.ndarray, previous: list[np.ndarray], cfg: MergeConfig
     idx = np.arange(len(line))
     nearer = np.where(np.abs(idx - left) <= np.abs(right - idx), left, right)
     label = label[nearer]
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(line[:, :2], axis=0), axis=1))]
+    s = cumulative_length(line[:, :2])
     while True:
         starts = np.r_[0, np.flatnonzero(np.diff(label)) + 1]
         ends = np.r_[starts[1:], len(label)]

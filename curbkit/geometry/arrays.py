@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["group_rows", "counting_order", "csr_neighbours", "overlapping_boxes"]
+__all__ = ["group_rows", "true_runs", "counting_order", "csr_neighbours", "overlapping_boxes"]
 
 
 def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
@@ -14,6 +14,14 @@ def group_rows(ids: np.ndarray, n: int) -> list[np.ndarray]:
     order = np.argsort(ids, kind="stable")
     bounds = np.searchsorted(ids[order], np.arange(n + 1))
     return [order[bounds[i] : bounds[i + 1]] for i in range(n)]
+
+
+def true_runs(mask: np.ndarray) -> list[np.ndarray]:
+    """The indices of each run of consecutive True entries of ``mask``, in order."""
+    idx = np.flatnonzero(mask)
+    if len(idx) == 0:
+        return []
+    return np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
 
 
 @njit(cache=True, nogil=True)

@@ -20,6 +20,7 @@ from shapely.geometry import LineString, Polygon
 from shapely.geometry.polygon import orient
 
 from curbkit.classes import CLASS_ID
+from curbkit.geometry.arrays import true_runs
 from curbkit.geometry.polyline import resample
 from curbkit.sim.config import RouteConfig
 from curbkit.sim.style import sun_vector
@@ -232,7 +233,7 @@ def _draw_route(cfg: RouteConfig, rng: np.random.Generator) -> RoutePlan | None:
                     park_r[keep] = 2.3
                 if park & 2 or park == 3:
                     park_l[keep] = 2.3
-                for run in _runs(keep):
+                for run in true_runs(keep):
                     a, b = float(s_arr[run[0]]) + 8.0, float(s_arr[run[-1]]) - 8.0
                     for side, flag in ((-1, park & 1), (1, park & 2 or park == 3)):
                         if flag and b - a > 6.0:
@@ -695,7 +696,7 @@ def _lane_markings(plan: RoutePlan, terrain: Terrain, mesh: Mesh) -> None:
     for off, on in offsets:
         on = on & ~no_mark & (s > 2) & (s < s[-1] - 2)
         line = plan.offset_line(off)
-        for run in _runs(on):
+        for run in true_runs(on):
             if len(run) >= 3:
                 mesh.add(_marking_strip(line[run], 0.12, terrain), CLASS_ID["lane_marking"], white)
     # zebra crossings: stripes 0.5 m wide every 1 m, parallel to the road, 4 m long
@@ -712,13 +713,6 @@ def _lane_markings(plan: RoutePlan, terrain: Terrain, mesh: Mesh) -> None:
         j = plan.index(cw - 3.0)
         pts = np.linspace(-plan.island_offset[j] - 0.2, -plan.half_right[j] + plan.park_right[j] + 0.2, 12)[:, None]
         mesh.add(_marking_strip(plan.xy[j] + plan.normal[j] * pts, 0.4, terrain), CLASS_ID["lane_marking"], white)
-
-
-def _runs(mask: np.ndarray) -> list[np.ndarray]:
-    idx = np.flatnonzero(mask)
-    if len(idx) == 0:
-        return []
-    return np.split(idx, np.flatnonzero(np.diff(idx) > 1) + 1)
 
 
 def _car(center, yaw: float, terrain: Terrain, paint, mesh: Mesh) -> None:
