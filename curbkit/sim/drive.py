@@ -19,8 +19,13 @@ from __future__ import annotations
 
 import heapq
 import logging
+import os
 import shutil
 import time
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -28,6 +33,7 @@ import numpy as np
 import yaml
 from pyproj import Transformer
 from scipy.spatial.transform import Rotation
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, apply_overrides, to_dict
@@ -252,7 +258,6 @@ def _write_bag(
     v_b, w_b = _twist(truth.T_world_base, truth.times)
     cov = _pose_covariance(cfg.errors)
     counts = {"poses": 0, **{n: 0 for n in lidars}, **{n: 0 for n in cams}}
-    log_exposure = 0.0
     gnss = nominal.gnss
     bar = tqdm(
         total=round(end, 1),
@@ -262,7 +267,24 @@ def _write_bag(
         bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} s sim [{elapsed}<{remaining}]",
     )
     shown = 0.0
-    with BagWriter(work / "bag", compression="zstd") as bag:
+    order = sorted(events)  # the order the loop takes them in
+    with (
+        threadpool_limits(1, user_api="blas"),  # one BLAS thread per caller: concurrent callers of a threaded one wait
+        ThreadPoolExecutor(max_workers=max(1, min(len(cams), os.cpu_count() or 1))) as cam_pool,
+        ThreadPoolExecutor(max_workers=1) as lidar_pool,  # one thread: the sweeps draw from rng_lidar in order
+        BagWriter(work / "bag", compression="zstd") as bag,
+    ):
+        captures = (payload for _, _, kind, payload in order if kind == "cameras")
+        frames = _Ahead(cam_pool, _camera_tasks(cams, cfg, truth, work, captures, rng_cam), ahead=2)
+        sweeps = _Ahead(
+            lidar_pool,
+            (
+                ((kind, t), [partial(_sweep_msg, lidars[kind], truth, t, rng_lidar, kind)])
+                for _, _, kind, t in order
+                if kind in lidars
+            ),
+            ahead=4,
+        )
         bag.write(
             "/tf_static",
             T0_NS,
@@ -293,14 +315,12 @@ def _write_bag(
                 )
                 counts["poses"] += 1
             elif kind == "cameras":
-                log_exposure = 0.8 * log_exposure + 0.08 * rng_cam.standard_normal()
-                _write_camera_frames(
-                    bag, cams, cfg, nominal, truth, work, payload, t_log, float(np.exp(log_exposure)), rng_cam, counts
-                )
+                for name, msg in zip(cams, frames.take(payload)):
+                    bag.write(nominal.cameras[name].topic, _stamp(t_log), msg)
+                    counts[name] += 1
             else:
-                t_start = payload
-                fields = lidars[kind].sweep(truth, t_start, rng_lidar)
-                bag.write(nominal.lidars[kind].topic, _stamp(t_log), pointcloud2_msg(_stamp(t_start), kind, fields))
+                (msg,) = sweeps.take((kind, payload))
+                bag.write(nominal.lidars[kind].topic, _stamp(t_log), msg)
                 counts[kind] += 1
             if t_log - shown >= 0.5:
                 bar.update(round(t_log - shown, 1))
@@ -346,28 +366,69 @@ def _pose_covariance(g) -> np.ndarray:
     )
 
 
-def _write_camera_frames(
-    bag: BagWriter,
-    cams: dict,
-    cfg: DriveConfig,
-    nominal,
-    truth,
-    work: Path,
-    t_cap: float,
-    t_log: float,
-    exposure: float,
-    rng_cam,
-    counts: dict[str, int],
-) -> None:
-    """Render every camera at capture time ``t_cap``: the JPEG into the bag, the label PNG into ``labels/``."""
-    stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
-    T_wb = truth.at(t_cap)
-    for name, r in cams.items():
-        rgb, labels = r.render(T_wb, rng_cam, exposure=exposure * 1.05)
-        bag.write(
-            nominal.cameras[name].topic,
-            _stamp(t_log),
-            compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=r.jpeg_quality),
+def _camera_frame(renderer: FisheyeRenderer, T_wb, noise, exposure: float, stamp: int, name: str, label_png: Path):
+    """One camera's frame (a worker thread's task): rendered, its label PNG written, its JPEG message."""
+    rgb, labels = renderer.render(T_wb, None, exposure=exposure, noise=noise)
+    cv2.imwrite(str(label_png), labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    return compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=renderer.jpeg_quality)
+
+
+def _camera_tasks(cams: dict, cfg: DriveConfig, truth, work: Path, captures, rng) -> Iterator[tuple[float, list]]:
+    """Per capture time, one task per camera.  A frame's only random draws, its exposure step and
+    its cameras' sensor noise, are taken from ``rng`` here, in capture order, as the tasks are
+    made: the images are those of a serial loop, bit for bit, whichever thread renders them."""
+    log_exposure = 0.0
+    for t_cap in captures:
+        log_exposure = 0.8 * log_exposure + 0.08 * rng.standard_normal()
+        exposure = float(np.exp(log_exposure)) * 1.05
+        stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
+        T_wb = truth.at(t_cap)
+        yield (
+            t_cap,
+            [
+                partial(
+                    _camera_frame,
+                    r,
+                    T_wb,
+                    r.sensor_noise(rng),
+                    exposure,
+                    stamp,
+                    n,
+                    work / "labels" / n / f"{stamp}.png",
+                )
+                for n, r in cams.items()
+            ],
         )
-        cv2.imwrite(str(work / "labels" / name / f"{stamp}.png"), labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        counts[name] += 1
+
+
+def _sweep_msg(lidar: LidarSimulator, truth, t_start: float, rng, name: str):
+    """One lidar revolution from ``t_start`` as its ``PointCloud2`` message."""
+    return pointcloud2_msg(_stamp(t_start), name, lidar.sweep(truth, t_start, rng))
+
+
+class _Ahead:
+    """Tasks run in worker threads, at most ``ahead`` steps ahead of a loop that takes their
+    results in order.  ``tasks`` yields ``(key, [callable, ...])`` and is advanced only by the loop's
+    thread, so whatever it draws from a random stream is drawn in order; a pool of one thread also
+    runs its tasks in order (the lidars' sweeps, which draw as they run).  The ray caster and
+    numpy's array loops release the GIL, so the cameras, the lidars and the bag's encoding overlap."""
+
+    def __init__(self, pool: ThreadPoolExecutor, tasks, ahead: int) -> None:
+        self.pool, self.tasks = pool, iter(tasks)
+        self.queue: deque = deque()
+        for _ in range(ahead):
+            self._submit()
+
+    def _submit(self) -> None:
+        step = next(self.tasks, None)
+        if step is not None:
+            key, jobs = step
+            self.queue.append((key, [self.pool.submit(j) for j in jobs]))
+
+    def take(self, key) -> list:
+        """The results of step ``key`` (waiting for them), the next step submitted."""
+        if not self.queue or self.queue[0][0] != key:
+            raise RuntimeError(f"generator step {key} taken out of order")
+        _, futures = self.queue.popleft()
+        self._submit()
+        return [f.result() for f in futures]
