@@ -21,23 +21,26 @@ them:
 * the stages' own artifacts, each reused when finished, so a re-run (or an interrupted one)
   resumes.
 
-The chain: associate (per semantics) -> branches (per semantics x method, in ``jobs`` worker
-processes: cluster -> filter -> evaluate) -> export -> tables -> report -> recording.
+The chain: associate (per semantics) -> branches (per semantics x method: cluster -> filter ->
+evaluate) -> export -> tables -> report -> recording; the associations and branches are one task
+graph on ``jobs`` worker processes, each source's branches starting when its candidates are written.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import logging
 import os
 import threading
 import time
+from concurrent.futures import FIRST_COMPLETED, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from joblib import Parallel, delayed
+from joblib.externals.loky import get_reusable_executor
 from tqdm.auto import tqdm
 
 from curbkit import __version__
@@ -219,21 +222,89 @@ def _branch(
     return {"sem": sem, "method": method, "rows": rows, "seconds": clock.seconds, "noise_points": noise}
 
 
-def _run_branches(layout: RunLayout, sems: tuple, config: PipelineConfig, truth: GroundTruth, progress: bool) -> dict:
-    """Every branch, the longest (OPTICS) first so no lone branch runs last; in worker processes."""
-    tasks = sorted(((s, m) for s in sems for m in config.methods), key=lambda t: t[1] != "optics")
-    bar = tqdm(total=len(tasks), desc="cluster, filter, evaluate", unit="branch", disable=not progress)
-    results = {}
-    if config.jobs > 1 and len(tasks) > 1:
-        par = Parallel(n_jobs=min(config.jobs, len(tasks)), return_as="generator_unordered")
-        done = par(delayed(_branch)(layout, s, m, config, truth, True, os.getpid()) for s, m in tasks)
-    else:
-        done = (_branch(layout, s, m, config, truth) for s, m in tasks)
-    for res in done:
-        results[(res["sem"], res["method"])] = res
-        bar.update(1)
+#: the thread-count variables set in worker processes (as joblib does): one pool of threads per core
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def _association_groups(sems: tuple) -> list[tuple[str, ...]]:
+    """The associations as tasks: ``model`` and ``fused`` in one (in one process they segment each
+    image once, :func:`curbkit.stages.association.semantics_for`), every other source alone; the
+    segmenter's first."""
+    shared = tuple(s for s in sems if s in ("model", "fused"))
+    return ([shared] if shared else []) + [(s,) for s in sems if s not in shared]
+
+
+def _associate(
+    drive: Drive | Path, layout: RunLayout, sems: tuple, config: PipelineConfig, progress: bool, parent_pid=None
+) -> dict[str, float]:
+    """The association stage of each source of ``sems``, in order, on ``drive`` (a path: opened
+    here, in a worker process); its seconds per source."""
+    if parent_pid is not None and parent_pid != os.getpid():
+        logging.getLogger().setLevel(logging.WARNING)
+        _exit_with(parent_pid)
+    clock = StageClock()
+    with Drive.open(drive) if isinstance(drive, Path) else contextlib.nullcontext(drive) as d:
+        for sem in sems:
+            with clock(f"associate-{sem}"):
+                run_associate(
+                    replace(config.association, semantics=sem), d, layout.association_dir(sem), progress=progress
+                )
+    return clock.seconds
+
+
+def _branch_order(sems: tuple, methods: tuple) -> list[tuple[str, str]]:
+    """Every branch of ``sems``, the longest (OPTICS) first so no lone branch runs last."""
+    return sorted(((s, m) for s in sems for m in methods), key=lambda t: t[1] != "optics")
+
+
+def _run_stages(
+    drive: Drive,
+    drive_dir: Path,
+    layout: RunLayout,
+    sems: tuple,
+    config: PipelineConfig,
+    truth: GroundTruth,
+    progress: bool,
+) -> tuple[dict[str, float], dict]:
+    """Every association and every branch: ``(seconds per association, branches)``.
+
+    With ``config.jobs`` > 1 they are one task graph on that many worker processes: the
+    associations (:func:`_association_groups`) first, and each source's branches as soon as its
+    candidates are written, so the lidar's and the oracle's branches run while the segmenter's
+    association is still going."""
+    groups = _association_groups(sems)
+    n_branches = len(sems) * len(config.methods)
+    bar = tqdm(
+        total=len(sems) + n_branches, desc="associate, cluster, filter, evaluate", unit="stage", disable=not progress
+    )
+    seconds, results = {}, {}
+    if config.jobs == 1 or len(groups) + n_branches <= 2:
+        for group in groups:
+            seconds.update(_associate(drive, layout, group, config, progress))
+            bar.update(len(group))
+        for s, m in _branch_order(sems, config.methods):
+            results[(s, m)] = _branch(layout, s, m, config, truth)
+            bar.update(1)
+        bar.close()
+        return seconds, results
+    threads = str(max(1, (os.cpu_count() or 1) // config.jobs))
+    pool = get_reusable_executor(max_workers=config.jobs, env={v: threads for v in _THREAD_VARS})
+    pid = os.getpid()
+    pending = {pool.submit(_associate, Path(drive_dir), layout, g, config, False, pid): g for g in groups}
+    while pending:
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for f in done:
+            group, res = pending.pop(f), f.result()
+            if group is None:  # a branch
+                results[(res["sem"], res["method"])] = res
+                bar.update(1)
+                continue
+            seconds.update(res)
+            bar.update(len(group))
+            for s, m in _branch_order(group, config.methods):
+                pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
     bar.close()
-    return results
+    return seconds, results
 
 
 def _summary(drive_dir, layout: RunLayout, sems, frames, rows: list[EvaluationRow], branches, exports, seconds) -> dict:
@@ -405,16 +476,12 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
         truth = _ground_truth(drive, drive_dir, config)
         epsg, n_frames, pose_checks = drive.epsg, len(drive), drive.pose_checks
         built_in = (drive.manifest or {}).get("generator") == "curbkit built-in drive"
-        for sem in sems:
-            with clock(f"associate-{sem}"):
-                run_associate(
-                    replace(config.association, semantics=sem), drive, layout.association_dir(sem), progress=progress
-                )
+        seconds, branches = _run_stages(drive, Path(drive_dir), layout, sems, config, truth, progress)
+    clock.seconds.update(seconds)
     frames = {sem: association_summary(layout.candidates(sem), n_frames) for sem in sems}
     alignment = check_map_alignment(layout.candidates(config.main[0]), truth) if truth.curbs else None
     if alignment is not None:
         (log.warning if alignment.shifted else log.info)("%s", alignment.message)
-    branches = _run_branches(layout, sems, config, truth, progress)
     gt_runs = truth.summary()["runs"] if truth.curbs else 0
     rows = [
         EvaluationRow.from_json({**row, "gt_runs": gt_runs})
