@@ -142,6 +142,15 @@ def test_principal_path_closed_and_open():
     assert not p.closed and abs(p.length - 15 * np.pi / 2) < 2.0
 
 
+def test_principal_path_runs_across_the_gaps_the_tracker_joins():
+    pts, _, s = sample_curb(curb_line("straight", 30.0), density=60, rng=3)
+    pts = pts[(s < 11.0) | (s > 15.0)]  # a 4 m gap: the tracker joins it (gap_m 6), the path's links (1.5 m) do not
+    assert principal_path(pts).length < 20.0  # one side only: the other's points project onto its end
+    assert abs(principal_path(pts, bridge_m=7.0).length - 30.0) < 1.0
+    far = np.vstack([pts, pts + [100.0, 0.0, 0.0]])  # and never across a gap wider than bridge_m
+    assert principal_path(far, bridge_m=7.0).length < 31.0
+
+
 def test_empty_frames_and_tiny_frames():
     pts, _, s = sample_curb(curb_line("straight", 30.0), density=80, rng=9)
     clouds = _frames(pts + UTM, s)

@@ -169,6 +169,19 @@ def test_filter_config_on_the_command_line(ci_candidates, tmp_path, capsys):
     assert "unknown key 'ransac.residual' (did you mean 'residual_m'?)" in capsys.readouterr().err
 
 
+def test_no_axis_is_drawn_across_ground_no_sensor_saw():
+    """One cluster of two curbs 100 m apart (a tracker fooled by a loop): each gets an axis of its
+    own, and no axis spans more than ``max_bridge_m`` without points (seed 6 drew a 300 m chord)."""
+    a, _, _ = sample_curb(curb_line("straight", 20.0), density=100, band_m=0.05, rng=4)
+    b, _, _ = sample_curb(curb_line("straight", 15.0, origin=(100.0, 40.0, 0.0)), density=100, band_m=0.05, rng=5)
+    pts = np.vstack([a, b]) + UTM
+    r = delaunay_filter(pts)
+    lines = [r.axis, *r.pieces]
+    assert max(np.linalg.norm(np.diff(ln[:, :2], axis=0), axis=1).max() for ln in lines) <= DelaunayParams().max_bridge_m
+    assert r.inliers[: len(a)].mean() > 0.8 and r.inliers[len(a) :].mean() > 0.8
+    assert len(lines) == 2
+
+
 def _sparse_bend(seed, share=0.1):
     """A quarter circle sampled densely (150 points per metre, 0.6 m band) except its middle
     third, where ``share`` of the points are left (a far stretch the cameras saw less often)."""

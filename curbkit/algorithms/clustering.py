@@ -47,7 +47,7 @@ from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 2
+ALGORITHM_VERSION = 3
 
 __all__ = [
     "ClusterConfig",
@@ -323,12 +323,18 @@ class Path1D:
         return self.s[j] + along, lateral, j
 
 
-def principal_path(points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5, smooth: int = 5) -> Path1D:
+def principal_path(
+    points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5, smooth: int = 5, bridge_m: float = 0.0
+) -> Path1D:
     """The longest path through the minimum spanning tree of the cluster's ``node_m`` voxel
     centroids (edges up to ``link_m``; on a tree the double sweep finds it exactly), smoothed
     by a moving average over ``smooth`` nodes.  For a ring the tree drops one link and the
     path runs round it: the ring is ``closed`` when its two ends are within ``link_m`` of each
-    other and the path is long compared with that gap (islands)."""
+    other and the path is long compared with that gap (islands).
+
+    The tree spans the largest connected piece of the nodes; with ``bridge_m`` > ``link_m``,
+    pieces are first joined across gaps up to ``bridge_m`` (a tracked curb the tracker joined
+    across gaps, :class:`CurbTracker`), so the path runs along all of it rather than one piece."""
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0:
         return Path1D(np.zeros((0, 3)), np.zeros(0), False)
@@ -339,6 +345,8 @@ def principal_path(points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5,
     if len(pairs) == 0:  # isolated nodes: fall back to the principal axis
         centre, _, vt = pca_frame(nodes)
         return _make_path(nodes[np.argsort((nodes - centre) @ vt[0])], False)
+    if bridge_m > link_m:
+        pairs = _bridging_pairs(nodes, pairs, bridge_m)
     g, nodes = _largest_component(nodes, pairs)
     path, length = double_sweep(minimum_spanning_tree(g))
     p = nodes[path]
@@ -347,6 +355,19 @@ def principal_path(points: np.ndarray, node_m: float = 0.5, link_m: float = 1.5,
     if smooth > 1 and len(p) >= smooth:
         p = convolve1d(p, np.ones(smooth) / smooth, axis=0, mode="wrap" if closed else "nearest")
     return _make_path(p, closed)
+
+
+def _bridging_pairs(nodes: np.ndarray, pairs: np.ndarray, bridge_m: float) -> np.ndarray:
+    """``pairs`` (the links within a piece) plus every pair of nodes of two different pieces that
+    lie within ``bridge_m`` of each other (the spanning tree takes the shortest)."""
+    n = len(nodes)
+    _, comp = connected_components(
+        coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)), directed=False
+    )
+    if comp.max() == 0:
+        return pairs
+    far = cKDTree(nodes).query_pairs(bridge_m, output_type="ndarray")
+    return np.vstack([pairs, far[comp[far[:, 0]] != comp[far[:, 1]]]])
 
 
 def _largest_component(nodes: np.ndarray, pairs: np.ndarray):
@@ -687,7 +708,9 @@ class CurbTracker:
             rows = np.unique(np.concatenate([self.clusters[m].rows for m in members]))
             frames = [self.clusters[m].frame for m in members]
             pts = points_all[rows]
-            path = principal_path(pts)
+            path = principal_path(
+                pts, bridge_m=max(cfg.gap_m, cfg.merge_m) + 1.0
+            )  # along every piece the tracker joined
             if cfg.split_height and len(rows) >= cfg.min_curb_points:
                 run, runs = split_by_height(pts, low_m=cfg.low_m, path=path)
             else:

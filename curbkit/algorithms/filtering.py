@@ -183,7 +183,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 14
+ALGORITHM_VERSION = 15
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -214,7 +214,10 @@ class DelaunayParams:
     min_keep_m: float = 0.05  # ... and at least this wide
     keep_m: float | None = 0.15  # points within this of an axis are inliers (None: the MAD band above)
     space: str = "xy"  # xy: triangulate in the ground plane | xyz: tetrahedra (the paper's variant)
-    bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis
+    bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis ...
+    max_bridge_m: float = (
+        10.0  # ... across gaps up to this long (a longer gap: the far pieces are left to further axes)
+    )
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
@@ -250,6 +253,7 @@ class DelaunayParams:
             keep_m="> 0 or None",
             space="one of xy|xyz",
             bridge_share="in [0, 1]",
+            max_bridge_m="> 0",
             corridor_factor="> 0",
             smooth="> 0",
             axis_step_m="> 0",
@@ -394,10 +398,13 @@ def _pca_line(points: np.ndarray) -> np.ndarray:
     return c + np.outer([t.min(), t.max()], vt[0])
 
 
-def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
+def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf):
     """The graph's larger connected pieces (at least ``min_share`` of the nodes, and the largest),
     joined by their shortest links (a minimum spanning tree over the pieces): a gap in a thin
-    curb's triangulation (simplices over the radius threshold) does not cut its axis short.
+    curb's triangulation (simplices over the radius threshold) does not cut its axis short.  Links
+    longer than ``max_m`` are not made: pieces reached only across one are left out, and the
+    points there get an axis of their own (the further pieces of :func:`_axes`) instead of a
+    straight chord over ground no sensor saw.
     Returns the graph with the bridges and the nodes of the joined pieces."""
     ncomp, comp = connected_components(g, directed=False)
     sizes = np.bincount(comp)
@@ -417,12 +424,18 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02):
             dist[i, j] = d[a] + 1e-9
             link[i, j] = (int(members[big[i]][a]), int(members[big[j]][idx[a]]), float(d[a]) + 1e-9)
     mst = minimum_spanning_tree(dist).tocoo()
+    short = mst.data <= max_m
+    tree = coo_matrix((mst.data[short], (mst.row[short], mst.col[short])), shape=(k, k))
+    group = connected_components(tree, directed=False)[1]
+    joined = group == group[np.argmax(sizes[big])]  # the pieces joined to the largest
+    nodes = np.flatnonzero(np.isin(comp, big[joined]))
     rows, cols, vals = [], [], []
-    for i, j in zip(mst.row, mst.col):
-        a, b, w = link[min(i, j), max(i, j)]
-        rows += [a]
-        cols += [b]
-        vals += [w]
+    for i, j in zip(tree.row, tree.col):
+        if joined[i]:
+            a, b, w = link[min(i, j), max(i, j)]
+            rows += [a]
+            cols += [b]
+            vals += [w]
     bridges = coo_matrix((vals, (rows, cols)), shape=g.shape)
     return (g + bridges).tocsr(), nodes
 
@@ -683,7 +696,7 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     diagnostics); axis None when the points cannot give one (status says why)."""
     try:
         mesh = _mesh(uniq, p)
-        graph = _voronoi_graph(mesh, p.bridge_share)
+        graph = _voronoi_graph(mesh, p.bridge_share, p.max_bridge_m)
     except _NoAxis as e:
         return None, False, e.status, e.diagnostics
     corridor = max(p.corridor_factor * mesh.thr, p.min_corridor_m)  # wider than a kerb's double strand
@@ -778,7 +791,7 @@ def _spread_across(xy: np.ndarray, radius: float = 0.5, sample: int = 1000) -> f
     return float(np.sqrt(max(np.median(minor), 0.0))) if len(minor) else 0.0
 
 
-def _voronoi_graph(mesh: _Mesh, bridge_share: float) -> _Graph:
+def _voronoi_graph(mesh: _Mesh, bridge_share: float, max_bridge_m: float = np.inf) -> _Graph:
     """Kept simplices that share a face, joined (edges weighted by the distance of their
     circumcentres); the larger pieces bridged into one (:func:`_bridged`)."""
     kept = mesh.kept
@@ -791,7 +804,7 @@ def _voronoi_graph(mesh: _Mesh, bridge_share: float) -> _Graph:
     index[kept] = np.arange(len(kept))
     w = np.linalg.norm(mesh.cc[src] - mesh.cc[dst], axis=1) + 1e-12
     g = coo_matrix((w, (index[src], index[dst])), shape=(len(kept), len(kept))).tocsr()
-    g, nodes = _bridged(g, mesh.cc[kept], min_share=bridge_share)
+    g, nodes = _bridged(g, mesh.cc[kept], min_share=bridge_share, max_m=max_bridge_m)
     return _Graph(nodes, g[nodes][:, nodes], mesh.cc[kept[nodes]], np.column_stack([src, dst]))
 
 
