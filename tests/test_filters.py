@@ -177,7 +177,8 @@ def test_no_axis_is_drawn_across_ground_no_sensor_saw():
     pts = np.vstack([a, b]) + UTM
     r = delaunay_filter(pts)
     lines = [r.axis, *r.pieces]
-    assert max(np.linalg.norm(np.diff(ln[:, :2], axis=0), axis=1).max() for ln in lines) <= DelaunayParams().max_bridge_m
+    longest = max(np.linalg.norm(np.diff(ln[:, :2], axis=0), axis=1).max() for ln in lines)
+    assert longest <= DelaunayParams().max_bridge_m
     assert r.inliers[: len(a)].mean() > 0.8 and r.inliers[len(a) :].mean() > 0.8
     assert len(lines) == 2
 
