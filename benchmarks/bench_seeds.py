@@ -87,14 +87,15 @@ def main() -> None:
 
 
 def seed_checks(rows: dict) -> dict:
-    """The targets on one seed: completeness >= 0.85 and precision@0.2 >= 0.92 with Delaunay,
-    Delaunay under RANSAC on normalized L2 and on the mean and the median Chamfer, the curves'
-    lateral median <= 5 cm and p95 <= 15 cm (in the ground plane; the height error is reported
-    beside it)."""
+    """The targets on one seed: completeness >= 0.85 and precision@0.2 >= 0.92 with Delaunay (the
+    points' and the exported curves', the map a checker scores), Delaunay under RANSAC on normalized
+    L2 and on the mean and the median Chamfer, the curves' lateral median <= 5 cm and p95 <= 15 cm
+    (in the ground plane; the height error is reported beside it)."""
     d, r = rows["delaunay"], rows["ransac"]
     return {
         "completeness>=0.85": d["completeness"] >= 0.85,
         "precision>=0.92": d["precision@0.2"] >= 0.92,
+        "curve_precision>=0.92": d["curve_precision@0.2"] >= 0.92,
         "L2<ransac": d["normalized_l2_m"] < r["normalized_l2_m"],
         "chamfer_mean<ransac": d["chamfer_mean_m2"] < r["chamfer_mean_m2"],
         "chamfer_median<ransac": d["chamfer_median_m2"] < r["chamfer_median_m2"],

@@ -366,7 +366,7 @@ def _metrics(
 
 def _export(layout: RunLayout, config: PipelineConfig, truth: GroundTruth, epsg: int, built_in: bool) -> dict:
     datum = BUILT_IN_DATUM if built_in else POSE_DATUM
-    lines = export_lines(layout, config.main_combination)
+    lines = export_lines(layout, config.main_combination, truth)
     exports = {k: str(v) for k, v in export_curbs(lines, epsg, layout.root, datum).items()}
     if truth.curbs:
         write_curbs_geojson(layout.reference, truth.reference_lines(), epsg)

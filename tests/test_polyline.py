@@ -6,6 +6,7 @@ from scipy.sparse import coo_matrix
 from shapely.geometry import LinearRing, LineString
 
 from curbkit.geometry.polyline import (
+    clip_to_corridor,
     cumulative_length,
     double_sweep,
     normals,
@@ -185,3 +186,22 @@ def test_normals_of_a_ring_point_inwards_at_every_vertex_and_resample_keeps_the_
     line = np.array([[0.0, 0.0, 1.0], [1.2, 0.0, 2.2]])
     r = resample(line, 0.5)
     assert np.allclose(r[:, 0], [0.0, 0.5, 1.0, 1.2]) and np.allclose(r[:, 2], [1.0, 1.5, 2.0, 2.2])
+
+
+def test_clip_to_corridor_keeps_what_the_path_passed():
+    path = np.column_stack([np.linspace(0, 100, 2001), np.zeros(2001), np.zeros(2001)])  # along x
+    inside = np.array([[10.0, 5.0, 0.1], [60.0, 5.0, 0.1]])
+    out = np.array([[-50.0, 5.0, 0.0], [150.0, 5.0, 0.0]])  # leaves the corridor at both ends
+    zigzag = np.array([[20.0, 5.0, 0.0], [30.0, 20.0, 0.0], [40.0, 5.0, 0.0]])  # out and back in
+    (a,), (b,), c = clip_to_corridor([inside, out, zigzag], path, radius=8.0)
+    assert a is inside
+    reach = np.sqrt(8.0**2 - 5.0**2)  # past the path's ends, 5 m aside
+    assert abs(b[0, 0] + reach) < 0.15 and abs(b[-1, 0] - 100.0 - reach) < 0.15  # cut where it leaves the radius
+    assert len(c) == 2 and all((np.abs(p[:, 1]) <= 8.0 + 1e-9).all() for p in c)
+    t = np.linspace(0, 2 * np.pi, 200)
+    ring = np.column_stack([100 - 10 * np.cos(t), 10 * np.sin(t), np.zeros_like(t)])  # first vertex (90, 0): inside
+    ring[-1] = ring[0]
+    pieces = clip_to_corridor([ring], path, radius=8.0)[0]
+    assert len(pieces) == 1  # the arc within 8 m of the path runs across the ring's seam: one piece
+    assert abs(polyline_length(pieces[0]) - 20 * np.arcsin(0.8)) < 0.3  # |y| <= 8 on the radius-10 ring
+    assert clip_to_corridor([], path, 8.0) == []

@@ -7,7 +7,8 @@ clustering, filtering and evaluation algorithms.
   :func:`resample`: points every so many metres along a line; :func:`normals`: unit normals;
 * :func:`self_crossings`, :func:`remove_loops`, :func:`trim_hooks`, :func:`trim_kinks`: a simple
   curve from one that crosses itself, folds back or kinks away at its ends;
-  :func:`distinct_vertices`: without repeated vertices;
+  :func:`distinct_vertices`: without repeated vertices; :func:`clip_to_corridor`: the stretches
+  of lines within a distance of a path;
 * :func:`shortest_path`, :func:`double_sweep`: shortest paths through a weighted sparse graph
   (undirected), the double sweep giving the longest shortest path from a start node's farthest
   node (exact on a tree: its diameter).
@@ -17,8 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
-from curbkit.geometry.arrays import overlapping_boxes
+from curbkit.geometry.arrays import overlapping_boxes, true_runs
 
 __all__ = [
     "voxel_grid",
@@ -32,6 +34,7 @@ __all__ = [
     "self_crossings",
     "remove_loops",
     "distinct_vertices",
+    "clip_to_corridor",
     "trim_hooks",
     "trim_kinks",
     "shortest_path",
@@ -126,6 +129,32 @@ def distinct_vertices(line: np.ndarray, closed: bool = False) -> np.ndarray:
     if closed and len(line) > 1 and np.array_equal(line[0, :2], line[-1, :2]):
         line = line[:-1]
     return line
+
+
+def clip_to_corridor(
+    lines: list[np.ndarray], path: np.ndarray, radius: float, step: float = 0.1
+) -> list[list[np.ndarray]]:
+    """Per line (M, >= 2), its stretches within ``radius`` of the points ``path`` (ground plane; a
+    trajectory sampled densely).  A line wholly inside comes back as it is; one that leaves the
+    corridor is resampled every ``step`` and cut where it does (a ring, first vertex = last, cut
+    open there too, its stretch across the seam one piece).  Stretches of one vertex are dropped."""
+    if not len(lines):
+        return []
+    tree = cKDTree(np.asarray(path, dtype=np.float64)[:, :2])
+    out = []
+    for given in lines:
+        line = np.asarray(given, dtype=np.float64)
+        if len(line) < 2 or (tree.query(line[:, :2])[0] <= radius).all():
+            out.append([given] if len(line) >= 2 else [])  # the very object: wholly inside
+            continue
+        dense = resample(line, step)
+        inside = tree.query(dense[:, :2])[0] <= radius
+        runs = true_runs(inside)
+        ring = np.allclose(line[0], line[-1])
+        if ring and len(runs) > 1 and inside[0] and inside[-1]:  # the run across the seam
+            runs = [np.concatenate([runs[-1], runs[0][1:]]), *runs[1:-1]]
+        out.append([dense[r] for r in runs if len(r) >= 2])
+    return out
 
 
 def self_crossings(line: np.ndarray, closed: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

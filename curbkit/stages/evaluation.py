@@ -34,7 +34,7 @@ from curbkit.algorithms.evaluation import (
     sample_polylines,
 )
 from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
-from curbkit.geometry.polyline import polyline_length
+from curbkit.geometry.polyline import clip_to_corridor, polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 8
+EVAL_VERSION = 9
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 CURVE_KEYS = (
     "detections",
@@ -201,11 +201,24 @@ def curves_without_filter(clusters: CurbClusters) -> list[np.ndarray]:
 DETECTION_ID = "det_{curb:04d}"
 
 
-def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
-    """The curves of a combination as exported lines: one per axis piece (ids ``det_0007``,
-    ``det_0007_1``: detections, not map curbs), with ``curb``, ``piece``, ``closed``, ``lowered``,
-    ``length_m`` (ground plane), ``height_m`` (the curb's measured step, None where not measurable),
-    ``support_points`` (the points behind it) and the filter's ``status``."""
+def within_range(curves: list[list[np.ndarray]], truth: GroundTruth) -> list[list[np.ndarray]]:
+    """Each curb's curves cut to the association's range round the driven path (``truth.reference_m``
+    from ``truth.trajectory``, ground plane): the map a run exports and is scored on.  The candidates
+    lie within that range of a camera, so beyond it a curve only follows the far edge of a band seen
+    at grazing range: on five default-preset seeds 22-72 % of those stretches lay within 0.2 m of
+    the HD map against 97-99 % nearer (docs/measurements.md)."""
+    if not len(truth.trajectory):
+        return curves
+    flat = [c for pieces in curves for c in pieces]
+    clipped = iter(clip_to_corridor(flat, truth.trajectory, truth.reference_m))
+    return [[c for _ in pieces for c in next(clipped)] for pieces in curves]
+
+
+def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> list[CurbLine]:
+    """The curves of a combination as exported lines (:func:`within_range`): one per axis piece (ids
+    ``det_0007``, ``det_0007_1``: detections, not map curbs), with ``curb``, ``piece``, ``closed``,
+    ``lowered``, ``length_m`` (ground plane), ``height_m`` (the curb's measured step, None where not
+    measurable), ``support_points`` (the points behind it) and the filter's ``status``."""
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     if combo.filter == "none":
         curves = [[c] for c in curves_without_filter(clusters)]
@@ -215,6 +228,8 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
         filtered = FilteredCurbs.load(layout.filtered(combo))
         curves, support = filtered.curves(), filtered.curbs["points_kept"]
         status, closed_of = filtered.curbs["status"], filtered.curbs["closed"]
+    first = [pieces[0] if pieces else None for pieces in curves]
+    curves = within_range(curves, truth)
     lines = []
     for i, pieces in enumerate(curves):
         height = float(clusters.curbs["height_m"][i])
@@ -224,7 +239,7 @@ def export_lines(layout: RunLayout, combo: Combination) -> list[CurbLine]:
             props = {
                 "curb": i,
                 "piece": k,
-                "closed": bool(closed_of[i]) and k == 0 and len(ax) > 3,
+                "closed": bool(closed_of[i]) and k == 0 and ax is first[i] and len(ax) > 3,  # a ring cut open is none
                 "lowered": bool(clusters.curbs["lowered"][i]),
                 "length_m": round(polyline_length(np.asarray(ax)[:, :2]), 2),
                 "height_m": round(height, 3) if np.isfinite(height) else None,
@@ -248,13 +263,14 @@ def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth:
     unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
     statuses: dict[str, int] = {}
     if combo.filter == "none":
-        groups, curves = unfiltered, curves_without_filter(clusters)
+        groups, curves = unfiltered, [[c] for c in curves_without_filter(clusters)]
     else:
         f = FilteredCurbs.load(layout.filtered(combo))
         groups = [f.points_utm[g] for g in f.groups()]
-        curves = [c for pieces in f.curves() for c in pieces]
+        curves = f.curves()
         st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
         statuses = {str(a): int(b) for a, b in zip(st, n)}
+    curves = [c for pieces in within_range(curves, truth) for c in pieces]  # the exported map
     if truth.curbs:
         m = evaluate_combination(groups, curves, truth, extent_points=unfiltered)
     else:  # no HD map: the curbs are found, filtered and exported, not scored
