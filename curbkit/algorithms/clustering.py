@@ -47,7 +47,7 @@ from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 3
+ALGORITHM_VERSION = 4
 
 __all__ = [
     "ClusterConfig",
@@ -556,12 +556,12 @@ def split_by_height(
     """Split one curb into runs of high and lowered curb.
 
     Returns a run index per point and per run ``{"lowered", "height_m", "length_m"}``.  The step
-    profile of :func:`height_profile` is oriented by its dominant sign (the sidewalk stays on
-    one side of a curb), median-filtered over ``filter_m``; a node is lowered where the step is
-    under ``low_m`` and under ``dip`` times the median step over ``baseline_m`` around it (which
-    must itself be a curb, at least ``min_base_m``); runs
-    shorter than ``min_run_m`` join their neighbours.  A curb whose step cannot be measured
-    anywhere (or a flat cloud) stays in one piece."""
+    profile of :func:`height_profile` is oriented by its dominant sign over ``baseline_m`` round
+    each node (the sidewalk stays on one side of a curb), median-filtered over ``filter_m``; a
+    node is lowered where the step is under ``low_m`` and under ``dip`` times the median step over
+    ``baseline_m`` around it (which must itself be a curb, at least ``min_base_m``); runs shorter
+    than ``min_run_m`` join their neighbours.  A curb whose step cannot be measured anywhere (or a
+    flat cloud) stays in one piece."""
     points = np.asarray(points, dtype=np.float64)
     path = path or principal_path(points, **path_kw)
     if len(path.nodes) < 3:
@@ -569,15 +569,22 @@ def split_by_height(
     c, node = height_profile(points, path)
     if not np.isfinite(c).any():
         return np.zeros(len(points), np.int64), [{"lowered": False, "height_m": float("nan"), "length_m": path.length}]
-    h = _fill_nan(c) * np.sign(np.nanmedian(c) or 1.0)
     spacing = max(np.median(np.diff(path.s)), 1e-3)
     width = max(1, int(round(filter_m / spacing)) | 1)
     mode = "wrap" if path.closed else "nearest"
+    # oriented by the sign that dominates over baseline_m round each node (the sidewalk stays on one
+    # side of a curb, but a path bridged across a gap may run along the next piece the other way)
+    c = _fill_nan(c)
+    local = np.sign(median_filter(c, size=max(width, int(round(baseline_m / spacing)) | 1), mode=mode))
+    h = c * np.where(local == 0, np.sign(np.median(c)) or 1.0, local)
     h = median_filter(h, size=width, mode=mode)
     # a lowered section is a dip against the curb around it, not only a small reading: the step
     # estimate's scale varies with how the candidates spread over the kerb face
     base = median_filter(h, size=max(width, int(round(baseline_m / spacing)) | 1), mode=mode)
-    low = (h < low_m) & (h < dip * base) & (base >= min_base_m)  # no dip without a curb around it
+    # no dip without a curb around it; a step the other way (-0.15 m over 2 m on the ci drive) is no
+    # lowered curb either
+    mag = np.abs(h)
+    low = (mag < low_m) & (mag < dip * base) & (base >= min_base_m)
     # runs; the shortest run under min_run_m joins its neighbours, until none is left
     while True:
         starts = np.flatnonzero(np.diff(np.concatenate([[-1], low.astype(int)])) != 0)
@@ -597,7 +604,11 @@ def split_by_height(
     for r in range(run.max() + 1):
         sel = run == r
         runs.append(
-            {"lowered": bool(low[sel][0]), "height_m": float(np.median(h[sel])), "length_m": float(sel.sum() * spacing)}
+            {
+                "lowered": bool(low[sel][0]),
+                "height_m": float(np.median(mag[sel])),
+                "length_m": float(sel.sum() * spacing),
+            }
         )
     return run[node], runs
 
