@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
+from scipy.spatial import cKDTree
 import pytest
 
 from curbkit.algorithms.changes import ChangeConfig, detect_changes, score_changes
@@ -288,3 +289,6 @@ def test_a_new_island_found_in_two_pieces_is_one_change():
     assert len(new) == 2  # the two arcs do not overlap: two merged curbs
     (added,) = detect_changes(old, new, _coverage([arc]))  # the old curb not looked at: no claim
     assert added.change == "added" and set(added.curb_id.split(",")) == {"fc_000001", "fc_000002"}
+    # its line runs along both pieces (not the longer one alone): the whole island is where it says
+    near = cKDTree(added.points[:, :2]).query(np.vstack([m.points for m in new])[:, :2])[0]
+    assert near.max() < 0.05

@@ -18,7 +18,7 @@ ground; a curb behind a parked car was not looked at, however close the drives p
   curb's stretch beside it), else unchanged;
 * a merged curb of which at least ``added_share`` lies farther than ``move_max_m`` from every old
   curb is ``added``; added curbs within ``move_max_m`` of each other are one change (an island the
-  merge got in two pieces), named by all their ids.
+  merge got in pieces: the pieces chained into one line), named by all their ids.
 
 Each change carries its evidence: ``support`` (the most drives that looked at it, or for an added
 curb the drives that saw it) and ``distance_m`` (the median distance to the other map).
@@ -163,9 +163,25 @@ def detect_changes(
     return changes + _one_per_structure(added, cfg.move_max_m)
 
 
+def _chained(lines: list[np.ndarray]) -> np.ndarray:
+    """One polyline through every line: from the longest on, each time the line whose end is nearest
+    the chain's end is appended (reversed where its other end is the nearer)."""
+    lines = sorted(lines, key=lambda ln: -polyline_length(ln[:, :2]))
+    chain, rest = lines[0], lines[1:]
+    while rest:
+        gaps = [
+            min(np.linalg.norm(ln[0, :2] - chain[-1, :2]), np.linalg.norm(ln[-1, :2] - chain[-1, :2])) for ln in rest
+        ]
+        ln = rest.pop(int(np.argmin(gaps)))
+        near_end = np.linalg.norm(ln[-1, :2] - chain[-1, :2]) < np.linalg.norm(ln[0, :2] - chain[-1, :2])
+        chain = np.vstack([chain, ln[::-1] if near_end else ln])
+    return chain
+
+
 def _one_per_structure(added: list[Change], near_m: float) -> list[Change]:
     """Added curbs that come within ``near_m`` of each other are one new structure (an island the
-    merge got in two pieces): one change, the longest piece's geometry, every piece's id."""
+    merge got in pieces): one change, its pieces chained into one line (:func:`_chained`), every
+    piece's id."""
     if len(added) < 2:
         return added
     pts = [resample(c.points, 0.25)[:, :2] for c in added]
@@ -176,7 +192,8 @@ def _one_per_structure(added: list[Change], near_m: float) -> list[Change]:
     for g in np.unique(label):
         group = sorted((added[k] for k in np.flatnonzero(label == g)), key=lambda c: -polyline_length(c.points))
         ids = ",".join(str(c.curb_id) for c in group)
-        out.append(replace(group[0], curb_id=ids, support=max(c.support for c in group)))
+        points = _chained([c.points for c in group])
+        out.append(replace(group[0], points=points, curb_id=ids, support=max(c.support for c in group)))
     return out
 
 
