@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections import Counter
 
 import numpy as np
-from scipy.spatial import cKDTree
 import pytest
+from scipy.spatial import cKDTree
 
 from curbkit.algorithms.changes import ChangeConfig, detect_changes, score_changes
 from curbkit.algorithms.coverage import CoverageGrid, ground_cells, neighbourhood_steps, reduce_cells
