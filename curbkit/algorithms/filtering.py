@@ -139,6 +139,17 @@ precision@0.2 0.929 -> 0.930, completeness 0.904 -> 0.903, mean per-curb Chamfer
 m^2 (RANSAC 15.1 -> 22.6).  Real-like study: F1 0.756 unchanged (the same kept points), axis error 1.355 ->
 1.500 m (the trimmed ends leave more of the edge farther from the axis; RANSAC 1.623).
 
+**No chord over unseen ground** (version 15, ``max_bridge_m``).  The Voronoi subgraph's pieces were
+joined by their shortest links whatever their length.  On an unseen default-drive seed (6) the
+tracker had put two stretches of curb 300 m apart into one cluster (fixed in the tracker since), and
+the axis joined them with a straight chord across the city: 574 m of two exported curves up to 113 m
+from any curb, the curves' precision@0.2 0.795.  Links longer than ``max_bridge_m`` (10 m; the
+tracker joins gaps up to 6 m) are no longer made: the pieces beyond get axes of their own (the
+further pieces above).  The real-like study is unchanged (F1 0.756, axis error 1.500 m).  Seeds
+0 / 4 / 5 / 6 / 7 with the tracker's fix and the curves cut to the association's range
+(``python benchmarks/bench_seeds.py --seeds 0 4 5 6 7``): curves' precision@0.2 0.985 / 0.975 /
+0.963 / 0.976 / 0.990, lateral p95 0.104 / 0.130 / 0.112 / 0.109 / 0.108 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
