@@ -291,19 +291,26 @@ def _run_stages(
     pool = get_reusable_executor(max_workers=config.jobs, env={v: threads for v in _THREAD_VARS})
     pid = os.getpid()
     pending = {pool.submit(_associate, Path(drive_dir), layout, g, config, False, pid): g for g in groups}
-    while pending:
-        done, _ = wait(pending, return_when=FIRST_COMPLETED)
-        for f in done:
-            group, res = pending.pop(f), f.result()
-            if group is None:  # a branch
-                results[(res["sem"], res["method"])] = res
-                bar.update(1)
-                continue
-            seconds.update(res)
-            bar.update(len(group))
-            for s, m in _branch_order(group, config.methods):
-                pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
-    bar.close()
+    try:
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                group, res = pending.pop(f), f.result()
+                if group is None:  # a branch
+                    results[(res["sem"], res["method"])] = res
+                    bar.update(1)
+                    continue
+                seconds.update(res)
+                bar.update(len(group))
+                for s, m in _branch_order(group, config.methods):
+                    pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
+    except BaseException:  # a failed task or an interrupt: no task goes on writing into the run
+        for f in pending:
+            f.cancel()
+        pool.shutdown(wait=True, kill_workers=True)
+        raise
+    finally:
+        bar.close()
     return seconds, results
 
 

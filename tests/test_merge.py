@@ -292,3 +292,14 @@ def test_a_new_island_found_in_two_pieces_is_one_change():
     # its line runs along both pieces (not the longer one alone): the whole island is where it says
     near = cKDTree(added.points[:, :2]).query(np.vstack([m.points for m in new])[:, :2])[0]
     assert near.max() < 0.05
+
+
+def test_pieces_of_a_structure_chain_at_both_ends():
+    from curbkit.algorithms.changes import _chained
+
+    def seg(a, b):
+        x = np.linspace(a, b, 11)
+        return np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+
+    chain = _chained([seg(0, 10), seg(12, 40), seg(50, 42)])  # the longest in the middle, one reversed
+    assert (np.diff(chain[:, 0]) > 0).all() and chain[0, 0] == 0 and chain[-1, 0] == 50  # one pass, no jump back

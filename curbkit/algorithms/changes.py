@@ -164,17 +164,20 @@ def detect_changes(
 
 
 def _chained(lines: list[np.ndarray]) -> np.ndarray:
-    """One polyline through every line: from the longest on, each time the line whose end is nearest
-    the chain's end is appended (reversed where its other end is the nearer)."""
+    """One polyline through every line: from the longest on, each time the line with an end nearest
+    either end of the chain joins it there (turned round as that needs)."""
     lines = sorted(lines, key=lambda ln: -polyline_length(ln[:, :2]))
     chain, rest = lines[0], lines[1:]
     while rest:
-        gaps = [
-            min(np.linalg.norm(ln[0, :2] - chain[-1, :2]), np.linalg.norm(ln[-1, :2] - chain[-1, :2])) for ln in rest
-        ]
-        ln = rest.pop(int(np.argmin(gaps)))
-        near_end = np.linalg.norm(ln[-1, :2] - chain[-1, :2]) < np.linalg.norm(ln[0, :2] - chain[-1, :2])
-        chain = np.vstack([chain, ln[::-1] if near_end else ln])
+        # gap[k, a, b]: line k's end a (0 first, 1 last) to the chain's end b (0 head, 1 tail)
+        ends = np.array([[ln[0, :2], ln[-1, :2]] for ln in rest])
+        gap = np.linalg.norm(ends[:, :, None, :] - np.array([chain[0, :2], chain[-1, :2]])[None, None], axis=-1)
+        k, a, b = np.unravel_index(int(np.argmin(gap)), gap.shape)
+        ln = rest.pop(int(k))
+        if b == 1:  # at the tail: the line starts at its end a
+            chain = np.vstack([chain, ln if a == 0 else ln[::-1]])
+        else:  # at the head: the line ends at its end a
+            chain = np.vstack([ln if a == 1 else ln[::-1], chain])
     return chain
 
 

@@ -47,7 +47,7 @@ from curbkit.geometry.arrays import group_rows
 from curbkit.geometry.polyline import cumulative_length, double_sweep, pca_frame, voxel_grid
 
 #: bumped whenever the tracker's results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 4
+ALGORITHM_VERSION = 5
 
 __all__ = [
     "ClusterConfig",
@@ -62,6 +62,7 @@ __all__ = [
     "MIN_POINTS",
     "cluster",
     "principal_path",
+    "path_bridge_m",
     "Path1D",
     "boundary_points",
     "reaches",
@@ -355,6 +356,12 @@ def principal_path(
     if smooth > 1 and len(p) >= smooth:
         p = convolve1d(p, np.ones(smooth) / smooth, axis=0, mode="wrap" if closed else "nearest")
     return _make_path(p, closed)
+
+
+def path_bridge_m(gap_m: float, merge_m: float) -> float:
+    """The gaps a tracked curb's principal path is joined across (``principal_path(bridge_m=...)``):
+    those the tracker joins curbs over (:class:`ClusterConfig` ``gap_m``, ``merge_m``), and a metre."""
+    return max(gap_m, merge_m) + 1.0
 
 
 def _bridging_pairs(nodes: np.ndarray, pairs: np.ndarray, bridge_m: float) -> np.ndarray:
@@ -720,7 +727,7 @@ class CurbTracker:
             frames = [self.clusters[m].frame for m in members]
             pts = points_all[rows]
             path = principal_path(
-                pts, bridge_m=max(cfg.gap_m, cfg.merge_m) + 1.0
+                pts, bridge_m=path_bridge_m(cfg.gap_m, cfg.merge_m)
             )  # along every piece the tracker joined
             if cfg.split_height and len(rows) >= cfg.min_curb_points:
                 run, runs = split_by_height(pts, low_m=cfg.low_m, path=path)

@@ -410,8 +410,9 @@ class _Ahead:
     """Tasks run in worker threads, at most ``ahead`` steps ahead of a loop that takes their
     results in order.  ``tasks`` yields ``(key, [callable, ...])`` and is advanced only by the loop's
     thread, so whatever it draws from a random stream is drawn in order; a pool of one thread also
-    runs its tasks in order (the lidars' sweeps, which draw as they run).  The ray caster and
-    numpy's array loops release the GIL, so the cameras, the lidars and the bag's encoding overlap."""
+    runs its tasks in order (the lidars' sweeps, which draw as they run).  numpy's array loops, the
+    numba kernels, OpenCV's encoders and zstd release the GIL, so the cameras' shading, the lidars
+    and the bag's encoding overlap (open3d's casts, each multithreaded itself, take turns)."""
 
     def __init__(self, pool: ThreadPoolExecutor, tasks, ahead: int) -> None:
         self.pool, self.tasks = pool, iter(tasks)

@@ -146,8 +146,9 @@ def semantics_for(cfg: AssociationConfig):
 @functools.lru_cache(maxsize=2)
 def _shared_model(checkpoint: str, mtime_ns: int) -> SemanticSource:
     """The segmenter of ``checkpoint`` (as of ``mtime_ns``), loaded once per process and
-    remembering its label images: the ``model`` and ``fused`` passes and the recording of one run
-    segment every image once."""
+    remembering its label images: within one process the ``model`` and ``fused`` passes and the
+    recording of one run segment every image once (with ``jobs`` > 1 the passes run in a worker
+    process, and the recording segments the images it shows again)."""
     return Remembered(make_semantics("model", checkpoint=checkpoint))
 
 

@@ -17,7 +17,14 @@ import numpy as np
 import yaml
 from tqdm.auto import tqdm
 
-from curbkit.algorithms.clustering import ALGORITHM_VERSION, METHODS, ClusterConfig, CurbTracker, principal_path
+from curbkit.algorithms.clustering import (
+    ALGORITHM_VERSION,
+    METHODS,
+    ClusterConfig,
+    CurbTracker,
+    path_bridge_m,
+    principal_path,
+)
 from curbkit.config import to_dict
 from curbkit.geometry.arrays import group_rows
 from curbkit.io.artifacts import Candidates, CurbClusters, CurbClustersError, read_key, stage_key, upstream_key
@@ -83,6 +90,7 @@ def _clusters(
 ) -> CurbClusters:
     """The artifact of the tracker's result: the points in a curb, one row per curb."""
     keep = np.flatnonzero(labels >= 0)
+    bridge = path_bridge_m(cfg.gap_m, cfg.merge_m)
     pts = {
         "points_utm": cands.points_utm[keep],
         "curb": labels[keep].astype(np.int32),
@@ -100,7 +108,9 @@ def _clusters(
         "closed": np.array([c.closed for c in curbs], bool),
         "lowered": np.array([c.lowered for c in curbs], bool),
         "height_m": np.array([c.height_m for c in curbs], np.float32),
-        "length_m": np.array([principal_path(cands.points_utm[c.points]).length for c in curbs], np.float32),
+        "length_m": np.array(
+            [principal_path(cands.points_utm[c.points], bridge_m=bridge).length for c in curbs], np.float32
+        ),
     }
     meta = {
         "key": key,

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from curbkit.algorithms.alignment import MapAlignment, map_alignment
-from curbkit.algorithms.clustering import principal_path
+from curbkit.algorithms.clustering import path_bridge_m, principal_path
 from curbkit.algorithms.evaluation import (
     REFERENCE_M,
     assign_automatic,
@@ -53,7 +53,7 @@ __all__ = [
 ]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 9
+EVAL_VERSION = 10
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 CURVE_KEYS = (
     "detections",
@@ -189,10 +189,13 @@ def evaluate_combination(
 
 
 def curves_without_filter(clusters: CurbClusters) -> list[np.ndarray]:
-    """The map the clusters give without a filter: each curb's principal path (rings closed)."""
+    """The map the clusters give without a filter: each curb's principal path (rings closed), joined
+    across the gaps the tracker joined it over (its config in the clusters' meta)."""
+    cfg = clusters.meta.get("config") or {}
+    bridge = path_bridge_m(cfg.get("gap_m", 0.0), cfg.get("merge_m", 0.0)) if cfg else 0.0
     out = []
     for g in clusters.groups():
-        p = principal_path(clusters.points_utm[g])
+        p = principal_path(clusters.points_utm[g], bridge_m=bridge)
         out.append(np.vstack([p.nodes, p.nodes[:1]]) if p.closed and len(p.nodes) > 2 else p.nodes)
     return out
 
