@@ -721,14 +721,13 @@ class CurbTracker:
         for i in range(len(self.clusters)):
             groups.setdefault(self._find(i), []).append(i)
         curbs: list[TrackedCurb] = []
+        bridge = path_bridge_m(cfg.gap_m, cfg.merge_m)  # each path runs along every piece the tracker joined
         for root in sorted(groups):
             members = groups[root]
             rows = np.unique(np.concatenate([self.clusters[m].rows for m in members]))
             frames = [self.clusters[m].frame for m in members]
             pts = points_all[rows]
-            path = principal_path(
-                pts, bridge_m=path_bridge_m(cfg.gap_m, cfg.merge_m)
-            )  # along every piece the tracker joined
+            path = principal_path(pts, bridge_m=bridge)
             if cfg.split_height and len(rows) >= cfg.min_curb_points:
                 run, runs = split_by_height(pts, low_m=cfg.low_m, path=path)
             else:

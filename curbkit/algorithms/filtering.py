@@ -226,9 +226,7 @@ class DelaunayParams:
     keep_m: float | None = 0.15  # points within this of an axis are inliers (None: the MAD band above)
     space: str = "xy"  # xy: triangulate in the ground plane | xyz: tetrahedra (the paper's variant)
     bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis ...
-    max_bridge_m: float = (
-        10.0  # ... across gaps up to this long (a longer gap: the far pieces are left to further axes)
-    )
+    max_bridge_m: float = 10.0  # ... across gaps up to this long (pieces beyond: further axes)
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it

@@ -209,7 +209,7 @@ def within_range(curves: list[list[np.ndarray]], truth: GroundTruth) -> list[lis
     from ``truth.trajectory``, ground plane): the map a run exports and is scored on.  The candidates
     lie within that range of a camera, so beyond it a curve only follows the far edge of a band seen
     at grazing range: on five default-preset seeds 22-72 % of those stretches lay within 0.2 m of
-    the HD map against 97-99 % nearer (docs/measurements.md)."""
+    the HD map against 88-99 % nearer (docs/measurements.md)."""
     if not len(truth.trajectory):
         return curves
     flat = [c for pieces in curves for c in pieces]
