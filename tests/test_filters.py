@@ -13,6 +13,7 @@ from curbkit.algorithms.filtering import (
     polyline_distance,
     ransac_filter,
 )
+from curbkit.geometry.polyline import resample
 from curbkit.sim.shapes import curb_line, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
@@ -215,3 +216,29 @@ def test_the_curve_runs_at_the_curb_top():
     axis = delaunay_filter(pts + UTM).axis
     assert abs(np.median(axis[:, 2] - UTM[2]) - 0.12) < 0.015
     assert np.percentile(np.abs(axis[:, 2] - UTM[2] - 0.12), 90) < 0.03
+
+
+def _ring_crossings(seed, every_m=3.0, dense_m=8.0):
+    """A bend seen densely over its first ``dense_m`` and then only where a sparse lidar's rings
+    cross it: 8 cm wide strips across the curb (road, face and top) every ``every_m``."""
+    line = curb_line("curve", 40.0, radius=15.0)
+    pts, _, s = sample_curb(line, density=300, band_m=0.6, lateral_noise=0.02, height_m=0.12, rng=seed)
+    keep = s < dense_m
+    for c in np.arange(dense_m + np.random.default_rng(seed).uniform(0, every_m), s.max(), every_m):
+        keep |= np.abs(s - c) < 0.04
+    return pts[keep] + UTM, line + UTM
+
+
+def test_the_extension_steps_from_crossing_to_crossing_round_a_bend():
+    """The axis carried on over a sparse lidar's crossings of a bend takes them one at a time
+    (filter version 16): jumping to the farthest one in reach, as version 15 did, cut inside the
+    bend (the fleet cities' curves 0.3 m inside a curb 1.7 m from the car)."""
+    p95 = {}
+    for name, params in (("v16", DelaunayParams()), ("v15", DelaunayParams(extend_tip_m=0.0))):
+        errs = []
+        for seed in range(4):
+            pts, line = _ring_crossings(seed)
+            axis = resample(delaunay_filter(pts, params).axis, 0.1)
+            errs.append(np.percentile(polyline_distance(axis[:, :2], line[:, :2]), 95))
+        p95[name] = float(np.median(errs))
+    assert p95["v16"] < 0.13 < 0.3 < p95["v15"], p95

@@ -194,7 +194,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 15
+ALGORITHM_VERSION = 16
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -240,7 +240,8 @@ class DelaunayParams:
     piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
     min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
     min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
-    extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off)
+    extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off) ...
+    extend_tip_m: float = 1.0  # ... one step at a time: to the points within this of the nearest ahead (0: all)
     step_search_m: float = 1.0  # step line: each axis vertex moves to the height step within this across (0: off)
     step_along_m: float = 0.75  # ... over the points within this along the axis
     min_step_m: float = 0.04  # ... a step of at least this (m) ...
@@ -252,7 +253,7 @@ class DelaunayParams:
 
     def __post_init__(self) -> None:
         nonneg = ("center_m", "extend_m", "step_search_m", "mesh_voxel_m", "top_gap_m", "min_step_m", "piece_gap_m")
-        nonneg += ("kink_deg",)
+        nonneg += ("kink_deg", "extend_tip_m")
         check_ranges(
             self,
             radius_factor="> 0",
@@ -516,9 +517,12 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     to ``extend_m`` ahead along the end's direction and within ``step_search_m`` of its line
     (less those ``step_top_m`` above the lowest tenth: car bodies) give the next vertex (where
     their heights step, as :func:`_to_step` finds it, else their median position across the
-    line; at their farthest reach along it), until no point lies ahead.  A lidar's far rings
-    cross a curb metres apart, too sparse for the triangulation's radius threshold, but each
-    crossing still marks where the curb runs."""
+    line; at their farthest reach along it), until no point lies ahead.  The points are those
+    within ``extend_tip_m`` of the nearest ahead (at least 3; 0: every point ahead, as in filter
+    version 15, which jumped to the farthest reach: on a bend that chord cuts inside, and the
+    nearer points' offsets pulled the far vertex in further).  A lidar's far rings cross a curb
+    metres apart, too sparse for the triangulation's radius threshold, but each crossing still
+    marks where the curb runs."""
     if len(axis) < 2:
         return axis
     reach_m, corridor_m, top_m = p.extend_m, p.step_search_m, p.step_top_m
@@ -541,9 +545,12 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             if ahead.sum() < 3:
                 break
             ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
+            if p.extend_tip_m > 0:  # to the nearest points ahead: a long chord cuts inside a bend
+                near = ahead & (a <= a[ahead].min() + p.extend_tip_m)
+                ahead = near if near.sum() >= 3 else ahead & (a <= np.sort(a[ahead])[: 3][-1])
+            step = float(a[ahead].max())
             across = step_split(lat[ahead], z[ahead], min_step, min_fit, p.step_side_m) if ahead.sum() >= 10 else np.nan
             across = float(np.median(lat[ahead])) if not np.isfinite(across) else across
-            step = float(a[ahead].max())
             nxt = tip + t * step + np.array([-t[1], t[0]]) * across
             grown.append([*nxt, float(np.median(z[ahead]))])
             tail = np.vstack([tail, nxt])
