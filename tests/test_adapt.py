@@ -15,7 +15,7 @@ from curbkit.classes import CLASS_ID, CURB
 from curbkit.cli import main
 from curbkit.io.drive import Drive
 from curbkit.io.hdmap import CurbLine
-from curbkit.segmentation.adapt import AdaptConfig, AdaptError, adapt
+from curbkit.segmentation.adapt import AdaptConfig, AdaptError, adapt, recalibrate_batchnorm
 from curbkit.segmentation.model import CurbSegNet, ModelConfig
 from curbkit.segmentation.train import TrainConfig, load_model, save_checkpoint
 
@@ -112,4 +112,43 @@ def test_adapt_names_what_a_drive_lacks(tiny_drive_dir, tmp_path, capsys):
     assert main(["adapt", "--data", str(bare), "--out", str(tmp_path / "x.pt"), "--no-progress"]) != 0
     assert "HD map" in capsys.readouterr().err
     with pytest.raises(Exception, match="iterations"):
-        AdaptConfig(iterations=0)
+        AdaptConfig(iterations=-1)
+
+
+def _bn_buffers(model):
+    return {k: v.clone() for k, v in model.state_dict().items() if k.endswith(("running_mean", "running_var"))}
+
+
+def test_batchnorm_recalibration_learns_the_look_not_the_weights():
+    """AdaBN: the running statistics follow the new images (a darker, bluer look), the weights do
+    not move, and the same images give the same statistics in any batch size (a cumulative mean)."""
+    torch.manual_seed(0)
+    model = CurbSegNet(ModelConfig())
+    weights = {k: v.clone() for k, v in model.named_parameters()}
+    before = _bn_buffers(model)
+    rng = np.random.default_rng(0)
+    dark = (rng.random((6, 64, 96, 3)) * 60 + [0, 0, 80]).astype(np.uint8)
+    assert recalibrate_batchnorm(model, dark, batch=2) > 10 and not model.training
+    after = _bn_buffers(model)
+    assert all(torch.equal(v, dict(model.named_parameters())[k]) for k, v in weights.items())
+    assert max((after[k] - before[k]).abs().max().item() for k in before) > 0.1
+    again = CurbSegNet(ModelConfig())
+    again.load_state_dict({**model.state_dict(), **before})
+    recalibrate_batchnorm(again, dark, batch=3)
+    first = next(k for k in after if k.endswith("running_mean"))
+    assert torch.allclose(_bn_buffers(again)[first], after[first], atol=1e-5)
+
+
+def test_adapt_with_no_steps_recalibrates_only(tiny_drive_dir, tmp_path):
+    """``iterations=0``: the checkpoint is the start with the drive's batch-norm statistics, no pseudo-labels built."""
+    torch.manual_seed(0)
+    start = tmp_path / "start.pt"
+    mcfg = ModelConfig()
+    save_checkpoint(start, CurbSegNet(mcfg), TrainConfig(image_size=(64, 128), model=mcfg), 0, [])
+    cfg = AdaptConfig(iterations=0, image_size=(64, 128), crop=(64, 96))
+    out = adapt(tiny_drive_dir, tmp_path / "bn.pt", cfg, start, progress=False)
+    a, b = load_model(start)[0], load_model(out)[0]
+    assert all(torch.equal(x, y) for x, y in zip(a.parameters(), b.parameters()))
+    ka, kb = _bn_buffers(a), _bn_buffers(b)
+    assert max((ka[k] - kb[k]).abs().max().item() for k in ka) > 1e-3
+    assert not list((tmp_path / "bn.pt.work").glob("pseudo-*"))

@@ -150,6 +150,19 @@ further pieces above).  The real-like study is unchanged (F1 0.756, axis error 1
 (``python benchmarks/bench_seeds.py --seeds 0 4 5 6 7``): curves' precision@0.2 0.985 / 0.975 /
 0.963 / 0.976 / 0.990, lateral p95 0.104 / 0.130 / 0.112 / 0.109 / 0.108 m.
 
+**One crossing at a time** (version 16, ``extend_tip_m``).  Past the dense part of a curb the
+extension jumped to the farthest point within ``extend_m`` (6 m) and the corridor, and placed the
+vertex across from the median of every point on the way.  Where a curb right beside the car is
+seen only by a sparse lidar's ring crossings a few metres apart, round a bend, that chord ran up to
+0.3 m inside the curb (on the fleet cities, 11 m of one merged curb; curve samples 2-4 m from the
+path were 8-15 % wrong against 2-4 % elsewhere).  Each step now goes to the nearest points ahead
+(those within ``extend_tip_m`` of the nearest, at least 3).  The clusters of the 21 drives of the
+four fleet cities (ci seeds 0-3), each filtered as it stands, curves within 12 m of the drive's
+path: precision@0.2 0.963 -> 0.970 over all of them (3.7 % -> 3.0 % of 5,755 m wrong, the length
+unchanged), 0.957 -> 0.982 on city seed 0 (3 drives) alone.  A
+cubic Hermite curve across every segment over 1 m instead of its chord was tried on top and gained
+nothing (0.9696 -> 0.9693); it is not kept.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points

@@ -55,6 +55,8 @@ class PseudoLabelParams:
     band_px: int = 1  # unlabeled band round the curb pixels, at the label image's resolution
     lidar_px: int = 1  # radius of a lidar curb point's disc
     confidence: float = 0.9  # the model's own labels where its probability is at least this
+    agree_px: int = 0  # > 0: where the model sees a curb within this of the map's, the curb is the model's (0: the map's)
+    missed_px: int = 8  # ... and the map's curb stays where the model sees none within this (it missed it)
     zbuffer_window_px: int = 2
     zbuffer_margin_m: float = 0.5
     zbuffer_rel: float = 0.05
@@ -167,7 +169,21 @@ def pseudo_labels(
         uv_f, ok_f = seen(level + to_road_base * (p.road_gap_m + p.road_strip_m))
         cv2.fillPoly(road, list(_quads(uv_n, uv_f, visible & ok_n & ok_f, curb_id)), 1)
 
+    if p.agree_px > 0:
+        curb = _agreed(curb, prediction == CURB, p.agree_px, p.missed_px)
     return _combine(labels, curb, road, p.band_px)
+
+
+def _agreed(curb: np.ndarray, model_curb: np.ndarray, agree_px: int, missed_px: int) -> np.ndarray:
+    """The curb mask where a good model and the map meet: the model's curb pixels within
+    ``agree_px`` of the map's, and the map's own pixels only where the model sees no curb within
+    ``missed_px`` (a curb it missed, which adaptation must teach it); the map's pixels between
+    are left out (the map's drawn face and top are wider than a stone seen at a distance)."""
+    def near(mask, r):
+        return cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
+
+    mc = model_curb.astype(bool)
+    return ((mc & near(curb, agree_px)) | ((curb > 0) & ~near(mc, missed_px))).astype(np.uint8)
 
 
 def _combine(labels: np.ndarray, curb: np.ndarray, road: np.ndarray, band_px: int) -> np.ndarray:

@@ -70,9 +70,11 @@ class AdaptError(SegmenterError):
 
 @dataclass(frozen=True)
 class AdaptConfig:
-    iterations: int = 300
+    recalibrate_bn: bool = True  # first re-estimate the batch-norm statistics on the drive's own images (AdaBN)
+    bn_images: int = 200  # ... from at most this many of them, evenly spread
+    iterations: int = 300  # then this many fine-tuning steps on the pseudo-labels (0: none)
     lr: float = 2e-4  # a tenth of training's: the model is already trained
-    freeze_bn: bool = True  # keep the batch-norm statistics of the training set (a few images, batches of 4)
+    freeze_bn: bool = True  # the batch-norm statistics stay as they are during fine-tuning (a few images, batches of 4)
     loss: str = ""  # "" : the starting model's training loss; "ce": plain cross-entropy (no class weights, no Dice)
     warmup: int = 20
     batch_size: int = 4
@@ -87,7 +89,8 @@ class AdaptConfig:
     def __post_init__(self) -> None:
         check_ranges(
             self,
-            iterations="> 0",
+            iterations=">= 0",
+            bn_images="> 0",
             lr="> 0",
             warmup=">= 0",
             batch_size="> 0",
@@ -116,6 +119,42 @@ def _predict(model, images: np.ndarray, device) -> tuple[np.ndarray, np.ndarray]
         p = torch.softmax(model(_to_tensor(images, device)), 1)
         prob, cls = p.max(1)
     return cls.to(torch.uint8).cpu().numpy(), prob.cpu().numpy()
+
+
+def _drive_images(drive: Drive, size: tuple[int, int], count: int) -> np.ndarray:
+    """At most ``count`` of the drive's camera images (every camera's, evenly spread in time), at
+    ``size`` (H, W)."""
+    h, w = size
+    every = max(1, -(-sum(drive.count(c) for c in drive.rig.cameras) // count))
+    out = [
+        cv2.resize(im.image, (w, h), interpolation=cv2.INTER_AREA)
+        for k, im in enumerate(drive.images(with_labels=False))
+        if k % every == 0
+    ]
+    return np.stack(out[:count]) if out else np.zeros((0, h, w, 3), np.uint8)
+
+
+def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, batch: int = 4) -> int:
+    """Re-estimate every batch-norm layer's running mean and variance on ``images`` (N, H, W, 3)
+    uint8, the weights untouched (AdaBN, Li et al. 2016: the statistics carry most of a change of
+    look, and need no labels).  The model is left in eval mode; returns how many layers."""
+    layers = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not layers or not len(images):
+        return 0
+    device = next(model.parameters()).device
+    for m in layers:
+        m.reset_running_stats()
+        m.momentum = None  # a cumulative average over every batch
+    model.eval()
+    for m in layers:
+        m.train()
+    with torch.no_grad():
+        for i in range(0, len(images), batch):
+            model(_to_tensor(np.ascontiguousarray(images[i : i + batch]), device))
+    for m in layers:
+        m.momentum = 0.1
+    model.eval()
+    return len(layers)
 
 
 def build_pseudo_labels(drive_dir: Path, model, cfg: AdaptConfig, out: Path, progress: bool = True) -> Path:
@@ -194,6 +233,26 @@ def _claim_work_dir(work: Path, drive_dir: Path, start: Path, cfg: AdaptConfig) 
     atomic_write_text(path, json.dumps(key, indent=1))
 
 
+def _fine_tune(model, state: dict, tcfg: TrainConfig, cfg: AdaptConfig, drive_dir: Path, work: Path, progress: bool):
+    """``cfg.iterations`` steps of fine-tuning on the drive's pseudo-labels (built by ``model``) ->
+    (model, its checkpoint state, the pseudo-labels' counts); none: ``model`` as it is."""
+    if cfg.iterations == 0:
+        return model, state, {}
+    h, w = cfg.image_size
+    cache = build_pseudo_labels(drive_dir, model, cfg, work / f"pseudo-{h}x{w}", progress)
+    meta = json.loads((cache / "meta.json").read_text())
+    if meta["count"] == 0:
+        raise AdaptError(f"{drive_dir}: no frame with poses and images to build pseudo-labels from")
+    images = np.load(cache / "images.npy", mmap_mode="r")[: meta["count"]]
+    labels = np.load(cache / "labels.npy", mmap_mode="r")[: meta["count"]]
+    cw = _class_weights(labels)
+    weights = torch.tensor(cw, dtype=torch.float32, device=_device()) if tcfg.loss != "ce" else None
+    extra = {"class_weights": torch.tensor(cw)}
+    ckpt = fit(model, tcfg, work, images, labels, weights, None, extra, progress, freeze_bn=cfg.freeze_bn)
+    tuned, tstate = load_model(ckpt)
+    return tuned, tstate, meta
+
+
 def _fine_tune_config(cfg: AdaptConfig, drive_dir: Path, model_cfg, started: dict) -> TrainConfig:
     """The training loop's config of a fine-tuning: ``cfg``'s schedule on the drive, no validation,
     the starting model's loss unless ``cfg.loss`` names one (``started``: its training config)."""
@@ -203,11 +262,11 @@ def _fine_tune_config(cfg: AdaptConfig, drive_dir: Path, model_cfg, started: dic
         image_size=cfg.image_size,
         crop=cfg.crop,
         batch_size=cfg.batch_size,
-        iterations=cfg.iterations,
+        iterations=max(cfg.iterations, 1),
         lr=cfg.lr,
         warmup=cfg.warmup,
         seed=cfg.seed,
-        eval_every=cfg.iterations,
+        eval_every=max(cfg.iterations, 1),
         checkpoint_every=25,
         threads=cfg.threads,
         model=model_cfg,
@@ -234,19 +293,11 @@ def adapt(
     model, state = load_model(start)
     work = out.with_name(out.name + ".work")
     _claim_work_dir(work, drive_dir, start, cfg)
-    h, w = cfg.image_size
-    cache = build_pseudo_labels(drive_dir, model, cfg, work / f"pseudo-{h}x{w}", progress)
-    meta = json.loads((cache / "meta.json").read_text())
-    if meta["count"] == 0:
-        raise AdaptError(f"{drive_dir}: no frame with poses and images to build pseudo-labels from")
-    images = np.load(cache / "images.npy", mmap_mode="r")[: meta["count"]]
-    labels = np.load(cache / "labels.npy", mmap_mode="r")[: meta["count"]]
+    if cfg.recalibrate_bn:  # the drive's look first: better predictions, better pseudo-labels
+        with Drive.open(drive_dir) as d:
+            recalibrate_batchnorm(model, _drive_images(d, cfg.image_size, cfg.bn_images))
     tcfg = _fine_tune_config(cfg, drive_dir, model.cfg, json.loads(state["train_config"]))
-    cw = _class_weights(labels)
-    weights = torch.tensor(cw, dtype=torch.float32, device=_device()) if tcfg.loss != "ce" else None
-    extra = {"class_weights": torch.tensor(cw)}
-    ckpt = fit(model, tcfg, work, images, labels, weights, None, extra, progress, freeze_bn=cfg.freeze_bn)
-    tuned, tstate = load_model(ckpt)
+    tuned, tstate, meta = _fine_tune(model, state, tcfg, cfg, drive_dir, work, progress)
     provenance = {
         "adapted_from": str(start),
         "adapted_from_step": int(state["step"]),
