@@ -231,14 +231,14 @@ def _ring_crossings(seed, every_m=3.0, dense_m=8.0):
 
 def test_the_extension_steps_from_crossing_to_crossing_round_a_bend():
     """The axis carried on over a sparse lidar's crossings of a bend takes them one at a time
-    (filter version 16): jumping to the farthest one in reach, as version 15 did, cut inside the
+    (filter version 17): jumping to the farthest one in reach, as version 15 did, cut inside the
     bend (the fleet cities' curves 0.3 m inside a curb 1.7 m from the car)."""
     p95 = {}
-    for name, params in (("v16", DelaunayParams()), ("v15", DelaunayParams(extend_tip_m=0.0))):
+    for name, params in (("v17", DelaunayParams()), ("v15", DelaunayParams(extend_tip_m=0.0))):
         errs = []
         for seed in range(4):
             pts, line = _ring_crossings(seed)
             axis = resample(delaunay_filter(pts, params).axis, 0.1)
             errs.append(np.percentile(polyline_distance(axis[:, :2], line[:, :2]), 95))
         p95[name] = float(np.median(errs))
-    assert p95["v16"] < 0.13 < 0.3 < p95["v15"], p95
+    assert p95["v17"] < 0.13 < 0.3 < p95["v15"], p95

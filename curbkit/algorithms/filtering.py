@@ -150,18 +150,19 @@ further pieces above).  The real-like study is unchanged (F1 0.756, axis error 1
 (``python benchmarks/bench_seeds.py --seeds 0 4 5 6 7``): curves' precision@0.2 0.985 / 0.975 /
 0.963 / 0.976 / 0.990, lateral p95 0.104 / 0.130 / 0.112 / 0.109 / 0.108 m.
 
-**One crossing at a time** (version 16, ``extend_tip_m``).  Past the dense part of a curb the
+**One crossing at a time** (version 17, ``extend_tip_m``).  Past the dense part of a curb the
 extension jumped to the farthest point within ``extend_m`` (6 m) and the corridor, and placed the
 vertex across from the median of every point on the way.  Where a curb right beside the car is
 seen only by a sparse lidar's ring crossings a few metres apart, round a bend, that chord ran up to
 0.3 m inside the curb (on the fleet cities, 11 m of one merged curb; curve samples 2-4 m from the
-path were 8-15 % wrong against 2-4 % elsewhere).  Each step now goes to the nearest points ahead
-(those within ``extend_tip_m`` of the nearest, at least 3).  The clusters of the 21 drives of the
-four fleet cities (ci seeds 0-3), each filtered as it stands, curves within 12 m of the drive's
-path: precision@0.2 0.963 -> 0.970 over all of them (3.7 % -> 3.0 % of 5,755 m wrong, the length
-unchanged), 0.957 -> 0.982 on city seed 0 (3 drives) alone.  A
-cubic Hermite curve across every segment over 1 m instead of its chord was tried on top and gained
-nothing (0.9696 -> 0.9693); it is not kept.
+path were 8-15 % wrong against 2-4 % elsewhere).  Each step now goes to the nearest crossing ahead:
+the points within ``extend_tip_m`` of the nearest, when there are at least 10 of them (else every
+point ahead, as before).  The clusters of the 21 drives of the four fleet cities (ci seeds 0-3),
+each filtered as it stands, curves within 12 m of the drive's path: precision@0.2 0.963 -> 0.969,
+the length unchanged.  Stepping to any 3 points (version 16, never released) gained as much there
+(0.970) but walked through the clutter of single real-like sweeps (the axis error below 1.50 ->
+1.68 m); with 10, 1.53 m.  A cubic Hermite curve across every segment over 1 m instead of its chord
+was tried on top and gained nothing (0.9696 -> 0.9693); it is not kept.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -207,7 +208,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 16
+ALGORITHM_VERSION = 17
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -531,9 +532,10 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     (less those ``step_top_m`` above the lowest tenth: car bodies) give the next vertex (where
     their heights step, as :func:`_to_step` finds it, else their median position across the
     line; at their farthest reach along it), until no point lies ahead.  The points are those
-    within ``extend_tip_m`` of the nearest ahead (at least 3; 0: every point ahead, as in filter
-    version 15, which jumped to the farthest reach: on a bend that chord cuts inside, and the
-    nearer points' offsets pulled the far vertex in further).  A lidar's far rings cross a curb
+    within ``extend_tip_m`` of the nearest ahead when they are at least 10 (a crossing), else every
+    point ahead (``extend_tip_m`` 0: always every point, as filter version 15 did, which jumped to
+    the farthest reach: on a bend that chord cuts inside, and the nearer points' offsets pulled the
+    far vertex in further).  A lidar's far rings cross a curb
     metres apart, too sparse for the triangulation's radius threshold, but each crossing still
     marks where the curb runs."""
     if len(axis) < 2:
@@ -560,7 +562,7 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
             if p.extend_tip_m > 0:  # to the nearest points ahead: a long chord cuts inside a bend
                 near = ahead & (a <= a[ahead].min() + p.extend_tip_m)
-                ahead = near if near.sum() >= 3 else ahead & (a <= np.sort(a[ahead])[: 3][-1])
+                ahead = near if near.sum() >= 10 else ahead
             step = float(a[ahead].max())
             across = step_split(lat[ahead], z[ahead], min_step, min_fit, p.step_side_m) if ahead.sum() >= 10 else np.nan
             across = float(np.median(lat[ahead])) if not np.isfinite(across) else across
