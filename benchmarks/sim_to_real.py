@@ -1,13 +1,14 @@
 """The sim-to-real experiment, in sim: a drive in the held-out style on an unseen route, where the shipped
 segmenter loses accuracy, and what ``adapt`` recovers there without labels.
 
-    python benchmarks/sim_to_real.py [--seed 11] [--checkpoint CKPT ...] [--ship]
+    python benchmarks/sim_to_real.py [--seed 11] [--checkpoint CKPT ...] [--baseline CKPT ...] [--ship]
 
 The drive is the ci preset's seed ``--seed`` in :data:`curbkit.sim.style.HELD_OUT` (generated when
 missing).  Each ``--checkpoint`` (default: the shipped model) is scored on the drive's label images (every
 ``--step``-th, at the cameras' resolution), then adapted to the drive (``curbkit.segmentation.adapt``:
 pseudo-labels from the drive's HD map and lidar, never its label images) and scored again; the default
-look's ``ci-seed1`` is scored too (does adapting to the rain forget the sun?).  Results and times go to
+look's ``ci-seed1`` is scored too (does adapting to the rain forget the sun?).  Each ``--baseline``
+(the previous shipped model, say) is only scored, on both.  Results and times go to
 ``outputs/benchmarks/sim_to_real.json``; ``--ship`` also writes them to ``data/models/sim_to_real.json``,
 which notebook 01 plots.
 """
@@ -45,6 +46,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--checkpoint", nargs="*", default=None, help="models to compare (default: the shipped one)")
+    ap.add_argument("--baseline", nargs="*", default=(), help="models scored as they are, not adapted")
     ap.add_argument("--step", type=int, default=2, help="every step-th image scored")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--ship", action="store_true")
@@ -56,6 +58,13 @@ def main() -> None:
     generate_drive(load_drive_config("ci", seed=1), default_look)
     out = outputs_dir() / "benchmarks" / "sim_to_real"
     results = []
+    for ckpt in [Path(c) for c in args.baseline]:
+        row = {"checkpoint": str(ckpt.relative_to(project_root()) if ckpt.is_relative_to(project_root()) else ckpt)}
+        row["before"] = _score(ckpt, target, args.step)
+        row["before_default_look"] = _score(ckpt, default_look, args.step)
+        results.append(row)
+        print(f"{row['checkpoint']}: curb IoU on {target.name} {row['before']['curb_iou']:.3f}, on "
+              f"{default_look.name} {row['before_default_look']['curb_iou']:.3f} (not adapted)")  # fmt: skip
     for ckpt in [Path(c) for c in (args.checkpoint or [shipped_model()])]:
         row = {"checkpoint": str(ckpt.relative_to(project_root()) if ckpt.is_relative_to(project_root()) else ckpt)}
         row["before"] = _score(ckpt, target, args.step)
@@ -79,7 +88,8 @@ def main() -> None:
         "adapt_config": "AdaptConfig() defaults",
         "runs": results,
         "hardware": f"{platform.machine()}, {os.cpu_count()} cores, {args.threads} torch threads",
-        "command": f"python benchmarks/sim_to_real.py --seed {args.seed} --step {args.step}",
+        "command": f"python benchmarks/sim_to_real.py --seed {args.seed} --step {args.step}"
+        + (f" --baseline {' '.join(args.baseline)}" if args.baseline else ""),
     }
     write_result("sim_to_real", summary)
     if args.ship:

@@ -546,7 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ad = verb(
         "adapt",
-        help="fine-tune the segmenter on a drive's own images without labels (pseudo-labels: its HD map, lidar)",
+        help="adapt the segmenter to a drive's own images without labels (batch-norm statistics; "
+        "with 'iterations: N' in --config, fine-tuning on pseudo-labels from its HD map and lidar)",
     )
     ad.add_argument("--data", required=True, help="a drive directory with an HD map and lidar, or a name (ci-seed0)")
     ad.add_argument("--out", required=True, help="the adapted checkpoint (.pt; its provenance in .json beside it)")

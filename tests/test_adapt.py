@@ -152,3 +152,22 @@ def test_adapt_with_no_steps_recalibrates_only(tiny_drive_dir, tmp_path):
     ka, kb = _bn_buffers(a), _bn_buffers(b)
     assert max((ka[k] - kb[k]).abs().max().item() for k in ka) > 1e-3
     assert not list((tmp_path / "bn.pt.work").glob("pseudo-*"))
+
+
+def test_a_model_that_sees_the_curb_draws_its_extent():
+    """``agree_px``: where the model sees a curb near the map's, the pseudo-curb is the model's
+    (the map's drawn face and top are wider than the stone); where it sees none (it missed the
+    curb), the map's stays."""
+    samples = _street()
+    drawn = _labels(samples, agree_px=0) == CURB
+    cols, rows = np.flatnonzero(drawn.any(0)), np.flatnonzero(drawn.any(1))
+    mid = (cols[0] + cols[-1]) // 2
+    seen = drawn.copy()
+    seen[:, :mid] = False  # the model sees the far half of the curb only ...
+    seen[: rows[len(rows) // 2]] = False  # ... and only the lower rows of it
+    pred = np.where(seen, CURB, SIDEWALK).astype(np.uint8)
+    lab = _labels(samples, pred=pred, agree_px=3) == CURB
+    near, far = np.s_[:, mid + 10 :], np.s_[:, : mid - 10]
+    assert (lab[near] >= seen[near]).all() and (lab[near] <= (seen | drawn)[near]).all()
+    assert lab[near].sum() < drawn[near].sum()  # the map's wider drawing gave way to the model's
+    assert (lab[far] == drawn[far]).all() and lab[far].any()  # missed there: the map's curb stays

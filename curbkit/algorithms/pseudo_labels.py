@@ -17,7 +17,11 @@ extrinsics and lidar.  :func:`pseudo_labels` turns them into a label image in wh
    vehicle drove on; round an island that is the outside);
 3. **everything else the model is sure of**: the segmenter's own prediction where its probability is
    at least ``confidence`` and it is not curb (self-training keeps what the model already knows);
-4. **unlabeled** within ``band_px`` of a curb pixel (where pose, calibration and map errors land:
+4. **the model's own extent** (``agree_px``): where the model sees a curb within ``agree_px`` of the
+   map's, the pseudo-curb is the model's pixels there, not the drawn face and top (wider than a stone
+   seen at a distance); the map's drawing stays where the model sees no curb within ``missed_px``
+   (it missed the curb: what fine-tuning must teach it);
+5. **unlabeled** within ``band_px`` of a curb pixel (where pose, calibration and map errors land:
    neither curb nor not-curb is certain there) and wherever the model is unsure; a predicted curb
    away from the map's curbs stays unlabeled too (it may be a curb the map lacks).
 
@@ -55,7 +59,7 @@ class PseudoLabelParams:
     band_px: int = 1  # unlabeled band round the curb pixels, at the label image's resolution
     lidar_px: int = 1  # radius of a lidar curb point's disc
     confidence: float = 0.9  # the model's own labels where its probability is at least this
-    agree_px: int = 0  # > 0: where the model sees a curb within this of the map's, the curb is the model's (0: the map's)
+    agree_px: int = 3  # > 0: where the model sees a curb within this of the map's, its curb is taken (0: the map's)
     missed_px: int = 8  # ... and the map's curb stays where the model sees none within this (it missed it)
     zbuffer_window_px: int = 2
     zbuffer_margin_m: float = 0.5
@@ -179,6 +183,7 @@ def _agreed(curb: np.ndarray, model_curb: np.ndarray, agree_px: int, missed_px: 
     ``agree_px`` of the map's, and the map's own pixels only where the model sees no curb within
     ``missed_px`` (a curb it missed, which adaptation must teach it); the map's pixels between
     are left out (the map's drawn face and top are wider than a stone seen at a distance)."""
+
     def near(mask, r):
         return cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0
 

@@ -321,7 +321,7 @@ def plot_ablation(result: dict, ax=None):
 
 def plot_sim_to_real(result: dict, ax=None):
     """Curb IoU of each model on the held-out-style drive before and after ``adapt``, and on the default
-    look before and after (benchmarks/sim_to_real.py)."""
+    look before and after (benchmarks/sim_to_real.py; a baseline model only before)."""
     if ax is None:
         _, ax = plt.subplots(figsize=(8, 3.4))
     runs = result["runs"]
@@ -334,9 +334,10 @@ def plot_sim_to_real(result: dict, ax=None):
         ("after_default_look", f"{result['default_look_drive']}, after adapt"),
     ]
     width = 0.8 / len(cols)
-    for j, (key, label) in enumerate(cols):
-        bars = ax.bar(x + (j - 1.5) * width, [r[key]["curb_iou"] for r in runs], width, label=label)
-        ax.bar_label(bars, fmt="%.3f", fontsize=7)
+    for j, (key, label) in enumerate(cols):  # a baseline run (not adapted) has no "after" bars
+        iou = [r[key]["curb_iou"] if key in r else np.nan for r in runs]
+        bars = ax.bar(x + (j - 1.5) * width, iou, width, label=label)
+        ax.bar_label(bars, labels=["" if np.isnan(v) else f"{v:.3f}" for v in iou], fontsize=7)
     ax.set_xticks(x, names, fontsize=8)
     ax.set_ylim(0, 1)
     ax.set_ylabel("curb IoU")

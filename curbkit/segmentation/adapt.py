@@ -2,6 +2,10 @@
 
 :func:`adapt` fine-tunes a segmenter (the shipped one by default) on the images of one drive:
 
+0. **The drive's look** (``recalibrate_bn``, :func:`recalibrate_batchnorm`): every batch-norm layer's
+   running mean and variance re-estimated on up to ``bn_images`` of the drive's own images, the
+   weights untouched (AdaBN).  A change of look (rain, dusk, another camera's response) moves the
+   features' statistics first; this needs no labels and takes under a minute.
 1. **Pseudo-labels** for every image (:func:`curbkit.algorithms.pseudo_labels.pseudo_labels`): the drive's
    HD-map curbs projected with the pose and the extrinsics (stretches hidden behind closer lidar returns
    dropped), the lidar curb detector's points (:mod:`curbkit.lidar`), road strips beside the curbs, the
@@ -72,7 +76,7 @@ class AdaptError(SegmenterError):
 class AdaptConfig:
     recalibrate_bn: bool = True  # first re-estimate the batch-norm statistics on the drive's own images (AdaBN)
     bn_images: int = 200  # ... from at most this many of them, evenly spread
-    iterations: int = 300  # then this many fine-tuning steps on the pseudo-labels (0: none)
+    iterations: int = 0  # then this many fine-tuning steps on the pseudo-labels (0: none; 300 measured, see docs)
     lr: float = 2e-4  # a tenth of training's: the model is already trained
     freeze_bn: bool = True  # the batch-norm statistics stay as they are during fine-tuning (a few images, batches of 4)
     loss: str = ""  # "" : the starting model's training loss; "ce": plain cross-entropy (no class weights, no Dice)
