@@ -5,8 +5,9 @@ segmenter loses accuracy, and what ``adapt`` recovers there without labels.
 
 The drive is the ci preset's seed ``--seed`` in :data:`curbkit.sim.style.HELD_OUT` (generated when
 missing).  Each ``--checkpoint`` (default: the shipped model) is scored on the drive's label images (every
-``--step``-th, at the cameras' resolution), then adapted to the drive (``curbkit.segmentation.adapt``:
-pseudo-labels from the drive's HD map and lidar, never its label images) and scored again; the default
+``--step``-th, at the cameras' resolution), then adapted to the drive (``curbkit.segmentation.adapt``
+with its defaults: the batch-norm statistics of the drive's images, never its label images) and
+scored again; the default
 look's ``ci-seed1`` is scored too (does adapting to the rain forget the sun?).  Each ``--baseline``
 (the previous shipped model, say) is only scored, on both.  Results and times go to
 ``outputs/benchmarks/sim_to_real.json``; ``--ship`` also writes them to ``data/models/sim_to_real.json``,

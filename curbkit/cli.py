@@ -4,7 +4,7 @@ Verbs: ``generate`` (a built-in drive), ``info`` (what a drive holds), ``visuali
 (a drive as a rerun recording), ``associate`` (curb candidates in UTM), ``cluster`` (curbs
 from candidates), ``filter`` (outlier removal per curb), ``run`` (the main
 job on the built-in drive), ``train``, ``evaluate-segmenter`` and ``adapt`` (the fisheye segmenter;
-``adapt`` fine-tunes it on a drive's own images without labels),
+``adapt`` adapts it to a drive's own images without labels),
 ``kalibr`` (a Kalibr camchain into a rig file), ``import`` (a real ROS 2 bag into a drive directory),
 ``generate-city`` (one world, several drives through it and an old map of it) and ``fleet`` (many
 drives into one map with stable ids and its changes against an old map, locally or on Ray).

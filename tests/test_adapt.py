@@ -121,7 +121,8 @@ def _bn_buffers(model):
 
 def test_batchnorm_recalibration_learns_the_look_not_the_weights():
     """AdaBN: the running statistics follow the new images (a darker, bluer look), the weights do
-    not move, and the same images give the same statistics in any batch size (a cumulative mean)."""
+    not move, and the first layer's means are those of the images whatever the batch size (a
+    cumulative mean over equal batches)."""
     torch.manual_seed(0)
     model = CurbSegNet(ModelConfig())
     weights = {k: v.clone() for k, v in model.named_parameters()}

@@ -77,6 +77,8 @@ class PseudoLabelParams:
             band_px=">= 0",
             lidar_px=">= 0",
             confidence="in [0, 1]",
+            agree_px=">= 0",
+            missed_px=">= 0",
             zbuffer_window_px=">= 0",
             zbuffer_margin_m=">= 0",
             zbuffer_rel=">= 0",

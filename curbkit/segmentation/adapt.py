@@ -1,6 +1,6 @@
 """Self-training on a user's own drive, without labels: ``python -m curbkit adapt --data DIR --out CKPT``.
 
-:func:`adapt` fine-tunes a segmenter (the shipped one by default) on the images of one drive:
+:func:`adapt` adapts a segmenter (the shipped one by default) to the images of one drive, without labels:
 
 0. **The drive's look** (``recalibrate_bn``, :func:`recalibrate_batchnorm`): every batch-norm layer's
    running mean and variance re-estimated on up to ``bn_images`` of the drive's own images, the
@@ -46,9 +46,9 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.association import fuse, lidar_curbs
 from curbkit.algorithms.pseudo_labels import PseudoLabelParams, map_curb_samples, pseudo_labels
 from curbkit.classes import CURB
-from curbkit.config import check_ranges, to_dict
+from curbkit.config import apply_overrides, check_ranges, to_dict
 from curbkit.geometry.transforms import invert, transform_points
-from curbkit.io.drive import Drive
+from curbkit.io.drive import Drive, ImageDecodeError
 from curbkit.io.files import atomic_write_text
 from curbkit.lidar import LidarCurbParams
 from curbkit.paths import shipped_model
@@ -126,37 +126,48 @@ def _predict(model, images: np.ndarray, device) -> tuple[np.ndarray, np.ndarray]
 
 
 def _drive_images(drive: Drive, size: tuple[int, int], count: int) -> np.ndarray:
-    """At most ``count`` of the drive's camera images (every camera's, evenly spread in time), at
-    ``size`` (H, W)."""
+    """About ``count`` of the drive's camera images, the same share of each camera's, evenly spread
+    in time, at ``size`` (H, W); an image that does not decode is skipped (as :meth:`Drive.frames` does)."""
     h, w = size
-    every = max(1, -(-sum(drive.count(c) for c in drive.rig.cameras) // count))
-    out = [
-        cv2.resize(im.image, (w, h), interpolation=cv2.INTER_AREA)
-        for k, im in enumerate(drive.images(with_labels=False))
-        if k % every == 0
-    ]
-    return np.stack(out[:count]) if out else np.zeros((0, h, w, 3), np.uint8)
+    names = list(drive.rig.cameras)
+    out = []
+    for name in names:
+        every = max(1, -(-drive.count(name) * len(names) // count))
+        stream = drive.images(name, with_labels=False)
+        for k in range(drive.count(name)):
+            try:
+                im = next(stream)
+            except ImageDecodeError as e:
+                log.warning("batch-norm statistics: an image skipped: %s", e)
+                continue
+            except StopIteration:
+                break
+            if k % every == 0:
+                out.append(cv2.resize(im.image, (w, h), interpolation=cv2.INTER_AREA))
+    return np.stack(out) if out else np.zeros((0, h, w, 3), np.uint8)
 
 
-def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, batch: int = 4) -> int:
+def recalibrate_batchnorm(model: torch.nn.Module, images: np.ndarray, batch: int = 4, seed: int = 0) -> int:
     """Re-estimate every batch-norm layer's running mean and variance on ``images`` (N, H, W, 3)
     uint8, the weights untouched (AdaBN, Li et al. 2016: the statistics carry most of a change of
-    look, and need no labels).  The model is left in eval mode; returns how many layers."""
+    look, and need no labels); the images in a shuffled order (``seed``), so a batch is no run of
+    near-identical frames.  The model is left in eval mode; returns how many layers."""
     layers = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    model.eval()
     if not layers or not len(images):
         return 0
     device = next(model.parameters()).device
+    momenta = [m.momentum for m in layers]
     for m in layers:
         m.reset_running_stats()
         m.momentum = None  # a cumulative average over every batch
-    model.eval()
-    for m in layers:
         m.train()
+    order = np.random.default_rng(seed).permutation(len(images))
     with torch.no_grad():
         for i in range(0, len(images), batch):
-            model(_to_tensor(np.ascontiguousarray(images[i : i + batch]), device))
-    for m in layers:
-        m.momentum = 0.1
+            model(_to_tensor(np.ascontiguousarray(images[order[i : i + batch]]), device))
+    for m, momentum in zip(layers, momenta):
+        m.momentum = momentum
     model.eval()
     return len(layers)
 
@@ -285,8 +296,9 @@ def adapt(
     checkpoint: str | Path | None = None,
     progress: bool = True,
 ) -> Path:
-    """Fine-tune ``checkpoint`` (default: the shipped model) on ``drive_dir``'s own images with
-    pseudo-labels (module docstring) -> the model-only checkpoint ``out``; a re-run resumes."""
+    """Adapt ``checkpoint`` (default: the shipped model) to ``drive_dir``'s own images: its
+    batch-norm statistics and, with ``cfg.iterations``, fine-tuning on pseudo-labels (module
+    docstring) -> the model-only checkpoint ``out``; a re-run resumes."""
     drive_dir, out = Path(drive_dir), Path(out)
     start = Path(checkpoint) if checkpoint else shipped_model()
     with Drive.open(drive_dir) as d:  # the named errors before minutes of work
@@ -297,10 +309,16 @@ def adapt(
     model, state = load_model(start)
     work = out.with_name(out.name + ".work")
     _claim_work_dir(work, drive_dir, start, cfg)
+    started = json.loads(state["train_config"])
+    # no fine-tuning: the start's own training config (its input size) goes with the checkpoint
+    tcfg = (
+        _fine_tune_config(cfg, drive_dir, model.cfg, started)
+        if cfg.iterations
+        else apply_overrides(TrainConfig(), started)
+    )
     if cfg.recalibrate_bn:  # the drive's look first: better predictions, better pseudo-labels
         with Drive.open(drive_dir) as d:
-            recalibrate_batchnorm(model, _drive_images(d, cfg.image_size, cfg.bn_images))
-    tcfg = _fine_tune_config(cfg, drive_dir, model.cfg, json.loads(state["train_config"]))
+            recalibrate_batchnorm(model, _drive_images(d, tuple(tcfg.image_size), cfg.bn_images), seed=cfg.seed)
     tuned, tstate, meta = _fine_tune(model, state, tcfg, cfg, drive_dir, work, progress)
     provenance = {
         "adapted_from": str(start),
