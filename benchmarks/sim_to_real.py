@@ -7,8 +7,8 @@ The drive is the ci preset's seed ``--seed`` in :data:`curbkit.sim.style.HELD_OU
 missing).  Each ``--checkpoint`` (default: the shipped model) is scored on the drive's label images (every
 ``--step``-th, at the cameras' resolution), then adapted to the drive (``curbkit.segmentation.adapt``
 with its defaults: the batch-norm statistics of the drive's images, never its label images) and
-scored again; the default
-look's ``ci-seed1`` is scored too (does adapting to the rain forget the sun?).  Each ``--baseline``
+scored again; the default look's ``ci-seed1`` is scored too (does adapting to the rain forget the
+sun?).  Each ``--baseline``
 (the previous shipped model, say) is only scored, on both.  Results and times go to
 ``outputs/benchmarks/sim_to_real.json``; ``--ship`` also writes them to ``data/models/sim_to_real.json``,
 which notebook 01 plots.
@@ -43,6 +43,17 @@ def _score(ckpt: Path, drive: Path, step: int) -> dict:
     return {k: r[k] for k in KEYS} | {"images": r["images"]}
 
 
+def _scored(ckpt: Path, drives: tuple[Path, Path], step: int) -> dict:
+    """A run's row: the checkpoint (relative to the project where it lies there) and its scores on
+    the held-out drive and the default look, before any adapting."""
+    name = ckpt.relative_to(project_root()) if ckpt.is_relative_to(project_root()) else ckpt
+    return {
+        "checkpoint": str(name),
+        "before": _score(ckpt, drives[0], step),
+        "before_default_look": _score(ckpt, drives[1], step),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=11)
@@ -60,16 +71,11 @@ def main() -> None:
     out = outputs_dir() / "benchmarks" / "sim_to_real"
     results = []
     for ckpt in [Path(c) for c in args.baseline]:
-        row = {"checkpoint": str(ckpt.relative_to(project_root()) if ckpt.is_relative_to(project_root()) else ckpt)}
-        row["before"] = _score(ckpt, target, args.step)
-        row["before_default_look"] = _score(ckpt, default_look, args.step)
-        results.append(row)
+        results.append(row := _scored(ckpt, (target, default_look), args.step))
         print(f"{row['checkpoint']}: curb IoU on {target.name} {row['before']['curb_iou']:.3f}, on "
               f"{default_look.name} {row['before_default_look']['curb_iou']:.3f} (not adapted)")  # fmt: skip
     for ckpt in [Path(c) for c in (args.checkpoint or [shipped_model()])]:
-        row = {"checkpoint": str(ckpt.relative_to(project_root()) if ckpt.is_relative_to(project_root()) else ckpt)}
-        row["before"] = _score(ckpt, target, args.step)
-        row["before_default_look"] = _score(ckpt, default_look, args.step)
+        row = _scored(ckpt, (target, default_look), args.step)
         t = time.perf_counter()
         adapted = adapt(target, out / f"{ckpt.stem}-adapted.pt", AdaptConfig(threads=args.threads), ckpt)
         row["adapt_seconds"] = round(time.perf_counter() - t, 1)

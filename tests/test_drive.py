@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 
 from curbkit.classes import CLASS_ID, CURB
 from curbkit.geometry.transforms import transform_points
-from curbkit.io.drive import Drive, DriveError
+from curbkit.io.drive import Drive, DriveError, ImageDecodeError
 from curbkit.io.hdmap import HDMapError, read_curbs_geojson
 from curbkit.io.rig import Rig
 from curbkit.sim.config import load_drive_config
@@ -251,6 +251,16 @@ def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
         assert d.skipped[0]["sensor"] in d.rig.cameras
     assert len(got) == len(ref)
     assert sum(len(a) - len(b) for a, b in zip(ref, got)) == 1
+    # images(): raises on it by default, skips it when asked; every k-th message decoded
+    name = next(n for n, c in d.rig.cameras.items() if c.topic == broken)
+    with Drive.open(dst) as d:
+        with pytest.raises(ImageDecodeError):
+            list(d.images(name, with_labels=False))
+        kept = list(d.images(name, with_labels=False, skip_undecodable=True))
+        assert len(kept) == d.count(name) - 1
+    with Drive.open(tiny_drive_dir) as d:
+        stamps = [im.stamp_ns for im in d.images(name, with_labels=False)]
+        assert [im.stamp_ns for im in d.images(name, with_labels=False, every=2)] == stamps[::2]
     # the association stage runs through it and counts the skip
     from curbkit.stages.association import AssociationConfig, run_associate
 

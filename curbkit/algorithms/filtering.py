@@ -535,9 +535,8 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     within ``extend_tip_m`` of the nearest ahead when they are at least 10 (a crossing), else every
     point ahead (``extend_tip_m`` 0: always every point, as filter version 15 did, which jumped to
     the farthest reach: on a bend that chord cuts inside, and the nearer points' offsets pulled the
-    far vertex in further).  A lidar's far rings cross a curb
-    metres apart, too sparse for the triangulation's radius threshold, but each crossing still
-    marks where the curb runs."""
+    far vertex in further).  A lidar's far rings cross a curb metres apart, too sparse for the
+    triangulation's radius threshold, but each crossing still marks where the curb runs."""
     if len(axis) < 2:
         return axis
     reach_m, corridor_m, top_m = p.extend_m, p.step_search_m, p.step_top_m

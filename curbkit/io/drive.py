@@ -372,12 +372,24 @@ class Drive:
         for topic, _, msg in self._reader.messages(topics):
             yield self._sweep(topic, msg)
 
-    def images(self, camera: str | None = None, with_labels: bool = True) -> Iterator[CameraImage]:
+    def images(
+        self, camera: str | None = None, with_labels: bool = True, every: int = 1, skip_undecodable: bool = False
+    ) -> Iterator[CameraImage]:
+        """The images of ``camera`` (None: every camera's, in bag order), every ``every``-th message
+        decoded; with ``skip_undecodable`` an image that does not decode is logged and skipped (as
+        :meth:`frames` does) instead of raising :class:`ImageDecodeError`."""
         topics = [c.topic for n, c in self.rig.cameras.items() if camera in (None, n)]
         if not topics:
             raise DriveError(f"rig has no camera {camera!r}; cameras: {sorted(self.rig.cameras)}")
-        for topic, _, msg in self._reader.messages(topics):
-            yield self._image(topic, msg, with_labels)
+        for k, (topic, _, msg) in enumerate(self._reader.messages(topics)):
+            if k % every:
+                continue
+            try:
+                yield self._image(topic, msg, with_labels)
+            except ImageDecodeError as e:
+                if not skip_undecodable:
+                    raise
+                log.warning("%s; image skipped", e)
 
     def count(self, sensor: str) -> int:
         return self._reader.count(self.rig.sensor(sensor).topic)

@@ -48,7 +48,7 @@ from curbkit.algorithms.pseudo_labels import PseudoLabelParams, map_curb_samples
 from curbkit.classes import CURB
 from curbkit.config import apply_overrides, check_ranges, to_dict
 from curbkit.geometry.transforms import invert, transform_points
-from curbkit.io.drive import Drive, ImageDecodeError
+from curbkit.io.drive import Drive
 from curbkit.io.files import atomic_write_text
 from curbkit.lidar import LidarCurbParams
 from curbkit.paths import shipped_model
@@ -130,20 +130,13 @@ def _drive_images(drive: Drive, size: tuple[int, int], count: int) -> np.ndarray
     in time, at ``size`` (H, W); an image that does not decode is skipped (as :meth:`Drive.frames` does)."""
     h, w = size
     names = list(drive.rig.cameras)
-    out = []
-    for name in names:
-        every = max(1, -(-drive.count(name) * len(names) // count))
-        stream = drive.images(name, with_labels=False)
-        for k in range(drive.count(name)):
-            try:
-                im = next(stream)
-            except ImageDecodeError as e:
-                log.warning("batch-norm statistics: an image skipped: %s", e)
-                continue
-            except StopIteration:
-                break
-            if k % every == 0:
-                out.append(cv2.resize(im.image, (w, h), interpolation=cv2.INTER_AREA))
+    out = [
+        cv2.resize(im.image, (w, h), interpolation=cv2.INTER_AREA)
+        for name in names
+        for im in drive.images(
+            name, with_labels=False, every=max(1, -(-drive.count(name) * len(names) // count)), skip_undecodable=True
+        )
+    ]
     return np.stack(out) if out else np.zeros((0, h, w, 3), np.uint8)
 
 
@@ -277,11 +270,11 @@ def _fine_tune_config(cfg: AdaptConfig, drive_dir: Path, model_cfg, started: dic
         image_size=cfg.image_size,
         crop=cfg.crop,
         batch_size=cfg.batch_size,
-        iterations=max(cfg.iterations, 1),
+        iterations=cfg.iterations,
         lr=cfg.lr,
         warmup=cfg.warmup,
         seed=cfg.seed,
-        eval_every=max(cfg.iterations, 1),
+        eval_every=cfg.iterations,
         checkpoint_every=25,
         threads=cfg.threads,
         model=model_cfg,
