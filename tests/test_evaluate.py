@@ -1,5 +1,7 @@
 """Evaluation metrics on constructed cases with known answers."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -98,3 +100,34 @@ def test_reference_is_the_curb_within_range_of_the_trajectory():
     assert m["completeness"] == pytest.approx(1.0) and m["completeness_all"] == pytest.approx(0.5, abs=0.02)
     assert m["truth_length_m"] == pytest.approx(20.0, abs=0.2)
     assert evaluate_points(det, [near, far])["completeness"] == pytest.approx(0.5, abs=0.02)  # no trajectory: all
+
+
+def test_a_shared_map_reference_gives_the_same_scores():
+    """One MapReference serves every detection set of a run: the same numbers as building it each
+    time, also after it scored others (the kerb lines' trees are built once and kept)."""
+    from curbkit.algorithms.evaluation import MapReference
+
+    rng = np.random.default_rng(3)
+    curbs = [_line(0.0, 30.0, "a"), _line(0.0, 30.0, "b"), _line(6.0, 40.0, "c")]
+    curbs[1] = CurbLine("b", curbs[1].points_utm + [30.0, 0.0, 0.0])  # touches "a": one kerb line
+    traj = np.column_stack([np.arange(0.0, 60.0, 1.0), np.full(60, 3.0), np.zeros(60)]) + UTM
+    ref = MapReference(curbs, traj, 8.0)
+    for k in range(3):
+        clusters = [
+            rng.normal(0, 0.05, (200, 3))
+            + UTM
+            + [rng.uniform(0, 50), 0.0, 0.0]
+            + np.c_[np.linspace(0, 8, 200), 0 * np.ones((200, 2))],
+            rng.normal(0, 0.1, (50, 3)) + UTM + [5.0, 6.0, 0.0],
+            rng.normal(0, 0.1, (30, 3)) + UTM + [5.0, 30.0, 0.0],  # far from the map
+        ]
+        pts = np.concatenate(clusters)
+        a = evaluate_points(pts, curbs, traj, 8.0, pr_tolerances=(0.1, 0.2))
+        b = evaluate_points(pts, curbs, traj, 8.0, pr_tolerances=(0.1, 0.2), reference=ref)
+        assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)  # NaN where either has NaN
+        assert assign_automatic(clusters, curbs) == assign_automatic(clusters, curbs, reference=ref)
+        ext = [c[::2] for c in clusters]
+        assert assign_automatic(clusters, curbs, extent_points=ext) == assign_automatic(
+            clusters, curbs, extent_points=ext, reference=ref
+        )
+    assert ref._lines  # the kerb lines were built once and reused

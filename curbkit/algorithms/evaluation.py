@@ -53,6 +53,8 @@ distances are exact (:class:`curbkit.algorithms.ground_truth.CurbIndex`).
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -69,6 +71,7 @@ __all__ = [
     "normalized_l2",
     "assign_automatic",
     "reference_mask",
+    "MapReference",
     "RANGE_BINS",
     "REFERENCE_M",
 ]
@@ -109,14 +112,14 @@ def _stats(x: np.ndarray, name: str, mean: bool = False) -> dict:
     return out
 
 
-def _position_errors(detections: np.ndarray, curbs: list[CurbLine], d3: np.ndarray, assign_m: float) -> dict:
+def _position_errors(detections: np.ndarray, ground: CurbIndex | None, d3: np.ndarray, assign_m: float) -> dict:
     """Where the detections assigned to a curb (within ``assign_m``) lie off it: across it in the
-    ground plane (``lateral``), above or below its nearest point there (``height``, absolute),
-    and both together (``distance``, 3-D)."""
+    ground plane (``lateral``, ``ground``: the map's ground-plane index), above or below its
+    nearest point there (``height``, absolute), and both together (``distance``, 3-D)."""
     if len(detections) == 0:
         lat = dz = d3
     else:
-        lat, _, foot_z = CurbIndex(curbs, ground_plane=True).nearest(detections)
+        lat, _, foot_z = ground.nearest(detections)
         dz = np.abs(np.asarray(detections, dtype=np.float64)[:, 2] - foot_z)
     near = lat <= assign_m
     return {
@@ -124,6 +127,76 @@ def _position_errors(detections: np.ndarray, curbs: list[CurbLine], d3: np.ndarr
         **_stats(dz[near], "height"),
         **_stats(d3[d3 <= assign_m], "distance"),
     }
+
+
+class MapReference:
+    """The map's side of every metric, computed once for a map and a trajectory: the main job scores
+    48 combinations against the same map, and rebuilding these for each was most of the evaluation's
+    time (the results are the same bits).
+
+    ``samples``, ``seg_of``, ``w``: :func:`sample_curbs` every ``sample_m``; ``route_m``: each
+    sample's ground-plane distance to the nearest trajectory position (None without a trajectory);
+    ``keep``: the reference samples (within ``reference_m`` of it; all without a trajectory or a
+    reference range); ``index`` / ``ground``: the exact nearest-segment indices (3-D, ground plane);
+    the kerb lines' samples and k-d trees for :func:`assign_automatic`, each built when first asked for."""
+
+    def __init__(
+        self,
+        curbs: list[CurbLine],
+        trajectory: np.ndarray | None = None,
+        reference_m: float | None = REFERENCE_M,
+        sample_m: float = 0.1,
+    ) -> None:
+        self.curbs, self.reference_m, self.sample_m = curbs, reference_m, sample_m
+        self.trajectory = None if trajectory is None else np.asarray(trajectory)
+        self.samples, self.seg_of, self.w = sample_curbs(curbs, sample_m)
+        self.route_m = None
+        if self.trajectory is not None and len(self.samples):
+            self.route_m = nn_distances(self.samples[:, :2], self.trajectory[:, :2])
+        self.keep = np.ones(len(self.samples), bool)
+        if self.route_m is not None and reference_m is not None:
+            self.keep = self.route_m <= reference_m
+        self._lines: dict[int, tuple] = {}
+
+    @cached_property
+    def index(self) -> CurbIndex | None:
+        return CurbIndex(self.curbs) if self.curbs else None
+
+    @cached_property
+    def ground(self) -> CurbIndex | None:
+        return CurbIndex(self.curbs, ground_plane=True) if self.curbs else None
+
+    @cached_property
+    def tree(self) -> cKDTree | None:
+        return cKDTree(self.samples) if len(self.samples) else None
+
+    @cached_property
+    def kerb_line_of(self) -> np.ndarray:
+        """Each sample's kerb line (:func:`curbkit.algorithms.ground_truth.curb_runs`, dropped sections included)."""
+        return curb_runs(self.curbs, split_lowered=False)[self.seg_of] if len(self.seg_of) else self.seg_of
+
+    @cached_property
+    def order(self) -> np.ndarray:
+        """Each sample's number along its map segment."""
+        if not len(self.seg_of):
+            return np.zeros(0, int)
+        first = np.searchsorted(self.seg_of, np.arange(len(self.curbs)))
+        return np.arange(len(self.seg_of)) - first[self.seg_of]
+
+    def line(self, g: int) -> tuple:
+        """Kerb line ``g``: its samples' indices, their k-d tree, their points, map segments and
+        numbers along those."""
+        if g not in self._lines:
+            mine = np.flatnonzero(self.kerb_line_of == g)
+            truth = self.samples[mine]
+            self._lines[g] = (mine, cKDTree(truth), truth, self.seg_of[mine], self.order[mine])
+        return self._lines[g]
+
+    def nearest(self, detections: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``CurbIndex(curbs).query(detections)``, empty for no detections."""
+        if not len(detections) or self.index is None:
+            return np.zeros(0), np.zeros(0, int)
+        return self.index.query(detections)
 
 
 def reference_mask(
@@ -179,6 +252,7 @@ def assign_automatic(
     near_m: float = 5.0,
     window_m: float = 2.0,
     extent_points: list[np.ndarray] | None = None,
+    reference: MapReference | None = None,
 ) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
@@ -192,63 +266,71 @@ def assign_automatic(
     extent count, the curb beyond its ends does not), within ``window_m`` of the cluster.
     ``extent_points`` (one per cluster, e.g. the clusters before filtering) set that part instead
     of the points scored, so a filter that drops a stretch of a curb is charged for the map it no
-    longer covers."""
-    samples, raw, _ = sample_curbs(curbs, sample_m)
-    seg_of = curb_runs(curbs, split_lowered=False)[raw] if len(raw) else raw
-    first = np.searchsorted(raw, np.arange(len(curbs))) if len(raw) else np.zeros(0, int)
-    order = np.arange(len(raw)) - first[raw] if len(raw) else np.zeros(0, int)  # sample number along its segment
-    tree = cKDTree(samples) if len(samples) else None
-    index = CurbIndex(curbs) if curbs else None
+    longer covers.  ``reference``: ``MapReference(curbs, sample_m=sample_m)`` (any trajectory) when
+    the caller has it."""
+    ref = reference if reference is not None and reference.sample_m == sample_m else None
+    ref = ref or MapReference(curbs, None, None, sample_m)
     out = []
     for i, p in enumerate(cluster_points):
-        if tree is None or len(p) == 0:
+        if ref.tree is None or len(p) == 0:
             out.append((-1, float("inf")))
             continue
         ext = p if extent_points is None else np.asarray(extent_points[i], dtype=np.float64).reshape(-1, 3)
-        near = tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
+        near = ref.tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
-        cand = np.unique(seg_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
+        cand = np.unique(ref.kerb_line_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float("inf"))
+        trees = (_centred_tree(p), None if extent_points is None else _centred_tree(ext))
         for g in cand:
-            cd = _line_chamfer(p, None if extent_points is None else ext, samples, raw, order, seg_of == g, window_m)
+            cd = _line_chamfer(p, None if extent_points is None else ext, ref, ref.line(int(g)), window_m, trees)
             if cd < best[1]:
                 best = (int(g), cd)
         if best[0] < 0:  # no curb near: a false detection, scored by its distance to the map
-            best = (-1, float(np.mean(index.query(p)[0] ** 2)))
+            best = (-1, float(np.mean(ref.index.query(p)[0] ** 2)))
         out.append(best)
     return out
 
 
-def _line_chamfer(p, ext, samples, raw, order, on_line, window_m: float) -> float:
-    """Equation 4 between a cluster's points ``p`` and the part of one kerb line (its samples
-    ``on_line``) that the cluster stands for (:func:`assign_automatic`; ``ext``: the points that
-    set that part, None for ``p``); inf when no part of the line is within ``window_m``."""
-    mine = np.flatnonzero(on_line)
-    truth = samples[mine]
-    t_tree = cKDTree(truth)
+def _line_chamfer(p, ext, ref: MapReference, line: tuple, window_m: float, trees: tuple) -> float:
+    """Equation 4 between a cluster's points ``p`` and the part of one kerb line (``line``:
+    ``ref.line(g)``) that the cluster stands for (:func:`assign_automatic`; ``ext``: the points that
+    set that part, None for ``p``; ``trees``: :func:`_centred_tree` of ``p`` and of ``ext``); inf when
+    no part of the line is within ``window_m``."""
+    mine, t_tree, truth, seg_m, ord_m = line
     d_p, j = t_tree.query(p)
     d_e, j = (d_p, j) if ext is None else t_tree.query(ext)
     # the cluster's extent along each of the line's segments: per map segment, the first and the
     # last sample nearest to a point of it
-    hit = mine[j[d_e <= window_m]]
+    hit = j[d_e <= window_m]
     if not len(hit):
         return float("inf")
-    seg_m, ord_m = raw[mine], order[mine]
-    lo = np.full(int(raw.max()) + 1, np.iinfo(np.int64).max)
-    hi = np.full(int(raw.max()) + 1, -1)
-    np.minimum.at(lo, raw[hit], order[hit])
-    np.maximum.at(hi, raw[hit], order[hit])
-    within = (ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])
-    d_t = nn_distances(truth[within], p)
-    local = (d_t if ext is None else nn_distances(truth[within], ext)) <= window_m
+    lo = np.full(len(ref.curbs), np.iinfo(np.int64).max)
+    hi = np.full(len(ref.curbs), -1)
+    np.minimum.at(lo, seg_m[hit], ord_m[hit])
+    np.maximum.at(hi, seg_m[hit], ord_m[hit])
+    within = truth[(ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])]
+    d_t = _query(trees[0], within)
+    local = (d_t if ext is None else _query(trees[1], within)) <= window_m
     if not local.any():
         return float("inf")
     return float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
 
 
-def _nearest_curbs(detections: np.ndarray, curbs: list[CurbLine]) -> tuple[np.ndarray, np.ndarray]:
-    """``CurbIndex(curbs).query(detections)``, empty for no detections."""
-    return CurbIndex(curbs).query(detections) if len(detections) else (np.zeros(0), np.zeros(0, int))
+def _centred_tree(b: np.ndarray) -> tuple[np.ndarray, cKDTree] | None:
+    """The k-d tree :func:`nn_distances` builds of ``b`` (about its mean), to query it many times."""
+    if len(b) == 0:
+        return None
+    origin = b.mean(0)
+    return origin, cKDTree(b - origin)
+
+
+def _query(tree: tuple[np.ndarray, cKDTree] | None, a: np.ndarray) -> np.ndarray:
+    """``nn_distances(a, b)`` for the ``b`` of ``tree`` (:func:`_centred_tree`), the same bits."""
+    if tree is None:
+        return np.full(len(a), np.inf)
+    if len(a) == 0:
+        return np.zeros(0)
+    return tree[1].query(a - tree[0])[0]
 
 
 def evaluate_points(
@@ -262,21 +344,23 @@ def evaluate_points(
     cover_m: float = 0.3,
     pr_tolerances=None,
     nearest=None,
+    reference: MapReference | None = None,
 ) -> dict:
     """Every point-set metric of the module docstring for one detection set; with
     ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them; ``nearest``:
     ``CurbIndex(curbs).query(detections)`` when the caller has it (the map's nearest-segment
-    queries are most of the evaluation's time).
+    queries are most of the evaluation's time); ``reference``: ``MapReference(curbs, trajectory,
+    reference_m, sample_m)`` when the caller scores several detection sets against one map.
 
     The reference ground truth is the curb within ``reference_m`` of ``trajectory`` (the whole
     map when either is None); ``completeness_all`` is over the whole map regardless."""
     detections = np.asarray(detections, dtype=np.float64).reshape(-1, 3)
-    samples, seg_of, w = sample_curbs(curbs, sample_m)
-    d_all = nn_distances(samples, detections)
+    ref = reference if reference is not None else MapReference(curbs, trajectory, reference_m, sample_m)
+    d_all = nn_distances(ref.samples, detections)
+    w = ref.w
     out = {"completeness_all": float((w * (d_all <= cover_m)).sum() / max(w.sum(), 1e-9))}
-    keep = reference_mask(samples, trajectory, reference_m)
-    samples, seg_of, w, d_gt = samples[keep], seg_of[keep], w[keep], d_all[keep]
-    nearest = nearest if nearest is not None else _nearest_curbs(detections, curbs)
+    samples, w, d_gt = ref.samples[ref.keep], w[ref.keep], d_all[ref.keep]
+    nearest = nearest if nearest is not None else ref.nearest(detections)
     d_det = nearest[0]
     out.update(
         {
@@ -300,11 +384,11 @@ def evaluate_points(
         }
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
-    out.update(_position_errors(detections, curbs, d_det, assign_m))
+    out.update(_position_errors(detections, ref.ground, d_det, assign_m))
     l2 = normalized_l2(detections, curbs, assign_m, nearest=nearest)
     out.update({k: v for k, v in l2.items() if k != "per_segment"})
-    if trajectory is not None and len(samples):
-        rng = nn_distances(samples[:, :2], np.asarray(trajectory)[:, :2])
+    if ref.route_m is not None and len(samples):
+        rng = ref.route_m[ref.keep]
         for lo, hi in RANGE_BINS:
             m = (rng >= lo) & (rng < hi)
             out[f"recall@{cover_m:g}_range_{lo:g}-{hi:g}m"] = (

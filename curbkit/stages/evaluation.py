@@ -26,6 +26,7 @@ from curbkit.algorithms.alignment import MapAlignment, map_alignment
 from curbkit.algorithms.clustering import path_bridge_m, principal_path
 from curbkit.algorithms.evaluation import (
     REFERENCE_M,
+    MapReference,
     assign_automatic,
     evaluate_points,
     normalized_l2,
@@ -33,7 +34,7 @@ from curbkit.algorithms.evaluation import (
     sample_curbs,
     sample_polylines,
 )
-from curbkit.algorithms.ground_truth import CurbIndex, curb_runs
+from curbkit.algorithms.ground_truth import curb_runs
 from curbkit.geometry.polyline import clip_to_corridor, polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
@@ -73,6 +74,10 @@ CURVE_KEYS = (
 )
 
 
+#: the maps' sides of the metrics this process built (:meth:`GroundTruth.reference`), the two newest
+_REFERENCES: dict[tuple[str, float], MapReference] = {}
+
+
 @dataclass(frozen=True)
 class GroundTruth:
     """The HD-map curbs, the driven trajectory (UTM positions) and the reference range."""
@@ -106,6 +111,16 @@ class GroundTruth:
             "runs": int(len(np.unique(runs[per_seg > 0]))),
             "segment_length_m": {c.id: round(float(x), 2) for c, x in zip(self.curbs, per_seg) if x > 0},
         }
+
+    def reference(self) -> MapReference:
+        """The map's side of the metrics (:class:`curbkit.algorithms.evaluation.MapReference`),
+        built once per process for this map, trajectory and range: the branches of one run share it."""
+        key = (self.key, self.reference_m)
+        if key not in _REFERENCES:
+            if len(_REFERENCES) >= 2:
+                _REFERENCES.pop(next(iter(_REFERENCES)))
+            _REFERENCES[key] = MapReference(self.curbs, self.trajectory, self.reference_m)
+        return _REFERENCES[key]
 
     def reference_lines(self) -> list[CurbLine]:
         """The parts of the HD-map curbs within ``reference_m`` of the trajectory, as lines."""
@@ -158,19 +173,18 @@ def evaluate_combination(
     """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
     per curb (the detected points), ``curves`` (every polyline of the map they give), against
     ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for)."""
-    curbs, trajectory, reference_m = truth.curbs, truth.trajectory, truth.reference_m
+    curbs, ref = truth.curbs, truth.reference()
     pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
     kept = [i for i, p in enumerate(curb_points) if len(p)]
     auto = assign_automatic(
         [curb_points[i] for i in kept],
         curbs,
         extent_points=None if extent_points is None else [extent_points[i] for i in kept],
+        reference=ref,
     )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
-    nearest = CurbIndex(curbs).query(pts) if len(pts) and curbs else None  # shared by both metrics below
-    m = evaluate_points(
-        pts, curbs, trajectory=trajectory, reference_m=reference_m, pr_tolerances=PR_TOLERANCES, nearest=nearest
-    )
+    nearest = ref.nearest(pts) if len(pts) and curbs else None  # shared by both metrics below
+    m = evaluate_points(pts, curbs, pr_tolerances=PR_TOLERANCES, nearest=nearest, reference=ref)
     l2 = normalized_l2(pts, curbs, nearest=nearest)
     m.update(
         {
@@ -182,7 +196,7 @@ def evaluate_combination(
             "per_segment": l2["per_segment"],
         }
     )
-    c = evaluate_points(sample_polylines(curves), curbs, trajectory=trajectory, reference_m=reference_m)
+    c = evaluate_points(sample_polylines(curves), curbs, reference=ref)
     m.update({f"curve_{k}": c[k] for k in CURVE_KEYS})
     m["curve_length_m"] = curve_length(curves)
     return m
