@@ -4,7 +4,7 @@
 
 Generates the drive when it is missing (timed on its own), then runs the main job from nothing into a
 fresh ``outputs/benchmarks/pipeline-<drive>/`` (the user's ``outputs/<drive>`` is never touched) and
-prints, for the drive generation, each group of stages (``associate-<semantics>``, and the sums of
+prints, for the drive generation, each group of stages (the sums of ``associate-*`` (every source),
 ``cluster-*``, ``filter-*``, ``evaluate-*``, the report and the recording), the main job's wall time
 and the peak memory, the time now, the previous run's and their ratio (now / before: above 1 is
 slower), and the main combination's Table II metrics beside the previous run's.  The previous run is
@@ -39,11 +39,11 @@ METRICS = ("chamfer_m2", "normalized_l2_m", "precision@0.2", "completeness", "cu
 
 
 def stage_groups(seconds_per_stage: dict[str, float]) -> dict[str, float]:
-    """Each association on its own, the clustering / filtering / evaluation branches summed by kind."""
+    """The stages summed by kind: ``associate`` (every source's, in its tasks), the clustering,
+    filtering and evaluation branches, the report, the recording."""
     groups: dict[str, float] = defaultdict(float)
     for name, s in seconds_per_stage.items():
-        kind = name.split("-", 1)[0]
-        groups[name if kind == "associate" else kind] += s
+        groups[name.split("-", 1)[0]] += s
     return dict(groups)
 
 
@@ -85,7 +85,7 @@ def run(preset: str, seed: int, jobs: int) -> dict:
 
 def compare(now: dict, before: dict | None) -> str:
     """The table of times (with ratios) and of the main combination's metrics, as text."""
-    prev_t = (before or {}).get("times_s", {})
+    prev_t = stage_groups((before or {}).get("times_s", {}))  # a run stored before the grouping changed
     lines = [f"{'stage':<24}{'now s':>10}{'before s':>10}{'ratio':>8}"]
     for name, s in now["times_s"].items():
         b = prev_t.get(name)

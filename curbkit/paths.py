@@ -20,6 +20,7 @@ __all__ = [
     "resolve_drive",
     "parse_drive_name",
     "shipped_model",
+    "cache_dir",
     "notebook_dir",
 ]
 
@@ -49,6 +50,12 @@ def drives_dir() -> Path:
 
 def outputs_dir() -> Path:
     return project_root() / "outputs"
+
+
+def cache_dir() -> Path:
+    """Files derived from the shipped ones and rebuilt when missing (the segmenter's ONNX graph):
+    ``outputs/cache``, or ``$CURBKIT_CACHE``."""
+    return Path(os.environ["CURBKIT_CACHE"]) if os.environ.get("CURBKIT_CACHE") else outputs_dir() / "cache"
 
 
 def notebook_dir(drive: str | Path) -> Path:

@@ -21,14 +21,14 @@ them:
 * the stages' own artifacts, each reused when finished, so a re-run (or an interrupted one)
   resumes.
 
-The chain: associate (per semantics) -> branches (per semantics x method: cluster -> filter ->
-evaluate) -> export -> tables -> report -> recording; the associations and branches are one task
-graph on ``jobs`` worker processes, each source's branches starting when its candidates are written.
+The chain: associate (every semantic source in one pass over the frames) -> branches (per
+semantics x method: cluster -> filter -> evaluate) -> export -> tables -> report -> recording; the
+association (in ``jobs`` ranges of frames) and the branches are one task graph on ``jobs`` worker
+processes, each source's branches starting when its candidates are put together.
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import logging
@@ -60,10 +60,11 @@ from curbkit.report.tables import write_tables
 from curbkit.stages.association import (
     SEMANTICS,
     AssociationConfig,
+    AssociationJob,
     association_key,
     association_summary,
-    run_associate,
     semantics_for,
+    stored_labels,
 )
 from curbkit.stages.clustering import run_cluster
 from curbkit.stages.evaluation import GroundTruth, check_map_alignment, export_lines, run_evaluation
@@ -198,9 +199,7 @@ def _branch(
 ) -> dict:
     """One semantics x clustering method: the tracker, the filters, the evaluations (each cached)."""
     if worker:
-        logging.getLogger().setLevel(logging.WARNING)  # a worker's INFO lines would interleave with the bar
-        if parent_pid is not None and parent_pid != os.getpid():  # a worker process, not a thread of the job
-            _exit_with(parent_pid)
+        _worker(parent_pid)
     clock = StageClock()
     with clock(f"cluster-{sem}-{method}"):
         curbs_path = run_cluster(
@@ -226,30 +225,54 @@ def _branch(
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
-def _association_groups(sems: tuple) -> list[tuple[str, ...]]:
-    """The associations as tasks: ``model`` and ``fused`` in one (in one process they segment each
-    image once, :func:`curbkit.stages.association.semantics_for`), every other source alone; the
-    segmenter's first."""
-    shared = tuple(s for s in sems if s in ("model", "fused"))
-    return ([shared] if shared else []) + [(s,) for s in sems if s not in shared]
+def _recording_semantics(layout: RunLayout, cfg: AssociationConfig, sem: str):
+    """The class images the recording shows for the main semantics: the oracle's are read with the
+    images (None), the segmenter's are those its association stored (``model`` and ``fused`` show the
+    segmenter's), else the source runs again."""
+    if sem == "oracle":
+        return None
+    stored = stored_labels(layout.association_dir("model")) if sem in ("model", "fused") else None
+    return stored or semantics_for(replace(cfg, semantics=sem))
 
 
-def _associate(
-    drive: Drive | Path, layout: RunLayout, sems: tuple, config: PipelineConfig, progress: bool, parent_pid=None
-) -> dict[str, float]:
-    """The association stage of each source of ``sems``, in order, on ``drive`` (a path: opened
-    here, in a worker process); its seconds per source."""
-    if parent_pid is not None and parent_pid != os.getpid():
+def _association_job(drive: Drive, layout: RunLayout, sems: tuple, config: PipelineConfig) -> AssociationJob:
+    """Every source's association in one pass over the frames (:class:`AssociationJob`)."""
+    cfgs = [replace(config.association, semantics=s) for s in sems]
+    return AssociationJob(cfgs, drive, [layout.association_dir(s) for s in sems])
+
+
+def _worker(parent_pid: int | None) -> None:
+    """In a worker process: warnings only (INFO lines would interleave with the bar), and gone
+    with the main job's process."""
+    if parent_pid is not None and parent_pid != os.getpid():  # a worker process, not a thread of the job
         logging.getLogger().setLevel(logging.WARNING)
         _exit_with(parent_pid)
+
+
+def _associate_parts(
+    drive_dir: Path, layout: RunLayout, sems: tuple, config: PipelineConfig, lo: int, hi: int, parent_pid=None
+) -> dict[str, float]:
+    """A task: the association parts ``lo:hi`` of every source of ``sems`` (one pass over those frames)."""
+    _worker(parent_pid)
     clock = StageClock()
-    with Drive.open(drive) if isinstance(drive, Path) else contextlib.nullcontext(drive) as d:
-        for sem in sems:
-            with clock(f"associate-{sem}"):
-                run_associate(
-                    replace(config.association, semantics=sem), d, layout.association_dir(sem), progress=progress
-                )
+    with clock(f"associate-parts-{lo}"), Drive.open(drive_dir) as d:
+        _association_job(d, layout, sems, config).run_parts(lo, hi, progress=False)
     return clock.seconds
+
+
+def _finish_association(drive_dir: Path, layout: RunLayout, sem: str, config: PipelineConfig, parent_pid=None):
+    """A task: one source's candidates from its parts."""
+    _worker(parent_pid)
+    clock = StageClock()
+    with clock(f"associate-finish-{sem}"), Drive.open(drive_dir) as d:
+        _association_job(d, layout, (sem,), config).finish()
+    return clock.seconds
+
+
+def _part_ranges(n_parts: int, tasks: int) -> list[tuple[int, int]]:
+    """``n_parts`` parts in at most ``tasks`` contiguous ranges of about equal length."""
+    bounds = sorted({n_parts * j // tasks for j in range(tasks + 1)})
+    return [(a, b) for a, b in zip(bounds, bounds[1:]) if b > a]
 
 
 def _branch_order(sems: tuple, methods: tuple) -> list[tuple[str, str]]:
@@ -266,52 +289,81 @@ def _run_stages(
     truth: GroundTruth,
     progress: bool,
 ) -> tuple[dict[str, float], dict]:
-    """Every association and every branch: ``(seconds per association, branches)``.
+    """Every association and every branch: ``(seconds of the association's tasks, branches)``.
 
-    With ``config.jobs`` > 1 they are one task graph on that many worker processes: the
-    associations (:func:`_association_groups`) first, and each source's branches as soon as its
-    candidates are written, so the lidar's and the oracle's branches run while the segmenter's
-    association is still going."""
-    groups = _association_groups(sems)
+    The associations are one pass over the frames for every source (:class:`AssociationJob`); with
+    ``config.jobs`` > 1 that pass is ``jobs`` tasks over contiguous ranges of frames, each source's
+    candidates are then put together by a task of its own, and its branches run as soon as that is
+    done, all on that many worker processes."""
+    job = _association_job(drive, layout, sems, config)
+    todo = tuple(job.pending)
+    ranges = _part_ranges(job.n_parts, max(1, config.jobs)) if todo else []
     n_branches = len(sems) * len(config.methods)
     bar = tqdm(
-        total=len(sems) + n_branches, desc="associate, cluster, filter, evaluate", unit="stage", disable=not progress
+        total=len(ranges) + len(todo) + n_branches,
+        desc="associate, cluster, filter, evaluate",
+        unit="task",
+        disable=not progress,
     )
     seconds, results = {}, {}
-    if config.jobs == 1 or len(groups) + n_branches <= 2:
-        for group in groups:
-            seconds.update(_associate(drive, layout, group, config, progress))
-            bar.update(len(group))
+    if config.jobs == 1 or len(ranges) + n_branches <= 2:
+        clock = StageClock()
+        with clock("associate"):
+            job.run_parts(progress=progress)
+            job.finish()
+        seconds.update(clock.seconds)
+        bar.update(len(ranges) + len(todo))
         for s, m in _branch_order(sems, config.methods):
             results[(s, m)] = _branch(layout, s, m, config, truth)
             bar.update(1)
         bar.close()
         return seconds, results
+    try:
+        _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds, results, bar)
+    finally:
+        bar.close()
+    return seconds, results
+
+
+def _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds: dict, results: dict, bar) -> None:
+    """The association's ranges of frames, then per source of ``todo`` the task that puts its
+    candidates together, then that source's branches (a source not in ``todo``: its branches at once),
+    on ``config.jobs`` worker processes; ``seconds`` and ``results`` filled in as tasks finish."""
     threads = str(max(1, (os.cpu_count() or 1) // config.jobs))
     pool = get_reusable_executor(max_workers=config.jobs, env={v: threads for v in _THREAD_VARS})
     pid = os.getpid()
-    pending = {pool.submit(_associate, Path(drive_dir), layout, g, config, False, pid): g for g in groups}
+    pending = {
+        pool.submit(_associate_parts, Path(drive_dir), layout, todo, config, a, b, pid): "parts" for a, b in ranges
+    }
+    left = len(pending)
+
+    def branches(group) -> None:
+        for s, m in _branch_order(group, config.methods):
+            pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
+
+    branches(tuple(s for s in sems if s not in todo))  # the sources whose candidates are current
+    if not ranges:
+        branches(todo)
     try:
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
-                group, res = pending.pop(f), f.result()
-                if group is None:  # a branch
+                kind, res = pending.pop(f), f.result()
+                bar.update(1)
+                if kind is None:  # a branch
                     results[(res["sem"], res["method"])] = res
-                    bar.update(1)
                     continue
                 seconds.update(res)
-                bar.update(len(group))
-                for s, m in _branch_order(group, config.methods):
-                    pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
+                if kind == "parts" and not (left := left - 1):  # every frame associated: each source's candidates
+                    for s in todo:
+                        pending[pool.submit(_finish_association, Path(drive_dir), layout, s, config, pid)] = s
+                elif kind != "parts":
+                    branches((kind,))
     except BaseException:  # a failed task or an interrupt: no task goes on writing into the run
         for f in pending:
             f.cancel()
         pool.shutdown(wait=True, kill_workers=True)
         raise
-    finally:
-        bar.close()
-    return seconds, results
 
 
 def _summary(drive_dir, layout: RunLayout, sems, frames, rows: list[EvaluationRow], branches, exports, seconds) -> dict:
@@ -511,8 +563,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     atomic_write_json(layout.metrics, result.metrics)  # before the recording, which may fail
     if config.recording:
         with clock("recording"), Drive.open(drive_dir) as drive:
-            sem = config.main[0]  # the oracle's labels are read with the images
-            source = semantics_for(replace(config.association, semantics=sem)) if sem != "oracle" else None
+            source = _recording_semantics(layout, config.association, config.main[0])
             write_pipeline_recording(
                 drive,
                 layout,

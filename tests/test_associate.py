@@ -278,6 +278,38 @@ def test_resume_after_interruption(ci_drive, tmp_path):
     np.testing.assert_array_equal(Candidates.load(out).points_utm, Candidates.load(full).points_utm)
 
 
+def test_one_pass_for_several_sources_in_ranges_gives_each_source_alone(ci_drive, tmp_path):
+    """The main job's way: oracle and lidar in one pass over the frames, in three ranges of parts
+    taken by separate jobs (as worker processes take them), then put together: the same candidates,
+    frames and events as each source associated alone."""
+    from curbkit.stages.association import AssociationJob
+
+    cfgs = [AssociationConfig(chunk_frames=2), AssociationConfig(semantics="lidar", chunk_frames=2)]
+    dirs = [tmp_path / "pass" / c.semantics for c in cfgs]
+    n = AssociationJob(cfgs, ci_drive, dirs, max_frames=11).n_parts
+    assert n == 6
+    for lo, hi in [(0, 2), (4, 6), (2, 4)]:  # out of order, each its own job
+        AssociationJob(cfgs, ci_drive, dirs, max_frames=11).run_parts(lo, hi, progress=False)
+    with pytest.raises(RuntimeError, match="not computed"):  # a source with missing parts is not put together
+        AssociationJob(cfgs[:1], ci_drive, [tmp_path / "other"], max_frames=11).finish()
+    job = AssociationJob(cfgs, ci_drive, dirs, max_frames=11)
+    assert job.pending == ["oracle", "lidar"]
+    together = job.finish()
+    assert AssociationJob(cfgs, ci_drive, dirs, max_frames=11).pending == []
+    for cfg, path in zip(cfgs, together):
+        alone = Candidates.load(
+            run_associate(cfg, ci_drive, tmp_path / "alone" / cfg.semantics, progress=False, max_frames=11)
+        )
+        got = Candidates.load(path)
+        assert len(got) == len(alone) > 0
+        for k in Candidates.TABLES["points"].fields:
+            np.testing.assert_array_equal(getattr(got, k), getattr(alone, k))
+        for k in Candidates.TABLES["frames"].fields:
+            np.testing.assert_array_equal(got.frames[k], alone.frames[k])
+        assert got.meta["events"] == alone.meta["events"]
+        assert not (path.parent / "parts").exists()
+
+
 def test_remembered_semantics_segment_each_image_once():
     """The model and fused passes and the recording share one segmentation per image: the second
     call returns the same labels from memory, a different image is segmented anew."""

@@ -82,14 +82,14 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
 
     # the numba kernels compile once per machine (about 15 s, then cached): not part of the job's time
     detect_curbs(*street_scan(channels=16)[:2])
-    budget = 240.0 * machine_factor()
+    budget = 120.0 * machine_factor()
     optics_ordering(np.random.default_rng(0).normal(size=(50, 3)), 5, 1.0)
     t = time.perf_counter()
     assert main(["run", "--preset", "ci", "--out", str(tmp_path), "--no-progress"]) == 0
     first = time.perf_counter() - t
-    # four semantic sources x four methods x three filters (48 combinations, twice the two sources'
-    # 24 that had 180 s); measured 195 s on this 2-core machine, the speed issue owns the cut
-    assert first < budget, f"the main job took {first:.0f} s on the ci drive (budget {budget:.0f} s = 240 s x machine)"
+    # four semantic sources x four methods x three filters (48 combinations): 195 s on this 2-core
+    # machine before the speed work, 49-56 s after it (bench_pipeline)
+    assert first < budget, f"the main job took {first:.0f} s on the ci drive (budget {budget:.0f} s = 120 s x machine)"
     printed = capsys.readouterr().out
     assert "frames read" in printed and "model/dbscan/delaunay" in printed
     for name in (
@@ -111,6 +111,9 @@ def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     assert "| lidar | dbscan | delaunay |" in (tmp_path / "table2.md").read_text()
     assert (m["main_combination"]["semantics"], m["main"]["filter"]) == ("model", "delaunay")
     assert m["summary"]["frames"]["model"]["frames_read"] > 0
+    # the segmenter's class images are stored by its association (the recording shows those)
+    stored = sorted((tmp_path / "stages" / "associate-model" / "labels").glob("camera_*/*.png"))
+    assert len(stored) == 2 * m["summary"]["frames"]["model"]["frames_read"]
     report = (tmp_path / "report.md").read_text()
     assert "report/fig1_map.png" in report and "| ★ model | dbscan | delaunay |" in report
     _rrd_verify(tmp_path / "pipeline.rrd")

@@ -41,7 +41,10 @@ __all__ = [
     "FrameAssociation",
     "motion_correct",
     "fuse",
+    "lidar_curbs",
+    "within_sensor_range",
     "project",
+    "project_cameras",
     "pixels",
     "visible",
     "curb_distance_map",
@@ -173,6 +176,20 @@ def lidar_curbs(
     """The lidar curb detector (:mod:`curbkit.lidar`) on every sweep of ``cloud`` on its own (its
     rings, its sensor position): (indices of the points it marks within ``max_range_m`` of the
     sensor, the ring-wise height step of every point of ``cloud``, NaN where it has none)."""
+    found, steps = _lidar_curbs(cloud, params)
+    return within_sensor_range(cloud, found, max_range_m), steps
+
+
+def within_sensor_range(cloud: FusedCloud, index: np.ndarray, max_range_m: float | None) -> np.ndarray:
+    """The points ``index`` of ``cloud`` within ``max_range_m`` of their sweep's sensor in the
+    ground plane (all with None): :func:`lidar_curbs` at a range from its output without one."""
+    if max_range_m is None or not len(index):
+        return index
+    d = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1)
+    return index[d <= max_range_m]
+
+
+def _lidar_curbs(cloud: FusedCloud, params: LidarCurbParams | None) -> tuple[np.ndarray, np.ndarray]:
     steps = np.full(len(cloud.points), np.nan, np.float32)
     if not len(cloud.points) or cloud.sweep is None:
         return np.zeros(0, np.int64), steps
@@ -185,11 +202,7 @@ def lidar_curbs(
         res = detect_curbs(cloud.points[rows], rings, origin=cloud.sweep_origin[k], params=params)
         if res.step_m is not None:
             steps[rows] = res.step_m
-        found = rows[res.mask]
-        if max_range_m is not None:
-            d = np.linalg.norm(cloud.points[found, :2] - cloud.sweep_origin[k][:2], axis=1)
-            found = found[d <= max_range_m]
-        out.append(found)
+        out.append(rows[res.mask])
     return (np.concatenate(out) if out else np.zeros(0, np.int64)), steps
 
 
@@ -205,6 +218,20 @@ def project(
     uv, valid = model.project(p_cam)
     rng = np.sqrt(np.einsum("ni,ni->n", p_cam, p_cam))
     return uv, rng, valid
+
+
+def project_cameras(
+    points_base: np.ndarray, cameras: dict, max_range_m: float | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """:func:`project` into every camera, ``valid`` also False beyond ``max_range_m``: what
+    :func:`associate_frame` computes first, computed once for the semantic sources of one cloud."""
+    out = {}
+    for name, cam in cameras.items():
+        uv, rng, ok = project(points_base, cam.T_base_sensor, cam.model)
+        if max_range_m is not None:
+            ok &= rng <= max_range_m
+        out[name] = (uv, rng, ok)
+    return out
 
 
 def pixels(uv: np.ndarray, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -345,10 +372,13 @@ def associate_frame(
     rel: float = 0.05,
     max_range_m: float | None = None,
     max_height_m: float | None = None,
+    projected: dict | None = None,
 ) -> FrameAssociation:
     """Curb candidates of one frame: points within ``radius_px`` of a curb pixel in any camera
     and, with ``max_height_m``, at most that far above the ground around them
-    (:func:`height_above_ground` over the frame's cloud).
+    (:func:`height_above_ground` over the frame's cloud).  ``projected``:
+    ``project_cameras(cloud.points, cameras, max_range_m)`` when the caller has it (several
+    semantic sources on one cloud; it is not modified).
 
     ``cameras``: name -> ``CameraSensor`` (extrinsic and model); ``semantics``: name -> class
     image ``(H, W)`` for the cameras of this frame.  A point seen as a candidate by two
@@ -368,10 +398,10 @@ def associate_frame(
         if name not in semantics:
             continue
         cam = cameras[name]
-        uv, rng, ok = project(cloud.points, cam.T_base_sensor, cam.model)
-        if max_range_m is not None:
-            ok &= rng <= max_range_m
-        ok &= _sees_world(uv, ok, semantics[name])
+        if projected is None:
+            projected = project_cameras(cloud.points, cameras, max_range_m)
+        uv, rng, ok = projected[name]
+        ok = _sees_world(uv, ok, semantics[name])  # a copy: ok and where the camera sees the world
         stats[f"{name}/in_view"] = int(ok.sum())
         if zbuffer:
             vis = visible(uv, rng, ok, (cam.model.height, cam.model.width), window_px, margin_m, rel)

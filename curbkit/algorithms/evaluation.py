@@ -333,6 +333,24 @@ def _query(tree: tuple[np.ndarray, cKDTree] | None, a: np.ndarray) -> np.ndarray
     return tree[1].query(a - tree[0])[0]
 
 
+def _precision_recall(d_det: np.ndarray, d_gt: np.ndarray, tolerances, pr_tolerances) -> dict:
+    """precision / recall / F1 at each of ``tolerances``, and with ``pr_tolerances`` the ``pr_curve``."""
+    out = {}
+    for t in tolerances:
+        p = float(np.mean(d_det <= t)) if len(d_det) else float("nan")
+        r = float(np.mean(d_gt <= t)) if len(d_gt) else float("nan")
+        out[f"precision@{t:g}"] = p
+        out[f"recall@{t:g}"] = r
+        out[f"f1@{t:g}"] = float(2 * p * r / (p + r)) if (p + r) > 0 else 0.0
+    if pr_tolerances is not None:
+        out["pr_curve"] = {
+            "tolerance_m": [float(t) for t in pr_tolerances],
+            "precision": [float(np.mean(d_det <= t)) if len(d_det) else float("nan") for t in pr_tolerances],
+            "recall": [float(np.mean(d_gt <= t)) if len(d_gt) else float("nan") for t in pr_tolerances],
+        }
+    return out
+
+
 def evaluate_points(
     detections: np.ndarray,
     curbs: list[CurbLine],
@@ -370,18 +388,7 @@ def evaluate_points(
             "chamfer_m2": float(np.mean(d_det**2) + np.mean(d_gt**2)) if len(d_det) and len(d_gt) else float("inf"),
         }
     )
-    for t in tolerances:
-        p = float(np.mean(d_det <= t)) if len(d_det) else float("nan")
-        r = float(np.mean(d_gt <= t)) if len(d_gt) else float("nan")
-        out[f"precision@{t:g}"] = p
-        out[f"recall@{t:g}"] = r
-        out[f"f1@{t:g}"] = float(2 * p * r / (p + r)) if (p + r) > 0 else 0.0
-    if pr_tolerances is not None:
-        out["pr_curve"] = {
-            "tolerance_m": [float(t) for t in pr_tolerances],
-            "precision": [float(np.mean(d_det <= t)) if len(d_det) else float("nan") for t in pr_tolerances],
-            "recall": [float(np.mean(d_gt <= t)) if len(d_gt) else float("nan") for t in pr_tolerances],
-        }
+    out.update(_precision_recall(d_det, d_gt, tolerances, pr_tolerances))
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
     out.update(_position_errors(detections, ref.ground, d_det, assign_m))

@@ -35,6 +35,7 @@ __all__ = [
     "OutputError",
     "OutputLock",
     "atomic_path",
+    "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
     "partial_path",
@@ -104,6 +105,12 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` via a partial file and a rename (parents created)."""
     with atomic_path(Path(path)) as tmp, writing(path, Path(path).name):
         tmp.write_text(text)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a partial file and a rename (parents created)."""
+    with atomic_path(Path(path)) as tmp, writing(path, Path(path).name):
+        tmp.write_bytes(data)
 
 
 def atomic_write_json(path: str | Path, obj) -> None:

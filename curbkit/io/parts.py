@@ -4,7 +4,8 @@ interruption and resumes at the first part that is missing (or was written with 
 ``parts = ResumableParts(directory, key, load)``; ``parts.done(k)`` says whether part ``k`` is on
 disk with this ``key`` (a damaged part counts as missing), ``parts.first_missing()`` where work
 resumes, ``parts.write(k, artifact)`` saves one (the artifact's ``save(path)``, which is atomic),
-``parts.load_all()`` every part seen or written so far, ``parts.clear()`` removes them once the stage
+``parts.load_all()`` every part seen or written so far, ``parts.rescan()`` looks again (other
+processes write parts of one stage at once, each its own), ``parts.clear()`` removes them once the stage
 has written its result.  Any artifact of :mod:`curbkit.io.artifacts` (``.meta['key']``, ``.save(path)``) works.
 """
 
@@ -57,7 +58,12 @@ class ResumableParts:
         return max([0, *(k + 1 for k, d in self._done.items() if d)])
 
     def load_all(self) -> list:
-        return [self._load(self.path(k)) for k in range(self.count()) if self.path(k).exists()]
+        """Every part up to the highest seen that is on disk with this key (never a stale one)."""
+        return [self._load(self.path(k)) for k in range(self.count()) if self.done(k)]
+
+    def rescan(self) -> None:
+        """Forget what was seen: the parts are looked at again (another process may have written them)."""
+        self._done.clear()
 
     def clear(self) -> None:
         shutil.rmtree(self.directory, ignore_errors=True)

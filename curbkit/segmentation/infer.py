@@ -3,9 +3,10 @@
 ``Segmenter.load(checkpoint)`` builds the network from a checkpoint (``weights_only=True``);
 ``segmenter.predict(images)`` resizes a batch to the network's input size (area filter), runs
 the network (``engine``: ONNX Runtime on the CPU, PyTorch with bfloat16 autocast on CUDA, by
-default), upsamples the logits bilinearly back to the images'
-resolution and takes the arg-max.  A ``Segmenter`` is also a semantic source for the
-association stage (``segmenter(camera_image)``; semantics ``model``).
+default; ``load`` keeps the ONNX graph of a checkpoint in :func:`curbkit.paths.cache_dir`),
+upsamples the logits bilinearly back to the images' resolution and takes the arg-max.  A
+``Segmenter`` is also a semantic source for the association stage (``segmenter(camera_image)``;
+semantics ``model``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from tqdm.auto import tqdm
 from curbkit.algorithms.semantics import SemanticSource
 from curbkit.classes import NUM_CLASSES
 from curbkit.io.drive import CameraImage
-from curbkit.segmentation.runtime import OnnxForward
+from curbkit.segmentation.runtime import OnnxForward, onnx_cache_path
 from curbkit.segmentation.train import _device, _to_tensor, autocast, confusion, load_model, scores
 
 __all__ = ["Segmenter", "evaluate_on_drive"]
@@ -44,6 +45,7 @@ class Segmenter(SemanticSource):
         device=None,
         batch_size: int = 4,
         engine: str = "auto",
+        onnx_cache: Path | None = None,
     ):
         h, w = input_size
         if h % 32 or w % 32:
@@ -57,7 +59,8 @@ class Segmenter(SemanticSource):
         self.input_size = (int(h), int(w))
         self.batch_size = batch_size
         self.engine = ("onnxruntime" if self.device.type == "cpu" else "torch") if engine == "auto" else engine
-        self._forward = OnnxForward(self.model, self.input_size) if self.engine == "onnxruntime" else self.model
+        onnx = self.engine == "onnxruntime"
+        self._forward = OnnxForward(self.model, self.input_size, cache=onnx_cache) if onnx else self.model
 
     @classmethod
     def load(
@@ -70,7 +73,7 @@ class Segmenter(SemanticSource):
     ) -> Segmenter:
         model, state = load_model(checkpoint)
         size = input_size or tuple(json.loads(state["train_config"])["image_size"])
-        return cls(model, size, device, batch_size, engine)
+        return cls(model, size, device, batch_size, engine, onnx_cache_path(checkpoint, size))
 
     def predict(self, images: np.ndarray | list[np.ndarray]) -> np.ndarray:
         """(B, H, W, 3) uint8 RGB -> (B, H, W) uint8 class ids."""

@@ -11,45 +11,91 @@ toolchain; so the CPU engine is ONNX Runtime and CUDA stays with PyTorch (bfloat
 
 The export uses PyTorch's TorchScript-based exporter at a fixed input size (the batch dimension
 left free): the network has no data-dependent control flow, and that exporter needs no
-``onnxscript``.
+``onnxscript``.  It takes 2-3 s on this CPU, paid by every process that segments; a checkpoint's
+graph is therefore kept in :func:`curbkit.paths.cache_dir` (:func:`onnx_cache_path`) and read
+from there by the processes after the first.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
+import logging
 import warnings
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
 import torch
 
-__all__ = ["OnnxForward"]
+from curbkit.io.files import OutputError, atomic_write_bytes
+from curbkit.paths import cache_dir
+
+__all__ = ["OnnxForward", "export_onnx", "onnx_cache_path"]
+
+log = logging.getLogger(__name__)
+OPSET = 17
 
 
 class OnnxForward:
-    """``forward(x)`` of a network as an ONNX Runtime session: NCHW float32 in, logits out (torch)."""
+    """``forward(x)`` of a network as an ONNX Runtime session: NCHW float32 in, logits out (torch).
 
-    def __init__(self, model: torch.nn.Module, input_size: tuple[int, int], threads: int | None = None) -> None:
-        buf = io.BytesIO()
-        x = torch.zeros(1, 3, *input_size)
-        with warnings.catch_warnings(), torch.inference_mode():
-            warnings.simplefilter("ignore")  # the exporter's deprecation and tracer notes
-            torch.onnx.export(
-                model.eval(),
-                (x,),
-                buf,
-                dynamo=False,
-                input_names=["x"],
-                output_names=["logits"],
-                dynamic_axes={"x": {0: "batch"}, "logits": {0: "batch"}},
-                opset_version=17,
-            )
+    ``cache``: a file the exported graph is kept in and read from (exporting takes seconds, and
+    every process that segments exports again: each worker of the main job, the recording); its
+    name must say what it was exported from (:func:`onnx_cache_path`).  A cache file that ONNX
+    Runtime cannot read is exported and written again."""
+
+    def __init__(
+        self, model: torch.nn.Module, input_size: tuple[int, int], threads: int | None = None, cache: Path | None = None
+    ) -> None:
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        self.session = ort.InferenceSession(buf.getvalue(), options, providers=["CPUExecutionProvider"])
+        graph = None
+        if cache is not None and cache.is_file():
+            graph = cache.read_bytes()
+            try:
+                self.session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+                return
+            except Exception:  # noqa: BLE001 - a damaged cache file is replaced
+                graph = None
+        graph = export_onnx(model, input_size)
+        if cache is not None:
+            try:
+                atomic_write_bytes(cache, graph)
+            except OutputError as e:  # a read-only place: every process exports again, as without a cache
+                log.warning("the segmenter's ONNX graph is not cached: %s", e)
+        self.session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         inp = np.ascontiguousarray(x.detach().float().cpu().numpy())
         return torch.from_numpy(self.session.run(None, {"x": inp})[0])
+
+
+def export_onnx(model: torch.nn.Module, input_size: tuple[int, int]) -> bytes:
+    """The network as an ONNX graph (opset :data:`OPSET`, the batch dimension free)."""
+    buf = io.BytesIO()
+    x = torch.zeros(1, 3, *input_size)
+    with warnings.catch_warnings(), torch.inference_mode():
+        warnings.simplefilter("ignore")  # the exporter's deprecation and tracer notes
+        torch.onnx.export(
+            model.eval(),
+            (x,),
+            buf,
+            dynamo=False,
+            input_names=["x"],
+            output_names=["logits"],
+            dynamic_axes={"x": {0: "batch"}, "logits": {0: "batch"}},
+            opset_version=OPSET,
+        )
+    return buf.getvalue()
+
+
+def onnx_cache_path(checkpoint: str | Path, input_size: tuple[int, int]) -> Path:
+    """Where the ONNX graph of ``checkpoint`` at ``input_size`` is kept: below
+    :func:`curbkit.paths.cache_dir`, named by the checkpoint's content, the input size, the
+    torch version and the opset (a retrained checkpoint or another exporter is another file)."""
+    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
+    h, w = input_size
+    return cache_dir() / "onnx" / f"segmenter-{digest}-{h}x{w}-torch{torch.__version__}-opset{OPSET}.onnx"

@@ -2,9 +2,13 @@
 
 ``run_associate(cfg, drive, out_dir)`` runs :func:`curbkit.algorithms.association.associate_frame` on every
 frame of a drive and writes ``out_dir/candidates.npz`` (format: :class:`curbkit.io.artifacts.Candidates`) and
-``out_dir/association.yaml`` (resolved config, drive, per-step counts).  Work is written in
-parts of ``cfg.chunk_frames`` frames under ``out_dir/parts/``; an interrupted run resumes at
-the first missing part, and a finished one is skipped unless ``overwrite``.
+``out_dir/association.yaml`` (resolved config, drive, per-step counts), and for semantics
+``model`` the segmenter's class image of every camera image (``out_dir/labels/<camera>/<stamp_ns>.png``,
+for review and the recording: :func:`stored_labels`).  Work is written in parts of
+``cfg.chunk_frames`` frames under ``out_dir/parts/``; an interrupted run resumes at the first
+missing part, and a finished one is skipped unless ``overwrite``.  :class:`AssociationJob` runs
+several sources in one pass over the frames (the main job's way: the cloud and its projections
+are computed once for all), in ranges of parts that separate processes can take at once.
 """
 
 from __future__ import annotations
@@ -12,9 +16,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 from tqdm.auto import tqdm
@@ -26,14 +31,16 @@ from curbkit.algorithms.association import (
     fuse,
     fuse_camera_lidar,
     lidar_curbs,
+    project_cameras,
+    within_sensor_range,
 )
 from curbkit.algorithms.semantics import DegradedOracle, Oracle, Remembered, SemanticSource, frame_semantics
 from curbkit.classes import CURB
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.geometry.transforms import transform_points
 from curbkit.io.artifacts import Candidates, CandidatesError, read_key, stage_key
-from curbkit.io.drive import Drive, DriveIdentity, drive_key
-from curbkit.io.files import atomic_write_text
+from curbkit.io.drive import CameraImage, Drive, DriveIdentity, drive_key
+from curbkit.io.files import atomic_write_bytes, atomic_write_text
 from curbkit.io.parts import ResumableParts
 from curbkit.lidar import LidarCurbParams
 from curbkit.observer import NULL_OBSERVER, StageObserver
@@ -46,7 +53,9 @@ __all__ = [
     "Candidates",
     "CandidatesError",
     "run_associate",
+    "AssociationJob",
     "semantics_for",
+    "stored_labels",
     "make_semantics",
     "association_summary",
     "event_counts",
@@ -80,7 +89,7 @@ class AssociationConfig:
     degraded_k_px: int = 2  # semantics 'degraded': curb boundary shift (px, > 0 dilates)
     degraded_fp_blobs: float = 2.0  # semantics 'degraded': false-positive curb blobs per image
     seed: int = 0
-    chunk_frames: int = 20  # frames per resumable part
+    chunk_frames: int = 5  # frames per resumable part (and the grain of the main job's ranges of frames)
     lidar: LidarCurbParams = LidarCurbParams()  # semantics 'lidar' and 'fused': the detector's parameters
     lidar_range_m: float = 20.0  # semantics 'lidar': detections up to this far from the sensor (0: no limit)
     fused_corridor_px: float = 10.0  # semantics 'fused': lidar curb points within this of a model curb pixel, ...
@@ -146,9 +155,9 @@ def semantics_for(cfg: AssociationConfig):
 @functools.lru_cache(maxsize=2)
 def _shared_model(checkpoint: str, mtime_ns: int) -> SemanticSource:
     """The segmenter of ``checkpoint`` (as of ``mtime_ns``), loaded once per process and
-    remembering its label images: within one process the ``model`` and ``fused`` passes and the
-    recording of one run segment every image once (with ``jobs`` > 1 the passes run in a worker
-    process, and the recording segments the images it shows again)."""
+    remembering its label images: one pass of the ``model`` and ``fused`` sources (or separate
+    passes in one process) segments every image once; the recording reads the class images the
+    ``model`` pass stored (:func:`stored_labels`)."""
     return Remembered(make_semantics("model", checkpoint=checkpoint))
 
 
@@ -209,93 +218,213 @@ def run_associate(
     ``CameraImage -> (H, W) class ids``, e.g. a trained segmenter); its ``cache_key`` attribute,
     or its qualified name, keys the cached parts and result.  ``observer`` sees every frame's
     association and the candidates (a finished stage: the candidates only)."""
-    out = Path(out_dir)
-    result, summary = out / "candidates.npz", out / "association.yaml"
-    key = association_key(cfg, drive, _semantics_key(semantics)) + ("" if max_frames is None else f"-first{max_frames}")
-    if result.exists() and summary.exists() and not overwrite and read_key(result) == key:
-        log.info("candidates %s already computed with this config; skipping", result)
-        observer.candidates(result)
-        return result
-    parts = ResumableParts(out / "parts", key, Candidates.load, fresh=overwrite)
-    window = cfg.sweep_window_s if cfg.sweep_window_s >= 0 else drive.frame_period_s
-    meta = {
-        "key": key,
-        "cameras": list(drive.rig.cameras),
-        "lidars": list(drive.rig.lidars),
-        "epsg": drive.epsg,
-        "local_origin_utm": [float(x) for x in drive.local_origin_utm],
-        "t0_ns": drive.t0_ns,
-        "drive": str(drive.bag_path.parent),
-        "config": to_dict(cfg),
-        "sweep_window_s": window,
-    }
-    step = _FrameStep(drive, semantics if semantics is not None else semantics_for(cfg), cfg, observer)
-    _associate_parts(drive, cfg, parts, meta, step, window, max_frames, progress)
-    parts_done = parts.load_all()
-    meta["events"] = [e for p in parts_done for e in p.meta.get("events", [])]
-    cands = _deduplicate(Candidates.concatenate(parts_done, meta))
-    cands.save(result)
-    observer.candidates(result)
-    atomic_write_text(summary, yaml.safe_dump(_stats(cands, key, cfg, drive), sort_keys=False))
-    parts.clear()
-    return result
+    job = AssociationJob([cfg], drive, [out_dir], overwrite=overwrite, max_frames=max_frames, semantics=[semantics])
+    job.run_parts(progress=progress, observer=observer)
+    return job.finish(observer)[0]
 
 
-def _associate_parts(
-    drive: Drive,
-    cfg: AssociationConfig,
-    parts: ResumableParts,
-    meta: dict,
-    step: _FrameStep,
-    window: float,
-    max_frames: int | None,
-    progress: bool,
-) -> None:
-    """Every frame from the first missing part on, written part by part (``cfg.chunk_frames``
-    frames each); the drive is read to its end (its frame count is what ``frames()`` yields)."""
-    chunk = max(1, cfg.chunk_frames)
-    first = parts.first_missing()
-    total = len(drive) if max_frames is None else min(max_frames, len(drive))
-    bar = tqdm(
-        total=total,
-        initial=min(first * chunk, total),
-        desc=f"associate ({cfg.semantics})",
-        unit="frame",
-        disable=not progress,
-    )
-    seen = [len(drive.skipped)]  # the drive may have been read before (another semantics)
-    later: list[dict] = []  # messages of frames after the part being written, kept for their part
-    buf, k_buf, events = [], None, []
+class AssociationJob:
+    """The association of one or more semantic sources of one drive in one pass over its frames.
 
-    def flush(last: bool = False) -> None:
-        # the messages the drive left out, each in the part of its frame (so each is counted once,
-        # also when a run resumes: those of frames before its first part are not its own)
-        if k_buf is None:
+    Each frame is read, motion-corrected (:func:`fuse`) and projected into the cameras once for
+    every source (each is the same work for all: most of a camera source's time), each source's
+    candidates written in its own ``out_dir`` exactly as :func:`run_associate` writes them alone.
+    ``run_parts(lo, hi)`` computes the parts ``lo:hi`` (``cfg.chunk_frames`` frames each) that are
+    missing: the pipeline runs contiguous ranges of parts in worker processes at once, each opening
+    the drive itself; ``finish()`` then concatenates each source's parts into its result (a source
+    whose result is current is left as it is, and no part is computed for it).  Every config must
+    share ``sweep_window_s`` and ``chunk_frames``."""
+
+    def __init__(
+        self,
+        cfgs: list[AssociationConfig],
+        drive: Drive,
+        out_dirs: list[str | Path],
+        overwrite: bool = False,
+        max_frames: int | None = None,
+        semantics: list | None = None,
+    ) -> None:
+        if len({(c.sweep_window_s, c.chunk_frames) for c in cfgs}) > 1:
+            raise ConfigError("AssociationJob: every source's sweep_window_s and chunk_frames must be the same")
+        self.cfgs, self.drive, self.max_frames = list(cfgs), drive, max_frames
+        self.out_dirs = [Path(d) for d in out_dirs]
+        self.semantics = list(semantics) if semantics is not None else [None] * len(cfgs)
+        self.window = cfgs[0].sweep_window_s if cfgs[0].sweep_window_s >= 0 else drive.frame_period_s
+        self.chunk = max(1, cfgs[0].chunk_frames)
+        total = len(drive) if max_frames is None else min(max_frames, len(drive))
+        self.n_parts = -(-total // self.chunk)
+        self.keys = [
+            association_key(c, drive, _semantics_key(s)) + ("" if max_frames is None else f"-first{max_frames}")
+            for c, s in zip(self.cfgs, self.semantics)
+        ]
+        self.current = [
+            (d / "candidates.npz").exists()
+            and (d / "association.yaml").exists()
+            and not overwrite
+            and read_key(d / "candidates.npz") == k
+            for d, k in zip(self.out_dirs, self.keys)
+        ]
+        self.parts = [
+            None if done else ResumableParts(d / "parts", k, Candidates.load, fresh=overwrite)
+            for d, k, done in zip(self.out_dirs, self.keys, self.current)
+        ]
+
+    @property
+    def pending(self) -> list[str]:
+        """The sources whose candidates are not current (computed by :meth:`run_parts`)."""
+        return [c.semantics for c, done in zip(self.cfgs, self.current) if not done]
+
+    def _meta(self, i: int) -> dict:
+        drive = self.drive
+        return {
+            "key": self.keys[i],
+            "cameras": list(drive.rig.cameras),
+            "lidars": list(drive.rig.lidars),
+            "epsg": drive.epsg,
+            "local_origin_utm": [float(x) for x in drive.local_origin_utm],
+            "t0_ns": drive.t0_ns,
+            "drive": str(drive.bag_path.parent),
+            "config": to_dict(self.cfgs[i]),
+            "sweep_window_s": self.window,
+        }
+
+    def run_parts(self, lo: int = 0, hi: int | None = None, progress: bool = True, observer=NULL_OBSERVER) -> None:
+        """Every missing part of ``lo:hi`` (all by default) of every pending source; the frames
+        from the first part any of them misses to the end of the range are read once."""
+        hi = self.n_parts if hi is None else min(hi, self.n_parts)
+        todo = [i for i, p in enumerate(self.parts) if p is not None and not all(p.done(k) for k in range(lo, hi))]
+        first = min((k for k in range(lo, hi) for i in todo if not self.parts[i].done(k)), default=None)
+        if first is None:
             return
-        later.extend(e for e in drive.skipped[seen[0] :] if e["frame"] >= first * chunk)
-        seen[0] = len(drive.skipped)
-        hi = (k_buf + 1) * chunk
-        mine = [e for e in later if last or e["frame"] < hi]
-        later[:] = [e for e in later if not (last or e["frame"] < hi)]
-        if parts.done(k_buf):
-            return
+        passes = [
+            _SourcePass(
+                self.cfgs[i],
+                self.parts[i],
+                self._meta(i),
+                _FrameStep(
+                    self.drive,
+                    self.semantics[i] if self.semantics[i] is not None else semantics_for(self.cfgs[i]),
+                    self.cfgs[i],
+                    observer,
+                    self.out_dirs[i] / "labels" if self.cfgs[i].semantics == "model" else None,
+                ),
+            )
+            for i in todo
+        ]
+        _associate_parts(
+            self.drive, passes, self.chunk, range(first, hi), self.n_parts, self.max_frames, self.window, progress
+        )
+
+    def finish(self, observer=NULL_OBSERVER) -> list[Path]:
+        """Every source's ``candidates.npz`` (and ``association.yaml``): the current ones as they
+        are, the others from their parts, which must all be there (:meth:`run_parts`)."""
+        out = []
+        for i, (cfg, d, parts) in enumerate(zip(self.cfgs, self.out_dirs, self.parts)):
+            result = d / "candidates.npz"
+            if parts is not None:
+                parts.rescan()
+                missing = [k for k in range(self.n_parts) if not parts.done(k)]
+                if missing:
+                    raise RuntimeError(
+                        f"association {cfg.semantics}: parts {missing} of {d / 'parts'} were not computed"
+                    )
+                meta = self._meta(i)
+                done = parts.load_all()
+                meta["events"] = [e for p in done for e in p.meta.get("events", [])]
+                cands = _deduplicate(Candidates.concatenate(done, meta))
+                cands.save(result)
+                atomic_write_text(
+                    d / "association.yaml",
+                    yaml.safe_dump(_stats(cands, self.keys[i], cfg, self.drive), sort_keys=False),
+                )
+                parts.clear()
+                self.current[i], self.parts[i] = True, None
+            else:
+                log.info("candidates %s already computed with this config; skipping", result)
+            observer.candidates(result)
+            out.append(result)
+        return out
+
+
+@dataclass
+class _SourcePass:
+    """One source in a pass over the frames: its config, parts, part metadata and frame step."""
+
+    cfg: AssociationConfig
+    parts: ResumableParts
+    meta: dict
+    step: _FrameStep
+    buf: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+
+class _PartWriter:
+    """Writes each source's part ``k`` of a pass with the messages the drive left out, each in the
+    part of its frame (so each is counted once, also when a run resumes: those of frames before the
+    pass's first part are not its own; those after the drive's last frame go into its last part)."""
+
+    def __init__(self, drive: Drive, passes: list[_SourcePass], chunk: int, parts: range, n_parts: int) -> None:
+        self.drive, self.passes, self.chunk, self.parts = drive, passes, chunk, parts
+        self.seen = len(drive.skipped)  # the drive may have been read before (another semantics)
+        self.later: list[dict] = []  # messages of frames after the part being written, kept for their part
+        self.last = parts.stop >= n_parts
+
+    def flush(self, k: int) -> None:
+        drive, everything = self.drive, self.last and k == self.parts.stop - 1
+        self.later.extend(e for e in drive.skipped[self.seen :] if e["frame"] >= self.parts.start * self.chunk)
+        self.seen = len(drive.skipped)
+        hi = (k + 1) * self.chunk
+        mine = [e for e in self.later if everything or e["frame"] < hi]
+        self.later = [e for e in self.later if not (everything or e["frame"] < hi)]
         messages = [
             {"frame": e["frame"], "camera": e["sensor"], "kind": e["kind"], "reason": e["reason"]}
             | ({"stamp_ns": e["stamp_ns"]} if "stamp_ns" in e else {})
             for e in mine
         ]
-        parts.write(k_buf, Candidates.concatenate(buf, {**meta, "events": messages + events}))
+        for p in self.passes:
+            if not p.parts.done(k):
+                p.parts.write(k, Candidates.concatenate(p.buf, {**p.meta, "events": messages + p.events}))
+            p.buf, p.events = [], []
 
-    for frame in drive.frames(
-        start=first * chunk, stop=max_frames, with_labels=cfg.semantics in ("oracle", "degraded"), sweep_window_s=window
-    ):
-        if frame.index // chunk != k_buf:
-            flush()
-            buf, k_buf, events = [], frame.index // chunk, []
-        if not parts.done(k_buf):
-            step(frame, buf, events)
+
+def _associate_parts(
+    drive: Drive,
+    passes: list[_SourcePass],
+    chunk: int,
+    parts: range,
+    n_parts: int,
+    max_frames: int | None,
+    window: float,
+    progress: bool,
+) -> None:
+    """The frames of ``parts`` (from its first on), each source's results written part by part;
+    every part of the range is written, one whose frames the drive did not yield (every image of
+    those triggers dropped) empty."""
+    stop = parts.stop * chunk if max_frames is None else min(parts.stop * chunk, max_frames)
+    bar = tqdm(
+        total=stop - parts.start * chunk,
+        desc=f"associate ({', '.join(p.cfg.semantics for p in passes)})",
+        unit="frame",
+        disable=not progress,
+    )
+    writer, k_buf = _PartWriter(drive, passes, chunk, parts, n_parts), parts.start
+    frames = drive.frames(
+        start=parts.start * chunk,
+        stop=stop,
+        with_labels=any(p.cfg.semantics in ("oracle", "degraded") for p in passes),
+        sweep_window_s=window,
+    )
+    for frame in frames:
+        while frame.index // chunk > k_buf:
+            writer.flush(k_buf)
+            k_buf += 1
+        todo = [p for p in passes if not p.parts.done(k_buf)]
+        shared = _SharedFrame(frame, drive) if todo else None
+        for p in todo:
+            p.step(frame, p.buf, p.events, shared)
         bar.update(1)
-    flush(last=True)
+    for k in range(k_buf, parts.stop):
+        writer.flush(k)
     bar.close()
 
 
@@ -365,50 +494,110 @@ def event_counts(events: list[dict]) -> dict:
     }
 
 
+class _SharedFrame:
+    """What the sources of one pass share per frame, each computed when first asked for: the
+    motion-corrected cloud, its projection into the cameras (per range limit), the lidar curb
+    detector's output (per parameters) and each semantic source's class images."""
+
+    def __init__(self, frame, drive: Drive) -> None:
+        self.frame, self.drive = frame, drive
+        self._memo: dict = {}
+
+    def _get(self, key, compute):
+        if key not in self._memo:
+            self._memo[key] = compute()
+        return self._memo[key]
+
+    @property
+    def cloud(self) -> FusedCloud:
+        rig, poses = self.drive.rig, self.drive.poses
+        T_base_lidar = {n: sensor.T_base_sensor for n, sensor in rig.lidars.items()}
+        return self._get(
+            "cloud",
+            lambda: fuse(self.frame.sweeps_in_window(), T_base_lidar, list(rig.lidars), poses, self.frame.stamp),
+        )
+
+    def projected(self, max_range_m: float | None) -> dict:
+        cams = self.drive.rig.cameras
+        return self._get(("projected", max_range_m), lambda: project_cameras(self.cloud.points, cams, max_range_m))
+
+    def lidar(self, params: LidarCurbParams) -> tuple[np.ndarray, np.ndarray]:
+        """The detector's points at any range and every point's step (:func:`lidar_curbs`)."""
+        return self._get(("lidar", params), lambda: lidar_curbs(self.cloud, None, params))
+
+    def semantics(self, source) -> dict[str, np.ndarray]:
+        return self._get(("semantics", id(source)), lambda: frame_semantics(source, self.frame.images))
+
+
 class _FrameStep:
-    """One frame of the association: skipped (with its reason) when the poses do not cover it,
-    else its candidates appended to the part's buffer."""
+    """One frame of one source's association: skipped (with its reason) when the poses do not
+    cover it, else its candidates appended to the part's buffer (and with ``labels_dir`` its
+    class images written there, :func:`stored_labels`)."""
 
-    def __init__(self, drive: Drive, semantics, cfg: AssociationConfig, observer: StageObserver):
+    def __init__(
+        self, drive: Drive, semantics, cfg: AssociationConfig, observer: StageObserver, labels_dir: Path | None = None
+    ):
         self.drive, self.semantics, self.cfg, self.observer = drive, semantics, cfg, observer
-        self.T_base_lidar = {n: sensor.T_base_sensor for n, sensor in drive.rig.lidars.items()}
-        self.lidars = list(drive.rig.lidars)
+        self.labels_dir = labels_dir
 
-    def __call__(self, frame, buf: list, events: list) -> None:
+    def __call__(self, frame, buf: list, events: list, shared: _SharedFrame | None = None) -> None:
         poses = self.drive.poses
         if not poses.covers(frame.stamp):
             why = poses.why_not(frame.stamp)
             log.warning("frame %d at %.3f s: %s; skipped", frame.index, frame.stamp, why)
             events.append({"frame": int(frame.index), "kind": "frame skipped", "reason": f"camera time {why}"})
             return
-        buf.append(
-            _frame_candidates(
-                frame, self.drive, self.semantics, self.cfg, self.T_base_lidar, self.lidars, self.observer, events
-            )
-        )
+        shared = shared or _SharedFrame(frame, self.drive)
+        buf.append(_frame_candidates(frame, shared, self.drive, self.semantics, self.cfg, self.observer, events))
+        if self.labels_dir is not None:
+            for name, labels in shared.semantics(self.semantics).items():
+                ok, png = cv2.imencode(".png", np.ascontiguousarray(labels, np.uint8))
+                if ok:
+                    atomic_write_bytes(_label_path(self.labels_dir, frame.images[name]), png.tobytes())
+
+
+def _label_path(directory: Path, image: CameraImage) -> Path:
+    return directory / image.sensor / f"{image.stamp_ns}.png"
+
+
+def stored_labels(out_dir: str | Path):
+    """The class images an association stored (semantics ``model``: ``out_dir/labels/<camera>/<stamp_ns>.png``)
+    as a semantic source: ``source(camera_image)`` -> (H, W) class ids, or None for an image it
+    has none of; None when it stored none (another source, or a run of an earlier version)."""
+    directory = Path(out_dir) / "labels"
+    if not directory.is_dir():
+        return None
+
+    def labels(image: CameraImage) -> np.ndarray | None:
+        path = _label_path(directory, image)
+        return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+
+    return labels
 
 
 def _frame_candidates(
-    frame, drive: Drive, semantics, cfg: AssociationConfig, T_base_lidar, lids, observer: StageObserver, events: list
+    frame, shared: _SharedFrame, drive: Drive, semantics, cfg: AssociationConfig, observer: StageObserver, events: list
 ) -> Candidates:
-    cloud = fuse(frame.sweeps_in_window(), T_base_lidar, lids, drive.poses, frame.stamp)
+    cloud = shared.cloud
     if cfg.semantics == "lidar":
-        res, sem = _lidar_association(cloud, cfg), {}
+        res, sem = _lidar_association(cloud, shared.lidar(cfg.lidar)[0], cfg), {}
     elif cfg.semantics == "fused":
-        sem = frame_semantics(semantics, frame.images)
-        wide = _camera_association(cloud, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
-        found, steps = lidar_curbs(cloud, cfg.range_limit_m, cfg.lidar)
+        sem = shared.semantics(semantics)
+        wide = _camera_association(shared, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
+        found, steps = shared.lidar(cfg.lidar)
+        found = within_sensor_range(cloud, found, cfg.range_limit_m)
         res = fuse_camera_lidar(wide, found, steps, cfg.radius_px, cfg.fused_confirm_m, cfg.fused_flat_m)
     else:
-        sem = frame_semantics(semantics, frame.images)
-        res = _camera_association(cloud, drive, sem, cfg, frame, events)
+        sem = shared.semantics(semantics)
+        res = _camera_association(shared, drive, sem, cfg, frame, events)
     return _frame_artifact(frame, drive, cloud, res, sem, observer)
 
 
-def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssociation:
-    """Semantics ``lidar``: the candidates are the lidar curb detector's points (no camera; the
-    camera fields hold 255 / NaN, ``range_m`` is the distance from the sweep's sensor)."""
-    index, _ = lidar_curbs(cloud, cfg.lidar_range_m if cfg.lidar_range_m > 0 else None, cfg.lidar)
+def _lidar_association(cloud: FusedCloud, found: np.ndarray, cfg: AssociationConfig) -> FrameAssociation:
+    """Semantics ``lidar``: the candidates are the lidar curb detector's points ``found`` within
+    ``cfg.lidar_range_m`` (no camera; the camera fields hold 255 / NaN, ``range_m`` is the
+    distance from the sweep's sensor)."""
+    index = within_sensor_range(cloud, found, cfg.lidar_range_m if cfg.lidar_range_m > 0 else None)
     n = len(index)
     rng = np.linalg.norm(cloud.points[index, :2] - cloud.sweep_origin[cloud.sweep[index], :2], axis=1) if n else []
     stats = {
@@ -429,7 +618,7 @@ def _lidar_association(cloud: FusedCloud, cfg: AssociationConfig) -> FrameAssoci
 
 
 def _camera_association(
-    cloud, drive: Drive, sem: dict, cfg: AssociationConfig, frame, events: list
+    shared: _SharedFrame, drive: Drive, sem: dict, cfg: AssociationConfig, frame, events: list
 ) -> FrameAssociation:
     """Semantics from the cameras: lidar points within ``radius_px`` of a curb pixel."""
     for name, labels in sem.items():
@@ -443,7 +632,7 @@ def _camera_association(
                 }
             )
     return associate_frame(
-        cloud,
+        shared.cloud,
         drive.rig.cameras,
         sem,
         radius_px=cfg.radius_px,
@@ -453,6 +642,7 @@ def _camera_association(
         rel=cfg.zbuffer_rel,
         max_range_m=cfg.range_limit_m,
         max_height_m=cfg.max_height_m or None,
+        projected=shared.projected(cfg.range_limit_m),
     )
 
 
