@@ -70,7 +70,7 @@ def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
 
 def test_run_the_main_job_on_the_ci_drive(ci_drive_dir, tmp_path, capsys):
     """The main job end to end: every output, one recording with every stage, within the ci
-    drive's 3-minute budget; a re-run (here through --data) reuses every finished stage."""
+    drive's 2-minute budget; a re-run (here through --data) reuses every finished stage."""
     import json
     import time
 

@@ -373,14 +373,17 @@ def odometry_msg(
     twist_linear: Sequence[float] = (0.0, 0.0, 0.0),
     twist_angular: Sequence[float] = (0.0, 0.0, 0.0),
     pose_cov: np.ndarray | None = None,
+    quat: np.ndarray | None = None,
 ) -> Any:
     """Build ``nav_msgs/msg/Odometry``: pose ``T_world_base`` (float64), twist in ``child_frame_id``.
 
     ``pose_cov`` is a 6x6 (or 36) covariance over (x, y, z, rot x, rot y,
-    rot z); zeros if None.  Twist covariance is zero.
+    rot z); zeros if None.  Twist covariance is zero.  ``quat``: the rotation's quaternion (x, y,
+    z, w) when the caller has it (``Rotation.from_matrix`` of many poses at once is what a
+    writer of thousands of poses should do; one at a time it was most of their cost).
     """
     T = _as_T(T_world_base, "odometry_msg")
-    q = _quat(T[:3, :3])
+    q = _quat(T[:3, :3]) if quat is None else quat
     x, y, z = (float(v) for v in T[:3, 3])
     pose = _T["geometry_msgs/msg/Pose"](
         position=_T["geometry_msgs/msg/Point"](x=x, y=y, z=z),

@@ -24,7 +24,7 @@ import shutil
 import time
 from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 
@@ -255,6 +255,7 @@ def _write_bag(
     events = _sensor_events(truth, nominal)
     end = truth.end
     T_utm_gnss = T_utm_local @ T_gnss_local
+    quats = Rotation.from_matrix(T_utm_gnss[:, :3, :3]).as_quat()  # x, y, z, w, all poses at once
     v_b, w_b = _twist(truth.T_world_base, truth.times)
     cov = _pose_covariance(cfg.errors)
     counts = {"poses": 0, **{n: 0 for n in lidars}, **{n: 0 for n in cams}}
@@ -272,10 +273,13 @@ def _write_bag(
         threadpool_limits(1, user_api="blas"),  # one BLAS thread per caller: concurrent callers of a threaded one wait
         ThreadPoolExecutor(max_workers=max(1, min(len(cams), os.cpu_count() or 1))) as cam_pool,
         ThreadPoolExecutor(max_workers=1) as lidar_pool,  # one thread: the sweeps draw from rng_lidar in order
-        BagWriter(work / "bag", compression="zstd") as bag,
+        ThreadPoolExecutor(max_workers=1) as draw_pool,  # one thread: the frames' draws from rng_cam in order
+        BagWriter(work / "bag", compression="zstd") as writer,
+        _Writes(writer) as bag,  # the bag's encoding, compression and checksums on a thread of its own
     ):
         captures = (payload for _, _, kind, payload in order if kind == "cameras")
-        frames = _Ahead(cam_pool, _camera_tasks(cams, cfg, truth, work, captures, rng_cam), ahead=2)
+        draws = _FrameDraws(draw_pool, rng_cam, cams)
+        frames = _Ahead(cam_pool, _camera_tasks(cams, cfg, truth, work, captures, draws), ahead=2)
         sweeps = _Ahead(
             lidar_pool,
             (
@@ -311,6 +315,7 @@ def _write_bag(
                         twist_linear=v_b[i],
                         twist_angular=w_b[i],
                         pose_cov=cov,
+                        quat=quats[i],
                     ),
                 )
                 counts["poses"] += 1
@@ -366,39 +371,76 @@ def _pose_covariance(g) -> np.ndarray:
     )
 
 
-def _camera_frame(renderer: FisheyeRenderer, T_wb, noise, exposure: float, stamp: int, name: str, label_png: Path):
-    """One camera's frame (a worker thread's task): rendered, its label PNG written, its JPEG message."""
-    rgb, labels = renderer.render(T_wb, None, exposure=exposure, noise=noise)
+class _FrameDraws:
+    """The camera frames' random draws, in capture order, on a pool of one thread: per frame its
+    exposure step and its cameras' sensor noise (a frame's only draws from ``rng``), each frame's
+    submitted as its tasks are made, so the stream is drawn in the order of a serial loop and the
+    images are those of one, bit for bit, whichever thread renders them (numpy's generator releases
+    the GIL while it fills the noise arrays: the draws overlap the loop's other work)."""
+
+    def __init__(self, pool: ThreadPoolExecutor, rng: np.random.Generator, cams: dict) -> None:
+        self.pool, self.rng, self.cams = pool, rng, cams
+        self.log_exposure = 0.0
+
+    def _draw(self) -> tuple[float, dict]:
+        self.log_exposure = 0.8 * self.log_exposure + 0.08 * self.rng.standard_normal()
+        exposure = float(np.exp(self.log_exposure)) * 1.05
+        return exposure, {n: r.sensor_noise(self.rng) for n, r in self.cams.items()}
+
+    def next(self) -> Future:
+        """The next frame's ``(exposure, {camera: noise})``, as a future."""
+        return self.pool.submit(self._draw)
+
+
+def _camera_frame(renderer: FisheyeRenderer, T_wb, draws: Future, stamp: int, name: str, label_png: Path):
+    """One camera's frame (a worker thread's task): rendered with its frame's draws, its label PNG
+    written, its JPEG message."""
+    exposure, noise = draws.result()
+    rgb, labels = renderer.render(T_wb, None, exposure=exposure, noise=noise[name])
     cv2.imwrite(str(label_png), labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     return compressed_image_msg(stamp, name, rgb, fmt="jpeg", quality=renderer.jpeg_quality)
 
 
-def _camera_tasks(cams: dict, cfg: DriveConfig, truth, work: Path, captures, rng) -> Iterator[tuple[float, list]]:
-    """Per capture time, one task per camera.  A frame's only random draws, its exposure step and
-    its cameras' sensor noise, are taken from ``rng`` here, in capture order, as the tasks are
-    made: the images are those of a serial loop, bit for bit, whichever thread renders them."""
-    log_exposure = 0.0
+def _camera_tasks(
+    cams: dict, cfg: DriveConfig, truth, work: Path, captures, draws: _FrameDraws
+) -> Iterator[tuple[float, list]]:
+    """Per capture time, one task per camera, with that frame's draws (:class:`_FrameDraws`)."""
     for t_cap in captures:
-        log_exposure = 0.8 * log_exposure + 0.08 * rng.standard_normal()
-        exposure = float(np.exp(log_exposure)) * 1.05
         stamp = _stamp(t_cap + cfg.errors.camera_time_offset_s)
         T_wb = truth.at(t_cap)
+        frame = draws.next()
         yield (
             t_cap,
             [
-                partial(
-                    _camera_frame,
-                    r,
-                    T_wb,
-                    r.sensor_noise(rng),
-                    exposure,
-                    stamp,
-                    n,
-                    work / "labels" / n / f"{stamp}.png",
-                )
+                partial(_camera_frame, r, T_wb, frame, stamp, n, work / "labels" / n / f"{stamp}.png")
                 for n, r in cams.items()
             ],
         )
+
+
+class _Writes:
+    """``write(topic, time, msg)`` of a :class:`BagWriter` on a thread of its own, in call order;
+    at most ``ahead`` writes wait, and the first failure is raised by the next call or on exit."""
+
+    def __init__(self, writer: BagWriter, ahead: int = 64) -> None:
+        self.writer, self.ahead = writer, ahead
+        self.pool = ThreadPoolExecutor(max_workers=1)
+        self.queue: deque = deque()
+
+    def write(self, topic: str, log_time_ns: int, msg) -> None:
+        self.queue.append(self.pool.submit(self.writer.write, topic, log_time_ns, msg))
+        while self.queue and (self.queue[0].done() or len(self.queue) > self.ahead):
+            self.queue.popleft().result()
+
+    def __enter__(self) -> _Writes:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            while self.queue:
+                self.queue.popleft().result()
+        finally:
+            self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _sweep_msg(lidar: LidarSimulator, truth, t_start: float, rng, name: str):
