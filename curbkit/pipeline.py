@@ -17,14 +17,16 @@ them:
 * ``reference_curbs_utm.geojson``: the ground truth the metrics count, in the HD map's format;
 * ``report.md`` with the table and the key plots as PNG beside it (``report/``);
 * ``pipeline.rrd``: one rerun recording of every stage (every semantic source's candidates),
-  written from the artifacts;
+  written from the artifacts, on a thread of its own from the moment the main semantics'
+  branches are done;
 * the stages' own artifacts, each reused when finished, so a re-run (or an interrupted one)
   resumes.
 
 The chain: associate (every semantic source in one pass over the frames) -> branches (per
-semantics x method: cluster -> filter -> evaluate) -> export -> tables -> report -> recording; the
-association (in ``jobs`` ranges of frames) and the branches are one task graph on ``jobs`` worker
-processes, each source's branches starting when its candidates are put together.
+semantics x method: cluster -> filter -> evaluate) -> export -> tables -> report, and the recording
+beside the last branches and the report; the association (in ``jobs`` ranges of frames) and the
+branches are one task graph on ``jobs`` worker processes, each source's branches starting when its
+candidates are put together.
 """
 
 from __future__ import annotations
@@ -288,8 +290,10 @@ def _run_stages(
     config: PipelineConfig,
     truth: GroundTruth,
     progress: bool,
+    main_done=None,
 ) -> tuple[dict[str, float], dict]:
-    """Every association and every branch: ``(seconds of the association's tasks, branches)``.
+    """Every association and every branch: ``(seconds of the association's tasks, branches)``;
+    ``main_done(branches)`` is called once every branch of the main semantics is done.
 
     The associations are one pass over the frames for every source (:class:`AssociationJob`); with
     ``config.jobs`` > 1 that pass is ``jobs`` tasks over contiguous ranges of frames, each source's
@@ -317,15 +321,19 @@ def _run_stages(
             results[(s, m)] = _branch(layout, s, m, config, truth)
             bar.update(1)
         bar.close()
+        if main_done is not None:
+            main_done(results)
         return seconds, results
     try:
-        _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds, results, bar)
+        _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds, results, bar, main_done)
     finally:
         bar.close()
     return seconds, results
 
 
-def _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds: dict, results: dict, bar) -> None:
+def _task_graph(
+    drive_dir, layout, sems, todo, ranges, config, truth, seconds: dict, results: dict, bar, main_done
+) -> None:
     """The association's ranges of frames, then per source of ``todo`` the task that puts its
     candidates together, then that source's branches (a source not in ``todo``: its branches at once),
     on ``config.jobs`` worker processes; ``seconds`` and ``results`` filled in as tasks finish."""
@@ -352,6 +360,9 @@ def _task_graph(drive_dir, layout, sems, todo, ranges, config, truth, seconds: d
                 bar.update(1)
                 if kind is None:  # a branch
                     results[(res["sem"], res["method"])] = res
+                    main = [(config.main[0], m) for m in config.methods]
+                    if main_done is not None and res["sem"] == config.main[0] and all(k in results for k in main):
+                        main_done(results)
                     continue
                 seconds.update(res)
                 if kind == "parts" and not (left := left - 1):  # every frame associated: each source's candidates
@@ -525,6 +536,60 @@ def run_pipeline(
         return _run(drive_dir, out_dir, config, progress)
 
 
+class _Recording:
+    """``pipeline.rrd`` written on a thread of the main process from the moment the main semantics'
+    branches are done (:meth:`start`), while the other sources' branches, the export and the report
+    go on; :meth:`join` waits for it and raises what it raised."""
+
+    def __init__(self, drive_dir, layout: RunLayout, config: PipelineConfig, sems: tuple, truth: GroundTruth) -> None:
+        self.drive_dir, self.layout, self.config, self.sems, self.truth = drive_dir, layout, config, sems, truth
+        self.thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.seconds = 0.0
+
+    def start(self, branches: dict) -> None:
+        gt_runs = self.truth.summary()["runs"] if self.truth.curbs else 0
+        sem = self.config.main[0]
+        rows = [
+            EvaluationRow.from_json({**row, "gt_runs": gt_runs})
+            for m in self.config.methods
+            for row in branches[(sem, m)]["rows"]
+        ]
+        self.thread = threading.Thread(
+            target=self._write, args=(rows if self.truth.curbs else None,), name="curbkit-recording", daemon=True
+        )
+        self.thread.start()
+
+    def _write(self, rows) -> None:
+        t = time.perf_counter()
+        try:
+            with Drive.open(self.drive_dir) as drive:
+                write_pipeline_recording(
+                    drive,
+                    self.layout,
+                    self.config.main_combination,
+                    rows,
+                    methods=self.config.methods,
+                    semantics=_recording_semantics(self.layout, self.config.association, self.config.main[0]),
+                    sources=self.sems,
+                    progress=False,  # beside the stages' bar
+                    sink=self.config.viewer,
+                )
+        except BaseException as e:  # noqa: BLE001 - raised by join, in the main thread
+            self.error = e
+        self.seconds = round(time.perf_counter() - t, 1)
+
+    def join(self, branches: dict | None = None, raise_error: bool = True) -> float:
+        """The recording's seconds once written (started now on ``branches`` if it was not yet)."""
+        if self.thread is None and branches is not None:
+            self.start(branches)
+        if self.thread is not None:
+            self.thread.join()
+        if self.error is not None and raise_error:
+            raise self.error
+        return self.seconds
+
+
 def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResult:
     layout, clock = RunLayout(Path(out_dir)), StageClock()
     with Drive.open(drive_dir) as drive:
@@ -535,7 +600,31 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
         truth = _ground_truth(drive, drive_dir, config)
         epsg, n_frames, pose_checks = drive.epsg, len(drive), drive.pose_checks
         built_in = (drive.manifest or {}).get("generator") == "curbkit built-in drive"
-        seconds, branches = _run_stages(drive, Path(drive_dir), layout, sems, config, truth, progress)
+        recording = _Recording(drive_dir, layout, config, sems, truth) if config.recording else None
+        try:
+            seconds, branches = _run_stages(
+                drive, Path(drive_dir), layout, sems, config, truth, progress, recording.start if recording else None
+            )
+            about = (n_frames, epsg, built_in, pose_checks)
+            result = _results(layout, config, truth, drive_dir, sems, about, seconds, branches, clock)
+            summary = result.metrics["summary"]
+            summary["seconds"] = clock.total()
+            atomic_write_json(layout.metrics, result.metrics)  # before the recording, which may fail
+        except BaseException:
+            if recording is not None:
+                recording.join(raise_error=False)  # no thread goes on writing into a failed run
+            raise
+    if recording is not None:
+        clock.seconds["recording"] = recording.join(branches)
+    summary["seconds"] = clock.total()
+    atomic_write_json(layout.metrics, result.metrics)
+    return result
+
+
+def _results(layout, config, truth, drive_dir, sems, about, seconds, branches, clock) -> RunResult:
+    """The branches' rows into Table II, the exports, ``metrics.json``'s content, the tables and the
+    report; ``about``: the drive's frame count, EPSG code, whether it is built in, its pose checks."""
+    n_frames, epsg, built_in, pose_checks = about
     clock.seconds.update(seconds)
     frames = {sem: association_summary(layout.candidates(sem), n_frames) for sem in sems}
     alignment = check_map_alignment(layout.candidates(config.main[0]), truth) if truth.curbs else None
@@ -556,25 +645,7 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     summary["poses"] = pose_checks  # out of order (sorted), duplicates and jumps (dropped), counted
     result = RunResult(layout, rows, _metrics(config, truth, drive_dir, rows, summary, alignment))
     write_tables(layout, rows, evaluated=result.evaluated, main=config.main_combination)
-    summary["seconds"] = clock.total()
     if config.report and result.evaluated:
         with clock("report"):
             write_report(layout, result.metrics, rows, truth.curbs, truth.trajectory, config.main_combination)
-    atomic_write_json(layout.metrics, result.metrics)  # before the recording, which may fail
-    if config.recording:
-        with clock("recording"), Drive.open(drive_dir) as drive:
-            source = _recording_semantics(layout, config.association, config.main[0])
-            write_pipeline_recording(
-                drive,
-                layout,
-                config.main_combination,
-                rows if result.evaluated else None,
-                methods=config.methods,
-                semantics=source,
-                sources=sems,
-                progress=progress,
-                sink=config.viewer,
-            )
-    summary["seconds"] = clock.total()
-    atomic_write_json(layout.metrics, result.metrics)
     return result
