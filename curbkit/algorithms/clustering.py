@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from scipy.ndimage import convolve1d, median_filter
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
@@ -515,18 +516,11 @@ def height_profile(
         ii.append(idx[v][inside]), tg.append(t[v][inside]), ds.append(d[inside])
     ii, tg, ds = np.concatenate(ii), np.concatenate(tg), np.concatenate(ds)
     best = np.full(m, np.nan)
-    zz_all, lat_all = z[ii], lat[ii]
-    for delta in offsets_m:
+    deltas = np.asarray(offsets_m, dtype=np.float64)
+    sums = _profile_sums(tg.astype(np.int64), ds, z[ii], lat[ii], deltas, float(face_m), m)
+    for k in range(len(deltas)):
         # points on the curb face itself (within face_m of the step line) sit between the two levels
-        use = np.abs(lat_all - delta) > face_m
-        tg_u, ds_u, zz = tg[use], ds[use], zz_all[use]
-        n0 = np.bincount(tg_u, minlength=m).astype(float)
-        s_d, s_dd = np.bincount(tg_u, ds_u, m), np.bincount(tg_u, ds_u * ds_u, m)
-        s_z, s_dz = np.bincount(tg_u, zz, m), np.bincount(tg_u, ds_u * zz, m)
-        side = lat_all[use] > delta
-        n1 = np.bincount(tg_u[side], minlength=m).astype(float)
-        s_1d = np.bincount(tg_u[side], ds_u[side], m)
-        s_1z = np.bincount(tg_u[side], zz[side], m)
+        n0, s_d, s_dd, s_z, s_dz, n1, s_1d, s_1z = sums[k]
         # normal equations of z = a + b ds + c side, per node
         A = np.stack([np.stack([n0, s_d, n1], -1), np.stack([s_d, s_dd, s_1d], -1), np.stack([n1, s_1d, n1], -1)], -2)
         rhs = np.stack([s_z, s_dz, s_1z], -1)
@@ -539,6 +533,30 @@ def height_profile(
         cur[better] = c[better]
         best[good] = cur
     return best, node
+
+
+@njit(cache=True, nogil=True)
+def _profile_sums(tg, ds, zz, lat, deltas, face_m, m):  # pragma: no cover - compiled
+    """Per step-line offset ``deltas[k]`` and node, the sums of :func:`height_profile`'s normal
+    equations over the (point, node) pairs off the curb face: count, ds, ds^2, z, ds z over both
+    sides, count, ds, z over the upper side; in pair order, as ``np.bincount`` adds them (the same
+    bits), in one pass instead of a masked copy of every pair array per offset."""
+    out = np.zeros((len(deltas), 8, m))
+    for k in range(len(deltas)):
+        d = deltas[k]
+        for i in range(len(tg)):
+            if abs(lat[i] - d) > face_m:
+                t, a, b = tg[i], ds[i], zz[i]
+                out[k, 0, t] += 1.0
+                out[k, 1, t] += a
+                out[k, 2, t] += a * a
+                out[k, 3, t] += b
+                out[k, 4, t] += a * b
+                if lat[i] > d:
+                    out[k, 5, t] += 1.0
+                    out[k, 6, t] += a
+                    out[k, 7, t] += b
+    return out
 
 
 def _fill_nan(x: np.ndarray) -> np.ndarray:
