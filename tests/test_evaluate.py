@@ -112,7 +112,7 @@ def test_a_shared_map_reference_gives_the_same_scores():
     curbs[1] = CurbLine("b", curbs[1].points_utm + [30.0, 0.0, 0.0])  # touches "a": one kerb line
     traj = np.column_stack([np.arange(0.0, 60.0, 1.0), np.full(60, 3.0), np.zeros(60)]) + UTM
     ref = MapReference(curbs, traj, 8.0)
-    for k in range(3):
+    for _ in range(3):
         clusters = [
             rng.normal(0, 0.05, (200, 3))
             + UTM

@@ -18,6 +18,7 @@ and for each lidar the sweep whose time span contains the trigger (else the near
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from collections.abc import Iterator
@@ -31,9 +32,11 @@ from curbkit.config import read_yaml
 from curbkit.errors import CurbkitError
 from curbkit.geometry.transforms import PoseStream
 from curbkit.io.bag import BagError, BagReader, header_stamp_ns, image_from_msg, pointcloud2_arrays, pose_from_odometry
+from curbkit.io.files import atomic_path
 from curbkit.io.hdmap import CurbLine, read_curbs_geojson
 from curbkit.io.rig import Rig
 from curbkit.io.sync import FrameSync, SyncedFrame
+from curbkit.paths import cache_dir
 
 __all__ = [
     "DriveError",
@@ -190,6 +193,21 @@ def drive_key(drive: Drive | DriveIdentity) -> str:
     return json.dumps([str(drive.bag_path.resolve()), drive.manifest.get("config")], sort_keys=True, default=str)
 
 
+def _pose_cache(bag: Path, topic: str, base_frame: str) -> Path:
+    """Where the odometry of ``topic`` in ``bag`` is kept (:func:`curbkit.paths.cache_dir`), named by
+    the bag's path, its files' names, sizes and modification times, the topic and the base frame:
+    a bag written again is another file."""
+    files = sorted(bag.iterdir()) if bag.is_dir() else [bag]
+    ident = [str(bag.resolve()), topic, base_frame, POSE_CACHE_VERSION]
+    ident += [(f.name, f.stat().st_size, f.stat().st_mtime_ns) for f in files if f.is_file()]
+    digest = hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:20]
+    return cache_dir() / "poses" / f"{digest}.npz"
+
+
+#: bumped when what the pose cache holds changes
+POSE_CACHE_VERSION = 1
+
+
 class Drive:
     """A recording: its rig, GNSS/INS poses, HD-map curbs (optional) and sensor messages."""
 
@@ -269,6 +287,25 @@ class Drive:
 
     # ------------------------------------------------------------------ poses
     def _odometry(self, topic: str) -> tuple[list[int], list[np.ndarray]]:
+        """The odometry messages' stamps and poses, from :func:`_pose_cache` when it holds this bag's
+        (reading them decompresses the whole bag: 8 s of the default drive, in every process that
+        opens it)."""
+        cache = _pose_cache(self.bag_path, topic, self.rig.base_frame)
+        try:
+            with np.load(cache) as z:
+                return list(z["stamps_ns"]), list(z["T"])
+        except (OSError, KeyError, ValueError):
+            pass
+        stamps, Ts = self._read_odometry(topic)
+        if stamps:
+            try:
+                with atomic_path(cache, ".npz") as tmp:
+                    np.savez(tmp, stamps_ns=np.asarray(stamps, np.int64), T=np.asarray(Ts, np.float64))
+            except OSError as e:  # a read-only cache: the poses are read from the bag each time
+                log.warning("the poses of %s are not cached: %s", self.bag_path, e)
+        return stamps, Ts
+
+    def _read_odometry(self, topic: str) -> tuple[list[int], list[np.ndarray]]:
         stamps, Ts = [], []
         for _, _, msg in self._reader.messages([topic]):
             child = getattr(msg, "child_frame_id", None)
