@@ -268,3 +268,33 @@ def test_a_corrupt_image_is_skipped_and_counted(tiny_drive_dir, tmp_path):
         run_associate(AssociationConfig(), d, tmp_path / "assoc", progress=False)
     stats = yaml.safe_load((tmp_path / "assoc" / "association.yaml").read_text())
     assert stats["images_skipped"] == 1 and "cannot decode" in stats["events"][0]
+
+
+def test_the_poses_are_read_from_the_bag_once(tiny_drive_dir, tmp_path, monkeypatch, caplog):
+    """A drive's odometry is cached (reading it decompressed the whole bag: 8.5 s of the default
+    drive in every process that opened it): the same poses and checks from the cache, the bag read
+    again once it is written again, and a cache place that cannot be written only warned about."""
+    import os
+
+    monkeypatch.setenv("CURBKIT_CACHE", str(tmp_path / "cache"))
+    copy = tmp_path / "drive"
+    shutil.copytree(tiny_drive_dir, copy)
+    reads = []
+    read = Drive._read_odometry
+    monkeypatch.setattr(Drive, "_read_odometry", lambda self, topic: reads.append(topic) or read(self, topic))
+    with Drive.open(copy) as first:
+        T, checks = first.poses.T_world_base.copy(), dict(first.pose_checks)
+    with Drive.open(copy) as again:
+        np.testing.assert_array_equal(again.poses.T_world_base, T)
+        assert again.pose_checks == checks
+    assert len(reads) == 1 and len(list((tmp_path / "cache" / "poses").glob("*.npz"))) == 1
+    mcap = next((copy / "bag").glob("*.mcap"))
+    st = mcap.stat()
+    os.utime(mcap, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the bag written again
+    Drive.open(copy).close()
+    assert len(reads) == 2
+    (tmp_path / "blocked").write_text("a file where the cache's folder would be")
+    monkeypatch.setenv("CURBKIT_CACHE", str(tmp_path / "blocked"))
+    with Drive.open(copy) as d:
+        np.testing.assert_array_equal(d.poses.T_world_base, T)
+    assert len(reads) == 3 and "not cached" in caplog.text

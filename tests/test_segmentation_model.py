@@ -141,3 +141,28 @@ def test_the_cpu_engines_give_the_same_classes():
     assert np.array_equal(_upsample_argmax(x, 101, 150), want.numpy().astype(np.uint8))
     with pytest.raises(ValueError, match="engine 'tensorrt'"):
         Segmenter(net, (64, 96), device="cpu", engine="tensorrt")
+
+
+def test_the_onnx_graph_is_exported_once_and_a_damaged_copy_replaced(tmp_path, monkeypatch):
+    """The ONNX graph is kept in the cache and read from there (exporting took 2 s in every process
+    that segments); a cache file ONNX Runtime cannot read is exported and written again."""
+    import numpy as np
+
+    from curbkit.segmentation import runtime
+    from curbkit.segmentation.infer import Segmenter
+
+    torch.manual_seed(0)
+    net = CurbSegNet().eval()
+    cache = tmp_path / "cache" / "net.onnx"
+    exports = []
+    export = runtime.export_onnx
+    monkeypatch.setattr(runtime, "export_onnx", lambda *a: exports.append(1) or export(*a))
+    images = np.random.default_rng(0).integers(0, 255, (2, 64, 96, 3), dtype=np.uint8)
+    first = Segmenter(net, (64, 96), device="cpu", onnx_cache=cache).predict(images)
+    again = Segmenter(net, (64, 96), device="cpu", onnx_cache=cache).predict(images)
+    assert len(exports) == 1 and cache.is_file() and np.array_equal(first, again)
+    cache.write_bytes(b"not an onnx graph")
+    repaired = Segmenter(net, (64, 96), device="cpu", onnx_cache=cache).predict(images)
+    assert len(exports) == 2 and np.array_equal(first, repaired) and cache.read_bytes() != b"not an onnx graph"
+    name = runtime.onnx_cache_path(__file__, (64, 96)).name  # named by the content, the size, torch and the opset
+    assert f"-64x96-torch{torch.__version__}-opset{runtime.OPSET}.onnx" in name
