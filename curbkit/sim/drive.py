@@ -440,7 +440,7 @@ class _Writes:
             while self.queue:
                 self.queue.popleft().result()
         finally:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool.__exit__(None, None, None)  # its own exit: waits for its thread
 
 
 def _sweep_msg(lidar: LidarSimulator, truth, t_start: float, rng, name: str):
