@@ -209,7 +209,7 @@ def _birch(x, p: BirchParams):
     step joins subclusters by single linkage within ``distance_threshold`` (no fixed count)."""
     from sklearn.cluster import AgglomerativeClustering, Birch
 
-    sub = Birch(threshold=p.threshold, n_clusters=None).fit(x)
+    sub = Birch(threshold=p.threshold, n_clusters=None, compute_labels=False).fit(x)  # labels: predict, below
     centers = sub.subcluster_centers_
     if len(centers) < 2:
         return np.zeros(len(x), int)
