@@ -227,13 +227,15 @@ def _branch(
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
-def _recording_semantics(layout: RunLayout, cfg: AssociationConfig, sem: str):
+def _recording_semantics(layout: RunLayout, cfg: AssociationConfig, sem: str, sems: tuple):
     """The class images the recording shows for the main semantics: the oracle's are read with the
-    images (None), the segmenter's are those its association stored (``model`` and ``fused`` show the
-    segmenter's), else the source runs again."""
+    images (None), the segmenter's are those its association stored in this run (``model`` and
+    ``fused`` show the segmenter's; only when ``model`` is one of the run's sources ``sems``, so the
+    labels are this checkpoint's), else the source runs again."""
     if sem == "oracle":
         return None
-    stored = stored_labels(layout.association_dir("model")) if sem in ("model", "fused") else None
+    mine = sem in ("model", "fused") and "model" in sems
+    stored = stored_labels(layout.association_dir("model")) if mine else None
     return stored or semantics_for(replace(cfg, semantics=sem))
 
 
@@ -343,15 +345,25 @@ def _task_graph(
     pending = {
         pool.submit(_associate_parts, Path(drive_dir), layout, todo, config, a, b, pid): "parts" for a, b in ranges
     }
-    left = len(pending)
+    left, unfinished, started = len(pending), set(todo), [main_done is None]
 
     def branches(group) -> None:
         for s, m in _branch_order(group, config.methods):
             pending[pool.submit(_branch, layout, s, m, config, truth, True, pid)] = None
 
+    def finish(group) -> None:
+        for s in group:
+            pending[pool.submit(_finish_association, Path(drive_dir), layout, s, config, pid)] = s
+
+    def recording_may_start() -> None:
+        # the main semantics' branches done and every source's candidates written (the recording shows them all)
+        if not started[0] and not unfinished and all((config.main[0], m) in results for m in config.methods):
+            started[0] = True
+            main_done(results)
+
     branches(tuple(s for s in sems if s not in todo))  # the sources whose candidates are current
-    if not ranges:
-        branches(todo)
+    if not ranges:  # no frame to associate (an empty drive): the candidates are still written
+        finish(todo)
     try:
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -360,16 +372,15 @@ def _task_graph(
                 bar.update(1)
                 if kind is None:  # a branch
                     results[(res["sem"], res["method"])] = res
-                    main = [(config.main[0], m) for m in config.methods]
-                    if main_done is not None and res["sem"] == config.main[0] and all(k in results for k in main):
-                        main_done(results)
-                    continue
-                seconds.update(res)
-                if kind == "parts" and not (left := left - 1):  # every frame associated: each source's candidates
-                    for s in todo:
-                        pending[pool.submit(_finish_association, Path(drive_dir), layout, s, config, pid)] = s
-                elif kind != "parts":
+                elif kind == "parts":
+                    seconds.update(res)
+                    if not (left := left - 1):  # every frame associated: each source's candidates
+                        finish(todo)
+                else:  # a source's candidates written
+                    seconds.update(res)
+                    unfinished.discard(kind)
                     branches((kind,))
+                recording_may_start()
     except BaseException:  # a failed task or an interrupt: no task goes on writing into the run
         for f in pending:
             f.cancel()
@@ -570,7 +581,9 @@ class _Recording:
                     self.config.main_combination,
                     rows,
                     methods=self.config.methods,
-                    semantics=_recording_semantics(self.layout, self.config.association, self.config.main[0]),
+                    semantics=_recording_semantics(
+                        self.layout, self.config.association, self.config.main[0], self.sems
+                    ),
                     sources=self.sems,
                     progress=False,  # beside the stages' bar
                     sink=self.config.viewer,

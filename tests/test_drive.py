@@ -287,14 +287,20 @@ def test_the_poses_are_read_from_the_bag_once(tiny_drive_dir, tmp_path, monkeypa
     with Drive.open(copy) as again:
         np.testing.assert_array_equal(again.poses.T_world_base, T)
         assert again.pose_checks == checks
-    assert len(reads) == 1 and len(list((tmp_path / "cache" / "poses").glob("*.npz"))) == 1
+    cached = list((tmp_path / "cache" / "poses").glob("*.npz"))
+    assert len(reads) == 1 and len(cached) == 1
+    for damage in (b"", b"PK\x03\x04 cut short"):  # an empty and a truncated copy: read from the bag again
+        cached[0].write_bytes(damage)
+        with Drive.open(copy) as d:
+            np.testing.assert_array_equal(d.poses.T_world_base, T)
+    assert len(reads) == 3
     mcap = next((copy / "bag").glob("*.mcap"))
     st = mcap.stat()
     os.utime(mcap, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))  # the bag written again
     Drive.open(copy).close()
-    assert len(reads) == 2
+    assert len(reads) == 4
     (tmp_path / "blocked").write_text("a file where the cache's folder would be")
     monkeypatch.setenv("CURBKIT_CACHE", str(tmp_path / "blocked"))
     with Drive.open(copy) as d:
         np.testing.assert_array_equal(d.poses.T_world_base, T)
-    assert len(reads) == 3 and "not cached" in caplog.text
+    assert len(reads) == 5 and "not cached" in caplog.text

@@ -21,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -294,7 +295,7 @@ class Drive:
         try:
             with np.load(cache) as z:
                 return list(z["stamps_ns"]), list(z["T"])
-        except (OSError, KeyError, ValueError):
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):  # none yet, or damaged: read again
             pass
         stamps, Ts = self._read_odometry(topic)
         if stamps:

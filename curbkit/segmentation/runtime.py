@@ -30,6 +30,7 @@ import torch
 
 from curbkit.io.files import OutputError, atomic_write_bytes
 from curbkit.paths import cache_dir
+from curbkit.segmentation import model as network
 
 __all__ = ["OnnxForward", "export_onnx", "onnx_cache_path"]
 
@@ -94,8 +95,11 @@ def export_onnx(model: torch.nn.Module, input_size: tuple[int, int]) -> bytes:
 
 def onnx_cache_path(checkpoint: str | Path, input_size: tuple[int, int]) -> Path:
     """Where the ONNX graph of ``checkpoint`` at ``input_size`` is kept: below
-    :func:`curbkit.paths.cache_dir`, named by the checkpoint's content, the input size, the
-    torch version and the opset (a retrained checkpoint or another exporter is another file)."""
-    digest = hashlib.sha256(Path(checkpoint).read_bytes()).hexdigest()[:16]
+    :func:`curbkit.paths.cache_dir`, named by the checkpoint's content and the network's code
+    (:mod:`curbkit.segmentation.model`), the input size, the torch version and the opset (a
+    retrained checkpoint, a changed network or another exporter is another file)."""
+    h = hashlib.sha256(Path(checkpoint).read_bytes())
+    h.update(Path(network.__file__).read_bytes())  # the network's code: the same weights in another graph
+    digest = h.hexdigest()[:16]
     h, w = input_size
     return cache_dir() / "onnx" / f"segmenter-{digest}-{h}x{w}-torch{torch.__version__}-opset{OPSET}.onnx"

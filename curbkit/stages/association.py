@@ -399,10 +399,14 @@ def _associate_parts(
 ) -> None:
     """The frames of ``parts`` (from its first on), each source's results written part by part;
     every part of the range is written, one whose frames the drive did not yield (every image of
-    those triggers dropped) empty."""
-    stop = parts.stop * chunk if max_frames is None else min(parts.stop * chunk, max_frames)
+    those triggers dropped) empty.  The last range reads to the drive's end (or ``max_frames``): a
+    drive can yield more frames than its first camera has images (a dropped image, a late one
+    opening a frame of its own), and those frames and the messages the drive leaves out after its
+    last frame go into the last part."""
+    last = parts.stop >= n_parts
+    stop = max_frames if last else parts.stop * chunk
     bar = tqdm(
-        total=stop - parts.start * chunk,
+        total=(stop if stop is not None else n_parts * chunk) - parts.start * chunk,
         desc=f"associate ({', '.join(p.cfg.semantics for p in passes)})",
         unit="frame",
         disable=not progress,
@@ -415,7 +419,7 @@ def _associate_parts(
         sweep_window_s=window,
     )
     for frame in frames:
-        while frame.index // chunk > k_buf:
+        while min(frame.index // chunk, parts.stop - 1) > k_buf:
             writer.flush(k_buf)
             k_buf += 1
         todo = [p for p in passes if not p.parts.done(k_buf)]
