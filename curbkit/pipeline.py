@@ -559,13 +559,7 @@ class _Recording:
         self.seconds = 0.0
 
     def start(self, branches: dict) -> None:
-        gt_runs = self.truth.summary()["runs"] if self.truth.curbs else 0
-        sem = self.config.main[0]
-        rows = [
-            EvaluationRow.from_json({**row, "gt_runs": gt_runs})
-            for m in self.config.methods
-            for row in branches[(sem, m)]["rows"]
-        ]
+        rows = _rows(branches, [(self.config.main[0], m) for m in self.config.methods], self.truth)
         self.thread = threading.Thread(
             target=self._write, args=(rows if self.truth.curbs else None,), name="curbkit-recording", daemon=True
         )
@@ -634,6 +628,12 @@ def _run(drive_dir, out_dir, config: PipelineConfig, progress: bool) -> RunResul
     return result
 
 
+def _rows(branches: dict, keys: list[tuple[str, str]], truth: GroundTruth) -> list[EvaluationRow]:
+    """Table II rows of the branches ``keys`` ((semantics, method)), with the map's kerb-line count."""
+    gt_runs = truth.summary()["runs"] if truth.curbs else 0
+    return [EvaluationRow.from_json({**row, "gt_runs": gt_runs}) for k in keys for row in branches[k]["rows"]]
+
+
 def _results(layout, config, truth, drive_dir, sems, about, seconds, branches, clock) -> RunResult:
     """The branches' rows into Table II, the exports, ``metrics.json``'s content, the tables and the
     report; ``about``: the drive's frame count, EPSG code, whether it is built in, its pose checks."""
@@ -643,13 +643,7 @@ def _results(layout, config, truth, drive_dir, sems, about, seconds, branches, c
     alignment = check_map_alignment(layout.candidates(config.main[0]), truth) if truth.curbs else None
     if alignment is not None:
         (log.warning if alignment.shifted else log.info)("%s", alignment.message)
-    gt_runs = truth.summary()["runs"] if truth.curbs else 0
-    rows = [
-        EvaluationRow.from_json({**row, "gt_runs": gt_runs})
-        for s in sems
-        for m in config.methods
-        for row in branches[(s, m)]["rows"]
-    ]
+    rows = _rows(branches, [(s, m) for s in sems for m in config.methods], truth)
     for b in branches.values():
         clock.seconds.update(b["seconds"])
     summary = _summary(

@@ -211,12 +211,7 @@ def reference_mask(
 
 def nn_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance from every point of ``a`` to its nearest point of ``b`` (inf when b is empty)."""
-    if len(b) == 0:
-        return np.full(len(a), np.inf)
-    if len(a) == 0:
-        return np.zeros(0)
-    origin = b.mean(0)
-    return cKDTree(b - origin).query(a - origin)[0]
+    return _query(_centred_tree(b), a)
 
 
 def chamfer(detections: np.ndarray, truth: np.ndarray) -> float:
@@ -317,7 +312,7 @@ def _line_chamfer(p, ext, ref: MapReference, line: tuple, window_m: float, trees
 
 
 def _centred_tree(b: np.ndarray) -> tuple[np.ndarray, cKDTree] | None:
-    """The k-d tree :func:`nn_distances` builds of ``b`` (about its mean), to query it many times."""
+    """The k-d tree of ``b`` about its mean (UTM-sized numbers lose bits), to query many times."""
     if len(b) == 0:
         return None
     origin = b.mean(0)
@@ -325,7 +320,8 @@ def _centred_tree(b: np.ndarray) -> tuple[np.ndarray, cKDTree] | None:
 
 
 def _query(tree: tuple[np.ndarray, cKDTree] | None, a: np.ndarray) -> np.ndarray:
-    """``nn_distances(a, b)`` for the ``b`` of ``tree`` (:func:`_centred_tree`), the same bits."""
+    """Distance from every point of ``a`` to its nearest point of the ``b`` of ``tree``
+    (:func:`_centred_tree`; inf when b is empty): :func:`nn_distances` with the tree built once."""
     if tree is None:
         return np.full(len(a), np.inf)
     if len(a) == 0:

@@ -2,11 +2,11 @@
 interruption and resumes at the first part that is missing (or was written with another key).
 
 ``parts = ResumableParts(directory, key, load)``; ``parts.done(k)`` says whether part ``k`` is on
-disk with this ``key`` (a damaged part counts as missing), ``parts.first_missing()`` where work
-resumes, ``parts.write(k, artifact)`` saves one (the artifact's ``save(path)``, which is atomic),
-``parts.load_all()`` every part seen or written so far, ``parts.rescan()`` looks again (other
-processes write parts of one stage at once, each its own), ``parts.clear()`` removes them once the stage
-has written its result.  Any artifact of :mod:`curbkit.io.artifacts` (``.meta['key']``, ``.save(path)``) works.
+disk with this ``key`` (a damaged part counts as missing), ``parts.write(k, artifact)`` saves one
+(the artifact's ``save(path)``, which is atomic), ``parts.load_all()`` every part seen or written so
+far, ``parts.rescan()`` looks again (other processes write parts of one stage at once, each its
+own), ``parts.clear()`` removes them once the stage has written its result.  Any artifact of
+:mod:`curbkit.io.artifacts` (``.meta['key']``, ``.save(path)``) works.
 """
 
 from __future__ import annotations
@@ -42,12 +42,6 @@ class ResumableParts:
     def _valid(self, k: int) -> bool:
         """On disk with this key (a damaged part reads as no key, and is recomputed)."""
         return read_key(self.path(k)) == self.key
-
-    def first_missing(self) -> int:
-        k = 0
-        while self.done(k):
-            k += 1
-        return k
 
     def write(self, k: int, artifact) -> None:
         artifact.save(self.path(k))

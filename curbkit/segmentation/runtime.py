@@ -53,21 +53,22 @@ class OnnxForward:
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        graph = None
+        def session(graph: bytes) -> ort.InferenceSession:
+            return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+
         if cache is not None and cache.is_file():
-            graph = cache.read_bytes()
             try:
-                self.session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+                self.session = session(cache.read_bytes())
                 return
             except Exception:  # noqa: BLE001 - a damaged cache file is replaced
-                graph = None
+                pass
         graph = export_onnx(model, input_size)
         if cache is not None:
             try:
                 atomic_write_bytes(cache, graph)
             except OutputError as e:  # a read-only place: every process exports again, as without a cache
                 log.warning("the segmenter's ONNX graph is not cached: %s", e)
-        self.session = ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
+        self.session = session(graph)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         inp = np.ascontiguousarray(x.detach().float().cpu().numpy())

@@ -512,14 +512,11 @@ class _SharedFrame:
             self._memo[key] = compute()
         return self._memo[key]
 
-    @property
+    @functools.cached_property
     def cloud(self) -> FusedCloud:
-        rig, poses = self.drive.rig, self.drive.poses
+        rig = self.drive.rig
         T_base_lidar = {n: sensor.T_base_sensor for n, sensor in rig.lidars.items()}
-        return self._get(
-            "cloud",
-            lambda: fuse(self.frame.sweeps_in_window(), T_base_lidar, list(rig.lidars), poses, self.frame.stamp),
-        )
+        return fuse(self.frame.sweeps_in_window(), T_base_lidar, list(rig.lidars), self.drive.poses, self.frame.stamp)
 
     def projected(self, max_range_m: float | None) -> dict:
         cams = self.drive.rig.cameras
