@@ -53,6 +53,7 @@ class OnnxForward:
         options.intra_op_num_threads = threads or torch.get_num_threads()
         options.inter_op_num_threads = 1
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+
         def session(graph: bytes) -> ort.InferenceSession:
             return ort.InferenceSession(graph, options, providers=["CPUExecutionProvider"])
 
