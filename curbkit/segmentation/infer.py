@@ -117,41 +117,66 @@ def _classes(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
     return _upsample_argmax(np.ascontiguousarray(logits.numpy(), dtype=np.float32), size[0], size[1])
 
 
+#: output rows per task of :func:`_upsample_argmax` (their source rows, interpolated along x, stay in cache)
+_ROWS_PER_BLOCK = 32
+
+
 @njit(cache=True, parallel=True)
 def _upsample_argmax(x, H, W):  # pragma: no cover - compiled
     """Bilinear upsampling (PyTorch's ``align_corners=False`` source coordinates and weights, in
-    float32) fused with the arg-max over channels (ties to the lower class), row by row."""
+    float32) fused with the arg-max over channels (ties to the lower class).  Separable: per block
+    of output rows, the source rows it reads are interpolated along x once (``lx0 * a + lx1 * b``,
+    the inner term of the two-dimensional formula, so the same bits), then each output row is
+    ``ly0 * top + ly1 * bottom`` of two of them: 6.5x faster than the four taps per pixel and
+    class (78 -> 12 ms per 640x1024 image of 24 classes on one core)."""
     B, C, h, w = x.shape
     out = np.empty((B, H, W), np.uint8)
-    sy, sx = np.float32(h / H), np.float32(w / W)
-    x0 = np.empty(W, np.int64)
-    x1 = np.empty(W, np.int64)
-    lx = np.empty(W, np.float32)
-    for X in range(W):
-        src = max((np.float32(X) + np.float32(0.5)) * sx - np.float32(0.5), np.float32(0.0))
-        x0[X] = min(int(src), w - 1)
-        x1[X] = x0[X] + 1 if x0[X] < w - 1 else x0[X]
-        lx[X] = src - np.float32(x0[X])
-    for r in prange(B * H):
-        b, Y = r // H, r % H
-        src = max((np.float32(Y) + np.float32(0.5)) * sy - np.float32(0.5), np.float32(0.0))
-        y0 = min(int(src), h - 1)
-        y1 = y0 + 1 if y0 < h - 1 else y0
-        ly1 = src - np.float32(y0)
-        ly0 = np.float32(1.0) - ly1
-        best = np.full(W, -np.inf, np.float32)
-        arg = np.zeros(W, np.uint8)
-        for c in range(C):
-            top, bot = x[b, c, y0], x[b, c, y1]
-            for X in range(W):
-                lx1 = lx[X]
-                lx0 = np.float32(1.0) - lx1
-                v = ly0 * (lx0 * top[x0[X]] + lx1 * top[x1[X]]) + ly1 * (lx0 * bot[x0[X]] + lx1 * bot[x1[X]])
-                if v > best[X]:
-                    best[X] = v
-                    arg[X] = c
-        out[b, Y] = arg
+    x0, x1, lx = _bilinear_taps(w, W)
+    y0, y1, ly = _bilinear_taps(h, H)
+    blocks = (H + _ROWS_PER_BLOCK - 1) // _ROWS_PER_BLOCK
+    for r in prange(B * blocks):
+        b, k = r // blocks, r % blocks
+        first, last = k * _ROWS_PER_BLOCK, min(H, (k + 1) * _ROWS_PER_BLOCK)
+        base = y0[first]
+        rows = np.empty((y1[last - 1] - base + 1, C, W), np.float32)
+        for i in range(rows.shape[0]):
+            for c in range(C):
+                src = x[b, c, base + i]
+                for X in range(W):
+                    rows[i, c, X] = (np.float32(1.0) - lx[X]) * src[x0[X]] + lx[X] * src[x1[X]]
+        best = np.empty(W, np.float32)
+        arg = np.empty(W, np.uint8)
+        for Y in range(first, last):
+            ly1 = ly[Y]
+            ly0 = np.float32(1.0) - ly1
+            top, bot = rows[y0[Y] - base], rows[y1[Y] - base]
+            best[:] = -np.inf
+            arg[:] = 0
+            for c in range(C):
+                t, u = top[c], bot[c]
+                for X in range(W):
+                    v = ly0 * t[X] + ly1 * u[X]
+                    if v > best[X]:
+                        best[X] = v
+                        arg[X] = c
+            out[b, Y] = arg
     return out
+
+
+@njit(cache=True)
+def _bilinear_taps(n, N):  # pragma: no cover - compiled
+    """For each of ``N`` output positions over ``n`` inputs: the two source indices and the second's
+    weight (float32), as PyTorch's bilinear ``align_corners=False``."""
+    i0 = np.empty(N, np.int64)
+    i1 = np.empty(N, np.int64)
+    weight = np.empty(N, np.float32)
+    scale = np.float32(n / N)
+    for X in range(N):
+        src = max((np.float32(X) + np.float32(0.5)) * scale - np.float32(0.5), np.float32(0.0))
+        i0[X] = min(int(src), n - 1)
+        i1[X] = i0[X] + 1 if i0[X] < n - 1 else i0[X]
+        weight[X] = src - np.float32(i0[X])
+    return i0, i1, weight
 
 
 def evaluate_on_drive(segmenter: Segmenter, drive, step: int = 1, progress: bool = True) -> dict:

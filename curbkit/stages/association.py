@@ -28,6 +28,7 @@ from curbkit.algorithms.association import (
     FrameAssociation,
     FusedCloud,
     associate_frame,
+    camera_views,
     fuse,
     fuse_camera_lidar,
     lidar_curbs,
@@ -529,6 +530,13 @@ class _SharedFrame:
     def semantics(self, source) -> dict[str, np.ndarray]:
         return self._get(("semantics", id(source)), lambda: frame_semantics(source, self.frame.images))
 
+    def views(self, source, cfg: AssociationConfig) -> dict:
+        """:func:`camera_views` of ``source``'s class images (``model`` and ``fused`` share them)."""
+        z = (cfg.zbuffer, cfg.zbuffer_window_px, cfg.zbuffer_margin_m, cfg.zbuffer_rel)
+        key = ("views", id(source), cfg.range_limit_m, z)
+        cams = self.drive.rig.cameras
+        return self._get(key, lambda: camera_views(cams, self.semantics(source), self.projected(cfg.range_limit_m), *z))
+
 
 class _FrameStep:
     """One frame of one source's association: skipped (with its reason) when the poses do not
@@ -584,13 +592,15 @@ def _frame_candidates(
         res, sem = _lidar_association(cloud, shared.lidar(cfg.lidar)[0], cfg), {}
     elif cfg.semantics == "fused":
         sem = shared.semantics(semantics)
-        wide = _camera_association(shared, drive, sem, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events)
+        wide = _camera_association(
+            shared, drive, semantics, replace(cfg, radius_px=cfg.fused_corridor_px), frame, events
+        )
         found, steps = shared.lidar(cfg.lidar)
         found = within_sensor_range(cloud, found, cfg.range_limit_m)
         res = fuse_camera_lidar(wide, found, steps, cfg.radius_px, cfg.fused_confirm_m, cfg.fused_flat_m)
     else:
         sem = shared.semantics(semantics)
-        res = _camera_association(shared, drive, sem, cfg, frame, events)
+        res = _camera_association(shared, drive, semantics, cfg, frame, events)
     return _frame_artifact(frame, drive, cloud, res, sem, observer)
 
 
@@ -619,9 +629,10 @@ def _lidar_association(cloud: FusedCloud, found: np.ndarray, cfg: AssociationCon
 
 
 def _camera_association(
-    shared: _SharedFrame, drive: Drive, sem: dict, cfg: AssociationConfig, frame, events: list
+    shared: _SharedFrame, drive: Drive, source, cfg: AssociationConfig, frame, events: list
 ) -> FrameAssociation:
-    """Semantics from the cameras: lidar points within ``radius_px`` of a curb pixel."""
+    """Semantics from the cameras (``source``'s class images): lidar points within ``radius_px`` of a curb pixel."""
+    sem = shared.semantics(source)
     for name, labels in sem.items():
         if not (labels == CURB).any():
             events.append(
@@ -644,6 +655,7 @@ def _camera_association(
         max_range_m=cfg.range_limit_m,
         max_height_m=cfg.max_height_m or None,
         projected=shared.projected(cfg.range_limit_m),
+        views=shared.views(source, cfg),
     )
 
 
