@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 
 from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
-from curbkit.algorithms.evaluation import REFERENCE_M
+from curbkit.algorithms.evaluation import REFERENCE_M, ExtentCache
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.io.artifacts import CurbClusters, read_key, read_meta
 from curbkit.io.curbmap import BUILT_IN_DATUM, POSE_DATUM, export_curbs
@@ -212,6 +212,7 @@ def _branch(
         )
     noise = (read_meta(curbs_path) or {}).get("noise")
     clusters = functools.cache(lambda: CurbClusters.load(curbs_path))  # loaded once, by the first evaluation that runs
+    extents = ExtentCache()  # the unfiltered clusters' side of the automatic association, for all three evaluations
     rows = []
     for filt in config.filters:
         combo = Combination(sem, method, filt)
@@ -219,7 +220,7 @@ def _branch(
             if filt != "none":
                 run_filter(replace(config.filter, method=filt), curbs_path, layout.filter_dir(combo), progress=False)
         with clock(f"evaluate-{combo.slug}"):
-            rows.append(run_evaluation(combo, layout, truth, clusters=clusters).to_json())
+            rows.append(run_evaluation(combo, layout, truth, clusters=clusters, extents=extents).to_json())
     return {"sem": sem, "method": method, "rows": rows, "seconds": clock.seconds, "noise_points": noise}
 
 

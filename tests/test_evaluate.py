@@ -105,7 +105,7 @@ def test_reference_is_the_curb_within_range_of_the_trajectory():
 def test_a_shared_map_reference_gives_the_same_scores():
     """One MapReference serves every detection set of a run: the same numbers as building it each
     time, also after it scored others (the kerb lines' trees are built once and kept)."""
-    from curbkit.algorithms.evaluation import MapReference
+    from curbkit.algorithms.evaluation import ExtentCache, MapReference
 
     rng = np.random.default_rng(3)
     curbs = [_line(0.0, 30.0, "a"), _line(0.0, 30.0, "b"), _line(6.0, 40.0, "c")]
@@ -130,4 +130,13 @@ def test_a_shared_map_reference_gives_the_same_scores():
         assert assign_automatic(clusters, curbs, extent_points=ext) == assign_automatic(
             clusters, curbs, extent_points=ext, reference=ref
         )
+        # one ExtentCache for the evaluations of one clustering (no filter, then filtered subsets of
+        # it): the numbers of evaluating each alone; a cluster that is its own extent, and a cache
+        # shared with other clusters, too
+        cache = ExtentCache()
+        for points in (clusters, [c[::3] for c in clusters], [c[5:] for c in clusters]):
+            alone = assign_automatic(points, curbs, extent_points=clusters, reference=ref)
+            assert assign_automatic(points, curbs, extent_points=clusters, reference=ref, extents=cache) == alone
+        assert assign_automatic(ext, curbs, reference=ref, extents=cache) == assign_automatic(ext, curbs)
+        assert len(cache._extents) == 2 * len(clusters)  # each cluster's extent, and each of ext's, built once
     assert ref._lines  # the kerb lines were built once and reused

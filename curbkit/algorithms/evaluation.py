@@ -53,6 +53,8 @@ distances are exact (:class:`curbkit.algorithms.ground_truth.CurbIndex`).
 
 from __future__ import annotations
 
+import functools
+import hashlib
 from functools import cached_property
 
 import numpy as np
@@ -70,6 +72,7 @@ __all__ = [
     "evaluate_points",
     "normalized_l2",
     "assign_automatic",
+    "ExtentCache",
     "reference_mask",
     "MapReference",
     "RANGE_BINS",
@@ -240,6 +243,57 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
     }
 
 
+class ExtentCache:
+    """What :func:`assign_automatic` computes from a cluster's extent points alone, kept for the
+    next evaluation of the same clusters: the main job scores each clustering three times (no
+    filter, Delaunay, RANSAC) with the unfiltered clusters as the extents, and those parts were
+    half of its work.  Keyed by the points' bytes and the map reference, so a cache shared by
+    evaluations of other clusters only misses; hold one per clustering (it keeps every extent's
+    k-d tree)."""
+
+    def __init__(self) -> None:
+        self._extents: dict[tuple, _Extent] = {}
+
+    def extent(self, points: np.ndarray, ref: MapReference, window_m: float) -> _Extent:
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        key = (hashlib.blake2b(pts.tobytes(), digest_size=16).digest(), pts.shape, id(ref), window_m)
+        if key not in self._extents:
+            self._extents[key] = _Extent(pts, ref, window_m)
+        return self._extents[key]
+
+
+class _Extent:
+    """A cluster's extent points ``ext`` against the kerb lines of ``ref`` (:func:`assign_automatic`):
+    their k-d tree and, per line, the part of it they stand for with each of its samples' distance
+    to them."""
+
+    def __init__(self, ext: np.ndarray, ref: MapReference, window_m: float) -> None:
+        self.points, self.ref, self.window_m = ext, ref, window_m
+        self.tree = _centred_tree(ext)
+        self._parts: dict[int, tuple] = {}
+
+    def part(self, g: int) -> tuple:
+        """``(line, within, d_within)`` for kerb line ``g``: ``ref.line(g)``, its samples on the
+        stretch of each map segment between the first and the last one nearest to an extent point
+        (within ``window_m``), their distances to the extent; ``within`` None when no sample is
+        within ``window_m``."""
+        if g not in self._parts:
+            line = self.ref.line(g)
+            _, t_tree, truth, seg_m, ord_m = line
+            d_e, j = t_tree.query(self.points)
+            hit = j[d_e <= self.window_m]
+            if not len(hit):
+                self._parts[g] = (line, None, None)
+            else:
+                lo = np.full(len(self.ref.curbs), np.iinfo(np.int64).max)
+                hi = np.full(len(self.ref.curbs), -1)
+                np.minimum.at(lo, seg_m[hit], ord_m[hit])
+                np.maximum.at(hi, seg_m[hit], ord_m[hit])
+                within = truth[(ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])]
+                self._parts[g] = (line, within, _query(self.tree, within))
+        return self._parts[g]
+
+
 def assign_automatic(
     cluster_points: list[np.ndarray],
     curbs: list[CurbLine],
@@ -248,6 +302,7 @@ def assign_automatic(
     window_m: float = 2.0,
     extent_points: list[np.ndarray] | None = None,
     reference: MapReference | None = None,
+    extents: ExtentCache | None = None,
 ) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
@@ -262,22 +317,26 @@ def assign_automatic(
     ``extent_points`` (one per cluster, e.g. the clusters before filtering) set that part instead
     of the points scored, so a filter that drops a stretch of a curb is charged for the map it no
     longer covers.  ``reference``: ``MapReference(curbs, sample_m=sample_m)`` (any trajectory) when
-    the caller has it."""
+    the caller has it; ``extents``: an :class:`ExtentCache` shared with other evaluations of the
+    same extents (the same numbers)."""
     ref = reference if reference is not None and reference.sample_m == sample_m else None
     ref = ref or MapReference(curbs, None, None, sample_m)
+    extents = extents if extents is not None else ExtentCache()
     out = []
     for i, p in enumerate(cluster_points):
         if ref.tree is None or len(p) == 0:
             out.append((-1, float("inf")))
             continue
+        p = np.asarray(p, dtype=np.float64)
         ext = p if extent_points is None else np.asarray(extent_points[i], dtype=np.float64).reshape(-1, 3)
+        extent = extents.extent(ext, ref, window_m)
         near = ref.tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
         cand = np.unique(ref.kerb_line_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float("inf"))
-        trees = (_centred_tree(p), None if extent_points is None else _centred_tree(ext))
+        own = extent.tree if ext is p or np.array_equal(ext, p) else functools.cache(lambda p=p: _centred_tree(p))
         for g in cand:
-            cd = _line_chamfer(p, None if extent_points is None else ext, ref, ref.line(int(g)), window_m, trees)
+            cd = _line_chamfer(p, extent.part(int(g)), own, window_m)
             if cd < best[1]:
                 best = (int(g), cd)
         if best[0] < 0:  # no curb near: a false detection, scored by its distance to the map
@@ -286,28 +345,18 @@ def assign_automatic(
     return out
 
 
-def _line_chamfer(p, ext, ref: MapReference, line: tuple, window_m: float, trees: tuple) -> float:
-    """Equation 4 between a cluster's points ``p`` and the part of one kerb line (``line``:
-    ``ref.line(g)``) that the cluster stands for (:func:`assign_automatic`; ``ext``: the points that
-    set that part, None for ``p``; ``trees``: :func:`_centred_tree` of ``p`` and of ``ext``); inf when
-    no part of the line is within ``window_m``."""
-    mine, t_tree, truth, seg_m, ord_m = line
-    d_p, j = t_tree.query(p)
-    d_e, j = (d_p, j) if ext is None else t_tree.query(ext)
-    # the cluster's extent along each of the line's segments: per map segment, the first and the
-    # last sample nearest to a point of it
-    hit = j[d_e <= window_m]
-    if not len(hit):
+def _line_chamfer(p: np.ndarray, part: tuple, own, window_m: float) -> float:
+    """Equation 4 between a cluster's points ``p`` and the part of one kerb line that the cluster
+    stands for (``part``: :meth:`_Extent.part`); ``own``: the :func:`_centred_tree` of ``p`` (or a
+    function giving it); inf when no part of the line is within ``window_m`` of the extent."""
+    (_, t_tree, _, _, _), within, d_ext = part
+    if within is None:
         return float("inf")
-    lo = np.full(len(ref.curbs), np.iinfo(np.int64).max)
-    hi = np.full(len(ref.curbs), -1)
-    np.minimum.at(lo, seg_m[hit], ord_m[hit])
-    np.maximum.at(hi, seg_m[hit], ord_m[hit])
-    within = truth[(ord_m >= lo[seg_m]) & (ord_m <= hi[seg_m])]
-    d_t = _query(trees[0], within)
-    local = (d_t if ext is None else _query(trees[1], within)) <= window_m
+    local = d_ext <= window_m
     if not local.any():
         return float("inf")
+    d_p = t_tree.query(p)[0]
+    d_t = _query(own if isinstance(own, tuple) else own(), within)
     return float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
 
 

@@ -26,6 +26,7 @@ from curbkit.algorithms.alignment import MapAlignment, map_alignment
 from curbkit.algorithms.clustering import path_bridge_m, principal_path
 from curbkit.algorithms.evaluation import (
     REFERENCE_M,
+    ExtentCache,
     MapReference,
     assign_automatic,
     evaluate_points,
@@ -169,10 +170,13 @@ def evaluate_combination(
     curves: list[np.ndarray],
     truth: GroundTruth,
     extent_points: list[np.ndarray] | None = None,
+    extents: ExtentCache | None = None,
 ) -> dict:
     """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
     per curb (the detected points), ``curves`` (every polyline of the map they give), against
-    ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for)."""
+    ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for);
+    ``extents``: an :class:`~curbkit.algorithms.evaluation.ExtentCache` shared by the evaluations
+    of one clustering."""
     curbs, ref = truth.curbs, truth.reference()
     pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
     kept = [i for i, p in enumerate(curb_points) if len(p)]
@@ -181,6 +185,7 @@ def evaluate_combination(
         curbs,
         extent_points=None if extent_points is None else [extent_points[i] for i in kept],
         reference=ref,
+        extents=extents,
     )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
     nearest = ref.nearest(pts) if len(pts) and curbs else None  # shared by both metrics below
@@ -276,7 +281,9 @@ def _cached(path: Path, key: str) -> dict | None:
     return got.get("row") if isinstance(got, dict) and got.get("key") == key else None
 
 
-def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth) -> dict:
+def _score(
+    combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth, extents: ExtentCache | None
+) -> dict:
     unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
     statuses: dict[str, int] = {}
     if combo.filter == "none":
@@ -289,7 +296,7 @@ def _score(combo: Combination, clusters: CurbClusters, layout: RunLayout, truth:
         statuses = {str(a): int(b) for a, b in zip(st, n)}
     curves = [c for pieces in within_range(curves, truth) for c in pieces]  # the exported map
     if truth.curbs:
-        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered)
+        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered, extents=extents)
     else:  # no HD map: the curbs are found, filtered and exported, not scored
         m = {
             "detections": int(sum(len(g) for g in groups)),
@@ -310,16 +317,19 @@ def run_evaluation(
     layout: RunLayout,
     truth: GroundTruth,
     clusters: Callable[[], CurbClusters] | None = None,
+    extents: ExtentCache | None = None,
 ) -> EvaluationRow:
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
-    (``clusters``: a loader of the combination's clusters that the caller shares between its
-    evaluations; a ``truth`` without curbs: the drive has no HD map, the row holds counts only)."""
+    (``clusters``: a loader of the combination's clusters and ``extents`` an
+    :class:`~curbkit.algorithms.evaluation.ExtentCache`, both shared by the caller between the
+    evaluations of one clustering; a ``truth`` without curbs: the drive has no HD map, the row
+    holds counts only)."""
     scored = layout.filtered(combo)
     key = stage_key("evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION, [upstream_key(scored), truth.key])
     cache = layout.evaluation(combo)
     row = _cached(cache, key)
     if row is None:
         loaded = clusters() if clusters else CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
-        row = _score(combo, loaded, layout, truth)
+        row = _score(combo, loaded, layout, truth, extents)
         atomic_write_text(cache, json.dumps({"key": key, "row": row}))
     return EvaluationRow.from_json(row)
