@@ -207,16 +207,24 @@ def _lidar_curbs(cloud: FusedCloud, params: LidarCurbParams | None) -> tuple[np.
 
 
 def project(
-    points_base: np.ndarray, T_base_cam: np.ndarray, model: CameraModel
+    points_base: np.ndarray, T_base_cam: np.ndarray, model: CameraModel, max_range_m: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Base-frame points into a camera: ``(uv (N, 2), range (N,), valid (N,))``.
 
-    ``valid`` is False outside the field of view, behind the lens beyond it, and outside the image.
-    """
+    ``valid`` is False outside the field of view, behind the lens beyond it, and outside the image,
+    and with ``max_range_m`` beyond that range from the camera: those points are not projected
+    (their ``uv`` is NaN; the lens model is most of the cost and a lidar reaches far beyond the
+    association's range)."""
     R, t = T_base_cam[:3, :3], T_base_cam[:3, 3]
     p_cam = (points_base - t) @ R  # R^T (p - t) for every row
-    uv, valid = model.project(p_cam)
     rng = np.sqrt(np.einsum("ni,ni->n", p_cam, p_cam))
+    if max_range_m is None:
+        uv, valid = model.project(p_cam)
+        return uv, rng, valid
+    near = np.flatnonzero(rng <= max_range_m)
+    uv = np.full((len(p_cam), 2), np.nan)
+    valid = np.zeros(len(p_cam), bool)
+    uv[near], valid[near] = model.project(p_cam[near])
     return uv, rng, valid
 
 
@@ -227,10 +235,7 @@ def project_cameras(
     :func:`associate_frame` computes first, computed once for the semantic sources of one cloud."""
     out = {}
     for name, cam in cameras.items():
-        uv, rng, ok = project(points_base, cam.T_base_sensor, cam.model)
-        if max_range_m is not None:
-            ok &= rng <= max_range_m
-        out[name] = (uv, rng, ok)
+        out[name] = project(points_base, cam.T_base_sensor, cam.model, max_range_m)
     return out
 
 
