@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 
 from curbkit import __version__
 from curbkit.algorithms.clustering import ClusterConfig
-from curbkit.algorithms.evaluation import REFERENCE_M, ExtentCache
+from curbkit.algorithms.evaluation import REFERENCE_M, ClusteringCache
 from curbkit.config import ConfigError, check_ranges, to_dict
 from curbkit.io.artifacts import CurbClusters, read_key, read_meta
 from curbkit.io.curbmap import BUILT_IN_DATUM, POSE_DATUM, export_curbs
@@ -212,7 +212,7 @@ def _branch(
         )
     noise = (read_meta(curbs_path) or {}).get("noise")
     clusters = functools.cache(lambda: CurbClusters.load(curbs_path))  # loaded once, by the first evaluation that runs
-    extents = ExtentCache()  # the unfiltered clusters' side of the automatic association, for all three evaluations
+    extents = ClusteringCache()  # the unfiltered clusters' side of the automatic association, for all three evaluations
     rows = []
     for filt in config.filters:
         combo = Combination(sem, method, filt)

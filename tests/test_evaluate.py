@@ -105,7 +105,7 @@ def test_reference_is_the_curb_within_range_of_the_trajectory():
 def test_a_shared_map_reference_gives_the_same_scores():
     """One MapReference serves every detection set of a run: the same numbers as building it each
     time, also after it scored others (the kerb lines' trees are built once and kept)."""
-    from curbkit.algorithms.evaluation import ExtentCache, MapReference
+    from curbkit.algorithms.evaluation import ClusteringCache, MapReference
 
     rng = np.random.default_rng(3)
     curbs = [_line(0.0, 30.0, "a"), _line(0.0, 30.0, "b"), _line(6.0, 40.0, "c")]
@@ -130,13 +130,28 @@ def test_a_shared_map_reference_gives_the_same_scores():
         assert assign_automatic(clusters, curbs, extent_points=ext) == assign_automatic(
             clusters, curbs, extent_points=ext, reference=ref
         )
-        # one ExtentCache for the evaluations of one clustering (no filter, then filtered subsets of
+        # one ClusteringCache for the evaluations of one clustering (no filter, then filtered subsets of
         # it): the numbers of evaluating each alone; a cluster that is its own extent, and a cache
         # shared with other clusters, too
-        cache = ExtentCache()
+        cache = ClusteringCache()
         for points in (clusters, [c[::3] for c in clusters], [c[5:] for c in clusters]):
             alone = assign_automatic(points, curbs, extent_points=clusters, reference=ref)
             assert assign_automatic(points, curbs, extent_points=clusters, reference=ref, extents=cache) == alone
         assert assign_automatic(ext, curbs, reference=ref, extents=cache) == assign_automatic(ext, curbs)
         assert len(cache._extents) == 2 * len(clusters)  # each cluster's extent, and each of ext's, built once
+        # the map's answers per detection: a subset (a filter's inliers) read from the first call's,
+        # a point with a kept id but other coordinates, and a new id, computed
+        pts = np.concatenate(clusters)
+        ids = np.arange(len(pts)) + 1000
+        answers = cache.nearest(ref, pts, ids, ground=True)
+        moved = pts[::3].copy()
+        moved[::2] += 0.37
+        sub_ids = ids[::3].copy()
+        sub_ids[-1] = 1
+        for got, want in zip(cache.nearest(ref, moved, sub_ids, ground=True), ref.ground.nearest(moved)):
+            assert np.array_equal(got, want)
+        assert all(np.array_equal(a, b) for a, b in zip(answers, ref.ground.nearest(pts)))
+        assert all(
+            np.array_equal(a, b) for a, b in zip(cache.nearest(ref, pts[5:9], ids[5:9]), ref.index.query(pts[5:9]))
+        )
     assert ref._lines  # the kerb lines were built once and reused

@@ -72,7 +72,7 @@ __all__ = [
     "evaluate_points",
     "normalized_l2",
     "assign_automatic",
-    "ExtentCache",
+    "ClusteringCache",
     "reference_mask",
     "MapReference",
     "RANGE_BINS",
@@ -115,14 +115,17 @@ def _stats(x: np.ndarray, name: str, mean: bool = False) -> dict:
     return out
 
 
-def _position_errors(detections: np.ndarray, ground: CurbIndex | None, d3: np.ndarray, assign_m: float) -> dict:
+def _position_errors(
+    detections: np.ndarray, ground: CurbIndex | None, d3: np.ndarray, assign_m: float, ground_nearest=None
+) -> dict:
     """Where the detections assigned to a curb (within ``assign_m``) lie off it: across it in the
-    ground plane (``lateral``, ``ground``: the map's ground-plane index), above or below its
-    nearest point there (``height``, absolute), and both together (``distance``, 3-D)."""
+    ground plane (``lateral``, ``ground``: the map's ground-plane index, ``ground_nearest`` its
+    answer for the detections when the caller has it), above or below its nearest point there
+    (``height``, absolute), and both together (``distance``, 3-D)."""
     if len(detections) == 0:
         lat = dz = d3
     else:
-        lat, _, foot_z = ground.nearest(detections)
+        lat, _, foot_z = ground_nearest if ground_nearest is not None else ground.nearest(detections)
         dz = np.abs(np.asarray(detections, dtype=np.float64)[:, 2] - foot_z)
     near = lat <= assign_m
     return {
@@ -243,16 +246,51 @@ def normalized_l2(detections: np.ndarray, curbs: list[CurbLine], assign_m: float
     }
 
 
-class ExtentCache:
-    """What :func:`assign_automatic` computes from a cluster's extent points alone, kept for the
-    next evaluation of the same clusters: the main job scores each clustering three times (no
-    filter, Delaunay, RANSAC) with the unfiltered clusters as the extents, and those parts were
-    half of its work.  Keyed by the points' bytes and the map reference, so a cache shared by
-    evaluations of other clusters only misses; hold one per clustering (it keeps every extent's
-    k-d tree)."""
+class ClusteringCache:
+    """What the evaluations of one clustering share (the main job scores each three times: no
+    filter, Delaunay, RANSAC; the filters keep subsets of the clusters' points):
+
+    * what :func:`assign_automatic` computes from a cluster's extent points alone (the unfiltered
+      clusters are every evaluation's extents), keyed by the points' bytes;
+    * the map's nearest-segment answers per detection (:meth:`nearest`), keyed by the points' ids
+      (their candidate rows) and checked against their coordinates, so a filter's inliers read the
+      answers the unfiltered evaluation computed for them.
+
+    Each answer is a function of its own points and the map reference only, so a shared cache
+    gives the numbers of none; one that sees other points only misses.  Hold one per clustering
+    (it keeps every extent's k-d tree and the answers of its first evaluation)."""
 
     def __init__(self) -> None:
         self._extents: dict[tuple, _Extent] = {}
+        self._answers: dict[tuple, tuple] = {}
+
+    def nearest(self, ref: MapReference, points: np.ndarray, ids: np.ndarray | None, ground: bool = False) -> tuple:
+        """``ref.nearest(points)`` (3-D, (distance, curb)) or with ``ground``
+        ``ref.ground.nearest(points)`` ((distance, curb, height)), per point; ``ids``: an integer id
+        per point (unique), None to compute without the cache.  The first call for a map and kind
+        keeps its answers; later calls take theirs for the points with a kept id and the same
+        coordinates and compute the rest."""
+        index = ref.ground if ground else ref.index
+        query = index.nearest if ground else index.query
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        key = (id(ref), ground)
+        if ids is None or not len(pts):
+            return query(pts)
+        ids = np.asarray(ids, dtype=np.int64)
+        if key not in self._answers:
+            order = np.argsort(ids, kind="stable")
+            answers = query(pts)
+            self._answers[key] = (ids[order], pts[order], tuple(a[order] for a in answers))
+            return answers
+        kept_ids, kept_pts, kept = self._answers[key]
+        pos = np.minimum(np.searchsorted(kept_ids, ids), len(kept_ids) - 1)
+        hit = (kept_ids[pos] == ids) & np.all(kept_pts[pos] == pts, axis=1)
+        out = tuple(a[pos] for a in kept)
+        if not hit.all():
+            fresh = query(pts[~hit])
+            for o, f in zip(out, fresh):
+                o[~hit] = f
+        return out
 
     def extent(self, points: np.ndarray, ref: MapReference, window_m: float) -> _Extent:
         pts = np.ascontiguousarray(points, dtype=np.float64)
@@ -302,7 +340,7 @@ def assign_automatic(
     window_m: float = 2.0,
     extent_points: list[np.ndarray] | None = None,
     reference: MapReference | None = None,
-    extents: ExtentCache | None = None,
+    extents: ClusteringCache | None = None,
 ) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
@@ -317,11 +355,11 @@ def assign_automatic(
     ``extent_points`` (one per cluster, e.g. the clusters before filtering) set that part instead
     of the points scored, so a filter that drops a stretch of a curb is charged for the map it no
     longer covers.  ``reference``: ``MapReference(curbs, sample_m=sample_m)`` (any trajectory) when
-    the caller has it; ``extents``: an :class:`ExtentCache` shared with other evaluations of the
+    the caller has it; ``extents``: an :class:`ClusteringCache` shared with other evaluations of the
     same extents (the same numbers)."""
     ref = reference if reference is not None and reference.sample_m == sample_m else None
     ref = ref or MapReference(curbs, None, None, sample_m)
-    extents = extents if extents is not None else ExtentCache()
+    extents = extents if extents is not None else ClusteringCache()
     out = []
     for i, p in enumerate(cluster_points):
         if ref.tree is None or len(p) == 0:
@@ -408,10 +446,12 @@ def evaluate_points(
     pr_tolerances=None,
     nearest=None,
     reference: MapReference | None = None,
+    ground_nearest=None,
 ) -> dict:
     """Every point-set metric of the module docstring for one detection set; with
     ``pr_tolerances`` also ``pr_curve``: precision and recall at each of them; ``nearest``:
-    ``CurbIndex(curbs).query(detections)`` when the caller has it (the map's nearest-segment
+    ``CurbIndex(curbs).query(detections)`` and ``ground_nearest``: ``CurbIndex(curbs,
+    ground_plane=True).nearest(detections)`` when the caller has them (the map's nearest-segment
     queries are most of the evaluation's time); ``reference``: ``MapReference(curbs, trajectory,
     reference_m, sample_m)`` when the caller scores several detection sets against one map.
 
@@ -436,7 +476,7 @@ def evaluate_points(
     out.update(_precision_recall(d_det, d_gt, tolerances, pr_tolerances))
     out["completeness"] = float((w * (d_gt <= cover_m)).sum() / max(w.sum(), 1e-9))
     out["correctness"] = float(np.mean(d_det <= cover_m)) if len(d_det) else float("nan")
-    out.update(_position_errors(detections, ref.ground, d_det, assign_m))
+    out.update(_position_errors(detections, ref.ground, d_det, assign_m, ground_nearest))
     l2 = normalized_l2(detections, curbs, assign_m, nearest=nearest)
     out.update({k: v for k, v in l2.items() if k != "per_segment"})
     if ref.route_m is not None and len(samples):

@@ -26,7 +26,7 @@ from curbkit.algorithms.alignment import MapAlignment, map_alignment
 from curbkit.algorithms.clustering import path_bridge_m, principal_path
 from curbkit.algorithms.evaluation import (
     REFERENCE_M,
-    ExtentCache,
+    ClusteringCache,
     MapReference,
     assign_automatic,
     evaluate_points,
@@ -170,13 +170,15 @@ def evaluate_combination(
     curves: list[np.ndarray],
     truth: GroundTruth,
     extent_points: list[np.ndarray] | None = None,
-    extents: ExtentCache | None = None,
+    extents: ClusteringCache | None = None,
+    point_ids: list[np.ndarray] | None = None,
 ) -> dict:
     """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
     per curb (the detected points), ``curves`` (every polyline of the map they give), against
     ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for);
-    ``extents``: an :class:`~curbkit.algorithms.evaluation.ExtentCache` shared by the evaluations
-    of one clustering."""
+    ``extents``: an :class:`~curbkit.algorithms.evaluation.ClusteringCache` shared by the evaluations
+    of one clustering, ``point_ids`` an id per point of ``curb_points`` (their candidate rows) for
+    its per-point answers."""
     curbs, ref = truth.curbs, truth.reference()
     pts = np.concatenate(curb_points) if curb_points else np.zeros((0, 3))
     kept = [i for i, p in enumerate(curb_points) if len(p)]
@@ -188,8 +190,13 @@ def evaluate_combination(
         extents=extents,
     )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
-    nearest = ref.nearest(pts) if len(pts) and curbs else None  # shared by both metrics below
-    m = evaluate_points(pts, curbs, pr_tolerances=PR_TOLERANCES, nearest=nearest, reference=ref)
+    nearest = ground = None
+    if len(pts) and curbs:  # the map's answers per detection, shared by both metrics below
+        cache = extents if extents is not None else ClusteringCache()
+        ids = np.concatenate(point_ids) if point_ids is not None and curb_points else None
+        nearest = cache.nearest(ref, pts, ids)
+        ground = cache.nearest(ref, pts, ids, ground=True)
+    m = evaluate_points(pts, curbs, pr_tolerances=PR_TOLERANCES, nearest=nearest, reference=ref, ground_nearest=ground)
     l2 = normalized_l2(pts, curbs, nearest=nearest)
     m.update(
         {
@@ -282,21 +289,23 @@ def _cached(path: Path, key: str) -> dict | None:
 
 
 def _score(
-    combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth, extents: ExtentCache | None
+    combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth, extents: ClusteringCache | None
 ) -> dict:
     unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
     statuses: dict[str, int] = {}
     if combo.filter == "none":
         groups, curves = unfiltered, [[c] for c in curves_without_filter(clusters)]
+        ids = [clusters.points["candidate"][g] for g in clusters.groups()]
     else:
         f = FilteredCurbs.load(layout.filtered(combo))
         groups = [f.points_utm[g] for g in f.groups()]
+        ids = [f.points["candidate"][g] for g in f.groups()]
         curves = f.curves()
         st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
         statuses = {str(a): int(b) for a, b in zip(st, n)}
     curves = [c for pieces in within_range(curves, truth) for c in pieces]  # the exported map
     if truth.curbs:
-        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered, extents=extents)
+        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered, extents=extents, point_ids=ids)
     else:  # no HD map: the curbs are found, filtered and exported, not scored
         m = {
             "detections": int(sum(len(g) for g in groups)),
@@ -317,11 +326,11 @@ def run_evaluation(
     layout: RunLayout,
     truth: GroundTruth,
     clusters: Callable[[], CurbClusters] | None = None,
-    extents: ExtentCache | None = None,
+    extents: ClusteringCache | None = None,
 ) -> EvaluationRow:
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
     (``clusters``: a loader of the combination's clusters and ``extents`` an
-    :class:`~curbkit.algorithms.evaluation.ExtentCache`, both shared by the caller between the
+    :class:`~curbkit.algorithms.evaluation.ClusteringCache`, both shared by the caller between the
     evaluations of one clustering; a ``truth`` without curbs: the drive has no HD map, the row
     holds counts only)."""
     scored = layout.filtered(combo)
