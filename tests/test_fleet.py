@@ -20,6 +20,7 @@ from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
 from curbkit.cli import main
 from curbkit.config import ConfigError
 from curbkit.fleet import FleetConfig, drive_pipeline, fleet_layout, map_drive, run_fleet
+from curbkit.geometry.polyline import resample
 from curbkit.io.hdmap import read_curbs_geojson
 from curbkit.paths import city_dir, fleet_dir
 from curbkit.report.fleet import id_stability
@@ -90,8 +91,12 @@ def test_the_city_has_drives_an_old_map_and_true_changes(city, drives):
             d = np.linalg.norm(old_by_id[cid][:, :2] - t.points_utm[:, :2], axis=1)
             assert np.allclose(d, t.properties["offset_m"], atol=0.01)
             assert CITY.move_m[0] <= t.properties["offset_m"] <= CITY.move_m[1]
-        near = min(cKDTree(p[:, :2]).query(t.points_utm[:, :2])[0].min() for p in paths)
-        assert t.properties["observable"] == (near <= CITY.range_m)
+        # observable: half of its length within range of a path (sampled every 0.25 m, here every 0.05 m)
+        s = resample(t.points_utm, 0.05)[:, :2]
+        near = np.min([cKDTree(p[:, :2]).query(s)[0] for p in paths], axis=0) <= CITY.range_m
+        assert t.properties["observable_share"] == pytest.approx(near.mean(), abs=0.02)
+        if abs(near.mean() - CITY.observable_share) > 0.02:
+            assert t.properties["observable"] == (near.mean() >= CITY.observable_share)
 
 
 def test_the_fleet_maps_the_city_with_ids_support_and_changes(city, drives, fleet):

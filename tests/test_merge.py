@@ -263,6 +263,14 @@ def test_changes_moved_removed_added_and_unobserved():
     score = score_changes([CurbLine(k, c.points, c.properties()) for k, c in found.items()], truth)
     assert score["recall"] == 1.0 and score["precision"] == pytest.approx(3 / 4)  # the island is not in the truth
     assert score["true_unobservable"] == 1 and score["offset_error_m"] < 0.05
+    # a report of a third of an added curb is correct but does not find it; a move 0.3 m off the
+    # true offset is neither
+    reports = [
+        CurbLine("a", line(0, 10, 50.0), {"change": "added", "curb_id": "fc_1"}),
+        CurbLine("m", old["moved"], {"change": "moved", "old_id": "moved", "offset_m": 1.1}),
+    ]
+    score = score_changes(reports, truth[:3])
+    assert score["precision"] == 0.5 and score["recall"] == 0.0 and score["true_positives"] == 1
 
 
 def test_noise_on_both_sides_is_not_a_move():

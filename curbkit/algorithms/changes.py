@@ -205,27 +205,40 @@ def _same_place(a: np.ndarray, b: np.ndarray, near_m: float, step: float) -> boo
     return bool(np.mean(cKDTree(sb[:, :2]).query(sa[:, :2])[0] <= near_m) >= 0.5)
 
 
-def score_changes(found: list[CurbLine], truth: list[CurbLine], near_m: float = 1.0, step: float = 0.5) -> dict:
-    """Found changes (``changes.geojson``'s features) against the true ones (``changes_truth.geojson``):
-    a removed or moved curb is found when a change of its kind names its old id, an added curb when
-    an added change lies within ``near_m`` of half of it.  Recall counts the observable true changes;
-    ``offset_error_m`` is the mean error of the found moves' offsets."""
-    matched, hits, offset_err = set(), [], []
-    for t in truth:
+def score_changes(
+    found: list[CurbLine], truth: list[CurbLine], near_m: float = 1.0, step: float = 0.5, offset_tol_m: float = 0.2
+) -> dict:
+    """Found changes (``changes.geojson``'s features) against the true ones (``changes_truth.geojson``).
+
+    A reported change is correct (precision) when it is a true change of its kind: a removed or
+    moved one names the true change's old id (a move also within ``offset_tol_m`` of the true
+    offset), an added one lies within ``near_m`` of a truly added curb over half of its own length
+    (a new island seen from one side is a correct report).  A true change is found (recall, over
+    the observable ones) when a correct report of it exists, an added curb when a report covers
+    half of it.  ``offset_error_m``: the mean offset error of the moves found."""
+
+    def correct(f: CurbLine, t: CurbLine) -> bool:
         kind = t.properties["change"]
-        for i, f in enumerate(found):
-            if f.properties["change"] != kind or i in matched:
-                continue
-            if kind == "added":
-                ok = _same_place(t.points_utm, f.points_utm, near_m, step)
-            else:
-                ok = f.properties.get("old_id") == t.properties["curb_id"]
-            if ok:
-                matched.add(i)
-                hits.append(t)
-                if kind == "moved":
-                    offset_err.append(abs(f.properties["offset_m"] - t.properties["offset_m"]))
-                break
+        if f.properties["change"] != kind:
+            return False
+        if kind == "added":
+            return _same_place(f.points_utm, t.points_utm, near_m, step)
+        if f.properties.get("old_id") != t.properties["curb_id"]:
+            return False
+        return kind != "moved" or abs(f.properties["offset_m"] - t.properties["offset_m"]) <= offset_tol_m
+
+    def finds(f: CurbLine, t: CurbLine) -> bool:
+        if t.properties["change"] == "added":
+            return f.properties["change"] == "added" and _same_place(t.points_utm, f.points_utm, near_m, step)
+        return correct(f, t)
+
+    right = [i for i, f in enumerate(found) if any(correct(f, t) for t in truth)]
+    hits = [t for t in truth if any(finds(f, t) for f in found)]
+    offset_err = [
+        min(abs(f.properties["offset_m"] - t.properties["offset_m"]) for f in found if finds(f, t))
+        for t in hits
+        if t.properties["change"] == "moved"
+    ]
     observable = [t for t in truth if t.properties.get("observable", True)]
     found_observable = [t for t in hits if t.properties.get("observable", True)]
     per_kind = {
@@ -240,8 +253,8 @@ def score_changes(found: list[CurbLine], truth: list[CurbLine], near_m: float = 
         "true_observable": len(observable),
         "true_unobservable": len(truth) - len(observable),
         "reported": len(found),
-        "true_positives": len(hits),
-        "precision": len(matched) / len(found) if found else float("nan"),
+        "true_positives": len(right),
+        "precision": len(right) / len(found) if found else float("nan"),
         "recall": len(found_observable) / len(observable) if observable else float("nan"),
         "offset_error_m": float(np.mean(offset_err)) if offset_err else float("nan"),
         "per_kind": per_kind,

@@ -20,7 +20,8 @@ island), ``added`` curbs are not in it (a new island; a roadside curb built sinc
 ``removed`` curbs are in it but not in the world (an island of the old road layout, in the
 carriageway, away from every curb of today).  A change's feature has the properties ``change``
 (``added`` | ``removed`` | ``moved``), ``offset_m`` (moved curbs), ``curb_id`` and ``observable``:
-whether any drive passes within ``range_m`` of it (the association's range limit).  The geometry of
+whether a drive passes within ``range_m`` (the association's range limit) of at least
+``observable_share`` (half) of its length (:func:`observable`; the share is ``observable_share``).  The geometry of
 an added or moved curb is where it is now; of a removed curb, where the old map had it.
 """
 
@@ -38,7 +39,7 @@ from scipy.spatial import cKDTree
 from tqdm.auto import tqdm
 
 from curbkit.config import ConfigError, check_ranges, to_dict
-from curbkit.geometry.polyline import normals, polyline_length
+from curbkit.geometry.polyline import normals, polyline_length, resample
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine, utm_epsg, write_curbs_geojson
 from curbkit.sim.config import DriveConfig, PassConfig
@@ -64,10 +65,13 @@ class CityConfig:
     removed: int = 2  # curbs the old map has that are gone
     move_m: tuple[float, float] = (0.3, 2.0)  # how far a moved curb was
     styles: tuple[str, ...] = ("default",)  # the drives' looks, in turn
-    range_m: float = 12.0  # a change is observable when a drive passes this close
+    range_m: float = 12.0  # a change is observable when a drive passes this close ...
+    observable_share: float = 0.5  # ... to at least this share of its curb's length
 
     def __post_init__(self) -> None:
-        check_ranges(self, drives="> 0", scale=">= 1", drive_length_m=">= 0", range_m="> 0")
+        check_ranges(
+            self, drives="> 0", scale=">= 1", drive_length_m=">= 0", range_m="> 0", observable_share="in [0, 1]"
+        )
         check_ranges(self, moved=">= 0", added=">= 0", removed=">= 0")
         lo, hi = self.move_m
         if not 0 < lo <= hi:
@@ -86,8 +90,10 @@ class MapChange:
     points: np.ndarray  # (N, 3): the curb now (added, moved) or in the old map (removed)
     offset_m: float | None = None  # how far a moved curb was
 
-    def line(self, origin: np.ndarray, observable: bool) -> CurbLine:
+    def line(self, origin: np.ndarray, observable: bool, share: float | None = None) -> CurbLine:
         props = {"change": self.change, "curb_id": self.curb_id, "observable": bool(observable)}
+        if share is not None:
+            props["observable_share"] = round(float(share), 3)
         if self.offset_m is not None:
             props["offset_m"] = round(float(self.offset_m), 3)
         return CurbLine(f"{self.change}_{self.curb_id}", self.points + origin, props)
@@ -181,12 +187,19 @@ def age_map(world: World, city: CityConfig, rng: np.random.Generator) -> tuple[l
     return list(old.values()), changes
 
 
-def observable(points_xy: np.ndarray, trajectories_xy: list[np.ndarray], range_m: float) -> bool:
-    """Whether any drive passes within ``range_m`` of any point of a curb."""
-    return any(
-        len(t) and cKDTree(t[:, :2]).query(points_xy[:, :2], distance_upper_bound=range_m)[0].min() <= range_m
-        for t in trajectories_xy
-    )
+def observable(points_xy: np.ndarray, trajectories_xy: list[np.ndarray], range_m: float, step_m: float = 0.25) -> float:
+    """The share of a curb's length (its polyline ``points_xy`` sampled every ``step_m``) that lies
+    within ``range_m`` of some drive's trajectory: the part of it a drive could see.  A change counts
+    as observable when that share is at least ``CityConfig.observable_share`` (half): an added curb
+    is found when a reported one covers half of it, and of a curb a drive passes at the tip of one
+    corner nothing can be told (on the ci city of seed 0 an old island 11.1 m from one drive's path
+    at its nearest point, 0 of its cells hit by a lidar)."""
+    s = resample(np.asarray(points_xy, dtype=np.float64), step_m)[:, :2]
+    near = np.zeros(len(s), bool)
+    for t in trajectories_xy:
+        if len(t):
+            near |= cKDTree(t[:, :2]).query(s, distance_upper_bound=range_m)[0] <= range_m
+    return float(near.mean()) if len(s) else 0.0
 
 
 def generate_city(
@@ -210,8 +223,10 @@ def generate_city(
     epsg = utm_epsg(world_cfg.utm_zone)
     write_curbs_geojson(out / "hdmap_current.geojson", hdmap_lines(world.curbs, origin), epsg)
     write_curbs_geojson(out / "hdmap_old.geojson", hdmap_lines(old, origin), epsg)
-    seen = [observable(c.points, trajectories, city.range_m) for c in changes]
-    write_curbs_geojson(out / "changes_truth.geojson", [c.line(origin, s) for c, s in zip(changes, seen)], epsg)
+    share = [observable(c.points, trajectories, city.range_m) for c in changes]
+    seen = [x >= city.observable_share for x in share]
+    lines = [c.line(origin, s, x) for c, s, x in zip(changes, seen, share)]
+    write_curbs_geojson(out / "changes_truth.geojson", lines, epsg)
     manifest = {
         "generator": "curbkit built-in city",
         "preset": base.preset,
