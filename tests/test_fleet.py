@@ -77,13 +77,20 @@ def test_the_city_has_drives_an_old_map_and_true_changes(city, drives):
     old, _ = read_curbs_geojson(city / "hdmap_old.geojson")
     truth, _ = read_curbs_geojson(city / "changes_truth.geojson")
     kinds = [t.properties["change"] for t in truth]
-    assert kinds.count("moved") == CITY.moved and kinds.count("added") == CITY.added
-    assert 1 <= kinds.count("removed") <= CITY.removed
+    ways = [t for t in truth if t.properties["what"] == "driveway"]
+    assert kinds.count("moved") == CITY.moved and kinds.count("added") == CITY.added + len(ways)
+    assert 1 <= kinds.count("removed") <= CITY.removed and len(ways) == CITY.driveways
     now_ids, old_ids = {c.id for c in now}, {c.id for c in old}
     old_by_id = {c.id: c.points_utm for c in old}
+    now_props, old_props = {c.id: c.properties for c in now}, {c.id: c.properties for c in old}
     paths = _paths(drives)
     for t in truth:
         cid, kind = t.properties["curb_id"], t.properties["change"]
+        if t.properties["what"] == "driveway":  # lowered now, a full curb of the same line in the old map
+            assert kind == "added" and now_props[cid]["lowered"] and not old_props[cid]["lowered"]
+            assert np.allclose(old_by_id[cid][:, :2], t.points_utm[:, :2], rtol=0, atol=0.01)
+            assert old_props[cid]["height_m"] > now_props[cid]["height_m"] + 0.05
+            continue
         assert (cid in now_ids, cid in old_ids) == {"added": (True, False), "removed": (False, True)}.get(
             kind, (True, True)
         )

@@ -273,6 +273,43 @@ def test_changes_moved_removed_added_and_unobserved():
     assert score["precision"] == 0.5 and score["recall"] == 0.0 and score["true_positives"] == 1
 
 
+def test_a_driveway_cut_since_the_old_map_is_an_added_change():
+    """A stretch most of its drives measured lowered, on an old full roadside curb, is a new
+    driveway; so is a removed stretch of kerb whose kerb line goes on at both ends; a lowered piece
+    on an island, one on an old driveway and one shorter than ``driveway_min_m`` are not; nor is
+    a merged curb beyond the end of an old one it does not run beside (not a move)."""
+    old = {
+        "kerb": line(0, 40, 0.0),
+        "island": ring(20, -10),
+        "driveway": line(0, 10, -30.0),
+        "left": line(0, 20, 20.0),
+        "cut": line(20, 24, 20.0),
+        "right": line(24, 60, 20.0),
+        "short": line(0, 20, 40.0),
+    }
+    old_lines = [CurbLine(k, v, {"lowered": k == "driveway"}) for k, v in old.items()]
+    curves = [
+        DriveCurve("d0", line(0, 15, 0.02), 20.0),
+        DriveCurve("d0", line(15.5, 19.5, 0.02), 20.0, lowered=True),  # a new driveway, seen by two drives
+        DriveCurve("d1", line(15.5, 19.5, -0.02), 20.0, lowered=True),
+        DriveCurve("d0", line(20, 40, 0.02), 20.0),
+        DriveCurve("d1", ring(20, -10)[4:14], 20.0, lowered=True),  # an island's side seen lowered: no driveway
+        DriveCurve("d0", line(2, 8, -30.02), 20.0, lowered=True),  # the old driveway
+        # "left", "cut" and "right" mapped by no camera; the lidar saw their steps, and flat ground at "cut"
+        DriveCurve("d0", line(0, 9, 40.02), 20.0),
+        DriveCurve("d0", line(9.5, 11, 40.02), 20.0, lowered=True),  # 1.5 m: too short
+        DriveCurve("d0", line(20.5, 26, 40.02), 20.0),  # beyond the end of "short", in line with it
+    ]
+    merged, _ = assign_ids(merge_curves(curves), {}, 1)
+    looked = _coverage([line(20, 24, 20.0)], steps=[v for k, v in old.items() if k != "cut"])
+    found = detect_changes(old_lines, merged, looked)
+    ways = [c for c in found if c.what == "driveway"]
+    assert sorted(c.old_id for c in ways) == ["cut", "kerb"] and all(c.change == "added" for c in ways)
+    new = next(c for c in ways if c.old_id == "kerb")
+    assert new.support == 2 and 15.0 <= new.points[:, 0].min() - E0 and new.points[:, 0].max() - E0 <= 20.0
+    assert not [c for c in found if c.what != "driveway"]  # nothing moved, removed or added besides
+
+
 def test_noise_on_both_sides_is_not_a_move():
     old = {"a": line(0, 40, 0.0)}
     zigzag = line(0, 40, 0.0)

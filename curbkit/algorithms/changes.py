@@ -35,7 +35,8 @@ from scipy.spatial import cKDTree
 from curbkit.algorithms.coverage import CoverageGrid
 from curbkit.algorithms.merge import MergedCurb
 from curbkit.config import check_ranges
-from curbkit.geometry.polyline import normals, polyline_length, resample
+from curbkit.geometry.arrays import true_runs
+from curbkit.geometry.polyline import is_ring, normals, polyline_length, resample
 from curbkit.io.hdmap import CurbLine
 
 __all__ = ["ChangeConfig", "Change", "detect_changes", "score_changes", "CHANGE_KINDS"]
@@ -54,6 +55,9 @@ class ChangeConfig:
     flat_share: float = 0.7  # ... and most drives' lidars saw no step over this share of it
     agree_share: float = 0.7  # moved: this share of its samples moved the same way
     added_share: float = 0.7  # added: this share of a merged curb is far from every old one
+    move_ratio: float = 1.5  # moved: the median distance to the merged curbs at most this times the offset
+    driveway_min_m: float = 2.0  # a new driveway: a lowered stretch of a merged curb at least this long ...
+    driveway_near_m: float = 0.5  # ... this close (ground plane) to an old curb that is not lowered
 
     def __post_init__(self) -> None:
         check_ranges(
@@ -67,6 +71,9 @@ class ChangeConfig:
             flat_share="in (0, 1)",
             agree_share="in (0, 1)",
             added_share="in (0, 1)",
+            move_ratio=">= 1",
+            driveway_min_m=">= 0",
+            driveway_near_m="> 0",
         )
 
 
@@ -79,10 +86,12 @@ class Change:
     support: int
     distance_m: float
     offset_m: float | None = None
+    what: str = "curb"  # "driveway": an added lowered stretch where the old map has a full curb
 
     def properties(self) -> dict:
         props = {
             "change": self.change,
+            "what": self.what,
             "old_id": self.old_id,
             "curb_id": self.curb_id,
             "support": int(self.support),
@@ -122,7 +131,7 @@ def _old_curb(
 ) -> Change | None:
     line = curb.points_utm
     s = resample(line, cfg.sample_m)
-    closed = len(line) > 3 and np.allclose(line[0, :2], line[-1, :2])
+    closed = is_ring(line)
     looked = coverage.count_at(s)
     seen = looked > 0
     if seen.sum() * cfg.sample_m < cfg.min_length_m:
@@ -137,6 +146,8 @@ def _old_curb(
         return None
     offset, agree = _displacement(s[seen][~far], fine, closed)
     if offset <= cfg.same_m or agree < cfg.agree_share or (~far).sum() * cfg.sample_m < cfg.min_length_m:
+        return None
+    if np.median(d[~far]) > cfg.move_ratio * offset:  # the merged curb lies beyond its end, not beside it
         return None
     near = merged[int(np.bincount(owner[j[~far]]).argmax())]
     m = resample(near.points, cfg.sample_m)
@@ -154,13 +165,68 @@ def detect_changes(
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(samples)]) if samples else None
     fine = cKDTree(np.concatenate([resample(m.points, 0.05) for m in merged])[:, :2]) if merged else None
     changes = [c for curb in old if (c := _old_curb(curb, merged, tree, owner, fine, coverage, cfg))]
+    changes = _cut_kerbs(changes, old)
     old_tree = cKDTree(np.concatenate([resample(c.points_utm, cfg.sample_m) for c in old])[:, :2]) if old else None
     added = []
     for m, s in zip(merged, samples):
         d = old_tree.query(s[:, :2])[0] if old_tree is not None else np.full(len(s), np.inf)
         if (d > cfg.move_max_m).mean() >= cfg.added_share and polyline_length(s[:, :2]) >= cfg.min_length_m:
             added.append(Change("added", m.points, None, m.curb_id, m.support, float(np.median(np.minimum(d, 1e3)))))
-    return changes + _one_per_structure(added, cfg.move_max_m)
+    return changes + _one_per_structure(added, cfg.move_max_m) + _new_driveways(old, merged, cfg)
+
+
+def _cut_kerbs(changes: list[Change], old: list[CurbLine], touch_m: float = 0.1) -> list[Change]:
+    """A removed open curb whose kerb line goes on at both ends (each end within ``touch_m`` of an
+    end of another old open curb that is not removed) is a stretch of kerb lowered to the road, not
+    a kerb taken away: reported as an added driveway (``what`` = ``driveway``) on its line."""
+    gone = {c.old_id for c in changes if c.change == "removed"}
+    ends = [(c.id, e) for c in old if not is_ring(c.points_utm) and c.id not in gone for e in c.points_utm[[0, -1], :2]]
+    if not ends:
+        return changes
+    tree = cKDTree(np.array([e for _, e in ends]))
+    out = []
+    for c in changes:
+        if c.change == "removed" and not is_ring(c.points):
+            d = tree.query(c.points[[0, -1], :2])[0]
+            if (d <= touch_m).all():
+                c = replace(c, change="added", curb_id=None, what="driveway")
+        out.append(c)
+    return out
+
+
+def _new_driveways(old: list[CurbLine], merged: list[MergedCurb], cfg: ChangeConfig) -> list[Change]:
+    """Stretches of merged curbs that most of their drives measured lowered
+    (:meth:`~curbkit.algorithms.merge.MergedCurb.lowered_vertices`), at least ``driveway_min_m``
+    long, lying within ``driveway_near_m`` of an open old curb (a roadside one: driveways are not
+    cut into islands) the old map does not call lowered (and of no lowered one) over
+    ``added_share`` of them: a driveway cut since the old map.  An old map without ``lowered``
+    properties gives none.  (On the ci city of seed 0 one drive measured 2.7 m of an island
+    lowered.)"""
+    full = [c for c in old if c.properties.get("lowered") is False and not is_ring(c.points_utm)]
+    if not full:
+        return []
+    pts = [resample(c.points_utm, 0.25) for c in full]
+    full_tree, owner = (
+        cKDTree(np.concatenate(pts)[:, :2]),
+        np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)]),
+    )
+    low = [resample(c.points_utm, 0.25) for c in old if c.properties.get("lowered")]
+    low_tree = cKDTree(np.concatenate(low)[:, :2]) if low else None
+    out = []
+    for m in merged:
+        for run in true_runs(m.lowered_vertices()):
+            line = m.points[run]
+            if len(run) < 2 or polyline_length(line[:, :2]) < cfg.driveway_min_m:
+                continue
+            d, j = full_tree.query(line[:, :2])
+            on = d <= cfg.driveway_near_m
+            if low_tree is not None:
+                on &= low_tree.query(line[:, :2])[0] > cfg.driveway_near_m
+            if on.mean() >= cfg.added_share:
+                cut = full[int(np.bincount(owner[j[on]]).argmax())].id
+                support = int(m.vertex_lowered[run].max())
+                out.append(Change("added", line, cut, m.curb_id, support, float(np.median(d)), what="driveway"))
+    return out
 
 
 def _chained(lines: list[np.ndarray]) -> np.ndarray:

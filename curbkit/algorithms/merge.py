@@ -105,6 +105,7 @@ class DriveCurve:
     points: np.ndarray  # (N, 3)
     evidence: float  # support points per metre of the curve
     closed: bool = False
+    lowered: bool = False  # the drive measured a lowered curb (a driveway, a crossing)
 
 
 @dataclass
@@ -116,10 +117,23 @@ class MergedCurb:
     curb_id: str = ""
     parents: tuple[str, ...] = field(default_factory=tuple)
     vertex_support: np.ndarray | None = None  # (N,) drives with a curve within ``confirm_m`` of each vertex
+    vertex_lowered: np.ndarray | None = None  # (N,) ... of them with a lowered curve there
 
     @property
     def support(self) -> int:
         return len(self.drives)
+
+    def piece(self, sl: slice | np.ndarray) -> MergedCurb:
+        """The open curb of the vertices ``sl`` (a slice or indices), its per-vertex counts with it."""
+        vs = self.vertex_support[sl] if self.vertex_support is not None else None
+        vl = self.vertex_lowered[sl] if self.vertex_lowered is not None else None
+        return MergedCurb(self.points[sl], self.drives, False, self.evidence, vertex_support=vs, vertex_lowered=vl)
+
+    def lowered_vertices(self) -> np.ndarray:
+        """(N,) bool: the vertices most of the drives that confirm them saw lowered (a driveway)."""
+        if self.vertex_lowered is None or self.vertex_support is None:
+            return np.zeros(len(self.points), bool)
+        return 2 * self.vertex_lowered > self.vertex_support
 
 
 def _samples(lines: list[np.ndarray], step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -255,16 +269,25 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
         line = np.vstack([line, line[:1]])
     drives = tuple(sorted({m.drive for m in members}))
     evidence = float(sum(m.evidence for m in members))
-    return MergedCurb(line, drives, closed, evidence, vertex_support=_vertex_support(line, members, cfg))
+    support, lowered = _vertex_support(line, members, cfg)
+    return MergedCurb(line, drives, closed, evidence, vertex_support=support, vertex_lowered=lowered)
 
 
-def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfig) -> np.ndarray:
-    """Per vertex of the fused line, how many drives have a curve within ``confirm_m`` of it."""
+def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per vertex of the fused line, how many drives have a curve within ``confirm_m`` of it, and
+    how many of them a lowered one (a drive with both there counts by its nearer curve)."""
     near: dict[str, np.ndarray] = {}
+    low: dict[str, np.ndarray] = {}
     for m in members:
-        d = cKDTree(resample(m.points, cfg.sample_m / 5)[:, :2]).query(line[:, :2])[0] <= cfg.confirm_m
-        near[m.drive] = near.get(m.drive, np.zeros(len(line), bool)) | d
-    return np.sum(list(near.values()), axis=0).astype(np.int32)
+        d = cKDTree(resample(m.points, cfg.sample_m / 5)[:, :2]).query(line[:, :2])[0]
+        best = near.get(m.drive, np.full(len(line), np.inf))
+        nearer = d < best
+        low[m.drive] = np.where(nearer, m.lowered, low.get(m.drive, np.zeros(len(line), bool)))
+        near[m.drive] = np.minimum(best, d)
+    within = {k: v <= cfg.confirm_m for k, v in near.items()}
+    support = np.sum(list(within.values()), axis=0).astype(np.int32)
+    lowered = np.sum([within[k] & low[k] for k in within], axis=0).astype(np.int32)
+    return support, lowered
 
 
 def confirmed(
@@ -293,7 +316,7 @@ def confirmed(
         for run in true_runs(keep):
             shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
             if polyline_length(m.points[run, :2]) >= shortest:
-                out.append(MergedCurb(m.points[run], m.drives, False, m.evidence, vertex_support=m.vertex_support[run]))
+                out.append(m.piece(run))
     return out
 
 
@@ -309,7 +332,8 @@ def _without_kinks(c: DriveCurve, cfg: MergeConfig) -> DriveCurve:
     """A drive's open curve without the kinks at its ends (:func:`~curbkit.geometry.polyline.trim_kinks`)."""
     if c.closed or cfg.kink_deg <= 0:
         return c
-    return DriveCurve(c.drive, trim_kinks(c.points, end_m=cfg.kink_end_m, max_turn_deg=cfg.kink_deg), c.evidence, False)
+    trimmed = trim_kinks(c.points, end_m=cfg.kink_end_m, max_turn_deg=cfg.kink_deg)
+    return DriveCurve(c.drive, trimmed, c.evidence, False, c.lowered)
 
 
 def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) -> list[DriveCurve]:
@@ -324,7 +348,7 @@ def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) ->
         far = tree.query(pts[:, :2], distance_upper_bound=2 * cfg.match_m)[0] > 2 * cfg.match_m
         for run in true_runs(far):
             if len(run) > 1 and polyline_length(pts[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
-                out.append(DriveCurve(m.drive, pts[run], m.evidence, False))
+                out.append(DriveCurve(m.drive, pts[run], m.evidence, False, m.lowered))
     return out
 
 
@@ -406,8 +430,7 @@ def _keep_pieces(merged: list[MergedCurb], previous: list[np.ndarray], cfg: Merg
         cuts = np.flatnonzero(np.diff(label)) + 1
         for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(label)]):
             b = min(b + 1, len(label))  # the pieces share their cut vertex: they touch end to end
-            vs = m.vertex_support[a:b] if m.vertex_support is not None else None
-            out.append(MergedCurb(m.points[a:b], m.drives, False, m.evidence, vertex_support=vs))
+            out.append(m.piece(slice(a, b)))
     return out
 
 

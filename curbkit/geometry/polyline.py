@@ -35,6 +35,7 @@ __all__ = [
     "remove_loops",
     "distinct_vertices",
     "clip_to_corridor",
+    "is_ring",
     "trim_hooks",
     "trim_kinks",
     "shortest_path",
@@ -131,6 +132,14 @@ def distinct_vertices(line: np.ndarray, closed: bool = False) -> np.ndarray:
     return line
 
 
+def is_ring(line: np.ndarray, tol_m: float = 1e-6) -> bool:
+    """Whether a polyline closes on itself: more than three vertices, the last within ``tol_m`` of
+    the first in the ground plane (an absolute tolerance: ``np.allclose``'s relative one is metres
+    at UTM coordinates, and made every curve with ends 6 m apart a ring)."""
+    line = np.asarray(line)
+    return len(line) > 3 and bool(np.all(np.abs(line[-1, :2] - line[0, :2]) <= tol_m))
+
+
 def clip_to_corridor(
     lines: list[np.ndarray], path: np.ndarray, radius: float, step: float = 0.1
 ) -> list[list[np.ndarray]]:
@@ -150,7 +159,7 @@ def clip_to_corridor(
         dense = resample(line, step)
         inside = tree.query(dense[:, :2])[0] <= radius
         runs = true_runs(inside)
-        ring = np.allclose(line[0], line[-1])
+        ring = is_ring(line)
         if ring and len(runs) > 1 and inside[0] and inside[-1]:  # the run across the seam
             runs = [np.concatenate([runs[-1], runs[0][1:]]), *runs[1:-1]]
         out.append([dense[r] for r in runs if len(r) >= 2])

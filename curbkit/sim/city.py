@@ -16,7 +16,9 @@ the middle of the route are driven by many drives, those near its ends by few.  
 
 The old map ages the current one (:func:`age_map`): ``moved`` curbs sit 0.3-2 m off where they
 are now (a roadside curb shifted along its normal, an island shifted whole: a rebuilt corner or
-island), ``added`` curbs are not in it (a new island; a roadside curb built since), and
+island), ``added`` curbs are not in it (a new island; a roadside curb built since) or are full curbs in it
+where a driveway has been cut since (``what`` = ``driveway``: the world's lowered curb, a full one in
+the old map), and
 ``removed`` curbs are in it but not in the world (an island of the old road layout, in the
 carriageway, away from every curb of today).  A change's feature has the properties ``change``
 (``added`` | ``removed`` | ``moved``), ``offset_m`` (moved curbs), ``curb_id`` and ``observable``:
@@ -63,6 +65,7 @@ class CityConfig:
     moved: int = 3  # curbs the old map has elsewhere
     added: int = 2  # curbs the old map does not have
     removed: int = 2  # curbs the old map has that are gone
+    driveways: int = 1  # driveways cut since: the old map has a full curb where the world has a lowered one
     move_m: tuple[float, float] = (0.3, 2.0)  # how far a moved curb was
     styles: tuple[str, ...] = ("default",)  # the drives' looks, in turn
     range_m: float = 12.0  # a change is observable when a drive passes this close ...
@@ -72,7 +75,7 @@ class CityConfig:
         check_ranges(
             self, drives="> 0", scale=">= 1", drive_length_m=">= 0", range_m="> 0", observable_share="in [0, 1]"
         )
-        check_ranges(self, moved=">= 0", added=">= 0", removed=">= 0")
+        check_ranges(self, moved=">= 0", added=">= 0", removed=">= 0", driveways=">= 0")
         lo, hi = self.move_m
         if not 0 < lo <= hi:
             raise ConfigError(f"field 'city.move_m': expected 0 < low <= high, got {self.move_m}")
@@ -89,9 +92,10 @@ class MapChange:
     curb_id: str
     points: np.ndarray  # (N, 3): the curb now (added, moved) or in the old map (removed)
     offset_m: float | None = None  # how far a moved curb was
+    what: str = "curb"  # "driveway": a lowered curb where the old map has a full one (an added change)
 
     def line(self, origin: np.ndarray, observable: bool, share: float | None = None) -> CurbLine:
-        props = {"change": self.change, "curb_id": self.curb_id, "observable": bool(observable)}
+        props = {"change": self.change, "what": self.what, "curb_id": self.curb_id, "observable": bool(observable)}
         if share is not None:
             props["observable_share"] = round(float(share), 3)
         if self.offset_m is not None:
@@ -184,7 +188,34 @@ def age_map(world: World, city: CityConfig, rng: np.random.Generator) -> tuple[l
         cid = f"old_island_{k}"
         old[cid] = CurbSegment(cid, ring, 0.12, False, "island", True)
         changes.append(MapChange("removed", cid, ring))
+    changes += _new_driveways(curbs, old, city.driveways, rng)
     return list(old.values()), changes
+
+
+def _new_driveways(curbs: list[CurbSegment], old: dict, n: int, rng: np.random.Generator) -> list[MapChange]:
+    """``n`` of the world's driveways (open lowered roadside curbs that neither the other changes
+    nor their neighbours' touch: each change on its own) made full curbs in the ``old`` map (in
+    place): raised to the height of the nearest full roadside curb, as the kerb ran before it was cut."""
+    full = [c for c in curbs if c.kind == "roadside" and not c.lowered and not c.closed]
+    changed = [c for c in curbs if old.get(c.id) is not c]
+    ends = np.concatenate([c.points[[0, -1], :2] for c in changed]) if changed else np.zeros((0, 2))
+
+    def apart(c: CurbSegment) -> bool:
+        return not len(ends) or bool(np.min(np.linalg.norm(ends[:, None] - c.points[None, [0, -1], :2], axis=-1)) > 0.1)
+
+    ways = [c for c in curbs if c.kind == "roadside" and c.lowered and not c.closed and old.get(c.id) is c and apart(c)]
+    if not full or not ways:
+        return []
+    rng.shuffle(ways)
+    tree = cKDTree(np.concatenate([c.points[:, :2] for c in full]))
+    owner = np.concatenate([np.full(len(c.points), i) for i, c in enumerate(full)])
+    out = []
+    for c in ways[:n]:
+        height = full[int(owner[tree.query(c.points[len(c.points) // 2, :2])[1]])].height
+        raised = c.points + [0.0, 0.0, height - c.height]
+        old[c.id] = dataclasses.replace(c, points=raised, height=height, lowered=False)
+        out.append(MapChange("added", c.id, c.points, what="driveway"))
+    return out
 
 
 def observable(points_xy: np.ndarray, trajectories_xy: list[np.ndarray], range_m: float, step_m: float = 0.25) -> float:

@@ -8,7 +8,8 @@ and its path), never the candidate points, and writes into ``out_dir``:
 * ``curbs.geojson`` (UTM, like a run's ``curbs_utm.geojson``): one feature per physical curb with
   ``curb_id``, ``support`` (drives that saw it), ``confidence`` (the share of the drives whose
   lidars looked at it that saw it; the median along the curb), ``drives``, ``parents`` (the
-  previous version's curbs it was split from or fused from), ``length_m`` and ``closed``;
+  previous version's curbs it was split from or fused from), ``length_m``, ``closed`` and ``lowered``
+  (most of it measured lowered by most of the drives that saw it);
 * ``curb_ids.json``: the next free id number and one entry per version (drives, ids kept, new,
   retired), so a re-run with more drives keeps the ids of the curbs already mapped
   (:func:`curbkit.algorithms.merge.assign_ids` against the previous ``curbs.geojson``);
@@ -71,7 +72,8 @@ def _drive_curves(d: DriveOutputs) -> tuple[list[DriveCurve], int | None]:
     for c in lines:
         length = max(float(c.properties.get("length_m") or c.length), 1e-3)
         evidence = float(c.properties.get("support_points", 1)) / length
-        out.append(DriveCurve(d.name, c.points_utm, evidence, bool(c.properties.get("closed", False))))
+        closed, lowered = bool(c.properties.get("closed", False)), bool(c.properties.get("lowered", False))
+        out.append(DriveCurve(d.name, c.points_utm, evidence, closed, lowered))
     return out, epsg
 
 
@@ -89,6 +91,7 @@ def _line(m: MergedCurb, grid: CoverageGrid) -> CurbLine:
         "parents": list(m.parents),
         "length_m": round(polyline_length(m.points[:, :2]), 2),
         "closed": m.closed,
+        "lowered": bool(m.lowered_vertices().mean() > 0.5),  # most of it measured lowered by most of its drives
     }
     return CurbLine(m.curb_id, rounded_simple(m.points, UTM_DECIMALS, HEIGHT_DECIMALS, m.closed), props)
 
