@@ -9,7 +9,8 @@ its own):
 
 1. generates the city when missing (``data/cities/<preset>-seed<seed>``) and runs the fleet job
    over all its drives with the old map into ``outputs/benchmarks/fleet-accuracy/<city>/`` (each
-   drive's stages are cached there, so a re-run only merges again);
+   drive's stages are cached there, so a re-run only merges again; the map is merged as a first
+   version, without the ids of an earlier run);
 2. scores the merged map and every drive alone against the city as it is now
    (:func:`curbkit.report.fleet.evaluate_fleet`: precision@0.2 of the curves, completeness near
    each map's own path) and the changes against the true ones;
@@ -70,6 +71,8 @@ def city_row(preset: str, seed: int, drives: int, cfg: FleetConfig) -> dict:
     names = sorted(d.name for d in (city / "drives").iterdir())
     out = outputs_dir() / "benchmarks" / "fleet-accuracy" / city.name
     old = city / "hdmap_old.geojson"
+    for f in ("curbs.geojson", "curb_ids.json", "changes.geojson"):  # the map's first version, as a new fleet's
+        (out / f).unlink(missing_ok=True)
     run_fleet([city / "drives" / n for n in names], out, cfg, old_map=old, progress=True)
     ev = evaluate_fleet(out, city / "hdmap_current.geojson", city / "changes_truth.geojson", drives=names)
     best_p = max(r["precision@0.2"] for r in ev["drives"].values())

@@ -349,3 +349,5 @@ def test_height_above_ground_drops_a_parked_cars_body_and_keeps_the_curb():
     assert h[5] > 0.8 and h[6] < 0.5  # the door above half a metre goes, the sill stays
     assert np.isnan(h[7])  # no return around: unknown, kept by the gate
     assert len(height_above_ground(cloud, q[:0])) == 0 and np.isnan(height_above_ground(cloud[:0], q)).all()
+    with_nan = height_above_ground(cloud, np.vstack([q, [[np.nan, 3.0, 0.0]]]))  # a query with no position
+    assert np.array_equal(with_nan[:-1], h, equal_nan=True) and np.isnan(with_nan[-1])

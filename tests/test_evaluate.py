@@ -155,3 +155,11 @@ def test_a_shared_map_reference_gives_the_same_scores():
             np.array_equal(a, b) for a, b in zip(cache.nearest(ref, pts[5:9], ids[5:9]), ref.index.query(pts[5:9]))
         )
     assert ref._lines  # the kerb lines were built once and reused
+    # a cache outliving a map reference: another map's reference (Python may give it the freed
+    # one's id) gets its own answers
+    cache, pts = ClusteringCache(), np.concatenate(clusters)
+    for shift in (0.0, 0.5, 1.0, 1.5):
+        other = MapReference([CurbLine(c.id, c.points_utm + [0.0, shift, 0.0]) for c in curbs], traj, 8.0)
+        got = cache.nearest(other, pts, np.arange(len(pts)))
+        assert all(np.array_equal(a, b) for a, b in zip(got, other.index.query(pts)))
+        del other

@@ -271,6 +271,7 @@ def test_changes_moved_removed_added_and_unobserved():
     ]
     score = score_changes(reports, truth[:3])
     assert score["precision"] == 0.5 and score["recall"] == 0.0 and score["true_positives"] == 1
+    assert score["offset_error_m"] == pytest.approx(0.3)  # the move named, off by 0.3 m
 
 
 def test_a_driveway_cut_since_the_old_map_is_an_added_change():

@@ -45,3 +45,5 @@ def test_view_thin_keeps_the_first_point_of_every_occupied_cell():
     assert np.array_equal(keep, np.sort(first)) and np.all(np.diff(keep) > 0)
     assert len({tuple(k) for k in keys[keep]}) == len(keep) == len({tuple(k) for k in keys})
     assert np.array_equal(view_thin(pts[:1], 0.08), [0]) and len(view_thin(pts[:0], 0.08)) == 0
+    flat = np.floor((pts[:, :2] - pts[:, :2].min(0)) / 0.08).astype(np.int64)  # any number of columns
+    assert np.array_equal(view_thin(pts[:, :2], 0.08), np.sort(np.unique(flat, axis=0, return_index=True)[1]))

@@ -364,8 +364,9 @@ def _height_kernel(pts, q, cell_m):  # pragma: no cover - compiled
     out = np.full(m, np.nan)
     lqx, lqy, hqx, hqy = np.inf, np.inf, -np.inf, -np.inf
     for k in range(m):
-        lqx, lqy = min(lqx, q[k, 0]), min(lqy, q[k, 1])
-        hqx, hqy = max(hqx, q[k, 0]), max(hqy, q[k, 1])
+        if np.isfinite(q[k, 0]) and np.isfinite(q[k, 1]):  # a query with no position has no ground (NaN)
+            lqx, lqy = min(lqx, q[k, 0]), min(lqy, q[k, 1])
+            hqx, hqy = max(hqx, q[k, 0]), max(hqy, q[k, 1])
     lqx, lqy, hqx, hqy = lqx - 2 * cell_m, lqy - 2 * cell_m, hqx + 2 * cell_m, hqy + 2 * cell_m
     keep = np.empty(n, np.bool_)
     lox, loy, kept = np.inf, np.inf, 0
@@ -392,7 +393,7 @@ def _height_kernel(pts, q, cell_m):  # pragma: no cover - compiled
             floor[ix[i], iy[i]] = pts[i, 2]
     for k in range(m):
         a, b = np.floor((q[k, 0] - lox) / cell_m), np.floor((q[k, 1] - loy) / cell_m)
-        if a < 0 or b < 0 or a >= nx or b >= ny:
+        if not (a >= 0 and b >= 0 and a < nx and b < ny):  # outside the grid, or NaN
             continue
         a, b = int(a), int(b)
         ground = np.inf

@@ -172,7 +172,9 @@ def detect_changes(
         d = old_tree.query(s[:, :2])[0] if old_tree is not None else np.full(len(s), np.inf)
         if (d > cfg.move_max_m).mean() >= cfg.added_share and polyline_length(s[:, :2]) >= cfg.min_length_m:
             added.append(Change("added", m.points, None, m.curb_id, m.support, float(np.median(np.minimum(d, 1e3)))))
-    return changes + _one_per_structure(added, cfg.move_max_m) + _new_driveways(old, merged, cfg)
+    cut = {c.old_id for c in changes if c.what == "driveway"}  # a removed stretch of kerb: reported once
+    ways = [c for c in _new_driveways(old, merged, cfg) if c.old_id not in cut]
+    return changes + _one_per_structure(added, cfg.move_max_m) + ways
 
 
 def _cut_kerbs(changes: list[Change], old: list[CurbLine], touch_m: float = 0.1) -> list[Change]:
@@ -281,7 +283,8 @@ def score_changes(
     offset), an added one lies within ``near_m`` of a truly added curb over half of its own length
     (a new island seen from one side is a correct report).  A true change is found (recall, over
     the observable ones) when a correct report of it exists, an added curb when a report covers
-    half of it.  ``offset_error_m``: the mean offset error of the moves found."""
+    half of it.  ``offset_error_m``: the mean offset error of the moves reported with the true
+    old id (within the tolerance or not)."""
 
     def correct(f: CurbLine, t: CurbLine) -> bool:
         kind = t.properties["change"]
@@ -300,10 +303,18 @@ def score_changes(
 
     right = [i for i, f in enumerate(found) if any(correct(f, t) for t in truth)]
     hits = [t for t in truth if any(finds(f, t) for f in found)]
-    offset_err = [
-        min(abs(f.properties["offset_m"] - t.properties["offset_m"]) for f in found if finds(f, t))
-        for t in hits
+    named = [  # the moved reports naming a true move's old id, whatever their offset
+        [
+            f
+            for f in found
+            if f.properties["change"] == "moved" and f.properties.get("old_id") == t.properties["curb_id"]
+        ]
+        for t in truth
         if t.properties["change"] == "moved"
+    ]
+    moves = [t for t in truth if t.properties["change"] == "moved"]
+    offset_err = [
+        min(abs(f.properties["offset_m"] - t.properties["offset_m"]) for f in fs) for t, fs in zip(moves, named) if fs
     ]
     observable = [t for t in truth if t.properties.get("observable", True)]
     found_observable = [t for t in hits if t.properties.get("observable", True)]

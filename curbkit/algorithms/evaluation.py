@@ -280,9 +280,12 @@ class ClusteringCache:
         if key not in self._answers:
             order = np.argsort(ids, kind="stable")
             answers = query(pts)
-            self._answers[key] = (ids[order], pts[order], tuple(a[order] for a in answers))
+            self._answers[key] = (ref, ids[order], pts[order], tuple(a[order] for a in answers))
             return answers
-        kept_ids, kept_pts, kept = self._answers[key]
+        owner, kept_ids, kept_pts, kept = self._answers[key]
+        if owner is not ref:  # another map reference that got the id of a freed one: start again
+            del self._answers[key]
+            return self.nearest(ref, pts, ids, ground)
         pos = np.minimum(np.searchsorted(kept_ids, ids), len(kept_ids) - 1)
         hit = (kept_ids[pos] == ids) & np.all(kept_pts[pos] == pts, axis=1)
         out = tuple(a[pos] for a in kept)
