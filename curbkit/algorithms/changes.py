@@ -273,6 +273,25 @@ def _same_place(a: np.ndarray, b: np.ndarray, near_m: float, step: float) -> boo
     return bool(np.mean(cKDTree(sb[:, :2]).query(sa[:, :2])[0] <= near_m) >= 0.5)
 
 
+def _correct(f: CurbLine, t: CurbLine, near_m: float, step: float, offset_tol_m: float) -> bool:
+    """Report ``f`` is true change ``t`` (:func:`score_changes`)."""
+    kind = t.properties["change"]
+    if f.properties["change"] != kind:
+        return False
+    if kind == "added":
+        return _same_place(f.points_utm, t.points_utm, near_m, step)
+    if f.properties.get("old_id") != t.properties["curb_id"]:
+        return False
+    return kind != "moved" or abs(f.properties["offset_m"] - t.properties["offset_m"]) <= offset_tol_m
+
+
+def _finds(f: CurbLine, t: CurbLine, near_m: float, step: float, offset_tol_m: float) -> bool:
+    """Report ``f`` finds true change ``t``: is it, and for an added curb covers half of it."""
+    if t.properties["change"] == "added":
+        return f.properties["change"] == "added" and _same_place(t.points_utm, f.points_utm, near_m, step)
+    return _correct(f, t, near_m, step, offset_tol_m)
+
+
 def score_changes(
     found: list[CurbLine], truth: list[CurbLine], near_m: float = 1.0, step: float = 0.5, offset_tol_m: float = 0.2
 ) -> dict:
@@ -286,23 +305,8 @@ def score_changes(
     half of it.  ``offset_error_m``: the mean offset error of the moves reported with the true
     old id (within the tolerance or not)."""
 
-    def correct(f: CurbLine, t: CurbLine) -> bool:
-        kind = t.properties["change"]
-        if f.properties["change"] != kind:
-            return False
-        if kind == "added":
-            return _same_place(f.points_utm, t.points_utm, near_m, step)
-        if f.properties.get("old_id") != t.properties["curb_id"]:
-            return False
-        return kind != "moved" or abs(f.properties["offset_m"] - t.properties["offset_m"]) <= offset_tol_m
-
-    def finds(f: CurbLine, t: CurbLine) -> bool:
-        if t.properties["change"] == "added":
-            return f.properties["change"] == "added" and _same_place(t.points_utm, f.points_utm, near_m, step)
-        return correct(f, t)
-
-    right = [i for i, f in enumerate(found) if any(correct(f, t) for t in truth)]
-    hits = [t for t in truth if any(finds(f, t) for f in found)]
+    right = [i for i, f in enumerate(found) if any(_correct(f, t, near_m, step, offset_tol_m) for t in truth)]
+    hits = [t for t in truth if any(_finds(f, t, near_m, step, offset_tol_m) for f in found)]
     named = [  # the moved reports naming a true move's old id, whatever their offset
         [
             f
