@@ -212,7 +212,7 @@ def _branch(
         )
     noise = (read_meta(curbs_path) or {}).get("noise")
     clusters = functools.cache(lambda: CurbClusters.load(curbs_path))  # loaded once, by the first evaluation that runs
-    extents = ClusteringCache()  # the unfiltered clusters' side of the automatic association, for all three evaluations
+    shared = ClusteringCache()  # what the branch's three evaluations share (the unfiltered clusters' side)
     rows = []
     for filt in config.filters:
         combo = Combination(sem, method, filt)
@@ -220,7 +220,7 @@ def _branch(
             if filt != "none":
                 run_filter(replace(config.filter, method=filt), curbs_path, layout.filter_dir(combo), progress=False)
         with clock(f"evaluate-{combo.slug}"):
-            rows.append(run_evaluation(combo, layout, truth, clusters=clusters, extents=extents).to_json())
+            rows.append(run_evaluation(combo, layout, truth, clusters=clusters, cache=shared).to_json())
     return {"sem": sem, "method": method, "rows": rows, "seconds": clock.seconds, "noise_points": noise}
 
 

@@ -136,8 +136,8 @@ def test_a_shared_map_reference_gives_the_same_scores():
         cache = ClusteringCache()
         for points in (clusters, [c[::3] for c in clusters], [c[5:] for c in clusters]):
             alone = assign_automatic(points, curbs, extent_points=clusters, reference=ref)
-            assert assign_automatic(points, curbs, extent_points=clusters, reference=ref, extents=cache) == alone
-        assert assign_automatic(ext, curbs, reference=ref, extents=cache) == assign_automatic(ext, curbs)
+            assert assign_automatic(points, curbs, extent_points=clusters, reference=ref, cache=cache) == alone
+        assert assign_automatic(ext, curbs, reference=ref, cache=cache) == assign_automatic(ext, curbs)
         assert len(cache._extents) == 2 * len(clusters)  # each cluster's extent, and each of ext's, built once
         # the map's answers per detection: a subset (a filter's inliers) read from the first call's,
         # a point with a kept id but other coordinates, and a new id, computed

@@ -182,10 +182,10 @@ def _cut_kerbs(changes: list[Change], old: list[CurbLine], touch_m: float = 0.1)
     end of another old open curb that is not removed) is a stretch of kerb lowered to the road, not
     a kerb taken away: reported as an added driveway (``what`` = ``driveway``) on its line."""
     gone = {c.old_id for c in changes if c.change == "removed"}
-    ends = [(c.id, e) for c in old if not is_ring(c.points_utm) and c.id not in gone for e in c.points_utm[[0, -1], :2]]
+    ends = [c.points_utm[[0, -1], :2] for c in old if not is_ring(c.points_utm) and c.id not in gone]
     if not ends:
         return changes
-    tree = cKDTree(np.array([e for _, e in ends]))
+    tree = cKDTree(np.concatenate(ends))
     out = []
     for c in changes:
         if c.change == "removed" and not is_ring(c.points):
@@ -208,10 +208,8 @@ def _new_driveways(old: list[CurbLine], merged: list[MergedCurb], cfg: ChangeCon
     if not full:
         return []
     pts = [resample(c.points_utm, 0.25) for c in full]
-    full_tree, owner = (
-        cKDTree(np.concatenate(pts)[:, :2]),
-        np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)]),
-    )
+    full_tree = cKDTree(np.concatenate(pts)[:, :2])
+    owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts)])
     low = [resample(c.points_utm, 0.25) for c in old if c.properties.get("lowered")]
     low_tree = cKDTree(np.concatenate(low)[:, :2]) if low else None
     out = []
@@ -304,22 +302,17 @@ def score_changes(
     the observable ones) when a correct report of it exists, an added curb when a report covers
     half of it.  ``offset_error_m``: the mean offset error of the moves reported with the true
     old id (within the tolerance or not)."""
-
     right = [i for i, f in enumerate(found) if any(_correct(f, t, near_m, step, offset_tol_m) for t in truth)]
     hits = [t for t in truth if any(_finds(f, t, near_m, step, offset_tol_m) for f in found)]
-    named = [  # the moved reports naming a true move's old id, whatever their offset
-        [
+    offset_err = []  # per true move, the best of the moved reports naming its old id, whatever their offset
+    for t in (t for t in truth if t.properties["change"] == "moved"):
+        named = [
             f
             for f in found
             if f.properties["change"] == "moved" and f.properties.get("old_id") == t.properties["curb_id"]
         ]
-        for t in truth
-        if t.properties["change"] == "moved"
-    ]
-    moves = [t for t in truth if t.properties["change"] == "moved"]
-    offset_err = [
-        min(abs(f.properties["offset_m"] - t.properties["offset_m"]) for f in fs) for t, fs in zip(moves, named) if fs
-    ]
+        if named:
+            offset_err.append(min(abs(f.properties["offset_m"] - t.properties["offset_m"]) for f in named))
     observable = [t for t in truth if t.properties.get("observable", True)]
     found_observable = [t for t in hits if t.properties.get("observable", True)]
     per_kind = {

@@ -343,7 +343,7 @@ def assign_automatic(
     window_m: float = 2.0,
     extent_points: list[np.ndarray] | None = None,
     reference: MapReference | None = None,
-    extents: ClusteringCache | None = None,
+    cache: ClusteringCache | None = None,
 ) -> list[tuple[int, float]]:
     """The automatic segment-wise association: each cluster to the ground-truth kerb line (see
     the module docstring) that minimises its Chamfer distance (those with a sample within
@@ -358,11 +358,11 @@ def assign_automatic(
     ``extent_points`` (one per cluster, e.g. the clusters before filtering) set that part instead
     of the points scored, so a filter that drops a stretch of a curb is charged for the map it no
     longer covers.  ``reference``: ``MapReference(curbs, sample_m=sample_m)`` (any trajectory) when
-    the caller has it; ``extents``: an :class:`ClusteringCache` shared with other evaluations of the
+    the caller has it; ``cache``: a :class:`ClusteringCache` shared with other evaluations of the
     same extents (the same numbers)."""
     ref = reference if reference is not None and reference.sample_m == sample_m else None
     ref = ref or MapReference(curbs, None, None, sample_m)
-    extents = extents if extents is not None else ClusteringCache()
+    cache = cache if cache is not None else ClusteringCache()
     out = []
     for i, p in enumerate(cluster_points):
         if ref.tree is None or len(p) == 0:
@@ -370,12 +370,16 @@ def assign_automatic(
             continue
         p = np.asarray(p, dtype=np.float64)
         ext = p if extent_points is None else np.asarray(extent_points[i], dtype=np.float64).reshape(-1, 3)
-        extent = extents.extent(ext, ref, window_m)
+        extent = cache.extent(ext, ref, window_m)
         near = ref.tree.query_ball_point(p[:: max(1, len(p) // 200)], near_m)
         hits = [np.asarray(x, int) for x in near]
         cand = np.unique(ref.kerb_line_of[np.concatenate(hits)]) if hits else np.zeros(0, int)
         best = (-1, float("inf"))
-        own = extent.tree if ext is p or np.array_equal(ext, p) else functools.cache(lambda p=p: _centred_tree(p))
+        own = (
+            (lambda t=extent.tree: t)
+            if ext is p or np.array_equal(ext, p)
+            else functools.cache(lambda p=p: _centred_tree(p))
+        )
         for g in cand:
             cd = _line_chamfer(p, extent.part(int(g)), own, window_m)
             if cd < best[1]:
@@ -388,8 +392,8 @@ def assign_automatic(
 
 def _line_chamfer(p: np.ndarray, part: tuple, own, window_m: float) -> float:
     """Equation 4 between a cluster's points ``p`` and the part of one kerb line that the cluster
-    stands for (``part``: :meth:`_Extent.part`); ``own``: the :func:`_centred_tree` of ``p`` (or a
-    function giving it); inf when no part of the line is within ``window_m`` of the extent."""
+    stands for (``part``: :meth:`_Extent.part`); ``own``: a function giving the :func:`_centred_tree`
+    of ``p`` (built when first needed); inf when no part of the line is within ``window_m`` of the extent."""
     (_, t_tree, _, _, _), within, d_ext = part
     if within is None:
         return float("inf")
@@ -397,7 +401,7 @@ def _line_chamfer(p: np.ndarray, part: tuple, own, window_m: float) -> float:
     if not local.any():
         return float("inf")
     d_p = t_tree.query(p)[0]
-    d_t = _query(own if isinstance(own, tuple) else own(), within)
+    d_t = _query(own(), within)
     return float(np.mean(d_p**2) + np.mean(d_t[local] ** 2))
 
 

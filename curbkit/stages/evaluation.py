@@ -170,13 +170,13 @@ def evaluate_combination(
     curves: list[np.ndarray],
     truth: GroundTruth,
     extent_points: list[np.ndarray] | None = None,
-    extents: ClusteringCache | None = None,
+    cache: ClusteringCache | None = None,
     point_ids: list[np.ndarray] | None = None,
 ) -> dict:
     """The paper's columns and the stronger metrics for one set of detected curbs: ``curb_points``
     per curb (the detected points), ``curves`` (every polyline of the map they give), against
     ``truth``; ``extent_points``: the same curbs before filtering (the map part each stands for);
-    ``extents``: an :class:`~curbkit.algorithms.evaluation.ClusteringCache` shared by the evaluations
+    ``cache``: a :class:`~curbkit.algorithms.evaluation.ClusteringCache` shared by the evaluations
     of one clustering, ``point_ids`` an id per point of ``curb_points`` (their candidate rows) for
     its per-point answers."""
     curbs, ref = truth.curbs, truth.reference()
@@ -187,15 +187,15 @@ def evaluate_combination(
         curbs,
         extent_points=None if extent_points is None else [extent_points[i] for i in kept],
         reference=ref,
-        extents=extents,
+        cache=cache,
     )
     cds = [cd for _, cd in auto if np.isfinite(cd)]
     nearest = ground = None
     if len(pts) and curbs:  # the map's answers per detection, shared by both metrics below
-        cache = extents if extents is not None else ClusteringCache()
+        shared = cache if cache is not None else ClusteringCache()
         ids = np.concatenate(point_ids) if point_ids is not None and curb_points else None
-        nearest = cache.nearest(ref, pts, ids)
-        ground = cache.nearest(ref, pts, ids, ground=True)
+        nearest = shared.nearest(ref, pts, ids)
+        ground = shared.nearest(ref, pts, ids, ground=True)
     m = evaluate_points(pts, curbs, pr_tolerances=PR_TOLERANCES, nearest=nearest, reference=ref, ground_nearest=ground)
     l2 = normalized_l2(pts, curbs, nearest=nearest)
     m.update(
@@ -289,23 +289,25 @@ def _cached(path: Path, key: str) -> dict | None:
 
 
 def _score(
-    combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth, extents: ClusteringCache | None
+    combo: Combination, clusters: CurbClusters, layout: RunLayout, truth: GroundTruth, cache: ClusteringCache | None
 ) -> dict:
-    unfiltered = [clusters.points_utm[g] for g in clusters.groups()]
+    rows = clusters.groups()
+    unfiltered = [clusters.points_utm[g] for g in rows]
     statuses: dict[str, int] = {}
     if combo.filter == "none":
         groups, curves = unfiltered, [[c] for c in curves_without_filter(clusters)]
-        ids = [clusters.points["candidate"][g] for g in clusters.groups()]
+        ids = [clusters.points["candidate"][g] for g in rows]
     else:
         f = FilteredCurbs.load(layout.filtered(combo))
-        groups = [f.points_utm[g] for g in f.groups()]
-        ids = [f.points["candidate"][g] for g in f.groups()]
+        inliers = f.groups()
+        groups = [f.points_utm[g] for g in inliers]
+        ids = [f.points["candidate"][g] for g in inliers]
         curves = f.curves()
         st, n = np.unique([str(x).split(" (")[0] for x in f.curbs["status"]], return_counts=True)
         statuses = {str(a): int(b) for a, b in zip(st, n)}
     curves = [c for pieces in within_range(curves, truth) for c in pieces]  # the exported map
     if truth.curbs:
-        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered, extents=extents, point_ids=ids)
+        m = evaluate_combination(groups, curves, truth, extent_points=unfiltered, cache=cache, point_ids=ids)
     else:  # no HD map: the curbs are found, filtered and exported, not scored
         m = {
             "detections": int(sum(len(g) for g in groups)),
@@ -326,19 +328,19 @@ def run_evaluation(
     layout: RunLayout,
     truth: GroundTruth,
     clusters: Callable[[], CurbClusters] | None = None,
-    extents: ClusteringCache | None = None,
+    cache: ClusteringCache | None = None,
 ) -> EvaluationRow:
     """The combination's row, from its cache when the artifact and the ground truth are unchanged
-    (``clusters``: a loader of the combination's clusters and ``extents`` an
+    (``clusters``: a loader of the combination's clusters and ``cache`` a
     :class:`~curbkit.algorithms.evaluation.ClusteringCache`, both shared by the caller between the
     evaluations of one clustering; a ``truth`` without curbs: the drive has no HD map, the row
     holds counts only)."""
     scored = layout.filtered(combo)
     key = stage_key("evaluate", {"reference_m": truth.reference_m}, EVAL_VERSION, [upstream_key(scored), truth.key])
-    cache = layout.evaluation(combo)
-    row = _cached(cache, key)
+    row_path = layout.evaluation(combo)
+    row = _cached(row_path, key)
     if row is None:
         loaded = clusters() if clusters else CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
-        row = _score(combo, loaded, layout, truth, extents)
-        atomic_write_text(cache, json.dumps({"key": key, "row": row}))
+        row = _score(combo, loaded, layout, truth, cache)
+        atomic_write_text(row_path, json.dumps({"key": key, "row": row}))
     return EvaluationRow.from_json(row)

@@ -109,7 +109,7 @@ def view_thin(points_utm: np.ndarray, voxel_m: float) -> np.ndarray:
         return np.arange(len(points_utm))
     keys = np.floor((points_utm - points_utm.min(0)) / voxel_m).astype(np.int64)
     n = keys.max(0) + 1
-    if keys.ndim == 2 and float(np.prod(n.astype(np.float64))) < 2**62:  # one integer per cell: 10x faster than rows
+    if float(np.prod(n.astype(np.float64))) < 2**62:  # one integer per cell: 10x faster than rows
         packed = keys[:, 0].copy()
         for k in range(1, keys.shape[1]):
             packed = packed * n[k] + keys[:, k]
