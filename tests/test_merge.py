@@ -220,6 +220,43 @@ def _coverage(lines_seen: list[np.ndarray], steps: list[np.ndarray] = ()) -> Cov
     return grid
 
 
+def _ground(area: list[np.ndarray], steps: list[np.ndarray]) -> CoverageGrid:
+    """One drive's grid: it looked along every line of ``area`` and saw a 0.12 m step along ``steps``."""
+    cells = [np.floor(resample(x, 0.2)[:, :2] / 0.5).astype(np.int64) for x in (*area, *steps)]
+    step = np.concatenate([np.full(len(c), 0.0 if i < len(area) else 0.12) for i, c in enumerate(cells)])
+    grid = CoverageGrid.empty(0.5)
+    grid.add(*reduce_cells(np.concatenate(cells), step, how="max"))
+    return grid
+
+
+def test_a_stretch_on_flat_ground_off_the_curbs_line_is_cut():
+    # a drive's curve runs along the roadside (y = 0), bridges across the lane to an island's edge
+    # (y = 3) and runs on along it; the lidar saw the two steps and flat road between them
+    xs = np.r_[np.arange(0, 12, 0.5), np.linspace(12, 14, 9), np.arange(14.5, 30.01, 0.5)]
+    ys = np.r_[np.zeros(24), np.linspace(0, 3, 9), np.full(32, 3.0)]
+    bridge = DriveCurve("d0", np.column_stack([E0 + xs, N0 + ys, 0 * xs]), 10.0)
+    grid = _ground([line(0, 30, y) for y in np.arange(-1, 4.01, 0.25)], [line(0, 30, 0.0), line(14, 30, 3.0)])
+    (whole,) = merge_curves([bridge], looked=grid.count_at)
+    assert np.any(np.abs(whole.points[:, 1] - N0 - 1.5) < 0.5)
+    merged = merge_curves([bridge], looked=grid.count_at, flat=grid.flat_at)
+    pts = np.concatenate([m.points for m in merged])
+    assert len(merged) == 2 and not np.any(np.abs(pts[:, 1] - N0 - 1.5) < 0.7)
+    assert sum(polyline_length(m.points[:, :2]) for m in merged) >= 26.5
+    # two drives that confirm it: a curb the lidar missed, kept; and flat_support = 0 never cuts
+    both = [bridge, DriveCurve("d1", bridge.points + [0, 0.05, 0], 10.0)]
+    assert len(merge_curves(both, looked=grid.count_at, flat=grid.flat_at)) == 1
+    assert len(merge_curves([bridge], MergeConfig(flat_support=0), looked=grid.count_at, flat=grid.flat_at)) == 1
+
+
+def test_a_lowered_kerb_on_the_curbs_line_stays_and_a_flat_end_goes():
+    # a straight curb the lidar saw as a step except over a driveway (x 12-16) and past its end (x > 20)
+    grid = _ground([line(0, 24, y) for y in np.arange(-1, 1.01, 0.25)], [line(0, 11.5), line(16.5, 20)])
+    curve = DriveCurve("d0", line(0, 24), 10.0)
+    (m,) = merge_curves([curve], looked=grid.count_at, flat=grid.flat_at)
+    assert m.points[0, 0] == pytest.approx(E0, abs=0.01)
+    assert E0 + 20 <= m.points[-1, 0] <= E0 + 21.5  # the flat end cut, the driveway kept
+
+
 def _old(lines: dict) -> list[CurbLine]:
     return [CurbLine(k, v, {"lowered": k == "driveway"}) for k, v in lines.items()]
 

@@ -162,6 +162,10 @@ class CoverageGrid:
         hit on its face and top, which may fall in the next cell)."""
         return self._lookup(xy, reach, self.counts)
 
+    def flat_at(self, xy: np.ndarray) -> np.ndarray:
+        """Per point, whether the drives hit its cell and none of them saw a step there."""
+        return (self._lookup(xy, 0, self.counts) > 0) & (self._lookup(xy, 0, self.stepped) == 0)
+
     def step_share_at(self, xy: np.ndarray) -> np.ndarray:
         """Per point, the share of the drives that hit its cell that saw a step there (0 where none looked)."""
         return self._lookup(xy, 0, self.stepped / np.maximum(self.counts, 1))

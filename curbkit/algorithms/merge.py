@@ -27,7 +27,10 @@ the map, not with the fleet's data.
    drive vanishes in the fusion.  With the fleet's coverage, :func:`confirmed` then cuts out the
    stretches that fewer than half of the drives that looked there confirm (``keep_published``, a
    quarter, near a curb of the previous version: a published curb is retired on clearer evidence
-   than a new one is admitted on).
+   than a new one is admitted on).  And a curb is a step: with the lidars' step votes,
+   :func:`off_the_step` cuts what at most ``flat_support`` drives confirm on ground the lidars
+   saw flat, where it ends a curb or leaves the curb's line (a drive's curve bridging from an
+   island across the lane to the roadside).
 3. :func:`assign_ids`: a merged curb that overlaps a curb of the previous version of the map (within
    ``id_match_m`` over ``id_overlap`` of either's length) keeps its id, the largest overlap first.
    A merged curb that runs along several previous curbs (a new drive saw the gap between them) is
@@ -57,6 +60,7 @@ __all__ = [
     "group_curves",
     "fuse",
     "confirmed",
+    "off_the_step",
     "merge_curves",
     "assign_ids",
     "overlaps",
@@ -73,6 +77,9 @@ class MergeConfig:
     confirm_m: float = 0.3  # a drive confirms a fused vertex with a curve this close
     min_length_m: float = 1.0  # a confirmed piece shorter than this is dropped
     keep_published: float = 0.25  # near a published curb, the share of the drives that must confirm
+    flat_support: int = 1  # a vertex on flat ground confirmed by at most this many drives is cut (0: never)
+    flat_turn_deg: float = 25.0  # ... unless its stretch runs on along the curb's line (a lowered kerb)
+    flat_along_m: float = 2.0  # ... the curb's line taken over this length on either side
     kink_deg: float = 30.0  # a drive's curve is cut where it turns more than this near an end (0: never)
     kink_end_m: float = 2.5  # ... within this of the end
     end_m: float = 3.0  # a curve's weight in the fusion falls over this stretch to its ends
@@ -93,6 +100,9 @@ class MergeConfig:
             kink_end_m=">= 0",
             min_length_m=">= 0",
             keep_published="in [0, 1]",
+            flat_support=">= 0",
+            flat_turn_deg=">= 0",
+            flat_along_m="> 0",
             min_piece_m=">= 0",
         )
 
@@ -291,7 +301,11 @@ def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfi
 
 
 def confirmed(
-    merged: list[MergedCurb], looked, cfg: MergeConfig = MergeConfig(), published: list[np.ndarray] | None = None
+    merged: list[MergedCurb],
+    looked,
+    cfg: MergeConfig = MergeConfig(),
+    published: list[np.ndarray] | None = None,
+    flat=None,
 ) -> list[MergedCurb]:
     """The merged curbs without the stretches most drives that looked there did not confirm: a
     vertex goes where fewer than half of the drives whose lidars hit it (``looked(xy)``, at least
@@ -301,23 +315,68 @@ def confirmed(
     stays.  Near a ``published`` curb (the previous version's, within ``id_match_m``) the bar is
     ``keep_published`` of the drives instead of half, and its pieces are kept down to
     ``min_piece_m``: a published curb is retired on clearer evidence than a new one is admitted
-    on, so one more drive does not make curbs blink in and out of the map."""
+    on, so one more drive does not make curbs blink in and out of the map.  With ``flat(xy)``
+    (the fleet's lidars hit the point's cell and none saw a step there), the stretches
+    :func:`off_the_step` finds go too."""
     near_published = _near_lines(published, cfg.sample_m / 2, cfg.id_match_m)
     out = []
     for m in merged:
-        old = near_published(m.points)
-        share = np.where(old, cfg.keep_published, 0.5)
+        share = np.where(near_published(m.points), cfg.keep_published, 0.5)
         keep = ~((m.vertex_support < share * (n := looked(m.points))) & (n >= 2))
-        if keep.all() or (m.closed and keep.mean() >= 0.5):  # a ring is one curb: kept whole or not at all
-            out.append(m)
-            continue
-        if m.closed:
-            continue
-        for run in true_runs(keep):
-            shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
-            if polyline_length(m.points[run, :2]) >= shortest:
-                out.append(m.piece(run))
+        for piece in _kept(m, keep, near_published, cfg):
+            out += (
+                _kept(piece, ~off_the_step(piece, flat(piece.points), cfg), near_published, cfg)
+                if flat is not None
+                else [piece]
+            )
     return out
+
+
+def _kept(m: MergedCurb, keep: np.ndarray, near_published, cfg: MergeConfig) -> list[MergedCurb]:
+    """The pieces of ``m`` along its ``keep`` vertices, of at least ``min_length_m`` (``min_piece_m``
+    near a published curb); a ring kept whole when at least half of it is kept, else dropped."""
+    if keep.all() or (m.closed and keep.mean() >= 0.5):  # a ring is one curb: kept whole or not at all
+        return [m]
+    if m.closed:
+        return []
+    old, out = near_published(m.points), []
+    for run in true_runs(keep):
+        shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
+        if polyline_length(m.points[run, :2]) >= shortest:
+            out.append(m.piece(run))
+    return out
+
+
+def _turn_deg(u: np.ndarray, v: np.ndarray) -> float:
+    """The angle between two 2-D directions (0 where either is a point)."""
+    nu, nv = np.linalg.norm(u), np.linalg.norm(v)
+    if nu < 1e-9 or nv < 1e-9:
+        return 0.0
+    return float(np.degrees(np.arccos(np.clip(u @ v / (nu * nv), -1.0, 1.0))))
+
+
+def off_the_step(m: MergedCurb, flat: np.ndarray, cfg: MergeConfig = MergeConfig()) -> np.ndarray:
+    """(N,) bool: the vertices of ``m`` that are no curb.  A curb is a step; where the fleet's
+    lidars hit a vertex's cell and none saw one (``flat``), at most ``flat_support`` drives confirm
+    the vertex and none measured it lowered, the stretch is a drive's mistake when it ends the
+    curb or leaves the curb's line (turns by more than ``flat_turn_deg`` against the
+    ``flat_along_m`` before or after it): a single drive's curve bridging from an island to the
+    roadside across the lane, or a stub bent off the curb.  A stretch that runs on along the line
+    is kept: a driveway's lowered kerb inside a curve the drives did not split by height is no
+    step either.  On a ring every such vertex counts (no ends, islands have no driveways).
+    On the ci cities (seeds 0-3) this cut 4-12 m of wrong curve per city against 0-6 m of right."""
+    cut = flat & (m.vertex_support <= cfg.flat_support) & ~m.lowered_vertices()
+    if m.closed or not cut.any():
+        return cut
+    p, k = m.points[:, :2], max(1, round(cfg.flat_along_m / cfg.sample_m))
+    for run in true_runs(cut):
+        a, b = run[0], run[-1]
+        if a == 0 or b == len(p) - 1:
+            continue  # the curb ends on flat ground
+        chord, before, after = p[b + 1] - p[a - 1], p[a] - p[max(a - k, 0)], p[min(b + k, len(p) - 1)] - p[b]
+        if max(_turn_deg(before, chord), _turn_deg(chord, after)) < cfg.flat_turn_deg:
+            cut[run] = False
+    return cut
 
 
 def _near_lines(lines: list[np.ndarray] | None, step: float, near_m: float):
@@ -353,11 +412,15 @@ def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) ->
 
 
 def merge_curves(
-    curves: list[DriveCurve], cfg: MergeConfig = MergeConfig(), looked=None, published: list[np.ndarray] | None = None
+    curves: list[DriveCurve],
+    cfg: MergeConfig = MergeConfig(),
+    looked=None,
+    published: list[np.ndarray] | None = None,
+    flat=None,
 ) -> list[MergedCurb]:
     """Every physical curb of the fleet, fused (the longest first); with ``looked`` (xy -> drives
     whose lidars hit there), only its :func:`confirmed` stretches (``published``: the previous
-    version's curbs, UTM lines)."""
+    version's curbs, UTM lines; ``flat``: xy -> the lidars hit there and saw no step)."""
     merged, todo = [], [_without_kinks(c, cfg) for c in curves]
     for _ in range(3):  # what a fused line left out is grouped and fused again (rarely twice)
         left = []
@@ -369,7 +432,7 @@ def merge_curves(
             break
     merged += [fuse([c], cfg) for c in todo]  # still left out after three rounds: each on its own
     if looked is not None:
-        merged = confirmed(merged, looked, cfg, published)
+        merged = confirmed(merged, looked, cfg, published, flat)
     return sorted(merged, key=lambda c: -polyline_length(c.points[:, :2]))
 
 

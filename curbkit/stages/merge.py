@@ -152,7 +152,7 @@ def run_merge(
         raise HDMapError(f"the drives' curves are not in one UTM CRS: EPSG {sorted(map(str, epsgs))}")
     epsg = epsgs.pop()
     previous = read_fleet_curbs(out / "curbs.geojson") if (out / "curbs.geojson").is_file() else {}
-    merged = merge_curves(curves, cfg.merge, looked=grid.count_at, published=list(previous.values()))
+    merged = merge_curves(curves, cfg.merge, looked=grid.count_at, published=list(previous.values()), flat=grid.flat_at)
     merged, registry = _ids(out, merged, previous, [d.name for d in drives], cfg.merge)
     changes = []
     if old_map is not None:
