@@ -13,7 +13,8 @@ its own):
    version, without the ids of an earlier run);
 2. scores the merged map and every drive alone against the city as it is now
    (:func:`curbkit.report.fleet.evaluate_fleet`: precision@0.2 of the curves, completeness near
-   each map's own path) and the changes against the true ones;
+   each map's own path; and like for like, the merged map within reach of each drive's path
+   against that drive alone) and the changes against the true ones;
 3. id stability: for k = 2 .. N-1, the merge of the first k drives, then of k + 1 into the same
    directory (the issue's re-run with one more drive; the drives' cached outputs are reused), and
    :func:`curbkit.report.fleet.id_stability` between the two versions.
@@ -77,6 +78,10 @@ def city_row(preset: str, seed: int, drives: int, cfg: FleetConfig) -> dict:
     ev = evaluate_fleet(out, city / "hdmap_current.geojson", city / "changes_truth.geojson", drives=names)
     best_p = max(r["precision@0.2"] for r in ev["drives"].values())
     best_c = max(r["completeness"] for r in ev["drives"].values())
+    # like for like: the merged map where each drive drove against that drive alone
+    here = [(r["merged_here"], r) for r in ev["drives"].values()]
+    p_here = sum(h["precision@0.2"] >= r["precision@0.2"] for h, r in here)
+    c_here = sum(h["completeness"] >= r["completeness"] for h, r in here)
     ids = stability(out, names, old)
     return {
         "city": city.name,
@@ -85,6 +90,8 @@ def city_row(preset: str, seed: int, drives: int, cfg: FleetConfig) -> dict:
         "best_single_precision": best_p,
         "merged_completeness": ev["merged"]["completeness"],
         "best_single_completeness": best_c,
+        "drives_merged_here_precision_at_least": p_here,
+        "drives_merged_here_completeness_at_least": c_here,
         "change_precision": ev["changes"]["precision"],
         "change_recall": ev["changes"]["recall"],
         "ids_worst": min([r["stable"] for r in ids] or [1.0]),
@@ -111,6 +118,12 @@ def main() -> None:
     print("|---|---|" + "---|" * len(keys))
     for r in rows:
         print(f"| {r['city']} | {r['drives']} | " + " | ".join(f"{r[k]:.3f}" for k in keys) + " |")
+    for r in rows:
+        print(
+            f"{r['city']}: where each drive drove, the merged map's precision is at least the drive's for "
+            f"{r['drives_merged_here_precision_at_least']} of {r['drives']} drives, its completeness for "
+            f"{r['drives_merged_here_completeness_at_least']}"
+        )
     for r in rows:
         print(r["city"], "ids:", json.dumps([(x["drives"], round(x["stable"], 3), x["curbs"]) for x in r["ids"]]))
 

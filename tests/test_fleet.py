@@ -123,6 +123,12 @@ def test_the_fleet_maps_the_city_with_ids_support_and_changes(city, drives, flee
     now, _ = read_curbs_geojson(city / "hdmap_current.geojson")
     m = evaluate_points(sample_polylines([c.points_utm for c in curbs]), now, np.concatenate(_paths(drives)))
     assert m["precision@0.2"] >= 0.85 and m["completeness"] >= 0.7, m
+    # ... and, like for like, where each drive drove (the report's evaluation of the built-in city)
+    ev = summary["evaluation"]
+    assert ev["merged"]["precision@0.2"] == pytest.approx(m["precision@0.2"], abs=0.01)
+    for name, r in ev["drives"].items():
+        assert r["merged_here"]["precision@0.2"] >= 0.85 and r["merged_here"]["completeness"] >= 0.7, (name, r)
+    assert "merged here" in (fleet / "report.md").read_text()
     found, _ = read_curbs_geojson(fleet / "changes.geojson")
     truth, _ = read_curbs_geojson(city / "changes_truth.geojson")
     score = score_changes(found, truth)

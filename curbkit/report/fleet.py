@@ -4,8 +4,10 @@ also how good the merged map and the changes are against the truth.
 * :func:`evaluate_fleet` scores the merged ``curbs.geojson`` and every drive's own
   ``curbs_utm.geojson`` against a map of the world as it is now (the built-in city's
   ``hdmap_current.geojson``), each near its own path and near the fleet's paths together
-  (``*_fleet``: how much of what the fleet could reach a single drive maps), and the found changes
-  against ``changes_truth.geojson`` (:func:`curbkit.algorithms.changes.score_changes`);
+  (``*_fleet``: how much of what the fleet could reach a single drive maps), the merged map where
+  each drive drove (``merged_here``: its curves within reach of that drive's path, scored near
+  it: like for like with the drive alone), and the found changes against
+  ``changes_truth.geojson`` (:func:`curbkit.algorithms.changes.score_changes`);
 * :func:`id_stability`: how many curbs of one version of a fleet map keep their ``curb_id`` in the
   next, on the same curb (the issue's target: at least 95 % when one more drive is mapped);
 * :func:`write_fleet_report` writes ``report.md``: the drives, the merged map's support, the
@@ -21,9 +23,10 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from scipy.spatial import cKDTree
 
 from curbkit.algorithms.changes import score_changes
-from curbkit.algorithms.evaluation import evaluate_points, sample_polylines
+from curbkit.algorithms.evaluation import REFERENCE_M, evaluate_points, sample_polylines
 from curbkit.algorithms.merge import overlaps
 from curbkit.geometry.polyline import polyline_length
 from curbkit.io.artifacts import COVERAGE_FILE, load_coverage
@@ -63,9 +66,13 @@ def evaluate_fleet(
     fleet_path = np.concatenate(list(paths.values()))
     merged = [c.points_utm for c in read_curbs_geojson(out / "curbs.geojson")[0]]
     result = {"merged": _scores(merged, now, fleet_path, fleet_path), "drives": {}}
+    merged_pts = sample_polylines(merged)
     for name, path in paths.items():
         lines = [c.points_utm for c in read_curbs_geojson(out / "drives" / name / "curbs_utm.geojson")[0]]
         result["drives"][name] = _scores(lines, now, path, fleet_path)
+        here = cKDTree(path[:, :2]).query(merged_pts[:, :2], distance_upper_bound=REFERENCE_M)[0] <= REFERENCE_M
+        h = evaluate_points(merged_pts[here], now, path)
+        result["drives"][name]["merged_here"] = {k: h[k] for k in ("precision@0.2", "completeness")}
     if changes_truth is not None and (out / "changes.geojson").is_file():
         result["changes"] = score_changes(
             read_curbs_geojson(out / "changes.geojson")[0], read_curbs_geojson(changes_truth)[0]
@@ -148,10 +155,17 @@ def write_fleet_report(out: str | Path, summary: dict, evaluation: dict | None =
 
 
 def _evaluation_lines(ev: dict) -> list[str]:
-    head = ["map", *KEYS, "completeness_fleet"]
+    head = ["map", *KEYS, "completeness_fleet", "merged here: precision@0.2 / completeness"]
     rows = [("merged", ev["merged"])] + sorted(ev["drives"].items())
     lines = ["", "## Against the world as it is now", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    lines += ["| " + " | ".join([n] + [_fmt(r[k]) for k in head[1:]]) + " |" for n, r in rows]
+    for n, r in rows:
+        h = r.get("merged_here")
+        here = f"{_fmt(h['precision@0.2'])} / {_fmt(h['completeness'])}" if h else "-"
+        lines.append("| " + " | ".join([n] + [_fmt(r[k]) for k in head[1:-1]] + [here]) + " |")
+    lines += [
+        "",
+        "(merged here: the merged map within reach of that drive's path, scored near it, as the drive alone is)",
+    ]
     if "changes" in ev:
         s = ev["changes"]
         lines += [
