@@ -212,15 +212,33 @@ def plot_fleet(
 
 def plot_merged_vs_single(evaluation: dict, ax=None):
     """Precision@0.2, completeness near each map's own path and over the fleet's reach: every drive
-    alone against the merged map (bars); returns the axes."""
-    ax = ax or plt.subplots(figsize=(9, 3.5))[1]
+    alone against the merged map (bars), and beside each drive's own bars the merged map's where
+    that drive drove (``merged_here``, hatched: like for like); returns the axes."""
+    ax = ax or plt.subplots(figsize=(10, 3.8))[1]
     rows = sorted(evaluation["drives"].items()) + [("merged", evaluation["merged"])]
-    keys = ("precision@0.2", "completeness", "completeness_fleet")
-    x = np.arange(len(rows))
-    for k, key in enumerate(keys):
-        ax.bar(x + (k - 1) * 0.27, [r[key] for _, r in rows], width=0.27, label=key)
+    bars = [
+        ("precision@0.2", lambda r: r["precision@0.2"], "tab:blue", None),
+        (
+            "merged here: precision@0.2",
+            lambda r: r.get("merged_here", {}).get("precision@0.2", np.nan),
+            "tab:blue",
+            "//",
+        ),
+        ("completeness", lambda r: r["completeness"], "tab:orange", None),
+        (
+            "merged here: completeness",
+            lambda r: r.get("merged_here", {}).get("completeness", np.nan),
+            "tab:orange",
+            "//",
+        ),
+        ("completeness_fleet", lambda r: r["completeness_fleet"], "tab:green", None),
+    ]
+    x, w = np.arange(len(rows)), 0.8 / len(bars)
+    for k, (label, value, colour, hatch) in enumerate(bars):
+        heights = [value(r) for _, r in rows]
+        ax.bar(x + (k - 2) * w, heights, width=w, label=label, color=colour, hatch=hatch, alpha=0.55 if hatch else 1.0)
     ax.set_xticks(x, [n for n, _ in rows], rotation=20)
     ax.set_ylim(0, 1)
-    ax.legend(loc="lower left", fontsize=8)
-    ax.set_title("single drives against the merged map (completeness_fleet: of what the whole fleet could reach)")
+    ax.legend(loc="lower left", fontsize=7, ncols=2)
+    ax.set_title("single drives against the merged map (hatched: the merged map where that drive drove)")
     return ax
