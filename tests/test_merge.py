@@ -255,6 +255,21 @@ def test_a_lowered_kerb_on_the_curbs_line_stays_and_a_flat_end_goes():
     (m,) = merge_curves([curve], looked=grid.count_at, flat=grid.flat_at)
     assert m.points[0, 0] == pytest.approx(E0, abs=0.01)
     assert E0 + 20 <= m.points[-1, 0] <= E0 + 21.5  # the flat end cut, the driveway kept
+    # a drive that measured the end lowered (its own curve there: a crossing's ramp) keeps it
+    ramp = DriveCurve("d0", line(20.5, 24), 10.0, lowered=True)
+    ends = [m.points[-1, 0] for m in merge_curves([curve, ramp], looked=grid.count_at, flat=grid.flat_at)]
+    assert max(ends) >= E0 + 23.5
+
+
+def test_an_island_ring_on_flat_ground_goes_only_when_most_of_it_is_flat():
+    island = DriveCurve("d0", ring(10, 10), 30.0, closed=True)
+    outline = [line(6, 14, y) for y in np.arange(8.5, 11.51, 0.25)]
+    stepped = _ground(outline, [ring(10, 10)])
+    assert len(merge_curves([island], looked=stepped.count_at, flat=stepped.flat_at)) == 1
+    flat = _ground(outline, [ring(10, 10)[ring(10, 10)[:, 0] < E0 + 8]])  # a step seen on its west tip only
+    assert merge_curves([island], looked=flat.count_at, flat=flat.flat_at) == []
+    part = _ground(outline, [ring(10, 10)[ring(10, 10)[:, 0] < E0 + 11]])  # ... on more than half of it
+    assert len(merge_curves([island], looked=part.count_at, flat=part.flat_at)) == 1
 
 
 def _old(lines: dict) -> list[CurbLine]:

@@ -364,8 +364,15 @@ def off_the_step(m: MergedCurb, flat: np.ndarray, cfg: MergeConfig = MergeConfig
     roadside across the lane, or a stub bent off the curb.  A stretch that runs on along the line
     is kept: a driveway's lowered kerb inside a curve the drives did not split by height is no
     step either.  On a ring every such vertex counts (no ends, islands have no driveways).
-    On the ci cities (seeds 0-3) this cut 4-12 m of wrong curve per city against 0-6 m of right."""
-    cut = flat & (m.vertex_support <= cfg.flat_support) & ~m.lowered_vertices()
+    A curb without per-vertex counts (``vertex_support`` None) is left alone.  On the ci cities
+    (seeds 0-3) this cut 0-7.7 m of wrong curve per city against 0-5.1 m of right.  Not cut: a
+    flat detour that leaves the line and comes back to it (only the chord across the run is
+    compared with the line); cut: a flat crossing ramp round a tight corner that no drive
+    measured lowered."""
+    if cfg.flat_support == 0 or m.vertex_support is None:
+        return np.zeros(len(m.points), bool)
+    lowered = m.vertex_lowered if m.vertex_lowered is not None else np.zeros(len(m.points), np.int32)
+    cut = flat & (m.vertex_support <= cfg.flat_support) & (lowered == 0)
     if m.closed or not cut.any():
         return cut
     p, k = m.points[:, :2], max(1, round(cfg.flat_along_m / cfg.sample_m))

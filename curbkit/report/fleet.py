@@ -70,7 +70,7 @@ def evaluate_fleet(
     for name, path in paths.items():
         lines = [c.points_utm for c in read_curbs_geojson(out / "drives" / name / "curbs_utm.geojson")[0]]
         result["drives"][name] = _scores(lines, now, path, fleet_path)
-        here = cKDTree(path[:, :2]).query(merged_pts[:, :2], distance_upper_bound=REFERENCE_M)[0] <= REFERENCE_M
+        here = cKDTree(path[:, :2]).query(merged_pts[:, :2])[0] <= REFERENCE_M  # as the truth is selected
         h = evaluate_points(merged_pts[here], now, path)
         result["drives"][name]["merged_here"] = {k: h[k] for k in ("precision@0.2", "completeness")}
     if changes_truth is not None and (out / "changes.geojson").is_file():
