@@ -16,9 +16,11 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "curbkit"
 #: imported inside functions on purpose: heavy and needed by few verbs (torch and the segmenter
-#: modules that import it, scikit-learn, Open3D; Ray, for the fleet's ray engine only)
+#: modules that import it, scikit-learn, Open3D; Ray, for the fleet's ray engine only; SciPy's
+#: signal package, 1.3 s to import for one smoothing of the generator's path)
 LAZY_OK = (
     "torch",
+    "scipy.signal",
     "ray",
     "sklearn",
     "open3d",

@@ -8,12 +8,11 @@ why the local frame exists: float32 UTM northings would be off by decimetres.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import open3d as o3d
 from numba import njit
-from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation
 
 from curbkit.classes import CLASS_ID, NUM_CLASSES
@@ -23,6 +22,9 @@ from curbkit.sim.config import ErrorConfig, PassConfig, RenderConfig, SensorConf
 from curbkit.sim.style import DEFAULT_LOOK, Appearance
 from curbkit.sim.world import World
 
+if TYPE_CHECKING:
+    import open3d as o3d
+
 __all__ = ["make_scene", "make_trajectory", "gnss_measurements", "LidarSimulator", "FisheyeRenderer"]
 
 SKY = CLASS_ID["sky"]
@@ -31,6 +33,8 @@ UNLABELED = CLASS_ID["unlabeled"]
 
 
 def make_scene(world: World) -> o3d.t.geometry.RaycastingScene:
+    import open3d as o3d  # 1.2 s to import: only where a scene is built and rays are cast
+
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(world.vertices.astype(np.float32)), o3d.core.Tensor(world.faces.astype(np.uint32))
@@ -39,10 +43,12 @@ def make_scene(world: World) -> o3d.t.geometry.RaycastingScene:
 
 
 def _rays(origins: np.ndarray, dirs: np.ndarray) -> o3d.core.Tensor:
+    import open3d as o3d
+
     rays = np.empty((len(dirs), 6), np.float32)
     rays[:, :3] = origins
     rays[:, 3:] = dirs
-    return o3d.core.Tensor(rays)
+    return o3d.core.Tensor.from_numpy(rays)  # shares the array (no copy); it lives until the cast returns
 
 
 def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray):
@@ -82,6 +88,8 @@ def make_trajectory(
     s = np.concatenate([[0.0], np.cumsum(seg)])
     q = np.arange(0.0, s[-1], 0.1)
     xy = np.column_stack([np.interp(q, s, path[:, 0]), np.interp(q, s, path[:, 1])])
+    from scipy.signal import savgol_filter  # 1.3 s to import (it loads scipy.stats): only here
+
     # a smooth path (cubic fits over 5 m): headings and yaw rates without the polyline's kinks
     xy = savgol_filter(xy, 51, 3, axis=0, mode="interp")
     d = savgol_filter(xy, 51, 3, deriv=1, delta=0.1, axis=0, mode="interp")
