@@ -52,6 +52,16 @@ def test_one_wrong_drive_does_not_drag_the_fused_line():
     assert np.median(lateral(m.points, 0.0)) <= 0.03
 
 
+def test_drives_that_agree_are_averaged():
+    # two drives 0.1 m either side of the curb, one with twice the evidence: the median alone would
+    # be the heavier one's line; the mean of the two that agree is a third of the way across
+    a = DriveCurve("d0", line(0, 30, 0.1), 20.0)
+    b = DriveCurve("d1", line(0, 30, -0.1), 10.0)
+    (m,) = merge_curves([a, b])
+    mid = m.points[(m.points[:, 0] > E0 + 5) & (m.points[:, 0] < E0 + 25)]
+    assert np.allclose(mid[:, 1] - N0, 0.1 / 3, atol=1e-6)
+
+
 def test_parallel_curbs_and_one_drives_pieces_stay_apart():
     across = [DriveCurve("d0", line(0, 40, 0.0), 10.0), DriveCurve("d1", line(0, 40, 3.0), 10.0)]
     assert sorted(map(len, group_curves(across))) == [1, 1]

@@ -19,7 +19,8 @@ the map, not with the fleet's data.
 2. :func:`fuse`: a group's line starts from its strongest member (evidence x length), is extended
    by the other members past its ends (a curb seen in part by each drive becomes whole), and each
    vertex is then moved across the line to the weighted *median* of the members' lateral offsets
-   there (one drive's wrong curve cannot drag it).  A member's weight is its evidence, falling to
+   there (one drive's wrong curve cannot drag it), then to the weighted mean of the offsets within
+   ``confirm_m`` of that median (the drives that agree are averaged).  A member's weight is its evidence, falling to
    1 % over the last ``end_m`` to its ends, so where one drive's curve ends beside another's body,
    the body decides.  ``support`` is the number of drives that saw the curb.  What a fused line
    does not run along (a member's stretch farther than twice ``match_m`` from it: a curve that
@@ -248,6 +249,18 @@ def _weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.where(total > 0, out, np.nan)
 
 
+def _mean_near(values: np.ndarray, weights: np.ndarray, centre: np.ndarray, tol: float) -> np.ndarray:
+    """Per column of ``values`` (M, N), the ``weights``-weighted mean of its entries within ``tol``
+    of ``centre`` (N,) (``centre`` where none is): the drives that agree with the median are
+    averaged, so their independent errors shrink, while one farther off still does not count (two
+    drives' median is the heavier one's value, however close the other is)."""
+    near = np.isfinite(values) & (np.abs(values - centre) <= tol)
+    w = np.where(near, np.broadcast_to(weights, values.shape), 0.0)
+    total = w.sum(0)
+    mean = (np.where(near, values, 0.0) * w).sum(0) / np.maximum(total, 1e-300)
+    return np.where(total > 0, mean, centre)
+
+
 def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedCurb:
     """One line for a group of curves (see the module docstring, step 2)."""
     strength = [m.evidence * polyline_length(m.points[:, :2]) for m in members]
@@ -271,6 +284,7 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
         height[i, ok] = pts[j[ok], 2]
         w[i] = m.evidence * (1.0 if m.closed else _end_weight(np.minimum(j, len(pts) - 1 - j) * step, cfg.end_m))
     shift, z = _weighted_median(lateral, w), _weighted_median(height, w)
+    shift = _mean_near(lateral, w, shift, cfg.confirm_m)
     line = line.copy()
     line[:, :2] += n * np.nan_to_num(shift)[:, None]
     line[:, 2] = np.where(np.isfinite(z), z, line[:, 2])
