@@ -335,29 +335,30 @@ def confirmed(
     near_published = _near_lines(published, cfg.sample_m / 2, cfg.id_match_m)
     out = []
     for m in merged:
-        share = np.where(near_published(m.points), cfg.keep_published, 0.5)
+        old = near_published(m.points)
+        share = np.where(old, cfg.keep_published, 0.5)
         keep = ~((m.vertex_support < share * (n := looked(m.points))) & (n >= 2))
-        for piece in _kept(m, keep, near_published, cfg):
-            out += (
-                _kept(piece, ~off_the_step(piece, flat(piece.points), cfg), near_published, cfg)
-                if flat is not None
-                else [piece]
-            )
+        for piece, old_piece in _kept(m, keep, old, cfg):
+            if flat is None:
+                out.append(piece)
+            else:
+                out += [p for p, _ in _kept(piece, ~off_the_step(piece, flat(piece.points), cfg), old_piece, cfg)]
     return out
 
 
-def _kept(m: MergedCurb, keep: np.ndarray, near_published, cfg: MergeConfig) -> list[MergedCurb]:
-    """The pieces of ``m`` along its ``keep`` vertices, of at least ``min_length_m`` (``min_piece_m``
-    near a published curb); a ring kept whole when at least half of it is kept, else dropped."""
+def _kept(m: MergedCurb, keep: np.ndarray, old: np.ndarray, cfg: MergeConfig) -> list[tuple[MergedCurb, np.ndarray]]:
+    """The pieces of ``m`` along its ``keep`` vertices, each with its vertices' ``old`` flags (near a
+    published curb), of at least ``min_length_m`` (``min_piece_m`` near a published curb); a ring
+    kept whole when at least half of it is kept, else dropped."""
     if keep.all() or (m.closed and keep.mean() >= 0.5):  # a ring is one curb: kept whole or not at all
-        return [m]
+        return [(m, old)]
     if m.closed:
         return []
-    old, out = near_published(m.points), []
+    out = []
     for run in true_runs(keep):
         shortest = cfg.min_piece_m if old[run].mean() >= 0.5 else cfg.min_length_m
         if polyline_length(m.points[run, :2]) >= shortest:
-            out.append(m.piece(run))
+            out.append((m.piece(run), old[run]))
     return out
 
 
