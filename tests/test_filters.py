@@ -77,14 +77,22 @@ def test_circumspheres_exact():
     assert np.isinf(circumspheres(flat)[1][0])
 
 
-def test_invariance_under_rigid_transform():
-    pts, out, _ = _curb("corner", seed=3)
+@pytest.mark.parametrize("seed", [3, 4])
+def test_invariance_under_rigid_transform(seed):
+    """The same curb in another frame gives the same curb.  The mesh's cells lie in the cloud's
+    principal axes, which a rotated cloud gets to rounding, so a few points at cell borders change
+    cell and the axis moves by centimetres: with a fifth of outliers 0.6-0.9 % of the points change
+    side of the band (filter version 17 rejected seed 3's corner in both frames, trivially equal)."""
+    pts, out, _ = _curb("corner", seed=seed)
     r0 = delaunay_filter(pts - UTM)
     a = 0.7
     R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    moved = (pts - UTM) @ R.T + np.array([512_345.678, 7_001_234.5, 120.0])
-    r1 = delaunay_filter(moved)
-    assert (r0.inliers != r1.inliers).mean() < 0.002
+    shift = np.array([512_345.678, 7_001_234.5, 120.0])
+    r1 = delaunay_filter((pts - UTM) @ R.T + shift)
+    assert r0.status == r1.status == "ok"
+    assert (r0.inliers != r1.inliers).mean() < 0.015
+    assert polyline_distance(((r1.axis - shift) @ R)[:, :2], r0.axis[:, :2]).max() < 0.15
+    moved = (pts - UTM) @ R.T + shift
     r2 = ransac_filter(moved)
     assert (ransac_filter(pts - UTM).inliers != r2.inliers).mean() < 0.01
 
@@ -242,3 +250,43 @@ def test_the_extension_steps_from_crossing_to_crossing_round_a_bend():
             errs.append(np.percentile(polyline_distance(axis[:, :2], line[:, :2]), 95))
         p95[name] = float(np.median(errs))
     assert p95["v17"] < 0.13 < 0.3 < p95["v15"], p95
+
+
+def _curb_behind_parked_cars(seed=0):
+    """A straight curb with cars parked along it (filter version 18): the road under them hidden,
+    and their ends, from the sill 0.18 m over the road up, reaching to 0.25 m from the curb."""
+    line = curb_line("straight", 30.0)
+    pts, _, _ = sample_curb(line, density=300, band_m=0.6, height_m=0.13, z_noise=0.01, rng=seed)
+    across = pts[:, 1] - line[0, 1]  # the curb runs along x; +y is the sidewalk
+    rng = np.random.default_rng(seed)
+    hidden = np.zeros(len(pts), bool)
+    ends = []
+    for a, b in [(6.0, 10.5), (12.0, 16.5), (18.0, 22.5)]:
+        hidden |= (pts[:, 0] > a) & (pts[:, 0] < b) & (across < -0.25)
+        for x in (a, b):
+            n = 400
+            ends.append(
+                np.column_stack(
+                    [
+                        x + rng.normal(0, 0.02, n),
+                        line[0, 1] - rng.uniform(0.25, 0.6, n),
+                        line[0, 2] + rng.uniform(0.18, 0.95, n),
+                    ]
+                )
+            )
+    return np.concatenate([pts[~hidden], *ends]) + UTM, line + UTM
+
+
+def test_a_parked_cars_end_is_no_curb_step():
+    """Below ``step_top_m`` a car's end is a higher level 0.25 m in front of the curb: the step line
+    took it for the curb (a fleet city's curb behind a row of parked cars came out 0.25 m off over
+    20 m).  The points within ``step_body_m`` across of a body's higher points are left out."""
+    pts, line = _curb_behind_parked_cars()
+    off = {}
+    for body in (0.1, 0.0):
+        axis = delaunay_filter(pts, DelaunayParams(step_body_m=body)).axis
+        along = axis[:, 0] - UTM[0]
+        d = polyline_distance(axis[(along > 4) & (along < 25), :2], line[:, :2])
+        off[body] = float(np.mean(d > 0.15))
+    assert off[0.1] < 0.1
+    assert off[0.0] > 0.25  # without it, a third of the axis runs along the cars' ends

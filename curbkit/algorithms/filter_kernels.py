@@ -89,11 +89,14 @@ def step_split(lat, z, min_step, min_fit, min_side_m):  # pragma: no cover - com
 
 @njit(cache=True, nogil=True)
 def step_windows(
-    axis_xy, tangent, normal, pts, indptr, indices, along_m, search_m, top_m, min_step, min_fit, side_m
+    axis_xy, tangent, normal, pts, indptr, indices, along_m, search_m, top_m, body_m, min_step, min_fit, side_m
 ):  # pragma: no cover - compiled
     """Per axis vertex, its window (the ball's points within ``along_m`` along and ``search_m``
-    across the axis, less those ``top_m`` above the window's lowest tenth: car bodies; at least
-    10 points at each step, else no window) and the window's step split (:func:`step_split`).
+    across the axis, less those ``top_m`` above the window's lowest tenth: car bodies; less those
+    within ``body_m`` across of one of them: a body's lower part, such as the end of a car parked
+    at the curb, which reaches down to 0.18 m over the road 0.25 m from the curb and would be the
+    higher level of a split; at least 10 points at each step, else no window) and the window's
+    step split (:func:`step_split`).
     Returns (shift, wstart, lat, z): vertex ``i``'s window is ``lat[wstart[i]:wstart[i + 1]]``
     (empty: no window) with its heights ``z``; shift NaN where no step was found."""
     m = len(axis_xy)
@@ -118,12 +121,24 @@ def step_windows(
         if n < 10:
             continue
         floor = _quantile(z[o : o + n], 0.1)
+        tall = np.empty(n)  # where bodies stand, across the axis
+        nt = 0
+        for k in range(o, o + n):
+            if z[k] - floor > top_m:
+                tall[nt] = lat[k]
+                nt += 1
+        tall = np.sort(tall[:nt])
         kept = 0
-        for k in range(o, o + n):  # no car bodies
-            if z[k] - floor <= top_m:
-                lat[o + kept] = lat[k]
-                z[o + kept] = z[k]
-                kept += 1
+        for k in range(o, o + n):  # no car bodies, nor what lies under their sides
+            if z[k] - floor > top_m:
+                continue
+            if body_m > 0 and nt > 0:
+                q = np.searchsorted(tall, lat[k])
+                if (q < nt and tall[q] - lat[k] <= body_m) or (q > 0 and lat[k] - tall[q - 1] <= body_m):
+                    continue
+            lat[o + kept] = lat[k]
+            z[o + kept] = z[k]
+            kept += 1
         if kept >= 10:
             wstart[i + 1] = o + kept
             shift[i] = step_split(lat[o : o + kept], z[o : o + kept], min_step, min_fit, side_m)

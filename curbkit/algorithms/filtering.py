@@ -208,7 +208,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 17
+ALGORITHM_VERSION = 18
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -262,12 +262,13 @@ class DelaunayParams:
     min_step_fit: float = 0.4  # ... that explains this share of the heights' variance
     step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
+    step_body_m: float = 0.1  # ... nor those within this across of one of them: a body's lower part (0: off)
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
     kink_deg: float = 30.0  # an open axis is cut where it turns more than this within 2.5 m of an end (0: never)
 
     def __post_init__(self) -> None:
         nonneg = ("center_m", "extend_m", "step_search_m", "mesh_voxel_m", "top_gap_m", "min_step_m", "piece_gap_m")
-        nonneg += ("kink_deg", "extend_tip_m")
+        nonneg += ("kink_deg", "extend_tip_m", "step_body_m")
         check_ranges(
             self,
             radius_factor="> 0",
@@ -504,7 +505,8 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     indptr, indices = ball_csr(axis[:, :2], points[:, :2], radius)
     shift, wstart, lat, z = step_windows(
         np.ascontiguousarray(axis[:, :2]), t, nrm, np.ascontiguousarray(points), indptr, indices,
-        p.step_along_m, p.step_search_m, p.step_top_m, p.min_step_m, p.min_step_fit, p.step_side_m,
+        p.step_along_m, p.step_search_m, p.step_top_m, p.step_body_m, p.min_step_m, p.min_step_fit,
+        p.step_side_m,
     )  # fmt: skip
     windows = np.diff(wstart) > 0
     if not windows.any():
