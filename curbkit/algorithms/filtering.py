@@ -164,6 +164,17 @@ the length unchanged.  Stepping to any 3 points (version 16, never released) gai
 1.68 m); with 10, 1.53 m.  A cubic Hermite curve across every segment over 1 m instead of its chord
 was tried on top and gained nothing (0.9696 -> 0.9693); it is not kept.
 
+**A parked car's end** (version 18, ``step_body_m``).  A car parked at the curb stands 0.25 m
+in front of it, and its ends reach down to the sill, 0.18 m over the road: below ``step_top_m``
+(0.35 m, which a 0.3 m curb's top must pass), so the step split took the car's end for the
+curb's top level and moved the line onto it.  On a fleet city (ci seed 5) one drive's curve ran
+0.2-0.3 m in front of a curb for 20 m behind a row of cars.  The points within ``step_body_m``
+(0.1 m) across of a point over ``step_top_m`` now leave the window too: what lies under a body's
+higher points is the body.  The clusters of the 33 drives of the seven fleet cities (ci seeds 0-3,
+5-7), each filtered as it stands, every axis sample: precision@0.2 0.9612 -> 0.9647 on average,
+no drive lower, seed 5's drive00-fwd 0.890 -> 0.940 (0.2 m: 0.9646).  Real-like study: 0.854 /
+0.683 / 0.756 -> 0.858 / 0.684 / 0.759, axis error 1.533 -> 1.491 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -488,7 +499,8 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
 def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayParams) -> tuple[np.ndarray, float]:
     """Move every axis vertex across the axis to the curb's face and lift it to the curb's top:
     among the points within ``step_along_m`` along and ``step_search_m`` across the axis there (and
-    at most ``step_top_m`` above the lowest tenth of them: no car bodies), the lateral split that
+    at most ``step_top_m`` above the lowest tenth of them, nor within ``step_body_m`` across of one
+    that is higher: no car bodies), the lateral split that
     best fits the heights with two levels (least squares, one pass of prefix sums), where the two
     levels differ by at least ``min_step_m`` and explain at least ``min_step_fit`` of the heights'
     variance.  Vertices without a step take their shift from their neighbours'; shifts are
