@@ -86,9 +86,28 @@ def test_step_windows_leave_car_bodies_out():
     axis = np.column_stack([np.linspace(1, 9, 9), np.zeros(9)])
     t, nrm = np.tile([1.0, 0.0], (9, 1)), np.tile([0.0, 1.0], (9, 1))
     indptr, idx = ball_csr(axis, pts[:, :2], 1.25)
-    shift, wstart, lat, z = step_windows(axis, t, nrm, pts, indptr, idx, 0.75, 1.0, 0.35, 0.04, 0.4, 0.05)
+    shift, wstart, lat, z = step_windows(axis, t, nrm, pts, indptr, idx, 0.75, 1.0, 0.35, 0.1, 0.04, 0.4, 0.05)
     np.testing.assert_allclose(shift, 0.2, atol=0.02)
     assert np.all(z[: wstart[-1]] < 0.5)  # the car body's points are in no window
+    assert np.all(lat[: wstart[-1]] > -0.55)  # nor what lies under its side
+
+
+def test_step_windows_leave_a_cars_low_end_out():
+    """A car's end from 0.25 m in front of the curb outwards, from 0.18 m over the road up: under
+    ``top_m`` its low part is a higher level than the road's, and the split lands on the car unless
+    the points within ``body_m`` across of its higher ones leave too (the road under it is hidden)."""
+    rng = np.random.default_rng(5)
+    n = 4000
+    pts = np.column_stack([rng.uniform(0, 10, n), rng.uniform(-1, 1, n), np.zeros(n)])
+    pts[:, 2] = np.where(pts[:, 1] > 0.2, 0.12, 0.0)  # the curb face at y = 0.2
+    end = np.column_stack([rng.uniform(0, 10, 3000), rng.uniform(-1.0, -0.05, 3000), rng.uniform(0.18, 0.9, 3000)])
+    pts = np.concatenate([pts[pts[:, 1] > -0.05], end])
+    axis = np.column_stack([np.linspace(1, 9, 9), np.zeros(9)])
+    t, nrm = np.tile([1.0, 0.0], (9, 1)), np.tile([0.0, 1.0], (9, 1))
+    indptr, idx = ball_csr(axis, pts[:, :2], 1.25)
+    got = {b: step_windows(axis, t, nrm, pts, indptr, idx, 0.75, 1.0, 0.35, b, 0.04, 0.4, 0.05)[0] for b in (0.1, 0.0)}
+    np.testing.assert_allclose(got[0.1], 0.2, atol=0.02)
+    np.testing.assert_allclose(got[0.0], -0.05, atol=0.02)  # without it: on the car's end
 
 
 def test_ransac_consensus_is_scikit_learns():

@@ -13,7 +13,7 @@ from curbkit.algorithms.filtering import (
     polyline_distance,
     ransac_filter,
 )
-from curbkit.geometry.polyline import resample
+from curbkit.geometry.polyline import is_ring, resample
 from curbkit.sim.shapes import curb_line, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
@@ -290,3 +290,46 @@ def test_a_parked_cars_end_is_no_curb_step():
         off[body] = float(np.mean(d > 0.15))
     assert off[0.1] < 0.1
     assert off[0.0] > 0.25  # without it, a third of the axis runs along the cars' ends
+
+
+def _island_beside_a_curb(half_width_m, seed=0):
+    """A straight roadside curb and, 2.5 m out in the road, an island (two 10 m sides joined by
+    half circles of ``half_width_m``) in one cluster, as a tracker joins them."""
+    road = curb_line("straight", 30.0)  # along x, the road on its -y side
+    a = np.linspace(-np.pi / 2, np.pi / 2, 20)
+    y = -2.5 - half_width_m
+    right = np.column_stack([21 + half_width_m * np.cos(a), y + half_width_m * np.sin(a)])
+    left = np.column_stack([11 - half_width_m * np.cos(a), y - half_width_m * np.sin(a)])
+    ring = np.vstack([right, left, right[:1]])
+    ring = np.column_stack([ring, np.zeros(len(ring))]) + road[0] * [0, 1, 1]  # counter-clockwise: its top inside
+    p1, _, _ = sample_curb(road, density=150, band_m=0.5, height_m=0.13, rng=seed)
+    p2, _, _ = sample_curb(ring, density=150, band_m=0.3, height_m=0.15, rng=seed + 1)
+    return np.concatenate([p1, p2]) + UTM, road + UTM, ring + UTM
+
+
+def _off_both(line, road, ring):
+    return np.minimum(polyline_distance(line[:, :2], road[:, :2]), polyline_distance(line[:, :2], ring[:, :2]))
+
+
+def test_no_bridge_from_an_island_across_the_lane():
+    """The Voronoi pieces of an island and of the roadside curb beside it were joined by their
+    shortest link, straight across the lane (filter version 19 keeps links over 1 m only where they
+    run on along both pieces' lines, ``bridge_turn_deg``): the curves stay on the curbs."""
+    pts, road, ring = _island_beside_a_curb(1.5)
+    r = delaunay_filter(pts)
+    assert len(r.pieces) >= 1
+    assert max(_off_both(line, road, ring).max() for line in [r.axis, *r.pieces]) < 0.3
+    old = delaunay_filter(pts, DelaunayParams(bridge_turn_deg=180.0))
+    assert max(_off_both(line, road, ring).max() for line in [old.axis, *old.pieces]) > 0.8
+
+
+def test_an_island_beside_the_main_curb_is_a_ring():
+    """A further piece may be a ring (its first vertex repeated at its end), found as the main
+    axis's ring is, and kept when its step line is found in a wide band."""
+    pts, road, ring = _island_beside_a_curb(2.5)
+    r = delaunay_filter(pts)
+    lines = [r.axis, *r.pieces]
+    rings = [line for line in lines if is_ring(line)]
+    assert len(rings) == 1
+    assert polyline_distance(ring[:, :2], rings[0][:, :2]).max() < 0.3  # round the whole island
+    assert max(_off_both(line, road, ring).max() for line in lines) < 0.3

@@ -207,6 +207,7 @@ from curbkit.geometry.nearest import SegmentIndex, ball_csr
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
+    is_ring,
     pca_frame,
     polyline_length,
     remove_loops,
@@ -219,7 +220,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 18
+ALGORITHM_VERSION = 19
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -252,6 +253,7 @@ class DelaunayParams:
     space: str = "xy"  # xy: triangulate in the ground plane | xyz: tetrahedra (the paper's variant)
     bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis ...
     max_bridge_m: float = 10.0  # ... across gaps up to this long (pieces beyond: further axes)
+    bridge_turn_deg: float = 60.0  # ... over 1 m only within this of both pieces' lines (180: any)
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
@@ -290,6 +292,7 @@ class DelaunayParams:
             space="one of xy|xyz",
             bridge_share="in [0, 1]",
             max_bridge_m="> 0",
+            bridge_turn_deg=">= 0",
             corridor_factor="> 0",
             smooth="> 0",
             axis_step_m="> 0",
@@ -341,7 +344,8 @@ class RansacParams:
 class FilterResult:
     """``inliers`` (N,) bool, ``axis`` (M, 3) polyline, ``closed`` loop or not, ``status`` ("ok" or
     why the input could not be filtered), method-specific ``diagnostics``, and ``pieces``: further
-    (open) axis polylines of the same cluster (Delaunay filtering of a branching curb)."""
+    axis polylines of the same cluster (Delaunay filtering of a branching curb; a ring, an island
+    beside the cluster's main curb, repeats its first vertex at its end)."""
 
     inliers: np.ndarray
     axis: np.ndarray
@@ -434,13 +438,16 @@ def _pca_line(points: np.ndarray) -> np.ndarray:
     return c + np.outer([t.min(), t.max()], vt[0])
 
 
-def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf):
+def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf, turn_deg: float = 180.0):
     """The graph's larger connected pieces (at least ``min_share`` of the nodes, and the largest),
     joined by their shortest links (a minimum spanning tree over the pieces): a gap in a thin
     curb's triangulation (simplices over the radius threshold) does not cut its axis short.  Links
     longer than ``max_m`` are not made: pieces reached only across one are left out, and the
     points there get an axis of their own (the further pieces of :func:`_axes`) instead of a
-    straight chord over ground no sensor saw.
+    straight chord over ground no sensor saw.  Nor are links over ``BRIDGE_FREE_M`` that leave
+    either piece's line by more than ``turn_deg`` (its nodes within ``BRIDGE_LINE_M`` of the
+    link's end, their principal direction): a curb's gap runs on along the curb, a link from an
+    island's side across the lane to the roadside curb beyond does not.
     Returns the graph with the bridges and the nodes of the joined pieces."""
     ncomp, comp = connected_components(g, directed=False)
     sizes = np.bincount(comp)
@@ -457,10 +464,14 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf)
         for j in range(i + 1, k):
             d, idx = trees[big[j]].query(pos[members[big[i]]])
             a = int(np.argmin(d))
-            dist[i, j] = d[a] + 1e-9
-            link[i, j] = (int(members[big[i]][a]), int(members[big[j]][idx[a]]), float(d[a]) + 1e-9)
+            na, nb = int(members[big[i]][a]), int(members[big[j]][idx[a]])
+            w = float(d[a]) + 1e-9
+            if w > BRIDGE_FREE_M and turn_deg < 180 and not _continues(pos, members, big[i], big[j], na, nb, turn_deg):
+                w = 2 * max_m + 1.0 if np.isfinite(max_m) else 1e12  # across the pieces' lines: not made
+            dist[i, j] = w
+            link[i, j] = (na, nb, w)
     mst = minimum_spanning_tree(dist).tocoo()
-    short = mst.data <= max_m
+    short = (mst.data <= max_m) & (mst.data < 1e12)
     tree = coo_matrix((mst.data[short], (mst.row[short], mst.col[short])), shape=(k, k))
     group = connected_components(tree, directed=False)[1]
     joined = group == group[np.argmax(sizes[big])]  # the pieces joined to the largest
@@ -474,6 +485,31 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf)
             vals += [w]
     bridges = coo_matrix((vals, (rows, cols)), shape=g.shape)
     return (g + bridges).tocsr(), nodes
+
+
+#: links between the Voronoi subgraph's pieces up to this long are made whatever their direction
+BRIDGE_FREE_M = 1.0
+#: a piece's line at a link's end: the principal direction of its nodes within this of the end
+BRIDGE_LINE_M = 1.5
+
+
+def _continues(pos: np.ndarray, members: dict, ci: int, cj: int, a: int, b: int, turn_deg: float) -> bool:
+    """Whether the link from node ``a`` (of piece ``ci``) to ``b`` (of ``cj``) runs within
+    ``turn_deg`` of both pieces' lines there (a piece with too few nodes near the end has no line
+    and does not object)."""
+    u = pos[b, :2] - pos[a, :2]
+    u = u / max(float(np.linalg.norm(u)), 1e-12)
+    cos_max = np.cos(np.radians(turn_deg))
+    for c, end in ((ci, a), (cj, b)):
+        xy = pos[members[c], :2]
+        near = xy[np.linalg.norm(xy - pos[end, :2], axis=1) <= BRIDGE_LINE_M]
+        if len(near) < 3:
+            continue
+        q = near - near.mean(0)
+        line = np.linalg.eigh(q.T @ q)[1][:, -1]
+        if abs(float(u @ line)) < cos_max:
+            return False
+    return True
 
 
 def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, iterations: int = 2) -> np.ndarray:
@@ -635,7 +671,7 @@ def delaunay_filter(
     # the curves lose their kinked ends; the band above came from the whole axis (the points there
     # may well be curb, the line through them is not sure)
     curves = [
-        pc if (k == 0 and is_closed) or p.kink_deg <= 0 else trim_kinks(pc, max_turn_deg=p.kink_deg)
+        pc if (k == 0 and is_closed) or is_ring(pc) or p.kink_deg <= 0 else trim_kinks(pc, max_turn_deg=p.kink_deg)
         for k, pc in enumerate(pieces)
     ]
     diag.update(
@@ -662,7 +698,9 @@ def _pieces(
     uniq: np.ndarray, axis: np.ndarray, d_uniq: np.ndarray, keep_thr: float, p: DelaunayParams
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """The axis and further axes of the parts it does not reach (a branch at a junction, a far
-    stretch the first triangulation left out), each a thin band; and each point's distance to them."""
+    stretch the first triangulation left out, an island beside a roadside curb), each a thin band
+    or a step line in a wide one, a ring closed by its first vertex again; and each point's
+    distance to them."""
     dims = _dims(p.space)
     pieces = [axis]
     tried = np.zeros(len(uniq), bool)
@@ -674,14 +712,15 @@ def _pieces(
         tried[group] = True
         if np.ptp(uniq[group, :2], axis=0).max() < p.piece_min_m:
             continue
-        ax = _medial_axis(uniq[group], False, p)[0]
+        ax, loop, _, diag = _medial_axis(uniq[group], None, p)
         if ax is None:
             continue
-        d_piece = polyline_distance(uniq[:, dims], ax[:, dims])
+        d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop)
         near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
-        if not near.any() or np.mean(d_piece[near] <= keep_thr) < p.piece_min_inside:
-            continue  # a scatter of outliers, not a curb
-        pieces.append(ax)
+        thin = near.any() and np.mean(d_piece[near] <= keep_thr) >= p.piece_min_inside
+        if not thin and diag.get("step_share", 0.0) < p.min_step_share:
+            continue  # a scatter of outliers, not a curb (nor a curb line in a wide band)
+        pieces.append(np.vstack([ax, ax[:1]]) if loop and len(ax) > 2 else ax)  # a ring: its first vertex again
         d_uniq = np.minimum(d_uniq, d_piece)
     return pieces, d_uniq
 
@@ -740,7 +779,7 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     diagnostics); axis None when the points cannot give one (status says why)."""
     try:
         mesh = _mesh(uniq, p)
-        graph = _voronoi_graph(mesh, p.bridge_share, p.max_bridge_m)
+        graph = _voronoi_graph(mesh, p.bridge_share, p.max_bridge_m, p.bridge_turn_deg)
     except _NoAxis as e:
         return None, False, e.status, e.diagnostics
     corridor = max(p.corridor_factor * mesh.thr, p.min_corridor_m)  # wider than a kerb's double strand
@@ -835,7 +874,9 @@ def _spread_across(xy: np.ndarray, radius: float = 0.5, sample: int = 1000) -> f
     return float(np.sqrt(max(np.median(minor), 0.0))) if len(minor) else 0.0
 
 
-def _voronoi_graph(mesh: _Mesh, bridge_share: float, max_bridge_m: float = np.inf) -> _Graph:
+def _voronoi_graph(
+    mesh: _Mesh, bridge_share: float, max_bridge_m: float = np.inf, bridge_turn_deg: float = 180.0
+) -> _Graph:
     """Kept simplices that share a face, joined (edges weighted by the distance of their
     circumcentres); the larger pieces bridged into one (:func:`_bridged`)."""
     kept = mesh.kept
@@ -848,7 +889,7 @@ def _voronoi_graph(mesh: _Mesh, bridge_share: float, max_bridge_m: float = np.in
     index[kept] = np.arange(len(kept))
     w = np.linalg.norm(mesh.cc[src] - mesh.cc[dst], axis=1) + 1e-12
     g = coo_matrix((w, (index[src], index[dst])), shape=(len(kept), len(kept))).tocsr()
-    g, nodes = _bridged(g, mesh.cc[kept], min_share=bridge_share, max_m=max_bridge_m)
+    g, nodes = _bridged(g, mesh.cc[kept], min_share=bridge_share, max_m=max_bridge_m, turn_deg=bridge_turn_deg)
     return _Graph(nodes, g[nodes][:, nodes], mesh.cc[kept[nodes]], np.column_stack([src, dst]))
 
 

@@ -36,7 +36,7 @@ from curbkit.algorithms.evaluation import (
     sample_polylines,
 )
 from curbkit.algorithms.ground_truth import curb_runs
-from curbkit.geometry.polyline import clip_to_corridor, polyline_length
+from curbkit.geometry.polyline import clip_to_corridor, is_ring, polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
@@ -268,7 +268,7 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
             props = {
                 "curb": i,
                 "piece": k,
-                "closed": bool(closed_of[i]) and k == 0 and ax is first[i] and len(ax) > 3,  # a ring cut open is none
+                "closed": is_ring(ax) and (k > 0 or (bool(closed_of[i]) and ax is first[i])),  # cut open: none
                 "lowered": bool(clusters.curbs["lowered"][i]),
                 "length_m": round(polyline_length(np.asarray(ax)[:, :2]), 2),
                 "height_m": round(height, 3) if np.isfinite(height) else None,
