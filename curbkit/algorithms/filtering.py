@@ -175,6 +175,25 @@ higher points is the body.  The clusters of the 33 drives of the seven fleet cit
 no drive lower, seed 5's drive00-fwd 0.890 -> 0.940 (0.2 m: 0.9646).  Real-like study: 0.854 /
 0.683 / 0.756 -> 0.858 / 0.684 / 0.759, axis error 1.533 -> 1.491 m.
 
+**Islands beside the curb** (version 19, ``bridge_turn_deg``).  Islands were the fleet cities'
+largest error: 0.90 of their curve samples within 0.2 m of the map against 0.99 for roadside curbs,
+150.8 of the 247.7 m wrong on the 29 drives of six cities.  Where the tracker had put an island and
+the roadside curb across the lane from it into one cluster, the Voronoi subgraph's pieces (the
+island, the curb) were joined by their shortest link, straight across the lane, and the axis ran
+island - lane - curb.  A link over ``BRIDGE_FREE_M`` (1 m) is now made only where it runs within
+``bridge_turn_deg`` (60) of both pieces' lines at its ends (the principal direction of each piece's
+nodes within 1.5 m): a curb's gap runs on along the curb.  The piece left out gets an axis of its
+own (and what that axis leaves of its points, a narrow island's far side, may give another), and a
+further piece may now be a ring (found as the main axis's ring is, returned with its
+first vertex again at its end and exported ``closed``) and, like the main axis, a step line in a
+wide band (kept when a step is found along ``min_step_share`` of it though fewer than
+``piece_min_inside`` of the points near it lie in the band: an island's candidates hold road and
+top).  The 33 drives of the seven fleet cities, each filtered as it stands: curve length within 0.2 m
+of the map 9133.7 -> 9369.1 m, beyond it 336.4 -> 279.2 m, the drives' mean precision@0.2 0.9647 ->
+0.9715 (45 degrees instead of 60 gave the same within 0.0002 in a trial run; without the far sides
+9340.4 and 278.1 m).  Real-like study:
+0.858 / 0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.305 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -722,6 +741,7 @@ def _pieces(
             continue  # a scatter of outliers, not a curb (nor a curb line in a wide band)
         pieces.append(np.vstack([ax, ax[:1]]) if loop and len(ax) > 2 else ax)  # a ring: its first vertex again
         d_uniq = np.minimum(d_uniq, d_piece)
+        tried[group[d_uniq[group] > p.piece_gap_m]] = False  # what it leaves (an island's far side) may be one
     return pieces, d_uniq
 
 
