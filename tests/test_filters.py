@@ -313,7 +313,7 @@ def _off_both(line, road, ring):
 
 def test_no_bridge_from_an_island_across_the_lane():
     """The Voronoi pieces of an island and of the roadside curb beside it were joined by their
-    shortest link, straight across the lane (filter version 19 keeps links over 1 m only where they
+    shortest link, straight across the lane (filter version 20 keeps links over 1 m only where they
     run on along both pieces' lines, ``bridge_turn_deg``): the curves stay on the curbs."""
     pts, road, ring = _island_beside_a_curb(1.5)
     r = delaunay_filter(pts)

@@ -175,7 +175,7 @@ higher points is the body.  The clusters of the 33 drives of the seven fleet cit
 no drive lower, seed 5's drive00-fwd 0.890 -> 0.940 (0.2 m: 0.9646).  Real-like study: 0.854 /
 0.683 / 0.756 -> 0.858 / 0.684 / 0.759, axis error 1.533 -> 1.491 m.
 
-**Islands beside the curb** (version 19, ``bridge_turn_deg``).  Islands were the fleet cities'
+**Islands beside the curb** (version 20, ``bridge_turn_deg``).  Islands were the fleet cities'
 largest error: 0.90 of their curve samples within 0.2 m of the map against 0.99 for roadside curbs,
 150.8 of the 247.7 m wrong on the 29 drives of six cities.  Where the tracker had put an island and
 the roadside curb across the lane from it into one cluster, the Voronoi subgraph's pieces (the
@@ -239,7 +239,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 19
+ALGORITHM_VERSION = 20
 
 __all__ = [
     "ALGORITHM_VERSION",
