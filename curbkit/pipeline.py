@@ -68,9 +68,9 @@ from curbkit.stages.association import (
     semantics_for,
     stored_labels,
 )
-from curbkit.stages.clustering import run_cluster
-from curbkit.stages.evaluation import GroundTruth, check_map_alignment, export_lines, run_evaluation
-from curbkit.stages.filtering import FilterConfig, run_filter
+from curbkit.stages.clustering import cluster_key, run_cluster
+from curbkit.stages.evaluation import EVAL_VERSION, GroundTruth, check_map_alignment, export_lines, run_evaluation
+from curbkit.stages.filtering import FilterConfig, filter_key, run_filter
 from curbkit.viz.recordings import write_pipeline_recording
 
 __all__ = [
@@ -426,6 +426,7 @@ def _metrics(
     )
     return {
         "curbkit_version": __version__,
+        "evaluation_version": EVAL_VERSION,
         "config": json.loads(json.dumps(to_dict(config), default=str)),  # what ran, once (the report quotes it)
         "main": main.to_json(per_segment=False),
         "main_combination": dict(zip(("semantics", "clustering", "filter"), config.main)),
@@ -504,9 +505,11 @@ def _result_config(config: PipelineConfig | dict) -> dict:
 def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig = PipelineConfig()) -> RunResult | None:
     """A finished main job's result read back from its ``metrics.json``, without running or
     writing anything; ``None`` when there is none for this drive, this curbkit version and this
-    config (the output-only fields aside: jobs, report, recording, viewer), when its candidates are
-    not those the association would make now (another segmenter checkpoint, a regenerated drive:
-    the stage keys differ) or when the main combination's curves are gone."""
+    config (the output-only fields aside: jobs, report, recording, viewer), when its candidates,
+    clusters or filtered curbs are not those the stages would make now (another segmenter
+    checkpoint, a regenerated drive, a new clustering or filter version: the stage keys differ),
+    when its rows were scored by another evaluation version or when the main combination's curves
+    are gone."""
     layout = RunLayout(Path(out_dir))
     try:
         metrics = json.loads(layout.metrics.read_text())
@@ -518,6 +521,7 @@ def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig 
     if (
         not sems
         or metrics.get("curbkit_version") != __version__
+        or metrics.get("evaluation_version") != EVAL_VERSION
         or Path(metrics.get("summary", {}).get("drive", "")).resolve() != Path(drive_dir).resolve()
         or _result_config(metrics.get("config", {})) != _result_config(config)
         or not layout.filtered(config.main_combination).is_file()
@@ -528,7 +532,23 @@ def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig 
         path, key = layout.candidates(sem), association_key(replace(config.association, semantics=sem), drive)
         if not path.is_file() or read_key(path) != key:
             return None
+    if not _stages_current(layout, config, metrics["combinations"]):
+        return None
     return RunResult(layout, [EvaluationRow.from_json(r) for r in metrics["combinations"]], metrics)
+
+
+def _stages_current(layout: RunLayout, config: PipelineConfig, rows: list[dict]) -> bool:
+    """Whether every combination's clusters and filtered curbs carry the keys the stages would
+    give them now (a filter whose algorithm changed, with its parameters not, must run again)."""
+    for r in rows:
+        sem, method, filt = r["semantics"], r["clustering"], r["filter"]
+        curbs = layout.curbs(sem, method)
+        if read_key(curbs) != cluster_key(replace(config.cluster, method=method), layout.candidates(sem)):
+            return False
+        filtered = layout.filtered(Combination(sem, method, filt))
+        if filt != "none" and read_key(filtered) != filter_key(replace(config.filter, method=filt), curbs):
+            return False
+    return True
 
 
 def main_job(

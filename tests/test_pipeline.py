@@ -11,9 +11,11 @@ from curbkit.io.curbmap import load_curbs
 from curbkit.io.drive import Drive
 from curbkit.io.layout import RunLayout
 from curbkit.pipeline import PipelineConfig, load_run, main_job, run_pipeline
+from curbkit.stages import clustering as clustering_stage
+from curbkit.stages import filtering as filtering_stage
 
 
-def test_pipeline_on_the_ci_drive(ci_drive_dir, seeded_run, tmp_path):
+def test_pipeline_on_the_ci_drive(ci_drive_dir, seeded_run, tmp_path, monkeypatch):
     out = seeded_run
     config = PipelineConfig(
         semantics=("oracle",), methods=("dbscan",), main=("oracle", "dbscan", "delaunay"), recording=False
@@ -66,6 +68,13 @@ def test_pipeline_on_the_ci_drive(ci_drive_dir, seeded_run, tmp_path):
     assert [r.to_json() for r in again.rows] == saved["combinations"]
     assert load_run(out, ci_drive_dir, replace(config, filters=("none", "ransac"))) is None
     assert load_run(out, tmp_path, config) is None  # another drive
+    # a new filter or clustering algorithm, its parameters the same: the stages run again (before, the
+    # fleet's drives kept the previous filter's curves)
+    for stage in (filtering_stage, clustering_stage):
+        with monkeypatch.context() as m:
+            m.setattr(stage, "ALGORITHM_VERSION", stage.ALGORITHM_VERSION + 1)
+            assert load_run(out, ci_drive_dir, config) is None
+    assert load_run(out, ci_drive_dir, config) is not None
     # the clusters label the candidates they came from (what the notebooks read instead of re-clustering)
     layout = RunLayout(out)
     clusters = CurbClusters.load(layout.curbs("oracle", "dbscan"))
