@@ -7,6 +7,7 @@ import pytest
 
 from curbkit.algorithms.evaluation import assign_automatic, chamfer, evaluate_points, normalized_l2, sample_curbs
 from curbkit.io.hdmap import CurbLine
+from curbkit.stages.evaluation import GroundTruth, ring_curves, within_range
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
 
@@ -163,3 +164,19 @@ def test_a_shared_map_reference_gives_the_same_scores():
         got = cache.nearest(other, pts, np.arange(len(pts)))
         assert all(np.array_equal(a, b) for a, b in zip(got, other.index.query(pts)))
         del other
+
+
+def test_a_ring_piece_stays_closed_when_the_range_cuts_its_axis_away():
+    """A filter's further piece that is a ring (an island beside the curb) is exported closed, even
+    where the range round the path takes the curb's axis away and the ring comes first; a ring the
+    range cuts open is none."""
+    a = np.linspace(0, 2 * np.pi, 40)
+    ring = np.column_stack([5 * np.cos(a), 2 * np.sin(a), np.zeros(40)])
+    ring[-1] = ring[0]
+    far_axis = np.column_stack([np.linspace(0, 30, 30), np.full(30, 100.0), np.zeros(30)])
+    curves = [[far_axis, ring], [ring.copy() + [18.0, 0, 0]]]
+    rings = ring_curves(curves, np.array([False, True]))
+    path = np.column_stack([np.linspace(-10, 10, 50), np.full(50, -4.0), np.zeros(50)])  # past the first ring only
+    cut = within_range(curves, GroundTruth([], path, 12.0))
+    assert len(cut[0]) == 1 and any(cut[0][0] is c for c in rings[0])  # the ring, first now, still closed
+    assert cut[1] and not any(c is r for c in cut[1] for r in rings[1])  # the second ring, cut open by the range

@@ -185,3 +185,20 @@ def test_segment_index_finds_the_nearest_curb_and_its_height():
     np.testing.assert_allclose(z, on[:, 2], atol=1e-9)
     with pytest.raises(ValueError, match="points: expected"):
         SegmentIndex(np.zeros((3, 2)), np.ones((3, 2))).query(np.zeros((4, 3)))
+
+
+def test_step_windows_leave_what_lies_under_a_body_on_either_side():
+    """One column of a body's higher points: the low points within ``body_m`` across of it leave
+    the window on both sides of it, those beyond stay."""
+    rng = np.random.default_rng(6)
+    road = np.column_stack([rng.uniform(0, 10, 3000), rng.uniform(-1, 1, 3000), np.zeros(3000)])
+    column = np.column_stack([rng.uniform(0, 10, 500), np.full(500, -0.5), rng.uniform(0.8, 1.2, 500)])
+    low = np.column_stack([rng.uniform(0, 10, 400), np.repeat([-0.58, -0.42, -0.7, -0.3], 100), np.full(400, 0.25)])
+    pts = np.concatenate([road, column, low])
+    axis = np.column_stack([np.linspace(1, 9, 9), np.zeros(9)])
+    t, nrm = np.tile([1.0, 0.0], (9, 1)), np.tile([0.0, 1.0], (9, 1))
+    indptr, idx = ball_csr(axis, pts[:, :2], 1.25)
+    _, wstart, lat, z = step_windows(axis, t, nrm, pts, indptr, idx, 0.75, 1.0, 0.35, 0.1, 0.04, 0.4, 0.05)
+    kept_low = lat[: wstart[-1]][z[: wstart[-1]] > 0.2]
+    assert len(kept_low) and not np.any(np.isclose(kept_low, -0.58) | np.isclose(kept_low, -0.42))
+    assert np.any(np.isclose(kept_low, -0.7)) and np.any(np.isclose(kept_low, -0.3))

@@ -333,3 +333,24 @@ def test_an_island_beside_the_main_curb_is_a_ring():
     assert len(rings) == 1
     assert polyline_distance(ring[:, :2], rings[0][:, :2]).max() < 0.3  # round the whole island
     assert max(_off_both(line, road, ring).max() for line in lines) < 0.3
+
+
+@pytest.mark.parametrize("height", [0.12, 0.3])
+def test_a_high_curbs_noisy_top_is_no_body(height):
+    """A 0.3 m curb's top passes ``step_top_m`` (0.35 m over the road) with 3 cm of noise; only points
+    over twice that mark a body, so its top does not take its neighbours out of the step windows."""
+    line = curb_line("straight", 30.0)
+    pts, _, _ = sample_curb(line, density=200, band_m=0.6, height_m=height, z_noise=0.03, rng=1)
+    r = delaunay_filter(pts + UTM)
+    assert r.diagnostics["step_share"] > 0.9
+    assert np.percentile(polyline_distance(r.axis[:, :2], line[:, :2] + UTM[:2]), 90) < 0.1
+    assert abs(np.median(r.axis[:, 2] - UTM[2]) - height) < 0.02
+
+
+def test_a_scatter_with_steps_here_and_there_is_no_piece():
+    """Outliers with heights up to 1 m off show a step along half of an axis through them: a further
+    piece in a wide band needs one along ``piece_min_step_share`` (0.7) of it."""
+    pts, out, line = _curb("corner", seed=3)
+    r = delaunay_filter(pts)
+    for piece in r.pieces:
+        assert np.median(polyline_distance(piece[:, :2], line[:, :2])) < 0.3

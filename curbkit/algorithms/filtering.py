@@ -164,35 +164,37 @@ the length unchanged.  Stepping to any 3 points (version 16, never released) gai
 1.68 m); with 10, 1.53 m.  A cubic Hermite curve across every segment over 1 m instead of its chord
 was tried on top and gained nothing (0.9696 -> 0.9693); it is not kept.
 
-**A parked car's end** (version 18, ``step_body_m``).  A car parked at the curb stands 0.25 m
-in front of it, and its ends reach down to the sill, 0.18 m over the road: below ``step_top_m``
-(0.35 m, which a 0.3 m curb's top must pass), so the step split took the car's end for the
-curb's top level and moved the line onto it.  On a fleet city (ci seed 5) one drive's curve ran
-0.2-0.3 m in front of a curb for 20 m behind a row of cars.  The points within ``step_body_m``
-(0.1 m) across of a point over ``step_top_m`` now leave the window too: what lies under a body's
-higher points is the body.  The clusters of the 33 drives of the seven fleet cities (ci seeds 0-3,
-5-7), each filtered as it stands, every axis sample: precision@0.2 0.9612 -> 0.9647 on average,
-no drive lower, seed 5's drive00-fwd 0.890 -> 0.940 (0.2 m: 0.9646).  Real-like study: 0.854 /
-0.683 / 0.756 -> 0.858 / 0.684 / 0.759, axis error 1.533 -> 1.491 m.
+**A parked car's end** (version 18, ``step_body_m``). A car parked at the curb stands 0.25 m in
+front of it, and its ends reach down to the sill, 0.18 m over the road: below ``step_top_m`` (0.35
+m, which a 0.3 m curb's top must pass), so the step split took the car's end for the curb's top
+level and moved the line onto it. On a fleet city (ci seed 5) one drive's curve ran 0.2-0.3 m in
+front of a curb for 20 m behind a row of cars. The points within ``step_body_m`` (0.1 m) across of a
+point over twice ``step_top_m`` now leave the window too: what lies under a body's higher points is
+the body (twice: a 0.3 m curb's top with its noise passes ``step_top_m`` itself, and one such point
+would take its neighbours across the window with it). The clusters of the 33 drives of the seven
+fleet cities (ci seeds 0-3, 5-7), each filtered as it stands, every axis sample: precision@0.2
+0.9612 -> 0.9647 on average, no drive lower, seed 5's drive00-fwd 0.890 -> 0.940 (0.2 m: 0.9646).
+Real-like study: 0.854 / 0.683 / 0.756 -> 0.858 / 0.684 / 0.759, axis error 1.533 -> 1.491 m.
 
-**Islands beside the curb** (version 20, ``bridge_turn_deg``).  Islands were the fleet cities'
+**Islands beside the curb** (version 20, ``bridge_turn_deg``). Islands were the fleet cities'
 largest error: 0.90 of their curve samples within 0.2 m of the map against 0.99 for roadside curbs,
-150.8 of the 247.7 m wrong on the 29 drives of six cities.  Where the tracker had put an island and
+150.8 of the 247.7 m wrong on the 29 drives of six cities. Where the tracker had put an island and
 the roadside curb across the lane from it into one cluster, the Voronoi subgraph's pieces (the
 island, the curb) were joined by their shortest link, straight across the lane, and the axis ran
-island - lane - curb.  A link over ``BRIDGE_FREE_M`` (1 m) is now made only where it runs within
+island - lane - curb. A link over ``BRIDGE_FREE_M`` (1 m) is now made only where it runs within
 ``bridge_turn_deg`` (60) of both pieces' lines at its ends (the principal direction of each piece's
-nodes within 1.5 m): a curb's gap runs on along the curb.  The piece left out gets an axis of its
-own (and what that axis leaves of its points, a narrow island's far side, may give another), and a
-further piece may now be a ring (found as the main axis's ring is, returned with its
-first vertex again at its end and exported ``closed``) and, like the main axis, a step line in a
-wide band (kept when a step is found along ``min_step_share`` of it though fewer than
-``piece_min_inside`` of the points near it lie in the band: an island's candidates hold road and
-top).  The 33 drives of the seven fleet cities, each filtered as it stands: curve length within 0.2 m
-of the map 9133.7 -> 9369.1 m, beyond it 336.4 -> 279.2 m, the drives' mean precision@0.2 0.9647 ->
-0.9715 (45 degrees instead of 60 gave the same within 0.0002 in a trial run; without the far sides
-9340.4 and 278.1 m).  Real-like study:
-0.858 / 0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.305 m.
+nodes within 1.5 m, where they spread at least twice as far along it as across: a round tip has no
+line): a curb's gap runs on along the curb. The piece left out gets an axis of its own (and what
+that axis leaves of its points, a narrow island's far side, may give another), and a further piece
+may now be a ring (found as the main axis's ring is, returned with its first vertex again at its end
+and exported ``closed``) and, like the main axis, a step line in a wide band (kept when a step is
+found along ``piece_min_step_share`` (0.7) of it though fewer than ``piece_min_inside`` of the
+points near it lie in the band: an island's candidates hold road and top; a scatter of outliers with
+heights 0-1 m off showed steps along half of its axis). The 33 drives of the seven fleet cities,
+each filtered as it stands: curve length within 0.2 m of the map 9133.7 -> 9369.1 m, beyond it 336.4
+-> 279.2 m, the drives' mean precision@0.2 0.9647 -> 0.9715 (45 degrees instead of 60 gave the same
+within 0.0002 in a trial run; without the far sides 9340.4 and 278.1 m). Real-like study: 0.858 /
+0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.305 m.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -226,7 +228,6 @@ from curbkit.geometry.nearest import SegmentIndex, ball_csr
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
-    is_ring,
     pca_frame,
     polyline_length,
     remove_loops,
@@ -272,7 +273,7 @@ class DelaunayParams:
     space: str = "xy"  # xy: triangulate in the ground plane | xyz: tetrahedra (the paper's variant)
     bridge_share: float = 0.02  # subgraph pieces with at least this share of the nodes are bridged into the axis ...
     max_bridge_m: float = 10.0  # ... across gaps up to this long (pieces beyond: further axes)
-    bridge_turn_deg: float = 60.0  # ... over 1 m only within this of both pieces' lines (180: any)
+    bridge_turn_deg: float = 60.0  # ... over 1 m only within this of both pieces' lines (90 or more: any)
     corridor_factor: float = 5.0  # ring test: corridor round the first path, times the radius threshold ...
     smooth: int = 9  # moving average over this many axis vertices (1: none)
     axis_step_m: float = 0.1  # axis vertices at least this far apart along it
@@ -283,7 +284,8 @@ class DelaunayParams:
     max_pieces: int = 4  # axes per cluster at most (count)
     piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
     piece_min_m: float = 3.0  # a further piece spans at least this
-    piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band
+    piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band ...
+    piece_min_step_share: float = 0.7  # ... or a height step was found along this share of it (a wide band)
     min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
     min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
     extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off) ...
@@ -294,7 +296,7 @@ class DelaunayParams:
     min_step_fit: float = 0.4  # ... that explains this share of the heights' variance
     step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
-    step_body_m: float = 0.1  # ... nor those within this across of one of them: a body's lower part (0: off)
+    step_body_m: float = 0.1  # ... nor those within this across of one over twice that: a body's lower part (0: off)
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
     kink_deg: float = 30.0  # an open axis is cut where it turns more than this within 2.5 m of an end (0: never)
 
@@ -320,6 +322,7 @@ class DelaunayParams:
             max_pieces="> 0",
             piece_min_m=">= 0",
             piece_min_inside="in [0, 1]",
+            piece_min_step_share="in [0, 1]",
             min_inside="in [0, 1]",
             min_step_share="in [0, 1]",
             step_along_m="> 0",
@@ -485,7 +488,7 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf,
             a = int(np.argmin(d))
             na, nb = int(members[big[i]][a]), int(members[big[j]][idx[a]])
             w = float(d[a]) + 1e-9
-            if w > BRIDGE_FREE_M and turn_deg < 180 and not _continues(pos, members, big[i], big[j], na, nb, turn_deg):
+            if w > BRIDGE_FREE_M and turn_deg < 90 and not _continues(pos, members, big[i], big[j], na, nb, turn_deg):
                 w = 2 * max_m + 1.0 if np.isfinite(max_m) else 1e12  # across the pieces' lines: not made
             dist[i, j] = w
             link[i, j] = (na, nb, w)
@@ -508,14 +511,17 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf,
 
 #: links between the Voronoi subgraph's pieces up to this long are made whatever their direction
 BRIDGE_FREE_M = 1.0
-#: a piece's line at a link's end: the principal direction of its nodes within this of the end
+#: a piece's line at a link's end: the principal direction of its nodes within this of the end ...
 BRIDGE_LINE_M = 1.5
+#: ... when their spread along it is at least this many times their spread across it
+BRIDGE_LINE_ELONGATION = 2.0
 
 
 def _continues(pos: np.ndarray, members: dict, ci: int, cj: int, a: int, b: int, turn_deg: float) -> bool:
     """Whether the link from node ``a`` (of piece ``ci``) to ``b`` (of ``cj``) runs within
-    ``turn_deg`` of both pieces' lines there (a piece with too few nodes near the end has no line
-    and does not object)."""
+    ``turn_deg`` of both pieces' lines there (a piece whose nodes near the end are too few, or not
+    at least ``BRIDGE_LINE_ELONGATION`` times as spread along their principal direction as across
+    it, has no line there and does not object: a round tip, a blob)."""
     u = pos[b, :2] - pos[a, :2]
     u = u / max(float(np.linalg.norm(u)), 1e-12)
     cos_max = np.cos(np.radians(turn_deg))
@@ -525,8 +531,10 @@ def _continues(pos: np.ndarray, members: dict, ci: int, cj: int, a: int, b: int,
         if len(near) < 3:
             continue
         q = near - near.mean(0)
-        line = np.linalg.eigh(q.T @ q)[1][:, -1]
-        if abs(float(u @ line)) < cos_max:
+        var, vec = np.linalg.eigh(q.T @ q)
+        if var[1] < BRIDGE_LINE_ELONGATION**2 * max(var[0], 0.0):
+            continue
+        if abs(float(u @ vec[:, -1])) < cos_max:
             return False
     return True
 
@@ -682,7 +690,7 @@ def delaunay_filter(
     dims = _dims(p.space)
     d_uniq = polyline_distance(uniq[:, dims], axis_local[:, dims], closed=is_closed)
     keep_thr = p.keep_m if p.keep_m is not None else _robust_keep(d_uniq[inv], p.keep_mads, p.min_keep_m)
-    pieces, d_uniq = _pieces(uniq, axis_local, d_uniq, keep_thr, p)
+    pieces, loops, d_uniq = _pieces(uniq, axis_local, d_uniq, keep_thr, p)
     inliers, status = _band_test(d_uniq[inv] <= keep_thr, p.min_inside, keep_thr, "axis")
     if not inliers.any() and diag.get("step_share", 0.0) >= p.min_step_share:  # a curb line in a wide band
         inliers = d_uniq[inv] <= keep_thr
@@ -690,7 +698,7 @@ def delaunay_filter(
     # the curves lose their kinked ends; the band above came from the whole axis (the points there
     # may well be curb, the line through them is not sure)
     curves = [
-        pc if (k == 0 and is_closed) or is_ring(pc) or p.kink_deg <= 0 else trim_kinks(pc, max_turn_deg=p.kink_deg)
+        pc if (k == 0 and is_closed) or loops[k] or p.kink_deg <= 0 else trim_kinks(pc, max_turn_deg=p.kink_deg)
         for k, pc in enumerate(pieces)
     ]
     diag.update(
@@ -715,13 +723,14 @@ def delaunay_filter(
 
 def _pieces(
     uniq: np.ndarray, axis: np.ndarray, d_uniq: np.ndarray, keep_thr: float, p: DelaunayParams
-) -> tuple[list[np.ndarray], np.ndarray]:
+) -> tuple[list[np.ndarray], list[bool], np.ndarray]:
     """The axis and further axes of the parts it does not reach (a branch at a junction, a far
     stretch the first triangulation left out, an island beside a roadside curb), each a thin band
-    or a step line in a wide one, a ring closed by its first vertex again; and each point's
-    distance to them."""
+    or a step line in a wide one (a step along ``piece_min_step_share`` of it), a ring closed by its
+    first vertex again; whether each further one is a ring (the first: False, the caller knows);
+    and each point's distance to them."""
     dims = _dims(p.space)
-    pieces = [axis]
+    pieces, loops = [axis], [False]
     tried = np.zeros(len(uniq), bool)
     for _ in range(p.max_pieces - 1):
         rest = np.flatnonzero((d_uniq > p.piece_gap_m) & ~tried)
@@ -737,12 +746,14 @@ def _pieces(
         d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop)
         near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
         thin = near.any() and np.mean(d_piece[near] <= keep_thr) >= p.piece_min_inside
-        if not thin and diag.get("step_share", 0.0) < p.min_step_share:
+        if not thin and diag.get("step_share", 0.0) < p.piece_min_step_share:
             continue  # a scatter of outliers, not a curb (nor a curb line in a wide band)
-        pieces.append(np.vstack([ax, ax[:1]]) if loop and len(ax) > 2 else ax)  # a ring: its first vertex again
+        loop = loop and len(ax) > 2
+        pieces.append(np.vstack([ax, ax[:1]]) if loop else ax)  # a ring: its first vertex again
+        loops.append(loop)
         d_uniq = np.minimum(d_uniq, d_piece)
         tried[group[d_uniq[group] > p.piece_gap_m]] = False  # what it leaves (an island's far side) may be one
-    return pieces, d_uniq
+    return pieces, loops, d_uniq
 
 
 def _largest_group(xy: np.ndarray, link_m: float) -> np.ndarray:

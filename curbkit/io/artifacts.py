@@ -405,7 +405,8 @@ class FilteredCurbs(Artifact):
     ``axis_utm``           (M, 3) f8    the axis polylines (medial axis / fitted curve), curb after curb
     ``axis_curb``          (M,) i4      the curb each axis vertex belongs to (vertices in order)
     ``axis_piece``         (M,) i4      which of the curb's polylines: 0 the axis, 1.. further pieces
-                                        (Delaunay filtering of a branching curb; always open)
+                                        (Delaunay filtering of a branching curb; a ring, an island
+                                        beside the curb, repeats its first vertex at its end)
     ``curbs_points_in``    (C,) i8      points before filtering
     ``curbs_points_kept``  (C,) i8      inliers
     ``curbs_closed``       (C,) bool    the axis is a closed loop (an island)

@@ -50,6 +50,7 @@ __all__ = [
     "run_evaluation",
     "curves_without_filter",
     "export_lines",
+    "ring_curves",
     "curve_length",
     "check_map_alignment",
 ]
@@ -257,7 +258,7 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
         filtered = FilteredCurbs.load(layout.filtered(combo))
         curves, support = filtered.curves(), filtered.curbs["points_kept"]
         status, closed_of = filtered.curbs["status"], filtered.curbs["closed"]
-    first = [pieces[0] if pieces else None for pieces in curves]
+    rings = ring_curves(curves, closed_of)  # before the cut to the range: a ring wholly inside comes back as itself
     curves = within_range(curves, truth)
     lines = []
     for i, pieces in enumerate(curves):
@@ -268,7 +269,7 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
             props = {
                 "curb": i,
                 "piece": k,
-                "closed": is_ring(ax) and (k > 0 or (bool(closed_of[i]) and ax is first[i])),  # cut open: none
+                "closed": any(ax is c for c in rings[i]),  # a ring cut open is none
                 "lowered": bool(clusters.curbs["lowered"][i]),
                 "length_m": round(polyline_length(np.asarray(ax)[:, :2]), 2),
                 "height_m": round(height, 3) if np.isfinite(height) else None,
@@ -278,6 +279,15 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
                 props["status"] = str(status[i])
             lines.append(CurbLine(DETECTION_ID.format(curb=i) + (f"_{k}" if k else ""), ax, props))
     return lines
+
+
+def ring_curves(curves: list[list[np.ndarray]], closed_of) -> list[list[np.ndarray]]:
+    """Each curb's closed curves: its axis when the filter closed it, and every further piece
+    that repeats its first vertex at its end (a ring beside the curb).  Compare by identity after
+    :func:`within_range`: a ring cut open by the range is no ring."""
+    return [
+        [c for k, c in enumerate(pcs) if is_ring(c) and (k > 0 or bool(closed_of[i]))] for i, pcs in enumerate(curves)
+    ]
 
 
 def _cached(path: Path, key: str) -> dict | None:
