@@ -93,10 +93,11 @@ def step_windows(
 ):  # pragma: no cover - compiled
     """Per axis vertex, its window (the ball's points within ``along_m`` along and ``search_m``
     across the axis, less those ``top_m`` above the window's lowest tenth: car bodies; less those
-    within ``body_m`` across of one over twice ``top_m``, which no curb's top reaches with its
-    noise: a body's lower part, such as the end of a car parked at the curb, which reaches down to
-    0.18 m over the road 0.25 m from the curb and would be the higher level of a split; at least 10
-    points at each step, else no window) and the window's step split (:func:`step_split`).
+    within ``body_m`` across of one of them: a body's lower part, such as the end of a car parked at
+    the curb, which reaches down to 0.18 m over the road 0.25 m from the curb and would be the higher
+    level of a split; a curb's top that passes ``top_m`` with its noise, about 0.3 m high, loses its
+    windows to it; at least 10 points at each step, else no window) and the window's step split
+    (:func:`step_split`).
     Returns (shift, wstart, lat, z): vertex ``i``'s window is ``lat[wstart[i]:wstart[i + 1]]``
     (empty: no window) with its heights ``z``; shift NaN where no step was found."""
     m = len(axis_xy)
@@ -124,7 +125,7 @@ def step_windows(
         tall = np.empty(n)  # where bodies stand, across the axis
         nt = 0
         for k in range(o, o + n):
-            if z[k] - floor > 2 * top_m:
+            if z[k] - floor > top_m:
                 tall[nt] = lat[k]
                 nt += 1
         tall = np.sort(tall[:nt])
