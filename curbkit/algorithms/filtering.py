@@ -172,7 +172,7 @@ front of a curb for 20 m behind a row of cars. The points within ``step_body_m``
 point over ``step_top_m`` now leave the window too: what lies under a body's higher points is the
 body. Not met: a curb about 0.3 m high, whose top passes ``step_top_m`` with 2-3 cm of noise, loses
 its step windows to the rule (a constructed 0.3 m curb with 3 cm of noise is rejected whole;
-``step_body_m`` 0 keeps it); marking only points over twice ``step_top_m``, or only those standing
+a ``step_body_m`` of 0 keeps it); marking only points over twice ``step_top_m``, or only those standing
 over the ground on both sides, kept it but lost half of the parked cars' gain (seed 5's drive00-fwd
 0.961 -> 0.940 and 0.923). The clusters of the 33 drives of the seven fleet cities (ci seeds 0-3,
 5-7), each filtered as it stands, every axis sample: precision@0.2 0.9612 -> 0.9647 on average, no
