@@ -349,7 +349,7 @@ def test_a_curbs_noisy_top_is_no_body(height):
 
 def test_a_scatter_with_steps_here_and_there_is_no_piece():
     """Outliers with heights up to 1 m off show a step along half of an axis through them: a further
-    piece in a wide band needs one along ``piece_min_step_share`` (0.7) of it."""
+    piece in a wide band needs one along ``piece_min_step_share`` (0.6) of it."""
     pts, out, line = _curb("corner", seed=3)
     r = delaunay_filter(pts)
     for piece in r.pieces:

@@ -191,11 +191,11 @@ line): a curb's gap runs on along the curb. The piece left out gets an axis of i
 that axis leaves of its points, a narrow island's far side, may give another), and a further piece
 may now be a ring (found as the main axis's ring is, returned with its first vertex again at its end
 and exported ``closed``) and, like the main axis, a step line in a wide band (kept when a step is
-found along ``piece_min_step_share`` (0.7) of it though fewer than ``piece_min_inside`` of the
+found along ``piece_min_step_share`` (0.6) of it though fewer than ``piece_min_inside`` of the
 points near it lie in the band: an island's candidates hold road and top; a scatter of outliers with
 heights 0-1 m off showed steps along half of its axis). The 33 drives of the seven fleet cities,
-each filtered as it stands: curve length within 0.2 m of the map 9133.7 -> 9369.1 m, beyond it 336.4
--> 279.2 m, the drives' mean precision@0.2 0.9647 -> 0.9715 (45 degrees instead of 60 gave the same
+each filtered as it stands: curve length within 0.2 m of the map 9133.7 -> 9364.9 m, beyond it 336.4
+-> 277.0 m, the drives' mean precision@0.2 0.9647 -> 0.9717 (45 degrees instead of 60 gave the same
 within 0.0002 in a trial run; without the far sides 9340.4 and 278.1 m). Real-like study: 0.858 /
 0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.305 m.
 
@@ -288,7 +288,7 @@ class DelaunayParams:
     piece_gap_m: float = 1.0  # points further than this from every axis so far may form a further piece
     piece_min_m: float = 3.0  # a further piece spans at least this
     piece_min_inside: float = 0.6  # ... and this share of the points near it lies within the keep band ...
-    piece_min_step_share: float = 0.7  # ... or a height step was found along this share of it (a wide band)
+    piece_min_step_share: float = 0.6  # ... or a height step was found along this share of it (a wide band)
     min_inside: float = 0.4  # band test: a cluster with a smaller share of its points in the band is rejected ...
     min_step_share: float = 0.3  # ... unless a height step was found along this share of its axis: band kept
     extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off) ...
