@@ -197,7 +197,7 @@ heights 0-1 m off showed steps along half of its axis). The 33 drives of the sev
 each filtered as it stands: curve length within 0.2 m of the map 9133.7 -> 9364.9 m, beyond it 336.4
 -> 277.0 m, the drives' mean precision@0.2 0.9647 -> 0.9717 (45 degrees instead of 60 gave the same
 within 0.0002 in a trial run; without the far sides 9340.4 and 278.1 m). Real-like study: 0.858 /
-0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.305 m.
+0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.394 m.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
