@@ -540,13 +540,17 @@ def load_run(out_dir: str | Path, drive_dir: str | Path, config: PipelineConfig 
 def _stages_current(layout: RunLayout, config: PipelineConfig, rows: list[dict]) -> bool:
     """Whether every combination's clusters and filtered curbs carry the keys the stages would
     give them now (a filter whose algorithm changed, with its parameters not, must run again)."""
-    for r in rows:
-        sem, method, filt = r["semantics"], r["clustering"], r["filter"]
-        curbs = layout.curbs(sem, method)
-        if read_key(curbs) != cluster_key(replace(config.cluster, method=method), layout.candidates(sem)):
+    combos = [Combination(r["semantics"], r["clustering"], r["filter"]) for r in rows]
+    for sem, method in dict.fromkeys((c.semantics, c.clustering) for c in combos):  # each clustering once
+        if read_key(layout.curbs(sem, method)) != cluster_key(
+            replace(config.cluster, method=method), layout.candidates(sem)
+        ):
             return False
-        filtered = layout.filtered(Combination(sem, method, filt))
-        if filt != "none" and read_key(filtered) != filter_key(replace(config.filter, method=filt), curbs):
+    for c in combos:
+        curbs = layout.curbs(c.semantics, c.clustering)
+        if c.filter != "none" and read_key(layout.filtered(c)) != filter_key(
+            replace(config.filter, method=c.filter), curbs
+        ):
             return False
     return True
 

@@ -492,11 +492,11 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf,
             na, nb = int(members[big[i]][a]), int(members[big[j]][idx[a]])
             w = float(d[a]) + 1e-9
             if w > BRIDGE_FREE_M and turn_deg < 90 and not _continues(pos, members, big[i], big[j], na, nb, turn_deg):
-                w = 2 * max_m + 1.0 if np.isfinite(max_m) else 1e12  # across the pieces' lines: not made
+                continue  # across the pieces' lines: no link (0 in the dense matrix is none)
             dist[i, j] = w
             link[i, j] = (na, nb, w)
     mst = minimum_spanning_tree(dist).tocoo()
-    short = (mst.data <= max_m) & (mst.data < 1e12)
+    short = mst.data <= max_m
     tree = coo_matrix((mst.data[short], (mst.row[short], mst.col[short])), shape=(k, k))
     group = connected_components(tree, directed=False)[1]
     joined = group == group[np.argmax(sizes[big])]  # the pieces joined to the largest
