@@ -335,6 +335,45 @@ def test_an_island_beside_the_main_curb_is_a_ring():
     assert max(_off_both(line, road, ring).max() for line in lines) < 0.3
 
 
+@pytest.mark.parametrize("hint", [True, None])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_narrow_island_is_one_ring_round_its_noses(hint, seed):
+    """An island 3 m wide with noses of 0.5 m radius (an ellipse of 9 x 3 m), its top inside: the
+    axis runs round it as one ring.  Before filter version 21 the ring test's corridor round the
+    first path (half the island) covered the other side near the noses, so no path came back; with
+    the ring hint the half was then closed straight across the island."""
+    line = curb_line("ring", radius=4.5, step=0.05)
+    pts, _, _ = sample_curb(line, density=300, band_m=0.3, lateral_noise=0.03, rng=seed)
+    r = delaunay_filter(pts + UTM, closed=hint)
+    assert r.closed and not r.pieces
+    truth = line[:, :2] + UTM[:2]
+    off = polyline_distance(r.axis[:, :2], truth)
+    reach = polyline_distance(resample(truth, 0.1), r.axis[:, :2], closed=True)
+    assert np.mean(off <= 0.2) > 0.95 and np.mean(reach <= 0.2) > 0.95
+    # and with the ring hint half an island is not closed across it: its far side is a piece
+    half = pts[pts[:, 1] < 0.2] + UTM
+    h = delaunay_filter(half, closed=True)
+    assert not h.closed and np.mean(polyline_distance(h.axis[:, :2], truth) <= 0.2) > 0.9
+
+
+def test_the_step_line_follows_an_islands_nose():
+    """The step line's shifts are median-smoothed over ``step_smooth_m`` (0.75 m): over 1.5 m, as
+    before filter version 22, the smoothing flattened the shift round a nose (radius 0.67 m),
+    where it changes fast, and cut the nose."""
+
+    def within(p):
+        line = curb_line("ring", radius=6.0, step=0.05)
+        share = []
+        for seed in range(4):
+            pts, _, _ = sample_curb(line, density=300, band_m=0.5, lateral_noise=0.03, rng=seed)
+            r = delaunay_filter(pts + UTM, p, closed=True)
+            share.append(np.mean(polyline_distance(resample(r.axis, 0.05)[:, :2], line[:, :2] + UTM[:2]) <= 0.1))
+        return float(np.mean(share))
+
+    now, before = within(DelaunayParams()), within(DelaunayParams(step_smooth_m=1.5))
+    assert now > 0.97 and now > before + 0.01
+
+
 @pytest.mark.parametrize("height", [0.12, 0.2])
 def test_a_curbs_noisy_top_is_no_body(height):
     """The body rule leaves a curb's top alone while its noise stays under ``step_top_m`` (a 0.3 m

@@ -243,7 +243,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 20
+ALGORITHM_VERSION = 22
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -300,6 +300,7 @@ class DelaunayParams:
     step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
     step_top_m: float = 0.35  # ... points higher than this above the window's low level are no ground (cars)
     step_body_m: float = 0.1  # ... nor those within this across of one of them: a body's lower part (0: off)
+    step_smooth_m: float = 0.75  # ... the shifts and the top's heights median-smoothed over this along the axis
     top_gap_m: float = 0.05  # the curve's height: the higher side's median beyond this either side of it
     kink_deg: float = 30.0  # an open axis is cut where it turns more than this within 2.5 m of an end (0: never)
 
@@ -332,6 +333,7 @@ class DelaunayParams:
             min_step_fit="in [0, 1]",
             step_side_m=">= 0",
             step_top_m="> 0",
+            step_smooth_m="> 0",
             **dict.fromkeys(nonneg, ">= 0"),
         )
 
@@ -570,7 +572,8 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     best fits the heights with two levels (least squares, one pass of prefix sums), where the two
     levels differ by at least ``min_step_m`` and explain at least ``min_step_fit`` of the heights'
     variance.  Vertices without a step take their shift from their neighbours'; shifts are
-    median-smoothed along the axis.  Then each vertex's height is that of the curb's top
+    median-smoothed over ``step_smooth_m`` along the axis (1.5 m before filter version 22: it flattened
+    the shift where it changes fast, as round an island's nose).  Then each vertex's height is that of the curb's top
     (:func:`curbkit.algorithms.filter_kernels.top_heights`: the HD map records the top edge; the
     triangulation's heights mix road, face and top).  Returns the axis and the share of its
     vertices with points around them where a step was found."""
@@ -592,7 +595,7 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     found = np.isfinite(shift)
     k = np.arange(len(axis))
     mode = "wrap" if closed else "nearest"
-    w = max(3, int(round(2 * p.step_along_m / max(np.median(segment_lengths(axis[:, :2])), 1e-3))) | 1)
+    w = max(3, int(round(p.step_smooth_m / max(np.median(segment_lengths(axis[:, :2])), 1e-3))) | 1)
     if found.any():
         shift = np.interp(k, k[found], shift[found], period=len(axis) if closed else None)
         shift = median_filter(shift, size=w, mode=mode)
@@ -934,7 +937,12 @@ def _close_ring(graph: _Graph, path: list[int], closed: bool | None, corridor: f
     if closed is False or len(path) <= 2:
         return path, False
     pos = graph.pos
-    near_path = cKDTree(pos[path]).query(pos, distance_upper_bound=corridor)[0] <= corridor
+    # the corridor runs round the path's middle: near its ends (an island's nose) the other side may
+    # come closer than the corridor's width
+    arc = cumulative_length(pos[path, :2])
+    end = min(2 * corridor, 0.25 * arc[-1])
+    middle = [i for i, a in zip(path, arc) if end <= a <= arc[-1] - end] or path
+    near_path = cKDTree(pos[middle]).query(pos, distance_upper_bound=corridor)[0] <= corridor
     near_ends = cKDTree(pos[[path[0], path[-1]]]).query(pos, distance_upper_bound=corridor)[0] <= corridor
     keep_idx = np.flatnonzero(~near_path | near_ends)
     t, s = (int(i) for i in np.searchsorted(keep_idx, [path[-1], path[0]]))
@@ -943,10 +951,11 @@ def _close_ring(graph: _Graph, path: list[int], closed: bool | None, corridor: f
         # the other half of a ring runs well outside the corridor and is about as densely
         # triangulated as the first; a detour through sparse outliers is not
         apart = cKDTree(pos[path]).query(pos[back])[0].max()
-        loop = bool(closed) or (apart > 2 * corridor and len(back) >= 0.3 * len(path))
+        loop = bool(closed) or (apart > corridor and len(back) >= 0.3 * len(path))
         return (path + back[1:-1] if loop else path), loop
-    # a ring with a gap: the path runs round it, the loop closes across the gap
-    return path, bool(closed or (closed is None and _gap_closes(pos[path])))
+    # a ring with a gap: the path runs round it, the loop closes across the gap (with the ring
+    # hint a wider one; but not across the middle of half a ring, whose far side is a piece)
+    return path, bool(closed is not False and _gap_closes(pos[path], ratio=0.3 if closed else 0.15))
 
 
 def _axis_polyline(mesh: _Mesh, graph: _Graph, path: list[int], loop: bool, p: DelaunayParams) -> np.ndarray:
