@@ -8,7 +8,9 @@ and size (each filter with its default parameters, ``DelaunayParams()`` / ``Rans
 beside the times), the growth exponent between sizes (time ~ n^k), and as a reference in the same run
 Open3D's ``remove_statistical_outlier`` on the same cloud, and the filters as they were at git
 revision ``--against`` (default ``5b3e9ff``, before the filters' passes were compiled), with the
-ratio old / new and whether their inliers agree.  ``--clusters`` also times both versions over
+ratio old / new and whether their inliers agree, and the share of the curb's points each keeps and of
+the outliers each rejects (a fast filter that keeps nothing is no result: at 10k points this
+benchmark's cloud is one the Delaunay filter loses, docs/measurements.md "Islands' noses").  ``--clusters`` also times both versions over
 every cluster of a clustering stage's ``curbs.npz`` (a drive's real workload; e.g.
 ``outputs/ci-seed0/stages/cluster-model-dbscan/curbs.npz`` after ``make run PRESET=ci``).
 Results go to ``outputs/benchmarks/filters.json``.
@@ -80,7 +82,9 @@ def main() -> None:
             f"{len(pts):>7,} points: delaunay {t_d * 1e3:8.1f} ms  ransac {t_r * 1e3:8.1f} ms  "
             f"open3d statistical {t_o * 1e3:6.1f} ms  (ratios {t_d / t_o:.1f}x / {t_r / t_o:.1f}x)\n"
             f"{'':16s}previous ({args.against}): delaunay {t_dold * 1e3:8.1f} ms ({t_dold / t_d:.1f}x, same inliers "
-            f"{same_d})  ransac {t_rold * 1e3:8.1f} ms ({t_rold / t_r:.1f}x, same inliers {same_r})"
+            f"{same_d})  ransac {t_rold * 1e3:8.1f} ms ({t_rold / t_r:.1f}x, same inliers {same_r})\n"
+            f"{'':16s}curb points kept / outliers rejected: delaunay {row['delaunay_keep']:.2f} / "
+            f"{row['delaunay_reject']:.2f}  ransac {row['ransac_keep']:.2f} / {row['ransac_reject']:.2f}"
         )
     for a, b in zip(rows, rows[1:]):
         k = np.log(b["points"] / a["points"])
