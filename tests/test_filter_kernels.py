@@ -92,6 +92,33 @@ def test_step_windows_leave_car_bodies_out():
     assert np.all(lat[: wstart[-1]] > -0.55)  # nor what lies under its side
 
 
+def test_step_windows_are_as_short_as_their_points_allow():
+    """With ``window_points``, a window reaches only as far along as its that many nearest points
+    (but ``along_min_m`` at least), and still finds the face (here at y = 0.2 for x < 5, at y = -0.2
+    beyond); where the points are sparse it keeps ``along_m``."""
+    rng = np.random.default_rng(4)
+    n = 3000  # 150 a square metre: 100 within 0.33 m along
+    pts = np.column_stack([rng.uniform(0, 10, n), rng.uniform(-1, 1, n), np.zeros(n)])
+    face = np.where(pts[:, 0] < 5, 0.2, -0.2)
+    pts[:, 2] = np.where(pts[:, 1] > face, 0.12, 0.0)
+    axis = np.column_stack([np.linspace(1, 9, 33), np.zeros(33)])
+    t, nrm = np.tile([1.0, 0.0], (33, 1)), np.tile([0.0, 1.0], (33, 1))
+    indptr, idx = ball_csr(axis, pts[:, :2], 1.25)
+    args = (axis, t, nrm, pts, indptr, idx, 0.75, 1.0, 0.35, 0.1, 0.04, 0.4, 0.05)
+    fixed = step_windows(*args)
+    short, wstart, _, _ = step_windows(*args, 0.15, 100)
+    sizes = np.diff(wstart)
+    assert sizes.max() <= 110 and sizes.min() >= 100  # the 100 nearest along (ties aside)
+    clear = np.abs(axis[:, 0] - 5) > 0.3  # windows that do not straddle the face's jump
+    np.testing.assert_allclose(short[clear], np.where(axis[clear, 0] < 5, 0.2, -0.2), atol=0.05)
+    assert np.all(np.diff(fixed[1]) > 250)  # the full windows hold all within 0.75 m
+    sparse = pts[rng.uniform(size=n) < 0.1]  # 30 points a metre: fewer than 100 in a window
+    indptr, idx = ball_csr(axis, sparse[:, :2], 1.25)
+    a = step_windows(axis, t, nrm, sparse, indptr, idx, 0.75, 1.0, 0.35, 0.1, 0.04, 0.4, 0.05)
+    b = step_windows(axis, t, nrm, sparse, indptr, idx, 0.75, 1.0, 0.35, 0.1, 0.04, 0.4, 0.05, 0.15, 100)
+    np.testing.assert_array_equal(a[1], b[1])
+
+
 def test_step_windows_leave_a_cars_low_end_out():
     """A car's end from 0.25 m in front of the curb outwards, from 0.18 m over the road up: under
     ``top_m`` its low part is a higher level than the road's, and the split lands on the car unless

@@ -282,14 +282,17 @@ def test_a_parked_cars_end_is_no_curb_step():
     took it for the curb (a fleet city's curb behind a row of parked cars came out 0.25 m off over
     20 m).  The points within ``step_body_m`` across of a body's higher points are left out."""
     pts, line = _curb_behind_parked_cars()
-    off = {}
-    for body in (0.1, 0.0):
-        axis = delaunay_filter(pts, DelaunayParams(step_body_m=body)).axis
+
+    def off(p):
+        axis = delaunay_filter(pts, p).axis
         along = axis[:, 0] - UTM[0]
-        d = polyline_distance(axis[(along > 4) & (along < 25), :2], line[:, :2])
-        off[body] = float(np.mean(d > 0.15))
-    assert off[0.1] < 0.1
-    assert off[0.0] > 0.25  # without it, a third of the axis runs along the cars' ends
+        return float(np.mean(polyline_distance(axis[(along > 4) & (along < 25), :2], line[:, :2]) > 0.15))
+
+    assert off(DelaunayParams()) < 0.1
+    # in full-length windows (as where the points are sparse) the rule is what keeps the line off
+    # the cars' ends: without it a third of the axis runs along them
+    assert off(DelaunayParams(step_window_points=0)) < 0.1
+    assert off(DelaunayParams(step_window_points=0, step_body_m=0.0)) > 0.25
 
 
 def _island_beside_a_curb(half_width_m, seed=0):
@@ -354,6 +357,28 @@ def test_a_narrow_island_is_one_ring_round_its_noses(hint, seed):
     half = pts[pts[:, 1] < 0.2] + UTM
     h = delaunay_filter(half, closed=True)
     assert not h.closed and np.mean(polyline_distance(h.axis[:, :2], truth) <= 0.2) > 0.9
+
+
+@pytest.mark.parametrize(("radius", "band", "seed"), [(15.0, 2.5, 3), (20.0, 2.5, 0)])
+def test_a_wide_band_round_a_bend_is_no_ring(radius, band, seed):
+    """A dense band 5 m wide round a bend has paths along both its edges; its inside is full of
+    points, an island's is empty (:func:`_hollow`): no ring (a helper's review found these closed)."""
+    line = curb_line("curve", radius=radius, step=0.05)
+    pts, _, _ = sample_curb(line, density=150 * band, band_m=band, lateral_noise=0.03, rng=seed)
+    assert not delaunay_filter(pts + UTM).closed
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_ring_seen_sparsely_for_a_stretch_closes_across_it(seed):
+    """With the ring hint, a ring whose 4.5 m stretch holds 1 % of its points closes across it:
+    there are points along the gap (half an island has none across its inside)."""
+    line = curb_line("ring", radius=6.0, step=0.05)
+    pts, _, s = sample_curb(line, density=300, band_m=0.3, lateral_noise=0.03, rng=seed)
+    stretch = (s > 0.35 * np.pi * 6.0) & (s < 0.35 * np.pi * 6.0 + 4.5)
+    pts = pts[~stretch | (np.random.default_rng(seed + 999).uniform(size=len(s)) < 0.01)]
+    r = delaunay_filter(pts + UTM, closed=True)
+    reach = polyline_distance(resample(line[:, :2], 0.1), r.axis[:, :2] - UTM[:2], closed=r.closed)
+    assert r.closed and np.mean(reach <= 0.2) > 0.98
 
 
 def test_the_step_line_follows_an_islands_nose():

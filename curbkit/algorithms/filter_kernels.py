@@ -30,6 +30,12 @@ def _quantile(v, q):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _kth(v, k):  # pragma: no cover - compiled
+    """The ``k``-th smallest value of a 1-D array (0-based); ``v`` is reordered."""
+    return np.partition(v, k)[k]
+
+
+@njit(cache=True, nogil=True)
 def _offsets(p, origin, tangent, normal):  # pragma: no cover - compiled
     """(along, across): point ``p``'s offsets from ``origin`` along ``tangent`` and ``normal`` (xy)."""
     dx, dy = p[0] - origin[0], p[1] - origin[1]
@@ -89,15 +95,31 @@ def step_split(lat, z, min_step, min_fit, min_side_m):  # pragma: no cover - com
 
 @njit(cache=True, nogil=True)
 def step_windows(
-    axis_xy, tangent, normal, pts, indptr, indices, along_m, search_m, top_m, body_m, min_step, min_fit, side_m
+    axis_xy,
+    tangent,
+    normal,
+    pts,
+    indptr,
+    indices,
+    along_m,
+    search_m,
+    top_m,
+    body_m,
+    min_step,
+    min_fit,
+    side_m,
+    along_min_m=0.0,
+    window_points=0,
 ):  # pragma: no cover - compiled
     """Per axis vertex, its window (the ball's points within ``along_m`` along and ``search_m``
     across the axis, less those ``top_m`` above the window's lowest tenth: car bodies; less those
     within ``body_m`` across of one of them: a body's lower part, such as the end of a car parked at
     the curb, which reaches down to 0.18 m over the road 0.25 m from the curb and would be the higher
     level of a split; a curb's top that passes ``top_m`` with its noise, about 0.3 m high, loses its
-    windows to it; at least 10 points at each step, else no window) and the window's step split
-    (:func:`step_split`).
+    windows to it; with ``window_points`` > 0, of what is left only as far along as its
+    ``window_points`` nearest reach, but at least ``along_min_m``: where the points are dense the
+    window is short, and a step that moves along the curb is split where it is; at least 10 points
+    at each step, else no window) and the window's step split (:func:`step_split`).
     Returns (shift, wstart, lat, z): vertex ``i``'s window is ``lat[wstart[i]:wstart[i + 1]]``
     (empty: no window) with its heights ``z``; shift NaN where no step was found."""
     m = len(axis_xy)
@@ -105,6 +127,7 @@ def step_windows(
     wstart = np.zeros(m + 1, np.int64)
     lat = np.empty(indptr[-1] if len(indptr) else 0)
     z = np.empty(len(lat))
+    alg = np.empty(len(lat))  # |along|
     for i in range(m):
         a, b = indptr[i], indptr[i + 1]
         o = wstart[i]
@@ -118,6 +141,7 @@ def step_windows(
             if abs(along) <= along_m and abs(li) <= search_m:
                 lat[o + n] = li
                 z[o + n] = pts[j, 2]
+                alg[o + n] = abs(along)
                 n += 1
         if n < 10:
             continue
@@ -139,7 +163,17 @@ def step_windows(
                     continue
             lat[o + kept] = lat[k]
             z[o + kept] = z[k]
+            alg[o + kept] = alg[k]
             kept += 1
+        if window_points > 0 and kept > window_points:  # only as far as its window_points nearest reach
+            reach = max(along_min_m, _kth(alg[o : o + kept].copy(), window_points - 1))
+            short = 0
+            for k in range(o, o + kept):
+                if alg[k] <= reach:
+                    lat[o + short] = lat[k]
+                    z[o + short] = z[k]
+                    short += 1
+            kept = short
         if kept >= 10:
             wstart[i + 1] = o + kept
             shift[i] = step_split(lat[o : o + kept], z[o : o + kept], min_step, min_fit, side_m)

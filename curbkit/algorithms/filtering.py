@@ -243,7 +243,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 22
+ALGORITHM_VERSION = 23
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -294,7 +294,9 @@ class DelaunayParams:
     extend_m: float = 6.0  # an open axis is carried on over the points up to this ahead of its ends (0: off) ...
     extend_tip_m: float = 1.0  # ... one step at a time: to the points within this of the nearest ahead (0: all)
     step_search_m: float = 1.0  # step line: each axis vertex moves to the height step within this across (0: off)
-    step_along_m: float = 0.75  # ... over the points within this along the axis
+    step_along_m: float = 0.75  # ... over the points within this along the axis ...
+    step_window_points: int = 150  # ... or only as far as its this many nearest along it reach (0: all; count) ...
+    step_along_min_m: float = 0.15  # ... but at least this far
     min_step_m: float = 0.04  # ... a step of at least this (m) ...
     min_step_fit: float = 0.4  # ... that explains this share of the heights' variance
     step_side_m: float = 0.05  # ... with each level at least this wide across (face points alone are no step)
@@ -330,6 +332,8 @@ class DelaunayParams:
             min_inside="in [0, 1]",
             min_step_share="in [0, 1]",
             step_along_m="> 0",
+            step_window_points=">= 0",
+            step_along_min_m=">= 0",
             min_step_fit="in [0, 1]",
             step_side_m=">= 0",
             step_top_m="> 0",
@@ -587,7 +591,7 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     shift, wstart, lat, z = step_windows(
         np.ascontiguousarray(axis[:, :2]), t, nrm, np.ascontiguousarray(points), indptr, indices,
         p.step_along_m, p.step_search_m, p.step_top_m, p.step_body_m, p.min_step_m, p.min_step_fit,
-        p.step_side_m,
+        p.step_side_m, p.step_along_min_m, p.step_window_points,
     )  # fmt: skip
     windows = np.diff(wstart) > 0
     if not windows.any():
@@ -820,7 +824,7 @@ def _medial_axis(uniq: np.ndarray, closed: bool | None, p: DelaunayParams):
     except _NoAxis as e:
         return None, False, e.status, e.diagnostics
     corridor = max(p.corridor_factor * mesh.thr, p.min_corridor_m)  # wider than a kerb's double strand
-    path, loop = _close_ring(graph, double_sweep(graph.sub)[0], closed, corridor)
+    path, loop = _close_ring(graph, double_sweep(graph.sub)[0], closed, corridor, mesh.coords)
     axis = _axis_polyline(mesh, graph, path, loop, p)
     if p.center_m > 0:  # the shortest path cuts the inside of bends: move it to the band's middle
         axis = _center(axis, uniq, p.center_m, loop)
@@ -930,15 +934,20 @@ def _voronoi_graph(
     return _Graph(nodes, g[nodes][:, nodes], mesh.cc[kept[nodes]], np.column_stack([src, dst]))
 
 
-def _close_ring(graph: _Graph, path: list[int], closed: bool | None, corridor: float) -> tuple[list[int], bool]:
-    """(path, loop): a ring's path runs on round it.  With a corridor round the first path
-    removed (but its ends kept), its end is still reached from its start the other way round, far
-    from the first path; or the path's ends meet across a gap.  ``closed``: see delaunay_filter."""
+def _close_ring(
+    graph: _Graph, path: list[int], closed: bool | None, corridor: float, points: np.ndarray
+) -> tuple[list[int], bool]:
+    """(path, loop): a ring's path runs on round it.  With a corridor round the middle of the first
+    path removed (its ends kept: near an island's nose the other side comes closer than the
+    corridor), its end is still reached from its start the other way round, more than a corridor
+    from the first path, round a hollow (:func:`_hollow`: a wide band of points bent round a
+    corner has its inside full); or the path's ends meet across a gap along which there are
+    ``points`` (the triangulated points, in the graph's coordinates; half an island has no points
+    across its inside).  ``closed``: see delaunay_filter (the hint allows any gap under 0.3 of
+    the path, else 3 m and 0.15)."""
     if closed is False or len(path) <= 2:
         return path, False
     pos = graph.pos
-    # the corridor runs round the path's middle: near its ends (an island's nose) the other side may
-    # come closer than the corridor's width
     arc = cumulative_length(pos[path, :2])
     end = min(2 * corridor, 0.25 * arc[-1])
     middle = [i for i, a in zip(path, arc) if end <= a <= arc[-1] - end] or path
@@ -950,12 +959,39 @@ def _close_ring(graph: _Graph, path: list[int], closed: bool | None, corridor: f
     if len(back) > 2:
         # the other half of a ring runs well outside the corridor and is about as densely
         # triangulated as the first; a detour through sparse outliers is not
+        ring = path + back[1:-1]
         apart = cKDTree(pos[path]).query(pos[back])[0].max()
-        loop = bool(closed) or (apart > corridor and len(back) >= 0.3 * len(path))
-        return (path + back[1:-1] if loop else path), loop
-    # a ring with a gap: the path runs round it, the loop closes across the gap (with the ring
-    # hint a wider one; but not across the middle of half a ring, whose far side is a piece)
-    return path, bool(closed is not False and _gap_closes(pos[path], ratio=0.3 if closed else 0.15))
+        loop = bool(closed) or (apart > corridor and len(back) >= 0.3 * len(path) and _hollow(pos, ring, corridor))
+        return (ring if loop else path), loop
+    # a ring with a gap: the path runs round it, the loop closes across the gap
+    gap = _gap_closes(pos[path], max_gap_m=np.inf, ratio=0.3) if closed else _gap_closes(pos[path])
+    return path, bool(gap and _along(pos[[path[-1], path[0]], :2], points[:, :2], corridor / 2))
+
+
+def _hollow(pos: np.ndarray, ring: list[int], corridor: float, share: float = 0.01, sample: int = 5000) -> bool:
+    """Whether at most ``share`` of the Voronoi nodes ``pos`` (up to ``sample`` of them) lie inside
+    the polygon ``pos[ring]`` (even-odd) and over half a ``corridor`` from it: an island's inside holds
+    none (0-0.1 % on constructed ones), a wide band bent round a corner 3-8 %."""
+    xy = pos[:, :2] if len(pos) <= sample else pos[np.random.default_rng(0).choice(len(pos), sample, replace=False), :2]
+    poly = pos[ring, :2]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    inside = np.zeros(len(xy), bool)
+    for lo in range(0, len(poly), 256):  # even-odd crossings, edges in blocks
+        ya, yb = a[lo : lo + 256, 1], b[lo : lo + 256, 1]
+        xa, xb = a[lo : lo + 256, 0], b[lo : lo + 256, 0]
+        y = xy[:, 1:2]
+        spans = (ya > y) != (yb > y)
+        x_cross = xa + (y - ya) * (xb - xa) / np.where(yb == ya, 1.0, yb - ya)
+        inside ^= (np.sum(spans & (xy[:, :1] < x_cross), axis=1) % 2).astype(bool)
+    far = cKDTree(poly).query(xy[inside], distance_upper_bound=corridor / 2)[0] > corridor / 2
+    return int(far.sum()) <= share * len(xy)
+
+
+def _along(chord: np.ndarray, points: np.ndarray, near_m: float, share: float = 0.9) -> bool:
+    """Whether ``share`` of the segment ``chord`` (2, 2) runs within ``near_m`` of ``points``."""
+    n = int(np.clip(np.linalg.norm(chord[1] - chord[0]) / 0.1, 2, 200))
+    line = chord[0] + np.linspace(0.0, 1.0, n)[:, None] * (chord[1] - chord[0])
+    return bool(np.mean(cKDTree(points).query(line, distance_upper_bound=near_m)[0] <= near_m) >= share)
 
 
 def _axis_polyline(mesh: _Mesh, graph: _Graph, path: list[int], loop: bool, p: DelaunayParams) -> np.ndarray:
