@@ -10,9 +10,9 @@ Open3D's ``remove_statistical_outlier`` on the same cloud, and the filters as th
 revision ``--against`` (default ``5b3e9ff``, before the filters' passes were compiled), with the
 ratio old / new and whether their inliers agree, and the share of the curb's points each keeps and of
 the outliers each rejects (a fast filter that keeps nothing is no result: at 10k points this
-benchmark's cloud is one the Delaunay filter loses, docs/measurements.md "Islands' noses").  ``--clusters`` also times both versions over
-every cluster of a clustering stage's ``curbs.npz`` (a drive's real workload; e.g.
-``outputs/ci-seed0/stages/cluster-model-dbscan/curbs.npz`` after ``make run PRESET=ci``).
+benchmark's cloud is one the Delaunay filter loses, docs/measurements.md "Islands' noses").
+``--clusters`` also times both versions over every cluster of a clustering stage's ``curbs.npz``
+(a drive's real workload; e.g. ``outputs/ci-seed0/stages/cluster-model-dbscan/curbs.npz`` after ``make run PRESET=ci``).
 Results go to ``outputs/benchmarks/filters.json``.
 """
 
