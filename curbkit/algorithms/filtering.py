@@ -199,6 +199,19 @@ each filtered as it stands: curve length within 0.2 m of the map 9133.7 -> 9364.
 within 0.0002 in a trial run; without the far sides 9340.4 and 278.1 m). Real-like study: 0.858 /
 0.684 / 0.759 -> 0.858 / 0.685 / 0.759, axis error 1.491 -> 1.394 m.
 
+**Islands' noses** (versions 21-23). The ring test removes a corridor round the first path (half
+an island, nose to nose) and looks for a path back; near a narrow island's noses the other side
+lies inside that corridor, so none came back, and with the ring hint the half was closed straight
+across the island. The corridor now runs round the path's middle only, a path back over one
+corridor from the first round a hollow (:func:`_hollow`: a wide band bent round a corner is full
+inside) closes the ring, and a gap closes only with points along it (:func:`_along`; with the hint
+any gap under 0.3 of the path). The step line's shifts are median-smoothed over ``step_smooth_m``
+(0.75 m; 1.5 m flattened them round a nose), and a window reaches only as far along as its
+``step_window_points`` (150) nearest points, at least ``step_along_min_m`` (0.15 m), where the
+points are dense. The 33 drives: 9364.8 -> 9452.4 m of curve within 0.2 m, 277.0 -> 201.5 m beyond,
+mean precision@0.2 0.9717 -> 0.9792; real-like study 0.858 / 0.685 / 0.759 -> 0.896 / 0.725 /
+0.798, axis error 1.394 -> 1.345 m (docs/measurements.md, "Islands' noses").
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
