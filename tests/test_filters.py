@@ -13,7 +13,7 @@ from curbkit.algorithms.filtering import (
     polyline_distance,
     ransac_filter,
 )
-from curbkit.geometry.polyline import is_ring, resample
+from curbkit.geometry.polyline import is_ring, polyline_length, resample
 from curbkit.sim.shapes import curb_line, sample_curb
 
 UTM = np.array([650_000.0, 6_565_000.0, 30.0])
@@ -366,6 +366,17 @@ def test_a_wide_band_round_a_bend_is_no_ring(radius, band, seed):
     line = curb_line("curve", radius=radius, step=0.05)
     pts, _, _ = sample_curb(line, density=150 * band, band_m=band, lateral_noise=0.03, rng=seed)
     assert not delaunay_filter(pts + UTM).closed
+
+
+@pytest.mark.parametrize("hint", [True, None])
+def test_a_ring_with_an_empty_gap_closes_across_it(hint):
+    """A ring with 2 m of it unseen closes across the gap, hinted or not (a second review found the
+    points-along-the-gap test of version 23's first cut applied to every gap)."""
+    line = curb_line("ring", radius=6.0, step=0.05)
+    pts, _, s = sample_curb(line, density=300, band_m=0.3, lateral_noise=0.03, rng=0)
+    start = 0.35 * s.max()
+    r = delaunay_filter(pts[(s < start) | (s > start + 2.0)] + UTM, closed=hint)
+    assert r.closed and polyline_length(r.axis[:, :2]) < 1.02 * polyline_length(line[:, :2])
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -31,7 +31,7 @@ def _quantile(v, q):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _kth(v, k):  # pragma: no cover - compiled
-    """The ``k``-th smallest value of a 1-D array (0-based); ``v`` is reordered."""
+    """The ``k``-th smallest value of a 1-D array (0-based)."""
     return np.partition(v, k)[k]
 
 
@@ -94,6 +94,48 @@ def step_split(lat, z, min_step, min_fit, min_side_m):  # pragma: no cover - com
 
 
 @njit(cache=True, nogil=True)
+def _without_bodies(lat, z, alg, o, n, top_m, body_m):  # pragma: no cover - compiled
+    """Compact the window ``[o, o + n)`` of ``lat``, ``z``, ``alg`` in place to the points at most
+    ``top_m`` over its lowest tenth and not within ``body_m`` across of one that is higher (car
+    bodies and what lies under their sides); returns how many are left."""
+    floor = _quantile(z[o : o + n], 0.1)
+    tall = np.empty(n)  # where bodies stand, across the axis
+    nt = 0
+    for k in range(o, o + n):
+        if z[k] - floor > top_m:
+            tall[nt] = lat[k]
+            nt += 1
+    tall = np.sort(tall[:nt])
+    kept = 0
+    for k in range(o, o + n):
+        if z[k] - floor > top_m:
+            continue
+        if body_m > 0 and nt > 0:
+            q = np.searchsorted(tall, lat[k])
+            if (q < nt and tall[q] - lat[k] <= body_m) or (q > 0 and lat[k] - tall[q - 1] <= body_m):
+                continue
+        lat[o + kept] = lat[k]
+        z[o + kept] = z[k]
+        alg[o + kept] = alg[k]
+        kept += 1
+    return kept
+
+
+@njit(cache=True, nogil=True)
+def _nearest_along(lat, z, alg, o, n, along_min_m, window_points):  # pragma: no cover - compiled
+    """Compact the window ``[o, o + n)`` in place to the points no farther along (``alg``) than its
+    ``window_points``-th nearest, or ``along_min_m``; returns how many are left."""
+    reach = max(along_min_m, _kth(alg[o : o + n].copy(), window_points - 1))
+    kept = 0
+    for k in range(o, o + n):
+        if alg[k] <= reach:
+            lat[o + kept] = lat[k]
+            z[o + kept] = z[k]
+            kept += 1
+    return kept
+
+
+@njit(cache=True, nogil=True)
 def step_windows(
     axis_xy,
     tangent,
@@ -145,35 +187,9 @@ def step_windows(
                 n += 1
         if n < 10:
             continue
-        floor = _quantile(z[o : o + n], 0.1)
-        tall = np.empty(n)  # where bodies stand, across the axis
-        nt = 0
-        for k in range(o, o + n):
-            if z[k] - floor > top_m:
-                tall[nt] = lat[k]
-                nt += 1
-        tall = np.sort(tall[:nt])
-        kept = 0
-        for k in range(o, o + n):  # no car bodies, nor what lies under their sides
-            if z[k] - floor > top_m:
-                continue
-            if body_m > 0 and nt > 0:
-                q = np.searchsorted(tall, lat[k])
-                if (q < nt and tall[q] - lat[k] <= body_m) or (q > 0 and lat[k] - tall[q - 1] <= body_m):
-                    continue
-            lat[o + kept] = lat[k]
-            z[o + kept] = z[k]
-            alg[o + kept] = alg[k]
-            kept += 1
-        if window_points > 0 and kept > window_points:  # only as far as its window_points nearest reach
-            reach = max(along_min_m, _kth(alg[o : o + kept].copy(), window_points - 1))
-            short = 0
-            for k in range(o, o + kept):
-                if alg[k] <= reach:
-                    lat[o + short] = lat[k]
-                    z[o + short] = z[k]
-                    short += 1
-            kept = short
+        kept = _without_bodies(lat, z, alg, o, n, top_m, body_m)
+        if window_points > 0 and kept > window_points:
+            kept = _nearest_along(lat, z, alg, o, kept, along_min_m, window_points)
         if kept >= 10:
             wstart[i + 1] = o + kept
             shift[i] = step_split(lat[o : o + kept], z[o : o + kept], min_step, min_fit, side_m)

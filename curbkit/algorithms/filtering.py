@@ -353,6 +353,11 @@ class DelaunayParams:
             step_smooth_m="> 0",
             **dict.fromkeys(nonneg, ">= 0"),
         )
+        w = self.step_window_points
+        if isinstance(w, bool) or not isinstance(w, (int, np.integer)) or 0 < w < 10:
+            raise ConfigError(
+                f"DelaunayParams.step_window_points: expected 0 (off) or a whole count of at least 10, got {w!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -976,15 +981,20 @@ def _close_ring(
         apart = cKDTree(pos[path]).query(pos[back])[0].max()
         loop = bool(closed) or (apart > corridor and len(back) >= 0.3 * len(path) and _hollow(pos, ring, corridor))
         return (ring if loop else path), loop
-    # a ring with a gap: the path runs round it, the loop closes across the gap
-    gap = _gap_closes(pos[path], max_gap_m=np.inf, ratio=0.3) if closed else _gap_closes(pos[path])
-    return path, bool(gap and _along(pos[[path[-1], path[0]], :2], points[:, :2], corridor / 2))
+    # a ring with a gap: the path runs round it, the loop closes across the gap (with the ring hint
+    # a wider one, and one longer than 3 m where there are points along it)
+    if _gap_closes(pos[path], ratio=0.3 if closed else 0.15):
+        return path, True
+    wide = bool(closed) and _gap_closes(pos[path], max_gap_m=np.inf, ratio=0.3)
+    return path, wide and _along(pos[[path[-1], path[0]], :2], points[:, :2], corridor / 2)
 
 
 def _hollow(pos: np.ndarray, ring: list[int], corridor: float, share: float = 0.01, sample: int = 5000) -> bool:
     """Whether at most ``share`` of the Voronoi nodes ``pos`` (up to ``sample`` of them) lie inside
-    the polygon ``pos[ring]`` (even-odd) and over half a ``corridor`` from it: an island's inside holds
-    none (0-0.1 % on constructed ones), a wide band bent round a corner 3-8 %."""
+    the polygon ``pos[ring]`` (even-odd) and over half a ``corridor`` from it: an island's inside
+    holds none (0-0.1 % in a band of ±0.3 m), a band 4-5 m wide bent round a corner (the ring along
+    both its edges) 3-8 %.  Not separable by this: islands in bands of ±1 m, whose band fills their
+    noses (0-6 %); without the ring hint some of them stay open (their far side a piece)."""
     xy = pos[:, :2] if len(pos) <= sample else pos[np.random.default_rng(0).choice(len(pos), sample, replace=False), :2]
     poly = pos[ring, :2]
     a, b = poly, np.roll(poly, -1, axis=0)
