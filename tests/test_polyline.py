@@ -3,12 +3,13 @@
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
-from shapely.geometry import LinearRing, LineString
+from shapely.geometry import LinearRing, LineString, Point, Polygon
 
 from curbkit.geometry.polyline import (
     clip_to_corridor,
     cumulative_length,
     double_sweep,
+    inside_polygon,
     normals,
     pca_frame,
     polyline_length,
@@ -205,3 +206,19 @@ def test_clip_to_corridor_keeps_what_the_path_passed():
     assert len(pieces) == 1  # the arc within 8 m of the path runs across the ring's seam: one piece
     assert abs(polyline_length(pieces[0]) - 20 * np.arcsin(0.8)) < 0.3  # |y| <= 8 on the radius-10 ring
     assert clip_to_corridor([], path, 8.0) == []
+
+
+def test_inside_polygon_is_the_even_odd_rule():
+    """Against shapely on a simple polygon (a star, edges split into blocks smaller than the
+    outline), and the even-odd answer where an outline crosses itself (a bow tie's two halves are
+    inside, a doubled square's inside is not)."""
+    rng = np.random.default_rng(0)
+    a = np.linspace(0, 2 * np.pi, 41)[:-1]
+    star = np.column_stack([np.cos(a), np.sin(a)]) * np.where(np.arange(40) % 2, 0.4, 1.0)[:, None]
+    xy = rng.uniform(-1.2, 1.2, (3000, 2))
+    want = np.array([Polygon(star).contains(Point(p)) for p in xy])
+    np.testing.assert_array_equal(inside_polygon(xy, star, block=7), want)
+    bow = np.array([[0.0, 0.0], [2.0, 2.0], [2.0, 0.0], [0.0, 2.0]])
+    assert inside_polygon(np.array([[0.3, 1.0], [1.7, 1.0], [1.0, 0.3]]), bow).tolist() == [True, True, False]
+    twice = np.vstack([[[0, 0], [1, 0], [1, 1], [0, 1]]] * 2).astype(float)
+    assert not inside_polygon(np.array([[0.5, 0.5]]), twice)[0]

@@ -244,6 +244,7 @@ from curbkit.geometry.nearest import SegmentIndex, ball_csr
 from curbkit.geometry.polyline import (
     cumulative_length,
     double_sweep,
+    inside_polygon,
     pca_frame,
     polyline_length,
     remove_loops,
@@ -487,6 +488,14 @@ def _pca_line(points: np.ndarray) -> np.ndarray:
     return c + np.outer([t.min(), t.max()], vt[0])
 
 
+#: links between the Voronoi subgraph's pieces up to this long are made whatever their direction
+BRIDGE_FREE_M = 1.0
+#: a piece's line at a link's end: the principal direction of its nodes within this of the end ...
+BRIDGE_LINE_M = 1.5
+#: ... when their spread along it is at least this many times their spread across it
+BRIDGE_LINE_ELONGATION = 2.0
+
+
 def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf, turn_deg: float = 180.0):
     """The graph's larger connected pieces (at least ``min_share`` of the nodes, and the largest),
     joined by their shortest links (a minimum spanning tree over the pieces): a gap in a thin
@@ -534,14 +543,6 @@ def _bridged(g, pos: np.ndarray, min_share: float = 0.02, max_m: float = np.inf,
             vals += [w]
     bridges = coo_matrix((vals, (rows, cols)), shape=g.shape)
     return (g + bridges).tocsr(), nodes
-
-
-#: links between the Voronoi subgraph's pieces up to this long are made whatever their direction
-BRIDGE_FREE_M = 1.0
-#: a piece's line at a link's end: the principal direction of its nodes within this of the end ...
-BRIDGE_LINE_M = 1.5
-#: ... when their spread along it is at least this many times their spread across it
-BRIDGE_LINE_ELONGATION = 2.0
 
 
 def _continues(pos: np.ndarray, members: dict, ci: int, cj: int, a: int, b: int, turn_deg: float) -> bool:
@@ -997,15 +998,7 @@ def _hollow(pos: np.ndarray, ring: list[int], corridor: float, share: float = 0.
     noses (0-6 %); without the ring hint some of them stay open (their far side a piece)."""
     xy = pos[:, :2] if len(pos) <= sample else pos[np.random.default_rng(0).choice(len(pos), sample, replace=False), :2]
     poly = pos[ring, :2]
-    a, b = poly, np.roll(poly, -1, axis=0)
-    inside = np.zeros(len(xy), bool)
-    for lo in range(0, len(poly), 256):  # even-odd crossings, edges in blocks
-        ya, yb = a[lo : lo + 256, 1], b[lo : lo + 256, 1]
-        xa, xb = a[lo : lo + 256, 0], b[lo : lo + 256, 0]
-        y = xy[:, 1:2]
-        spans = (ya > y) != (yb > y)
-        x_cross = xa + (y - ya) * (xb - xa) / np.where(yb == ya, 1.0, yb - ya)
-        inside ^= (np.sum(spans & (xy[:, :1] < x_cross), axis=1) % 2).astype(bool)
+    inside = inside_polygon(xy, poly)
     far = cKDTree(poly).query(xy[inside], distance_upper_bound=corridor / 2)[0] > corridor / 2
     return int(far.sum()) <= share * len(xy)
 

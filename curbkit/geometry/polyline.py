@@ -36,6 +36,7 @@ __all__ = [
     "distinct_vertices",
     "clip_to_corridor",
     "is_ring",
+    "inside_polygon",
     "trim_hooks",
     "trim_kinks",
     "shortest_path",
@@ -138,6 +139,23 @@ def is_ring(line: np.ndarray, tol_m: float = 1e-6) -> bool:
     at UTM coordinates, and made every curve with ends 6 m apart a ring)."""
     line = np.asarray(line)
     return len(line) > 3 and bool(np.all(np.abs(line[-1, :2] - line[0, :2]) <= tol_m))
+
+
+def inside_polygon(xy: np.ndarray, polygon: np.ndarray, block: int = 256) -> np.ndarray:
+    """(N,) bool: whether each point ``xy`` (N, 2+) lies inside ``polygon`` (M, 2+; closed implicitly)
+    by the even-odd rule, so a self-crossing outline or one with repeated vertices gives an answer
+    too (edges taken ``block`` at a time: memory N x block)."""
+    xy, poly = np.asarray(xy, dtype=np.float64), np.asarray(polygon, dtype=np.float64)
+    a, b = poly[:, :2], np.roll(poly[:, :2], -1, axis=0)
+    x, y = xy[:, :1], xy[:, 1:2]
+    inside = np.zeros(len(xy), bool)
+    for lo in range(0, len(poly), block):
+        xa, ya = a[lo : lo + block, 0], a[lo : lo + block, 1]
+        xb, yb = b[lo : lo + block, 0], b[lo : lo + block, 1]
+        spans = (ya > y) != (yb > y)
+        x_cross = xa + (y - ya) * (xb - xa) / np.where(yb == ya, 1.0, yb - ya)
+        inside ^= (np.sum(spans & (x < x_cross), axis=1) % 2).astype(bool)
+    return inside
 
 
 def clip_to_corridor(
