@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from curbkit.algorithms import filtering
 from curbkit.algorithms.filtering import (
     FILTERS,
     DelaunayParams,
@@ -314,16 +315,24 @@ def _off_both(line, road, ring):
     return np.minimum(polyline_distance(line[:, :2], road[:, :2]), polyline_distance(line[:, :2], ring[:, :2]))
 
 
-def test_no_bridge_from_an_island_across_the_lane():
+def test_no_bridge_from_an_island_across_the_lane(monkeypatch):
     """The Voronoi pieces of an island and of the roadside curb beside it were joined by their
     shortest link, straight across the lane (filter version 20 keeps links over 1 m only where they
-    run on along both pieces' lines, ``bridge_turn_deg``): the curves stay on the curbs."""
+    run on along both pieces' lines, ``bridge_turn_deg``), and the axis's end was carried on across
+    to the points of its own other part (version 24 leaves those out of the extension): the curves
+    stay on the curbs.  Either rule alone keeps them there."""
     pts, road, ring = _island_beside_a_curb(1.5)
-    r = delaunay_filter(pts)
-    assert len(r.pieces) >= 1
-    assert max(_off_both(line, road, ring).max() for line in [r.axis, *r.pieces]) < 0.3
-    old = delaunay_filter(pts, DelaunayParams(bridge_turn_deg=180.0))
-    assert max(_off_both(line, road, ring).max() for line in [old.axis, *old.pieces]) > 0.8
+
+    def worst(params=None):
+        r = delaunay_filter(pts, params)
+        return max(_off_both(line, road, ring).max() for line in [r.axis, *r.pieces]), len(r.pieces)
+
+    off, pieces = worst()
+    assert pieces >= 1 and off < 0.3
+    assert worst(DelaunayParams(bridge_turn_deg=180.0))[0] < 0.3
+    monkeypatch.setattr(filtering, "EXTEND_FREE_M", 0.0)
+    assert worst()[0] < 0.3
+    assert worst(DelaunayParams(bridge_turn_deg=180.0))[0] > 0.8
 
 
 def test_an_island_beside_the_main_curb_is_a_ring():
@@ -408,6 +417,33 @@ def test_the_step_line_follows_an_islands_nose():
 
     now, before = within(DelaunayParams()), within(DelaunayParams(step_smooth_m=1.5))
     assert now > 0.97 and now > before + 0.01
+
+
+@pytest.mark.parametrize("stray", [0.33, -0.33])
+def test_a_stray_last_step_is_not_carried_over_the_sparse_end(stray, monkeypatch):
+    """Beyond the last step found (a curb's end seen only by a lidar's far rings, too sparse for a
+    step), the vertices took that one step's shift: one stray step there put the rest of the curve
+    0.3 m off the curb (filter version 24: no more than the steps within ``step_smooth_m`` of it
+    agree on).  The step windows are the real ones, the last step found is made stray."""
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(0.0, 10.0, 6000), rng.uniform(10.0, 15.0, 8)])
+    y = rng.uniform(-0.5, 0.5, len(x))
+    pts = np.column_stack([x, y, np.where(y > 0, 0.15, 0.0) + rng.normal(0, 0.005, len(x))])
+    axis = np.column_stack([np.arange(0.0, 15.0, 0.1), np.zeros(150), np.zeros(150)])
+    real = filtering.step_windows
+
+    def stray_last(*args):
+        shift, *rest = real(*args)
+        shift = shift.copy()
+        shift[np.flatnonzero(np.isfinite(shift))[-1]] = stray
+        return (shift, *rest)
+
+    monkeypatch.setattr(filtering, "step_windows", stray_last)
+    out, share = filtering._to_step(axis, pts, False, DelaunayParams())
+    assert share > 0.5
+    beyond = out[:, 0] > 11.0
+    assert np.abs(out[beyond, 1]).max() < 0.05  # the old rule: |stray| all the way
+    assert np.abs(out[out[:, 0] < 9.0, 1]).max() < 0.05
 
 
 @pytest.mark.parametrize("height", [0.12, 0.2])

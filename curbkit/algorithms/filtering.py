@@ -212,6 +212,23 @@ points are dense. The 33 drives: 9364.8 -> 9452.4 m of curve within 0.2 m, 277.0
 mean precision@0.2 0.9717 -> 0.9792; real-like study 0.858 / 0.685 / 0.759 -> 0.896 / 0.725 /
 0.798, axis error 1.394 -> 1.345 m (docs/measurements.md, "Islands' noses").
 
+**The ends the evidence runs out at** (version 24). Two ways a drive's curve left the curb where
+its points thin out. (1) The extension carried an open axis's end on over the points ahead of it,
+and where the axis runs round an island and ends at its nose those points were the island's other
+side, already on the axis: the end jumped across the nose (3.7 m of chord on a fleet city). The
+points within ``EXTEND_FREE_M`` (0.5 m) of the axis farther than ``EXTEND_END_M`` (2 m) along it
+from the end are no longer ahead. (2) Beyond the last height step found, every vertex took that
+step's shift; one stray step there put a curb seen only by a lidar's far rings 0.3-0.5 m off for
+5 m. They now take the smaller of that step's shift and the median of the steps within
+``step_smooth_m`` of it (none where the two disagree in direction). The 33 drives: 9452.4 ->
+9469.6 m of curve within 0.2 m, 201.5 -> 191.6 m beyond, mean precision@0.2 0.9792 -> 0.9802;
+real-like study 0.896 / 0.725 / 0.798 -> 0.894 / 0.725 / 0.798, axis error 1.345 m both. Tried and
+dropped: a cubic Hermite curve for the bridges and a ring's closing gap, tangent to the line 0.5-2.5
+m back from the gap (3-4 m more within 0.2 m, under 1 m less beyond; through a sparse stretch it
+bent between single points: a hinted ring with 1 % of its points over 4.5 m fell from 1.00 to 0.88
+within 0.2 m); the median of the last 7-9 steps found instead of those within ``step_smooth_m``
+(185.1 m beyond, but real-like F1 0.796 and axis error 1.352 m).
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -257,7 +274,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 23
+ALGORITHM_VERSION = 24
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -587,6 +604,11 @@ def _center(axis: np.ndarray, points: np.ndarray, radius: float, closed: bool, i
     return axis
 
 
+def _agreed(a: float, b: float) -> float:
+    """The smaller of two shifts where they agree in direction, else none (0)."""
+    return float(np.sign(a) * min(abs(a), abs(b))) if a * b > 0 else 0.0
+
+
 def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayParams) -> tuple[np.ndarray, float]:
     """Move every axis vertex across the axis to the curb's face and lift it to the curb's top:
     among the points within ``step_along_m`` along and ``step_search_m`` across the axis there (and
@@ -594,7 +616,11 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     that is higher: no car bodies), the lateral split that
     best fits the heights with two levels (least squares, one pass of prefix sums), where the two
     levels differ by at least ``min_step_m`` and explain at least ``min_step_fit`` of the heights'
-    variance.  Vertices without a step take their shift from their neighbours'; shifts are
+    variance.  Vertices without a step take their shift from their neighbours'; those beyond the
+    first or last step found (an open axis's sparse end) the smaller of that step's shift and the
+    median of the steps within ``step_smooth_m`` of it, none where they disagree in direction (one
+    stray step at the end of the found stretch used to carry its shift over the rest: 0.3-0.5 m
+    off a curb seen only by a lidar's far rings; filter version 24); shifts are
     median-smoothed over ``step_smooth_m`` along the axis (1.5 m before filter version 22: it flattened
     the shift where it changes fast, as round an island's nose).  Then each vertex's height is that of the curb's top
     (:func:`curbkit.algorithms.filter_kernels.top_heights`: the HD map records the top edge; the
@@ -619,8 +645,15 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     k = np.arange(len(axis))
     mode = "wrap" if closed else "nearest"
     w = max(3, int(round(p.step_smooth_m / max(np.median(segment_lengths(axis[:, :2])), 1e-3))) | 1)
-    if found.any():
-        shift = np.interp(k, k[found], shift[found], period=len(axis) if closed else None)
+    if found.any():  # beyond the steps found, no more than those near the end agree on (not one stray shift)
+        steps = shift[found]
+        if closed:
+            shift = np.interp(k, k[found], steps, period=len(axis))
+        else:
+            arc = cumulative_length(axis[:, :2])[found]
+            first, last = steps[arc <= arc[0] + p.step_smooth_m], steps[arc >= arc[-1] - p.step_smooth_m]
+            edges = _agreed(steps[0], float(np.median(first))), _agreed(steps[-1], float(np.median(last)))
+            shift = np.interp(k, k[found], steps, left=edges[0], right=edges[1])
         shift = median_filter(shift, size=w, mode=mode)
     else:
         shift = np.zeros(len(axis))
@@ -630,6 +663,12 @@ def _to_step(axis: np.ndarray, points: np.ndarray, closed: bool, p: DelaunayPara
     have = np.isfinite(top)
     out[:, 2] = median_filter(np.interp(k, k[have], top[have], period=len(axis) if closed else None), w, mode=mode)
     return out, float(found.sum() / windows.sum())
+
+
+#: the extension leaves out the points within this of the axis ...
+EXTEND_FREE_M = 0.5
+#: ... farther than this along it from the end being carried on
+EXTEND_END_M = 2.0
 
 
 def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarray:
@@ -642,14 +681,23 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     point ahead (``extend_tip_m`` 0: always every point, as filter version 15 did, which jumped to
     the farthest reach: on a bend that chord cuts inside, and the nearer points' offsets pulled the
     far vertex in further).  A lidar's far rings cross a curb metres apart, too sparse for the
-    triangulation's radius threshold, but each crossing still marks where the curb runs."""
+    triangulation's radius threshold, but each crossing still marks where the curb runs.  Points the
+    axis already runs along (within ``EXTEND_FREE_M`` of it, farther than ``EXTEND_END_M`` along it
+    from the end) are not ahead: an axis round an island that ends at its nose is not carried
+    across to the island's other side."""
     if len(axis) < 2:
         return axis
     reach_m, corridor_m, top_m = p.extend_m, p.step_search_m, p.step_top_m
     min_step, min_fit = p.min_step_m, p.min_step_fit
     xy, z = points[:, :2], points[:, 2]
+    # points the axis runs along away from an end (an island's other side, ahead of an end at its
+    # nose) are no new curb to carry the end on over
+    d_axis, at = cKDTree(axis[:, :2]).query(xy)
+    arc = cumulative_length(axis[:, :2])[at]
+    along = d_axis <= EXTEND_FREE_M
     ends = []
-    for line in (axis[::-1], axis):  # grow the start (reversed), then the end
+    for line, from_end in ((axis[::-1], arc), (axis, arc[-1] - arc)):  # grow the start (reversed), then the end
+        free = ~(along & (from_end > EXTEND_END_M))
         grown = []
         tail = line[:, :2]
         for _ in range(200):
@@ -661,7 +709,7 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
             t /= np.linalg.norm(t)
             rel = xy - tip
             a, lat = rel @ t, rel @ np.array([-t[1], t[0]])
-            ahead = (a > 0.05) & (a <= reach_m) & (np.abs(lat) <= corridor_m)
+            ahead = free & (a > 0.05) & (a <= reach_m) & (np.abs(lat) <= corridor_m)
             if ahead.sum() < 3:
                 break
             ahead &= z - np.quantile(z[ahead], 0.1) <= top_m  # no car bodies
