@@ -29,8 +29,8 @@ class ConfigError(CurbkitError, ValueError):
 def check_ranges(cfg: Any, **rules: str) -> None:
     """Range-check fields of a config where it is built (``__post_init__``), so a bad value stops the
     run at start-up with the field named, never minutes later or as a silently empty result. Each
-    rule is ``field="> 0"``, ``">= 0"``, ``"> 1"``, ``">= 1"``, ``"in [0, 1]"``, ``"in (0, 1)"`` or ``"one of a|b|c"``;
-    ``" or None"`` after a rule also allows None."""
+    rule is ``field="> 0"``, ``">= 0"``, ``"> 1"``, ``">= 1"``, ``"in [0, 1]"``, ``"in (0, 1)"``,
+    ``"count >= 1"`` (a whole number) or ``"one of a|b|c"``; ``" or None"`` after a rule also allows None."""
     name = type(cfg).__name__
     tests = {
         "> 0": lambda x: x > 0,
@@ -47,6 +47,8 @@ def check_ranges(cfg: Any, **rules: str) -> None:
             continue
         if base.startswith("one of "):
             ok = v in base[len("one of ") :].split("|")
+        elif base == "count >= 1":
+            ok = isinstance(v, int) and not isinstance(v, bool) and v >= 1
         else:
             num = isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
             ok = num and tests[base](v)

@@ -13,7 +13,8 @@ from curbkit.algorithms.coverage import CoverageGrid, ground_cells, neighbourhoo
 from curbkit.algorithms.merge import DriveCurve, MergeConfig, assign_ids, group_curves, merge_curves
 from curbkit.config import ConfigError
 from curbkit.geometry.polyline import polyline_length, resample, trim_kinks
-from curbkit.io.hdmap import CurbLine
+from curbkit.io.hdmap import CurbLine, HDMapError, write_curbs_geojson
+from curbkit.stages.merge import DriveOutputs, _drive_curves
 
 E0, N0 = 650000.0, 6564000.0
 
@@ -60,6 +61,54 @@ def test_drives_that_agree_are_averaged():
     (m,) = merge_curves([a, b])
     mid = m.points[(m.points[:, 0] > E0 + 5) & (m.points[:, 0] < E0 + 25)]
     assert np.allclose(mid[:, 1] - N0, 0.1 / 3, atol=1e-6)
+
+
+def test_where_a_drives_own_points_are_few_the_other_drive_decides():
+    """Two drives along one curb; the stronger one's curve leaves the curb by 0.5 m for 6 m (a
+    chord cut across a nose) where few of its own points lie (``vertex_points``).  Without the
+    counts its larger evidence carries the fused line off with it; with them the other decides."""
+    a_line = line(0, 30, 0.0)
+    off = (a_line[:, 0] > E0 + 12) & (a_line[:, 0] < E0 + 18)
+    a_line[off, 1] += 0.5
+    counts = np.where(off, 1.0, 40.0)
+    b = DriveCurve("d1", line(0, 30, 0.0, seed=1), 20.0, vertex_points=np.full(61, 30.0))
+    mid = lambda m: m.points[(m.points[:, 0] > E0 + 13.5) & (m.points[:, 0] < E0 + 16.5)]  # noqa: E731
+    (plain,) = merge_curves([DriveCurve("d0", a_line, 30.0), b])
+    assert np.all(lateral(mid(plain), 0.0) > 0.45)
+    (weighed,) = merge_curves([DriveCurve("d0", a_line, 30.0, vertex_points=counts), b])
+    assert np.all(lateral(mid(weighed), 0.0) < 0.05)
+    assert weighed.support == 2
+
+
+def test_a_drive_curves_counts_that_do_not_fit_its_vertices_are_named(tmp_path):
+    path = tmp_path / "curbs_utm.geojson"
+    write_curbs_geojson(path, [CurbLine("det_0000", line(0, 5), {"vertex_points": [1, 2, 3]})], 32632)
+    with pytest.raises(HDMapError, match=r"curbs_utm.geojson: feature 'det_0000': field 'vertex_points'.*11 vertices"):
+        _drive_curves(DriveOutputs("d0", path, tmp_path / "coverage.npz"))
+
+
+def test_a_second_pass_follows_a_corner_the_strongest_drive_cut():
+    """The fused line starts from the strongest drive's curve; where it cuts a corner (0.6 m inside a
+    3 m radius) the others' offsets measured along its normals pull it back only in part: moved a
+    second time, along the fused line's own normals, it follows the corner."""
+    t = np.linspace(np.pi, np.pi / 2, 40)
+    corner = np.vstack(
+        [
+            np.column_stack([np.zeros(20), np.linspace(-10, 0, 20, endpoint=False)]),
+            np.column_stack([3 + 3 * np.cos(t), 3 * np.sin(t)]),
+            np.column_stack([np.linspace(3, 13, 20)[1:], np.full(19, 3.0)]),
+        ]
+    )
+    cut = corner + ((corner[:, 0] < 3) & (corner[:, 1] > 0))[:, None] * 0.6 * np.array([1.0, -1.0]) / np.sqrt(2)
+    utm = lambda xy: np.column_stack([xy[:, 0] + E0, xy[:, 1] + N0, np.zeros(len(xy))])  # noqa: E731
+    curves = [DriveCurve("d0", utm(cut), 40.0)] + [DriveCurve(f"d{i}", utm(corner + 0.02 * i), 25.0) for i in (1, 2, 3)]
+
+    def worst(passes):
+        (m,) = merge_curves(curves, MergeConfig(passes=passes))
+        return cKDTree(resample(utm(corner), 0.05)[:, :2]).query(m.points[:, :2])[0].max()
+
+    assert worst(1) > 0.3
+    assert worst(2) < 0.06
 
 
 def test_parallel_curbs_and_one_drives_pieces_stay_apart():
@@ -121,7 +170,9 @@ def test_islands_fuse_as_closed_rings():
     b = DriveCurve("d1", ring(10.1, 10), 10.0, closed=True)
     (m,) = merge_curves([a, b])
     assert m.closed and np.allclose(m.points[0], m.points[-1])
-    assert m.points[:-1, 0].mean() == pytest.approx(E0 + 10.0, abs=0.06)  # the stronger drive decides
+    to_a, to_b = (cKDTree(resample(c.points, 0.01)[:, :2]).query(m.points[:, :2])[0] for c in (a, b))
+    ends = np.abs(m.points[:, 0] - E0 - 10.05) > 2.5  # where the two rings lie 0.1 m apart
+    assert to_a.max() < 0.04 and np.all(to_a[ends] < to_b[ends])  # the stronger drive decides
 
 
 def test_ids_survive_a_rerun_and_record_splits_and_merges():

@@ -22,7 +22,13 @@ the map, not with the fleet's data.
    there (one drive's wrong curve cannot drag it), then to the weighted mean of the offsets within
    ``confirm_m`` of that median (the drives that agree are averaged).  A member's weight is its evidence, falling to
    1 % over the last ``end_m`` to its ends, so where one drive's curve ends beside another's body,
-   the body decides.  ``support`` is the number of drives that saw the curb.  What a fused line
+   the body decides; and, where the export counted the drive's points near each vertex
+   (``vertex_points``), in proportion to them against their median along the curve, down to
+   ``LOCAL_FLOOR``: where two drives go round an island's nose and two cut across it, the two
+   with their points along their curve decide.  The vertices are then moved once more
+   (``passes``, 2), across the fused line itself: the first pass measures the offsets along the
+   strongest member's normals, which where it cuts a corner point across the corner, not at it.
+   ``support`` is the number of drives that saw the curb.  What a fused line
    does not run along (a member's stretch farther than twice ``match_m`` from it: a curve that
    touched two curbs side by side joined them) is grouped and fused again, so no curb seen by a
    drive vanishes in the fusion.  With the fleet's coverage, :func:`confirmed` then cuts out the
@@ -84,6 +90,7 @@ class MergeConfig:
     kink_deg: float = 30.0  # a drive's curve is cut where it turns more than this near an end (0: never)
     kink_end_m: float = 2.5  # ... within this of the end
     end_m: float = 3.0  # a curve's weight in the fusion falls over this stretch to its ends
+    passes: int = 2  # the fused line moved to the members' offsets this many times (count)
     keep_pieces: bool = True  # a merged curb along several previous ones is cut back into them
     min_piece_m: float = 1.0  # ... where each runs along it for at least this long
 
@@ -105,7 +112,12 @@ class MergeConfig:
             flat_turn_deg=">= 0",
             flat_along_m="> 0",
             min_piece_m=">= 0",
+            passes="count >= 1",
         )
+
+
+#: a drive's weight in the fusion where its own points are fewest, against where they are typical
+LOCAL_FLOOR = 0.05
 
 
 @dataclass(frozen=True)
@@ -117,6 +129,35 @@ class DriveCurve:
     evidence: float  # support points per metre of the curve
     closed: bool = False
     lowered: bool = False  # the drive measured a lowered curb (a driveway, a crossing)
+    vertex_points: np.ndarray | None = None  # (N,) the drive's points near each vertex (None: not known)
+
+    def with_points(self, points: np.ndarray, vertex_points: np.ndarray | None, closed: bool = False) -> DriveCurve:
+        """The same drive's curve along other ``points`` (a piece, resampled), its counts with them."""
+        return DriveCurve(self.drive, points, self.evidence, closed, self.lowered, vertex_points)
+
+    def resampled(self, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """(points every ``step``, each one's weight by the drive's own evidence there): its points
+        nearby over their median along the curve, in [``LOCAL_FLOOR``, 1] (1 where not known).
+        A curve's stretch with few of its drive's points near it (a chord cut across an island's
+        nose, a bridge over unseen ground) is where that drive is least sure."""
+        both = resample(_stacked(self), step)
+        if both.shape[1] == 3:
+            return both, np.ones(len(both))
+        typical = max(float(np.median(self.vertex_points)), 1.0)
+        return both[:, :3], np.clip(both[:, 3] / typical, LOCAL_FLOOR, 1.0)
+
+
+def _stacked(c: DriveCurve) -> np.ndarray:
+    """The curve's points with its ``vertex_points`` (where known) as a fourth column, which
+    resampling and trimming carry along."""
+    if c.vertex_points is None or len(c.vertex_points) != len(c.points):
+        return c.points
+    return np.column_stack([c.points, c.vertex_points])
+
+
+def _unstacked(c: DriveCurve, both: np.ndarray) -> DriveCurve:
+    """``c``'s drive along ``both`` (from :func:`_stacked`: a piece, resampled, trimmed)."""
+    return c.with_points(both[:, :3], both[:, 3] if both.shape[1] > 3 else None)
 
 
 @dataclass
@@ -271,30 +312,47 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
         line = line[:-1]
     for m in order[1:] if not closed else ():
         line = _extend(line, resample(m.points, cfg.sample_m), cfg.match_m)
-    n = normals(line[:, :2], closed)
-    lateral = np.full((len(members), len(line)), np.nan)
-    height = np.full((len(members), len(line)), np.nan)
-    w = np.zeros((len(members), len(line)))
-    for i, m in enumerate(members):
-        step = cfg.sample_m / 4
-        pts = resample(m.points, step)
-        d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=2 * cfg.match_m)
-        ok = np.isfinite(d)
-        lateral[i, ok] = ((pts[j[ok], :2] - line[ok, :2]) * n[ok]).sum(1)
-        height[i, ok] = pts[j[ok], 2]
-        w[i] = m.evidence * (1.0 if m.closed else _end_weight(np.minimum(j, len(pts) - 1 - j) * step, cfg.end_m))
-    shift, z = _weighted_median(lateral, w), _weighted_median(height, w)
-    shift = _mean_near(lateral, w, shift, cfg.confirm_m)
-    line = line.copy()
-    line[:, :2] += n * np.nan_to_num(shift)[:, None]
-    line[:, 2] = np.where(np.isfinite(z), z, line[:, 2])
-    line = remove_loops(line, closed)
+    line = _moved(line, members, closed, cfg)
+    for _ in range(cfg.passes - 1):  # again across the fused line: its normals, not the strongest member's
+        again = _resampled_ring(line, cfg.sample_m) if closed else resample(line, cfg.sample_m)
+        line = _moved(again, members, closed, cfg)
     if closed:
         line = np.vstack([line, line[:1]])
     drives = tuple(sorted({m.drive for m in members}))
     evidence = float(sum(m.evidence for m in members))
     support, lowered = _vertex_support(line, members, cfg)
     return MergedCurb(line, drives, closed, evidence, vertex_support=support, vertex_lowered=lowered)
+
+
+def _resampled_ring(ring: np.ndarray, step: float) -> np.ndarray:
+    """A ring (its first vertex not repeated) with a vertex every ``step`` round it."""
+    r = resample(np.vstack([ring, ring[:1]]), step)
+    return r[:-1] if len(r) > 3 else ring
+
+
+def _moved(line: np.ndarray, members: list[DriveCurve], closed: bool, cfg: MergeConfig) -> np.ndarray:
+    """``line``'s vertices moved across it to the members' weighted median offset there, then to the
+    mean of those within ``confirm_m`` of it (see the module docstring, step 2)."""
+    n = normals(line[:, :2], closed)
+    lateral = np.full((len(members), len(line)), np.nan)
+    height = np.full((len(members), len(line)), np.nan)
+    w = np.zeros((len(members), len(line)))
+    for i, m in enumerate(members):
+        step = cfg.sample_m / 4
+        pts, local = m.resampled(step)
+        d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=2 * cfg.match_m)
+        ok = np.isfinite(d)
+        lateral[i, ok] = ((pts[j[ok], :2] - line[ok, :2]) * n[ok]).sum(1)
+        height[i, ok] = pts[j[ok], 2]
+        ends = 1.0 if m.closed else _end_weight(np.minimum(j, len(pts) - 1 - j) * step, cfg.end_m)
+        w[i] = m.evidence * ends * local[np.minimum(j, len(pts) - 1)]
+    shift, z = _weighted_median(lateral, w), _weighted_median(height, w)
+    shift = _mean_near(lateral, w, shift, cfg.confirm_m)
+    line = line.copy()
+    line[:, :2] += n * np.nan_to_num(shift)[:, None]
+    line[:, 2] = np.where(np.isfinite(z), z, line[:, 2])
+    line = remove_loops(line, closed)
+    return line
 
 
 def _vertex_support(line: np.ndarray, members: list[DriveCurve], cfg: MergeConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -413,8 +471,7 @@ def _without_kinks(c: DriveCurve, cfg: MergeConfig) -> DriveCurve:
     """A drive's open curve without the kinks at its ends (:func:`~curbkit.geometry.polyline.trim_kinks`)."""
     if c.closed or cfg.kink_deg <= 0:
         return c
-    trimmed = trim_kinks(c.points, end_m=cfg.kink_end_m, max_turn_deg=cfg.kink_deg)
-    return DriveCurve(c.drive, trimmed, c.evidence, False, c.lowered)
+    return _unstacked(c, trim_kinks(_stacked(c), end_m=cfg.kink_end_m, max_turn_deg=cfg.kink_deg))
 
 
 def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) -> list[DriveCurve]:
@@ -425,11 +482,11 @@ def _left_out(fused: MergedCurb, members: list[DriveCurve], cfg: MergeConfig) ->
     tree = cKDTree(fused.points[:, :2])
     out = []
     for m in members:
-        pts = resample(m.points, cfg.sample_m / 2)
-        far = tree.query(pts[:, :2], distance_upper_bound=2 * cfg.match_m)[0] > 2 * cfg.match_m
+        both = resample(_stacked(m), cfg.sample_m / 2)
+        far = tree.query(both[:, :2], distance_upper_bound=2 * cfg.match_m)[0] > 2 * cfg.match_m
         for run in true_runs(far):
-            if len(run) > 1 and polyline_length(pts[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
-                out.append(DriveCurve(m.drive, pts[run], m.evidence, False, m.lowered))
+            if len(run) > 1 and polyline_length(both[run, :2]) >= max(cfg.min_overlap_m, cfg.sample_m):
+                out.append(_unstacked(m, both[run]))
     return out
 
 

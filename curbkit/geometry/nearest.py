@@ -2,7 +2,8 @@
 
 * :func:`cell_grid` / :func:`ball_csr`: the points within a radius of each query, from a grid of
   cells as wide as the radius (a query's neighbours lie in its cell and the 8 around it), as
-  one CSR array: no Python list per query, as ``cKDTree.query_ball_point`` returns.
+  one CSR array: no Python list per query, as ``cKDTree.query_ball_point`` returns;
+  :func:`count_within`: only how many.
 * :class:`SegmentIndex`: the exact nearest segment of a set of segments (an HD map's curbs, a
   filter's axis) for every query point.  The best so far starts at the previous query's nearest
   segment (queries run in grid order, so neighbours follow each other).  Within one grid cell
@@ -18,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["cell_grid", "grid_order", "ball_csr", "SegmentIndex"]
+__all__ = ["cell_grid", "grid_order", "ball_csr", "count_within", "SegmentIndex"]
 
 
 def cell_grid(xy: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
@@ -55,6 +56,13 @@ def ball_csr(queries: np.ndarray, xy: np.ndarray, radius: float) -> tuple[np.nda
     order, start, lo, nx, ny = cell_grid(xy, radius)
     q = np.ascontiguousarray(queries[:, :2], dtype=np.float64)
     return _ball_csr(q, np.ascontiguousarray(xy[:, :2], dtype=np.float64), order, start, lo, nx, ny, radius)
+
+
+def count_within(queries: np.ndarray, xy: np.ndarray, radius: float) -> np.ndarray:
+    """(M,) i8: how many points of ``xy`` lie within ``radius`` (ground plane) of each query."""
+    if not len(xy) or not len(queries):
+        return np.zeros(len(queries), np.int64)
+    return np.diff(ball_csr(queries, xy, radius)[0]).astype(np.int64)
 
 
 @njit(cache=True, nogil=True)

@@ -36,8 +36,10 @@ from curbkit.algorithms.evaluation import (
     sample_polylines,
 )
 from curbkit.algorithms.ground_truth import curb_runs
+from curbkit.geometry.nearest import count_within
 from curbkit.geometry.polyline import clip_to_corridor, is_ring, polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
+from curbkit.io.curbmap import HEIGHT_DECIMALS, UTM_DECIMALS, rounded_simple
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
@@ -56,7 +58,7 @@ __all__ = [
 ]
 
 #: bumped whenever the evaluation changes, so cached evaluations are recomputed
-EVAL_VERSION = 10
+EVAL_VERSION = 11  # 11: the exported curves carry vertex_points
 PR_TOLERANCES = tuple(np.round(np.arange(0.05, 0.501, 0.05), 2))
 CURVE_KEYS = (
     "detections",
@@ -229,6 +231,8 @@ def curves_without_filter(clusters: CurbClusters) -> list[np.ndarray]:
 
 #: exported curve ids: "det" (a detection), never the HD map's "curb_" ids
 DETECTION_ID = "det_{curb:04d}"
+#: an exported vertex's ``vertex_points``: the curb's points within this of it (ground plane)
+VERTEX_POINTS_M = 0.3
 
 
 def within_range(curves: list[list[np.ndarray]], truth: GroundTruth) -> list[list[np.ndarray]]:
@@ -248,16 +252,19 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
     """The curves of a combination as exported lines (:func:`within_range`): one per axis piece (ids
     ``det_0007``, ``det_0007_1``: detections, not map curbs), with ``curb``, ``piece``, ``closed``,
     ``lowered``, ``length_m`` (ground plane), ``height_m`` (the curb's measured step, None where not
-    measurable), ``support_points`` (the points behind it) and the filter's ``status``."""
+    measurable), ``support_points`` (the points behind it), ``vertex_points`` (per vertex, the
+    curb's points within ``VERTEX_POINTS_M`` of it: where along the curve its evidence is) and the
+    filter's ``status``."""
     clusters = CurbClusters.load(layout.curbs(combo.semantics, combo.clustering))
     if combo.filter == "none":
         curves = [[c] for c in curves_without_filter(clusters)]
-        support, status = clusters.curbs["points"], None
+        support, status, kept = clusters.curbs["points"], None, clusters
         closed_of = np.array([len(c) > 3 and np.array_equal(c[0], c[-1]) for (c,) in curves])  # the path's own ring
     else:
         filtered = FilteredCurbs.load(layout.filtered(combo))
-        curves, support = filtered.curves(), filtered.curbs["points_kept"]
+        curves, support, kept = filtered.curves(), filtered.curbs["points_kept"], filtered
         status, closed_of = filtered.curbs["status"], filtered.curbs["closed"]
+    groups = kept.groups()
     rings = ring_curves(curves, closed_of)  # before the cut to the range: a ring wholly inside comes back as itself
     curves = within_range(curves, truth)
     lines = []
@@ -266,14 +273,17 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
         for k, ax in enumerate(pieces):
             if len(ax) < 2:
                 continue
+            closed = any(ax is c for c in rings[i])  # a ring cut open is none
+            ax = rounded_simple(np.asarray(ax), UTM_DECIMALS, HEIGHT_DECIMALS, closed and len(ax) > 3)  # as exported
             props = {
                 "curb": i,
                 "piece": k,
-                "closed": any(ax is c for c in rings[i]),  # a ring cut open is none
+                "closed": closed,
                 "lowered": bool(clusters.curbs["lowered"][i]),
                 "length_m": round(polyline_length(np.asarray(ax)[:, :2]), 2),
                 "height_m": round(height, 3) if np.isfinite(height) else None,
                 "support_points": int(support[i]),
+                "vertex_points": count_within(ax, kept.points_utm[groups[i]], VERTEX_POINTS_M).tolist(),
             }
             if status is not None:
                 props["status"] = str(status[i])

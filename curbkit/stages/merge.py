@@ -1,9 +1,11 @@
 """The fleet's merge stage: every drive's curves into one map with stable ids, and its changes.
 
 ``run_merge(MergeStageConfig(), drives, out_dir, old_map=...)`` reads, per drive, what the
-single-drive job exported (``curbs_utm.geojson``, each curve with its ``support_points`` and
-``length_m``) and what the coverage stage wrote (``coverage.npz``: the ground cells its lidars hit
-and its path), never the candidate points, and writes into ``out_dir``:
+single-drive job exported (``curbs_utm.geojson``, each curve with its ``support_points``,
+``length_m`` and, where the export has them, ``vertex_points``: the fusion weighs a drive less
+where its own points near its curve are few) and what the coverage stage wrote
+(``coverage.npz``: the ground cells its lidars hit and its path), never the candidate points,
+and writes into ``out_dir``:
 
 * ``curbs.geojson`` (UTM, like a run's ``curbs_utm.geojson``): one feature per physical curb with
   ``curb_id``, ``support`` (drives that saw it), ``confidence`` (the share of the drives whose
@@ -73,8 +75,23 @@ def _drive_curves(d: DriveOutputs) -> tuple[list[DriveCurve], int | None]:
         length = max(float(c.properties.get("length_m") or c.length), 1e-3)
         evidence = float(c.properties.get("support_points", 1)) / length
         closed, lowered = bool(c.properties.get("closed", False)), bool(c.properties.get("lowered", False))
-        out.append(DriveCurve(d.name, c.points_utm, evidence, closed, lowered))
+        out.append(DriveCurve(d.name, c.points_utm, evidence, closed, lowered, _vertex_points(c, d.curves)))
     return out, epsg
+
+
+def _vertex_points(c, path: Path) -> np.ndarray | None:
+    """A curve's ``vertex_points`` (per vertex, the drive's points near it), None where the export
+    has none (older runs, other tools); one that does not fit its vertices is bad input."""
+    got = c.properties.get("vertex_points")
+    if got is None:
+        return None
+    v = np.asarray(got, dtype=np.float64)
+    if v.shape != (len(c.points_utm),) or not np.all(np.isfinite(v)) or (v < 0).any():
+        raise HDMapError(
+            f"{path}: feature {c.id!r}: field 'vertex_points': expected one count >= 0 per vertex "
+            f"({len(c.points_utm)} vertices), got {v.size} values{'' if v.ndim == 1 else f' in shape {v.shape}'}"
+        )
+    return v
 
 
 def _confidence(m: MergedCurb, grid: CoverageGrid) -> float:
