@@ -419,6 +419,21 @@ def test_the_step_line_follows_an_islands_nose():
     assert now > 0.97 and now > before + 0.01
 
 
+def test_a_curb_in_dense_outliers_is_kept_by_the_mesh_over_every_point():
+    """20 % of a 40 m curb's 10,000 points scattered 1.5 m either side: the mesh over one centroid
+    per cell weighs each outlier's cell as much as the curb's and shows no band (the benchmark's
+    cloud, rejected whole before filter version 25); the mesh over every point keeps the curb."""
+    line = curb_line("curve", radius=25.0)
+    pts, out, _ = sample_curb(
+        line, density=8000 / (12.5 * np.pi), band_m=0.05, lateral_noise=0.05, outlier_fraction=0.2, rng=0
+    )
+    cells = filtering._delaunay(pts + UTM, DelaunayParams(), None)
+    assert not cells.inliers.any() and cells.status.startswith("not a thin band")
+    r = delaunay_filter(pts + UTM)
+    assert r.inliers[~out].mean() > 0.95 and (~r.inliers[out]).mean() > 0.95
+    assert "every point triangulated" in r.status
+
+
 @pytest.mark.parametrize("stray", [0.33, -0.33])
 def test_a_stray_last_step_is_not_carried_over_the_sparse_end(stray, monkeypatch):
     """Beyond the last step found (a curb's end seen only by a lidar's far rings, too sparse for a

@@ -229,6 +229,19 @@ bent between single points: a hinted ring with 1 % of its points over 4.5 m fell
 within 0.2 m); the median of the last 7-9 steps found instead of those within ``step_smooth_m``
 (185.1 m beyond, but real-like F1 0.796 and axis error 1.352 m).
 
+**Dense outliers** (version 25). The mesh over one centroid per cell weighs a cell of scattered
+outliers as much as one of the curb, so where the outliers' cells outnumber the curb's (a 40 m
+constructed curb with 20 % of its 10,000 points scattered 1.5 m either side) their mesh shows no
+band and the curb was rejected whole. A cluster the cells' mesh rejects as no thin band is now
+triangulated again over every point (up to ``max_points``), and kept when that mesh finds its band
+(status says so). The 33 drives, each cluster's curves counted only where the filter kept it (as
+exported): 9449.7 -> 9468.5 m of curve within 0.2 m, 169.2 -> 170.4 m beyond; real-like study
+unchanged. Not taken: trying every point too wherever the cells' mesh keeps under half of the
+points, keeping the mesh that keeps more (drives 9503.7 / 159.3 m, but real-like F1 0.798 -> 0.789:
+in clutter the mesh that keeps more keeps clutter). Still lost or cut: the same curb at 3,000
+points (both meshes), and at 30,000-100,000 the cells' mesh keeps 0.64-0.67 of the curb where
+every point would keep 0.99.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -245,7 +258,7 @@ the filter's configuration.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -274,7 +287,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 24
+ALGORITHM_VERSION = 25
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -752,9 +765,22 @@ def delaunay_filter(
     """Delaunay filtering of one curb cluster (see the module docstring); ``params`` None: the
     defaults.  ``closed``, the ring hint: None decides from the Voronoi subgraph (a second path
     round the other side, or ends that meet); True is a hint (a ring found by the clustering
-    stage), False never closes the axis.  Up to ``max_pieces`` axes per cluster."""
+    stage), False never closes the axis.  Up to ``max_pieces`` axes per cluster; a cluster the
+    mesh over ``mesh_voxel_m`` cells finds no thin band in is tried over every point (version 25)."""
     p = _check_params(params, DelaunayParams)
     points = _check_points(points)
+    r = _delaunay(points, p, closed)
+    if p.mesh_voxel_m > 0 and not r.inliers.any() and r.status.startswith("not a thin band"):
+        # the cells' centroids weigh a cell of dense outliers as much as one of the curb: where
+        # the outliers' cells outnumber the curb's, their mesh may show no band where every point does
+        raw = _delaunay(points, replace(p, mesh_voxel_m=0.0), closed)
+        if raw.inliers.any():
+            return replace(raw, status=f"{raw.status} (every point triangulated; the cells' mesh: {r.status})")
+    return r
+
+
+def _delaunay(points: np.ndarray, p: DelaunayParams, closed: bool | None) -> FilterResult:
+    """:func:`delaunay_filter` on checked points and parameters, one mesh."""
     n = len(points)
     centre = points.mean(0) if n else np.zeros(3)
     local = points - centre  # UTM-sized coordinates would cost Qhull its precision
