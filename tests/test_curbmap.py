@@ -45,6 +45,17 @@ def test_round_trips_to_the_survey_precision(tmp_path):
     assert [c.properties["lowered"] for c in osm] == [False, False, True]
 
 
+def test_per_vertex_counts_go_only_with_the_utm_vertices(tmp_path):
+    """``vertex_points`` has one count per UTM vertex; the WGS84 rounding may drop vertices, so the
+    WGS84 GeoJSON carries the other properties but not it."""
+    lines = [CurbLine(c.id, c.points_utm, {**c.properties, "vertex_points": [1] * len(c.points_utm)}) for c in _lines()]
+    paths = export_curbs(lines, EPSG, tmp_path)
+    utm = json.loads(paths["geojson_utm"].read_text())["features"]
+    wgs = json.loads(paths["geojson"].read_text())["features"]
+    assert all(len(f["properties"]["vertex_points"]) == len(f["geometry"]["coordinates"]) for f in utm)
+    assert all("vertex_points" not in f["properties"] and "lowered" in f["properties"] for f in wgs)
+
+
 def test_geojson_is_rfc7946_and_reads_in_shapely(tmp_path):
     from shapely.geometry import shape
 

@@ -320,7 +320,8 @@ def test_no_bridge_from_an_island_across_the_lane(monkeypatch):
     shortest link, straight across the lane (filter version 20 keeps links over 1 m only where they
     run on along both pieces' lines, ``bridge_turn_deg``), and the axis's end was carried on across
     to the points of its own other part (version 24 leaves those out of the extension): the curves
-    stay on the curbs.  Either rule alone keeps them there."""
+    stay on the curbs.  In this scene either rule alone keeps them there (mirrored, the lane's
+    link alone takes the curve across)."""
     pts, road, ring = _island_beside_a_curb(1.5)
 
     def worst(params=None):
@@ -420,12 +421,12 @@ def test_the_step_line_follows_an_islands_nose():
 
 
 def test_a_curb_in_dense_outliers_is_kept_by_the_mesh_over_every_point():
-    """20 % of a 40 m curb's 10,000 points scattered 1.5 m either side: the mesh over one centroid
-    per cell weighs each outlier's cell as much as the curb's and shows no band (the benchmark's
-    cloud, rejected whole before filter version 25); the mesh over every point keeps the curb."""
+    """30 % of a 40 m curb's 30,000 points scattered 1.5 m either side: the mesh over one centroid
+    per cell weighs each outlier's cell as much as the curb's and shows no band (rejected whole
+    before filter version 25); the mesh over every point keeps the curb."""
     line = curb_line("curve", radius=25.0)
     pts, out, _ = sample_curb(
-        line, density=8000 / (12.5 * np.pi), band_m=0.05, lateral_noise=0.05, outlier_fraction=0.2, rng=0
+        line, density=21000 / (12.5 * np.pi), band_m=0.05, lateral_noise=0.05, outlier_fraction=0.3, rng=0
     )
     cells = filtering._delaunay(pts + UTM, DelaunayParams(), None)
     assert not cells.inliers.any() and cells.status.startswith("not a thin band")

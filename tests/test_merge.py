@@ -80,9 +80,10 @@ def test_where_a_drives_own_points_are_few_the_other_drive_decides():
     assert weighed.support == 2
 
 
-def test_a_drive_curves_counts_that_do_not_fit_its_vertices_are_named(tmp_path):
+@pytest.mark.parametrize("bad", [[1, 2, 3], ["3", "x"] + [1] * 9, [[1, 2], [3]] + [1] * 9, [True] + [1] * 10, 5])
+def test_a_drive_curves_counts_that_do_not_fit_its_vertices_are_named(tmp_path, bad):
     path = tmp_path / "curbs_utm.geojson"
-    write_curbs_geojson(path, [CurbLine("det_0000", line(0, 5), {"vertex_points": [1, 2, 3]})], 32632)
+    write_curbs_geojson(path, [CurbLine("det_0000", line(0, 5), {"vertex_points": bad})], 32632)
     with pytest.raises(HDMapError, match=r"curbs_utm.geojson: feature 'det_0000': field 'vertex_points'.*11 vertices"):
         _drive_curves(DriveOutputs("d0", path, tmp_path / "coverage.npz"))
 

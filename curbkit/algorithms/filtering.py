@@ -217,12 +217,15 @@ its points thin out. (1) The extension carried an open axis's end on over the po
 and where the axis runs round an island and ends at its nose those points were the island's other
 side, already on the axis: the end jumped across the nose (3.7 m of chord on a fleet city). The
 points within ``EXTEND_FREE_M`` (0.5 m) of the axis farther than ``EXTEND_END_M`` (2 m) along it
-from the end are no longer ahead. (2) Beyond the last height step found, every vertex took that
+from the end are no longer ahead (version 26 measures that from the axis's own end; 24-25 measured
+the end's side from the last point's nearest vertex, so the rule held only where that point lay
+near the end: a review found it). (2) Beyond the last height step found, every vertex took that
 step's shift; one stray step there put a curb seen only by a lidar's far rings 0.3-0.5 m off for
 5 m. They now take the smaller of that step's shift and the median of the steps within
-``step_smooth_m`` of it (none where the two disagree in direction). The 33 drives: 9452.4 ->
-9469.6 m of curve within 0.2 m, 201.5 -> 191.6 m beyond, mean precision@0.2 0.9792 -> 0.9802;
-real-like study 0.896 / 0.725 / 0.798 -> 0.894 / 0.725 / 0.798, axis error 1.345 m both. Tried and
+``step_smooth_m`` of it (none where the two disagree in direction). The 33 drives, every axis
+counted, with version 24's rule: 9452.4 -> 9469.6 m of curve within 0.2 m, 201.5 -> 191.6 m beyond,
+mean precision@0.2 0.9792 -> 0.9802 (versions 24-26 together, counting the curves the filter keeps:
+below); real-like study 0.896 / 0.725 / 0.798 -> 0.894 / 0.725 / 0.798, axis error 1.345 m both. Tried and
 dropped: a cubic Hermite curve for the bridges and a ring's closing gap, tangent to the line 0.5-2.5
 m back from the gap (3-4 m more within 0.2 m, under 1 m less beyond; through a sparse stretch it
 bent between single points: a hinted ring with 1 % of its points over 4.5 m fell from 1.00 to 0.88
@@ -231,16 +234,19 @@ within 0.2 m); the median of the last 7-9 steps found instead of those within ``
 
 **Dense outliers** (version 25). The mesh over one centroid per cell weighs a cell of scattered
 outliers as much as one of the curb, so where the outliers' cells outnumber the curb's (a 40 m
-constructed curb with 20 % of its 10,000 points scattered 1.5 m either side) their mesh shows no
+constructed curb with 30 % of its 30,000 points scattered 1.5 m either side) their mesh may show no
 band and the curb was rejected whole. A cluster the cells' mesh rejects as no thin band is now
 triangulated again over every point (up to ``max_points``), and kept when that mesh finds its band
-(status says so). The 33 drives, each cluster's curves counted only where the filter kept it (as
-exported): 9449.7 -> 9468.5 m of curve within 0.2 m, 169.2 -> 170.4 m beyond; real-like study
-unchanged. Not taken: trying every point too wherever the cells' mesh keeps under half of the
-points, keeping the mesh that keeps more (drives 9503.7 / 159.3 m, but real-like F1 0.798 -> 0.789:
-in clutter the mesh that keeps more keeps clutter). Still lost or cut: the same curb at 3,000
-points (both meshes), and at 30,000-100,000 the cells' mesh keeps 0.64-0.67 of the curb where
-every point would keep 0.99.
+(status says so). The 33 drives, counting the curves of the clusters the filter keeps (as
+exported), versions 23 -> 26: 9433.3 -> 9464.5 m within 0.2 m, 178.3 -> 168.6 m beyond, mean
+precision@0.2 0.9814 -> 0.9824 (without the second mesh 9445.7 / 167.4 m); real-like study 0.896 /
+0.725 / 0.798 -> 0.894 / 0.725 / 0.798. Not taken: trying every point too wherever the cells' mesh
+keeps under half of the points, keeping the mesh that keeps more (drives 9503.7 / 159.3 m, but
+real-like F1 0.798 -> 0.789: in clutter the mesh that keeps more keeps clutter). Still lost or cut:
+the same curb at 3,000 points with 20-30 % outliers (both meshes), and at 10,000-100,000 the cells'
+mesh keeps 0.54-0.67 of it in some draws where every point would keep 0.99. The second mesh costs
+a rejected cluster about three times its first (a uniform scatter of 20,000 points: 0.72 s against
+0.21 s); on the drives the filtering took 22.4 -> 23.8 s.
 
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
@@ -287,7 +293,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 25
+ALGORITHM_VERSION = 26
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -706,10 +712,11 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     # points the axis runs along away from an end (an island's other side, ahead of an end at its
     # nose) are no new curb to carry the end on over
     d_axis, at = cKDTree(axis[:, :2]).query(xy)
-    arc = cumulative_length(axis[:, :2])[at]
+    s_axis = cumulative_length(axis[:, :2])
+    arc = s_axis[at]  # each point's nearest vertex, along the axis
     along = d_axis <= EXTEND_FREE_M
     ends = []
-    for line, from_end in ((axis[::-1], arc), (axis, arc[-1] - arc)):  # grow the start (reversed), then the end
+    for line, from_end in ((axis[::-1], arc), (axis, s_axis[-1] - arc)):  # grow the start (reversed), then the end
         free = ~(along & (from_end > EXTEND_END_M))
         grown = []
         tail = line[:, :2]

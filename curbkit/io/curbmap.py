@@ -127,15 +127,21 @@ def _closed(c: CurbLine) -> bool:
     return bool(c.properties.get("closed")) and len(c.points_utm) > 3
 
 
+#: properties with one value per vertex of the UTM line: written only with it (``curbs_utm.geojson``);
+#: the rounding to 1e-7 degrees may drop vertices
+PER_VERTEX = ("vertex_points",)
+
+
 def write_geojson_wgs84(path: str | Path, lines: list[CurbLine], epsg: int, vertical_datum: str = POSE_DATUM) -> None:
     """RFC 7946 GeoJSON: lon/lat in WGS84 (no ``crs`` member; 1e-7 degrees), heights in metres (1 cm)."""
     feats = []
     for c in lines:
         coords = _wgs84(c, epsg)
+        props = {k: v for k, v in c.properties.items() if k not in PER_VERTEX}  # its vertices may differ
         feats.append(
             {
                 "type": "Feature",
-                "properties": {"id": c.id, "type": "curb", **c.properties},
+                "properties": {"id": c.id, "type": "curb", **props},
                 "geometry": {"type": "LineString", "coordinates": coords.tolist()},
             }
         )
