@@ -16,8 +16,9 @@ the map, not with the fleet's data.
    the map of those before (its curbs' representative samples), so the cost grows with the drives
    and the map, not with the square of the drives per street.  Curves of one drive are never joined
    directly: the single-drive job already split them where it saw a gap.
-2. :func:`fuse`: a group's line starts from its strongest member (evidence x length), is extended
-   by the other members past its ends (a curb seen in part by each drive becomes whole), and each
+2. :func:`fuse`: a group's line starts from its strongest member (evidence x length, each stretch
+   weighed as below), is extended by the other members past its ends (a curb seen in part by each
+   drive becomes whole), and each
    vertex is then moved across the line to the weighted *median* of the members' lateral offsets
    there (one drive's wrong curve cannot drag it), then to the weighted mean of the offsets within
    ``confirm_m`` of that median (the drives that agree are averaged).  A member's weight is its evidence, falling to
@@ -304,7 +305,9 @@ def _mean_near(values: np.ndarray, weights: np.ndarray, centre: np.ndarray, tol:
 
 def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedCurb:
     """One line for a group of curves (see the module docstring, step 2)."""
-    strength = [m.evidence * polyline_length(m.points[:, :2]) for m in members]
+    # evidence x length, each stretch weighed by the drive's points there: a curve that cuts corners
+    # over few of its points is a poor start
+    strength = [m.evidence * cfg.sample_m * float(m.resampled(cfg.sample_m)[1].sum()) for m in members]
     order = [members[i] for i in np.argsort(strength)[::-1]]
     closed = order[0].closed
     line = resample(order[0].points, cfg.sample_m)
