@@ -509,12 +509,16 @@ def _robust_keep(d: np.ndarray, keep_mads: float, min_keep: float, iterations: i
     return thr
 
 
+#: the band test's status for a cluster it rejects (a blob, not a curb line)
+NO_BAND = "not a thin band"
+
+
 def _band_test(inliers: np.ndarray, min_inside: float, thr: float, curve: str) -> tuple[np.ndarray, str]:
     """(inliers, "ok"), or no inliers and why when fewer than ``min_inside`` of the points lie in
     the band: a blob, not a curb line."""
     if inliers.mean() >= min_inside:
         return inliers, "ok"
-    return np.zeros(len(inliers), bool), f"not a thin band ({inliers.mean():.0%} within {thr:g} m of the {curve})"
+    return np.zeros(len(inliers), bool), f"{NO_BAND} ({inliers.mean():.0%} within {thr:g} m of the {curve})"
 
 
 def _pca_line(points: np.ndarray) -> np.ndarray:
@@ -777,7 +781,7 @@ def delaunay_filter(
     p = _check_params(params, DelaunayParams)
     points = _check_points(points)
     r = _delaunay(points, p, closed)
-    if p.mesh_voxel_m > 0 and not r.inliers.any() and r.status.startswith("not a thin band"):
+    if p.mesh_voxel_m > 0 and not r.inliers.any() and r.status.startswith(NO_BAND):
         # the cells' centroids weigh a cell of dense outliers as much as one of the curb: where
         # the outliers' cells outnumber the curb's, their mesh may show no band where every point does
         raw = _delaunay(points, replace(p, mesh_voxel_m=0.0), closed)

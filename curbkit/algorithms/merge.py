@@ -132,9 +132,9 @@ class DriveCurve:
     lowered: bool = False  # the drive measured a lowered curb (a driveway, a crossing)
     vertex_points: np.ndarray | None = None  # (N,) the drive's points near each vertex (None: not known)
 
-    def with_points(self, points: np.ndarray, vertex_points: np.ndarray | None, closed: bool = False) -> DriveCurve:
-        """The same drive's curve along other ``points`` (a piece, resampled), its counts with them."""
-        return DriveCurve(self.drive, points, self.evidence, closed, self.lowered, vertex_points)
+    def with_points(self, points: np.ndarray, vertex_points: np.ndarray | None) -> DriveCurve:
+        """The same drive's open curve along other ``points`` (a piece, resampled), its counts with them."""
+        return DriveCurve(self.drive, points, self.evidence, False, self.lowered, vertex_points)
 
     def resampled(self, step: float) -> tuple[np.ndarray, np.ndarray]:
         """(points every ``step``, each one's weight by the drive's own evidence there): its points
@@ -315,10 +315,12 @@ def fuse(members: list[DriveCurve], cfg: MergeConfig = MergeConfig()) -> MergedC
         line = line[:-1]
     for m in order[1:] if not closed else ():
         line = _extend(line, resample(m.points, cfg.sample_m), cfg.match_m)
-    line = _moved(line, members, closed, cfg)
+    step = cfg.sample_m / 4
+    samples = [(m, *m.resampled(step)) for m in members]  # each member's points, their weights
+    line = _moved(line, samples, closed, step, cfg)
     for _ in range(cfg.passes - 1):  # again across the fused line: its normals, not the strongest member's
         again = _resampled_ring(line, cfg.sample_m) if closed else resample(line, cfg.sample_m)
-        line = _moved(again, members, closed, cfg)
+        line = _moved(again, samples, closed, step, cfg)
     if closed:
         line = np.vstack([line, line[:1]])
     drives = tuple(sorted({m.drive for m in members}))
@@ -333,16 +335,15 @@ def _resampled_ring(ring: np.ndarray, step: float) -> np.ndarray:
     return r[:-1] if len(r) > 3 else ring
 
 
-def _moved(line: np.ndarray, members: list[DriveCurve], closed: bool, cfg: MergeConfig) -> np.ndarray:
+def _moved(line: np.ndarray, samples: list, closed: bool, step: float, cfg: MergeConfig) -> np.ndarray:
     """``line``'s vertices moved across it to the members' weighted median offset there, then to the
-    mean of those within ``confirm_m`` of it (see the module docstring, step 2)."""
+    mean of those within ``confirm_m`` of it (see the module docstring, step 2); ``samples``: per
+    member, (the member, its points every ``step``, their weights: :meth:`DriveCurve.resampled`)."""
     n = normals(line[:, :2], closed)
-    lateral = np.full((len(members), len(line)), np.nan)
-    height = np.full((len(members), len(line)), np.nan)
-    w = np.zeros((len(members), len(line)))
-    for i, m in enumerate(members):
-        step = cfg.sample_m / 4
-        pts, local = m.resampled(step)
+    lateral = np.full((len(samples), len(line)), np.nan)
+    height = np.full((len(samples), len(line)), np.nan)
+    w = np.zeros((len(samples), len(line)))
+    for i, (m, pts, local) in enumerate(samples):
         d, j = cKDTree(pts[:, :2]).query(line[:, :2], distance_upper_bound=2 * cfg.match_m)
         ok = np.isfinite(d)
         lateral[i, ok] = ((pts[j[ok], :2] - line[ok, :2]) * n[ok]).sum(1)

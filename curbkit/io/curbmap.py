@@ -45,6 +45,7 @@ __all__ = [
     "load_curbs",
     "export_curbs",
     "rounded_simple",
+    "utm_line",
     "BUILT_IN_DATUM",
     "POSE_DATUM",
 ]
@@ -125,6 +126,13 @@ def _wgs84(c: CurbLine, epsg: int) -> np.ndarray:
 
 def _closed(c: CurbLine) -> bool:
     return bool(c.properties.get("closed")) and len(c.points_utm) > 3
+
+
+def utm_line(points: np.ndarray, closed: bool) -> np.ndarray:
+    """A curve's UTM vertices as ``curbs_utm.geojson`` holds them (:func:`rounded_simple` to the
+    survey's precision; ``closed``: a ring, when it has more than three vertices)."""
+    points = np.asarray(points, dtype=np.float64)
+    return rounded_simple(points, UTM_DECIMALS, HEIGHT_DECIMALS, closed and len(points) > 3)
 
 
 #: properties with one value per vertex of the UTM line: written only with it (``curbs_utm.geojson``);
@@ -255,10 +263,7 @@ def export_curbs(
     dest = Path(dest_dir)
     paths = {"geojson": dest / "curbs.geojson", "geojson_utm": dest / "curbs_utm.geojson", "osm": dest / "curbs.osm"}
     write_geojson_wgs84(paths["geojson"], lines, epsg, vertical_datum)
-    utm = [
-        CurbLine(c.id, rounded_simple(c.points_utm, UTM_DECIMALS, HEIGHT_DECIMALS, _closed(c)), c.properties)
-        for c in lines
-    ]
+    utm = [CurbLine(c.id, utm_line(c.points_utm, bool(c.properties.get("closed"))), c.properties) for c in lines]
     write_curbs_geojson(paths["geojson_utm"], utm, epsg, UTM_DECIMALS, {"vertical_datum": vertical_datum})
     write_lanelet2_osm(paths["osm"], lines, epsg)
     return paths

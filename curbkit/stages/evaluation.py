@@ -39,7 +39,7 @@ from curbkit.algorithms.ground_truth import curb_runs
 from curbkit.geometry.nearest import count_within
 from curbkit.geometry.polyline import clip_to_corridor, is_ring, polyline_length
 from curbkit.io.artifacts import Candidates, CurbClusters, FilteredCurbs, stage_key, upstream_key
-from curbkit.io.curbmap import HEIGHT_DECIMALS, UTM_DECIMALS, rounded_simple
+from curbkit.io.curbmap import utm_line
 from curbkit.io.files import atomic_write_text
 from curbkit.io.hdmap import CurbLine
 from curbkit.io.layout import RunLayout
@@ -274,7 +274,7 @@ def export_lines(layout: RunLayout, combo: Combination, truth: GroundTruth) -> l
             if len(ax) < 2:
                 continue
             closed = any(ax is c for c in rings[i])  # a ring cut open is none
-            ax = rounded_simple(np.asarray(ax), UTM_DECIMALS, HEIGHT_DECIMALS, closed and len(ax) > 3)  # as exported
+            ax = utm_line(ax, closed)  # as exported, so the per-vertex counts fit its vertices
             props = {
                 "curb": i,
                 "piece": k,

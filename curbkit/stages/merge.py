@@ -85,15 +85,12 @@ def _vertex_points(c, path: Path) -> np.ndarray | None:
     got = c.properties.get("vertex_points")
     if got is None:
         return None
-    try:
-        ok = isinstance(got, list) and not any(isinstance(x, bool) for x in got)
-        v = np.asarray(got, dtype=np.float64) if ok else np.zeros(0)
-    except (TypeError, ValueError):
-        ok, v = False, np.zeros(0)
-    if not ok or v.shape != (len(c.points_utm),) or not np.all(np.isfinite(v)) or (v < 0).any():
+    numbers = isinstance(got, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in got)
+    v = np.asarray(got if numbers else [], dtype=np.float64)
+    if not numbers or v.shape != (len(c.points_utm),) or not np.all(np.isfinite(v)) or (v < 0).any():
         raise HDMapError(
             f"{path}: feature {c.id!r}: field 'vertex_points': expected one count >= 0 per vertex "
-            f"({len(c.points_utm)} vertices), got {v.size} values{'' if v.ndim == 1 else f' in shape {v.shape}'}"
+            f"({len(c.points_utm)} vertices), got {got!r:.60}"
         )
     return v
 
