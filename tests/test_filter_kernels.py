@@ -36,6 +36,24 @@ def test_polyline_distances_are_exact(dim):
     np.testing.assert_allclose(polyline_distance(pts, line), _segment_distances(pts, line), atol=1e-9)
 
 
+@pytest.mark.parametrize("cell_m", [2.0, 0.25])
+def test_distances_under_an_upper_bound_are_exact_and_the_rest_inf(cell_m):
+    rng = np.random.default_rng(3)
+    line = np.cumsum(rng.normal(0, 0.1, (400, 2)), axis=0)
+    pts = line[rng.integers(0, 400, 3000)] + rng.normal(0, 1.5, (3000, 2))
+    want = _segment_distances(pts, line)
+    index = SegmentIndex(line[:-1], line[1:], cell_m=cell_m)
+    np.testing.assert_allclose(index.query(pts)[0], want, atol=1e-9)
+    d, seg, t = index.query(pts, upper_bound=1.0)
+    near = want < 1.0 - 1e-9
+    np.testing.assert_allclose(d[near], want[near], atol=1e-9)
+    far = want > 1.0 + 1e-9
+    assert far.any() and np.isinf(d[far]).all() and (seg[far] == -1).all() and np.isnan(t[far]).all()
+    np.testing.assert_allclose(polyline_distance(pts, line, upper_bound=1.0)[near], want[near], atol=1e-9)
+    with pytest.raises(ValueError, match="upper_bound"):
+        index.query(pts, upper_bound=0.0)
+
+
 def test_ball_csr_finds_the_kd_tree_neighbours():
     rng = np.random.default_rng(0)
     xy = rng.uniform(-20, 20, (3000, 2)) * [1, 0.2]

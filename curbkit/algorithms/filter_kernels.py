@@ -21,12 +21,16 @@ __all__ = ["center_shifts", "step_windows", "step_split", "top_heights"]
 
 @njit(cache=True, nogil=True)
 def _quantile(v, q):  # pragma: no cover - compiled
-    """numpy's default (linear) quantile of a 1-D array."""
-    s = np.sort(v)
-    pos = q * (len(s) - 1)
+    """The linear-interpolation quantile of a 1-D array (numpy's default method, to rounding): the
+    two order statistics it blends, found by one partition, not a sort."""
+    pos = q * (len(v) - 1)
     lo = int(np.floor(pos))
-    hi = min(lo + 1, len(s) - 1)
-    return s[lo] + (s[hi] - s[lo]) * (pos - lo)
+    s = np.partition(v, lo)
+    a = s[lo]
+    if lo + 1 >= len(s):
+        return a
+    b = s[lo + 1:].min()  # the (lo + 1)-th smallest
+    return a + (b - a) * (pos - lo)
 
 
 @njit(cache=True, nogil=True)

@@ -464,14 +464,20 @@ def circumspheres(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centres, radii
 
 
-def polyline_distance(points: np.ndarray, line: np.ndarray, closed: bool = False) -> np.ndarray:
-    """Exact distance from every point to a polyline (point-to-segment)."""
+def polyline_distance(
+    points: np.ndarray, line: np.ndarray, closed: bool = False, upper_bound: float = np.inf
+) -> np.ndarray:
+    """Exact distance from every point to a polyline (point-to-segment); inf for the points not
+    nearer than ``upper_bound``."""
     line = np.asarray(line, dtype=np.float64)
     if closed and len(line) > 2 and np.linalg.norm(line[0] - line[-1]) > 0:
         line = np.vstack([line, line[:1]])
     if len(line) < 2:
-        return np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
-    return SegmentIndex(line[:-1], line[1:]).query(points)[0]
+        d = np.linalg.norm(points - line[:1], axis=1) if len(line) else np.full(len(points), np.inf)
+        return np.where(d < upper_bound, d, np.inf)
+    # cells a few segments wide: an axis's 0.1 m segments, not an HD map's
+    cell = max(4 * float(np.median(segment_lengths(line))), 0.25)
+    return SegmentIndex(line[:-1], line[1:], cell_m=cell).query(points, upper_bound)[0]
 
 
 def _check_points(points) -> np.ndarray:
@@ -857,7 +863,8 @@ def _pieces(
         ax, loop, _, diag = _medial_axis(uniq[group], None, p)
         if ax is None:
             continue
-        d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop)
+        # beyond the gap a piece changes nothing (what it keeps, what further pieces may form)
+        d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop, upper_bound=np.nextafter(p.piece_gap_m, 1e9))
         near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
         thin = near.any() and np.mean(d_piece[near] <= keep_thr) >= p.piece_min_inside
         if not thin and diag.get("step_share", 0.0) < p.piece_min_step_share:

@@ -95,9 +95,10 @@ def _ball_csr(q, xy, order, start, lo, nx, ny, r):  # pragma: no cover - compile
 
 
 class SegmentIndex:
-    """Exact nearest-segment queries against segments ``a[k] -> b[k]`` (M, d), d = 2 or 3."""
+    """Exact nearest-segment queries against segments ``a[k] -> b[k]`` (M, d), d = 2 or 3; grid
+    cells of ``cell_m`` (at least; an HD map's long segments: 2 m, a filter's 0.1 m axis: finer)."""
 
-    def __init__(self, a: np.ndarray, b: np.ndarray, block: int = 16) -> None:
+    def __init__(self, a: np.ndarray, b: np.ndarray, block: int = 16, cell_m: float = 2.0) -> None:
         self.a = np.ascontiguousarray(a, dtype=np.float64)
         self.b = np.ascontiguousarray(b, dtype=np.float64)
         if self.a.shape != self.b.shape or self.a.ndim != 2 or len(self.a) == 0:
@@ -108,26 +109,31 @@ class SegmentIndex:
         blo, bhi = np.minimum.reduceat(lo, starts), np.maximum.reduceat(hi, starts)
         sstarts = np.arange(0, len(blo), block)
         self._boxes = (lo, hi, blo, bhi, np.minimum.reduceat(blo, sstarts), np.maximum.reduceat(bhi, sstarts))
-        self._grid = _segment_grid(lo[:, :2], hi[:, :2])
+        self._grid = _segment_grid(lo[:, :2], hi[:, :2], cell_m)
 
-    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def query(self, points: np.ndarray, upper_bound: float = np.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(distance, segment, t) per point: the nearest segment, the distance to it and where its
-        nearest point lies on it (0 at ``a``, 1 at ``b``)."""
+        nearest point lies on it (0 at ``a``, 1 at ``b``).  Points with no segment nearer than
+        ``upper_bound`` get distance inf, segment -1 and t nan (as ``cKDTree.query``'s
+        ``distance_upper_bound``: far points cost a few cells, not a scan)."""
         p = np.ascontiguousarray(points, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != self.a.shape[1]:
             raise ValueError(f"points: expected (N, {self.a.shape[1]}), got {p.shape}")
-        d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, *self._grid, grid_order(p))
+        if not upper_bound > 0:
+            raise ValueError(f"upper_bound: expected > 0, got {upper_bound!r}")
+        ub2 = float(upper_bound) ** 2
+        d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, *self._grid, grid_order(p), ub2)
         return np.sqrt(d2), seg, t
 
 
-def _segment_grid(lo: np.ndarray, hi: np.ndarray, max_cells: int = 4_000_000):
+def _segment_grid(lo: np.ndarray, hi: np.ndarray, cell_m: float = 2.0, max_cells: int = 4_000_000):
     """Every segment listed under each grid cell its bounding box overlaps (ground plane): (origin,
     cell size, nx, ny, start, segments), the segments of cell (i, j) being
     ``segments[start[i * ny + j]:start[i * ny + j + 1]]``.  Cells of 2 m, coarser where the map's
     extent would need more than ``max_cells``."""
     origin = lo.min(0)
     extent = np.maximum(hi.max(0) - origin, 1e-9)
-    cell = max(2.0, float(np.sqrt(extent[0] * extent[1] / max_cells)))
+    cell = max(cell_m, float(np.sqrt(extent[0] * extent[1] / max_cells)))
     n = np.floor(extent / cell).astype(np.int64) + 1
     i0, i1 = np.floor((lo - origin) / cell).astype(np.int64), np.floor((hi - origin) / cell).astype(np.int64)
     span = (i1 - i0 + 1).prod(1)
@@ -181,12 +187,14 @@ def _try(x, a, b, lo, hi, s, best, bt, bs):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _nearest(
-    p, a, b, lo, hi, blo, bhi, slo, shi, block, g0, gc, gnx, gny, gstart, gseg, order
+    p, a, b, lo, hi, blo, bhi, slo, shi, block, g0, gc, gnx, gny, gstart, gseg, order, ub2
 ):  # pragma: no cover - compiled
     """Per point (visited in ``order``), the nearest segment (ties: the lower segment index).  The
-    best so far starts at the previous point's nearest segment.  Within one grid cell of it, the
-    grid cells the disk of that radius overlaps hold every segment that could be nearer; farther
-    out, super-blocks, blocks and segments whose boxes are farther than the best are skipped."""
+    best so far starts at the previous point's nearest segment (or at the squared upper bound
+    ``ub2``, where that is nearer: no segment, distance inf, if none is nearer than it).  Within
+    one grid cell of it, the grid cells the disk of that radius overlaps hold every segment that
+    could be nearer; farther out, super-blocks, blocks and segments whose boxes are farther than
+    the best are skipped."""
     m = len(a)
     d2 = np.empty(len(p))
     seg = np.empty(len(p), np.int64)
@@ -196,6 +204,8 @@ def _nearest(
         x = p[i]
         best, bt = _segment_d2(x, a, b, last)
         bs = last
+        if not best < ub2:
+            best, bt, bs = ub2, np.nan, -1
         r = np.sqrt(best)
         if r <= gc:
             cx0 = min(max(int(np.floor((x[0] - r - g0[0]) / gc)), 0), gnx - 1)
@@ -207,8 +217,8 @@ def _nearest(
                     c = cx * gny + cy
                     for k in range(gstart[c], gstart[c + 1]):
                         best, bt, bs = _try(x, a, b, lo, hi, gseg[k], best, bt, bs)
-            d2[i], seg[i], tt[i] = best, bs, bt
-            last = bs
+            d2[i], seg[i], tt[i] = (best, bs, bt) if bs >= 0 else (np.inf, -1, np.nan)
+            last = bs if bs >= 0 else last
             continue
         for si in range(len(slo)):
             if _box_gap2(x, slo[si], shi[si]) > best:
@@ -218,6 +228,6 @@ def _nearest(
                     continue
                 for s in range(bi * block, min((bi + 1) * block, m)):
                     best, bt, bs = _try(x, a, b, lo, hi, s, best, bt, bs)
-        d2[i], seg[i], tt[i] = best, bs, bt
-        last = bs
+        d2[i], seg[i], tt[i] = (best, bs, bt) if bs >= 0 else (np.inf, -1, np.nan)
+        last = bs if bs >= 0 else last
     return d2, seg, tt
