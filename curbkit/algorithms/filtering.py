@@ -864,7 +864,8 @@ def _pieces(
         if ax is None:
             continue
         # beyond the gap a piece changes nothing (what it keeps, what further pieces may form)
-        d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop, upper_bound=np.nextafter(p.piece_gap_m, 1e9))
+        bound = np.nextafter(p.piece_gap_m, np.inf)
+        d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop, upper_bound=bound)
         near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
         thin = near.any() and np.mean(d_piece[near] <= keep_thr) >= p.piece_min_inside
         if not thin and diag.get("step_share", 0.0) < p.piece_min_step_share:
