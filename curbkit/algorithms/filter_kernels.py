@@ -29,7 +29,7 @@ def _quantile(v, q):  # pragma: no cover - compiled
     a = s[lo]
     if lo + 1 >= len(s):
         return a
-    b = s[lo + 1:].min()  # the (lo + 1)-th smallest
+    b = s[lo + 1 :].min()  # the (lo + 1)-th smallest
     return a + (b - a) * (pos - lo)
 
 
