@@ -122,11 +122,12 @@ def test_imagenet_weights_that_do_not_fit_get_a_named_error(tmp_path):
 
 def test_the_cpu_engines_give_the_same_classes():
     """ONNX Runtime (the CPU default) and PyTorch give the same class images, and the fused
-    upsampling + arg-max is F.interpolate's bilinear upsampling then arg-max."""
+    upsampling + arg-max is F.interpolate's bilinear upsampling then arg-max, the same-size
+    arg-max torch's (ties to the lower class)."""
     import numpy as np
     import torch.nn.functional as F
 
-    from curbkit.segmentation.infer import Segmenter, _upsample_argmax
+    from curbkit.segmentation.infer import Segmenter, _argmax, _upsample_argmax
 
     torch.manual_seed(0)
     net = CurbSegNet().eval()
@@ -139,6 +140,9 @@ def test_the_cpu_engines_give_the_same_classes():
     x = np.random.default_rng(1).normal(0, 1, (2, NUM_CLASSES, 37, 53)).astype(np.float32)
     want = F.interpolate(torch.from_numpy(x), size=(101, 150), mode="bilinear", align_corners=False).argmax(1)
     assert np.array_equal(_upsample_argmax(x, 101, 150), want.numpy().astype(np.uint8))
+    x = np.round(x, 1)  # ties
+    x[:, 7] = x[:, 2]
+    assert np.array_equal(_argmax(x), torch.from_numpy(x).argmax(1).numpy().astype(np.uint8))
     with pytest.raises(ValueError, match="engine 'tensorrt'"):
         Segmenter(net, (64, 96), device="cpu", engine="tensorrt")
 

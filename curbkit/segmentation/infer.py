@@ -109,12 +109,36 @@ def _classes(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
     (:func:`_upsample_argmax`) that never holds the (B, C, H, W) upsampled logits: at 640x1024
     from 320x512 those are 63 MB an image, and writing then reading them took longer than the
     network's forward pass."""
-    if tuple(logits.shape[2:]) == size:
-        return logits.argmax(1).to(torch.uint8).cpu().numpy()
     if logits.device.type != "cpu":
-        logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
+        if tuple(logits.shape[2:]) != size:
+            logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)
         return logits.argmax(1).to(torch.uint8).cpu().numpy()
-    return _upsample_argmax(np.ascontiguousarray(logits.numpy(), dtype=np.float32), size[0], size[1])
+    x = np.ascontiguousarray(logits.numpy(), dtype=np.float32)
+    if tuple(logits.shape[2:]) == size:
+        return _argmax(x)
+    return _upsample_argmax(x, size[0], size[1])
+
+
+@njit(cache=True, parallel=True)
+def _argmax(x):  # pragma: no cover - compiled
+    """(B, H, W) uint8 arg-max over the channels of (B, C, H, W) float32 logits (ties to the lower
+    class, as ``torch.argmax``), one row per task: torch's arg-max over the channel dimension of
+    NCHW logits took 120-130 ms per 640x1024 image of 24 classes on this CPU, a third of
+    ``predict`` at that input size."""
+    B, C, H, W = x.shape
+    out = np.empty((B, H, W), np.uint8)
+    for r in prange(B * H):
+        b, Y = r // H, r % H
+        best = x[b, 0, Y].copy()
+        arg = np.zeros(W, np.uint8)
+        for c in range(1, C):
+            row = x[b, c, Y]
+            for X in range(W):
+                if row[X] > best[X]:
+                    best[X] = row[X]
+                    arg[X] = c
+        out[b, Y] = arg
+    return out
 
 
 #: output rows per task of :func:`_upsample_argmax` (their source rows, interpolated along x, stay in cache)

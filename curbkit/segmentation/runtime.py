@@ -5,7 +5,8 @@ Measured on this 2-core CPU (``python benchmarks/bench_segmenter.py``, the shipp
 input were already 2.1x faster than on NCHW; ONNX Runtime's CPU execution provider runs the same
 graph (exported once per ``Segmenter``, in memory) faster again: 3.25 against 1.66 images/s end to
 end at 640x1024 input, 13.9 against 10.8 at 320x512, the same class on 99.9995 % of the pixels
-(logits agree to 2e-4).  bfloat16 autocast on this CPU (AVX512-BF16, no AMX)
+(logits agree to 2e-4); with the arg-max compiled too, 4.66 against 1.76 for ``predict`` as it was
+before (2026-12-22, docs/measurements.md).  bfloat16 autocast on this CPU (AVX512-BF16, no AMX)
 was no faster than float32, ``torch.compile`` needs minutes of compilation per process and a C++
 toolchain; so the CPU engine is ONNX Runtime and CUDA stays with PyTorch (bfloat16 autocast).
 
