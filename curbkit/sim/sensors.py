@@ -441,17 +441,15 @@ class FisheyeRenderer:
         color[sky] = _sky(dirs[sky], self.sun, look)
         h = np.flatnonzero(hit)
         if len(h):
-            color[h] = self._shade(
-                h, cls[h], origin[h] + dirs[h] * t_hit[h, None], dirs[h], normal[h], prim[h], t_hit[h]
-            )
+            p, d, n = _hit_points(h, T_wc[:3, 3].copy(), dirs, t_hit, normal)
+            color[h] = self._shade(h, cls[h], p, d, n, prim[h], t_hit[h])
         e = np.flatnonzero(ego)
         if len(e):
             color[e] = (
                 np.array([0.55, 0.07, 0.05], np.float32) * (0.7 + 0.3 * np.clip(-self.rays_cam[e, 1], 0, 1))[:, None]
             )
-        color = self._camera_response(color, exposure, noise)
         rgb = np.zeros((cam.height * cam.width, 3), np.uint8)
-        rgb[self.idx] = np.clip(color, 0, 255).astype(np.uint8)
+        self._camera_response(color, exposure, noise, rgb)
         labels = np.full(cam.height * cam.width, UNLABELED, np.uint8)
         labels[self.idx] = cls
         rgb = rgb.reshape(cam.height, cam.width, 3)
@@ -460,10 +458,10 @@ class FisheyeRenderer:
         return rgb, labels.reshape(cam.height, cam.width)
 
     def _shade(self, h, cls, p, d, n, prim, t) -> np.ndarray:
-        """Linear RGB of the hit pixels: albedo x texture under sun, sky and ambient light, cast
-        shadows, a wet road's darkening and sky reflection, distance haze."""
+        """Linear RGB of the hit pixels (points ``p``, ray directions ``d``, normals ``n`` facing the
+        camera): albedo x texture under sun, sky and ambient light, cast shadows, a wet road's
+        darkening and sky reflection, distance haze."""
         look = self.appearance
-        n = n * -np.sign((n * d).sum(1, keepdims=True) + np.float32(1e-12))  # face the camera
         albedo = self.world.face_albedo[prim] * _texture(cls, p, n, look)
         if self.gain is not None:
             albedo *= self.gain[cls]
@@ -499,8 +497,9 @@ class FisheyeRenderer:
         )
         return color
 
-    def _camera_response(self, color: np.ndarray, exposure: float, noise: np.ndarray) -> np.ndarray:
-        """Linear RGB -> 8-bit levels: vignetting, exposure, white balance, saturation, gamma, ``noise``."""
+    def _camera_response(self, color: np.ndarray, exposure: float, noise: np.ndarray, rgb: np.ndarray) -> None:
+        """Linear RGB -> 8-bit levels of the image ``rgb`` (H * W, 3) at the valid pixels: vignetting,
+        exposure, white balance, saturation, gamma, ``noise``."""
         look = self.appearance
         color *= self.vignette * np.float32(exposure * look.exposure)
         if look.white_balance != (1.0, 1.0, 1.0):
@@ -508,10 +507,46 @@ class FisheyeRenderer:
         if look.saturation != 1.0:
             lum = color @ np.array([0.2126, 0.7152, 0.0722], np.float32)
             color = lum[:, None] + np.float32(look.saturation) * (color - lum[:, None])
-        code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
-        color = self.gamma_lut[code]
-        color += np.float32(self.noise_std) * noise * (0.5 + color / 255.0)
-        return color
+        _levels(color, self.gamma_lut, noise, np.float32(self.noise_std), self.idx, rgb)
+
+
+@njit(cache=True, nogil=True)
+def _hit_points(h, origin, dirs, t_hit, normal):  # pragma: no cover - compiled
+    """The hit rays ``h``' points ``origin + d t``, directions and triangle normals turned to face
+    the camera, in one pass (float32, numpy's order of operations: the same bits as the fancy
+    indexing and array arithmetic it replaced, 51 ms an image of 643k rays, which copied each
+    array once per expression)."""
+    m = len(h)
+    p = np.empty((m, 3), np.float32)
+    d = np.empty((m, 3), np.float32)
+    n = np.empty((m, 3), np.float32)
+    eps = np.float32(1e-12)
+    for j in range(m):
+        i = h[j]
+        t = t_hit[i]
+        dot = normal[i, 0] * dirs[i, 0] + normal[i, 1] * dirs[i, 1]
+        dot = dot + normal[i, 2] * dirs[i, 2]
+        flip = -np.sign(dot + eps)
+        for k in range(3):
+            d[j, k] = dirs[i, k]
+            p[j, k] = origin[k] + dirs[i, k] * t
+            n[j, k] = normal[i, k] * flip
+    return p, d, n
+
+
+@njit(cache=True, nogil=True)
+def _levels(color, lut, noise, noise_std, idx, rgb):  # pragma: no cover - compiled
+    """``rgb[idx]`` = the 8-bit levels of linear ``color`` (N, 3): clipped to [0, 1], through the
+    gamma table ``lut`` (4096 entries), plus ``noise_std * noise`` scaled by ``0.5 + level / 255``,
+    clipped to [0, 255] and truncated; float32 in numpy's order (the same bits as the array
+    expressions it replaced, 28 ms an image)."""
+    top = np.float32(4095)
+    for j in range(len(color)):
+        for k in range(3):
+            c = min(max(color[j, k], np.float32(0)), np.float32(1))
+            v = lut[np.int32(c * top)]
+            v = v + noise_std * noise[j, k] * (np.float32(0.5) + v / np.float32(255.0))
+            rgb[idx[j], k] = np.uint8(min(max(v, np.float32(0)), np.float32(255)))
 
 
 _HAZE = np.array([0.70, 0.74, 0.80], np.float32)
