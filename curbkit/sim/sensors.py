@@ -46,9 +46,21 @@ def _rays(origins: np.ndarray, dirs: np.ndarray) -> o3d.core.Tensor:
     import open3d as o3d
 
     rays = np.empty((len(dirs), 6), np.float32)
-    rays[:, :3] = origins
-    rays[:, 3:] = dirs
+    if origins.shape == dirs.shape:
+        _pack_rays(origins, dirs, rays)  # one pass: numpy's two strided copies took 20-30 ms a camera image
+    else:
+        rays[:, :3] = origins
+        rays[:, 3:] = dirs
     return o3d.core.Tensor.from_numpy(rays)  # shares the array (no copy); it lives until the cast returns
+
+
+@njit(cache=True, nogil=True)
+def _pack_rays(origins, dirs, rays):  # pragma: no cover - compiled
+    """``rays[:, :3] = origins``, ``rays[:, 3:] = dirs`` (as float32), any strides (a broadcast origin)."""
+    for i in range(len(rays)):
+        for k in range(3):
+            rays[i, k] = origins[i, k]
+            rays[i, 3 + k] = dirs[i, k]
 
 
 def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray):
