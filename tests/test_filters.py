@@ -390,6 +390,33 @@ def test_a_ring_with_an_empty_gap_closes_across_it(hint):
 
 
 @pytest.mark.parametrize("seed", [0, 1])
+def test_an_island_cut_by_its_clusters_edge_is_not_closed_across_the_cut(seed, monkeypatch):
+    """A narrow island (sides 2 m apart, 16 m long, one round nose) whose cluster ends across its
+    middle, as a clustering cuts an island in two: the path runs round the nose and its ends, 2 m
+    apart, run on side by side.  Before filter version 27 that gap closed the ring straight across
+    the island (a fleet city's merged map took that 2.3 m chord from one drive); the ends of a ring
+    seen with a gap head towards each other, these do not (``GAP_HEADING_DEG``)."""
+    a = np.linspace(np.pi / 2, 3 * np.pi / 2, 40)
+    nose = np.column_stack([np.cos(a), np.sin(a)])  # radius 1 m round x = 0, from the top side to the bottom
+    side = np.linspace(16.0, 0.0, 161)
+    u = np.vstack(
+        [np.column_stack([side, np.ones_like(side)]), nose[1:-1], np.column_stack([side[::-1], -np.ones_like(side)])]
+    )
+    line = np.column_stack([u, np.zeros(len(u))])
+    pts, _, _ = sample_curb(line, density=300, band_m=0.2, lateral_noise=0.03, rng=seed)
+
+    def result():
+        r = delaunay_filter(pts + UTM)
+        return r, max(polyline_distance(c[:, :2] - UTM[:2], line[:, :2]).max() for c in [r.axis, *r.pieces])
+
+    r, off = result()
+    assert not r.closed and off < 0.3
+    monkeypatch.setattr(filtering, "GAP_HEADING_DEG", 180.0)
+    r, off = result()
+    assert r.closed and off > 0.8  # the chord across the cut
+
+
+@pytest.mark.parametrize("seed", [0, 1])
 def test_a_ring_seen_sparsely_for_a_stretch_closes_across_it(seed):
     """With the ring hint, a ring whose 4.5 m stretch holds 1 % of its points closes across it:
     there are points along the gap (half an island has none across its inside)."""

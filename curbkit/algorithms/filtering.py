@@ -248,6 +248,16 @@ mesh keeps 0.54-0.67 of it in some draws where every point would keep 0.99. The 
 a rejected cluster about three times its first (a uniform scatter of 20,000 points: 0.72 s against
 0.21 s); on the drives the filtering took 22.4 -> 23.8 s.
 
+**An island cut by its cluster's edge** (version 27). Where a clustering cuts an island in two,
+one cluster's path runs round a nose and its ends, the island's two sides, run on side by side a
+few metres apart; a gap that short closed the ring across the island (a fleet city's merged map
+took that 2.3 m chord from one drive). Without the ring hint a gap now closes only where both ends
+head across it, each end's last metre within ``GAP_HEADING_DEG`` (60 degrees) of the chord, as the
+ends of a ring seen with a gap do. The 33 drives (the curves of the clusters kept): 9464.5 ->
+9465.7 m within 0.2 m, 168.6 -> 164.1 m beyond, mean precision@0.2 0.9824 -> 0.9829; real-like study
+unchanged (0.894 / 0.725 / 0.798, axis error 1.345 m). Never closing such gaps without the hint:
+9459.2 / 163.5 m.
+
 ``ransac_filter(points)``: in the cluster's principal-axis frame, ``sklearn``'s
 ``RANSACRegressor`` fits the lateral offset as a polynomial of the along-axis coordinate, the
 degree (1..5) chosen by a penalised criterion on the truncated residuals; inliers are the points
@@ -293,7 +303,7 @@ from curbkit.geometry.polyline import (
 )
 
 #: bumped whenever the filters' results change, so stages computed with an older version rerun
-ALGORITHM_VERSION = 26
+ALGORITHM_VERSION = 27
 
 __all__ = [
     "ALGORITHM_VERSION",
@@ -756,10 +766,33 @@ def _extend(axis: np.ndarray, points: np.ndarray, p: DelaunayParams) -> np.ndarr
     return np.vstack([ends[0][::-1], axis, ends[1]])
 
 
-def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15) -> bool:
-    """A path whose ends come back near each other (a ring seen with a gap)."""
+#: without the ring hint, a ring's gap closes only where both ends head across it, each end's last
+#: metre within this of the chord (degrees)
+GAP_HEADING_DEG = 60.0
+
+
+def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15, heading_deg: float = 180.0) -> bool:
+    """A path whose ends come back near each other (a ring seen with a gap); with ``heading_deg``
+    under 180, only where both ends, over their last metre, head across the gap within that of the
+    chord: the ends of a ring seen with a small gap turn towards each other, the two sides of an
+    island that a cluster's edge cuts run on side by side, and the chord across them is no curb
+    (filter version 27)."""
     gap = float(np.linalg.norm(path_xy[0] - path_xy[-1]))
-    return gap <= max_gap_m and gap <= ratio * polyline_length(path_xy)
+    if gap > max_gap_m or gap > ratio * polyline_length(path_xy):
+        return False
+    chord = path_xy[0, :2] - path_xy[-1, :2]  # from the end across the gap to the start
+    if heading_deg >= 180.0 or np.linalg.norm(chord) < 1e-9 or len(path_xy) < 3:
+        return True
+    chord = chord / np.linalg.norm(chord)
+    arc = cumulative_length(path_xy[:, :2])
+    cos_min = np.cos(np.radians(heading_deg))
+    back = int(np.clip(np.searchsorted(arc, arc[-1] - 1.0), 0, len(arc) - 2))
+    fore = int(np.clip(np.searchsorted(arc, 1.0), 1, len(arc) - 1))
+    for tip, heading in ((path_xy[-1, :2], chord), (path_xy[0, :2], -chord)):
+        t = tip - (path_xy[back, :2] if heading is chord else path_xy[fore, :2])
+        if float(t @ heading) < cos_min * max(float(np.linalg.norm(t)), 1e-12):
+            return False
+    return True
 
 
 def _resample_index(line: np.ndarray, step: float) -> np.ndarray:
@@ -1077,7 +1110,7 @@ def _close_ring(
         return (ring if loop else path), loop
     # a ring with a gap: the path runs round it, the loop closes across the gap (with the ring hint
     # a wider one, and one longer than 3 m where there are points along it)
-    if _gap_closes(pos[path], ratio=0.3 if closed else 0.15):
+    if _gap_closes(pos[path], ratio=0.3 if closed else 0.15, heading_deg=180.0 if closed else GAP_HEADING_DEG):
         return path, True
     wide = bool(closed) and _gap_closes(pos[path], max_gap_m=np.inf, ratio=0.3)
     return path, wide and _along(pos[[path[-1], path[0]], :2], points[:, :2], corridor / 2)
