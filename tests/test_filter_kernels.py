@@ -52,6 +52,9 @@ def test_distances_under_an_upper_bound_are_exact_and_the_rest_inf(cell_m):
     np.testing.assert_allclose(polyline_distance(pts, line, upper_bound=1.0)[near], want[near], atol=1e-9)
     with pytest.raises(ValueError, match="upper_bound"):
         index.query(pts, upper_bound=0.0)
+    assert np.array_equal(index.query(pts, upper_bound=1e200)[0], index.query(pts)[0])  # no overflow
+    odd = np.array([[np.nan, 0.0]])
+    assert np.isnan(index.query(odd)[0][0]) and np.isinf(index.query(odd, upper_bound=1.0)[0][0])
 
 
 def test_ball_csr_finds_the_kd_tree_neighbours():

@@ -389,6 +389,29 @@ def test_a_ring_with_an_empty_gap_closes_across_it(hint):
     assert r.closed and polyline_length(r.axis[:, :2]) < 1.02 * polyline_length(line[:, :2])
 
 
+def test_a_gap_closes_alike_whichever_way_the_path_runs():
+    """Both ends of a path are judged over the same metre (a review found the end's vertex taken
+    within the last metre and the start's beyond the first: 343 of 3,000 noisy rings closed one way
+    and not the other): rings with a gap close, a hairpin does not, either way round."""
+    rng = np.random.default_rng(5)
+    for _ in range(400):  # noisy rings, vertices 0.1-0.8 m apart (the review's construction)
+        r, gap, step = rng.uniform(3.5, 10.0), rng.uniform(0.5, 2.5), rng.uniform(0.1, 0.8)
+        length = 2 * np.pi * r - gap
+        a = np.linspace(0.0, length / r, int(length / step) + 1)
+        ring = np.column_stack([r * np.cos(a), r * np.sin(a)]) + rng.normal(0, 0.15, (len(a), 2))
+        closes = filtering._gap_closes(ring, heading_deg=filtering.GAP_HEADING_DEG)
+        assert closes == filtering._gap_closes(ring[::-1], heading_deg=filtering.GAP_HEADING_DEG)
+    a = np.linspace(0.0, 2 * np.pi * 0.9, 120)
+    clean = np.column_stack([4 * np.cos(a), 4 * np.sin(a)])  # a 2.5 m gap
+    assert filtering._gap_closes(clean, heading_deg=60.0) and filtering._gap_closes(clean[::-1], heading_deg=60.0)
+    side = np.linspace(16.0, 0.0, 161)
+    b = np.linspace(np.pi / 2, 3 * np.pi / 2, 40)
+    hairpin = np.vstack([np.column_stack([side, np.ones_like(side)]), np.column_stack([np.cos(b), np.sin(b)])[1:-1],
+                         np.column_stack([side[::-1], -np.ones_like(side)])])  # fmt: skip
+    assert filtering._gap_closes(hairpin) and not filtering._gap_closes(hairpin, heading_deg=60.0)
+    assert not filtering._gap_closes(hairpin[::-1], heading_deg=60.0)
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_an_island_cut_by_its_clusters_edge_is_not_closed_across_the_cut(seed, monkeypatch):
     """A narrow island (sides 2 m apart, 16 m long, one round nose) whose cluster ends across its

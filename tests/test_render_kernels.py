@@ -9,7 +9,19 @@ import pytest
 from curbkit.sim import drive as sim_drive
 from curbkit.sim.config import PRESETS, load_drive_config
 from curbkit.sim.drive import generate_drive
-from curbkit.sim.sensors import _grain, _hash, _rotate_columns, _smooth_noise, cast, make_scene, occluded
+from curbkit.sim.sensors import (
+    _GAMMA_LUT,
+    _grain,
+    _hash,
+    _hit_points,
+    _levels,
+    _pack_rays,
+    _rotate_columns,
+    _smooth_noise,
+    cast,
+    make_scene,
+    occluded,
+)
 from curbkit.sim.world import build_world
 
 
@@ -49,6 +61,48 @@ def test_noise_kernels_equal_the_array_code():
     q = np.floor(p[:, :2] / 0.3)  # the tiles' mixed float32 / float64 call
     zeros = np.zeros(len(p))
     np.testing.assert_array_equal(_hash(q[:, 0], q[:, 1], zeros), _hash_reference(q[:, 0], q[:, 1], zeros))
+
+
+def test_the_camera_passes_equal_the_array_code():
+    """The hit rays' points, directions and facing normals, the 8-bit levels and the packed rays:
+    the same bits as the numpy expressions they replaced (and a NaN colour is black, not a read
+    out of the gamma table)."""
+    rng = np.random.default_rng(0)
+    n = 20_000
+    dirs = rng.normal(size=(n, 3)).astype(np.float32)
+    normal = rng.normal(size=(n, 3)).astype(np.float32)
+    normal[:50] = 0.0  # a zero normal: sign 0
+    normal[50:100] = np.cross(dirs[50:100], [0.0, 0.0, 1.0]).astype(np.float32)  # across the ray
+    t_hit = rng.uniform(0.5, 80.0, n).astype(np.float32)
+    origin = np.array([3.5, -2.25, 1.75], np.float32)
+    h = np.flatnonzero(rng.uniform(size=n) < 0.7)
+    p, d, nn = _hit_points(h, origin, dirs, t_hit, normal)
+    o = np.broadcast_to(origin, dirs.shape)
+    want_n = normal[h] * -np.sign((normal[h] * dirs[h]).sum(1, keepdims=True) + np.float32(1e-12))
+    assert np.array_equal(p, o[h] + dirs[h] * t_hit[h, None]) and np.array_equal(d, dirs[h])
+    assert np.array_equal(nn, want_n)
+
+    color = rng.uniform(-0.2, 1.2, (n, 3)).astype(np.float32)
+    noise = rng.standard_normal((n, 3), dtype=np.float32)
+    idx = np.sort(rng.choice(2 * n, n, replace=False))
+    for std in (0.0, 2.0, 400.0):
+        code = (np.clip(color, 0, 1) * 4095).astype(np.int32)
+        level = _GAMMA_LUT[code]
+        level += np.float32(std) * noise * (0.5 + level / 255.0)
+        want = np.zeros((2 * n, 3), np.uint8)
+        want[idx] = np.clip(level, 0, 255).astype(np.uint8)
+        got = np.zeros((2 * n, 3), np.uint8)
+        _levels(color, _GAMMA_LUT, noise, np.float32(std), idx, got)
+        assert np.array_equal(got, want)
+    bad = color.copy()
+    bad[7] = np.nan
+    got = np.zeros((2 * n, 3), np.uint8)
+    _levels(bad, _GAMMA_LUT, np.zeros_like(noise), np.float32(0.0), idx, got)
+    assert (got[idx[7]] == 0).all()
+
+    rays = np.empty((n, 6), np.float32)
+    _pack_rays(o, dirs.astype(np.float64), rays)  # a broadcast origin, float64 directions
+    assert np.array_equal(rays[:, :3], o) and np.array_equal(rays[:, 3:], dirs.astype(np.float64).astype(np.float32))
 
 
 def test_column_rotation_equals_einsum():

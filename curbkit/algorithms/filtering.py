@@ -786,7 +786,8 @@ def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15
     chord = chord / np.linalg.norm(chord)
     arc = cumulative_length(path_xy[:, :2])
     cos_min = np.cos(np.radians(heading_deg))
-    back = int(np.clip(np.searchsorted(arc, arc[-1] - 1.0), 0, len(arc) - 2))
+    # the vertices a metre in from either end (the nearest at or beyond 1 m), alike for both ends
+    back = int(np.clip(np.searchsorted(arc, arc[-1] - 1.0, side="right") - 1, 0, len(arc) - 2))
     fore = int(np.clip(np.searchsorted(arc, 1.0), 1, len(arc) - 1))
     for tip, heading in ((path_xy[-1, :2], chord), (path_xy[0, :2], -chord)):
         t = tip - (path_xy[back, :2] if heading is chord else path_xy[fore, :2])
@@ -896,8 +897,9 @@ def _pieces(
         ax, loop, _, diag = _medial_axis(uniq[group], None, p)
         if ax is None:
             continue
-        # beyond the gap a piece changes nothing (what it keeps, what further pieces may form)
-        bound = np.nextafter(p.piece_gap_m, np.inf)
+        # beyond the gap and the keep band a piece changes nothing: what it keeps, what further pieces
+        # may form (the diagnostics' distances there are the other axes')
+        bound = np.nextafter(max(p.piece_gap_m, keep_thr), np.inf)
         d_piece = polyline_distance(uniq[:, dims], ax[:, dims], closed=loop, upper_bound=bound)
         near = (d_piece <= p.piece_gap_m) & (d_uniq > keep_thr)  # its neighbourhood, less what earlier axes keep
         thin = near.any() and np.mean(d_piece[near] <= keep_thr) >= p.piece_min_inside

@@ -7,9 +7,11 @@
 * :class:`SegmentIndex`: the exact nearest segment of a set of segments (an HD map's curbs, a
   filter's axis) for every query point.  The best so far starts at the previous query's nearest
   segment (queries run in grid order, so neighbours follow each other).  Within one grid cell
-  (2 m) of it, the cells that disk touches list every segment that could be nearer; farther
-  out, consecutive segments are grouped in blocks of 16 and blocks in super-blocks of 16, each
-  with its bounding box, and a query visits a box only while it is nearer than the best.  This replaced a k-d
+  (``cell_m``: 2 m for an HD map, four segments' length for a filter's axis) of it, the cells that
+  disk touches list every segment that could be nearer; farther out, consecutive segments are
+  grouped in blocks of 16 and blocks in super-blocks of 16, each with its bounding box, and a
+  query visits a box only while it is nearer than the best.  An ``upper_bound`` starts the best
+  there: a point farther from every segment costs one disk of cells.  This replaced a k-d
   tree over segment samples with exact re-checks (``CurbIndex`` before issue 19), which spent
   most of the evaluation stage's time.
 """
@@ -121,7 +123,7 @@ class SegmentIndex:
             raise ValueError(f"points: expected (N, {self.a.shape[1]}), got {p.shape}")
         if not upper_bound > 0:
             raise ValueError(f"upper_bound: expected > 0, got {upper_bound!r}")
-        ub2 = float(upper_bound) ** 2
+        ub2 = float(upper_bound) ** 2 if upper_bound < 1e150 else np.inf  # no overflow of the square
         d2, seg, t = _nearest(p, self.a, self.b, *self._boxes, self.block, *self._grid, grid_order(p), ub2)
         return np.sqrt(d2), seg, t
 
@@ -129,8 +131,8 @@ class SegmentIndex:
 def _segment_grid(lo: np.ndarray, hi: np.ndarray, cell_m: float = 2.0, max_cells: int = 4_000_000):
     """Every segment listed under each grid cell its bounding box overlaps (ground plane): (origin,
     cell size, nx, ny, start, segments), the segments of cell (i, j) being
-    ``segments[start[i * ny + j]:start[i * ny + j + 1]]``.  Cells of 2 m, coarser where the map's
-    extent would need more than ``max_cells``."""
+    ``segments[start[i * ny + j]:start[i * ny + j + 1]]``.  Cells of ``cell_m`` (an HD map's: 2 m),
+    coarser where the map's extent would need more than ``max_cells``."""
     origin = lo.min(0)
     extent = np.maximum(hi.max(0) - origin, 1e-9)
     cell = max(cell_m, float(np.sqrt(extent[0] * extent[1] / max_cells)))
@@ -204,7 +206,7 @@ def _nearest(
         x = p[i]
         best, bt = _segment_d2(x, a, b, last)
         bs = last
-        if not best < ub2:
+        if ub2 < np.inf and not best < ub2:  # unbounded: as before, non-finite points included
             best, bt, bs = ub2, np.nan, -1
         r = np.sqrt(best)
         if r <= gc:

@@ -122,7 +122,8 @@ def _classes(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
 @njit(cache=True, parallel=True)
 def _argmax(x):  # pragma: no cover - compiled
     """(B, H, W) uint8 arg-max over the channels of (B, C, H, W) float32 logits (ties to the lower
-    class, as ``torch.argmax``), one row per task: torch's arg-max over the channel dimension of
+    class, as ``torch.argmax``; a NaN logit is never the maximum, as in :func:`_upsample_argmax`,
+    where torch takes it for one), one row per task: torch's arg-max over the channel dimension of
     NCHW logits took 120-130 ms per 640x1024 image of 24 classes on this CPU, a third of
     ``predict`` at that input size."""
     B, C, H, W = x.shape

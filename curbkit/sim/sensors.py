@@ -519,6 +519,8 @@ class FisheyeRenderer:
         if look.saturation != 1.0:
             lum = color @ np.array([0.2126, 0.7152, 0.0722], np.float32)
             color = lum[:, None] + np.float32(look.saturation) * (color - lum[:, None])
+        if noise.shape != color.shape or noise.dtype != np.float32:
+            raise ValueError(f"camera noise: expected float32 {color.shape}, got {noise.dtype} {noise.shape}")
         _levels(color, self.gamma_lut, noise, np.float32(self.noise_std), self.idx, rgb)
 
 
@@ -555,7 +557,8 @@ def _levels(color, lut, noise, noise_std, idx, rgb):  # pragma: no cover - compi
     top = np.float32(4095)
     for j in range(len(color)):
         for k in range(3):
-            c = min(max(color[j, k], np.float32(0)), np.float32(1))
+            c = color[j, k]
+            c = min(max(c, np.float32(0)), np.float32(1)) if c >= 0 else np.float32(0)  # NaN: black, not out of range
             v = lut[np.int32(c * top)]
             v = v + noise_std * noise[j, k] * (np.float32(0.5) + v / np.float32(255.0))
             rgb[idx[j], k] = np.uint8(min(max(v, np.float32(0)), np.float32(255)))
