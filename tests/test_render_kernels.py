@@ -16,7 +16,9 @@ from curbkit.sim.sensors import (
     _hit_points,
     _levels,
     _pack_rays,
+    _road_texture,
     _rotate_columns,
+    _shadow_rays,
     _smooth_noise,
     cast,
     make_scene,
@@ -64,9 +66,9 @@ def test_noise_kernels_equal_the_array_code():
 
 
 def test_the_camera_passes_equal_the_array_code():
-    """The hit rays' points, directions and facing normals, the 8-bit levels and the packed rays:
-    the same bits as the numpy expressions they replaced (and a NaN colour is black, not a read
-    out of the gamma table)."""
+    """The hit rays' points, directions and facing normals, the road's texture, the shadow rays, the
+    8-bit levels and the packed rays: the same bits as the numpy expressions they replaced (and a
+    NaN colour is black, not a read out of the gamma table)."""
     rng = np.random.default_rng(0)
     n = 20_000
     dirs = rng.normal(size=(n, 3)).astype(np.float32)
@@ -99,6 +101,17 @@ def test_the_camera_passes_equal_the_array_code():
     got = np.zeros((2 * n, 3), np.uint8)
     _levels(bad, _GAMMA_LUT, np.zeros_like(noise), np.float32(0.0), idx, got)
     assert (got[idx[7]] == 0).all()
+
+    k = np.flatnonzero(rng.uniform(size=len(p)) < 0.5)
+    tex = np.ones((len(p), 3), np.float32)
+    _road_texture(p, k, tex)
+    want = np.ones((len(p), 3), np.float32)
+    want[k] *= (0.8 + 0.3 * _grain(p[k], 0.03) + 0.35 * (_smooth_noise(p[k], 2.0) - 0.5))[:, None]
+    assert np.array_equal(tex, want)
+    sun = np.array([0.3, -0.5, 0.81], np.float32)
+    lit = np.flatnonzero(rng.uniform(size=len(p)) < 0.6)
+    shadow = _shadow_rays(p, nn, lit, sun)
+    assert np.array_equal(shadow[:, :3], p[lit] + 0.02 * nn[lit]) and (shadow[:, 3:] == sun).all()
 
     rays = np.empty((n, 6), np.float32)
     _pack_rays(o, dirs.astype(np.float64), rays)  # a broadcast origin, float64 directions

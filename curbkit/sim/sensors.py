@@ -69,10 +69,28 @@ def cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.nd
     return out["t_hit"].numpy(), out["primitive_ids"].numpy(), out["primitive_normals"].numpy()
 
 
-def occluded(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+def occluded(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray | None = None) -> np.ndarray:
     """Whether each ray hits anything (``isfinite`` of :func:`cast`'s distance, at half its cost:
-    Embree stops at the first hit and computes no normal)."""
-    return scene.test_occlusions(_rays(origins, dirs)).numpy().astype(bool)
+    Embree stops at the first hit and computes no normal); ``dirs`` None: ``origins`` are the rays
+    already packed, (N, 6) float32 (origin, direction)."""
+    import open3d as o3d
+
+    rays = o3d.core.Tensor.from_numpy(origins) if dirs is None else _rays(origins, dirs)
+    return scene.test_occlusions(rays).numpy().astype(bool)
+
+
+@njit(cache=True, nogil=True)
+def _shadow_rays(p, n, lit, sun):  # pragma: no cover - compiled
+    """(len(lit), 6) float32: from ``p + 0.02 n`` of the lit pixels towards the sun, in one pass (the
+    array expression gathered both arrays first); float32 in numpy's order, so the same rays."""
+    rays = np.empty((len(lit), 6), np.float32)
+    off = np.float32(0.02)
+    for j in range(len(lit)):
+        i = lit[j]
+        for k in range(3):
+            rays[j, k] = p[i, k] + off * n[i, k]
+            rays[j, 3 + k] = sun[k]
+    return rays
 
 
 def ray_box(origins: np.ndarray, dirs: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -251,32 +269,61 @@ def _hash_kernel(ix, iy, iz) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True)
+def _grain_at(x, y, z, scale) -> np.float32:  # pragma: no cover - compiled
+    """The lattice noise of one point (float32 coordinates and ``scale``)."""
+    return _lattice(np.floor(x / scale), np.floor(y / scale), np.floor(z / scale))
+
+
+@njit(cache=True, nogil=True)
+def _smooth_at(x, y, z, scale) -> np.float32:  # pragma: no cover - compiled
+    """The value noise of one point: the lattice noise blended trilinearly with the smoothstep weight."""
+    one, two, three = np.float32(1), np.float32(2), np.float32(3)
+    q0, q1, q2 = x / scale, y / scale, z / scale
+    i0, i1, i2 = np.floor(q0), np.floor(q1), np.floor(q2)
+    f0, f1, f2 = q0 - i0, q1 - i1, q2 - i2
+    f0, f1, f2 = f0 * f0 * (three - two * f0), f1 * f1 * (three - two * f1), f2 * f2 * (three - two * f2)
+    acc = np.float32(0)
+    for dx in range(2):
+        wx = f0 if dx else one - f0
+        for dy in range(2):
+            wy = f1 if dy else one - f1
+            for dz in range(2):
+                wz = f2 if dz else one - f2
+                acc += wx * wy * wz * _lattice(i0 + dx, i1 + dy, i2 + dz)
+    return acc
+
+
+@njit(cache=True, nogil=True)
 def _grain_kernel(p, scale) -> np.ndarray:
     out = np.empty(len(p), np.float32)
     for j in range(len(p)):
-        out[j] = _lattice(np.floor(p[j, 0] / scale), np.floor(p[j, 1] / scale), np.floor(p[j, 2] / scale))
+        out[j] = _grain_at(p[j, 0], p[j, 1], p[j, 2], scale)
     return out
 
 
 @njit(cache=True, nogil=True)
 def _smooth_kernel(p, scale) -> np.ndarray:
-    one, two, three = np.float32(1), np.float32(2), np.float32(3)
     out = np.empty(len(p), np.float32)
     for j in range(len(p)):
-        q0, q1, q2 = p[j, 0] / scale, p[j, 1] / scale, p[j, 2] / scale
-        i0, i1, i2 = np.floor(q0), np.floor(q1), np.floor(q2)
-        f0, f1, f2 = q0 - i0, q1 - i1, q2 - i2
-        f0, f1, f2 = f0 * f0 * (three - two * f0), f1 * f1 * (three - two * f1), f2 * f2 * (three - two * f2)
-        acc = np.float32(0)
-        for dx in range(2):
-            wx = f0 if dx else one - f0
-            for dy in range(2):
-                wy = f1 if dy else one - f1
-                for dz in range(2):
-                    wz = f2 if dz else one - f2
-                    acc += wx * wy * wz * _lattice(i0 + dx, i1 + dy, i2 + dz)
-        out[j] = acc
+        out[j] = _smooth_at(p[j, 0], p[j, 1], p[j, 2], scale)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _road_texture(p, k, tex) -> None:  # pragma: no cover - compiled
+    """``tex[k] = 0.8 + 0.3 * grain(0.03 m) + 0.35 * (smooth(2 m) - 0.5)`` on every channel (the rows
+    ``k`` of a fresh texture of ones), in one pass over the road's pixels: no gathered copies of
+    their points (the array expression took 25 ms of a default-drive image); the same float32
+    operations in numpy's order, so the same bits."""
+    g_scale, s_scale = np.float32(0.03), np.float32(2.0)
+    for j in range(len(k)):
+        i = k[j]
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        g = _grain_at(x, y, z, g_scale)
+        s = _smooth_at(x, y, z, s_scale)
+        v = (np.float32(0.8) + np.float32(0.3) * g) + np.float32(0.35) * (s - np.float32(0.5))
+        for c in range(3):
+            tex[i, c] *= v
 
 
 def _hash(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray) -> np.ndarray:
@@ -306,7 +353,7 @@ def _texture(cls: np.ndarray, p: np.ndarray, n: np.ndarray, look: Appearance = D
 
     k = sel("road")
     if len(k):
-        tex[k] *= (0.8 + 0.3 * _grain(p[k], 0.03) + 0.35 * (_smooth_noise(p[k], 2.0) - 0.5))[:, None]
+        _road_texture(np.ascontiguousarray(p, dtype=np.float32), k, tex)
         if look.asphalt_wear > 0:  # worn and repaired patches, metres across
             patch = _smooth_noise(p[k], 7.0) - 0.5
             repair = _smooth_noise(p[k] + 31.0, 3.0) > 0.72
@@ -481,7 +528,7 @@ class FisheyeRenderer:
         lambert = np.clip(n @ sun, 0, 1)
         if self.cfg.shadows and look.shadows:
             lit_idx = np.flatnonzero(lambert > 0)
-            dark = occluded(self.scene, p[lit_idx] + 0.02 * n[lit_idx], np.broadcast_to(sun, (len(lit_idx), 3)))
+            dark = occluded(self.scene, _shadow_rays(p, n, lit_idx, sun))
             lambert[lit_idx[dark]] = 0.0
         if look.light_rgb == (1.0, 1.0, 1.0):
             shade = (look.ambient + look.sky_light * np.clip(n[:, 2], 0, 1) + look.direct * lambert)[:, None]
