@@ -789,8 +789,11 @@ def _gap_closes(path_xy: np.ndarray, max_gap_m: float = 3.0, ratio: float = 0.15
     # the vertices a metre in from either end (the nearest at or beyond 1 m), alike for both ends
     back = int(np.clip(np.searchsorted(arc, arc[-1] - 1.0, side="right") - 1, 0, len(arc) - 2))
     fore = int(np.clip(np.searchsorted(arc, 1.0), 1, len(arc) - 1))
-    for tip, heading in ((path_xy[-1, :2], chord), (path_xy[0, :2], -chord)):
-        t = tip - (path_xy[back, :2] if heading is chord else path_xy[fore, :2])
+    for tip, inner, heading in (
+        (path_xy[-1, :2], path_xy[back, :2], chord),
+        (path_xy[0, :2], path_xy[fore, :2], -chord),
+    ):
+        t = tip - inner  # the end's heading over its last metre
         if float(t @ heading) < cos_min * max(float(np.linalg.norm(t)), 1e-12):
             return False
     return True

@@ -605,7 +605,7 @@ def _levels(color, lut, noise, noise_std, idx, rgb):  # pragma: no cover - compi
     for j in range(len(color)):
         for k in range(3):
             c = color[j, k]
-            c = min(max(c, np.float32(0)), np.float32(1)) if c >= 0 else np.float32(0)  # NaN: black, not out of range
+            c = min(c, np.float32(1)) if c >= 0 else np.float32(0)  # below 0 and NaN: black, never out of the table
             v = lut[np.int32(c * top)]
             v = v + noise_std * noise[j, k] * (np.float32(0.5) + v / np.float32(255.0))
             rgb[idx[j], k] = np.uint8(min(max(v, np.float32(0)), np.float32(255)))
